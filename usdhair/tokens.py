@@ -1,0 +1,54 @@
+"""Every schema name of usdhair, in one place (no pxr import).
+
+These identifiers are the public USD contract (see DESIGN.md, "USD contract"):
+tools and stages outside this repo author them. ``tests/test_schema.py``
+checks them against ``usdhair/plugin/generatedSchema.usda`` both ways.
+"""
+
+# Applied API schemas
+GUIDES_API = "HairGuidesAPI"
+INTERPOLATION_API = "HairInterpolationAPI"
+
+# HairGuidesAPI properties
+CLUMP_ID = "primvars:hair:clumpId"
+CLUMP_CURVES = "hair:clumpCurves"
+CLUMP_VALUE = "primvars:hair:clumpValue"
+CLUMP_FALLOFF = "primvars:hair:clumpFalloff"
+WEIGHTS = "hair:weights"
+CONNECTIVITY = "hair:connectivity"
+
+# HairInterpolationAPI properties
+GUIDES = "hair:guides"
+SCALP = "hair:scalp"
+CLUMP_BLEND = "primvars:hair:clumpBlend"
+BREAK_MIN = "hair:breakDistance:min"
+BREAK_MAX = "hair:breakDistance:max"
+COLLIDERS = "hair:colliders"
+COLLISION_FALLOFF = "hair:collision:falloff"
+COLLISION_OFFSET = "hair:collision:offset"
+COLLISION_MAX_ITERATIONS = "hair:collision:maxIterations"
+BINDING_GUIDES = "primvars:hair:binding:guides"
+BINDING_WEIGHTS = "primvars:hair:binding:weights"
+
+GUIDES_API_PROPERTIES = (
+    CLUMP_ID,
+    CLUMP_CURVES,
+    CLUMP_VALUE,
+    CLUMP_FALLOFF,
+    WEIGHTS,
+    CONNECTIVITY,
+)
+
+INTERPOLATION_API_PROPERTIES = (
+    GUIDES,
+    SCALP,
+    CLUMP_BLEND,
+    BREAK_MIN,
+    BREAK_MAX,
+    COLLIDERS,
+    COLLISION_FALLOFF,
+    COLLISION_OFFSET,
+    COLLISION_MAX_ITERATIONS,
+    BINDING_GUIDES,
+    BINDING_WEIGHTS,
+)
