@@ -1,0 +1,1 @@
+"""Array kernels: numpy/scipy only, never pxr. Arrays in, arrays out."""

@@ -1,0 +1,66 @@
+"""Curve layout and arc-length resampling.
+
+Curves are stored flat, as USD stores them: ``points (P, 3)`` and ``counts (C,)``
+with curve ``c`` owning ``points[offsets[c]:offsets[c + 1]]``.
+"""
+
+import numpy as np
+
+
+def offsets(counts):
+    """counts (C,) int -> (C + 1,) int64 start index of each curve, then P."""
+    out = np.zeros(len(counts) + 1, dtype=np.int64)
+    np.cumsum(counts, out=out[1:])
+    return out
+
+
+def curve_index(counts):
+    """counts (C,) -> (P,) int64: the curve each point belongs to."""
+    return np.repeat(np.arange(len(counts)), counts)
+
+
+def arc_length_params(points, counts):
+    """Normalized arc length of every CV along its curve.
+
+    points (P, 3), counts (C,) -> u (P,) float64 in [0, 1], 0 at the root, 1 at the tip.
+    A curve of zero length is parameterized by CV index.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    starts = offsets(counts)
+    seg = np.zeros(len(points))
+    seg[1:] = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    seg[starts[:-1]] = 0.0
+    cum = np.cumsum(seg)
+    cum -= np.repeat(cum[starts[:-1]], counts)
+    total = np.repeat(cum[starts[1:] - 1], counts)
+    index = np.arange(len(points)) - np.repeat(starts[:-1], counts)
+    by_index = index / np.maximum(np.repeat(counts, counts) - 1, 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        u = np.where(total > 0, cum / np.where(total > 0, total, 1.0), by_index)
+    return u
+
+
+def lerp_indices(u, counts, curves, queries):
+    """Where each query parameter falls on its curve, as a segment and a fraction.
+
+    u (P,) nondecreasing per curve (see arc_length_params), counts (C,),
+    curves (Q,) int curve to query, queries (Q,) parameters in [0, 1]
+    -> i0 (Q,) int64 flat index of the segment's first CV, t (Q,) float64 in [0, 1].
+    Every curve needs at least 2 CVs.
+    """
+    starts = offsets(counts)
+    # Shift each curve's parameters by 2 * curve so one sorted key covers all curves.
+    key = u + 2.0 * curve_index(counts)
+    q = np.clip(queries, 0.0, 1.0) + 2.0 * curves
+    i0 = np.searchsorted(key, q, side="right") - 1
+    i0 = np.clip(i0, starts[curves], starts[curves + 1] - 2)
+    du = u[i0 + 1] - u[i0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = np.where(du > 0, (np.clip(queries, 0.0, 1.0) - u[i0]) / np.where(du > 0, du, 1.0), 0.0)
+    return i0, np.clip(t, 0.0, 1.0)
+
+
+def lerp(points, i0, t):
+    """points (P, 3), i0 (...,) int, t (...,) -> (..., 3) points[i0] + t * (points[i0+1] - points[i0])."""
+    a = points[i0]
+    return a + t[..., None] * (points[i0 + 1] - a)

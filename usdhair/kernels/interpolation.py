@@ -1,0 +1,111 @@
+"""Frame-based deformation transfer from guides to render hairs.
+
+Each render CV is carried by each of its three guides: its rest offset from the
+guide's point at the same normalized arc length, expressed in that guide's rest
+frame, is re-expressed in the guide's current frame. The render CV is the
+weighted sum of the three carried positions. At rest every carried position is
+the rest point itself, so any weights reproduce the groom.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+CHUNK = 32768  # CVs per block: keeps the temporaries in cache
+GRID_TOLERANCE = 1e-4  # render hairs whose parameters agree this well share one grid
+
+
+@dataclass(frozen=True)
+class Lookup:
+    """Where each render CV reads the guide table.
+
+    rows (3, N) int32: table column (guide * M + grid sample) per guide slot;
+    frac (N,) float32 or None: fraction toward the next grid sample (None: on the grid).
+    """
+
+    rows: np.ndarray
+    frac: np.ndarray | None
+
+
+def parameter_grid(u, counts):
+    """Choose the guide sampling grid for a render prim.
+
+    u (N,) render CV normalized arc length, counts (H,) -> (grid (M,), index (N,) int64,
+    frac (N,) float or None). When every hair has the same CV count and the same
+    parameters (the usual groom), the grid is those parameters and no interpolation
+    is needed; otherwise a uniform grid of twice the longest hair's CV count.
+    """
+    counts = np.asarray(counts)
+    K = int(counts[0])
+    if (counts == K).all():
+        per_hair = u.reshape(-1, K)
+        if np.abs(per_hair - per_hair[0]).max(initial=0.0) <= GRID_TOLERANCE:
+            return per_hair[0].copy(), np.tile(np.arange(K), len(counts)), None
+    M = max(2 * int(counts.max()), 8)
+    f = np.clip(u, 0.0, 1.0) * (M - 1)
+    index = np.minimum(np.floor(f).astype(np.int64), M - 2)
+    return np.linspace(0.0, 1.0, M), index, f - index
+
+
+def make_lookup(guides, index, frac, grid_size):
+    """guides (3, N) int guide per slot, index (N,) grid sample, frac (N,) or None, grid_size M -> Lookup."""
+    rows = (np.asarray(guides, dtype=np.int64) * grid_size + index).astype(np.int32)
+    return Lookup(np.ascontiguousarray(rows), None if frac is None else np.asarray(frac, np.float32))
+
+
+def _sample(table, lookup, slot, s, e):
+    """table (12, G*M) -> (12, e - s) the table at CVs s:e for one guide slot."""
+    rows = lookup.rows[slot, s:e]
+    out = np.take(table, rows, axis=1)
+    if lookup.frac is not None:
+        out += lookup.frac[s:e] * (np.take(table, rows + 1, axis=1) - out)
+    return out
+
+
+def rest_offsets(rest_table, lookup, rest_points):
+    """rest_table (12, G*M) float64, lookup, rest_points (N, 3) -> offsets (3, 3, N) float32.
+
+    offsets[k, a, n]: rest CV n relative to guide slot k's origin, along that guide's
+    rest frame axis a (tangent, normal, binormal).
+    """
+    rest_points = np.asarray(rest_points, dtype=np.float64)
+    N = len(rest_points)
+    out = np.empty((3, 3, N), dtype=np.float32)
+    for s in range(0, N, CHUNK):
+        e = min(N, s + CHUNK)
+        for k in range(3):
+            t = _sample(rest_table, lookup, k, s, e)
+            rel = rest_points[s:e].T - t[0:3]
+            for a in range(3):
+                axis = t[3 + 3 * a: 6 + 3 * a]
+                out[k, a, s:e] = (axis * rel).sum(axis=0)
+    return out
+
+
+def transfer(table, lookup, offsets, weights):
+    """Render CV positions for this frame.
+
+    table (12, G*M) float32 this frame's guide table, lookup, offsets (3, 3, N) from
+    rest_offsets, weights (3, N) float32 per guide slot (sum 1) -> points (N, 3) float32.
+    """
+    table = np.ascontiguousarray(table, dtype=np.float32)
+    N = offsets.shape[2]
+    out = np.empty((3, N), dtype=np.float32)
+    for s in range(0, N, CHUNK):
+        e = min(N, s + CHUNK)
+        acc = np.zeros((3, e - s), dtype=np.float32)
+        y = np.empty(e - s, dtype=np.float32)
+        for k in range(3):
+            t = _sample(table, lookup, k, s, e)
+            d0, d1, d2 = offsets[k, 0, s:e], offsets[k, 1, s:e], offsets[k, 2, s:e]
+            w = weights[k, s:e]
+            for i in range(3):
+                np.multiply(t[3 + i], d0, out=y)
+                y += t[6 + i] * d1
+                y += t[9 + i] * d2
+                y += t[i]
+                y *= w
+                acc[i] += y
+        out[:, s:e] = acc
+    return out.T
+

@@ -1,0 +1,81 @@
+"""USD edge, output side: the resolved hair layer, written streaming and atomically.
+
+The layer holds `over` specs at the render prims' paths with `points` and `extent`
+time samples. It is written into a temporary file beside the final path, saved
+after every frame (memory stays flat), and renamed into place only on success.
+"""
+
+import os
+from pathlib import Path
+
+import numpy as np
+from pxr import Sdf, Tf, Vt
+
+from .errors import UsdHairError
+
+
+class OutputLayer:
+    """Context manager: `with OutputLayer(path, stage, frames) as out: out.write(path, frame, points, pad)`."""
+
+    def __init__(self, path, stage, frames, prim_paths):
+        self.path = Path(path).absolute()
+        folder = self.path.parent
+        if not folder.is_dir():
+            raise UsdHairError(f"{self.path}: output folder {folder} does not exist")
+        if not os.access(folder, os.W_OK):
+            raise UsdHairError(f"{self.path}: output folder {folder} is not writable")
+        if self.path.exists() and not os.access(self.path, os.W_OK):
+            raise UsdHairError(f"{self.path}: output file exists and is not writable")
+        if Sdf.FileFormat.FindByExtension(self.path.suffix.lstrip(".") or "none") is None:
+            raise UsdHairError(f"{self.path}: not a USD file extension; use .usdc, .usda or .usd")
+        self.temp = folder / f".{self.path.stem}.{os.getpid()}.tmp{self.path.suffix}"
+        self.stage = stage
+        self.frames = frames
+        self.prim_paths = prim_paths
+        self.layer = None
+
+    def __enter__(self):
+        try:
+            self.layer = Sdf.Layer.CreateNew(str(self.temp))
+        except Tf.ErrorException as exc:
+            raise UsdHairError(f"{self.path}: cannot create the output layer ({exc})") from None
+        layer, stage = self.layer, self.stage
+        layer.timeCodesPerSecond = stage.GetTimeCodesPerSecond()
+        layer.framesPerSecond = stage.GetFramesPerSecond()
+        layer.startTimeCode = self.frames[0]
+        layer.endTimeCode = self.frames[-1]
+        layer.documentation = f"usdhair resolve of {stage.GetRootLayer().identifier}"
+        self.attrs = {}
+        for path in self.prim_paths:
+            spec = Sdf.CreatePrimInLayer(layer, path)
+            spec.specifier = Sdf.SpecifierOver
+            points = Sdf.AttributeSpec(spec, "points", Sdf.ValueTypeNames.Point3fArray)
+            extent = Sdf.AttributeSpec(spec, "extent", Sdf.ValueTypeNames.Float3Array)
+            self.attrs[str(path)] = (points.path, extent.path)
+        return self
+
+    def write(self, prim_path, frame, points, pad=0.0):
+        """points (P, 3) float32 at `frame`; extent is their bounds grown by `pad` (half the widest width)."""
+        points = np.ascontiguousarray(points, dtype=np.float32)
+        lo, hi = points.min(axis=0) - pad, points.max(axis=0) + pad
+        points_path, extent_path = self.attrs[str(prim_path)]
+        self.layer.SetTimeSample(points_path, frame, Vt.Vec3fArray.FromNumpy(points))
+        self.layer.SetTimeSample(extent_path, frame, Vt.Vec3fArray.FromNumpy(np.stack([lo, hi]).astype(np.float32)))
+
+    def save(self):
+        """Flush what is written so far to the temporary file (keeps memory flat)."""
+        if not self.layer.Save():
+            raise UsdHairError(f"{self.path}: saving the output layer failed")
+
+    def __exit__(self, exc_type, exc, tb):
+        layer, self.layer = self.layer, None
+        try:
+            if exc_type is None:
+                if not layer.Save():
+                    raise UsdHairError(f"{self.path}: saving the output layer failed")
+                del layer
+                os.replace(self.temp, self.path)
+        finally:
+            if self.temp.exists():
+                self.temp.unlink()
+        return False

@@ -1,0 +1,232 @@
+"""USD edge, input side: read shot stages into arrays and check them.
+
+Every problem a user can cause raises UsdHairError naming the prim and property.
+"""
+
+import numpy as np
+from pxr import Sdf, Tf, Usd, UsdGeom
+
+from . import tokens
+from .errors import UsdHairError
+from .kernels.geometry import fan_triangulate
+
+
+def open_stage(path):
+    """Open a stage read-only in spirit: nothing here ever saves it."""
+    try:
+        stage = Usd.Stage.Open(str(path))
+    except Tf.ErrorException as exc:
+        raise UsdHairError(f"{path}: cannot open stage ({str(exc).strip().splitlines()[-1]})") from None
+    if stage is None:
+        raise UsdHairError(f"{path}: cannot open stage")
+    return stage
+
+
+def render_prims(stage, paths=()):
+    """The BasisCurves prims with HairInterpolationAPI, or the ones named by `paths`."""
+    if paths:
+        prims = []
+        for p in paths:
+            prim = stage.GetPrimAtPath(p) if Sdf.Path.IsValidPathString(p) else None
+            if not prim:
+                raise UsdHairError(f"{p}: no such prim on the stage")
+            if not prim.HasAPI(tokens.INTERPOLATION_API):
+                raise UsdHairError(f"{p}: has no {tokens.INTERPOLATION_API}; apply it to resolve this prim")
+            prims.append(prim)
+        return prims
+    prims = [p for p in stage.Traverse() if p.IsA(UsdGeom.BasisCurves) and p.HasAPI(tokens.INTERPOLATION_API)]
+    if not prims:
+        raise UsdHairError(f"{stage.GetRootLayer().identifier}: no BasisCurves prim has {tokens.INTERPOLATION_API}")
+    return prims
+
+
+def _where(prim, prop):
+    return f"{prim.GetPath()}.{prop}"
+
+
+def read_counts(prim):
+    """prim BasisCurves -> curveVertexCounts (C,) int64, each at least 2."""
+    counts = UsdGeom.BasisCurves(prim).GetCurveVertexCountsAttr().Get(Usd.TimeCode.Default())
+    if counts is None or len(counts) == 0:
+        raise UsdHairError(f"{_where(prim, 'curveVertexCounts')}: not authored; a curves prim needs its CV counts")
+    counts = np.asarray(counts, dtype=np.int64)
+    if (counts < 2).any():
+        raise UsdHairError(f"{_where(prim, 'curveVertexCounts')}: curve {int(np.argmax(counts < 2))} has fewer than 2 CVs")
+    return counts
+
+
+def read_points(prim, time, counts, what="points"):
+    """prim's points at `time` as (P, 3) float64, checked against counts and for NaN/inf."""
+    value = UsdGeom.PointBased(prim).GetPointsAttr().Get(time)
+    label = "default time" if time == Usd.TimeCode.Default() else f"frame {time.GetValue():g}"
+    if value is None:
+        raise UsdHairError(f"{_where(prim, 'points')}: no {what} at {label}")
+    points = np.asarray(value, dtype=np.float64).reshape(-1, 3)
+    if len(points) != counts.sum():
+        raise UsdHairError(
+            f"{_where(prim, 'points')}: {len(points)} points at {label} but curveVertexCounts sums to "
+            f"{int(counts.sum())}; author one point per CV")
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        raise UsdHairError(f"{_where(prim, 'points')}: point {int(np.argmax(bad))} is not finite (NaN or inf) at {label}")
+    return points
+
+
+def points_sample_range(prim):
+    """(first, last) time sample of the prim's points, or None when not animated."""
+    times = UsdGeom.PointBased(prim).GetPointsAttr().GetTimeSamples()
+    return (times[0], times[-1]) if times else None
+
+
+def guides_rest_time(guides):
+    """Default time if the guides author default points, else their earliest time sample."""
+    attr = UsdGeom.PointBased(guides).GetPointsAttr()
+    if attr.Get(Usd.TimeCode.Default()) is not None:
+        return Usd.TimeCode.Default()
+    times = attr.GetTimeSamples()
+    if not times:
+        raise UsdHairError(f"{_where(guides, 'points')}: not authored; the guides need points")
+    return Usd.TimeCode(times[0])
+
+
+def single_target(prim, rel_name, required):
+    """The one prim a relationship targets, or None when unauthored and not required."""
+    rel = prim.GetRelationship(rel_name)
+    targets = rel.GetForwardedTargets() if rel else []
+    if not targets:
+        if required:
+            raise UsdHairError(f"{_where(prim, rel_name)}: not authored; target the prim it needs")
+        return None
+    if len(targets) > 1:
+        raise UsdHairError(f"{_where(prim, rel_name)}: {len(targets)} targets; it takes exactly one")
+    target = prim.GetStage().GetPrimAtPath(targets[0])
+    if not target:
+        raise UsdHairError(f"{_where(prim, rel_name)}: targets {targets[0]}, which does not exist on the stage")
+    return target
+
+
+def guides_of(render):
+    """The guides prim of a render prim: a BasisCurves with HairGuidesAPI."""
+    guides = single_target(render, tokens.GUIDES, required=True)
+    if not guides.IsA(UsdGeom.BasisCurves):
+        raise UsdHairError(f"{_where(render, tokens.GUIDES)}: targets {guides.GetPath()}, which is a "
+                           f"{guides.GetTypeName() or 'typeless prim'}, not BasisCurves")
+    if not guides.HasAPI(tokens.GUIDES_API):
+        raise UsdHairError(f"{_where(render, tokens.GUIDES)}: targets {guides.GetPath()}, which has no "
+                           f"{tokens.GUIDES_API}; apply it to the guides prim")
+    return guides
+
+
+def read_primvar(prim, name, sizes, dtype):
+    """An authored primvar flattened, with its interpolation, or None when unauthored.
+
+    sizes: {interpolation: expected element count}; other interpolations are an error.
+    """
+    attr = prim.GetAttribute(name)
+    if not attr or not attr.HasAuthoredValue():
+        return None
+    primvar = UsdGeom.Primvar(attr)
+    value = primvar.ComputeFlattened(Usd.TimeCode.Default())
+    if value is None:
+        return None
+    interp = primvar.GetInterpolation()
+    if interp == UsdGeom.Tokens.varying:
+        interp = UsdGeom.Tokens.vertex
+    if interp not in sizes:
+        raise UsdHairError(f"{_where(prim, name)}: interpolation '{interp}' is not supported; use one of "
+                           f"{', '.join(sizes)}")
+    array = np.asarray(value, dtype=dtype)
+    if len(array) != sizes[interp]:
+        raise UsdHairError(f"{_where(prim, name)}: {len(array)} values but {interp} interpolation on this prim "
+                           f"needs {sizes[interp]}")
+    if array.dtype.kind == "f" and not np.isfinite(array).all():
+        raise UsdHairError(f"{_where(prim, name)}: contains NaN or inf")
+    return array, interp
+
+
+def curve_sizes(counts):
+    """Expected primvar lengths per interpolation on a curves prim with these counts."""
+    return {UsdGeom.Tokens.constant: 1, UsdGeom.Tokens.uniform: len(counts), UsdGeom.Tokens.vertex: int(counts.sum())}
+
+
+def local_to(prim_from, prim_to, time):
+    """4x4 float64 (row-vector convention) taking prim_from's local space to prim_to's."""
+    cache = UsdGeom.XformCache(time)
+    a = np.array(cache.GetLocalToWorldTransform(prim_from))
+    b = np.array(cache.GetLocalToWorldTransform(prim_to))
+    return a @ np.linalg.inv(b)
+
+
+def apply_transform(points, matrix):
+    """points (P, 3), matrix 4x4 row-vector convention -> (P, 3)."""
+    return points @ matrix[:3, :3] + matrix[3, :3]
+
+
+def read_connectivity(guides, n_guides):
+    """An authored hair:connectivity mesh as (T, 3) guide indices, or None."""
+    mesh_prim = single_target(guides, tokens.CONNECTIVITY, required=False)
+    if mesh_prim is None:
+        return None
+    where = f"{_where(guides, tokens.CONNECTIVITY)} -> {mesh_prim.GetPath()}"
+    if not mesh_prim.IsA(UsdGeom.Mesh):
+        raise UsdHairError(f"{where}: not a Mesh")
+    mesh = UsdGeom.Mesh(mesh_prim)
+    fc = np.asarray(mesh.GetFaceVertexCountsAttr().Get() or [], dtype=np.int64)
+    fvi = np.asarray(mesh.GetFaceVertexIndicesAttr().Get() or [], dtype=np.int64)
+    if len(fc) == 0 or (fc != 3).any() or len(fvi) != 3 * len(fc):
+        raise UsdHairError(f"{where}.faceVertexCounts: the connectivity mesh must be triangles only")
+    if fvi.min() < 0 or fvi.max() >= n_guides:
+        raise UsdHairError(f"{where}.faceVertexIndices: indices must be guide indices in [0, {n_guides})")
+    return fvi.reshape(-1, 3)
+
+
+def read_scalp(render, to_prim, time):
+    """The hair:scalp mesh in to_prim's space as (vertices (V, 3), triangles (T, 3), tri_uv (T, 3, 2) or None), or None."""
+    scalp = single_target(render, tokens.SCALP, required=False)
+    if scalp is None:
+        return None
+    where = f"{_where(render, tokens.SCALP)} -> {scalp.GetPath()}"
+    if not scalp.IsA(UsdGeom.Mesh):
+        raise UsdHairError(f"{where}: not a Mesh")
+    mesh = UsdGeom.Mesh(scalp)
+    pts = mesh.GetPointsAttr().Get(time)
+    fc = mesh.GetFaceVertexCountsAttr().Get()
+    fvi = mesh.GetFaceVertexIndicesAttr().Get()
+    if not pts or not fc or not fvi:
+        raise UsdHairError(f"{where}: the scalp mesh needs points, faceVertexCounts and faceVertexIndices")
+    vertices = apply_transform(np.asarray(pts, dtype=np.float64), local_to(scalp, to_prim, time))
+    fvi = np.asarray(fvi, dtype=np.int64)
+    corners = fan_triangulate(fc)  # positions in faceVertexIndices
+    triangles = fvi[corners]
+    st = UsdGeom.PrimvarsAPI(scalp).GetPrimvar("st")
+    tri_uv = None
+    if st and st.HasAuthoredValue():
+        uv = np.asarray(st.ComputeFlattened(Usd.TimeCode.Default()), dtype=np.float64)
+        interp = st.GetInterpolation()
+        if interp == UsdGeom.Tokens.faceVarying and len(uv) == len(fvi):
+            tri_uv = uv[corners]
+        elif interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying) and len(uv) == len(vertices):
+            tri_uv = uv[triangles]
+        else:
+            raise UsdHairError(f"{where}.primvars:st: {len(uv)} values with {interp} interpolation do not fit the mesh")
+    return vertices, triangles, tri_uv
+
+
+def frame_range(stage, guides, frames):
+    """Integer frames to resolve: `frames` (start, end) checked against the data, or the stage's range."""
+    samples = points_sample_range(guides)
+    if frames is None:
+        if stage.HasAuthoredTimeCodeRange():
+            frames = (stage.GetStartTimeCode(), stage.GetEndTimeCode())
+        elif samples:
+            frames = samples
+        else:
+            raise UsdHairError(f"{stage.GetRootLayer().identifier}: no startTimeCode/endTimeCode and no animated "
+                               "guides; pass --frames START-END")
+    start, end = int(np.ceil(frames[0])), int(np.floor(frames[1]))
+    if end < start:
+        raise UsdHairError(f"frames {frames[0]:g}-{frames[1]:g}: empty range")
+    if samples and (start < samples[0] or end > samples[1]):
+        raise UsdHairError(f"{_where(guides, 'points')}: frames {start}-{end} are outside the data, which has "
+                           f"time samples for {samples[0]:g}-{samples[1]:g}")
+    return list(range(start, end + 1))
