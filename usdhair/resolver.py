@@ -16,7 +16,7 @@ from pxr import Usd, UsdGeom
 from . import stage as io
 from . import tokens
 from .errors import UsdHairError
-from .kernels import binding, connectivity, curves, frames, interpolation, weights
+from .kernels import binding, connectivity, curves, interpolation, weights
 from .output import OutputLayer
 
 
@@ -33,47 +33,19 @@ class PrimResolver:
         rest_time = io.guides_rest_time(self.guides)
         guide_rest = io.apply_transform(io.read_points(self.guides, rest_time, self.guide_counts),
                                         io.local_to(self.guides, render, rest_time))
-        G = len(self.guide_counts)
-        guide_starts = curves.offsets(self.guide_counts)
-        self.guide_roots_index = guide_starts[:-1]
-        guide_roots = guide_rest[self.guide_roots_index]
-
+        guide_roots = guide_rest[curves.offsets(self.guide_counts)[:-1]]
         self.triangles = self._connectivity(guide_roots, rest_time)
         hair_guides, bary = self._binding(rest[curves.offsets(self.counts)[:-1]], guide_roots)
-
-        guide_u = curves.arc_length_params(guide_rest, self.guide_counts)
-        render_u = curves.arc_length_params(rest, self.counts)
-        grid, index, frac = interpolation.parameter_grid(render_u, self.counts)
-        self.grid_size = len(grid)
-        self.sample_i0, self.sample_t = curves.lerp_indices(
-            guide_u, self.guide_counts, np.repeat(np.arange(G), len(grid)), np.tile(grid, G))
-
-        tan0 = self._root_tangents(guide_rest)
-        self.neighbors = frames.root_neighbors(guide_roots, tan0, self.triangles)
-        self.fallback = frames.fallback_axes(tan0)
-        rest_table = frames.guide_table(self._samples(guide_rest),
-                                        frames.root_references(guide_roots, self.neighbors, self.fallback), tan0)
-
-        guides_cv = weights.per_cv(hair_guides, self.counts)
-        self.lookup = interpolation.make_lookup(guides_cv, index, frac, self.grid_size)
-        self.offsets = interpolation.rest_offsets(rest_table, self.lookup, rest)
+        self.transfer = interpolation.Transfer(guide_rest, self.guide_counts, rest, self.counts,
+                                               self.triangles, hair_guides)
 
         dominant = np.repeat(weights.dominant_slot(bary), self.counts)
-        mask = self._clump_mask(guides_cv, dominant, guide_u, render_u)
+        mask = self._clump_mask(dominant)
         blend = self._clump_blend()
         self.weights = weights.combine(weights.per_cv(bary, self.counts), dominant, mask, blend)
 
         widths = UsdGeom.Curves(render).GetWidthsAttr().Get(Usd.TimeCode.Default())
         self.pad = 0.5 * float(np.max(widths)) if widths else 0.0
-
-    def _samples(self, guide_points):
-        """guide_points (Pg, 3) -> (G, M, 3) at the parameter grid."""
-        return curves.lerp(guide_points, self.sample_i0, self.sample_t).reshape(-1, self.grid_size, 3)
-
-    def _root_tangents(self, guide_points):
-        """guide_points (Pg, 3) -> (G, 3) unit direction of each guide's first segment."""
-        i = self.guide_roots_index
-        return frames.normalize(guide_points[i + 1] - guide_points[i])
 
     def _connectivity(self, guide_roots, rest_time):
         authored = io.read_connectivity(self.guides, len(guide_roots))
@@ -107,19 +79,16 @@ class PrimResolver:
             raise UsdHairError(f"{self.path}.{tokens.BINDING_WEIGHTS}: weights must be non-negative and sum to 1")
         return g.astype(np.int32), w.astype(np.float32)
 
-    def _clump_mask(self, guides_cv, dominant, guide_u, render_u):
-        sizes = io.curve_sizes(self.guide_counts)
-        found = io.read_primvar(self.guides, tokens.CLUMP_ID, sizes, np.int64)
+    def _clump_mask(self, dominant):
+        found = io.read_primvar(self.guides, tokens.CLUMP_ID, io.curve_sizes(self.guide_counts), np.int64)
         if found is None or found[1] == UsdGeom.Tokens.constant:
             return None
         ids, interp = found
+        t = self.transfer
         if interp == UsdGeom.Tokens.uniform:
-            ids_cv = ids[guides_cv]
-        else:  # vertex: the id of the guide CV nearest the render CV's normalized arc length
-            ids_cv = np.empty(guides_cv.shape, dtype=np.int64)
-            for k in range(3):
-                i0, t = curves.lerp_indices(guide_u, self.guide_counts, guides_cv[k], render_u)
-                ids_cv[k] = ids[i0 + (t >= 0.5)]
+            ids_cv = ids[t.guides_cv]
+        else:
+            ids_cv = weights.vertex_ids_at_cvs(ids, t.guide_u, self.guide_counts, t.guides_cv, t.render_u)
         return weights.same_clump(ids_cv, dominant)
 
     def _clump_blend(self):
@@ -134,17 +103,15 @@ class PrimResolver:
     def frame_range(self, stage, frames_arg):
         return io.frame_range(stage, self.guides, frames_arg)
 
-    def table(self, frame):
-        """(12, G*M) float32 guide table at `frame`, in the render prim's space."""
+    def guide_points(self, frame):
+        """(Pg, 3) the guides at `frame`, in the render prim's space."""
         t = Usd.TimeCode(frame)
-        pts = io.apply_transform(io.read_points(self.guides, t, self.guide_counts), io.local_to(self.guides, self.render, t))
-        roots = pts[self.guide_roots_index]
-        ref = frames.root_references(roots, self.neighbors, self.fallback)
-        return frames.guide_table(self._samples(pts), ref, self._root_tangents(pts)).astype(np.float32)
+        points = io.read_points(self.guides, t, self.guide_counts)
+        return io.apply_transform(points, io.local_to(self.guides, self.render, t))
 
     def points(self, frame):
         """(N, 3) float32 render CV positions at `frame`."""
-        return interpolation.transfer(self.table(frame), self.lookup, self.offsets, self.weights)
+        return self.transfer.points(self.guide_points(frame), self.weights)
 
 
 @dataclass

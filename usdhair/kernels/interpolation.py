@@ -11,6 +11,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import curves, frames
+from .geometry import normalize
+
 CHUNK = 32768  # CVs per block: keeps the temporaries in cache
 GRID_TOLERANCE = 1e-4  # render hairs whose parameters agree this well share one grid
 
@@ -109,3 +112,47 @@ def transfer(table, lookup, offsets, weights):
         out[:, s:e] = acc
     return out.T
 
+
+
+class Transfer:
+    """The rest-time precompute of one render prim, then its points per frame.
+
+    guide_rest (Pg, 3) and guide_counts (G,): the guides at rest; render_rest (N, 3)
+    and counts (H,): the groom; triangles (T, 3): connectivity (guide indices);
+    hair_guides (H, 3) int: each hair's bound triangle. All in one space.
+    """
+
+    def __init__(self, guide_rest, guide_counts, render_rest, counts, triangles, hair_guides):
+        self.guide_counts = np.asarray(guide_counts, dtype=np.int64)
+        self.counts = np.asarray(counts, dtype=np.int64)
+        self.guide_roots_index = curves.offsets(self.guide_counts)[:-1]
+        self.guide_u = curves.arc_length_params(guide_rest, self.guide_counts)
+        self.render_u = curves.arc_length_params(render_rest, self.counts)
+        grid, index, frac = parameter_grid(self.render_u, self.counts)
+        self.grid_size = G_M = len(grid)
+        G = len(self.guide_counts)
+        self.sample_i0, self.sample_t = curves.lerp_indices(
+            self.guide_u, self.guide_counts, np.repeat(np.arange(G), G_M), np.tile(grid, G))
+        roots = np.asarray(guide_rest, dtype=np.float64)[self.guide_roots_index]
+        tan0 = self.root_tangents(guide_rest)
+        self.neighbors = frames.root_neighbors(roots, tan0, triangles)
+        self.fallback = frames.fallback_axes(tan0)
+        self.guides_cv = np.ascontiguousarray(np.repeat(np.asarray(hair_guides), self.counts, axis=0).T)
+        self.lookup = make_lookup(self.guides_cv, index, frac, G_M)
+        self.offsets = rest_offsets(self.table(guide_rest, np.float64), self.lookup, render_rest)
+
+    def root_tangents(self, guide_points):
+        """guide_points (Pg, 3) -> (G, 3) unit direction of each guide's first segment."""
+        i = self.guide_roots_index
+        return normalize(np.asarray(guide_points, dtype=np.float64)[i + 1] - guide_points[i])
+
+    def table(self, guide_points, dtype=np.float32):
+        """guide_points (Pg, 3) this frame -> (12, G*M) guide table."""
+        guide_points = np.asarray(guide_points, dtype=np.float64)
+        samples = curves.lerp(guide_points, self.sample_i0, self.sample_t).reshape(-1, self.grid_size, 3)
+        ref = frames.root_references(guide_points[self.guide_roots_index], self.neighbors, self.fallback)
+        return frames.guide_table(samples, ref, self.root_tangents(guide_points)).astype(dtype)
+
+    def points(self, guide_points, weights):
+        """guide_points (Pg, 3), weights (3, N) -> render points (N, 3) float32."""
+        return transfer(self.table(guide_points), self.lookup, self.offsets, weights)

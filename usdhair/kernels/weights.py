@@ -9,6 +9,8 @@ pipeline, in order (each step keeps weights non-negative and summing to 1):
 
 import numpy as np
 
+from . import curves
+
 
 def per_cv(per_hair, counts):
     """per_hair (H, 3), counts (H,) -> (3, N) the hair's value at each of its CVs."""
@@ -18,6 +20,18 @@ def per_cv(per_hair, counts):
 def dominant_slot(bary):
     """bary (H, 3) -> (H,) int8: the slot of the guide with the largest barycentric weight."""
     return np.argmax(bary, axis=1).astype(np.int8)
+
+
+def vertex_ids_at_cvs(ids, guide_u, guide_counts, guides_cv, render_u):
+    """Per-guide-CV ids sampled at each render CV's normalized arc length (nearest guide CV).
+
+    ids (Pg,) int, guide_u (Pg,), guide_counts (G,), guides_cv (3, N), render_u (N,) -> (3, N) int.
+    """
+    out = np.empty(guides_cv.shape, dtype=np.asarray(ids).dtype)
+    for k in range(3):
+        i0, t = curves.lerp_indices(guide_u, guide_counts, guides_cv[k], render_u)
+        out[k] = ids[i0 + (t >= 0.5)]
+    return out
 
 
 def same_clump(ids, dominant):
