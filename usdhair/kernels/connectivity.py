@@ -7,7 +7,7 @@ from .geometry import normalize
 
 FLATNESS = 0.05         # thinnest/widest spread below which the roots count as a flat patch
 BRIDGE_SECOND_EDGE = 1.7  # a triangle whose 2nd-longest edge exceeds this x local spacing bridges a gap
-BRIDGE_LONGEST_EDGE = 2.5  # ... or whose longest edge exceeds this x local spacing (boundary slivers)
+BRIDGE_LONGEST_EDGE = 2.0  # ... or whose longest edge exceeds this x local spacing (boundary slivers)
 
 
 def triangulate_roots(roots, uv=None):

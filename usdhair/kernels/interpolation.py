@@ -68,8 +68,9 @@ def _sample(table, lookup, slot, s, e):
 def rest_offsets(rest_table, lookup, rest_points):
     """rest_table (12, G*M) float64, lookup, rest_points (N, 3) -> offsets (3, 3, N) float32.
 
-    offsets[k, a, n]: rest CV n relative to guide slot k's origin, along that guide's
-    rest frame axis a (tangent, normal, binormal).
+    offsets[k, :, n]: rest CV n relative to guide slot k's origin, in that guide's rest
+    frame (tangent, normal, binormal). Between grid samples the frame is interpolated,
+    so it is inverted rather than transposed: transfer() then reproduces rest exactly.
     """
     rest_points = np.asarray(rest_points, dtype=np.float64)
     N = len(rest_points)
@@ -78,10 +79,13 @@ def rest_offsets(rest_table, lookup, rest_points):
         e = min(N, s + CHUNK)
         for k in range(3):
             t = _sample(rest_table, lookup, k, s, e)
-            rel = rest_points[s:e].T - t[0:3]
-            for a in range(3):
-                axis = t[3 + 3 * a: 6 + 3 * a]
-                out[k, a, s:e] = (axis * rel).sum(axis=0)
+            rel = rest_points[s:e] - t[0:3].T
+            if lookup.frac is None:  # orthonormal frames: the inverse is the transpose
+                for a in range(3):
+                    out[k, a, s:e] = (t[3 + 3 * a: 6 + 3 * a].T * rel).sum(axis=1)
+            else:
+                frame = t[3:].T.reshape(-1, 3, 3).transpose(0, 2, 1)  # (c, 3 xyz, 3 axes)
+                out[k, :, s:e] = np.linalg.solve(frame, rel[..., None])[..., 0].T
     return out
 
 

@@ -1,0 +1,512 @@
+"""usdhair benchmark: the standard case of DESIGN.md, "Performance budget".
+
+    python benchmarks/bench.py [--hairs 100000 --hair-cvs 32 --guides 1000 --guide-cvs 32
+                                --frames 10 --repeat 5 --json PATH --profile]
+
+Builds a shot in a temporary folder (one .usdc: animated guides with HairGuidesAPI and a
+uniform clump id, render hairs with HairInterpolationAPI -> guides, on a head-like cap),
+then times binding, per-frame interpolation, end-to-end resolve and peak memory, and
+prints them next to the DESIGN targets. A benchmark, never a test: it always exits 0
+(unless the arguments are bad or the run itself crashes).
+"""
+
+import argparse
+import gc
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+import usdhair  # registers the schema plugin: before any other pxr use
+from usdhair import tokens
+
+from pxr import Sdf, Usd, UsdGeom, Vt  # noqa: E402  (after usdhair, on purpose)
+
+RADIUS = 10.0          # head radius
+CAP = 0.35             # roots where the unit normal's y > -CAP
+LENGTH = 14.0          # hair length
+TCPS = 24.0
+GUIDES_PATH = "/Shot/Sim/Guides"
+HAIR_PATH = "/Shot/Head/Hair"
+
+# DESIGN.md, "Performance budget"
+TARGET_INTERP = 0.1    # s/frame, aiming at 0.04
+TARGET_BIND = 2.0      # s, once
+TARGET_E2E = 0.3       # s/frame
+TARGET_RSS_RATIO = 1.10
+
+
+# --------------------------------------------------------------------------- the shot
+
+def cap_directions(n, cap=CAP):
+    """n unit vectors evenly spread over the cap y > -cap (Fibonacci lattice)."""
+    golden = np.pi * (3.0 - np.sqrt(5.0))
+    i = np.arange(n) + 0.5
+    y = 1.0 - i / n * (1.0 + cap)
+    r = np.sqrt(np.maximum(1.0 - y * y, 0.0))
+    a = golden * i
+    return np.stack([r * np.cos(a), y, r * np.sin(a)], axis=1)
+
+
+def arc_hairs(dirs, cvs, length, bend):
+    """Hairs growing out along the normal and bending down (and back): circular arcs.
+
+    dirs (n, 3) unit root normals, cvs, length (n,), bend (n,) total bend angle in radians
+    -> (n, cvs, 3) float64. CVs are at uniform angle on a circle, so at uniform arc length.
+    The bend direction is perpendicular to the normal, so a hair never enters the head.
+    """
+    down = np.array([0.0, -1.0, -0.35])
+    down /= np.linalg.norm(down)
+    side = down - (dirs @ down)[:, None] * dirs
+    side /= np.linalg.norm(side, axis=1, keepdims=True)
+    theta = np.linspace(0.0, 1.0, cvs)[None, :] * bend[:, None]          # (n, cvs)
+    rc = (length / bend)[:, None, None]
+    return (RADIUS * dirs[:, None, :]
+            + rc * (np.sin(theta)[..., None] * dirs[:, None, :]
+                    + (1.0 - np.cos(theta))[..., None] * side[:, None, :]))
+
+
+def sway_rotations(frame, u, start):
+    """(K, 3, 3) column-vector rotations of each guide CV at `frame`: a head turn about the
+    vertical axis plus a small nod, both lagging along the hair (u = normalized length)."""
+    lag = 6.0 * u
+    yaw = np.radians(25.0) * np.sin(2.0 * np.pi * (frame - start - lag) / 40.0)
+    nod = np.radians(6.0) * np.sin(2.0 * np.pi * (frame - start - lag) / 23.0)
+    cy, sy, cx, sx = np.cos(yaw), np.sin(yaw), np.cos(nod), np.sin(nod)
+    one, zero = np.ones_like(u), np.zeros_like(u)
+    ry = np.stack([np.stack([cy, zero, sy], -1), np.stack([zero, one, zero], -1),
+                   np.stack([-sy, zero, cy], -1)], -2)
+    rx = np.stack([np.stack([one, zero, zero], -1), np.stack([zero, cx, -sx], -1),
+                   np.stack([zero, sx, cx], -1)], -2)
+    return rx @ ry
+
+
+def build_stage(path, hairs, hair_cvs, guides, guide_cvs, stage_frames, clumps=24, seed=7):
+    """Write the benchmark shot to `path` (.usdc). Returns a dict of facts about it."""
+    rng = np.random.default_rng(seed)
+    start, end = 1, stage_frames
+
+    gdirs = cap_directions(guides)
+    grest = arc_hairs(gdirs, guide_cvs, np.full(guides, LENGTH), np.full(guides, 2.0))
+    hdirs = cap_directions(hairs)
+    hrest = arc_hairs(hdirs, hair_cvs, LENGTH * rng.uniform(0.9, 1.05, hairs), rng.uniform(1.8, 2.2, hairs))
+    centers = gdirs[rng.choice(guides, min(clumps, guides), replace=False)]
+    clump_id = np.argmax(gdirs @ centers.T, axis=1).astype(np.int32)
+
+    layer = Sdf.Layer.CreateNew(str(path))
+    stage = Usd.Stage.Open(layer)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
+    stage.SetTimeCodesPerSecond(TCPS)
+    stage.SetFramesPerSecond(TCPS)
+    stage.SetStartTimeCode(start)
+    stage.SetEndTimeCode(end)
+    root = UsdGeom.Xform.Define(stage, "/Shot")
+    stage.SetDefaultPrim(root.GetPrim())
+    UsdGeom.Xform.Define(stage, "/Shot/Head")
+    UsdGeom.Scope.Define(stage, "/Shot/Sim")
+
+    g = UsdGeom.BasisCurves.Define(stage, GUIDES_PATH)
+    g.CreateTypeAttr(UsdGeom.Tokens.linear)
+    g.CreatePurposeAttr(UsdGeom.Tokens.guide)
+    g.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(guides, guide_cvs, dtype=np.int32)))
+    g.CreateWidthsAttr(Vt.FloatArray([0.08]))
+    g.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+    gpoints = g.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(grest.reshape(-1, 3).astype(np.float32)))
+    u = np.linspace(0.0, 1.0, guide_cvs)
+    for f in range(start, end + 1):
+        moved = np.einsum("kij,gkj->gki", sway_rotations(f, u, start), grest)
+        gpoints.Set(Vt.Vec3fArray.FromNumpy(moved.reshape(-1, 3).astype(np.float32)), Usd.TimeCode(f))
+    gprim = g.GetPrim()
+    gprim.ApplyAPI(tokens.GUIDES_API)
+    UsdGeom.PrimvarsAPI(gprim).CreatePrimvar(
+        tokens.CLUMP_ID.removeprefix("primvars:"), Sdf.ValueTypeNames.IntArray, UsdGeom.Tokens.uniform
+    ).Set(Vt.IntArray.FromNumpy(clump_id))
+
+    h = UsdGeom.BasisCurves.Define(stage, HAIR_PATH)
+    h.CreateTypeAttr(UsdGeom.Tokens.linear)
+    h.CreateCurveVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(hairs, hair_cvs, dtype=np.int32)))
+    h.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(hrest.reshape(-1, 3).astype(np.float32)))
+    h.CreateWidthsAttr(Vt.FloatArray([0.02]))
+    h.SetWidthsInterpolation(UsdGeom.Tokens.constant)
+    hprim = h.GetPrim()
+    hprim.ApplyAPI(tokens.INTERPOLATION_API)
+    hprim.CreateRelationship(tokens.GUIDES).SetTargets([gprim.GetPath()])
+    layer.Save()
+    return {"stage_frames": [start, end], "clumps": int(len(np.unique(clump_id))),
+            "stage_bytes": os.path.getsize(path)}
+
+
+# --------------------------------------------------------------------------- helpers
+
+def median(xs):
+    return float(statistics.median(xs))
+
+
+def timed(fn, *args):
+    t = time.perf_counter()
+    out = fn(*args)
+    return time.perf_counter() - t, out
+
+
+def environment():
+    env = {"python": platform.python_version(), "numpy": np.__version__,
+           "usd": ".".join(map(str, Usd.GetVersion())), "cpus": os.cpu_count(),
+           "platform": platform.platform()}
+    try:
+        import scipy
+        env["scipy"] = scipy.__version__
+    except ImportError:
+        pass
+    try:
+        cfg = np.show_config(mode="dicts")
+        blas = cfg.get("Build Dependencies", {}).get("blas", {})
+        env["numpy_blas"] = f"{blas.get('name', '?')} {blas.get('version', '')}".strip()
+    except Exception:  # older numpy: no dict mode
+        pass
+    try:
+        import threadpoolctl
+        env["threadpools"] = [{k: p.get(k) for k in ("internal_api", "version", "num_threads")}
+                              for p in threadpoolctl.threadpool_info()]
+    except ImportError:
+        env["threadpools"] = "threadpoolctl not installed"
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        if var in os.environ:
+            env[var] = os.environ[var]
+    return env
+
+
+# --------------------------------------------------------------------------- child: one resolve
+
+def child_main(stage_path, out_path, start, end):
+    """Run usdhair.resolve in this (fresh) process; print one JSON line of timings and peak RSS.
+
+    Timers wrap the package's functions in this process only (nothing on disk changes)."""
+    from usdhair import output, resolver
+    from usdhair import stage as io
+
+    acc = {"open": 0.0, "bind": 0.0, "points": 0.0, "write": 0.0, "save": 0.0}
+
+    def wrap(fn, key):
+        def inner(*a, **k):
+            t = time.perf_counter()
+            try:
+                return fn(*a, **k)
+            finally:
+                acc[key] += time.perf_counter() - t
+        return inner
+
+    orig_cls = resolver.PrimResolver
+    io.open_stage = wrap(io.open_stage, "open")
+    resolver.PrimResolver = wrap(orig_cls, "bind")
+    orig_cls.points = wrap(orig_cls.points, "points")
+    output.OutputLayer.write = wrap(output.OutputLayer.write, "write")
+    output.OutputLayer.save = wrap(output.OutputLayer.save, "save")
+
+    baseline = current_rss_mb()
+    t = time.perf_counter()
+    report = usdhair.resolve(stage_path, out_path, frames=(start, end))
+    total = time.perf_counter() - t
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
+    print(json.dumps({"total": total, "frames": len(report.frames), "baseline_rss_mb": baseline,
+                      "peak_rss_mb": peak, "bytes": os.path.getsize(out_path), **acc}))
+
+
+def current_rss_mb():
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except OSError:
+        return float("nan")
+
+
+def run_child(stage_path, out_path, start, end):
+    cmd = [sys.executable, os.path.abspath(__file__), "--child", str(stage_path), str(out_path), str(start), str(end)]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"child resolve {start}-{end} failed ({proc.returncode}):\n{proc.stderr.strip()}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+# --------------------------------------------------------------------------- the benchmark
+
+def profile(prim, frame, top=30):
+    """cProfile PrimResolver.__init__ and PrimResolver.points(frame); print the top entries."""
+    import cProfile
+    import io as _io
+    import pstats
+
+    from usdhair.resolver import PrimResolver
+
+    for label, code in (("PrimResolver.__init__", lambda: PrimResolver(prim)),):
+        pr = cProfile.Profile()
+        pr.enable()
+        r = code()
+        pr.disable()
+        _print_profile(label, pr, top, pstats, _io)
+    r.points(frame)  # warm
+    pr = cProfile.Profile()
+    pr.enable()
+    r.points(frame)
+    pr.disable()
+    _print_profile(f"PrimResolver.points({frame})", pr, top, pstats, _io)
+
+
+def _print_profile(label, pr, top, pstats, _io):
+    s = _io.StringIO()
+    pstats.Stats(pr, stream=s).sort_stats("cumulative").print_stats(top)
+    print(f"\n===== cProfile: {label} (sorted by cumulative time) =====")
+    print(s.getvalue().rstrip())
+
+
+def bench(args):
+    from usdhair import stage as io
+    from usdhair.kernels import binding, connectivity, curves
+    from usdhair.resolver import PrimResolver
+
+    res = {"config": {k: getattr(args, k) for k in ("hairs", "hair_cvs", "guides", "guide_cvs", "frames",
+                                                     "repeat", "stage_frames")},
+           "env": environment()}
+    env = res["env"]
+    print(f"usdhair benchmark: {args.hairs:,} hairs x {args.hair_cvs} CVs "
+          f"({args.hairs * args.hair_cvs / 1e6:.1f}M points/frame), {args.guides:,} guides x {args.guide_cvs} CVs, "
+          f"stage frames 1-{args.stage_frames}, repeat {args.repeat}")
+    print(f"python {env['python']}, numpy {env['numpy']} ({env.get('numpy_blas', '?')}), "
+          f"scipy {env.get('scipy', '?')}, usd {env['usd']}, {env['cpus']} cpus; "
+          f"threadpools: {env['threadpools']}")
+    sys.stdout.flush()
+
+    tmp = tempfile.TemporaryDirectory(prefix="usdhair-bench-", dir=args.tmpdir)
+    folder = Path(tmp.name)
+    stage_path = folder / "shot.usdc"
+    t, facts = timed(build_stage, stage_path, args.hairs, args.hair_cvs, args.guides, args.guide_cvs,
+                     args.stage_frames)
+    res["build"] = {"seconds": t, **facts}
+    print(f"built {stage_path.name} in {t:.1f} s ({facts['stage_bytes'] / 2**20:.0f} MiB, {facts['clumps']} clumps)")
+    sys.stdout.flush()
+
+    # ---- in-process: bind and per-frame interpolation
+    stage = Usd.Stage.Open(str(stage_path))
+    prim = stage.GetPrimAtPath(HAIR_PATH)
+    bind_times = []
+    r = None
+    for _ in range(args.repeat):
+        r = None
+        gc.collect()
+        t, r = timed(PrimResolver, prim)
+        bind_times.append(t)
+
+    # connectivity and binding alone, on the arrays the resolver uses
+    guides = io.guides_of(prim)
+    guide_counts = io.read_counts(guides)
+    counts = io.read_counts(prim)
+    rest_time = io.guides_rest_time(guides)
+    guide_rest = io.apply_transform(io.read_points(guides, rest_time, guide_counts),
+                                    io.local_to(guides, prim, rest_time))
+    guide_roots = guide_rest[curves.offsets(guide_counts)[:-1]]
+    rest = io.read_points(prim, Usd.TimeCode.Default(), counts)
+    roots = rest[curves.offsets(counts)[:-1]]
+    conn_times, bind_only = [], []
+    for _ in range(args.repeat):
+        t, tris = timed(connectivity.triangulate_roots, guide_roots, None)
+        conn_times.append(t)
+        t, _ = timed(binding.bind, roots, guide_roots, tris)
+        bind_only.append(t)
+    res["bind"] = {"resolver_init_median": median(bind_times), "resolver_init_all": bind_times,
+                   "connectivity_median": median(conn_times), "binding_median": median(bind_only),
+                   "triangles": int(len(tris))}
+
+    frames = list(range(args.stage_frames_start, args.stage_frames_start + args.frames))
+    split = FrameSplit(r)
+    r.points(frames[0])  # warm-up, not counted
+    pts_times = []
+    for _ in range(args.repeat):
+        for f in frames:
+            t, _ = timed(r.points, f)
+            pts_times.append(t)
+    parts = {}
+    for _ in range(args.repeat):
+        for f in frames:
+            for name, seconds in split.run(f):
+                parts.setdefault(name, []).append(seconds)
+    res["interp"] = {"points_median": median(pts_times), "points_min": min(pts_times),
+                     "calls": len(pts_times), "api": split.api,
+                     "split_median": {name: median(v) for name, v in parts.items()}}
+
+    # sanity: at rest the output reproduces the groom (DESIGN, "Interpolation semantics")
+    try:
+        res["interp"]["rest_max_error"] = float(np.abs(split.rest_points(guide_rest) - rest).max())
+    except Exception as exc:  # informational only
+        res["interp"]["rest_max_error"] = f"n/a ({type(exc).__name__}: {exc})"
+
+    if args.profile:
+        profile(prim, frames[0])
+
+    del r, split, stage, prim, guides, rest, roots
+    gc.collect()
+
+    # ---- fresh subprocesses: end-to-end resolve and peak RSS
+    e2e = []
+    for i in range(args.repeat):
+        out = folder / f"out10_{i}.usdc"
+        e2e.append(run_child(stage_path, out, frames[0], frames[-1]))
+        size10 = e2e[-1]["bytes"]
+        out.unlink()
+    long_frames = max(40, args.frames)
+    out = folder / "out40.usdc"
+    long = run_child(stage_path, out, frames[0], frames[0] + long_frames - 1)
+    out.unlink()
+    n = args.frames
+    res["e2e"] = {
+        "runs": e2e,
+        "per_frame_median": median([x["total"] / n for x in e2e]),
+        "per_frame_excl_setup_median": median([(x["total"] - x["open"] - x["bind"]) / n for x in e2e]),
+        "setup_median": median([x["open"] + x["bind"] for x in e2e]),
+        "open_median": median([x["open"] for x in e2e]),
+        "bind_median": median([x["bind"] for x in e2e]),
+        "points_per_frame_median": median([x["points"] / n for x in e2e]),
+        "write_per_frame_median": median([x["write"] / n for x in e2e]),
+        "save_per_frame_median": median([x["save"] / n for x in e2e]),
+        "output_bytes_10": size10,
+        "long": long,
+        "long_per_frame": long["total"] / long["frames"],
+        "long_per_frame_excl_setup": (long["total"] - long["open"] - long["bind"]) / long["frames"],
+    }
+    rss10 = median([x["peak_rss_mb"] for x in e2e])
+    res["rss"] = {"peak_10_mb": rss10, "peak_10_all_mb": [x["peak_rss_mb"] for x in e2e],
+                  "peak_long_mb": long["peak_rss_mb"], "long_frames": long_frames,
+                  "ratio": long["peak_rss_mb"] / rss10, "baseline_mb": e2e[0]["baseline_rss_mb"]}
+    tmp.cleanup()
+    report(res, args)
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=2, default=float) + "\n")
+        print(f"figures written to {args.json}")
+
+
+class FrameSplit:
+    """PrimResolver.points(frame), step by step, for whichever resolver API is installed.
+
+    The resolver is being reworked in parallel with this script, so it adapts:
+    - `transfer` API: points = r.transfer.points(r.guide_points(f), r.weights);
+    - `table` API: points = interpolation.transfer(r.table(f), r.lookup, r.offsets, r.weights).
+    """
+
+    def __init__(self, r):
+        from usdhair.kernels import interpolation
+        self.r, self.kernel = r, interpolation.transfer
+        if hasattr(r, "transfer") and hasattr(r, "guide_points"):
+            self.api = "transfer"
+        elif hasattr(r, "table"):
+            self.api = "table"
+        else:
+            raise RuntimeError("unknown PrimResolver API: neither .transfer/.guide_points nor .table")
+
+    def run(self, frame):
+        """-> [(step, seconds)]; the steps add up to points(frame)."""
+        r, out = self.r, []
+        if self.api == "transfer":
+            tr = r.transfer
+            t, pts = timed(r.guide_points, frame)
+            out.append(("read guides (guide_points)", t))
+            t, table = timed(tr.table, pts)
+            out.append(("guide table (Transfer.table)", t))
+            t, _ = timed(self.kernel, table, tr.lookup, tr.offsets, r.weights)
+            out.append(("interpolation.transfer", t))
+        else:
+            t, table = timed(r.table, frame)
+            out.append(("guide table (PrimResolver.table, incl. read)", t))
+            t, _ = timed(self.kernel, table, r.lookup, r.offsets, r.weights)
+            out.append(("interpolation.transfer", t))
+        return out
+
+    def rest_points(self, guide_rest):
+        """The output for the guides at rest."""
+        r = self.r
+        if self.api == "transfer":
+            return r.transfer.points(guide_rest, r.weights)
+        from usdhair.kernels import frames as fr
+        ref = fr.root_references(guide_rest[r.guide_roots_index], r.neighbors, r.fallback)
+        table = fr.guide_table(r._samples(guide_rest), ref, r._root_tangents(guide_rest)).astype(np.float32)
+        return self.kernel(table, r.lookup, r.offsets, r.weights)
+
+
+def report(res, args):
+    b, i, e, m = res["bind"], res["interp"], res["e2e"], res["rss"]
+    n, rep = args.frames, args.repeat
+
+    def verdict(value, target):
+        return "PASS" if value <= target else "MISS"
+
+    rows = [
+        (f"bind: PrimResolver(prim), median of {rep}", f"{b['resolver_init_median']:.3f} s", "<= 2 s",
+         verdict(b["resolver_init_median"], TARGET_BIND)),
+        ("  connectivity.triangulate_roots, median", f"{b['connectivity_median']:.3f} s", "", ""),
+        ("  binding.bind, median", f"{b['binding_median']:.3f} s", "", ""),
+        (f"interpolation: points(frame), median of {i['calls']}", f"{i['points_median']:.3f} s/frame",
+         "<= 0.1 s (aim 0.04)", verdict(i["points_median"], TARGET_INTERP)),
+        *[(f"  {name}, median", f"{v:.3f} s/frame", "", "") for name, v in i["split_median"].items()],
+        (f"end-to-end: resolve {n} frames / {n}, median of {rep}", f"{e['per_frame_median']:.3f} s/frame",
+         "<= 0.3 s/frame", verdict(e["per_frame_median"], TARGET_E2E)),
+        ("  same, excluding open + setup", f"{e['per_frame_excl_setup_median']:.3f} s/frame", "<= 0.3 s/frame",
+         verdict(e["per_frame_excl_setup_median"], TARGET_E2E)),
+        ("  setup (stage open + PrimResolver)", f"{e['setup_median']:.3f} s", "", ""),
+        ("  in loop: points / write / save per frame",
+         f"{e['points_per_frame_median']:.3f} / {e['write_per_frame_median']:.3f} / "
+         f"{e['save_per_frame_median']:.3f} s", "", ""),
+        (f"  resolve {m['long_frames']} frames, per frame (incl. / excl. setup)",
+         f"{e['long_per_frame']:.3f} / {e['long_per_frame_excl_setup']:.3f} s", "", ""),
+        (f"peak RSS, resolve {n} frames (fresh process, median)", f"{m['peak_10_mb']:.0f} MiB", "", ""),
+        (f"peak RSS, resolve {m['long_frames']} frames (fresh process)", f"{m['peak_long_mb']:.0f} MiB", "", ""),
+        (f"  RSS ratio {m['long_frames']}/{n}", f"{m['ratio']:.3f}", "<= 1.10",
+         verdict(m["ratio"], TARGET_RSS_RATIO)),
+        (f"output file, {n} frames", f"{e['output_bytes_10'] / 2**20:.1f} MiB", "", ""),
+    ]
+    rest_err = i.get("rest_max_error")
+    if rest_err is not None:
+        rows.append(("rest reproduction, max |points - groom|",
+                     f"{rest_err:.2e}" if isinstance(rest_err, float) else str(rest_err), "", ""))
+    w0, w1, w2 = (max(len(r[k]) for r in rows) for k in range(3))
+    print()
+    print(f"{'figure':<{w0}}  {'measured':>{w1}}  {'target':<{w2}}  result")
+    print("-" * (w0 + w1 + w2 + 12))
+    for a, v, t, ok in rows:
+        print(f"{a:<{w0}}  {v:>{w1}}  {t:<{w2}}  {ok}")
+    print("(medians are over the repeats/frames named; the machine is shared, so expect noise)")
+
+
+def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--child"]:
+        _, stage_path, out_path, start, end = argv
+        child_main(stage_path, out_path, int(start), int(end))
+        return 0
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--hairs", type=int, default=100_000)
+    p.add_argument("--hair-cvs", type=int, default=32)
+    p.add_argument("--guides", type=int, default=1_000)
+    p.add_argument("--guide-cvs", type=int, default=32)
+    p.add_argument("--frames", type=int, default=10, help="frames for per-frame timing and the end-to-end run")
+    p.add_argument("--repeat", type=int, default=5)
+    p.add_argument("--stage-frames", type=int, default=48, help="animated frames on the stage (at least 40)")
+    p.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
+    p.add_argument("--profile", action="store_true", help="print cProfile of PrimResolver.__init__ and points()")
+    p.add_argument("--tmpdir", help="where to build the shot (default: the system temp folder)")
+    args = p.parse_args(argv)
+    args.stage_frames = max(args.stage_frames, 40, args.frames)
+    args.stage_frames_start = 1
+    if min(args.hairs, args.guides, args.repeat, args.frames) < 1 or min(args.hair_cvs, args.guide_cvs) < 2:
+        p.error("counts must be positive and CV counts at least 2")
+    bench(args)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
