@@ -130,7 +130,7 @@ def write_stage(path, groom, frames=None, clump_id=None, clump_interp="uniform",
 
 def read_output(path, prim="/World/Groom/Hair"):
     """{frame: (P, 3) float64} from an output layer."""
-    layer = Sdf.Layer.FindOrOpen(str(path))
+    layer = Sdf.Layer.OpenAsAnonymous(str(path))  # never a cached copy
     attr = Sdf.Path(prim).AppendProperty("points")
     return {int(t): np.asarray(layer.QueryTimeSample(attr, t), dtype=np.float64) for t in layer.ListTimeSamplesForPath(attr)}
 

@@ -1,0 +1,147 @@
+"""The command line, in-process and as a subprocess, and every bad input it must refuse cleanly."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import Groom, read_output, write_stage
+from pxr import Usd, Vt
+from usdhair import cli, plugin, tokens
+
+PREVIOUS = b"previous output: must survive a failed run byte for byte\n"
+
+
+def shot(tmp_path, **kw):
+    g = Groom(hairs=20)
+    frames = kw.pop("frames", {1: g.guide_rest, 2: g.guide_rest, 3: g.guide_rest})
+    return write_stage(tmp_path / "shot.usda", g, frames=frames, **kw), g
+
+
+def edit(path, fn):
+    stage = Usd.Stage.Open(str(path))
+    fn(stage)
+    stage.GetRootLayer().Save()
+
+
+def nan_at(frame):
+    def fn(stage):
+        attr = stage.GetPrimAtPath("/World/Sim/Guides").GetAttribute("points")
+        pts = np.asarray(attr.Get(frame)).copy()
+        pts[5] = np.nan
+        attr.Set(Vt.Vec3fArray.FromNumpy(pts), frame)
+    return fn
+
+
+def inf_rest(stage):
+    attr = stage.GetPrimAtPath("/World/Groom/Hair").GetAttribute("points")
+    pts = np.asarray(attr.Get()).copy()
+    pts[3, 1] = np.inf
+    attr.Set(Vt.Vec3fArray.FromNumpy(pts))
+
+
+def wrong_counts(stage):
+    attr = stage.GetPrimAtPath("/World/Groom/Hair").GetAttribute("curveVertexCounts")
+    counts = list(attr.Get())
+    counts[0] += 1
+    attr.Set(counts)
+
+
+def wrong_clump_length(stage):
+    stage.GetPrimAtPath("/World/Sim/Guides").GetAttribute(tokens.CLUMP_ID).Set(Vt.IntArray([0, 1, 0]))
+
+
+BAD = {
+    "missing guides rel": (dict(guides_target=None), None, [], "/World/Groom/Hair.hair:guides"),
+    "dangling guides rel": (dict(guides_target="/World/Nope"), None, [], "/World/Nope"),
+    "guides without api": (dict(apply_guides_api=False), None, [], "HairGuidesAPI"),
+    "counts do not match points": ({}, wrong_counts, [], "/World/Groom/Hair.points"),
+    "nan guide points": ({}, nan_at(2), [], "/World/Sim/Guides.points"),
+    "nan on the last frame (mid-stream)": ({}, nan_at(3), [], "frame 3"),
+    "inf render points": ({}, inf_rest, [], "/World/Groom/Hair.points"),
+    "clumpId wrong length": (dict(clump_id=np.zeros(20, int)), wrong_clump_length, [], "primvars:hair:clumpId"),
+    "frames outside the data": ({}, None, ["--frames", "0-9"], "outside the data"),
+}
+
+
+@pytest.mark.parametrize("case", list(BAD), ids=list(BAD))
+def test_bad_input_is_a_clear_error_and_leaves_no_file(tmp_path, capsys, case):
+    kw, change, extra, needle = BAD[case]
+    stage, _ = shot(tmp_path, **kw)
+    if change:
+        edit(stage, change)
+    out = tmp_path / "hair.usdc"
+    out.write_bytes(PREVIOUS)
+    before = sorted(os.listdir(tmp_path))
+    code = cli.main(["resolve", str(stage), "-o", str(out), "--quiet", *extra])
+    err = capsys.readouterr().err
+    assert code != 0
+    assert needle in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1
+    assert sorted(os.listdir(tmp_path)) == before
+    assert out.read_bytes() == PREVIOUS
+
+
+@pytest.mark.parametrize("where", ["missing folder", "folder is a file", "not a usd extension"])
+def test_unwritable_output_is_a_clear_error(tmp_path, capsys, where):
+    stage, _ = shot(tmp_path)
+    (tmp_path / "afile").write_text("x")
+    out = {"missing folder": tmp_path / "nope" / "hair.usdc", "folder is a file": tmp_path / "afile" / "hair.usdc",
+           "not a usd extension": tmp_path / "hair.png"}[where]
+    before = sorted(os.listdir(tmp_path))
+    assert cli.main(["resolve", str(stage), "-o", str(out), "--quiet"]) != 0
+    err = capsys.readouterr().err
+    assert str(out) in err and "Traceback" not in err
+    assert sorted(os.listdir(tmp_path)) == before
+
+
+def test_resolve_in_process_replaces_previous_output(tmp_path, capsys):
+    stage, g = shot(tmp_path)
+    out = tmp_path / "hair.usdc"
+    out.write_bytes(PREVIOUS)
+    assert cli.main(["resolve", str(stage), "-o", str(out), "--frames", "2-3"]) == 0
+    captured = capsys.readouterr()
+    assert "wrote" in captured.out and "frames" in captured.err  # summary on stdout, progress bar on stderr
+    frames = read_output(out)
+    assert sorted(frames) == [2, 3]
+    np.testing.assert_allclose(frames[2], g.rest, atol=2e-5)
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+
+
+def test_prim_selection(tmp_path, capsys):
+    stage, _ = shot(tmp_path)
+    assert cli.main(["resolve", str(stage), "-o", str(tmp_path / "a.usdc"), "--prim", "/World/Groom/Hair", "--quiet"]) == 0
+    assert cli.main(["resolve", str(stage), "-o", str(tmp_path / "b.usdc"), "--prim", "/World/Sim/Guides", "--quiet"]) != 0
+    assert "/World/Sim/Guides" in capsys.readouterr().err
+
+
+def run(*args, **kw):
+    return subprocess.run([sys.executable, "-m", "usdhair", *args], capture_output=True, text=True, **kw)
+
+
+def test_resolve_as_a_subprocess(tmp_path):
+    stage, g = shot(tmp_path)
+    ok = run("resolve", str(stage), "-o", str(tmp_path / "hair.usdc"), "--quiet")
+    assert ok.returncode == 0, ok.stderr
+    assert ok.stdout == "" and ok.stderr == ""
+    np.testing.assert_allclose(read_output(tmp_path / "hair.usdc")[1], g.rest, atol=2e-5)
+    bad = run("resolve", str(tmp_path / "missing.usda"), "-o", str(tmp_path / "x.usdc"))
+    assert bad.returncode != 0 and "missing.usda" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_plugin_path_serves_usd_clients(tmp_path):
+    script = Path(sys.executable).with_name("usdhair")
+    cmd = [str(script)] if script.exists() else [sys.executable, "-m", "usdhair"]
+    out = subprocess.run([*cmd, "plugin-path"], capture_output=True, text=True, check=True).stdout.strip()
+    assert Path(out) == plugin.PLUGIN_DIR and (Path(out) / "plugInfo.json").exists()
+    assert cli.main(["plugin-path"]) == 0
+
+
+def test_no_stage_resolves_the_bundled_sample(tmp_path):
+    done = run("resolve", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "usdhair_sample" / "hair.usdc").exists()
+    assert "usdview" in done.stdout and "shot_hair.usda" in done.stdout
