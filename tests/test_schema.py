@@ -301,3 +301,12 @@ def test_import_usdhair_registers_in_fresh_process(tmp_path):
                           cwd=str(tmp_path), capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "ok"
+
+
+def test_schema_reference_doc_is_current():
+    """docs/schema.md is generated from schema.usda: regenerate with `python -m usdhair.schema_doc`."""
+    from usdhair import schema_doc
+
+    if not schema_gen.SCHEMA_USDA.exists():
+        pytest.skip("schema/schema.usda not present (running from an installed wheel)")
+    assert schema_doc.DOC_PATH.read_text() == schema_doc.reference_markdown()
