@@ -178,6 +178,15 @@ def environment():
                               for p in threadpoolctl.threadpool_info()]
     except ImportError:
         env["threadpools"] = "threadpoolctl not installed"
+    try:
+        here = Path(__file__).resolve().parent.parent
+        git = ["git", "-C", str(here)]
+        head = subprocess.run(git + ["rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(git + ["status", "--porcelain", "--", "usdhair"], capture_output=True,
+                               text=True).stdout.strip()
+        env["commit"] = head + (" (usdhair/ modified)" if dirty else "") if head else "?"
+    except OSError:
+        env["commit"] = "?"
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         if var in os.environ:
             env[var] = os.environ[var]
@@ -194,6 +203,7 @@ def child_main(stage_path, out_path, start, end):
     from usdhair import stage as io
 
     acc = {"open": 0.0, "bind": 0.0, "points": 0.0, "write": 0.0, "save": 0.0}
+    rss = {"peak_after_setup_mb": 0.0, "loop_rss_mb": []}
 
     def wrap(fn, key):
         def inner(*a, **k):
@@ -202,6 +212,10 @@ def child_main(stage_path, out_path, start, end):
                 return fn(*a, **k)
             finally:
                 acc[key] += time.perf_counter() - t
+                if key == "bind":
+                    rss["peak_after_setup_mb"] = peak_rss_mb()
+                elif key == "save":
+                    rss["loop_rss_mb"].append(current_rss_mb())
         return inner
 
     orig_cls = resolver.PrimResolver
@@ -215,9 +229,12 @@ def child_main(stage_path, out_path, start, end):
     t = time.perf_counter()
     report = usdhair.resolve(stage_path, out_path, frames=(start, end))
     total = time.perf_counter() - t
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
     print(json.dumps({"total": total, "frames": len(report.frames), "baseline_rss_mb": baseline,
-                      "peak_rss_mb": peak, "bytes": os.path.getsize(out_path), **acc}))
+                      "peak_rss_mb": peak_rss_mb(), "bytes": os.path.getsize(out_path), **acc, **rss}))
+
+
+def peak_rss_mb():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
 
 
 def current_rss_mb():
@@ -280,7 +297,7 @@ def bench(args):
           f"({args.hairs * args.hair_cvs / 1e6:.1f}M points/frame), {args.guides:,} guides x {args.guide_cvs} CVs, "
           f"stage frames 1-{args.stage_frames}, repeat {args.repeat}")
     print(f"python {env['python']}, numpy {env['numpy']} ({env.get('numpy_blas', '?')}), "
-          f"scipy {env.get('scipy', '?')}, usd {env['usd']}, {env['cpus']} cpus; "
+          f"scipy {env.get('scipy', '?')}, usd {env['usd']}, {env['cpus']} cpus, commit {env['commit']}; "
           f"threadpools: {env['threadpools']}")
     sys.stdout.flush()
 
@@ -383,7 +400,11 @@ def bench(args):
     rss10 = median([x["peak_rss_mb"] for x in e2e])
     res["rss"] = {"peak_10_mb": rss10, "peak_10_all_mb": [x["peak_rss_mb"] for x in e2e],
                   "peak_long_mb": long["peak_rss_mb"], "long_frames": long_frames,
-                  "ratio": long["peak_rss_mb"] / rss10, "baseline_mb": e2e[0]["baseline_rss_mb"]}
+                  "ratio": long["peak_rss_mb"] / rss10, "baseline_mb": e2e[0]["baseline_rss_mb"],
+                  "peak_after_setup_10_mb": median([x["peak_after_setup_mb"] for x in e2e]),
+                  "loop_max_10_mb": median([max(x["loop_rss_mb"]) for x in e2e]),
+                  "loop_max_long_mb": max(long["loop_rss_mb"]),
+                  "loop_first_long_mb": long["loop_rss_mb"][0], "loop_last_long_mb": long["loop_rss_mb"][-1]}
     tmp.cleanup()
     report(res, args)
     if args.json:
@@ -467,6 +488,11 @@ def report(res, args):
         (f"peak RSS, resolve {m['long_frames']} frames (fresh process)", f"{m['peak_long_mb']:.0f} MiB", "", ""),
         (f"  RSS ratio {m['long_frames']}/{n}", f"{m['ratio']:.3f}", "<= 1.10",
          verdict(m["ratio"], TARGET_RSS_RATIO)),
+        (f"  of which peak reached by end of setup ({n} frames)", f"{m['peak_after_setup_10_mb']:.0f} MiB", "", ""),
+        (f"  RSS in frame loop (after each save), max {n} / {m['long_frames']}",
+         f"{m['loop_max_10_mb']:.0f} / {m['loop_max_long_mb']:.0f} MiB", "", ""),
+        (f"  RSS in frame loop, {m['long_frames']} frames: first / last save",
+         f"{m['loop_first_long_mb']:.0f} / {m['loop_last_long_mb']:.0f} MiB", "", ""),
         (f"output file, {n} frames", f"{e['output_bytes_10'] / 2**20:.1f} MiB", "", ""),
     ]
     rest_err = i.get("rest_max_error")
