@@ -12,6 +12,7 @@ import numpy as np
 from pxr import Sdf, Tf, Vt
 
 from .errors import UsdHairError
+from .kernels.geometry import bounds
 
 
 class OutputLayer:
@@ -57,7 +58,8 @@ class OutputLayer:
     def write(self, prim_path, frame, points, pad=0.0):
         """points (P, 3) float32 at `frame`; extent is their bounds grown by `pad` (half the widest width)."""
         points = np.ascontiguousarray(points, dtype=np.float32)
-        lo, hi = points.min(axis=0) - pad, points.max(axis=0) + pad
+        lo, hi = bounds(points)
+        lo, hi = lo - pad, hi + pad
         points_path, extent_path = self.attrs[str(prim_path)]
         self.layer.SetTimeSample(points_path, frame, Vt.Vec3fArray.FromNumpy(points))
         self.layer.SetTimeSample(extent_path, frame, Vt.Vec3fArray.FromNumpy(np.stack([lo, hi]).astype(np.float32)))

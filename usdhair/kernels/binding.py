@@ -3,12 +3,12 @@
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .geometry import closest_point_barycentrics
+from .geometry import closest_point_barycentrics, plane_barycentrics
 
 CANDIDATES = 12  # nearest triangles (by centroid) searched per point
 
 
-def nearest_triangle(points, vertices, triangles):
+def nearest_triangle(points, vertices, triangles, chunk=16384):
     """The triangle closest to each point and the barycentrics of the closest point on it.
 
     points (Q, 3), vertices (V, 3), triangles (T, 3) int -> (tri (Q,) int64,
@@ -20,12 +20,22 @@ def nearest_triangle(points, vertices, triangles):
     k = min(CANDIDATES, len(corners))
     _, cand = cKDTree(corners.mean(axis=1)).query(points, k=k)
     cand = cand.reshape(len(points), k)
-    c = corners[cand]  # (Q, k, 3, 3)
-    bary, dist = closest_point_barycentrics(points[:, None, :], c[:, :, 0], c[:, :, 1], c[:, :, 2])
-    best = np.argmin(dist, axis=1)
-    rows = np.arange(len(points))
-    bary = bary[rows, best]
-    return cand[rows, best], bary / bary.sum(axis=1, keepdims=True)
+    tri = np.empty(len(points), dtype=np.int64)
+    bary = np.empty((len(points), 3))
+    for s in range(0, len(points), chunk):
+        e = min(len(points), s + chunk)
+        p, c = points[s:e, None, :], corners[cand[s:e]]  # (n, 1, 3), (n, k, 3, 3)
+        b, dist = plane_barycentrics(p, c[:, :, 0], c[:, :, 1], c[:, :, 2])
+        dist = np.where((b >= 0.0).all(axis=2), dist, np.inf)  # projections inside a candidate
+        outside = ~np.isfinite(dist).any(axis=1)
+        if outside.any():  # only these need the clamped closest point
+            ob, od = closest_point_barycentrics(p[outside], c[outside, :, 0], c[outside, :, 1], c[outside, :, 2])
+            b[outside], dist[outside] = ob, od
+        best = np.argmin(dist, axis=1)
+        rows = np.arange(e - s)
+        tri[s:e] = cand[s:e][rows, best]
+        bary[s:e] = b[rows, best]
+    return tri, bary / bary.sum(axis=1, keepdims=True)
 
 
 def bind(roots, guide_roots, triangles):

@@ -82,7 +82,8 @@ def rest_offsets(rest_table, lookup, rest_points):
             rel = rest_points[s:e] - t[0:3].T
             if lookup.frac is None:  # orthonormal frames: the inverse is the transpose
                 for a in range(3):
-                    out[k, a, s:e] = (t[3 + 3 * a: 6 + 3 * a].T * rel).sum(axis=1)
+                    axis = t[3 + 3 * a: 6 + 3 * a]
+                    out[k, a, s:e] = axis[0] * rel[:, 0] + axis[1] * rel[:, 1] + axis[2] * rel[:, 2]
             else:
                 frame = t[3:].T.reshape(-1, 3, 3).transpose(0, 2, 1)  # (c, 3 xyz, 3 axes)
                 out[k, :, s:e] = np.linalg.solve(frame, rel[..., None])[..., 0].T
@@ -97,7 +98,7 @@ def transfer(table, lookup, offsets, weights):
     """
     table = np.ascontiguousarray(table, dtype=np.float32)
     N = offsets.shape[2]
-    out = np.empty((3, N), dtype=np.float32)
+    out = np.empty((N, 3), dtype=np.float32)
     for s in range(0, N, CHUNK):
         e = min(N, s + CHUNK)
         acc = np.zeros((3, e - s), dtype=np.float32)
@@ -113,8 +114,8 @@ def transfer(table, lookup, offsets, weights):
                 y += t[i]
                 y *= w
                 acc[i] += y
-        out[:, s:e] = acc
-    return out.T
+        out[s:e] = acc.T
+    return out
 
 
 
