@@ -162,3 +162,37 @@ def test_sample_resolves_into_a_proper_output_layer(sample_output):
     top = Usd.Stage.Open(str(folder / "shot_hair.usda"))
     composed = np.asarray(top.GetPrimAtPath("/Shot/Char/Head/Hair").GetAttribute("points").Get(24))
     np.testing.assert_allclose(composed, out[24])
+
+
+def author_connectivity(stage_path, counts, indices):
+    from pxr import UsdGeom, Vt
+    stage = Usd.Stage.Open(str(stage_path))
+    mesh = UsdGeom.Mesh.Define(stage, "/World/Sim/Guides/Connectivity")
+    mesh.CreatePurposeAttr("guide")
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray(counts))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray(indices))
+    stage.GetPrimAtPath("/World/Sim/Guides").CreateRelationship("hair:connectivity").SetTargets([mesh.GetPath()])
+    stage.GetRootLayer().Save()
+
+
+def test_authored_connectivity_is_used_as_is(tmp_path):
+    from usdhair.resolver import PrimResolver
+    g = Groom(nx=3, ny=3, hairs=30)
+    path = write_stage(tmp_path / "shot.usda", g)
+    # The grid's squares split along the other diagonal than Delaunay might choose, on purpose.
+    tris = [[0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4], [3, 4, 7], [3, 7, 6], [4, 5, 8], [4, 8, 7]]
+    author_connectivity(path, [3] * len(tris), [i for t in tris for i in t])
+    stage = Usd.Stage.Open(str(path))
+    r = PrimResolver(stage.GetPrimAtPath("/World/Groom/Hair"))
+    np.testing.assert_array_equal(r.triangles, tris)
+    np.testing.assert_allclose(r.points(1), g.rest, atol=2e-5)
+
+
+def test_authored_connectivity_must_be_guide_triangles(tmp_path):
+    g = Groom(nx=3, ny=3, hairs=10)
+    for i, (counts, indices) in enumerate([([4], [0, 1, 4, 3]), ([3], [0, 1, 99])]):
+        path = write_stage(tmp_path / f"shot{i}.usda", g)
+        author_connectivity(path, counts, indices)
+        with pytest.raises(usdhair.UsdHairError, match="hair:connectivity"):
+            usdhair.resolve(path, tmp_path / f"out{i}.usdc")
+        assert not (tmp_path / f"out{i}.usdc").exists()
