@@ -7,6 +7,8 @@ weighted sum of the three carried positions. At rest every carried position is
 the rest point itself, so any weights reproduce the groom.
 """
 
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -15,6 +17,7 @@ from . import curves, frames
 from .geometry import normalize
 
 CHUNK = 32768  # CVs per block: keeps the temporaries in cache
+THREADS = min(2, os.cpu_count() or 1)
 GRID_TOLERANCE = 1e-4  # render hairs whose parameters agree this well share one grid
 
 
@@ -90,33 +93,37 @@ def rest_offsets(rest_table, lookup, rest_points):
     return out
 
 
+def _transfer_chunk(table, lookup, offsets, weights, out, s, e):
+    acc = np.zeros((3, e - s), dtype=np.float32)
+    y = np.empty(e - s, dtype=np.float32)
+    for k in range(3):
+        t = _sample(table, lookup, k, s, e)
+        d0, d1, d2 = offsets[k, 0, s:e], offsets[k, 1, s:e], offsets[k, 2, s:e]
+        w = weights[k, s:e]
+        for i in range(3):
+            np.multiply(t[3 + i], d0, out=y)
+            y += t[6 + i] * d1
+            y += t[9 + i] * d2
+            y += t[i]
+            y *= w
+            acc[i] += y
+    out[s:e] = acc.T
+
+
 def transfer(table, lookup, offsets, weights):
     """Render CV positions for this frame.
 
     table (12, G*M) float32 this frame's guide table, lookup, offsets (3, 3, N) from
     rest_offsets, weights (3, N) float32 per guide slot (sum 1) -> points (N, 3) float32.
+    Chunks run on THREADS threads (numpy releases the GIL in its loops).
     """
     table = np.ascontiguousarray(table, dtype=np.float32)
     N = offsets.shape[2]
     out = np.empty((N, 3), dtype=np.float32)
-    for s in range(0, N, CHUNK):
-        e = min(N, s + CHUNK)
-        acc = np.zeros((3, e - s), dtype=np.float32)
-        y = np.empty(e - s, dtype=np.float32)
-        for k in range(3):
-            t = _sample(table, lookup, k, s, e)
-            d0, d1, d2 = offsets[k, 0, s:e], offsets[k, 1, s:e], offsets[k, 2, s:e]
-            w = weights[k, s:e]
-            for i in range(3):
-                np.multiply(t[3 + i], d0, out=y)
-                y += t[6 + i] * d1
-                y += t[9 + i] * d2
-                y += t[i]
-                y *= w
-                acc[i] += y
-        out[s:e] = acc.T
+    starts = range(0, N, CHUNK)
+    with ThreadPoolExecutor(THREADS) as pool:
+        list(pool.map(lambda s: _transfer_chunk(table, lookup, offsets, weights, out, s, min(N, s + CHUNK)), starts))
     return out
-
 
 
 class Transfer:
