@@ -5,7 +5,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import usdhair  # registers the schema before pxr builds its registry
+import usdhair  # noqa: F401  registers the schema before pxr builds its registry
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 from usdhair import tokens
 from usdhair.kernels import binding, connectivity

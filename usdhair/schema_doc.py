@@ -4,7 +4,6 @@
 """
 
 import sys
-from pathlib import Path
 
 from pxr import Sdf
 
