@@ -70,14 +70,12 @@ class OutputLayer:
             raise UsdHairError(f"{self.path}: saving the output layer failed")
 
     def __exit__(self, exc_type, exc, tb):
-        layer, self.layer = self.layer, None
         try:
             if exc_type is None:
-                if not layer.Save():
-                    raise UsdHairError(f"{self.path}: saving the output layer failed")
-                del layer
+                self.save()
                 os.replace(self.temp, self.path)
         finally:
+            self.layer = None
             if self.temp.exists():
                 self.temp.unlink()
         return False

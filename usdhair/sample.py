@@ -56,12 +56,6 @@ def _groom_shape(dirs, cvs, length, curl=0.0, phase=None):
     return path
 
 
-def _rot_y(deg):
-    a = np.radians(deg)
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0.0, -s], [0.0, 1.0, 0.0], [s, 0.0, c]])  # row-vector convention, matches Gf
-
-
 def head_angle(frame):
     """Head rotateY in degrees at a (fractional) frame: a turn to one side and back."""
     t = np.clip((np.asarray(frame, dtype=np.float64) - FRAMES[0]) / (FRAMES[1] - FRAMES[0]), 0.0, 1.0)

@@ -162,15 +162,23 @@ def apply_transform(points, matrix):
     return points @ matrix[:3, :3] + matrix[3, :3]
 
 
+def _mesh_target(prim, rel_name):
+    """(UsdGeom.Mesh, 'prim.rel -> target' for messages) of an optional relationship to a Mesh, or None."""
+    target = single_target(prim, rel_name, required=False)
+    if target is None:
+        return None
+    where = f"{_where(prim, rel_name)} -> {target.GetPath()}"
+    if not target.IsA(UsdGeom.Mesh):
+        raise UsdHairError(f"{where}: not a Mesh")
+    return UsdGeom.Mesh(target), where
+
+
 def read_connectivity(guides, n_guides):
     """An authored hair:connectivity mesh as (T, 3) guide indices, or None."""
-    mesh_prim = single_target(guides, tokens.CONNECTIVITY, required=False)
-    if mesh_prim is None:
+    found = _mesh_target(guides, tokens.CONNECTIVITY)
+    if found is None:
         return None
-    where = f"{_where(guides, tokens.CONNECTIVITY)} -> {mesh_prim.GetPath()}"
-    if not mesh_prim.IsA(UsdGeom.Mesh):
-        raise UsdHairError(f"{where}: not a Mesh")
-    mesh = UsdGeom.Mesh(mesh_prim)
+    mesh, where = found
     fc = np.asarray(mesh.GetFaceVertexCountsAttr().Get() or [], dtype=np.int64)
     fvi = np.asarray(mesh.GetFaceVertexIndicesAttr().Get() or [], dtype=np.int64)
     if len(fc) == 0 or (fc != 3).any() or len(fvi) != 3 * len(fc):
@@ -182,13 +190,11 @@ def read_connectivity(guides, n_guides):
 
 def read_scalp(render, to_prim, time):
     """The hair:scalp mesh in to_prim's space as (vertices (V, 3), triangles (T, 3), tri_uv (T, 3, 2) or None), or None."""
-    scalp = single_target(render, tokens.SCALP, required=False)
-    if scalp is None:
+    found = _mesh_target(render, tokens.SCALP)
+    if found is None:
         return None
-    where = f"{_where(render, tokens.SCALP)} -> {scalp.GetPath()}"
-    if not scalp.IsA(UsdGeom.Mesh):
-        raise UsdHairError(f"{where}: not a Mesh")
-    mesh = UsdGeom.Mesh(scalp)
+    mesh, where = found
+    scalp = mesh.GetPrim()
     pts = mesh.GetPointsAttr().Get(time)
     fc = mesh.GetFaceVertexCountsAttr().Get()
     fvi = mesh.GetFaceVertexIndicesAttr().Get()
