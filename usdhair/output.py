@@ -15,10 +15,14 @@ from .errors import UsdHairError
 from .kernels.geometry import bounds
 
 
-class OutputLayer:
-    """Context manager: `with OutputLayer(path, stage, frames) as out: out.write(path, frame, points, pad)`."""
+class AtomicLayer:
+    """Context manager for a new layer at `path`, written into a temporary file beside it.
 
-    def __init__(self, path, stage, frames, prim_paths):
+    `with AtomicLayer(path) as out:` author into `out.layer`; on a clean exit it is saved
+    and renamed over `path`; on an error the temporary file is removed and `path` is untouched.
+    """
+
+    def __init__(self, path):
         self.path = Path(path).absolute()
         folder = self.path.parent
         if not folder.is_dir():
@@ -30,9 +34,6 @@ class OutputLayer:
         if Sdf.FileFormat.FindByExtension(self.path.suffix.lstrip(".") or "none") is None:
             raise UsdHairError(f"{self.path}: not a USD file extension; use .usdc, .usda or .usd")
         self.temp = folder / f".{self.path.stem}.{os.getpid()}.tmp{self.path.suffix}"
-        self.stage = stage
-        self.frames = frames
-        self.prim_paths = prim_paths
         self.layer = None
 
     def __enter__(self):
@@ -40,6 +41,36 @@ class OutputLayer:
             self.layer = Sdf.Layer.CreateNew(str(self.temp))
         except Tf.ErrorException as exc:
             raise UsdHairError(f"{self.path}: cannot create the output layer ({exc})") from None
+        return self
+
+    def save(self):
+        """Flush what is written so far to the temporary file."""
+        if not self.layer.Save():
+            raise UsdHairError(f"{self.path}: saving the output layer failed")
+
+    def __exit__(self, exc_type, exc, tb):
+        try:
+            if exc_type is None:
+                self.save()
+                os.replace(self.temp, self.path)
+        finally:
+            self.layer = None
+            if self.temp.exists():
+                self.temp.unlink()
+        return False
+
+
+class OutputLayer(AtomicLayer):
+    """The resolve output: `with OutputLayer(path, stage, frames, prim_paths) as out: out.write(...); out.save()`."""
+
+    def __init__(self, path, stage, frames, prim_paths):
+        super().__init__(path)
+        self.stage = stage
+        self.frames = frames
+        self.prim_paths = prim_paths
+
+    def __enter__(self):
+        super().__enter__()
         layer, stage = self.layer, self.stage
         layer.timeCodesPerSecond = stage.GetTimeCodesPerSecond()
         layer.framesPerSecond = stage.GetFramesPerSecond()
@@ -63,19 +94,3 @@ class OutputLayer:
         points_path, extent_path = self.attrs[str(prim_path)]
         self.layer.SetTimeSample(points_path, frame, Vt.Vec3fArray.FromNumpy(points))
         self.layer.SetTimeSample(extent_path, frame, Vt.Vec3fArray.FromNumpy(np.stack([lo, hi]).astype(np.float32)))
-
-    def save(self):
-        """Flush what is written so far to the temporary file (keeps memory flat)."""
-        if not self.layer.Save():
-            raise UsdHairError(f"{self.path}: saving the output layer failed")
-
-    def __exit__(self, exc_type, exc, tb):
-        try:
-            if exc_type is None:
-                self.save()
-                os.replace(self.temp, self.path)
-        finally:
-            self.layer = None
-            if self.temp.exists():
-                self.temp.unlink()
-        return False

@@ -20,6 +20,32 @@ from .kernels import binding, connectivity, curves, interpolation, weights
 from .output import OutputLayer
 
 
+def guides_rest_in(guides, space, counts):
+    """The guides' rest points (Pg, 3) in `space` prim's local space, and the rest time code."""
+    rest_time = io.guides_rest_time(guides)
+    points = io.read_points(guides, rest_time, counts)
+    return io.apply_transform(points, io.local_to(guides, space, rest_time)), rest_time
+
+
+def connectivity_of(guides, guide_roots, render, rest_time):
+    """(T, 3) guide triangles: the authored hair:connectivity, else triangulated from the roots
+    (over the UVs of render's hair:scalp when it has them; render may be None)."""
+    authored = io.read_connectivity(guides, len(guide_roots))
+    if authored is not None:
+        return authored
+    uv = None
+    scalp = io.read_scalp(render, render, rest_time) if render is not None else None
+    if scalp is not None and scalp[2] is not None:
+        vertices, tris, tri_uv = scalp
+        tri, bary = binding.nearest_triangle(guide_roots, vertices, tris)
+        uv = np.einsum("gk,gkc->gc", bary, tri_uv[tri])
+    triangles = connectivity.triangulate_roots(guide_roots, uv)
+    if len(triangles) == 0:
+        raise UsdHairError(f"{guides.GetPath()}.points: the guide roots do not triangulate (fewer than 3 "
+                           f"guides, or all in a line); author {tokens.CONNECTIVITY} or add guides")
+    return triangles
+
+
 class PrimResolver:
     """Everything one render prim needs per frame, prepared at rest."""
 
@@ -30,11 +56,9 @@ class PrimResolver:
         rest = io.read_points(render, Usd.TimeCode.Default(), self.counts, "rest points (the groom)")
         self.guides = io.guides_of(render)
         self.guide_counts = io.read_counts(self.guides)
-        rest_time = io.guides_rest_time(self.guides)
-        guide_rest = io.apply_transform(io.read_points(self.guides, rest_time, self.guide_counts),
-                                        io.local_to(self.guides, render, rest_time))
+        guide_rest, rest_time = guides_rest_in(self.guides, render, self.guide_counts)
         guide_roots = guide_rest[curves.offsets(self.guide_counts)[:-1]]
-        self.triangles = self._connectivity(guide_roots, rest_time)
+        self.triangles = connectivity_of(self.guides, guide_roots, render, rest_time)
         hair_guides, bary = self._binding(rest[curves.offsets(self.counts)[:-1]], guide_roots)
         self.transfer = interpolation.Transfer(guide_rest, self.guide_counts, rest, self.counts,
                                                self.triangles, hair_guides)
@@ -46,22 +70,6 @@ class PrimResolver:
 
         widths = UsdGeom.Curves(render).GetWidthsAttr().Get(Usd.TimeCode.Default())
         self.pad = 0.5 * float(np.max(widths)) if widths else 0.0
-
-    def _connectivity(self, guide_roots, rest_time):
-        authored = io.read_connectivity(self.guides, len(guide_roots))
-        if authored is not None:
-            return authored
-        uv = None
-        scalp = io.read_scalp(self.render, self.render, rest_time)
-        if scalp is not None and scalp[2] is not None:
-            vertices, tris, tri_uv = scalp
-            tri, bary = binding.nearest_triangle(guide_roots, vertices, tris)
-            uv = np.einsum("gk,gkc->gc", bary, tri_uv[tri])
-        triangles = connectivity.triangulate_roots(guide_roots, uv)
-        if len(triangles) == 0:
-            raise UsdHairError(f"{self.guides.GetPath()}.points: the guide roots do not triangulate (fewer than 3 "
-                               f"guides, or all in a line); author {tokens.CONNECTIVITY} or add guides")
-        return triangles
 
     def _binding(self, roots, guide_roots):
         sizes = {UsdGeom.Tokens.uniform: len(self.counts)}
