@@ -16,7 +16,8 @@ from pxr import Usd, UsdGeom
 from . import stage as io
 from . import tokens
 from .errors import UsdHairError
-from .kernels import binding, connectivity, curves, interpolation, weights
+from . import controls
+from .kernels import binding, connectivity, curves, interpolation, pull, spread, weights
 from .output import OutputLayer
 
 
@@ -60,13 +61,37 @@ class PrimResolver:
         guide_roots = guide_rest[curves.offsets(self.guide_counts)[:-1]]
         self.triangles = connectivity_of(self.guides, guide_roots, render, rest_time)
         hair_guides, bary = self._binding(rest[curves.offsets(self.counts)[:-1]], guide_roots)
-        self.transfer = interpolation.Transfer(guide_rest, self.guide_counts, rest, self.counts,
-                                               self.triangles, hair_guides)
+        tri, order = binding.triangle_of(hair_guides, self.triangles)
+        if (tri < 0).any():
+            raise UsdHairError(f"{self.path}.{tokens.BINDING_GUIDES}: hair {int(np.argmax(tri < 0))} is bound to "
+                               f"guides that form no connectivity triangle; rebind (usdhair bind)")
+        rows = np.arange(len(tri))[:, None]
+        hair_guides, bary = hair_guides[rows, order], bary[rows, order]  # slots in triangle vertex order
+        self.transfer = t = interpolation.Transfer(guide_rest, self.guide_counts, rest, self.counts,
+                                                   self.triangles, hair_guides)
+        self.tri_cv = np.repeat(tri, self.counts)
 
-        dominant = np.repeat(weights.dominant_slot(bary), self.counts)
-        mask = self._clump_mask(dominant)
-        blend = self._clump_blend()
-        self.weights = weights.combine(weights.per_cv(bary, self.counts), dominant, mask, blend)
+        self.bary = weights.per_cv(bary, self.counts)
+        self.dominant = np.repeat(weights.dominant_slot(bary), self.counts)
+        lookup = weights.guide_cv_lookup(t.guide_u, self.guide_counts, t.guides_cv, t.render_u)
+        ids = controls.clump_ids(self.guides, self.guide_counts)
+        self.mask = None
+        if ids is not None and ids[1] != UsdGeom.Tokens.constant:
+            self.mask = weights.same_clump(weights.vertex_ids_at_cvs(ids[0], *lookup), self.dominant)
+        self.blend = controls.clump_blend(render, self.counts)
+        self.pull = controls.clump_pull(self.guides, self.guide_counts, t.guide_u)
+        self.manual = None
+        if controls.ManualWeights.authored(self.guides):
+            connected = io.single_target(self.guides, tokens.CONNECTIVITY, required=False) is not None
+            self.manual = controls.ManualWeights(self.guides, self.guide_counts, len(self.triangles), connected)
+            starts = curves.offsets(self.guide_counts)[:-1]
+            self.manual_lookup = (lookup[0] - starts[t.guides_cv], lookup[1])
+        self.breaks = controls.BreakDistances(render)
+        animated = self.manual is not None and self.manual.static is None
+        self.multipliers = self._multipliers(self.manual.static) if self.manual and not animated else None
+        self.weights = None  # weights that change per frame are computed per frame
+        if not animated and not self.breaks.authored:
+            self.weights = weights.combine(self.bary, self.dominant, self.mask, self.multipliers, self.blend)
 
         widths = UsdGeom.Curves(render).GetWidthsAttr().Get(Usd.TimeCode.Default())
         self.pad = 0.5 * float(np.max(widths)) if widths else 0.0
@@ -87,39 +112,42 @@ class PrimResolver:
             raise UsdHairError(f"{self.path}.{tokens.BINDING_WEIGHTS}: weights must be non-negative and sum to 1")
         return g.astype(np.int32), w.astype(np.float32)
 
-    def _clump_mask(self, dominant):
-        found = io.read_primvar(self.guides, tokens.CLUMP_ID, io.curve_sizes(self.guide_counts), np.int64)
-        if found is None or found[1] == UsdGeom.Tokens.constant:
-            return None
-        ids, interp = found
-        t = self.transfer
-        if interp == UsdGeom.Tokens.uniform:
-            ids_cv = ids[t.guides_cv]
-        else:
-            ids_cv = weights.vertex_ids_at_cvs(ids, t.guide_u, self.guide_counts, t.guides_cv, t.render_u)
-        return weights.same_clump(ids_cv, dominant)
+    def _multipliers(self, manual):
+        """manual (T*K, 3) hair:weights -> (3, N) multipliers at the render CVs."""
+        return weights.manual_multipliers(manual, self.tri_cv, self.manual.guide_cvs, *self.manual_lookup)
 
-    def _clump_blend(self):
-        found = io.read_primvar(self.render, tokens.CLUMP_BLEND, io.curve_sizes(self.counts), np.float32)
-        if found is None:
-            return None
-        values, interp = found
-        if interp == UsdGeom.Tokens.constant:
-            return np.full(int(self.counts.sum()), values[0], dtype=np.float32)
-        return np.repeat(values, self.counts) if interp == UsdGeom.Tokens.uniform else values
+    def frame_weights(self, frame, table):
+        """(3, N) weights at `frame` given this frame's guide table (its origins give the spread)."""
+        if self.weights is not None:
+            return self.weights
+        multipliers = self.multipliers
+        if self.manual is not None and multipliers is None:
+            multipliers = self._multipliers(self.manual.at(frame))
+        blend = self.blend
+        distances = self.breaks.at(frame)
+        if distances is not None:
+            t = self.transfer
+            per_tri = spread.triangle_spread(table[0:3].reshape(3, -1, t.grid_size), self.triangles)
+            amount = weights.smoothstep_break(spread.cv_spread(per_tri, self.tri_cv, t.grid_index, t.grid_frac),
+                                              *distances)
+            blend = amount if blend is None else np.maximum(blend, amount)
+        return weights.combine(self.bary, self.dominant, self.mask, multipliers, blend)
 
     def frame_range(self, stage, frames_arg):
         return io.frame_range(stage, self.guides, frames_arg)
 
     def guide_points(self, frame):
-        """(Pg, 3) the guides at `frame`, in the render prim's space."""
+        """(Pg, 3) the guides at `frame`, in the render prim's space, pulled toward their clump curves."""
         t = Usd.TimeCode(frame)
         points = io.read_points(self.guides, t, self.guide_counts)
-        return io.apply_transform(points, io.local_to(self.guides, self.render, t))
+        points = io.apply_transform(points, io.local_to(self.guides, self.render, t))
+        return pull.pull(points, *self.pull) if self.pull is not None else points
 
     def points(self, frame):
         """(N, 3) float32 render CV positions at `frame`."""
-        return self.transfer.points(self.guide_points(frame), self.weights)
+        table = self.transfer.table(self.guide_points(frame))
+        t = self.transfer
+        return interpolation.transfer(table, t.lookup, t.offsets, self.frame_weights(frame, table))
 
 
 @dataclass

@@ -48,3 +48,25 @@ def bind(roots, guide_roots, triangles):
     """
     tri, bary = nearest_triangle(roots, guide_roots, triangles)
     return np.asarray(triangles)[tri].astype(np.int32), bary.astype(np.float32)
+
+
+def triangle_of(hair_guides, triangles):
+    """Match each hair's guide triple to its connectivity triangle.
+
+    hair_guides (H, 3) int, triangles (T, 3) int -> (tri (H,) int64, order (H, 3) int64) with
+    triangles[tri][h, k] == hair_guides[h, order[h, k]]; tri is -1 where no triangle matches.
+    """
+    hair_guides = np.asarray(hair_guides, dtype=np.int64)
+    triangles = np.asarray(triangles, dtype=np.int64)
+    n = max(int(hair_guides.max(initial=0)), int(triangles.max(initial=0))) + 1
+    def key(t):
+        s = np.sort(t, axis=1)
+        return (s[:, 0] * n + s[:, 1]) * n + s[:, 2]
+    tkeys = key(triangles)
+    sorter = np.argsort(tkeys)
+    pos = np.clip(np.searchsorted(tkeys, key(hair_guides), sorter=sorter), 0, len(tkeys) - 1)
+    tri = sorter[pos]
+    tri = np.where(tkeys[tri] == key(hair_guides), tri, -1)
+    corners = triangles[np.maximum(tri, 0)]
+    order = np.argmax(corners[:, :, None] == hair_guides[:, None, :], axis=2)
+    return tri, order

@@ -150,6 +150,7 @@ class Transfer:
         self.neighbors = frames.root_neighbors(roots, tan0, triangles)
         self.fallback = frames.fallback_axes(tan0)
         self.guides_cv = np.ascontiguousarray(np.repeat(np.asarray(hair_guides), self.counts, axis=0).T)
+        self.grid_index, self.grid_frac = index, frac
         self.lookup = make_lookup(self.guides_cv, index, frac, G_M)
         self.offsets = rest_offsets(self.table(guide_rest, np.float64), self.lookup, render_rest)
 

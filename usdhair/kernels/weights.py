@@ -1,10 +1,13 @@
 """The weight pipeline: per render CV, how much each of its three guides counts.
 
 Weights are slot-major, (3, N): row k is guide slot k of every render CV. The
-pipeline, in order (each step keeps weights non-negative and summing to 1):
+pipeline, in order (the result is non-negative and sums to 1):
 1. barycentric weights of the hair's root in its connectivity triangle;
-2. clump-id mask: only guides whose clump id equals the dominant guide's, renormalized;
-3. blend toward the dominant guide (weight 1 on it) by the per-CV blend amount.
+2. clump-id mask: only guides whose clump id equals the dominant guide's;
+3. manual multipliers (hair:weights), per triangle and guide CV;
+4. renormalize; a CV whose product is all zero falls back to its dominant guide;
+5. blend toward the dominant guide (weight 1 on it) by the per-CV blend amount,
+   max(clumpBlend, break amount of distance-based dynamic clumping).
 """
 
 import numpy as np
@@ -22,16 +25,45 @@ def dominant_slot(bary):
     return np.argmax(bary, axis=1).astype(np.int8)
 
 
-def vertex_ids_at_cvs(ids, guide_u, guide_counts, guides_cv, render_u):
-    """Per-guide-CV ids sampled at each render CV's normalized arc length (nearest guide CV).
+def guide_cv_lookup(guide_u, guide_counts, guides_cv, render_u):
+    """Where each render CV falls on each of its guides, by normalized arc length.
 
-    ids (Pg,) int, guide_u (Pg,), guide_counts (G,), guides_cv (3, N), render_u (N,) -> (3, N) int.
+    guide_u (Pg,), guide_counts (G,), guides_cv (3, N), render_u (N,) -> (i0 (3, N) int64 flat
+    guide-CV index of the segment start, t (3, N) float64 fraction along the segment).
     """
-    out = np.empty(guides_cv.shape, dtype=np.asarray(ids).dtype)
+    i0 = np.empty(guides_cv.shape, dtype=np.int64)
+    t = np.empty(guides_cv.shape)
     for k in range(3):
-        i0, t = curves.lerp_indices(guide_u, guide_counts, guides_cv[k], render_u)
-        out[k] = ids[i0 + (t >= 0.5)]
+        i0[k], t[k] = curves.lerp_indices(guide_u, guide_counts, guides_cv[k], render_u)
+    return i0, t
+
+
+def vertex_ids_at_cvs(ids, i0, t):
+    """ids (Pg,) per guide CV, (i0, t) from guide_cv_lookup -> (3, N) the id of the nearest guide CV."""
+    return np.asarray(ids)[i0 + (t >= 0.5)]
+
+
+def manual_multipliers(weights, tri, guide_cvs, local_i0, t):
+    """Manual weights (hair:weights) at each render CV.
+
+    weights (T * K, 3) float, triangle-major (index = triangle * K + guide CV), tri (N,) each
+    CV's connectivity triangle, guide_cvs K, local_i0 (3, N) guide CV index (0..K-2) and
+    t (3, N) from guide_cv_lookup, slots in the triangle's vertex order -> (3, N) float32.
+    """
+    weights = np.asarray(weights, dtype=np.float32)
+    out = np.empty(local_i0.shape, dtype=np.float32)
+    base = np.asarray(tri, dtype=np.int64) * guide_cvs
+    for k in range(3):
+        a = weights[base + local_i0[k], k]
+        b = weights[base + local_i0[k] + 1, k]
+        out[k] = a + t[k].astype(np.float32) * (b - a)
     return out
+
+
+def smoothstep_break(spread, lo, hi):
+    """spread (N,), break distances lo < hi -> (N,) float32 break amount: 0 below lo, 1 above hi, C1 between."""
+    x = np.clip((np.asarray(spread, dtype=np.float32) - np.float32(lo)) / np.float32(hi - lo), 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
 
 
 def same_clump(ids, dominant):
@@ -40,18 +72,27 @@ def same_clump(ids, dominant):
     return ids == dom_id
 
 
-def combine(bary, dominant, mask=None, blend=None):
+def combine(bary, dominant, mask=None, multipliers=None, blend=None):
     """Run the pipeline.
 
     bary (3, N) float32 barycentric weights, dominant (N,) slot, mask (3, N) bool or None,
-    blend (N,) float32 in [0, 1] or None -> weights (3, N) float32.
+    multipliers (3, N) non-negative or None, blend (N,) in [0, 1] or None -> weights (3, N) float32.
     """
     w = np.array(bary, dtype=np.float32)
+    cols = np.arange(w.shape[1])
     if mask is not None:
         w *= mask
-        w /= w.sum(axis=0)  # the dominant slot is always in the mask, so the sum is > 0
+    if multipliers is not None:
+        w *= multipliers
+    if mask is not None or multipliers is not None:
+        total = w.sum(axis=0)
+        dead = total <= 0.0
+        w /= np.where(dead, 1.0, total)
+        if dead.any():
+            w[:, dead] = 0.0
+            w[dominant[dead], cols[dead]] = 1.0
     if blend is not None:
         b = np.clip(np.asarray(blend, dtype=np.float32), 0.0, 1.0)
         w *= 1.0 - b
-        w[dominant, np.arange(w.shape[1])] += b
+        w[dominant, cols] += b
     return w

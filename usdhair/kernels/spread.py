@@ -1,0 +1,25 @@
+"""Distance-based dynamic clumping: how far apart a render CV's three guides are.
+
+The spread at a render CV is the largest distance between its triangle's three guide
+points at the CV's normalized arc length, this frame. It is computed per (triangle,
+grid sample) and looked up per CV, interpolated between grid samples.
+"""
+
+import numpy as np
+
+
+def triangle_spread(origins, triangles):
+    """origins (3, G, M) guide points on the parameter grid, triangles (T, 3) -> (T, M) float32."""
+    p = [origins[:, triangles[:, k], :] for k in range(3)]  # each (3, T, M)
+    d = [np.sqrt(((p[a] - p[b]) ** 2).sum(axis=0)) for a, b in ((0, 1), (1, 2), (2, 0))]
+    return np.maximum(np.maximum(d[0], d[1]), d[2]).astype(np.float32)
+
+
+def cv_spread(per_triangle, tri, index, frac=None):
+    """per_triangle (T, M), tri (N,) triangle of each CV, index (N,) grid sample, frac (N,) or None -> (N,) float32."""
+    flat = per_triangle.ravel()
+    at = np.asarray(tri, dtype=np.int64) * per_triangle.shape[1] + index
+    s = flat[at]
+    if frac is not None:
+        s = s + np.asarray(frac, dtype=np.float32) * (flat[at + 1] - s)
+    return s
