@@ -141,3 +141,10 @@ def matrix(R, t):
     m[:3, :3] = R.T
     m[3, :3] = t
     return Gf.Matrix4d(m.tolist())
+
+
+def edit(path, fn):
+    """Open the stage at path, run fn(stage), save its root layer."""
+    stage = Usd.Stage.Open(str(path))
+    fn(stage)
+    stage.GetRootLayer().Save()

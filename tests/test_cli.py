@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import Groom, read_output, write_stage
+from conftest import Groom, edit, read_output, write_stage
 from pxr import Usd, Vt
 from usdhair import cli, plugin, tokens
 
@@ -19,12 +19,6 @@ def shot(tmp_path, **kw):
     g = Groom(hairs=20)
     frames = kw.pop("frames", {1: g.guide_rest, 2: g.guide_rest, 3: g.guide_rest})
     return write_stage(tmp_path / "shot.usda", g, frames=frames, **kw), g
-
-
-def edit(path, fn):
-    stage = Usd.Stage.Open(str(path))
-    fn(stage)
-    stage.GetRootLayer().Save()
 
 
 def nan_at(frame):

@@ -128,9 +128,9 @@ class PrimResolver:
         if distances is not None:
             t = self.transfer
             per_tri = spread.triangle_spread(table[0:3].reshape(3, -1, t.grid_size), self.triangles)
-            amount = weights.smoothstep_break(spread.cv_spread(per_tri, self.tri_cv, t.grid_index, t.grid_frac),
+            amount = weights.break_amount(spread.cv_spread(per_tri, self.tri_cv, t.grid_index, t.grid_frac),
                                               *distances)
-            blend = amount if blend is None else np.maximum(blend, amount)
+            blend = amount if blend is None else weights.either(blend, amount)
         return weights.combine(self.bary, self.dominant, self.mask, multipliers, blend)
 
     def frame_range(self, stage, frames_arg):

@@ -145,26 +145,23 @@ class Transfer:
         G = len(self.guide_counts)
         self.sample_i0, self.sample_t = curves.lerp_indices(
             self.guide_u, self.guide_counts, np.repeat(np.arange(G), G_M), np.tile(grid, G))
-        roots = np.asarray(guide_rest, dtype=np.float64)[self.guide_roots_index]
-        tan0 = self.root_tangents(guide_rest)
-        self.neighbors = frames.root_neighbors(roots, tan0, triangles)
-        self.fallback = frames.fallback_axes(tan0)
+        guide_rest = np.asarray(guide_rest, dtype=np.float64)
+        roots = guide_rest[self.guide_roots_index]
+        self.neighbors = frames.scalp_neighbors(roots, triangles)
+        i = self.guide_roots_index
+        rest_tangents = normalize(guide_rest[i + 1] - guide_rest[i])
+        self.root_local = frames.rest_root_frames(rest_tangents, frames.scalp_frames(roots, self.neighbors))
         self.guides_cv = np.ascontiguousarray(np.repeat(np.asarray(hair_guides), self.counts, axis=0).T)
         self.grid_index, self.grid_frac = index, frac
         self.lookup = make_lookup(self.guides_cv, index, frac, G_M)
         self.offsets = rest_offsets(self.table(guide_rest, np.float64), self.lookup, render_rest)
 
-    def root_tangents(self, guide_points):
-        """guide_points (Pg, 3) -> (G, 3) unit direction of each guide's first segment."""
-        i = self.guide_roots_index
-        return normalize(np.asarray(guide_points, dtype=np.float64)[i + 1] - guide_points[i])
-
     def table(self, guide_points, dtype=np.float32):
         """guide_points (Pg, 3) this frame -> (12, G*M) guide table."""
         guide_points = np.asarray(guide_points, dtype=np.float64)
         samples = curves.lerp(guide_points, self.sample_i0, self.sample_t).reshape(-1, self.grid_size, 3)
-        ref = frames.root_references(guide_points[self.guide_roots_index], self.neighbors, self.fallback)
-        return frames.guide_table(samples, ref, self.root_tangents(guide_points)).astype(dtype)
+        scalp = frames.scalp_frames(guide_points[self.guide_roots_index], self.neighbors)
+        return frames.guide_table(samples, scalp @ self.root_local).astype(dtype)
 
     def points(self, guide_points, weights):
         """guide_points (Pg, 3), weights (3, N) -> render points (N, 3) float32."""

@@ -7,7 +7,7 @@ pipeline, in order (the result is non-negative and sums to 1):
 3. manual multipliers (hair:weights), per triangle and guide CV;
 4. renormalize; a CV whose product is all zero falls back to its dominant guide;
 5. blend toward the dominant guide (weight 1 on it) by the per-CV blend amount,
-   max(clumpBlend, break amount of distance-based dynamic clumping).
+   either(clumpBlend, break amount of distance-based dynamic clumping) = 1 - (1 - a)(1 - b).
 """
 
 import numpy as np
@@ -60,16 +60,25 @@ def manual_multipliers(weights, tri, guide_cvs, local_i0, t):
     return out
 
 
-def smoothstep_break(spread, lo, hi):
-    """spread (N,), break distances lo < hi -> (N,) float32 break amount: 0 below lo, 1 above hi, C1 between."""
+def break_amount(spread, lo, hi):
+    """spread (N,), break distances lo < hi -> (N,) float32: 0 below lo, 1 above hi, between them
+    smootherstep (6x^5 - 15x^4 + 10x^3). Its first and second derivatives vanish at both ends,
+    so a CV's acceleration stays continuous as its guides cross a threshold (smoothstep's
+    second derivative jumps there: a pop in acceleration that grows with the frame rate)."""
     x = np.clip((np.asarray(spread, dtype=np.float32) - np.float32(lo)) / np.float32(hi - lo), 0.0, 1.0)
-    return x * x * (3.0 - 2.0 * x)
+    return x * x * x * (x * (6.0 * x - 15.0) + 10.0)
 
 
 def same_clump(ids, dominant):
     """ids (3, N) clump id of each slot's guide at the CV, dominant (N,) slot -> (3, N) bool."""
     dom_id = np.take_along_axis(ids, dominant[None, :].astype(np.int64), axis=0)
     return ids == dom_id
+
+
+def either(a, b):
+    """Blend amounts a, b (N,) in [0, 1] -> 1 - (1 - a)(1 - b): a where b is 0, b where a is 0, 1 where
+    either is 1, and smooth in both (max(a, b) would put a kink in the motion where they cross)."""
+    return 1.0 - (1.0 - a) * (1.0 - b)
 
 
 def combine(bary, dominant, mask=None, multipliers=None, blend=None):
