@@ -28,8 +28,73 @@ def _parser():
                      help="render prim to resolve (repeatable; default: every prim with HairInterpolationAPI)")
     res.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
+    con = sub.add_parser("connect", help="write the guides' connectivity mesh and hair:connectivity into a layer "
+                                         "of its own (the stage is never modified)")
+    con.add_argument("stage", help="shot stage")
+    con.add_argument("-o", "--output", required=True, help="layer to write (.usda, .usdc); layer it over the shot")
+    con.add_argument("--prim", action="append", default=[], metavar="GUIDES_PATH",
+                     help="guides prim (repeatable; default: every BasisCurves with HairGuidesAPI)")
+    con.add_argument("--quiet", action="store_true", help="no summary")
+
+    clu = sub.add_parser("clump", help="pick clump curves and assign clump ids over the scalp into a layer of its "
+                                       "own (the stage is never modified)")
+    clu.add_argument("stage", help="shot stage")
+    clu.add_argument("-o", "--output", required=True, help="layer to write (.usda, .usdc); layer it over the shot")
+    # Flag values are parsed in _clump, not by argparse, so that every bad value is a one-line error.
+    clu.add_argument("--count", metavar="N", help="pick N clump curves spread over the roots (or --curves)")
+    clu.add_argument("--curves", metavar="I,J,K", help="these guide indices are the clump curves (or --count)")
+    clu.add_argument("--value", metavar="V", help="also author primvars:hair:clumpValue = V (0 to 1)")
+    clu.add_argument("--falloff", metavar="F", help="also author primvars:hair:clumpFalloff = F (>= 0)")
+    clu.add_argument("--prim", action="append", default=[], metavar="GUIDES_PATH",
+                     help="guides prim (repeatable; default: every BasisCurves with HairGuidesAPI)")
+    clu.add_argument("--quiet", action="store_true", help="no summary")
+
     sub.add_parser("plugin-path", help="print the folder to put on PXR_PLUGINPATH_NAME for usdview and DCCs")
     return parser
+
+
+def _parsed(flag, text, parse, what):
+    """text of `flag` parsed by `parse`, None when not given; bad text is a UsdHairError."""
+    if text is None:
+        return None
+    try:
+        return parse(text)
+    except ValueError:
+        raise UsdHairError(f"{flag} '{text}': not {what}") from None
+
+
+def _wrote(output, n_prims):
+    print(f"wrote {Path(output).absolute()}: overs on {n_prims} guides prim(s); layer it over the shot "
+          "(a sublayer stronger than the shot's) to use it")
+
+
+def _connect(args):
+    from .authoring import connect
+
+    done = connect(args.stage, args.output, prims=args.prim)
+    if not args.quiet:
+        for path, n in done:
+            print(f"{path}: {n} connectivity triangles")
+        _wrote(args.output, len(done))
+    return 0
+
+
+def _clump(args):
+    from .authoring import clump
+
+    done = clump(args.stage, args.output,
+                 count=_parsed("--count", args.count, int, "a whole number"),
+                 curves=_parsed("--curves", args.curves, lambda t: [int(i) for i in t.split(",")],
+                                "comma-separated guide indices (e.g. 0,12,40)"),
+                 value=_parsed("--value", args.value, float, "a number"),
+                 falloff=_parsed("--falloff", args.falloff, float, "a number"),
+                 prims=args.prim)
+    if not args.quiet:
+        for c in done:
+            print(f"{c.guides}: {len(c.ids)} guides in {len(c.curves)} clump(s) of "
+                  f"{c.sizes.min()}-{c.sizes.max()} guides")
+        _wrote(args.output, len(done))
+    return 0
 
 
 def _resolve(args):
@@ -62,6 +127,10 @@ def main(argv=None):
         if args.command == "plugin-path":
             print(plugin.PLUGIN_DIR)
             return 0
+        if args.command == "connect":
+            return _connect(args)
+        if args.command == "clump":
+            return _clump(args)
         return _resolve(args)
     except UsdHairError as exc:
         print(f"usdhair: error: {exc}", file=sys.stderr)
