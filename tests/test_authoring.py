@@ -245,6 +245,7 @@ def test_clump_blocks_stale_indices_of_an_indexed_clump_id(tmp_path):
 BAD_FLAGS = {
     "count zero": (["--count", "0"], "/World/Sim/Guides.hair:clumpCurves: --count 0"),
     "count above guides": (["--count", "31"], "1 to 30"),
+    "a clump of its curve alone": (["--count", "30"], "gets no other guide"),
     "count not a number": (["--count", "four"], "--count 'four'"),
     "curve out of range": (["--curves", "3,30"], "--curves index 30"),
     "negative curve": (["--curves=-1,2"], "--curves index -1"),

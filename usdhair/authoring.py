@@ -202,6 +202,7 @@ def clump(stage_path, output, count=None, curves=None, value=None, falloff=None,
     primvars:hair:clumpId (uniform, id k for clump curve k) and, only when given,
     primvars:hair:clumpValue (value in [0, 1]) and primvars:hair:clumpFalloff (falloff >= 0),
     constant. prims: guides prim paths, default every BasisCurves with HairGuidesAPI.
+    Every clump must hold a guide besides its clump curve (as the resolver requires), else an error.
     Returns [Clumps]. Raises UsdHairError; `output` is then untouched.
     """
     if (count is None) == (curves is None):
@@ -231,8 +232,12 @@ def clump(stage_path, output, count=None, curves=None, value=None, falloff=None,
             if (seen > 1).any():
                 raise UsdHairError(f"{where}.{tokens.CLUMP_CURVES}: --curves names guide {unique[seen > 1][0]} "
                                    "more than once; each clump curve once")
-        ids = clump_kernels.assign_to_nearest(rest.roots, rest.triangles, centers)
-        results.append((guides, Clumps(where, centers, ids)))
+        found = Clumps(where, centers, clump_kernels.assign_to_nearest(rest.roots, rest.triangles, centers))
+        lonely = np.flatnonzero(found.sizes < 2)
+        if len(lonely):  # the resolver refuses a clump curve that leads no guide (controls.clump_pull)
+            raise UsdHairError(f"{where}.{tokens.CLUMP_CURVES}: clump curve {centers[lonely[0]]} gets no other "
+                               f"guide ({len(lonely)} such); pick fewer or farther-apart clump curves")
+        results.append((guides, found))
 
     with AtomicLayer(output) as out:
         out.layer.documentation = f"usdhair clump of {stage.GetRootLayer().identifier}"
