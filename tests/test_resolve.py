@@ -146,11 +146,11 @@ def test_sample_resolves_into_a_proper_output_layer(sample_output):
     assert set(hair.attributes.keys()) == {"points", "extent"}
     for name in ("points", "extent"):
         assert layer.ListTimeSamplesForPath(hair.path.AppendProperty(name)) == list(range(1, 49))
-    # Values: frame 1 is the rest pose (the head has not turned yet), roots stay on the scalp,
-    # the tips sway, and every extent bounds its points.
+    # Values: at frame 1 (the head has not turned yet) only the clumps move the hair, roots stay on
+    # the scalp at every frame, the tips sway, and every extent bounds its points.
     rest = np.asarray(stage.GetPrimAtPath("/Shot/Char/Head/Hair").GetAttribute("points").Get())
     out = read_output(folder / "hair.usdc", "/Shot/Char/Head/Hair")
-    np.testing.assert_allclose(out[1], rest, atol=1e-4)
+    assert 0.1 < np.linalg.norm(out[1] - rest, axis=1).max() < 14.0  # pulled toward clump curves, within a hair length
     roots = np.arange(0, len(rest), 12)
     for f in (12, 24, 36):
         np.testing.assert_allclose(out[f][roots], rest[roots], atol=1e-3)
@@ -162,6 +162,22 @@ def test_sample_resolves_into_a_proper_output_layer(sample_output):
     top = Usd.Stage.Open(str(folder / "shot_hair.usda"))
     composed = np.asarray(top.GetPrimAtPath("/Shot/Char/Head/Hair").GetAttribute("points").Get(24))
     np.testing.assert_allclose(composed, out[24])
+
+
+def test_sample_without_its_controls_reproduces_the_groom_at_rest(sample_output):
+    from usdhair import tokens
+    from usdhair.resolver import PrimResolver
+    _, shot, _, _ = sample_output
+    stage = Usd.Stage.Open(str(shot))
+    with Usd.EditContext(stage, stage.GetSessionLayer()):  # switch the controls off, files untouched
+        guides = stage.GetPrimAtPath("/Shot/Sim/Guides")
+        guides.GetAttribute(tokens.CLUMP_VALUE).Set([0.0])
+        stage.GetPrimAtPath("/Shot/Char/Head/Hair").GetAttribute(tokens.BREAK_MAX).Set(0.0)
+        stage.GetPrimAtPath("/Shot/Char/Head/Hair").GetAttribute(tokens.BREAK_MIN).Set(0.0)
+        stage.GetPrimAtPath("/Shot/Char/Head/Hair").GetAttribute(tokens.CLUMP_BLEND).Set([0.0] * 20000)
+    r = PrimResolver(stage.GetPrimAtPath("/Shot/Char/Head/Hair"))
+    rest = np.asarray(stage.GetPrimAtPath("/Shot/Char/Head/Hair").GetAttribute("points").Get())
+    np.testing.assert_allclose(r.points(1), rest, atol=1e-4)
 
 
 def author_connectivity(stage_path, counts, indices):

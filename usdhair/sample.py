@@ -5,7 +5,11 @@
 - shot_geo.usdc: /Shot/Char/Head (animated rotateY) holding the Scalp mesh (with
   st) and the groom /Shot/Char/Head/Hair (20,000 curly render hairs x 12 CVs, in
   head space), and the simulated guides /Shot/Sim/Guides (324 curves x 16 CVs,
-  world space, swaying behind the head), with clump ids;
+  world space, swaying behind the head, each guide with its own lag so neighbours
+  part during the turn and come back together after it);
+- the controls: 24 art-directed clumps (clump ids, one clump curve each, clumpValue
+  0.5, falloff 1.5), break distances 5-8 cm on the hair (clumps part where the
+  guides spread), and a clumpBlend of 0.7 on 15% of the hairs (stray clumped hairs);
 - shot_hair.usda: the shot with hair.usdc (the resolve output) layered on top.
 """
 
@@ -19,6 +23,8 @@ from . import tokens
 RADIUS = 10.0       # head radius, cm
 CAP = 0.35          # roots where the unit normal's y > -CAP
 FRAMES = (1, 48)
+CLUMP_VALUE, CLUMP_FALLOFF = 0.5, 1.5   # art-directed clumps: tips pulled halfway onto the clump curve
+BREAK_DISTANCE = (5.0, 8.0)           # cm: interpolation breaks as a triangle's guides part by 5-8 cm
 
 
 def _cap_directions(n, cap=CAP):
@@ -89,8 +95,9 @@ def build(folder, hairs=20000, hair_cvs=12, guides=324, guide_cvs=16, clumps=24,
     hair_dirs /= np.linalg.norm(hair_dirs, axis=1, keepdims=True)
     hair_rest = _groom_shape(hair_dirs, hair_cvs, length * rng.uniform(0.9, 1.05, (hairs, 1, 1)),
                              curl=0.35, phase=rng.uniform(0, 2 * np.pi, hairs))
-    centers = guide_dirs[rng.choice(guides, clumps, replace=False)]
-    clump_id = np.argmax(guide_dirs @ centers.T, axis=1)
+    clump_curves = rng.choice(guides, clumps, replace=False)  # each clump's curve is its centre guide
+    clump_id = np.argmax(guide_dirs @ guide_dirs[clump_curves].T, axis=1)
+    lag = 6.0 * rng.uniform(0.2, 2.5, (guides, 1))  # guides lag differently: neighbours part during the turn
 
     geo = Sdf.Layer.CreateNew(str(folder / "shot_geo.usdc"))
     stage = Usd.Stage.Open(geo)
@@ -123,8 +130,7 @@ def build(folder, hairs=20000, hair_cvs=12, guides=324, guide_cvs=16, clumps=24,
     for f in range(FRAMES[0], FRAMES[1] + 1):
         # Each CV follows the head with a lag growing toward the tip: a sway behind the turn.
         # The root segments are pinned to the scalp, as in a hair sim.
-        ang = head_angle(f - 6.0 * np.clip((u - 0.15) / 0.85, 0.0, 1.0))
-        a = np.radians(ang)[None, :]
+        a = np.radians(head_angle(f - lag * np.clip((u - 0.15) / 0.85, 0.0, 1.0)))
         x, y, z = guide_rest[..., 0], guide_rest[..., 1], guide_rest[..., 2]
         moved = np.stack([np.cos(a) * x + np.sin(a) * z, y, -np.sin(a) * x + np.cos(a) * z], axis=-1)
         gpts.Set(Vt.Vec3fArray.FromNumpy(moved.reshape(-1, 3).astype(np.float32)), f)
@@ -132,6 +138,11 @@ def build(folder, hairs=20000, hair_cvs=12, guides=324, guide_cvs=16, clumps=24,
     gprim.ApplyAPI(tokens.GUIDES_API)
     UsdGeom.PrimvarsAPI(gprim).CreatePrimvar(tokens.CLUMP_ID.removeprefix("primvars:"), Sdf.ValueTypeNames.IntArray,
                                              UsdGeom.Tokens.uniform).Set(Vt.IntArray.FromNumpy(clump_id.astype(np.int32)))
+    gprim.CreateAttribute(tokens.CLUMP_CURVES, Sdf.ValueTypeNames.IntArray).Set(
+        Vt.IntArray.FromNumpy(clump_curves.astype(np.int32)))
+    for name, value in ((tokens.CLUMP_VALUE, CLUMP_VALUE), (tokens.CLUMP_FALLOFF, CLUMP_FALLOFF)):
+        UsdGeom.PrimvarsAPI(gprim).CreatePrimvar(name.removeprefix("primvars:"), Sdf.ValueTypeNames.FloatArray,
+                                                 UsdGeom.Tokens.constant).Set(Vt.FloatArray([value]))
 
     hair = UsdGeom.BasisCurves.Define(stage, "/Shot/Char/Head/Hair")
     hair.CreateTypeAttr(UsdGeom.Tokens.linear)
@@ -143,6 +154,8 @@ def build(folder, hairs=20000, hair_cvs=12, guides=324, guide_cvs=16, clumps=24,
     hprim.ApplyAPI(tokens.INTERPOLATION_API)
     hprim.CreateRelationship(tokens.GUIDES).SetTargets([gprim.GetPath()])
     hprim.CreateRelationship(tokens.SCALP).SetTargets([scalp.GetPath()])
+    hprim.CreateAttribute(tokens.BREAK_MIN, Sdf.ValueTypeNames.Float).Set(BREAK_DISTANCE[0])
+    hprim.CreateAttribute(tokens.BREAK_MAX, Sdf.ValueTypeNames.Float).Set(BREAK_DISTANCE[1])
     UsdGeom.PrimvarsAPI(hprim).CreatePrimvar(tokens.CLUMP_BLEND.removeprefix("primvars:"), Sdf.ValueTypeNames.FloatArray,
                                              UsdGeom.Tokens.uniform).Set(
         Vt.FloatArray.FromNumpy((rng.random(hairs) < 0.15).astype(np.float32) * 0.7))
