@@ -42,6 +42,7 @@ TARGET_INTERP = 0.1    # s/frame, aiming at 0.04
 TARGET_BIND = 2.0      # s, once
 TARGET_E2E = 0.3       # s/frame
 TARGET_RSS_RATIO = 1.10
+TARGET_CONTROLS = 0.15  # s/frame, per-frame interpolation with the dynamic controls on (the issue)
 
 
 # --------------------------------------------------------------------------- the shot
@@ -405,6 +406,8 @@ def bench(args):
                   "loop_max_10_mb": median([max(x["loop_rss_mb"]) for x in e2e]),
                   "loop_max_long_mb": max(long["loop_rss_mb"]),
                   "loop_first_long_mb": long["loop_rss_mb"][0], "loop_last_long_mb": long["loop_rss_mb"][-1]}
+    if args.controls:
+        res["controls"] = controls_bench(args, stage_path, folder)
     tmp.cleanup()
     report(res, args)
     if args.json:
@@ -436,10 +439,14 @@ class FrameSplit:
         if self.api == "transfer":
             tr = r.transfer
             t, pts = timed(r.guide_points, frame)
-            out.append(("read guides (guide_points)", t))
+            out.append(("read guides (guide_points, incl. clump pull)", t))
             t, table = timed(tr.table, pts)
             out.append(("guide table (Transfer.table)", t))
-            t, _ = timed(self.kernel, table, tr.lookup, tr.offsets, r.weights)
+            w = r.weights
+            if hasattr(r, "frame_weights"):
+                t, w = timed(r.frame_weights, frame, table)
+                out.append(("weight pipeline (frame_weights)", t))
+            t, _ = timed(self.kernel, table, tr.lookup, tr.offsets, w)
             out.append(("interpolation.transfer", t))
         else:
             t, table = timed(r.table, frame)
@@ -457,6 +464,257 @@ class FrameSplit:
         ref = fr.root_references(guide_rest[r.guide_roots_index], r.neighbors, r.fallback)
         table = fr.guide_table(r._samples(guide_rest), ref, r._root_tangents(guide_rest)).astype(np.float32)
         return self.kernel(table, r.lookup, r.offsets, r.weights)
+
+
+# --------------------------------------------------------------------------- dynamic controls
+
+def farthest_points(x, k):
+    """k indices into x (n, 3) by farthest-point sampling, starting from point 0."""
+    chosen = [0]
+    d = np.linalg.norm(x - x[0], axis=1)
+    for _ in range(k - 1):
+        i = int(np.argmax(d))
+        chosen.append(i)
+        d = np.minimum(d, np.linalg.norm(x - x[i], axis=1))
+    return np.array(chosen, dtype=np.int64)
+
+
+def clump_layout(guide_roots, n_curves):
+    """(clump curves (C,), uniform clump ids (G,)): farthest-point-sampled clump curves, every guide in
+    the clump of its nearest clump-curve root. Curves whose clump no other guide joins are dropped."""
+    curves_ = farthest_points(guide_roots, max(1, min(n_curves, len(guide_roots) // 2)))
+    ids = np.argmin(np.linalg.norm(guide_roots[:, None, :] - guide_roots[curves_][None, :, :], axis=2), axis=1)
+    keep = np.bincount(ids, minlength=len(curves_)) >= 2
+    return curves_[keep], ids.astype(np.int32)
+
+
+def cv_spread_at(r, frame):
+    """(N,) the spread at every render CV at `frame`, computed as the resolver's break does
+    (the table's origins per connectivity triangle, looked up per CV)."""
+    from usdhair.kernels import spread
+
+    t = r.transfer
+    table = t.table(r.guide_points(frame))
+    per_tri = spread.triangle_spread(table[0:3].reshape(3, -1, t.grid_size), r.triangles)
+    return spread.cv_spread(per_tri, r.tri_cv, t.grid_index, t.grid_frac)
+
+
+def blend_fractions(r, frame):
+    """From PrimResolver.frame_weights, relative to the pre-blend weights (bary x clump mask x manual):
+    (fraction of render CVs where a blend shows at all, i.e. the dominant guide does not already have
+    all the weight; of those, the fractions blended strictly in (0, 1) and fully, at 1)."""
+    from usdhair.kernels import weights
+
+    w = r.frame_weights(frame, r.transfer.table(r.guide_points(frame)))
+    pre = weights.combine(r.bary, r.dominant, r.mask, r.multipliers, r.blend)
+    cols = np.arange(w.shape[1])
+    dom = r.dominant.astype(np.int64)
+    pd, wd = pre[dom, cols].astype(np.float64), w[dom, cols].astype(np.float64)
+    ok = pd < 1.0 - 1e-4  # where the dominant guide already has everything, the blend is invisible
+    b = np.where(ok, (wd - pd) / np.maximum(1.0 - pd, 1e-12), 0.0)
+    eps, n = 1e-4, max(int(ok.sum()), 1)
+    return (float(ok.mean()), float((ok & (b > eps) & (b < 1.0 - eps)).sum() / n),
+            float((ok & (b >= 1.0 - eps)).sum() / n))
+
+
+def write_variant(base_path, path, author):
+    """Copy the base shot to `path` and author the controls on it (the base stays as it is)."""
+    import shutil
+
+    shutil.copyfile(base_path, path)
+    stage = Usd.Stage.Open(str(path))
+    author(stage)
+    stage.GetRootLayer().Save()
+    return os.path.getsize(path)
+
+
+def author_breaks(lo, hi):
+    def author(stage):
+        prim = stage.GetPrimAtPath(HAIR_PATH)
+        prim.CreateAttribute(tokens.BREAK_MIN, Sdf.ValueTypeNames.Float).Set(float(lo))
+        prim.CreateAttribute(tokens.BREAK_MAX, Sdf.ValueTypeNames.Float).Set(float(hi))
+    return author
+
+
+def author_connectivity(triangles, roots):
+    """hair:connectivity: a Mesh of the resolver's own triangles (faceVertexIndices = guide indices)."""
+    def author(stage):
+        mesh = UsdGeom.Mesh.Define(stage, "/Shot/Sim/GuideConnectivity")
+        mesh.CreatePurposeAttr(UsdGeom.Tokens.guide)
+        mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.asarray(roots, dtype=np.float32)))
+        mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(len(triangles), 3, dtype=np.int32)))
+        mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(np.asarray(triangles, dtype=np.int32).ravel()))
+        stage.GetPrimAtPath(GUIDES_PATH).CreateRelationship(tokens.CONNECTIVITY).SetTargets([mesh.GetPath()])
+    return author
+
+
+def author_weights(n_triples, rng, frames=None):
+    """hair:weights, random in [0.5, 1.5] per triple: one static array, or one per frame in `frames`."""
+    def author(stage):
+        attr = stage.GetPrimAtPath(GUIDES_PATH).CreateAttribute(tokens.WEIGHTS, Sdf.ValueTypeNames.Float3Array)
+        for f in ([None] if frames is None else frames):
+            w = Vt.Vec3fArray.FromNumpy(rng.uniform(0.5, 1.5, (n_triples, 3)).astype(np.float32))
+            attr.Set(w) if f is None else attr.Set(w, Usd.TimeCode(f))
+    return author
+
+
+def author_clumps(curves_, ids, value=0.5, falloff=1.0):
+    def author(stage):
+        prim = stage.GetPrimAtPath(GUIDES_PATH)
+        prim.CreateAttribute(tokens.CLUMP_CURVES, Sdf.ValueTypeNames.IntArray).Set(
+            Vt.IntArray.FromNumpy(np.asarray(curves_, dtype=np.int32)))
+        pv = UsdGeom.PrimvarsAPI(prim)
+        pv.CreatePrimvar(tokens.CLUMP_ID.removeprefix("primvars:"), Sdf.ValueTypeNames.IntArray,
+                         UsdGeom.Tokens.uniform).Set(Vt.IntArray.FromNumpy(np.asarray(ids, dtype=np.int32)))
+        for name, v in ((tokens.CLUMP_VALUE, value), (tokens.CLUMP_FALLOFF, falloff)):
+            pv.CreatePrimvar(name.removeprefix("primvars:"), Sdf.ValueTypeNames.FloatArray,
+                             UsdGeom.Tokens.constant).Set(Vt.FloatArray([v]))
+    return author
+
+
+def all_of(*authors):
+    def author(stage):
+        for a in authors:
+            a(stage)
+    return author
+
+
+def controls_bench(args, base_path, folder):
+    """The standard case with the dynamic controls on: per-frame points(frame), its split, bind."""
+    from usdhair.resolver import PrimResolver
+
+    frames = list(range(args.stage_frames_start, args.stage_frames_start + args.frames))
+    mid = frames[len(frames) // 2]
+    rng = np.random.default_rng(11)
+    out = {"target": TARGET_CONTROLS, "frames": frames, "variants": {}}
+
+    stage = Usd.Stage.Open(str(base_path))
+    r0 = PrimResolver(stage.GetPrimAtPath(HAIR_PATH))
+    triangles, K = np.asarray(r0.triangles), int(r0.guide_counts[0])
+    guide_roots = r0.guide_points(args.stage_frames_start)[r0.transfer.guide_roots_index]  # no pull on the base
+    s = cv_spread_at(r0, mid)
+    lo, hi = (float(x) for x in np.percentile(s, [25.0, 75.0]))
+    base_mid = r0.points(mid)
+    out["break"] = {"min": lo, "max": hi, "frame": mid, "spread_percentiles": [25, 75],
+                    "spread_range": [float(s.min()), float(s.max())],
+                    "between_fraction_mid": float(np.mean((s > lo) & (s < hi)))}
+    out["triangles"], out["guide_cvs"] = int(len(triangles)), K
+    curves_, ids = clump_layout(guide_roots, 40)
+    out["clump_curves"] = int(len(curves_))
+    del r0, stage, s
+    gc.collect()
+    print(f"controls: break distances min {lo:.4g} / max {hi:.4g} (25th / 75th percentile of the per-CV spread at "
+          f"frame {mid}); manual weights {len(triangles)} triangles x {K} CVs = {len(triangles) * K:,} triples; "
+          f"{len(curves_)} clump curves (farthest points), value 0.5, falloff 1")
+    sys.stdout.flush()
+
+    connect = author_connectivity(triangles, guide_roots)
+    n_triples = len(triangles) * K
+    stage_frames = range(args.stage_frames_start, args.stage_frames_start + args.stage_frames)
+    variants = [
+        ("a", "break distances on", author_breaks(lo, hi)),
+        ("b", "manual weights, static (+ connectivity)", all_of(connect, author_weights(n_triples, rng))),
+        ("c", "manual weights, time-sampled (+ connectivity)",
+         all_of(connect, author_weights(n_triples, rng, stage_frames))),
+        ("d", f"all on: {len(curves_)} clump curves + break + static manual weights",
+         all_of(connect, author_weights(n_triples, rng), author_breaks(lo, hi), author_clumps(curves_, ids))),
+    ]
+    for key, label, author in variants:
+        v = {"label": label}
+        out["variants"][key] = v
+        try:
+            path = folder / f"shot_{key}.usdc"
+            t, v["stage_bytes"] = timed(write_variant, base_path, path, author)
+            v["author_seconds"] = t
+            stage = Usd.Stage.Open(str(path))
+            prim = stage.GetPrimAtPath(HAIR_PATH)
+            bind, r = [], None
+            for _ in range(args.repeat):
+                r = None
+                gc.collect()
+                t, r = timed(PrimResolver, prim)
+                bind.append(t)
+            v["bind_median"], v["bind_all"] = median(bind), bind
+            v["static_weights"] = r.weights is not None
+            split = FrameSplit(r)
+            r.points(frames[0])  # warm-up, not counted
+            pts = []
+            for _ in range(args.repeat):
+                for f in frames:
+                    t, _ = timed(r.points, f)
+                    pts.append(t)
+            parts = {}
+            for _ in range(args.repeat):
+                for f in frames:
+                    for name, seconds in split.run(f):
+                        parts.setdefault(name, []).append(seconds)
+            v["points_median"], v["points_min"], v["calls"] = median(pts), min(pts), len(pts)
+            v["split_median"] = {name: median(x) for name, x in parts.items()}
+            p = r.points(mid)
+            v["finite"] = bool(np.isfinite(p).all())
+            v["mean_change_vs_base_mid"] = float(np.linalg.norm(p - base_mid, axis=1).mean())
+            if r.breaks.authored:
+                s = cv_spread_at(r, mid)
+                v["spread_between_fraction_mid"] = float(np.mean((s > lo) & (s < hi)))
+                (v["blend_visible_fraction_mid"], v["blend_between_fraction_mid"],
+                 v["blend_one_fraction_mid"]) = blend_fractions(r, mid)
+            if args.profile:
+                profile_points(r, mid, f"variant ({key}) {label}")
+            del r, split, stage, prim, p
+            gc.collect()
+            path.unlink()
+        except Exception as exc:  # a benchmark reports, it does not fail
+            v["error"] = f"{type(exc).__name__}: {exc}"
+            print(f"controls ({key}) {label}: FAILED: {v['error']}")
+        sys.stdout.flush()
+    return out
+
+
+def profile_points(r, frame, label, top=25):
+    """cProfile one PrimResolver.points(frame) (already warm), sorted by internal time."""
+    import cProfile
+    import io as _io
+    import pstats
+
+    pr = cProfile.Profile()
+    pr.enable()
+    r.points(frame)
+    pr.disable()
+    s = _io.StringIO()
+    pstats.Stats(pr, stream=s).sort_stats("tottime").print_stats(top)
+    print(f"\n===== cProfile: {label}: PrimResolver.points({frame}) (sorted by internal time) =====")
+    print(s.getvalue().rstrip())
+
+
+def controls_rows(c, rep):
+    """Rows of the report table for the controls section."""
+    def verdict(value):
+        return "PASS" if value <= TARGET_CONTROLS else "MISS"
+
+    b = c["break"]
+    rows = [(f"controls: break min / max (spread p25 / p75, frame {b['frame']})", f"{b['min']:.4g} / {b['max']:.4g}",
+             "", ""),
+            ("  base: CVs with spread strictly between", f"{100 * b['between_fraction_mid']:.1f} %", "", "")]
+    for key, v in c["variants"].items():
+        if "error" in v:
+            rows.append((f"({key}) {v['label']}", "FAILED", "<= 0.15 s", "MISS"))
+            continue
+        rows += [
+            (f"({key}) {v['label']}: points(frame), median of {v['calls']}", f"{v['points_median']:.3f} s/frame",
+             "<= 0.15 s", verdict(v["points_median"])),
+            *[(f"  {name}, median", f"{x:.3f} s/frame", "", "") for name, x in v["split_median"].items()],
+            (f"  bind: PrimResolver(prim), median of {rep}", f"{v['bind_median']:.3f} s", "<= 2 s",
+             "PASS" if v["bind_median"] <= TARGET_BIND else "MISS"),
+        ]
+        if "blend_between_fraction_mid" in v:
+            rows.append((f"  CVs with spread strictly between min and max, frame {b['frame']}",
+                         f"{100 * v['spread_between_fraction_mid']:.1f} %", "", ""))
+            rows.append(("  blend (frame_weights vs pre-blend): shows on / of those in (0, 1) / at 1",
+                         f"{100 * v['blend_visible_fraction_mid']:.1f} / {100 * v['blend_between_fraction_mid']:.1f}"
+                         f" / {100 * v['blend_one_fraction_mid']:.1f} %", "", ""))
+        rows.append((f"  mean |points - base points| at frame {b['frame']}{'' if v['finite'] else ' (NON-FINITE!)'}",
+                     f"{v['mean_change_vs_base_mid']:.4f}", "", ""))
+    return rows
 
 
 def report(res, args):
@@ -499,13 +757,19 @@ def report(res, args):
     if rest_err is not None:
         rows.append(("rest reproduction, max |points - groom|",
                      f"{rest_err:.2e}" if isinstance(rest_err, float) else str(rest_err), "", ""))
+    print_table(rows)
+    if "controls" in res:
+        print_table(controls_rows(res["controls"], rep))
+    print("(medians are over the repeats/frames named; the machine is shared, so expect noise)")
+
+
+def print_table(rows):
     w0, w1, w2 = (max(len(r[k]) for r in rows) for k in range(3))
     print()
     print(f"{'figure':<{w0}}  {'measured':>{w1}}  {'target':<{w2}}  result")
     print("-" * (w0 + w1 + w2 + 12))
     for a, v, t, ok in rows:
-        print(f"{a:<{w0}}  {v:>{w1}}  {t:<{w2}}  {ok}")
-    print("(medians are over the repeats/frames named; the machine is shared, so expect noise)")
+        print(f"{a:<{w0}}  {v:>{w1}}  {t:<{w2}}  {ok}".rstrip())
 
 
 def main(argv=None):
@@ -524,6 +788,9 @@ def main(argv=None):
     p.add_argument("--stage-frames", type=int, default=48, help="animated frames on the stage (at least 40)")
     p.add_argument("--json", metavar="PATH", help="also write the figures as JSON")
     p.add_argument("--profile", action="store_true", help="print cProfile of PrimResolver.__init__ and points()")
+    p.add_argument("--controls", action=argparse.BooleanOptionalAction, default=True,
+                   help="also time the dynamic controls: break distances, manual weights (static and "
+                        "time-sampled), everything on (default on; --no-controls skips)")
     p.add_argument("--tmpdir", help="where to build the shot (default: the system temp folder)")
     args = p.parse_args(argv)
     args.stage_frames = max(args.stage_frames, 40, args.frames)
