@@ -356,7 +356,7 @@ def bench(args):
             for name, seconds in split.run(f):
                 parts.setdefault(name, []).append(seconds)
     res["interp"] = {"points_median": median(pts_times), "points_min": min(pts_times),
-                     "calls": len(pts_times), "api": split.api,
+                     "calls": len(pts_times),
                      "split_median": {name: median(v) for name, v in parts.items()}}
 
     # sanity: at rest the output reproduces the groom (DESIGN, "Interpolation semantics")
@@ -416,54 +416,28 @@ def bench(args):
 
 
 class FrameSplit:
-    """PrimResolver.points(frame), step by step, for whichever resolver API is installed.
-
-    The resolver is being reworked in parallel with this script, so it adapts:
-    - `transfer` API: points = r.transfer.points(r.guide_points(f), r.weights);
-    - `table` API: points = interpolation.transfer(r.table(f), r.lookup, r.offsets, r.weights).
-    """
+    """PrimResolver.points(frame), step by step."""
 
     def __init__(self, r):
         from usdhair.kernels import interpolation
         self.r, self.kernel = r, interpolation.transfer
-        if hasattr(r, "transfer") and hasattr(r, "guide_points"):
-            self.api = "transfer"
-        elif hasattr(r, "table"):
-            self.api = "table"
-        else:
-            raise RuntimeError("unknown PrimResolver API: neither .transfer/.guide_points nor .table")
 
     def run(self, frame):
-        """-> [(step, seconds)]; the steps add up to points(frame)."""
-        r, out = self.r, []
-        if self.api == "transfer":
-            tr = r.transfer
-            t, pts = timed(r.guide_points, frame)
-            out.append(("read guides (guide_points, incl. clump pull)", t))
-            t, table = timed(tr.table, pts)
-            out.append(("guide table (Transfer.table)", t))
-            w = r.weights
-            if hasattr(r, "frame_weights"):
-                t, w = timed(r.frame_weights, frame, table)
-                out.append(("weight pipeline (frame_weights)", t))
-            t, _ = timed(self.kernel, table, tr.lookup, tr.offsets, w)
-            out.append(("interpolation.transfer", t))
-        else:
-            t, table = timed(r.table, frame)
-            out.append(("guide table (PrimResolver.table, incl. read)", t))
-            t, _ = timed(self.kernel, table, r.lookup, r.offsets, r.weights)
-            out.append(("interpolation.transfer", t))
+        """-> [(step, seconds)]; all but the last add up to points(frame)."""
+        r, tr, out = self.r, self.r.transfer, []
+        t, pts = timed(r.guide_points, frame)
+        out.append(("read guides (guide_points, incl. clump pull)", t))
+        t, table = timed(tr.table, pts)
+        out.append(("guide table (Transfer.table)", t))
+        t, _ = timed(lambda: self.kernel(table, tr.lookup, tr.offsets, r._frame_weights(frame, table)))
+        out.append(("weights + transfer (fused, chunked on the threads)", t))
+        t, _ = timed(r.frame_weights, frame, table)
+        out.append(("  of which the weight pipeline, run alone (frame_weights)", t))
         return out
 
     def rest_points(self, guide_rest):
         """The output for the guides at rest."""
-        r = self.r
-        if self.api == "transfer":
-            return r.transfer.points(guide_rest, r.weights)
-        from usdhair.kernels import frames as fr
-        ref = fr.root_references(guide_rest[r.guide_roots_index], r.neighbors, r.fallback)
-        table = fr.guide_table(r._samples(guide_rest), ref, r._root_tangents(guide_rest)).astype(np.float32)
-        return self.kernel(table, r.lookup, r.offsets, r.weights)
+        return self.r.transfer.points(guide_rest, self.r.frame_weights(1, self.r.transfer.table(guide_rest)))
 
 
 # --------------------------------------------------------------------------- dynamic controls
@@ -496,7 +470,8 @@ def cv_spread_at(r, frame):
     t = r.transfer
     table = t.table(r.guide_points(frame))
     per_tri = spread.triangle_spread(table[0:3].reshape(3, -1, t.grid_size), r.triangles)
-    return spread.cv_spread(per_tri, r.tri_cv, t.grid_index, t.grid_frac)
+    frac = None if t.grid_frac is None else t.grid_frac.astype(np.float32)
+    return spread.cv_spread(per_tri, spread.cv_index(r.tri_cv, t.grid_index, t.grid_size), frac)
 
 
 def blend_fractions(r, frame):
@@ -506,9 +481,9 @@ def blend_fractions(r, frame):
     from usdhair.kernels import weights
 
     w = r.frame_weights(frame, r.transfer.table(r.guide_points(frame)))
-    pre = weights.combine(r.bary, r.dominant, r.mask, r.multipliers, r.blend)
+    pre = r.base if r.blend is None else weights.combine(r.base, r.onehot, blend=r.blend)
     cols = np.arange(w.shape[1])
-    dom = r.dominant.astype(np.int64)
+    dom = np.argmax(r.onehot, axis=0)
     pd, wd = pre[dom, cols].astype(np.float64), w[dom, cols].astype(np.float64)
     ok = pd < 1.0 - 1e-4  # where the dominant guide already has everything, the blend is invisible
     b = np.where(ok, (wd - pd) / np.maximum(1.0 - pd, 1e-12), 0.0)

@@ -226,7 +226,7 @@ def test_break_distances_clump_spread_guides_and_heal(tmp_path):
     dom = np.repeat(weights.dominant_slot(g.bary), g.counts)
     bary = weights.per_cv(g.bary, g.counts)
     x_bary = t.points(apart.reshape(-1, 3), bary)
-    x_dom = t.points(apart.reshape(-1, 3), weights.combine(bary, dom, blend=np.ones(len(g.rest), np.float32)))
+    x_dom = t.points(apart.reshape(-1, 3), weights.combine(bary, weights.onehot(dom), blend=np.ones(len(g.rest), np.float32)))
     # The spread at each render CV, from the triangle's roots: guides scale by (1 + 3u) about the centre.
     roots = g.guide_roots[g.hair_guides]
     s0 = np.max([np.linalg.norm(roots[:, i] - roots[:, j], axis=1) for i, j in ((0, 1), (1, 2), (0, 2))], axis=0)
@@ -276,10 +276,10 @@ def test_every_combination_keeps_weights_a_partition_of_unity():
     for m in (None, mask):
         for mu in (None, mult):
             for bl in (None, blend):
-                w = weights.combine(bary, dom, m, mu, bl)
+                w = weights.combine(bary, weights.onehot(dom), m, mu, bl)
                 assert (w >= 0).all()
                 np.testing.assert_allclose(w.sum(axis=0), 1.0, atol=1e-5)
-    w = weights.combine(bary, dom, mask, mult)
+    w = weights.combine(bary, weights.onehot(dom), mask, mult)
     np.testing.assert_array_equal(w[:, :50], np.eye(3, dtype=np.float32)[:, dom[:50]])
 
 

@@ -47,7 +47,7 @@ def test_uniform_clump_ids_isolate_clumps(tmp_path):
     bary = weights.per_cv(g.bary, g.counts)
     ids = (~left).astype(int)[weights.per_cv(g.hair_guides, g.counts)]
     domcv = np.repeat(weights.dominant_slot(g.bary), g.counts)
-    w = weights.combine(bary, domcv, weights.same_clump(ids, domcv))
+    w = weights.combine(bary, weights.onehot(domcv), weights.same_clump(ids, domcv))
     np.testing.assert_allclose(out[2], expected(g, far.reshape(-1, 3), w), atol=1e-5)
     # Without ids the right clump's flight drags the left hairs along.
     plain = resolved(tmp_path, g, {1: moved.reshape(-1, 3), 2: far.reshape(-1, 3)})
@@ -65,7 +65,7 @@ def test_vertex_clump_ids_isolate_per_cv(tmp_path):
     t = Transfer(g.guide_rest, g.guide_counts, g.rest, g.counts, g.triangles, g.hair_guides)
     ids_cv = weights.vertex_ids_at_cvs(ids.ravel(), *weights.guide_cv_lookup(t.guide_u, g.guide_counts, t.guides_cv, t.render_u))
     domcv = np.repeat(weights.dominant_slot(g.bary), g.counts)
-    w = weights.combine(weights.per_cv(g.bary, g.counts), domcv, weights.same_clump(ids_cv, domcv))
+    w = weights.combine(weights.per_cv(g.bary, g.counts), weights.onehot(domcv), weights.same_clump(ids_cv, domcv))
     np.testing.assert_allclose(out[2], t.points(far.reshape(-1, 3), w), atol=1e-5)
     np.testing.assert_allclose(out[1], g.rest, atol=2e-5)
     # The mask acts on the outer half only: left-dominated hairs mix with right guides near the root.
@@ -82,7 +82,7 @@ def test_clump_blend_one_follows_the_dominant_guide_zero_interpolates(tmp_path, 
     bary = weights.per_cv(g.bary, g.counts)
     for value in (0.0, 1.0):
         out = resolved(tmp_path, g, {1: g.guide_rest, 2: moved}, clump_blend=np.full(n, value), blend_interp=interp)
-        w = weights.combine(bary, domcv, blend=np.full(len(g.rest), value, np.float32))
+        w = weights.combine(bary, weights.onehot(domcv), blend=np.full(len(g.rest), value, np.float32))
         np.testing.assert_allclose(out[2], expected(g, moved, w), atol=1e-5)
         if value == 1.0:
             assert not np.allclose(out[2], expected(g, moved, bary), atol=1e-3)

@@ -72,26 +72,37 @@ class PrimResolver:
         self.tri_cv = np.repeat(tri, self.counts)
 
         self.bary = weights.per_cv(bary, self.counts)
-        self.dominant = np.repeat(weights.dominant_slot(bary), self.counts)
+        dominant = np.repeat(weights.dominant_slot(bary), self.counts)
+        self.onehot = weights.onehot(dominant)
         lookup = weights.guide_cv_lookup(t.guide_u, self.guide_counts, t.guides_cv, t.render_u)
         ids = controls.clump_ids(self.guides, self.guide_counts)
         self.mask = None
         if ids is not None and ids[1] != UsdGeom.Tokens.constant:
-            self.mask = weights.same_clump(weights.vertex_ids_at_cvs(ids[0], *lookup), self.dominant)
+            self.mask = weights.same_clump(weights.vertex_ids_at_cvs(ids[0], *lookup), dominant)
         self.blend = controls.clump_blend(render, self.counts)
         self.pull = controls.clump_pull(self.guides, self.guide_counts, t.guide_u)
+
         self.manual = None
+        multipliers = None
         if controls.ManualWeights.authored(self.guides):
             connected = io.single_target(self.guides, tokens.CONNECTIVITY, required=False) is not None
             self.manual = controls.ManualWeights(self.guides, self.guide_counts, len(self.triangles), connected)
             starts = curves.offsets(self.guide_counts)[:-1]
-            self.manual_lookup = (lookup[0] - starts[t.guides_cv], lookup[1])
+            self.manual_rows = weights.manual_indices(self.tri_cv, self.manual.guide_cvs, lookup[0] - starts[t.guides_cv])
+            self.manual_t = lookup[1].astype(np.float32)
+            if self.manual.static is not None:
+                multipliers = weights.manual_multipliers(np.ascontiguousarray(self.manual.static.T),
+                                                         self.manual_rows, self.manual_t)
+        self.manual_animated = self.manual is not None and self.manual.static is None
         self.breaks = controls.BreakDistances(render)
-        animated = self.manual is not None and self.manual.static is None
-        self.multipliers = self._multipliers(self.manual.static) if self.manual and not animated else None
-        self.weights = None  # weights that change per frame are computed per frame
-        if not animated and not self.breaks.authored:
-            self.weights = weights.combine(self.bary, self.dominant, self.mask, self.multipliers, self.blend)
+        if self.breaks.authored:
+            self.spread_at = spread.cv_index(self.tri_cv, t.grid_index, t.grid_size)
+            self.spread_frac = None if t.grid_frac is None else t.grid_frac.astype(np.float32)
+        # The steps that do not change per frame, folded once.
+        self.base = weights.combine(self.bary, self.onehot, self.mask, multipliers)
+        self.weights = None  # when constant over frames
+        if not self.manual_animated and not self.breaks.authored:
+            self.weights = weights.combine(self.base, self.onehot, blend=self.blend) if self.blend is not None else self.base
 
         widths = UsdGeom.Curves(render).GetWidthsAttr().Get(Usd.TimeCode.Default())
         self.pad = 0.5 * float(np.max(widths)) if widths else 0.0
@@ -112,26 +123,35 @@ class PrimResolver:
             raise UsdHairError(f"{self.path}.{tokens.BINDING_WEIGHTS}: weights must be non-negative and sum to 1")
         return g.astype(np.int32), w.astype(np.float32)
 
-    def _multipliers(self, manual):
-        """manual (T*K, 3) hair:weights -> (3, N) multipliers at the render CVs."""
-        return weights.manual_multipliers(manual, self.tri_cv, self.manual.guide_cvs, *self.manual_lookup)
+    def _frame_weights(self, frame, table):
+        """The weights at `frame`: a (3, N) array, or a function (s, e) -> weights of CVs s:e
+        that the transfer calls chunk by chunk (on its threads, while the data is in cache)."""
+        if self.weights is not None:
+            return self.weights
+        manual = np.ascontiguousarray(self.manual.at(frame).T) if self.manual_animated else None
+        distances = self.breaks.at(frame) if self.breaks.authored else None
+        if distances is not None:
+            per_tri = spread.triangle_spread(table[0:3].reshape(3, -1, self.transfer.grid_size), self.triangles)
+
+        def chunk(s, e):
+            onehot = self.onehot[:, s:e]
+            if manual is None:
+                w = self.base[:, s:e]
+            else:
+                mult = weights.manual_multipliers(manual, self.manual_rows[:, s:e], self.manual_t[:, s:e])
+                w = weights.combine(self.bary[:, s:e], onehot, None if self.mask is None else self.mask[:, s:e], mult)
+            blend = None if self.blend is None else self.blend[s:e]
+            if distances is not None:
+                frac = None if self.spread_frac is None else self.spread_frac[s:e]
+                amount = weights.break_amount(spread.cv_spread(per_tri, self.spread_at[s:e], frac), *distances)
+                blend = amount if blend is None else weights.either(blend, amount)
+            return w if blend is None else weights.combine(w, onehot, blend=blend)
+        return chunk
 
     def frame_weights(self, frame, table):
         """(3, N) weights at `frame` given this frame's guide table (its origins give the spread)."""
-        if self.weights is not None:
-            return self.weights
-        multipliers = self.multipliers
-        if self.manual is not None and multipliers is None:
-            multipliers = self._multipliers(self.manual.at(frame))
-        blend = self.blend
-        distances = self.breaks.at(frame)
-        if distances is not None:
-            t = self.transfer
-            per_tri = spread.triangle_spread(table[0:3].reshape(3, -1, t.grid_size), self.triangles)
-            amount = weights.break_amount(spread.cv_spread(per_tri, self.tri_cv, t.grid_index, t.grid_frac),
-                                              *distances)
-            blend = amount if blend is None else weights.either(blend, amount)
-        return weights.combine(self.bary, self.dominant, self.mask, multipliers, blend)
+        w = self._frame_weights(frame, table)
+        return w(0, self.bary.shape[1]) if callable(w) else w
 
     def frame_range(self, stage, frames_arg):
         return io.frame_range(stage, self.guides, frames_arg)
@@ -147,7 +167,7 @@ class PrimResolver:
         """(N, 3) float32 render CV positions at `frame`."""
         table = self.transfer.table(self.guide_points(frame))
         t = self.transfer
-        return interpolation.transfer(table, t.lookup, t.offsets, self.frame_weights(frame, table))
+        return interpolation.transfer(table, t.lookup, t.offsets, self._frame_weights(frame, table))
 
 
 @dataclass

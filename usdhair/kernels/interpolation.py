@@ -94,12 +94,16 @@ def rest_offsets(rest_table, lookup, rest_points):
 
 
 def _transfer_chunk(table, lookup, offsets, weights, out, s, e):
+    if callable(weights):
+        weights, s0 = weights(s, e), s
+    else:
+        s0 = 0
     acc = np.zeros((3, e - s), dtype=np.float32)
     y = np.empty(e - s, dtype=np.float32)
     for k in range(3):
         t = _sample(table, lookup, k, s, e)
         d0, d1, d2 = offsets[k, 0, s:e], offsets[k, 1, s:e], offsets[k, 2, s:e]
-        w = weights[k, s:e]
+        w = weights[k, s - s0:e - s0]
         for i in range(3):
             np.multiply(t[3 + i], d0, out=y)
             y += t[6 + i] * d1
@@ -114,7 +118,8 @@ def transfer(table, lookup, offsets, weights):
     """Render CV positions for this frame.
 
     table (12, G*M) float32 this frame's guide table, lookup, offsets (3, 3, N) from
-    rest_offsets, weights (3, N) float32 per guide slot (sum 1) -> points (N, 3) float32.
+    rest_offsets, weights (3, N) float32 per guide slot (sum 1), or a function (s, e) -> the
+    weights (3, e - s) of CVs s:e, computed chunk by chunk -> points (N, 3) float32.
     Chunks run on THREADS threads (numpy releases the GIL in its loops).
     """
     table = np.ascontiguousarray(table, dtype=np.float32)

@@ -15,11 +15,15 @@ def triangle_spread(origins, triangles):
     return np.maximum(np.maximum(d[0], d[1]), d[2]).astype(np.float32)
 
 
-def cv_spread(per_triangle, tri, index, frac=None):
-    """per_triangle (T, M), tri (N,) triangle of each CV, index (N,) grid sample, frac (N,) or None -> (N,) float32."""
+def cv_index(tri, index, grid_size):
+    """tri (N,) triangle of each CV, index (N,) grid sample -> (N,) int32 flat index into (T, M) spreads."""
+    return (np.asarray(tri, dtype=np.int64) * grid_size + index).astype(np.int32)
+
+
+def cv_spread(per_triangle, at, frac=None):
+    """per_triangle (T, M), at (n,) from cv_index, frac (n,) float32 or None -> (n,) float32 spread per CV."""
     flat = per_triangle.ravel()
-    at = np.asarray(tri, dtype=np.int64) * per_triangle.shape[1] + index
     s = flat[at]
     if frac is not None:
-        s = s + np.asarray(frac, dtype=np.float32) * (flat[at + 1] - s)
+        s = s + frac * (flat[at + 1] - s)
     return s

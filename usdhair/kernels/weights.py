@@ -43,20 +43,25 @@ def vertex_ids_at_cvs(ids, i0, t):
     return np.asarray(ids)[i0 + (t >= 0.5)]
 
 
-def manual_multipliers(weights, tri, guide_cvs, local_i0, t):
-    """Manual weights (hair:weights) at each render CV.
+def manual_indices(tri, guide_cvs, local_i0):
+    """Rows of hair:weights each render CV reads.
 
-    weights (T * K, 3) float, triangle-major (index = triangle * K + guide CV), tri (N,) each
-    CV's connectivity triangle, guide_cvs K, local_i0 (3, N) guide CV index (0..K-2) and
-    t (3, N) from guide_cv_lookup, slots in the triangle's vertex order -> (3, N) float32.
+    tri (N,) each CV's connectivity triangle, guide_cvs K, local_i0 (3, N) guide CV index
+    (0..K-2) from guide_cv_lookup -> (3, N) int32 row (triangle * K + guide CV) of the segment start.
     """
-    weights = np.asarray(weights, dtype=np.float32)
-    out = np.empty(local_i0.shape, dtype=np.float32)
-    base = np.asarray(tri, dtype=np.int64) * guide_cvs
+    return (np.asarray(tri, dtype=np.int64) * guide_cvs + local_i0).astype(np.int32)
+
+
+def manual_multipliers(weights_by_slot, rows, t):
+    """Manual weights at render CVs.
+
+    weights_by_slot (3, T * K) float32 (hair:weights transposed: component k of every triple),
+    rows (3, n) from manual_indices, t (3, n) float32 fraction toward the next guide CV -> (3, n) float32.
+    """
+    out = np.empty(rows.shape, dtype=np.float32)
     for k in range(3):
-        a = weights[base + local_i0[k], k]
-        b = weights[base + local_i0[k] + 1, k]
-        out[k] = a + t[k].astype(np.float32) * (b - a)
+        a = weights_by_slot[k][rows[k]]
+        out[k] = a + t[k] * (weights_by_slot[k][rows[k] + 1] - a)
     return out
 
 
@@ -67,6 +72,11 @@ def break_amount(spread, lo, hi):
     second derivative jumps there: a pop in acceleration that grows with the frame rate)."""
     x = np.clip((np.asarray(spread, dtype=np.float32) - np.float32(lo)) / np.float32(hi - lo), 0.0, 1.0)
     return x * x * x * (x * (6.0 * x - 15.0) + 10.0)
+
+
+def onehot(dominant):
+    """dominant (N,) slot -> (3, N) float32 with 1 at each CV's dominant slot."""
+    return (np.arange(3)[:, None] == np.asarray(dominant)[None, :]).astype(np.float32)
 
 
 def same_clump(ids, dominant):
@@ -82,13 +92,13 @@ def either(a, b):
 
 
 def combine(bary, dominant, mask=None, multipliers=None, blend=None):
-    """Run the pipeline.
+    """Run the pipeline (on all CVs or any slice of them).
 
-    bary (3, N) float32 barycentric weights, dominant (N,) slot, mask (3, N) bool or None,
-    multipliers (3, N) non-negative or None, blend (N,) in [0, 1] or None -> weights (3, N) float32.
+    bary (3, n) float32 barycentric weights, dominant (3, n) float32 one-hot of the dominant
+    slot (see onehot), mask (3, n) bool or None, multipliers (3, n) non-negative or None,
+    blend (n,) in [0, 1] or None -> weights (3, n) float32.
     """
     w = np.array(bary, dtype=np.float32)
-    cols = np.arange(w.shape[1])
     if mask is not None:
         w *= mask
     if multipliers is not None:
@@ -96,12 +106,11 @@ def combine(bary, dominant, mask=None, multipliers=None, blend=None):
     if mask is not None or multipliers is not None:
         total = w.sum(axis=0)
         dead = total <= 0.0
-        w /= np.where(dead, 1.0, total)
+        w /= np.where(dead, np.float32(1.0), total)
         if dead.any():
-            w[:, dead] = 0.0
-            w[dominant[dead], cols[dead]] = 1.0
+            w[:, dead] = dominant[:, dead]
     if blend is not None:
         b = np.clip(np.asarray(blend, dtype=np.float32), 0.0, 1.0)
         w *= 1.0 - b
-        w[dominant, cols] += b
+        w += dominant * b
     return w
