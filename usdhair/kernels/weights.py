@@ -70,8 +70,17 @@ def break_amount(spread, lo, hi):
     smootherstep (6x^5 - 15x^4 + 10x^3). Its first and second derivatives vanish at both ends,
     so a CV's acceleration stays continuous as its guides cross a threshold (smoothstep's
     second derivative jumps there: a pop in acceleration that grows with the frame rate)."""
-    x = np.clip((np.asarray(spread, dtype=np.float32) - np.float32(lo)) / np.float32(hi - lo), 0.0, 1.0)
-    return x * x * x * (x * (6.0 * x - 15.0) + 10.0)
+    x = np.subtract(spread, np.float32(lo), dtype=np.float32)
+    x *= np.float32(1.0 / (hi - lo))
+    np.clip(x, 0.0, 1.0, out=x)
+    y = x * np.float32(6.0)  # x^3 (x (6x - 15) + 10), in place
+    y -= np.float32(15.0)
+    y *= x
+    y += np.float32(10.0)
+    y *= x
+    y *= x
+    y *= x
+    return y
 
 
 def onehot(dominant):
@@ -110,7 +119,7 @@ def combine(bary, dominant, mask=None, multipliers=None, blend=None):
         if dead.any():
             w[:, dead] = dominant[:, dead]
     if blend is not None:
-        b = np.clip(np.asarray(blend, dtype=np.float32), 0.0, 1.0)
-        w *= 1.0 - b
-        w += dominant * b
+        toward = dominant - w
+        toward *= np.clip(np.asarray(blend, dtype=np.float32), 0.0, 1.0)
+        w += toward
     return w
