@@ -465,13 +465,13 @@ def clump_layout(guide_roots, n_curves):
 def cv_spread_at(r, frame):
     """(N,) the spread at every render CV at `frame`, computed as the resolver's break does
     (the table's origins per connectivity triangle, looked up per CV)."""
-    from usdhair.kernels import spread
+    from usdhair.kernels import spread, weights
 
     t = r.transfer
     table = t.table(r.guide_points(frame))
     per_tri = spread.triangle_spread(table[0:3].reshape(3, -1, t.grid_size), r.triangles)
     frac = None if t.grid_frac is None else t.grid_frac.astype(np.float32)
-    return spread.cv_spread(per_tri, spread.cv_index(r.tri_cv, t.grid_index, t.grid_size), frac)
+    return weights.at_cvs(per_tri, weights.grid_cells(r.tri_cv, t.grid_index, t.grid_size), frac)
 
 
 def blend_fractions(r, frame):

@@ -74,30 +74,28 @@ class PrimResolver:
         self.bary = weights.per_cv(bary, self.counts)
         dominant = np.repeat(weights.dominant_slot(bary), self.counts)
         self.onehot = weights.onehot(dominant)
-        lookup = weights.guide_cv_lookup(t.guide_u, self.guide_counts, t.guides_cv, t.render_u)
         ids = controls.clump_ids(self.guides, self.guide_counts)
         self.mask = None
         if ids is not None and ids[1] != UsdGeom.Tokens.constant:
+            lookup = weights.guide_cv_lookup(t.guide_u, self.guide_counts, t.guides_cv, t.render_u)
             self.mask = weights.same_clump(weights.vertex_ids_at_cvs(ids[0], *lookup), dominant)
+        self.bary_masked = self.bary if self.mask is None else self.bary * self.mask
         self.blend = controls.clump_blend(render, self.counts)
         self.pull = controls.clump_pull(self.guides, self.guide_counts, t.guide_u)
+        # Per-(triangle, grid sample) tables (spread, manual weights) are read at these cells.
+        self.cells = weights.grid_cells(self.tri_cv, t.grid_index, t.grid_size)
+        self.frac = None if t.grid_frac is None else t.grid_frac.astype(np.float32)
 
         self.manual = None
         multipliers = None
         if controls.ManualWeights.authored(self.guides):
             connected = io.single_target(self.guides, tokens.CONNECTIVITY, required=False) is not None
             self.manual = controls.ManualWeights(self.guides, self.guide_counts, len(self.triangles), connected)
-            starts = curves.offsets(self.guide_counts)[:-1]
-            self.manual_rows = weights.manual_indices(self.tri_cv, self.manual.guide_cvs, lookup[0] - starts[t.guides_cv])
-            self.manual_t = lookup[1].astype(np.float32)
+            self.manual_grid = weights.manual_grid(self.triangles, t.guide_u, self.guide_counts, t.grid)
             if self.manual.static is not None:
-                multipliers = weights.manual_multipliers(np.ascontiguousarray(self.manual.static.T),
-                                                         self.manual_rows, self.manual_t)
+                multipliers = self._multipliers(self.manual.static, 0, len(self.cells))
         self.manual_animated = self.manual is not None and self.manual.static is None
         self.breaks = controls.BreakDistances(render)
-        if self.breaks.authored:
-            self.spread_at = spread.cv_index(self.tri_cv, t.grid_index, t.grid_size)
-            self.spread_frac = None if t.grid_frac is None else t.grid_frac.astype(np.float32)
         # The steps that do not change per frame, folded once.
         self.base = weights.combine(self.bary, self.onehot, self.mask, multipliers)
         self.weights = None  # when constant over frames
@@ -123,27 +121,32 @@ class PrimResolver:
             raise UsdHairError(f"{self.path}.{tokens.BINDING_WEIGHTS}: weights must be non-negative and sum to 1")
         return g.astype(np.int32), w.astype(np.float32)
 
+    def _multipliers(self, on_grid, s, e):
+        """(3, e - s) manual multipliers of CVs s:e; on_grid (3, T, M) from manual_on_grid, or raw (T*K, 3)."""
+        if on_grid.ndim == 2:
+            on_grid = weights.manual_on_grid(on_grid, *self.manual_grid)
+        frac = None if self.frac is None else self.frac[s:e]
+        return np.stack([weights.at_cvs(on_grid[k], self.cells[s:e], frac) for k in range(3)])
+
     def _frame_weights(self, frame, table):
         """The weights at `frame`: a (3, N) array, or a function (s, e) -> weights of CVs s:e
         that the transfer calls chunk by chunk (on its threads, while the data is in cache)."""
         if self.weights is not None:
             return self.weights
-        manual = np.ascontiguousarray(self.manual.at(frame).T) if self.manual_animated else None
+        manual = weights.manual_on_grid(self.manual.at(frame), *self.manual_grid) if self.manual_animated else None
         distances = self.breaks.at(frame) if self.breaks.authored else None
         if distances is not None:
             per_tri = spread.triangle_spread(table[0:3].reshape(3, -1, self.transfer.grid_size), self.triangles)
+            amount_grid = weights.break_amount(per_tri, *distances)
 
         def chunk(s, e):
             onehot = self.onehot[:, s:e]
-            if manual is None:
-                w = self.base[:, s:e]
-            else:
-                mult = weights.manual_multipliers(manual, self.manual_rows[:, s:e], self.manual_t[:, s:e])
-                w = weights.combine(self.bary[:, s:e], onehot, None if self.mask is None else self.mask[:, s:e], mult)
+            w = self.base[:, s:e]
+            if manual is not None:
+                w = weights.combine(self.bary_masked[:, s:e], onehot, None, self._multipliers(manual, s, e))
             blend = None if self.blend is None else self.blend[s:e]
             if distances is not None:
-                frac = None if self.spread_frac is None else self.spread_frac[s:e]
-                amount = weights.break_amount(spread.cv_spread(per_tri, self.spread_at[s:e], frac), *distances)
+                amount = weights.at_cvs(amount_grid, self.cells[s:e], None if self.frac is None else self.frac[s:e])
                 blend = amount if blend is None else weights.either(blend, amount)
             return w if blend is None else weights.combine(w, onehot, blend=blend)
         return chunk

@@ -157,7 +157,7 @@ class Transfer:
         rest_tangents = normalize(guide_rest[i + 1] - guide_rest[i])
         self.root_local = frames.rest_root_frames(rest_tangents, frames.scalp_frames(roots, self.neighbors))
         self.guides_cv = np.ascontiguousarray(np.repeat(np.asarray(hair_guides), self.counts, axis=0).T)
-        self.grid_index, self.grid_frac = index, frac
+        self.grid, self.grid_index, self.grid_frac = grid, index, frac
         self.lookup = make_lookup(self.guides_cv, index, frac, G_M)
         self.offsets = rest_offsets(self.table(guide_rest, np.float64), self.lookup, render_rest)
 

@@ -2,7 +2,7 @@
 
 The spread at a render CV is the largest distance between its triangle's three guide
 points at the CV's normalized arc length, this frame. It is computed per (triangle,
-grid sample) and looked up per CV, interpolated between grid samples.
+grid sample); weights.at_cvs looks such per-triangle tables up per CV.
 """
 
 import numpy as np
@@ -13,17 +13,3 @@ def triangle_spread(origins, triangles):
     p = [origins[:, triangles[:, k], :] for k in range(3)]  # each (3, T, M)
     d = [np.sqrt(((p[a] - p[b]) ** 2).sum(axis=0)) for a, b in ((0, 1), (1, 2), (2, 0))]
     return np.maximum(np.maximum(d[0], d[1]), d[2]).astype(np.float32)
-
-
-def cv_index(tri, index, grid_size):
-    """tri (N,) triangle of each CV, index (N,) grid sample -> (N,) int32 flat index into (T, M) spreads."""
-    return (np.asarray(tri, dtype=np.int64) * grid_size + index).astype(np.int32)
-
-
-def cv_spread(per_triangle, at, frac=None):
-    """per_triangle (T, M), at (n,) from cv_index, frac (n,) float32 or None -> (n,) float32 spread per CV."""
-    flat = per_triangle.ravel()
-    s = flat[at]
-    if frac is not None:
-        s = s + frac * (flat[at + 1] - s)
-    return s

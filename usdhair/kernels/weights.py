@@ -43,25 +43,52 @@ def vertex_ids_at_cvs(ids, i0, t):
     return np.asarray(ids)[i0 + (t >= 0.5)]
 
 
-def manual_indices(tri, guide_cvs, local_i0):
-    """Rows of hair:weights each render CV reads.
+def grid_cells(tri, index, grid_size):
+    """tri (N,) triangle of each CV, index (N,) grid sample -> (N,) int32 cell of a (T, M) per-triangle table."""
+    return (np.asarray(tri, dtype=np.int64) * grid_size + index).astype(np.int32)
 
-    tri (N,) each CV's connectivity triangle, guide_cvs K, local_i0 (3, N) guide CV index
-    (0..K-2) from guide_cv_lookup -> (3, N) int32 row (triangle * K + guide CV) of the segment start.
+
+def at_cvs(per_triangle, cells, frac=None):
+    """A (T, M) per-(triangle, grid sample) table at render CVs.
+
+    per_triangle (T, M), cells (n,) from grid_cells, frac (n,) float32 toward the next grid
+    sample or None (on the grid) -> (n,) float32.
     """
-    return (np.asarray(tri, dtype=np.int64) * guide_cvs + local_i0).astype(np.int32)
+    flat = per_triangle.ravel()
+    v = flat[cells]
+    if frac is not None:
+        v = v + frac * (flat[cells + 1] - v)
+    return v
 
 
-def manual_multipliers(weights_by_slot, rows, t):
-    """Manual weights at render CVs.
+def manual_grid(triangles, guide_u, guide_counts, grid):
+    """Where each triangle's vertex guides are, in guide CVs, at each grid parameter.
 
-    weights_by_slot (3, T * K) float32 (hair:weights transposed: component k of every triple),
-    rows (3, n) from manual_indices, t (3, n) float32 fraction toward the next guide CV -> (3, n) float32.
+    triangles (T, 3), guide_u (Pg,), guide_counts (G,) all equal to K, grid (M,) ->
+    (rows (3, T, M) int32 row (triangle * K + guide CV) of hair:weights, t (3, T, M) float32).
     """
+    T, M = len(triangles), len(grid)
+    K = int(guide_counts[0])
+    rows = np.empty((3, T, M), dtype=np.int32)
+    t = np.empty((3, T, M), dtype=np.float32)
+    for k in range(3):
+        guides = np.repeat(np.asarray(triangles)[:, k], M)
+        i0, frac = curves.lerp_indices(guide_u, guide_counts, guides, np.tile(grid, T))
+        rows[k] = (np.repeat(np.arange(T), M) * K + i0 - guides * K).reshape(T, M)
+        t[k] = frac.reshape(T, M)
+    return rows, t
+
+
+def manual_on_grid(weights, rows, t):
+    """weights (T * K, 3) hair:weights, rows/t from manual_grid -> (3, T, M) float32 multipliers.
+
+    Component k multiplies the weight of the triangle's k-th vertex guide.
+    """
+    w = np.asarray(weights, dtype=np.float32)
     out = np.empty(rows.shape, dtype=np.float32)
     for k in range(3):
-        a = weights_by_slot[k][rows[k]]
-        out[k] = a + t[k] * (weights_by_slot[k][rows[k] + 1] - a)
+        a = w[rows[k], k]
+        out[k] = a + t[k] * (w[rows[k] + 1, k] - a)
     return out
 
 
