@@ -76,7 +76,9 @@ class PrimResolver:
         self.onehot = weights.onehot(dominant)
         ids = controls.clump_ids(self.guides, self.guide_counts)
         self.mask = None
-        if ids is not None and ids[1] != UsdGeom.Tokens.constant:
+        if ids is not None and ids[1] == UsdGeom.Tokens.uniform:
+            self.mask = weights.same_clump(ids[0][curves.offsets(self.guide_counts)[:-1]][t.guides_cv], dominant)
+        elif ids is not None and ids[1] == UsdGeom.Tokens.vertex:
             lookup = weights.guide_cv_lookup(t.guide_u, self.guide_counts, t.guides_cv, t.render_u)
             self.mask = weights.same_clump(weights.vertex_ids_at_cvs(ids[0], *lookup), dominant)
         self.bary_masked = self.bary if self.mask is None else self.bary * self.mask

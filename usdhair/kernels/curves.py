@@ -28,7 +28,8 @@ def arc_length_params(points, counts):
     points = np.asarray(points, dtype=np.float64)
     starts = offsets(counts)
     seg = np.zeros(len(points))
-    seg[1:] = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    d = np.diff(points, axis=0)
+    seg[1:] = np.sqrt(np.einsum("ij,ij->i", d, d))
     seg[starts[:-1]] = 0.0
     cum = np.cumsum(seg)
     cum -= np.repeat(cum[starts[:-1]], counts)
