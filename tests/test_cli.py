@@ -139,3 +139,11 @@ def test_no_stage_resolves_the_bundled_sample(tmp_path):
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "usdhair_sample" / "hair.usdc").exists()
     assert "usdview" in done.stdout and "shot_hair.usda" in done.stdout
+
+
+def test_resolve_refuses_to_write_over_its_input(tmp_path, capsys):
+    stage, _ = shot(tmp_path)
+    before = stage.read_bytes()
+    assert cli.main(["resolve", str(stage), "-o", str(stage), "--quiet"]) != 0
+    assert "is a layer of the input stage" in capsys.readouterr().err
+    assert stage.read_bytes() == before

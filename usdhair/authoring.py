@@ -10,7 +10,6 @@ samples, so it carries no time metadata.
 """
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from pxr import Sdf, UsdGeom, Vt
@@ -87,16 +86,6 @@ def _rest(guides):
     return _Rest(counts, local[first], roots, np.asarray(triangles, dtype=np.int64), render)
 
 
-def _check_output(stage, output, command):
-    """Refuse to write over any layer the stage reads (that would modify the input)."""
-    target = Path(output).absolute().resolve()
-    for layer in stage.GetUsedLayers():
-        real = layer.realPath
-        if real and Path(real).resolve() == target:
-            raise UsdHairError(f"{Path(output).absolute()}: is a layer of the input stage ({layer.identifier}); "
-                               f"write the {command} layer to a new file")
-
-
 def _over(layer, path):
     """The `over` spec at `path` (ancestors as overs too)."""
     spec = Sdf.CreatePrimInLayer(layer, path)
@@ -131,7 +120,7 @@ def connect(stage_path, output, prims=()):
     Returns [(guides path, triangle count)]. Raises UsdHairError; `output` is then untouched.
     """
     stage = io.open_stage(stage_path)
-    _check_output(stage, output, "connect")
+    io.refuse_input_layer(stage, output, "connect")
     found = []
     for guides in guides_prims(stage, prims):
         rel = guides.GetRelationship(tokens.CONNECTIVITY)
@@ -210,7 +199,7 @@ def clump(stage_path, output, count=None, curves=None, value=None, falloff=None,
     value = _check_float(tokens.CLUMP_VALUE, "--value", value, 0.0, 1.0)
     falloff = _check_float(tokens.CLUMP_FALLOFF, "--falloff", falloff, 0.0, np.inf)
     stage = io.open_stage(stage_path)
-    _check_output(stage, output, "clump")
+    io.refuse_input_layer(stage, output, "clump")
     results = []
     for guides in guides_prims(stage, prims):
         where = str(guides.GetPath())

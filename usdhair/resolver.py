@@ -215,6 +215,7 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False):
     """
     began = time.perf_counter()
     stage = io.open_stage(stage_path)
+    io.refuse_input_layer(stage, output, "resolve")
     resolvers = [PrimResolver(p) for p in io.render_prims(stage, prims)]
     frame_list = resolvers[0].frame_range(stage, frames)
     for r in resolvers[1:]:

@@ -3,6 +3,8 @@
 Every problem a user can cause raises UsdHairError naming the prim and property.
 """
 
+from pathlib import Path
+
 import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom
 
@@ -20,6 +22,16 @@ def open_stage(path):
     if stage is None:
         raise UsdHairError(f"{path}: cannot open stage")
     return stage
+
+
+def refuse_input_layer(stage, output, command):
+    """Refuse an output path that is any layer the stage reads: writing it would modify the input."""
+    target = Path(output).absolute().resolve()
+    for layer in stage.GetUsedLayers():
+        real = layer.realPath
+        if real and Path(real).resolve() == target:
+            raise UsdHairError(f"{Path(output).absolute()}: is a layer of the input stage ({layer.identifier}); "
+                               f"write the {command} layer to a new file")
 
 
 def render_prims(stage, paths=()):
