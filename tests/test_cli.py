@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from conftest import Groom, edit, read_output, write_stage
-from pxr import Usd, Vt
+from pxr import Vt
 from usdhair import cli, plugin, tokens
 
 PREVIOUS = b"previous output: must survive a failed run byte for byte\n"

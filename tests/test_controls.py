@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from conftest import Groom, edit, grid_roots, read_output, write_stage
+from conftest import Groom, edit, read_output, write_stage
 from pxr import Sdf, Usd, UsdGeom, Vt
 import usdhair
 from usdhair import tokens
