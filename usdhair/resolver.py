@@ -64,7 +64,7 @@ class PrimResolver:
         tri, order = binding.triangle_of(hair_guides, self.triangles)
         if (tri < 0).any():
             raise UsdHairError(f"{self.path}.{tokens.BINDING_GUIDES}: hair {int(np.argmax(tri < 0))} is bound to "
-                               f"guides that form no connectivity triangle; rebind (usdhair bind)")
+                               f"guides that form no connectivity triangle; re-author the binding from this connectivity or remove it")
         rows = np.arange(len(tri))[:, None]
         hair_guides, bary = hair_guides[rows, order], bary[rows, order]  # slots in triangle vertex order
         self.transfer = t = interpolation.Transfer(guide_rest, self.guide_counts, rest, self.counts,
