@@ -1,0 +1,335 @@
+"""Collision kernel on synthetic meshes built here (no pxr): spheres, boxes, straight hairs."""
+
+import numpy as np
+import pytest
+
+from usdhair.kernels import collision
+from usdhair.kernels.collision import Collider, colliding, near, resolve
+
+CENTRE = np.array([100.0, 50.0, -30.0])  # away from the origin: exercises the collider's shift and scale
+
+
+def outward(vertices, triangles, centre):
+    """Reorder each triangle of a star-shaped mesh so it winds counter-clockwise seen from outside."""
+    p = vertices[triangles]
+    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    flip = (n * (p.mean(axis=1) - centre)).sum(axis=1) < 0
+    triangles = triangles.copy()
+    triangles[flip] = triangles[flip][:, ::-1]
+    return triangles
+
+
+def icosphere(level=4, radius=1.0, centre=CENTRE):
+    """(V, 3) float64, (20 * 4**level, 3) int64 outward-wound sphere."""
+    t = (1.0 + 5 ** 0.5) / 2
+    v = np.array([[-1, t, 0], [1, t, 0], [-1, -t, 0], [1, -t, 0], [0, -1, t], [0, 1, t],
+                  [0, -1, -t], [0, 1, -t], [t, 0, -1], [t, 0, 1], [-t, 0, -1], [-t, 0, 1]], float)
+    f = np.array([[0, 11, 5], [0, 5, 1], [0, 1, 7], [0, 7, 10], [0, 10, 11], [1, 5, 9], [5, 11, 4],
+                  [11, 10, 2], [10, 7, 6], [7, 1, 8], [3, 9, 4], [3, 4, 2], [3, 2, 6], [3, 6, 8],
+                  [3, 8, 9], [4, 9, 5], [2, 4, 11], [6, 2, 10], [8, 6, 7], [9, 8, 1]])
+    for _ in range(level):
+        edges = np.sort(np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]]), axis=1)
+        uniq, inv = np.unique(edges, axis=0, return_inverse=True)
+        mid = len(v) + inv.reshape(3, -1).T  # (F, 3) midpoints of edges 01, 12, 20
+        v = np.concatenate([v, 0.5 * (v[uniq[:, 0]] + v[uniq[:, 1]])])
+        a, b, c = f.T
+        ab, bc, ca = mid.T
+        f = np.concatenate([np.stack(s, axis=1) for s in ((a, ab, ca), (b, bc, ab), (c, ca, bc), (ab, bc, ca))])
+    v = centre + radius * v / np.linalg.norm(v, axis=1, keepdims=True)
+    return v, outward(v, f, centre)
+
+
+def box(lo, hi):
+    """(8, 3), (12, 3) outward-wound box."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    v = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    quads = [[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]]
+    f = np.array([t for q in quads for t in ([q[0], q[1], q[2]], [q[0], q[2], q[3]])])
+    return v, outward(v, f, 0.5 * (lo + hi))
+
+
+def inradius(vertices, triangles, centre=CENTRE):
+    """Smallest distance from the centre to a face plane: the tessellation's deepest cut into the sphere."""
+    p = vertices[triangles]
+    n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    return ((p[:, 0] - centre) * n).sum(axis=1).min()
+
+
+def random_points(n, rmin, rmax, seed=0, centre=CENTRE):
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    r = rng.uniform(rmin, rmax, n)
+    return centre + d * r[:, None], r
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    return icosphere()
+
+
+def test_inside_closed_sphere_far_from_origin(sphere):
+    v, f = sphere
+    col = Collider(v, f)
+    lo, hi = col.bounds
+    np.testing.assert_allclose(lo, CENTRE - 1, atol=1e-12)
+    np.testing.assert_allclose(hi, CENTRE + 1, atol=1e-12)
+    tess = 1.0 - inradius(v, f)
+    assert tess < 2e-3
+    p, r = random_points(4000, 0.0, 3.0)
+    p = np.concatenate([p, CENTRE[None], [[0.0, 0.0, 0.0]], CENTRE + [[0.0, 0.0, 50.0]]])
+    r = np.concatenate([r, [0.0, 1e9, 50.0]])
+    sure = (r < 1 - tess - 1e-5) | (r > 1 + 1e-5)
+    ins = col.inside(p)
+    np.testing.assert_array_equal(ins[sure], r[sure] < 1)
+    # Inward-wound mesh with flip=True: same answer; without flip: the inside out.
+    inward = f[:, ::-1]
+    np.testing.assert_array_equal(Collider(v, inward, flip=True).inside(p), ins)
+    assert not Collider(v, inward).inside(p)[sure & (r < 1)].any()  # wrong winding: inside reads outside
+
+
+def test_inside_open_mesh_counts_behind_the_surface_within_reach():
+    # A unit box with its bottom face removed: a shoulder surface open at the bottom.
+    v, f = box([0, 0, 0], [1, 1, 1])
+    p = v[f]
+    bottom = (p[:, :, 2] == 0).all(axis=1)
+    col = Collider(v, f[~bottom], reach=0.5)
+    pts = np.array([[0.5, 0.5, 0.9], [0.5, 0.5, 0.1], [0.5, 0.5, 1.5]])
+    # The inside ray of the point near the top reaches a back face within 0.5; the other's doesn't.
+    first_face = ((1 - pts) / collision.INSIDE_DIRECTION).min(axis=1)
+    assert first_face[0] < 0.5 < first_face[1]
+    np.testing.assert_array_equal(col.inside(pts), [True, False, False])
+    np.testing.assert_array_equal(Collider(v, f[~bottom]).inside(pts), [True, True, False])
+
+
+def test_first_hits_world_units_and_normals(sphere):
+    v, f = sphere
+    col = Collider(v, f)
+    o = CENTRE + np.array([[0.013, 0.031, 5], [0, 0.017, 0.023], [0, 0, 5]])  # off the facet edges
+    d = np.array([[0, 0, -1.0], [1, 0, 0], [0, 0, 1.0]])
+    hit, t, n = col.first_hits(o, d, np.array([10.0, np.inf, 10.0]))
+    np.testing.assert_array_equal(hit, [True, True, False])
+    np.testing.assert_allclose(t[:2], [4.0, 1.0], atol=2e-3)
+    np.testing.assert_allclose(n[:2], [[0, 0, 1], [1, 0, 0]], atol=0.05)
+    hit, _, _ = col.first_hits(o[:1], d[:1], np.array([3.9]))
+    assert not hit[0]
+    # An inward-wound mesh read with flip=True reports the same outward normals.
+    _, _, n_flip = Collider(v, f[:, ::-1], flip=True).first_hits(o, d, np.array([10.0, np.inf, 10.0]))
+    np.testing.assert_allclose(n_flip, n)
+
+
+def test_crossing_thin_box():
+    v, f = box([10, 10, 5], [12, 12, 5.02])
+    col = Collider(v, f)
+    a = np.array([[11, 11, 6], [13, 11, 6], [11, 11, 6], [11, 11, 4], [11, 11, 6]], float)
+    b = np.array([[11, 11, 4], [13, 11, 4], [11, 11, 5.1], [11.5, 11.2, 6], [11, 11, 6]], float)
+    # piercing, beside it, stopping short, piercing upward at a slant, zero length
+    np.testing.assert_array_equal(col.crossing(a, b), [True, False, False, True, False])
+
+
+def test_within_matches_distance_to_the_sphere(sphere, monkeypatch):
+    v, f = sphere
+    col = Collider(v, f)
+    tess = 1.0 - inradius(v, f)
+    p, r = random_points(3000, 0.5, 1.6, seed=1)
+    dist = np.abs(r - 1.0)
+    np.testing.assert_allclose(col.distance(p), dist, atol=tess + 1e-9)
+    offset = 0.2
+    w = col.within(p, offset)
+    sure = np.abs(dist - offset) > tess
+    np.testing.assert_array_equal(w[sure], dist[sure] < offset)
+    assert w.any() and not w.all()
+
+    def no_query(*args, **kwargs):
+        raise AssertionError("offset 0 must not query")
+
+    monkeypatch.setattr(collision, "nearest_triangle", no_query)
+    rays = col.rays
+    assert not col.within(p, 0.0).any()
+    assert col.rays == rays
+
+
+def test_colliding_never_flags_a_root_by_crossing(sphere):
+    col = Collider(*sphere)
+    # Hair 0 ends above the sphere, hair 1 starts below it: the flat layout puts a segment
+    # through the sphere between them that belongs to no hair.
+    h0 = CENTRE + np.array([[0, 0, 3.0], [0, 0, 2.0]])
+    h1 = CENTRE + np.array([[0, 0, -2.0], [0, 0, -3.0]])
+    pts = np.concatenate([h0, h1]).astype(np.float32)
+    assert not colliding(pts, np.array([2, 2]), col, 0.0).any()
+    # One hair straight through: the CV past the sphere is flagged by its arriving segment.
+    np.testing.assert_array_equal(colliding(pts, np.array([4]), col, 0.0), [False, False, True, False])
+
+
+def hairs_over_sphere(x0, y0, cvs=32, top=2.0, bottom=-2.0, around=1.3, centre=CENTRE):
+    """Straight vertical hairs from above the sphere down past it, and the same hairs bent around it.
+
+    x0, y0 (H,) positions relative to the centre -> (interp (H*cvs, 3), clumped (H*cvs, 3),
+    counts (H,), u (H*cvs,)). clumped keeps each CV's height and y and moves it along +x to at
+    least radius `around`: the path from a CV to its clumped point is a horizontal line.
+    """
+    H = len(x0)
+    dz = np.linspace(top, bottom, cvs)
+    x = np.repeat(x0[:, None], cvs, axis=1)
+    y = np.repeat(y0[:, None], cvs, axis=1)
+    z = np.repeat(dz[None, :], H, axis=0)
+    xc = np.maximum(x, np.sqrt(np.maximum(around ** 2 - y ** 2 - z ** 2, 0.0)))
+    interp = centre + np.stack([x, y, z], axis=-1).reshape(-1, 3)
+    clumped = centre + np.stack([xc, y, z], axis=-1).reshape(-1, 3)
+    u = np.tile(np.linspace(0.0, 1.0, cvs), H)
+    return interp.astype(np.float32), clumped.astype(np.float32), np.full(H, cvs), u
+
+
+def segments_cross(col, points, counts):
+    starts = np.cumsum(counts) - counts
+    seg = np.ones(len(points), dtype=bool)
+    seg[starts] = False
+    cross = np.zeros(len(points), dtype=bool)
+    cross[1:] = col.crossing(points[:-1], points[1:])
+    return cross & seg
+
+
+def test_resolve_pushes_hairs_around_the_sphere(sphere):
+    v, f = sphere
+    col = Collider(v, f)
+    rng = np.random.default_rng(3)
+    hit_x, hit_y = rng.uniform(0.05, 0.75, 40), rng.uniform(-0.5, 0.5, 40)
+    # beside the sphere but inside its bounds, and far away
+    x0 = np.concatenate([hit_x, [1.05, -1.1, 6.0, 40.0]])
+    y0 = np.concatenate([hit_y, [0.0, 0.3, 0.0, -20.0]])
+    interp, clumped, counts, u = hairs_over_sphere(x0, y0)
+    clumped[-64:] += 0.5  # away hairs differ from their guide too, and still must not move
+    falloff = 0.25
+    before = colliding(interp, counts, col, 0.0).reshape(len(x0), -1)
+    assert before[:40].any(axis=1).all() and not before[40:].any()
+
+    pts, w, stats = resolve(interp, clumped, counts, u, col, offset=0.0, falloff=falloff, max_iterations=8)
+    assert pts.dtype == np.float32 and w.dtype == np.float32
+    assert stats["before"] == before.sum() and stats["after"] == 0 and stats["unresolved"] == 0
+    assert 1 <= stats["iterations"] <= 8 and stats["rays"] > 0
+    assert not col.inside(pts).any()
+    r = np.linalg.norm(pts.astype(np.float64) - CENTRE, axis=1)
+    assert r.min() > inradius(v, f) - 1e-4
+    assert not segments_cross(col, pts, counts).any()
+    assert not colliding(pts, counts, col, 0.0).any()
+    np.testing.assert_allclose(pts, interp + w[:, None] * (clumped - interp), atol=1e-5)
+
+    W = w.reshape(len(x0), -1)
+    U = u.reshape(len(x0), -1)
+    assert (W >= 0).all() and (W <= 1).all()
+    assert (np.diff(W, axis=1) >= 0).all()  # non-decreasing tipward along every hair
+    first = np.argmax(before[:40], axis=1)
+    uf = U[np.arange(40), first][:, None]
+    shifted = W[:40] > 0
+    assert (W[:40][U[:40] <= uf - falloff] == 0).all()  # nothing beyond the falloff rootward
+    assert shifted[(U[:40] > uf - falloff + 1e-6) & (U[:40] < uf)].all()  # faded, not cut, inside it
+
+    # Hairs without a collision come out bit-identical, weight exactly 0.
+    assert (pts[40 * 32:] == interp[40 * 32:]).all() and (w[40 * 32:] == 0).all()
+
+
+def test_spread_keeps_tipward_and_fades_rootward():
+    u = np.linspace(0.0, 1.0, 11)
+    targets = np.zeros(11)
+    targets[6] = 0.8
+    c = collision._spread(np.tile(targets, 2), np.tile(u, 2), np.array([0, 11]), np.array([11, 11]), 0.3)
+    x = np.clip((u[6] - u) / 0.3, 0, 1)
+    expect = np.where(u >= u[6], 0.8, 0.8 * (1 - x * x * (3 - 2 * x)))
+    np.testing.assert_allclose(c, np.tile(expect, 2), atol=1e-12)
+    assert (c[:4] == 0).all() and (c[4:6] > 0).all()  # u[3] = u[6] - falloff
+    none = collision._spread(np.tile(targets, 2), np.tile(u, 2), np.array([0, 11]), np.array([11, 11]), 0.0)
+    np.testing.assert_array_equal(none, np.tile(np.where(u >= u[6], 0.8, 0.0), 2))
+
+
+def test_resolve_hairs_of_different_lengths(sphere):
+    col = Collider(*sphere)
+    parts = [hairs_over_sphere(np.array([0.3]), np.array([0.1]), cvs=k) for k in (32, 9, 1, 17)]
+    parts.insert(2, hairs_over_sphere(np.array([5.0]), np.array([0.0]), cvs=5))  # far away
+    interp, clumped, counts, u = (np.concatenate([p[i] for p in parts]) for i in range(4))
+    counts = np.concatenate([counts[:2], [0], counts[2:]])  # and an empty hair
+    pts, w, stats = resolve(interp, clumped, counts, u, col, falloff=0.25)
+    assert stats["before"] > 0 and stats["after"] == 0
+    assert not colliding(pts, counts, col, 0.0).any()
+    far = slice(32 + 9, 32 + 9 + 5)
+    assert (pts[far] == interp[far]).all() and (w[far] == 0).all()
+
+
+def test_resolve_offset_keeps_clearance(sphere):
+    col = Collider(*sphere)
+    rng = np.random.default_rng(4)
+    interp, clumped, counts, u = hairs_over_sphere(rng.uniform(0.05, 0.6, 20), rng.uniform(-0.4, 0.4, 20),
+                                                   around=1.5)
+    pts, w, stats = resolve(interp, clumped, counts, u, col, offset=0.1, falloff=0.2)
+    assert stats["after"] == 0 and stats["unresolved"] == 0
+    assert col.distance(pts).min() >= 0.1 - 1e-4 and not col.inside(pts).any()
+
+
+def test_resolve_thin_collider_between_cvs():
+    # A thin plate every hair's segment pierces between two CVs, with neither CV touching it.
+    v, f = box([-1, -1, -0.01], [1, 1, 0.01])
+    col = Collider(v + CENTRE, f)
+    x0 = np.linspace(-0.5, 0.4, 5)
+    z = np.array([1.0, 0.5, -0.5, -1.0])
+    interp = CENTRE + np.stack(np.broadcast_arrays(x0[:, None], 0.0, z[None, :]), axis=-1).reshape(-1, 3)
+    clumped = interp.copy().reshape(5, 4, 3)
+    clumped[:, 2:, 0] = CENTRE[0] + 1.5  # the guide goes around the plate's edge
+    clumped[:, 1, 0] = CENTRE[0] + 1.5
+    clumped = clumped.reshape(-1, 3)
+    counts = np.full(5, 4)
+    u = np.tile(np.linspace(0, 1, 4), 5)
+    assert segments_cross(col, interp, counts).sum() == 5
+    pts, w, stats = resolve(interp.astype(np.float32), clumped.astype(np.float32), counts, u, col, falloff=0.0)
+    assert stats["before"] == 5 and stats["after"] == 0 and stats["unresolved"] == 0
+    assert not segments_cross(col, pts, counts).any()
+
+
+def test_resolve_reports_a_penetrating_guide(sphere):
+    col = Collider(*sphere)
+    interp, clumped, counts, u = hairs_over_sphere(np.array([0.2, 0.4, 3.0]), np.array([0.0, 0.1, 0.0]))
+    clumped[:64] = interp[:64]  # the first two hairs' guide goes straight through as well
+    pts, w, stats = resolve(interp, clumped, counts, u, col, falloff=0.25)
+    assert stats["unresolved"] > 0 and stats["after"] == stats["unresolved"]
+    assert stats["before"] == stats["after"]
+    bad = colliding(pts, counts, col, 0.0)
+    assert bad.sum() == stats["after"] and (w[bad] == 1).all()
+    np.testing.assert_array_equal(pts[:64][bad[:64]], clumped[:64][bad[:64]])  # the best there is: the guide
+    assert (pts[64:] == interp[64:]).all()
+
+
+def largest_weight_change(step, direction, frames=16, around=1.3):
+    rng = np.random.default_rng(5)
+    interp, clumped, counts, u = hairs_over_sphere(rng.uniform(0.05, 0.7, 30), rng.uniform(-0.4, 0.4, 30),
+                                                   around=around)
+    v, f = icosphere(level=3, centre=np.zeros(3))
+    weights = []
+    for frame in range(frames):
+        col = Collider(v + CENTRE + frame * step * np.asarray(direction), f)
+        pts, w, stats = resolve(interp, clumped, counts, u, col, falloff=0.25)
+        assert stats["after"] == 0 and stats["before"] > 0
+        weights.append(w.astype(np.float64))
+    return np.abs(np.diff(weights, axis=0)).max()
+
+
+@pytest.mark.parametrize("direction", [[1.0, 0.0, 0.0], [0.6, 0.3, 0.74]])
+def test_moving_sphere_gives_a_bounded_weight_change_per_frame(direction):
+    step, around = 0.002, 1.3  # collider motion per frame; the guides' clearance radius
+    change = largest_weight_change(step, direction, around=around)
+    # Along +x (each CV's path to its guide is horizontal along x) the blend that clears a CV
+    # moves by step / gap, the gap (the path's length) being at least around - 1 where the
+    # sphere is cut through; spreading scales changes by at most 1 and bisection adds at most
+    # two quanta of 2**-steps. The oblique motion is held to the same bound (it measures ~2.2 step).
+    quantum = 2.0 ** -collision.BISECTION_STEPS
+    assert 0 < change <= step / (around - 1.0) + 2 * quantum
+    # No step in it: half the motion, about half the change.
+    assert largest_weight_change(step / 2, direction, around=around) <= 0.6 * change + 2 * quantum
+
+
+def test_near_excludes_far_hairs(sphere):
+    col = Collider(*sphere)
+    interp, _, counts, _ = hairs_over_sphere(np.array([0.2, 0.99, 1.5, 40.0]), np.array([0.0, 0.0, 0.0, 0.0]))
+    np.testing.assert_array_equal(near(interp, counts, col, 0.0), [True, True, False, False])
+    np.testing.assert_array_equal(near(interp, counts, col, 0.6), [True, True, True, False])
+    rays = col.rays
+    colliding(interp[-32:], counts[-1:], col, 0.0)
+    assert col.rays == rays  # a far hair costs no rays
