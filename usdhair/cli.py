@@ -1,6 +1,7 @@
 """The `usdhair` command line: thin front end over the library."""
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -26,6 +27,10 @@ def _parser():
     res.add_argument("--frames", type=_frames, help="inclusive START-END (default: the stage's time codes)")
     res.add_argument("--prim", action="append", default=[], metavar="PATH",
                      help="render prim to resolve (repeatable; default: every prim with HairInterpolationAPI)")
+    res.add_argument("--stats", metavar="FILE.json",
+                     help="write per-frame collision counts (before, after, unresolved) as JSON")
+    res.add_argument("--debug-primvars", action="store_true",
+                     help="also write primvars:hair:debug:collisionWeight per CV, for usdview")
     res.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
     con = sub.add_parser("connect", help="write the guides' connectivity mesh and hair:connectivity into a layer "
@@ -109,8 +114,24 @@ def _resolve(args):
             print(f"no STAGE given: building the bundled sample in {folder}", file=sys.stderr)
         stage = sample.build(folder)
     output = Path(args.output) if args.output else Path(stage).with_name("hair.usdc")
-    report = resolve(stage, output, frames=args.frames, prims=args.prim, progress=not args.quiet)
+    stats = Path(args.stats).absolute() if args.stats else None
+    if stats is not None and not stats.parent.is_dir():
+        raise UsdHairError(f"{stats}: folder {stats.parent} does not exist")
+    report = resolve(stage, output, frames=args.frames, prims=args.prim, progress=not args.quiet,
+                     debug_primvars=args.debug_primvars)
+    if stats is not None:
+        stats.write_text(json.dumps({"output": str(report.output), "frames": report.frames,
+                                     "collisions": report.collisions}, indent=1) + "\n")
+    unresolved = [c for c in report.collisions if c["unresolved"]]
+    for c in unresolved:  # a warning even with --quiet: the result still penetrates there
+        print(f"usdhair: warning: {c['prim']} frame {c['frame']}: {c['unresolved']} render CVs still collide "
+              "(their dominant guide penetrates the collider there); kept the best result", file=sys.stderr)
     if not args.quiet:
+        if report.collisions:
+            before = sum(c["before"] for c in report.collisions)
+            after = sum(c["after"] for c in report.collisions)
+            print(f"collisions: {before:,} colliding render CVs before resolution, {after:,} after, summed over "
+                  f"{len(report.frames)} frames ({len(unresolved)} frame(s) with unresolved CVs)")
         per_frame = report.seconds / len(report.frames)
         print(f"wrote {report.output}: {len(report.prims)} prim(s), {report.points_per_frame:,} points x "
               f"{len(report.frames)} frames ({report.frames[0]}-{report.frames[-1]}), {per_frame:.2f} s/frame")

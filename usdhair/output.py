@@ -63,11 +63,14 @@ class AtomicLayer:
 class OutputLayer(AtomicLayer):
     """The resolve output: `with OutputLayer(path, stage, frames, prim_paths) as out: out.write(...); out.save()`."""
 
-    def __init__(self, path, stage, frames, prim_paths):
+    DEBUG_COLLISION_WEIGHT = "primvars:hair:debug:collisionWeight"
+
+    def __init__(self, path, stage, frames, prim_paths, debug_paths=()):
         super().__init__(path)
         self.stage = stage
         self.frames = frames
         self.prim_paths = prim_paths
+        self.debug_paths = debug_paths
 
     def __enter__(self):
         super().__enter__()
@@ -84,7 +87,18 @@ class OutputLayer(AtomicLayer):
             points = Sdf.AttributeSpec(spec, "points", Sdf.ValueTypeNames.Point3fArray)
             extent = Sdf.AttributeSpec(spec, "extent", Sdf.ValueTypeNames.Float3Array)
             self.attrs[str(path)] = (points.path, extent.path)
+        self.debug = {}
+        for path in self.debug_paths:
+            spec = layer.GetPrimAtPath(path)
+            attr = Sdf.AttributeSpec(spec, self.DEBUG_COLLISION_WEIGHT, Sdf.ValueTypeNames.FloatArray)
+            attr.SetInfo("interpolation", "vertex")
+            self.debug[str(path)] = attr.path
         return self
+
+    def write_debug(self, prim_path, frame, collision_weight):
+        """collision_weight (P,) float32: each CV's blend toward its dominant guide from collisions."""
+        value = Vt.FloatArray.FromNumpy(np.ascontiguousarray(collision_weight, dtype=np.float32))
+        self.layer.SetTimeSample(self.debug[str(prim_path)], frame, value)
 
     def write(self, prim_path, frame, points, pad=0.0):
         """points (P, 3) float32 at `frame`; extent is their bounds grown by `pad` (half the widest width)."""

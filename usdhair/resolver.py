@@ -17,7 +17,8 @@ from . import stage as io
 from . import tokens
 from .errors import UsdHairError
 from . import controls
-from .kernels import binding, connectivity, curves, interpolation, pull, spread, weights
+from .colliders import Colliders
+from .kernels import binding, collision, connectivity, curves, interpolation, pull, spread, weights
 from .output import OutputLayer
 
 
@@ -104,6 +105,9 @@ class PrimResolver:
         if not self.manual_animated and not self.breaks.authored:
             self.weights = weights.combine(self.base, self.onehot, blend=self.blend) if self.blend is not None else self.base
 
+        self.colliders = Colliders(render)
+        self.collisions, self.collision_weight = None, None
+
         widths = UsdGeom.Curves(render).GetWidthsAttr().Get(Usd.TimeCode.Default())
         self.pad = 0.5 * float(np.max(widths)) if widths else 0.0
 
@@ -169,10 +173,37 @@ class PrimResolver:
         return pull.pull(points, *self.pull) if self.pull is not None else points
 
     def points(self, frame):
-        """(N, 3) float32 render CV positions at `frame`."""
+        """(N, 3) float32 render CV positions at `frame`; after it, `collisions` holds this frame's
+        collision stats (None without colliders) and `collision_weight` (N,) the collision blend."""
         table = self.transfer.table(self.guide_points(frame))
         t = self.transfer
-        return interpolation.transfer(table, t.lookup, t.offsets, self._frame_weights(frame, table))
+        points = interpolation.transfer(table, t.lookup, t.offsets, self._frame_weights(frame, table))
+        self.collisions, self.collision_weight = None, None
+        if self.colliders.active:
+            points = self._collide(frame, table, points)
+        return points
+
+    def _collide(self, frame, table, points):
+        """Shift colliding render CVs toward their dominant guide (kernels.collision), in place."""
+        c, t = self.colliders, self.transfer
+        collider = c.at(frame)
+        near = collision.near(points, self.counts, collider, c.offset)
+        self.collision_weight = np.zeros(len(points), dtype=np.float32)
+        self.collisions = {"frame": frame, "prim": str(self.path), "hairs_near": int(near.sum()),
+                           "before": 0, "after": 0, "unresolved": 0, "iterations": 0, "rays": 0}
+        if not near.any():
+            return points
+        cvs = np.flatnonzero(np.repeat(near, self.counts))
+        frac = None if t.lookup.frac is None else t.lookup.frac[cvs]
+        sub = interpolation.Lookup(np.ascontiguousarray(t.lookup.rows[:, cvs]), frac)
+        clumped = interpolation.transfer(table, sub, np.ascontiguousarray(t.offsets[:, :, cvs]),
+                                         np.ascontiguousarray(self.onehot[:, cvs]))
+        fixed, weight, stats = collision.resolve(points[cvs], clumped, self.counts[near], t.render_u[cvs], collider,
+                                                 c.offset, c.falloff, c.max_iterations)
+        points[cvs] = fixed
+        self.collision_weight[cvs] = weight
+        self.collisions.update({k: int(v) for k, v in stats.items()})
+        return points
 
 
 @dataclass
@@ -184,6 +215,7 @@ class Report:
     frames: list
     points_per_frame: int
     seconds: float
+    collisions: list  # per frame and prim with colliders: {"frame", "prim", "before", "after", "unresolved", ...}
 
 
 class Progress:
@@ -205,12 +237,13 @@ class Progress:
         sys.stderr.flush()
 
 
-def resolve(stage_path, output, frames=None, prims=(), progress=False):
+def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_primvars=False):
     """Resolve render hairs and write the output layer.
 
     stage_path: the shot; output: the layer to write (.usdc by default); frames: (start, end)
     inclusive, default the stage's start-end time codes; prims: render prim paths, default
-    every BasisCurves with HairInterpolationAPI; progress: draw a bar on stderr.
+    every BasisCurves with HairInterpolationAPI; progress: draw a bar on stderr;
+    debug_primvars: also write primvars:hair:debug:collisionWeight (per CV) for usdview.
     Returns a Report. Raises UsdHairError on bad input; the output path is then untouched.
     """
     began = time.perf_counter()
@@ -221,11 +254,17 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False):
     for r in resolvers[1:]:
         r.frame_range(stage, (frame_list[0], frame_list[-1]))
     bar = Progress(len(frame_list), f"resolving {len(resolvers)} prim(s)", progress)
-    with OutputLayer(output, stage, frame_list, [r.path for r in resolvers]) as out:
+    debug = [r.path for r in resolvers if r.colliders.active] if debug_primvars else []
+    collisions = []
+    with OutputLayer(output, stage, frame_list, [r.path for r in resolvers], debug) as out:
         for i, frame in enumerate(frame_list):
             for r in resolvers:
                 out.write(r.path, frame, r.points(frame), r.pad)
+                if r.collisions is not None:
+                    collisions.append(r.collisions)
+                if r.path in debug:
+                    out.write_debug(r.path, frame, r.collision_weight)
             out.save()
             bar.update(i + 1)
     return Report(out.path, [str(r.path) for r in resolvers], frame_list,
-                  sum(int(r.counts.sum()) for r in resolvers), time.perf_counter() - began)
+                  sum(int(r.counts.sum()) for r in resolvers), time.perf_counter() - began, collisions)

@@ -1,0 +1,221 @@
+"""Collision resolution through USD: hairs interpolated between guides that pass either side of a sphere."""
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import edit, read_output
+from pxr import Gf, Sdf, Usd, UsdGeom, Vt
+import usdhair
+from usdhair import cli, tokens
+from usdhair.resolver import PrimResolver
+
+HAIR = "/World/Groom/Hair"
+K = 24  # CVs per hair and per guide
+
+
+def uv_sphere(radius=1.0, rings=24, segments=48):
+    """(points (V, 3), faceVertexCounts, faceVertexIndices): quads and pole triangles, outward (rightHanded)."""
+    theta = np.linspace(0, np.pi, rings + 1)[1:-1]
+    phi = np.linspace(0, 2 * np.pi, segments, endpoint=False)
+    t, p = np.meshgrid(theta, phi, indexing="ij")
+    pts = radius * np.stack([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)], axis=-1).reshape(-1, 3)
+    pts = np.vstack([[0, 0, radius], pts, [0, 0, -radius]])
+    ring = lambda i, j: 1 + i * segments + (j % segments)  # noqa: E731
+    counts, idx = [], []
+    for j in range(segments):
+        counts.append(3), idx.extend([0, ring(0, j), ring(0, j + 1)])
+        counts.append(3), idx.extend([len(pts) - 1, ring(rings - 2, j + 1), ring(rings - 2, j)])
+    for i in range(rings - 2):
+        for j in range(segments):
+            counts.append(4), idx.extend([ring(i, j), ring(i + 1, j), ring(i + 1, j + 1), ring(i, j + 1)])
+    return pts, counts, idx
+
+
+CENTRE = np.array([0.0, 0.0, -3.0])  # the sphere (radius 1), below the groom's roots
+
+
+def strands(xy, top=1.5, bottom=-4.5):
+    """(n, K, 3) straight strands hanging down -z from (x, y, top)."""
+    z = np.linspace(top, bottom, K)
+    out = np.zeros((len(xy), K, 3))
+    out[..., 0], out[..., 1], out[..., 2] = xy[:, None, 0], xy[:, None, 1], z[None, :]
+    return out
+
+
+def wrapped(guides, amplitude):
+    """The guides bent out sideways (away from x = 0) around the sphere's height: a shoulder."""
+    out = guides.copy()
+    z = guides[..., 2]
+    out[..., 0] += np.sign(guides[..., 0]) * amplitude * np.exp(-((z - CENTRE[2]) / 1.2) ** 2)
+    return out
+
+
+def shot(tmp_path, colliders=True, sphere_frames=None, xform_frames=None, offset=None, amplitude=1.7,
+         name="shot.usda"):
+    """Two columns of guides at x = +-0.3 and render hairs between them, straight at rest. Every frame the
+    guides wrap around a unit sphere below the roots, clear of it; the hairs interpolated between them
+    cut straight through it. sphere_frames / xform_frames: {frame: shift of the sphere}."""
+    ys = np.linspace(-1.5, 1.5, 7)
+    guide_xy = np.array([(x, y) for x in (-0.3, 0.3) for y in ys])
+    guides = strands(guide_xy)
+    rng = np.random.default_rng(0)
+    hair_xy = np.column_stack([rng.uniform(-0.25, 0.25, 400), rng.uniform(-1.45, 1.45, 400)])
+    hairs = strands(hair_xy)
+    n = len(ys)
+    tris = [t for i in range(n - 1) for t in ((i, n + i, n + i + 1), (i, n + i + 1, i + 1))]
+
+    stage = Usd.Stage.CreateNew(str(tmp_path / name))
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(3)
+    g = UsdGeom.BasisCurves.Define(stage, "/World/Guides")
+    g.CreateCurveVertexCountsAttr([K] * len(guides))
+    g.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(guides.reshape(-1, 3).astype(np.float32)))
+    for f in (1, 2, 3):
+        g.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wrapped(guides, amplitude).reshape(-1, 3).astype(np.float32)), f)
+    g.GetPrim().ApplyAPI(tokens.GUIDES_API)
+    mesh = UsdGeom.Mesh.Define(stage, "/World/Connectivity")
+    mesh.CreateFaceVertexCountsAttr([3] * len(tris))
+    mesh.CreateFaceVertexIndicesAttr([i for t in tris for i in t])
+    g.GetPrim().CreateRelationship(tokens.CONNECTIVITY).SetTargets([mesh.GetPath()])
+    h = UsdGeom.BasisCurves.Define(stage, HAIR)
+    h.CreateCurveVertexCountsAttr([K] * len(hairs))
+    h.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(hairs.reshape(-1, 3).astype(np.float32)))
+    h.GetPrim().ApplyAPI(tokens.INTERPOLATION_API)
+    h.GetPrim().CreateRelationship(tokens.GUIDES).SetTargets([g.GetPath()])
+    pts, counts, idx = uv_sphere()
+    pts = pts + CENTRE
+    body = UsdGeom.Xform.Define(stage, "/World/Body")
+    sphere = UsdGeom.Mesh.Define(stage, "/World/Body/Sphere")
+    sphere.CreateFaceVertexCountsAttr(counts)
+    sphere.CreateFaceVertexIndicesAttr(idx)
+    sphere.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(pts.astype(np.float32)))
+    for f, shift in (sphere_frames or {}).items():
+        sphere.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy((pts + shift).astype(np.float32)), f)
+    if xform_frames:
+        op = body.AddTranslateOp()
+        for f, shift in xform_frames.items():
+            op.Set(Gf.Vec3d(*shift), f)
+    if colliders:
+        h.GetPrim().CreateRelationship(tokens.COLLIDERS).SetTargets([body.GetPath()])
+    if offset is not None:
+        h.GetPrim().CreateAttribute(tokens.COLLISION_OFFSET, Sdf.ValueTypeNames.Float).Set(offset)
+    stage.GetRootLayer().Save()
+    return tmp_path / name, hairs.reshape(-1, 3)
+
+
+def inside(points, shift=(0, 0, 0), radius=1.0, tol=0.02):
+    """Points deeper than tol inside the sphere (tol covers the tessellation's inscribed faces)."""
+    return np.linalg.norm(points - CENTRE - np.asarray(shift), axis=1) < radius - tol
+
+
+def crossing(points, shift=(0, 0, 0), radius=1.0, tol=0.02):
+    """Per hair segment: does it pass deeper than tol inside the sphere?"""
+    p = points.reshape(-1, K, 3) - CENTRE - np.asarray(shift)
+    a, b = p[:, :-1].reshape(-1, 3), p[:, 1:].reshape(-1, 3)
+    d = b - a
+    t = np.clip(-(a * d).sum(axis=1) / np.maximum((d * d).sum(axis=1), 1e-30), 0, 1)
+    return np.linalg.norm(a + t[:, None] * d, axis=1) < radius - tol
+
+
+def test_resolution_clears_the_collider_and_leaves_far_hairs_alone(tmp_path):
+    (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()
+    plain, rest = shot(tmp_path / "a", colliders=False)
+    fixed, _ = shot(tmp_path / "b")
+    usdhair.resolve(plain, tmp_path / "plain.usdc")
+    report = usdhair.resolve(fixed, tmp_path / "fixed.usdc")
+    before, after = read_output(tmp_path / "plain.usdc")[2], read_output(tmp_path / "fixed.usdc")[2]
+    assert inside(before).sum() > 500 and crossing(before).sum() > 500
+    assert inside(after).sum() == 0 and crossing(after).sum() == 0
+    far = np.repeat(np.abs(rest.reshape(-1, K, 3)[:, 0, 1]) > 1.25, K)  # hairs that pass beside the sphere
+    assert far.sum() > 0
+    np.testing.assert_array_equal(after[far], before[far])
+    stats = [c for c in report.collisions if c["frame"] == 2][0]
+    assert stats["before"] > 0 and stats["after"] == 0 and stats["unresolved"] == 0
+
+
+def test_correction_follows_a_slowly_moving_collider_smoothly(tmp_path):
+    frames = {f: (0.02 * (f - 1), 0.0, 0.0) for f in (1, 2, 3)}
+    path, _ = shot(tmp_path, sphere_frames=frames)
+    stage = Usd.Stage.Open(str(path))
+    r = PrimResolver(stage.GetPrimAtPath(HAIR))
+    weights = []
+    for f in (1, 2, 3):
+        pts = r.points(f)
+        assert inside(pts, frames[f]).sum() == 0
+        weights.append(r.collision_weight.copy())
+    step = max(np.abs(weights[1] - weights[0]).max(), np.abs(weights[2] - weights[1]).max())
+    assert step < MAX_WEIGHT_STEP, step
+
+
+MAX_WEIGHT_STEP = 0.15  # per-CV change of the collision blend for a 0.02 move (1% of the diameter); measured 0.085
+
+
+def test_an_animated_xform_collides_like_baked_points(tmp_path):
+    (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()
+    shift = {1: (0, 0, 0), 2: (0.1, 0.05, -0.05), 3: (0.15, 0.0, 0.05)}
+    baked, _ = shot(tmp_path / "a", sphere_frames=shift)
+    moved, _ = shot(tmp_path / "b", xform_frames=shift)
+    usdhair.resolve(baked, tmp_path / "baked.usdc")
+    usdhair.resolve(moved, tmp_path / "moved.usdc")
+    a, b = read_output(tmp_path / "baked.usdc"), read_output(tmp_path / "moved.usdc")
+    for f in (1, 2, 3):
+        # Equal up to the float32 rounding of the baked points, which the bisection may resolve differently.
+        np.testing.assert_allclose(a[f], b[f], atol=1e-4)
+        assert inside(b[f], shift[f]).sum() == 0
+
+
+def test_offset_keeps_clearance(tmp_path):
+    path, _ = shot(tmp_path, offset=0.1)
+    usdhair.resolve(path, tmp_path / "out.usdc")
+    out = read_output(tmp_path / "out.usdc")[2]
+    assert inside(out, radius=1.1, tol=0.03).sum() == 0
+
+
+def test_unresolvable_collisions_are_reported(tmp_path, capsys):
+    path, _ = shot(tmp_path, amplitude=0.2)  # the guides themselves pass through the sphere
+    assert cli.main(["resolve", str(path), "-o", str(tmp_path / "out.usdc"), "--quiet",
+                     "--stats", str(tmp_path / "stats.json"), "--debug-primvars"]) == 0
+    err = capsys.readouterr().err
+    assert "warning" in err and "dominant guide penetrates" in err
+    stats = json.loads((tmp_path / "stats.json").read_text())
+    assert all(c["unresolved"] > 0 for c in stats["collisions"])
+    layer = Sdf.Layer.OpenAsAnonymous(str(tmp_path / "out.usdc"))
+    attr = Sdf.Path(HAIR).AppendProperty("primvars:hair:debug:collisionWeight")
+    weight = np.asarray(layer.QueryTimeSample(attr, 2))
+    assert weight.shape == (400 * K,) and weight.max() == 1.0 and weight.min() == 0.0
+
+
+def no_mesh_target(stage):
+    UsdGeom.Xform.Define(stage, "/World/Empty")
+    stage.GetPrimAtPath(HAIR).GetRelationship(tokens.COLLIDERS).SetTargets(["/World/Empty"])
+
+
+def no_faces(stage):
+    UsdGeom.Mesh.Get(stage, "/World/Body/Sphere").GetFaceVertexCountsAttr().Set([])
+
+
+def nan_points(stage):
+    attr = UsdGeom.Mesh.Get(stage, "/World/Body/Sphere").GetPointsAttr()
+    pts = np.asarray(attr.Get()).copy()
+    pts[3] = np.nan
+    attr.Set(Vt.Vec3fArray.FromNumpy(pts))
+
+
+def negative_offset(stage):
+    stage.GetPrimAtPath(HAIR).CreateAttribute(tokens.COLLISION_OFFSET, Sdf.ValueTypeNames.Float).Set(-0.1)
+
+
+@pytest.mark.parametrize("change, needle", [
+    (no_mesh_target, "/World/Empty, which is not a Mesh and has no Mesh under it"),
+    (no_faces, "/World/Body/Sphere.faceVertexCounts: the collider has no faces"),
+    (nan_points, "/World/Body/Sphere.points: NaN"),
+    (negative_offset, f"{HAIR}.{tokens.COLLISION_OFFSET}"),
+], ids=["not a mesh", "no faces", "nan", "negative offset"])
+def test_bad_colliders_are_clear_errors(tmp_path, change, needle):
+    path, _ = shot(tmp_path)
+    edit(path, change)
+    with pytest.raises(usdhair.UsdHairError, match=needle.replace(".", r"\.")):
+        usdhair.resolve(path, tmp_path / "out.usdc")
+    assert not (tmp_path / "out.usdc").exists()

@@ -1,0 +1,92 @@
+"""USD edge: the collision geometry of a render prim (hair:colliders), per frame.
+
+Every Mesh targeted by hair:colliders, or under a targeted prim, is brought into the
+render prim's space each frame (animated points and animated transforms alike),
+fan-triangulated, and handed to the collision kernel. The embree scene is rebuilt only
+when the colliders moved since the previous frame.
+"""
+
+import numpy as np
+from pxr import Usd, UsdGeom
+
+from . import stage as io
+from . import tokens
+from .errors import UsdHairError
+from .kernels import collision
+from .kernels.geometry import fan_triangulate
+
+
+def _where(prim, prop):
+    return f"{prim.GetPath()}.{prop}"
+
+
+class Colliders:
+    """The colliders of one render prim and its collision settings; `.at(frame)` -> kernel Collider."""
+
+    def __init__(self, render):
+        self.render = render
+        rel = render.GetRelationship(tokens.COLLIDERS)
+        targets = rel.GetForwardedTargets() if rel else []
+        self.meshes = []
+        for path in targets:
+            prim = render.GetStage().GetPrimAtPath(path)
+            if not prim:
+                raise UsdHairError(f"{_where(render, tokens.COLLIDERS)}: targets {path}, which does not exist")
+            found = [p for p in Usd.PrimRange(prim) if p.IsA(UsdGeom.Mesh)]
+            if not found:
+                raise UsdHairError(f"{_where(render, tokens.COLLIDERS)}: targets {path}, which is not a Mesh and "
+                                   "has no Mesh under it")
+            self.meshes += [m for m in found if m not in self.meshes]
+        self.topology = [self._topology(m) for m in self.meshes]
+        self.offset = self._setting(tokens.COLLISION_OFFSET, 0.0, lambda v: v >= 0, "must be >= 0")
+        self.falloff = self._setting(tokens.COLLISION_FALLOFF, 0.25, lambda v: 0 <= v <= 1, "must lie in [0, 1]")
+        self.max_iterations = int(self._setting(tokens.COLLISION_MAX_ITERATIONS, 8, lambda v: v >= 0, "must be >= 0"))
+        self._key = None
+        self._collider = None
+
+    @property
+    def active(self):
+        return bool(self.meshes)
+
+    def _setting(self, name, fallback, ok, rule):
+        attr = self.render.GetAttribute(name)
+        value = attr.Get() if attr else None
+        value = fallback if value is None else value
+        if not np.isfinite(value) or not ok(value):
+            raise UsdHairError(f"{_where(self.render, name)}: {value:g} {rule}")
+        return float(value)
+
+    def _topology(self, prim):
+        mesh = UsdGeom.Mesh(prim)
+        fc = np.asarray(mesh.GetFaceVertexCountsAttr().Get() or [], dtype=np.int64)
+        fvi = np.asarray(mesh.GetFaceVertexIndicesAttr().Get() or [], dtype=np.int64)
+        tris = fvi[fan_triangulate(fc)] if len(fc) and len(fvi) == fc.sum() else np.zeros((0, 3), np.int64)
+        if len(tris) == 0:
+            raise UsdHairError(f"{_where(prim, 'faceVertexCounts')}: the collider has no faces")
+        flip = mesh.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded
+        return (tris[:, [0, 2, 1]] if flip else tris), int(fvi.max())
+
+    def geometry(self, frame):
+        """(vertices (V, 3) float64, triangles (T, 3)) of all colliders at `frame`, in the render prim's space."""
+        time = Usd.TimeCode(frame)
+        vertices, triangles, start = [], [], 0
+        for prim, (tris, top) in zip(self.meshes, self.topology):
+            pts = UsdGeom.Mesh(prim).GetPointsAttr().Get(time)
+            pts = np.asarray(pts if pts is not None else [], dtype=np.float64).reshape(-1, 3)
+            if len(pts) <= top:
+                raise UsdHairError(f"{_where(prim, 'points')}: {len(pts)} points at frame {frame:g}, but "
+                                   f"faceVertexIndices use index {top}")
+            if not np.isfinite(pts).all():
+                raise UsdHairError(f"{_where(prim, 'points')}: NaN or inf at frame {frame:g}")
+            vertices.append(io.apply_transform(pts, io.local_to(prim, self.render, time)))
+            triangles.append(tris + start)
+            start += len(pts)
+        return np.concatenate(vertices), np.concatenate(triangles)
+
+    def at(self, frame):
+        """The kernel Collider at `frame`; the previous frame's when nothing moved."""
+        vertices, triangles = self.geometry(frame)
+        key = (vertices.tobytes(), triangles.shape)
+        if key != self._key:
+            self._key, self._collider = key, collision.Collider(vertices, triangles)
+        return self._collider
