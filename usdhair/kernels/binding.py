@@ -8,17 +8,24 @@ from .geometry import closest_point_barycentrics, plane_barycentrics
 CANDIDATES = 12  # nearest triangles (by centroid) searched per point
 
 
-def nearest_triangle(points, vertices, triangles, chunk=16384):
+def centroid_tree(vertices, triangles):
+    """A KD-tree of the triangles' centroids, for nearest_triangle's repeated queries."""
+    return cKDTree(np.asarray(vertices, dtype=np.float64)[np.asarray(triangles)].mean(axis=1))
+
+
+def nearest_triangle(points, vertices, triangles, chunk=16384, tree=None):
     """The triangle closest to each point and the barycentrics of the closest point on it.
 
-    points (Q, 3), vertices (V, 3), triangles (T, 3) int -> (tri (Q,) int64,
-    bary (Q, 3) float64 non-negative, summing to 1). Inside a triangle the
-    barycentrics are those of the point's projection; outside they are clamped.
+    points (Q, 3), vertices (V, 3), triangles (T, 3) int, tree from centroid_tree (built
+    here when None) -> (tri (Q,) int64, bary (Q, 3) float64 non-negative, summing to 1).
+    Inside a triangle the barycentrics are those of the point's projection; outside they
+    are clamped.
     """
     points = np.asarray(points, dtype=np.float64)
     corners = np.asarray(vertices, dtype=np.float64)[np.asarray(triangles)]  # (T, 3, 3)
     k = min(CANDIDATES, len(corners))
-    _, cand = cKDTree(corners.mean(axis=1)).query(points, k=k)
+    tree = centroid_tree(vertices, triangles) if tree is None else tree
+    _, cand = tree.query(points, k=k)
     cand = cand.reshape(len(points), k)
     tri = np.empty(len(points), dtype=np.int64)
     bary = np.empty((len(points), 3))

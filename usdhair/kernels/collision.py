@@ -16,7 +16,7 @@ import numpy as np
 from embreex import mesh_construction, rtcore_scene
 from scipy.spatial import cKDTree
 
-from .binding import nearest_triangle
+from .binding import centroid_tree, nearest_triangle
 from .curves import offsets
 from .geometry import bounds, normalize
 
@@ -61,6 +61,7 @@ class Collider:
         # Any surface point lies within the longest edge of some vertex: a safe search radius.
         self._edge = float(np.sqrt((edges ** 2).sum(axis=2)).max(initial=0.0))
         self._vertex_tree = cKDTree(self.vertices)
+        self._centroid_tree = None  # built on the first distance query
 
     def _to_local(self, points):
         return np.ascontiguousarray((np.asarray(points, dtype=np.float64) - self._centre) / self._scale,
@@ -133,7 +134,9 @@ class Collider:
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if len(points) == 0 or len(self.triangles) == 0:
             return np.full(len(points), np.inf)
-        tri, bary = nearest_triangle(points, self.vertices, self.triangles)
+        if self._centroid_tree is None:
+            self._centroid_tree = centroid_tree(self.vertices, self.triangles)
+        tri, bary = nearest_triangle(points, self.vertices, self.triangles, tree=self._centroid_tree)
         closest = np.einsum("qk,qkj->qj", bary, self.vertices[self.triangles[tri]])
         return np.sqrt(((points - closest) ** 2).sum(axis=1))
 
