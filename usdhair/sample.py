@@ -191,7 +191,7 @@ def capsule(radius=BODY_RADIUS, half=BODY_HALF, around=64, cap_rings=16, side_ri
     """A closed capsule along x centred at the origin, outward-wound (rightHanded).
 
     -> (points (V, 3), faceVertexCounts, faceVertexIndices): quads, and triangle fans at the
-    two poles; 2 * around * (2 * cap_rings + side_rings - 2) triangles once triangulated
+    two poles; 2 * around * (2 * cap_rings + side_rings - 1) triangles once triangulated
     (7,040 by default). Its vertices lie on the capsule, its faces just inside it.
     """
     a = np.linspace(-np.pi / 2, 0.0, cap_rings + 1)[1:]
