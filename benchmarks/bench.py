@@ -844,8 +844,6 @@ def collision_rows(c, rep):
          f"{c['hairs_near_median']:,.0f} ({100 * c['near_fraction']:.1f} %)", "~10 %", ""),
         ("  render CVs colliding before / after / unresolved, median per frame",
          f"{c['before_median']:,.0f} / {c['after_median']:,.0f} / {c['unresolved_median']:,.0f}", "", ""),
-        ("  per frame: " + " ".join(f"{p['frame']}:{p['before']}/{p['after']}/{p['unresolved']}" for p in c["per_frame"]),
-         "", "", ""),
         (f"  moved by the pass at frame {c['frames'][n // 2]}: CVs / hairs; CVs colliding in the output",
          f"{c['moved_cvs_mid']:,} / {c['moved_hairs_mid']:,}; {c['colliding_after_mid']}", "", ""),
         (f"points(frame) with the collider, median of {len(c['points_with_all'])}", f"{c['points_with_median']:.3f} s/frame",
@@ -958,6 +956,9 @@ def report(res, args):
         print_table(controls_rows(res["controls"], rep))
     if "collision" in res:
         print_table(collision_rows(res["collision"], rep))
+        if "per_frame" in res["collision"]:
+            print("collision per frame, before/after/unresolved render CVs: " + " ".join(
+                f"{p['frame']}:{p['before']}/{p['after']}/{p['unresolved']}" for p in res["collision"]["per_frame"]))
     print("(medians are over the repeats/frames named; the machine is shared, so expect noise)")
 
 
