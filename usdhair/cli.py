@@ -122,10 +122,12 @@ def _resolve(args):
     if stats is not None:
         stats.write_text(json.dumps({"output": str(report.output), "frames": report.frames,
                                      "collisions": report.collisions}, indent=1) + "\n")
-    unresolved = [c for c in report.collisions if c["unresolved"]]
+    unresolved = [c for c in report.collisions if c["after"]]
     for c in unresolved:  # a warning even with --quiet: the result still penetrates there
-        print(f"usdhair: warning: {c['prim']} frame {c['frame']}: {c['unresolved']} render CVs still collide "
-              "(their dominant guide penetrates the collider there); kept the best result", file=sys.stderr)
+        why = (f"{c['unresolved']} of them because their dominant guide penetrates the collider there"
+               if c["unresolved"] else "hair:collision:maxIterations ran out")
+        print(f"usdhair: warning: {c['prim']} frame {c['frame']}: {c['after']} render CVs still collide ({why}); "
+              "kept the best result", file=sys.stderr)
     if not args.quiet:
         if report.collisions:
             before = sum(c["before"] for c in report.collisions)

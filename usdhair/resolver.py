@@ -184,25 +184,34 @@ class PrimResolver:
         return points
 
     def _collide(self, frame, table, points):
-        """Shift colliding render CVs toward their dominant guide (kernels.collision), in place."""
+        """Shift colliding render CVs toward their dominant guide (kernels.collision), in place.
+
+        Detection runs on the interpolated hairs first; only hairs with a colliding CV get their
+        dominant-guide carry computed and go through the resolution."""
         c, t = self.colliders, self.transfer
         collider = c.at(frame)
-        near = collision.near(points, self.counts, collider, c.offset)
         self.collision_weight = np.zeros(len(points), dtype=np.float32)
-        self.collisions = {"frame": frame, "prim": str(self.path), "hairs_near": int(near.sum()),
+        rays = collider.rays
+        near = collision.near(points, self.counts, collider, c.offset)
+        self.collisions = {"frame": frame, "prim": str(self.path), "hairs_near": int(near.sum()), "hairs_colliding": 0,
                            "before": 0, "after": 0, "unresolved": 0, "iterations": 0, "rays": 0}
-        if not near.any():
+        hits = collision.colliding(points, self.counts, collider, c.offset, near) if near.any() else near[:0]
+        hairs = np.logical_or.reduceat(hits, curves.offsets(self.counts)[:-1]) if hits.any() else None
+        if hairs is None:
+            self.collisions["rays"] = collider.rays - rays
             return points
-        cvs = np.flatnonzero(np.repeat(near, self.counts))
+        cvs = np.flatnonzero(np.repeat(hairs, self.counts))
         frac = None if t.lookup.frac is None else t.lookup.frac[cvs]
         sub = interpolation.Lookup(np.ascontiguousarray(t.lookup.rows[:, cvs]), frac)
         clumped = interpolation.transfer(table, sub, np.ascontiguousarray(t.offsets[:, :, cvs]),
                                          np.ascontiguousarray(self.onehot[:, cvs]))
-        fixed, weight, stats = collision.resolve(points[cvs], clumped, self.counts[near], t.render_u[cvs], collider,
+        fixed, weight, stats = collision.resolve(points[cvs], clumped, self.counts[hairs], t.render_u[cvs], collider,
                                                  c.offset, c.falloff, c.max_iterations)
         points[cvs] = fixed
         self.collision_weight[cvs] = weight
         self.collisions.update({k: int(v) for k, v in stats.items()})
+        self.collisions["hairs_colliding"] = int(hairs.sum())
+        self.collisions["rays"] = collider.rays - rays
         return points
 
 

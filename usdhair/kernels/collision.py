@@ -232,17 +232,20 @@ def _tests(points, is_root, collider, offset):
     return point_bad, crossing
 
 
-def colliding(points, counts, collider, offset):
+def colliding(points, counts, collider, offset, near_hairs=None):
     """Which CVs collide.
 
-    points (N, 3) float32, counts (H,), collider Collider, offset float -> (N,) bool: the CV is
-    inside the collider, closer than offset to its surface, or the segment arriving at it from
-    the previous CV of its hair crosses the surface. Only hairs ``near`` the collider are tested.
+    points (N, 3) float32, counts (H,), collider Collider, offset float, near_hairs (H,) bool
+    from ``near`` (computed here when None) -> (N,) bool: the CV is inside the collider, closer
+    than offset to its surface, or the segment arriving at it from the previous CV of its hair
+    crosses the surface. Only hairs near the collider are tested.
     """
     points = np.asarray(points)
     counts = np.asarray(counts, dtype=np.int64)
     out = np.zeros(len(points), dtype=bool)
-    hairs = np.flatnonzero(near(points, counts, collider, offset))
+    if near_hairs is None:
+        near_hairs = near(points, counts, collider, offset)
+    hairs = np.flatnonzero(near_hairs)
     if len(hairs) == 0:
         return out
     starts = offsets(counts)[:-1]
