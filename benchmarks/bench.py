@@ -740,7 +740,12 @@ class CollisionSplit:
         out.append(("colliders.at (read the mesh, compare, reuse the scene)", dt))
         dt, near = timed(collision.near, points, r.counts, collider, c.offset)
         out.append(("near (hair boxes vs the collider's bounds)", dt))
-        cvs = np.flatnonzero(np.repeat(near, r.counts))
+        rays = collider.rays
+        dt, hits = timed(collision.colliding, points, r.counts, collider, c.offset, near)
+        detect_rays = collider.rays - rays
+        out.append(("detection: collision.colliding on the near hairs", dt))
+        hairs = np.logical_or.reduceat(hits, np.concatenate([[0], np.cumsum(r.counts)[:-1]]))
+        cvs = np.flatnonzero(np.repeat(hairs, r.counts))
 
         def carried():
             frac = None if t.lookup.frac is None else t.lookup.frac[cvs]
@@ -748,15 +753,10 @@ class CollisionSplit:
             return interpolation.transfer(table, sub, np.ascontiguousarray(t.offsets[:, :, cvs]),
                                           np.ascontiguousarray(r.onehot[:, cvs]))
         dt, clumped = timed(carried)
-        out.append(("near CVs carried by their dominant guide (transfer)", dt))
-        rays = collider.rays
-        dt, _ = timed(collision.colliding, points[cvs], r.counts[near], collider, c.offset)
-        detect_rays = collider.rays - rays
-        out.append(("detection: collision.colliding on the near hairs", dt))
-        dt_resolve, (_, _, stats) = timed(collision.resolve, points[cvs], clumped, r.counts[near], t.render_u[cvs],
+        out.append(("colliding hairs carried by their dominant guide (transfer)", dt))
+        dt_resolve, (_, _, stats) = timed(collision.resolve, points[cvs], clumped, r.counts[hairs], t.render_u[cvs],
                                           collider, c.offset, c.falloff, c.max_iterations)
-        out.append(("resolution: collision.resolve minus its detection", dt_resolve - out[-1][1]))
-        out.append(("  collision.resolve, whole", dt_resolve))
+        out.append(("resolution: collision.resolve on the colliding hairs (its own detection included)", dt_resolve))
         return out, stats, detect_rays
 
 
@@ -851,13 +851,10 @@ def collision_rows(c, rep):
         ("points(frame), same resolver, collision pass off", f"{c['points_without_median']:.3f} s/frame", "", ""),
         ("  collision adds (median of the per-call differences)", f"{c['added_median']:.3f} s/frame", "<= 0.2 s",
          verdict),
-        ("  rays cast per frame (resolve's stats['rays']), median; of which detection",
+        ("  rays cast per frame (stats['rays']: detection + resolution), median; of which detection",
          f"{c['rays_median']:,.0f}; {c['detect_rays_median']:,.0f}", "", ""),
         ("  resolve iterations per frame, median", f"{c['iterations_median']:.0f}", "", ""),
         *[(f"  {name}, median", f"{x:.3f} s/frame", "", "") for name, x in c["split_median"].items()],
-        ("  the rest of PrimResolver._collide (CV gathers, scatter), by difference",
-         f"{c['added_median'] - sum(x for name, x in c['split_median'].items() if not name.startswith(' ')):.3f} s/frame",
-         "", ""),
         (f"  embree scene build (collision.Collider), median of {rep}; per frame only if the collider moves",
          f"{c['scene_build_median']:.3f} s", "", ""),
     ]
