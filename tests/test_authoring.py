@@ -10,8 +10,8 @@ from scipy.sparse.csgraph import connected_components, dijkstra
 
 from conftest import Groom, grid_roots, matrix, random_rigid, read_output, write_stage
 from pxr import Sdf, Usd, UsdGeom
-from usdhair import authoring, cli, resolve, sample, tokens
-from usdhair.kernels import clumps, connectivity
+from usdhair import UsdHairError, authoring, cli, resolve, sample, tokens
+from usdhair.kernels import binding, clumps, connectivity
 from usdhair.resolver import PrimResolver
 
 PREVIOUS = b"previous output: must survive a failed run byte for byte\n"
@@ -291,3 +291,54 @@ def test_guides_without_render_prims_are_triangulated_in_their_own_space(tmp_pat
     assert cli.main(["connect", str(path), "-o", str(tmp_path / "x.usda"), "--prim", "/World/Groom/Hair"]) == 1
     assert "/World/Groom/Hair: not a BasisCurves prim with HairGuidesAPI" in capsys.readouterr().err
     assert not (tmp_path / "x.usda").exists()
+
+
+def test_bind_persists_a_binding_the_resolver_uses_as_is(tmp_path, capsys, monkeypatch):
+    g = Groom(nx=6, ny=5, hairs=40)
+    moved = (g.guides + [0.4, 0.1, 0.0] * np.linspace(0, 1, g.guides.shape[1])[None, :, None] ** 2).reshape(-1, 3)
+    path = write_stage(tmp_path / "shot.usda", g, frames={1: g.guide_rest, 2: moved})
+    before = sha(path)
+    assert cli.main(["bind", str(path), "-o", str(tmp_path / "bind.usda"), "--export-unreal"]) == 0
+    assert "40 hairs bound" in capsys.readouterr().out
+    assert sha(path) == before
+    top = layered(tmp_path, tmp_path / "bind.usda", path)
+    stage = Usd.Stage.Open(str(top))
+    hair = stage.GetPrimAtPath("/World/Groom/Hair")
+    pv = UsdGeom.PrimvarsAPI(hair)
+    for name in (tokens.BINDING_GUIDES, tokens.BINDING_WEIGHTS, authoring.UNREAL_GUIDES, authoring.UNREAL_WEIGHTS):
+        assert pv.GetPrimvar(name.removeprefix("primvars:")).GetInterpolation() == UsdGeom.Tokens.uniform
+    guides = np.asarray(hair.GetAttribute(tokens.BINDING_GUIDES).Get())
+    weights_ = np.asarray(hair.GetAttribute(tokens.BINDING_WEIGHTS).Get())
+    np.testing.assert_array_equal(np.asarray(hair.GetAttribute(authoring.UNREAL_GUIDES).Get()), guides)
+    np.testing.assert_array_equal(np.asarray(hair.GetAttribute(authoring.UNREAL_WEIGHTS).Get()), weights_)
+    # The same binding as computing it (up to the order of a triangle's corners).
+    order = np.argsort(guides, axis=1)
+    expected_order = np.argsort(g.hair_guides, axis=1)
+    rows = np.arange(len(guides))[:, None]
+    np.testing.assert_array_equal(guides[rows, order], g.hair_guides[rows, expected_order])
+    np.testing.assert_allclose(weights_[rows, order], g.bary[rows, expected_order], atol=1e-6)
+    assert stage.GetPrimAtPath("/World/Sim/Guides/Connectivity").IsA(UsdGeom.Mesh)
+    # The resolver binds nothing when the binding is authored, and the results equal computing it.
+    resolve(path, tmp_path / "a.usdc")
+    def no_binding(*args, **kw):
+        raise AssertionError("the resolver bound hairs although the binding is authored")
+    monkeypatch.setattr(binding, "bind", no_binding)
+    resolve(top, tmp_path / "b.usdc")
+    a, b = read_output(tmp_path / "a.usdc"), read_output(tmp_path / "b.usdc")
+    for f in (1, 2):
+        np.testing.assert_allclose(a[f], b[f], atol=1e-6)
+
+
+def test_an_authored_binding_off_the_connectivity_is_a_clear_error(tmp_path):
+    g = Groom(nx=4, ny=3, hairs=10)
+    path = write_stage(tmp_path / "shot.usda", g)
+    stage = Usd.Stage.Open(str(path))
+    pv = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/World/Groom/Hair"))
+    pv.CreatePrimvar(tokens.BINDING_GUIDES.removeprefix("primvars:"), Sdf.ValueTypeNames.Int3Array,
+                     UsdGeom.Tokens.uniform).Set([(0, 5, 11)] * 10)  # three guides that form no triangle
+    pv.CreatePrimvar(tokens.BINDING_WEIGHTS.removeprefix("primvars:"), Sdf.ValueTypeNames.Float3Array,
+                     UsdGeom.Tokens.uniform).Set([(0.5, 0.25, 0.25)] * 10)
+    stage.GetRootLayer().Save()
+    with pytest.raises(UsdHairError, match="form no connectivity triangle"):
+        resolve(path, tmp_path / "out.usdc")
+

@@ -109,6 +109,26 @@ def _primvar(guides, spec, name, type_name, value, interpolation):
         _attr(spec, f"{name}:indices", Sdf.ValueTypeNames.IntArray, Sdf.ValueBlock())
 
 
+def _write_connectivity(layer, guides, mesh_path, rest):
+    """Author `<guides>/Connectivity` (rest.triangles, points = the roots for display) and hair:connectivity."""
+    spec = _over(layer, guides.GetPath())
+    mesh = Sdf.PrimSpec(spec, CONNECTIVITY_MESH, Sdf.SpecifierDef, "Mesh")
+    points = rest.local_roots.astype(np.float32)
+    lo, hi = bounds(points)
+    types = Sdf.ValueTypeNames
+    _attr(mesh, "points", types.Point3fArray, Vt.Vec3fArray.FromNumpy(points))
+    _attr(mesh, "extent", types.Float3Array, Vt.Vec3fArray.FromNumpy(np.stack([lo, hi])))
+    _attr(mesh, "faceVertexCounts", types.IntArray, Vt.IntArray.FromNumpy(
+        np.full(len(rest.triangles), 3, dtype=np.int32)))
+    _attr(mesh, "faceVertexIndices", types.IntArray, Vt.IntArray.FromNumpy(
+        rest.triangles.reshape(-1).astype(np.int32)))
+    _attr(mesh, "subdivisionScheme", types.Token, UsdGeom.Tokens.none, uniform=True)
+    _attr(mesh, "purpose", types.Token, UsdGeom.Tokens.guide, uniform=True)
+    _attr(mesh, "doubleSided", types.Bool, True, uniform=True)
+    rel_spec = Sdf.RelationshipSpec(spec, tokens.CONNECTIVITY, custom=False)
+    rel_spec.targetPathList.explicitItems = [mesh_path]
+
+
 def connect(stage_path, output, prims=()):
     """Write each guides prim's connectivity mesh and its hair:connectivity relationship into `output`.
 
@@ -137,22 +157,7 @@ def connect(stage_path, output, prims=()):
     with AtomicLayer(output) as out:
         out.layer.documentation = f"usdhair connect of {stage.GetRootLayer().identifier}"
         for guides, mesh_path, rest in found:
-            spec = _over(out.layer, guides.GetPath())
-            mesh = Sdf.PrimSpec(spec, CONNECTIVITY_MESH, Sdf.SpecifierDef, "Mesh")
-            points = rest.local_roots.astype(np.float32)
-            lo, hi = bounds(points)
-            types = Sdf.ValueTypeNames
-            _attr(mesh, "points", types.Point3fArray, Vt.Vec3fArray.FromNumpy(points))
-            _attr(mesh, "extent", types.Float3Array, Vt.Vec3fArray.FromNumpy(np.stack([lo, hi])))
-            _attr(mesh, "faceVertexCounts", types.IntArray, Vt.IntArray.FromNumpy(
-                np.full(len(rest.triangles), 3, dtype=np.int32)))
-            _attr(mesh, "faceVertexIndices", types.IntArray, Vt.IntArray.FromNumpy(
-                rest.triangles.reshape(-1).astype(np.int32)))
-            _attr(mesh, "subdivisionScheme", types.Token, UsdGeom.Tokens.none, uniform=True)
-            _attr(mesh, "purpose", types.Token, UsdGeom.Tokens.guide, uniform=True)
-            _attr(mesh, "doubleSided", types.Bool, True, uniform=True)
-            rel_spec = Sdf.RelationshipSpec(spec, tokens.CONNECTIVITY, custom=False)
-            rel_spec.targetPathList.explicitItems = [mesh_path]
+            _write_connectivity(out.layer, guides, mesh_path, rest)
     return [(str(guides.GetPath()), len(rest.triangles)) for guides, _, rest in found]
 
 
@@ -243,3 +248,61 @@ def clump(stage_path, output, count=None, curves=None, value=None, falloff=None,
                 _primvar(guides, spec, tokens.CLUMP_FALLOFF, types.FloatArray, Vt.FloatArray([falloff]),
                          UsdGeom.Tokens.constant)
     return [c for _, c in results]
+
+
+UNREAL_GUIDES = "primvars:groom_closest_guides"  # the names Unreal Engine's groom importer reads
+UNREAL_WEIGHTS = "primvars:groom_guide_weights"
+
+
+def bind(stage_path, output, prims=(), unreal=False):
+    """Persist the binding of each render prim into `output`, so farm workers never recompute it.
+
+    Writes, as overs: primvars:hair:binding:guides (int3[], uniform) and
+    primvars:hair:binding:weights (float3[], uniform) on every render prim (or the `prims`
+    named), freshly bound from the rest roots; and for guides without an authored
+    hair:connectivity, the connectivity mesh and relationship as `connect` does, so the
+    triangulation stays fixed when guides are edited later. unreal: also
+    primvars:groom_closest_guides / primvars:groom_guide_weights (int3[] / float3[],
+    uniform), Unreal Engine's names for imported interpolation. Resolving with the layer
+    gives the same points as without it. Returns [(render path, hairs bound)].
+    """
+    from pxr import Usd
+
+    from .resolver import binding_of
+
+    stage = io.open_stage(stage_path)
+    io.refuse_input_layer(stage, output, "bind")
+    meshes, plans = {}, []
+    for render in io.render_prims(stage, prims):
+        guides = io.guides_of(render)
+        key = str(guides.GetPath())
+        if key not in meshes:
+            authored = io.single_target(guides, tokens.CONNECTIVITY, required=False) is not None
+            meshes[key] = None if authored else (guides, guides.GetPath().AppendChild(CONNECTIVITY_MESH), _rest(guides))
+            if not authored and stage.GetPrimAtPath(meshes[key][1]):
+                raise UsdHairError(f"{meshes[key][1]}: a prim already exists where the connectivity mesh goes; "
+                                   "rename or remove it")
+        counts = io.read_counts(render)
+        rest = io.read_points(render, Usd.TimeCode.Default(), counts, "rest points (the groom)")
+        guide_counts = io.read_counts(guides)
+        guide_rest, rest_time = guides_rest_in(guides, render, guide_counts)
+        roots = guide_rest[curves.offsets(guide_counts)[:-1]]
+        triangles = meshes[key][2].triangles if meshes[key] else connectivity_of(guides, roots, render, rest_time)
+        hair_guides, weights, _ = binding_of(render, counts, rest, roots, triangles, use_authored=False)
+        plans.append((render, hair_guides, weights))
+
+    types = Sdf.ValueTypeNames
+    with AtomicLayer(output) as out:
+        out.layer.documentation = f"usdhair bind of {stage.GetRootLayer().identifier}"
+        for mesh in meshes.values():
+            if mesh is not None:
+                _write_connectivity(out.layer, *mesh)
+        for render, hair_guides, weights in plans:
+            spec = _over(out.layer, render.GetPath())
+            names = [(tokens.BINDING_GUIDES, tokens.BINDING_WEIGHTS)] + ([(UNREAL_GUIDES, UNREAL_WEIGHTS)] if unreal else [])
+            for guides_name, weights_name in names:
+                _primvar(render, spec, guides_name, types.Int3Array, Vt.Vec3iArray.FromNumpy(hair_guides),
+                         UsdGeom.Tokens.uniform)
+                _primvar(render, spec, weights_name, types.Float3Array, Vt.Vec3fArray.FromNumpy(weights),
+                         UsdGeom.Tokens.uniform)
+    return [(str(render.GetPath()), len(hair_guides)) for render, hair_guides, _ in plans]

@@ -41,6 +41,17 @@ def _parser():
                      help="guides prim (repeatable; default: every BasisCurves with HairGuidesAPI)")
     con.add_argument("--quiet", action="store_true", help="no summary")
 
+    bnd = sub.add_parser("bind", help="persist each render prim's binding (and the guides' connectivity) into a "
+                                      "layer of its own, so farm workers never recompute it")
+    bnd.add_argument("stage", help="shot stage")
+    bnd.add_argument("-o", "--output", required=True, help="layer to write (.usda, .usdc); layer it over the shot")
+    bnd.add_argument("--prim", action="append", default=[], metavar="PATH",
+                     help="render prim (repeatable; default: every BasisCurves with HairInterpolationAPI)")
+    bnd.add_argument("--export-unreal", action="store_true",
+                     help="also write groom_closest_guides / groom_guide_weights, the primvars Unreal's groom "
+                          "importer reads")
+    bnd.add_argument("--quiet", action="store_true", help="no summary")
+
     clu = sub.add_parser("clump", help="pick clump curves and assign clump ids over the scalp into a layer of its "
                                        "own (the stage is never modified)")
     clu.add_argument("stage", help="shot stage")
@@ -81,6 +92,18 @@ def _connect(args):
         for path, n in done:
             print(f"{path}: {n} connectivity triangles")
         _wrote(args.output, len(done))
+    return 0
+
+
+def _bind(args):
+    from .authoring import bind
+
+    done = bind(args.stage, args.output, prims=args.prim, unreal=args.export_unreal)
+    if not args.quiet:
+        for path, n in done:
+            print(f"{path}: {n:,} hairs bound")
+        print(f"wrote {Path(args.output).absolute()}: overs on {len(done)} render prim(s) (and their guides' "
+              "connectivity where it was not authored); layer it over the shot to use it")
     return 0
 
 
@@ -152,6 +175,8 @@ def main(argv=None):
             return 0
         if args.command == "connect":
             return _connect(args)
+        if args.command == "bind":
+            return _bind(args)
         if args.command == "clump":
             return _clump(args)
         return _resolve(args)

@@ -48,6 +48,37 @@ def connectivity_of(guides, guide_roots, render, rest_time):
     return triangles
 
 
+def binding_of(render, counts, rest, guide_roots, triangles, use_authored=True):
+    """Each render hair's triangle: the authored primvars:hair:binding:* (checked, unless
+    use_authored is False), else bound here from the rest roots.
+
+    -> (guides (H, 3) int32, weights (H, 3) float32, tri (H,) int64), slots in the order of the
+    triangle's vertices (which hair:weights components follow).
+    """
+    path = render.GetPath()
+    sizes = {UsdGeom.Tokens.uniform: len(counts)}
+    g = io.read_primvar(render, tokens.BINDING_GUIDES, sizes, np.int64) if use_authored else None
+    w = io.read_primvar(render, tokens.BINDING_WEIGHTS, sizes, np.float64) if use_authored else None
+    if g is None and w is None:
+        hair_guides, bary = binding.bind(rest[curves.offsets(counts)[:-1]], guide_roots, triangles)
+    elif g is None or w is None:
+        missing = tokens.BINDING_WEIGHTS if w is None else tokens.BINDING_GUIDES
+        raise UsdHairError(f"{path}.{missing}: not authored; author both binding primvars or neither")
+    else:
+        hair_guides, bary = g[0].reshape(-1, 3), w[0].reshape(-1, 3)
+        if hair_guides.min() < 0 or hair_guides.max() >= len(guide_roots):
+            raise UsdHairError(f"{path}.{tokens.BINDING_GUIDES}: guide index out of range [0, {len(guide_roots)})")
+        if (bary < 0).any() or not np.allclose(bary.sum(axis=1), 1.0, atol=1e-4):
+            raise UsdHairError(f"{path}.{tokens.BINDING_WEIGHTS}: weights must be non-negative and sum to 1")
+    tri, order = binding.triangle_of(hair_guides, triangles)
+    if (tri < 0).any():
+        raise UsdHairError(f"{path}.{tokens.BINDING_GUIDES}: hair {int(np.argmax(tri < 0))} is bound to guides that "
+                           "form no connectivity triangle; rebind with usdhair bind, or remove the binding")
+    rows = np.arange(len(tri))[:, None]
+    return (np.asarray(hair_guides)[rows, order].astype(np.int32), np.asarray(bary)[rows, order].astype(np.float32),
+            tri)
+
+
 class PrimResolver:
     """Everything one render prim needs per frame, prepared at rest."""
 
@@ -61,13 +92,7 @@ class PrimResolver:
         guide_rest, rest_time = guides_rest_in(self.guides, render, self.guide_counts)
         guide_roots = guide_rest[curves.offsets(self.guide_counts)[:-1]]
         self.triangles = connectivity_of(self.guides, guide_roots, render, rest_time)
-        hair_guides, bary = self._binding(rest[curves.offsets(self.counts)[:-1]], guide_roots)
-        tri, order = binding.triangle_of(hair_guides, self.triangles)
-        if (tri < 0).any():
-            raise UsdHairError(f"{self.path}.{tokens.BINDING_GUIDES}: hair {int(np.argmax(tri < 0))} is bound to "
-                               f"guides that form no connectivity triangle; re-author the binding from this connectivity or remove it")
-        rows = np.arange(len(tri))[:, None]
-        hair_guides, bary = hair_guides[rows, order], bary[rows, order]  # slots in triangle vertex order
+        hair_guides, bary, tri = binding_of(render, self.counts, rest, guide_roots, self.triangles)
         self.transfer = t = interpolation.Transfer(guide_rest, self.guide_counts, rest, self.counts,
                                                    self.triangles, hair_guides)
         self.tri_cv = np.repeat(tri, self.counts)
@@ -110,22 +135,6 @@ class PrimResolver:
 
         widths = UsdGeom.Curves(render).GetWidthsAttr().Get(Usd.TimeCode.Default())
         self.pad = 0.5 * float(np.max(widths)) if widths else 0.0
-
-    def _binding(self, roots, guide_roots):
-        sizes = {UsdGeom.Tokens.uniform: len(self.counts)}
-        g = io.read_primvar(self.render, tokens.BINDING_GUIDES, sizes, np.int64)
-        w = io.read_primvar(self.render, tokens.BINDING_WEIGHTS, sizes, np.float64)
-        if g is None and w is None:
-            return binding.bind(roots, guide_roots, self.triangles)
-        if g is None or w is None:
-            missing = tokens.BINDING_WEIGHTS if w is None else tokens.BINDING_GUIDES
-            raise UsdHairError(f"{self.path}.{missing}: not authored; author both binding primvars or neither")
-        g, w = g[0].reshape(-1, 3), w[0].reshape(-1, 3)
-        if g.min() < 0 or g.max() >= len(guide_roots):
-            raise UsdHairError(f"{self.path}.{tokens.BINDING_GUIDES}: guide index out of range [0, {len(guide_roots)})")
-        if (w < 0).any() or not np.allclose(w.sum(axis=1), 1.0, atol=1e-4):
-            raise UsdHairError(f"{self.path}.{tokens.BINDING_WEIGHTS}: weights must be non-negative and sum to 1")
-        return g.astype(np.int32), w.astype(np.float32)
 
     def _multipliers(self, on_grid, s, e):
         """(3, e - s) manual multipliers of CVs s:e; on_grid (3, T, M) from manual_on_grid, or raw (T*K, 3)."""
