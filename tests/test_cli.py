@@ -147,3 +147,30 @@ def test_resolve_refuses_to_write_over_its_input(tmp_path, capsys):
     assert cli.main(["resolve", str(stage), "-o", str(stage), "--quiet"]) != 0
     assert "is a layer of the input stage" in capsys.readouterr().err
     assert stage.read_bytes() == before
+
+
+def test_layer_onto_writes_a_root_that_shows_the_hair_over_the_shot(tmp_path, capsys):
+    from pxr import Sdf, Usd, UsdGeom
+    stage_path, g = shot(tmp_path)
+    stage = Usd.Stage.Open(str(stage_path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
+    stage.GetRootLayer().defaultPrim = "World"
+    stage.GetRootLayer().Save()
+    before = stage_path.read_bytes()
+    (tmp_path / "out").mkdir()
+    out = tmp_path / "out" / "hair.usdc"
+    assert cli.main(["resolve", str(stage_path), "-o", str(out), "--layer-onto", str(stage_path)]) == 0
+    root = tmp_path / "out" / "shot_hair.usda"
+    assert str(root) in capsys.readouterr().out
+    assert stage_path.read_bytes() == before
+    layer = Sdf.Layer.OpenAsAnonymous(str(root))
+    assert list(layer.subLayerPaths) == ["hair.usdc", "../shot.usda"]
+    top = Usd.Stage.Open(str(root))
+    assert (top.GetTimeCodesPerSecond(), top.GetFramesPerSecond()) == (stage.GetTimeCodesPerSecond(), stage.GetFramesPerSecond())
+    assert (top.GetStartTimeCode(), top.GetEndTimeCode()) == (stage.GetStartTimeCode(), stage.GetEndTimeCode())
+    assert top.GetDefaultPrim().GetPath() == "/World"
+    assert UsdGeom.GetStageUpAxis(top) == UsdGeom.Tokens.y and UsdGeom.GetStageMetersPerUnit(top) == 0.01
+    points = top.GetPrimAtPath("/World/Groom/Hair").GetAttribute("points")
+    assert points.GetPropertyStack(2)[0].layer.realPath == str(out)  # the hair layer is the strongest opinion
+    np.testing.assert_allclose(np.asarray(points.Get(2)), read_output(out)[2])

@@ -31,6 +31,9 @@ def _parser():
                      help="write per-frame collision counts (before, after, unresolved) as JSON")
     res.add_argument("--debug-primvars", action="store_true",
                      help="also write primvars:hair:debug:collisionWeight per CV, for usdview")
+    res.add_argument("--layer-onto", metavar="SHOT.usda",
+                     help="also write SHOT_hair.usda beside the output: the output sublayered over the shot, "
+                          "with its time metadata, defaultPrim, upAxis and metersPerUnit (open it in usdview)")
     res.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
     con = sub.add_parser("connect", help="write the guides' connectivity mesh and hair:connectivity into a layer "
@@ -141,7 +144,7 @@ def _resolve(args):
     if stats is not None and not stats.parent.is_dir():
         raise UsdHairError(f"{stats}: folder {stats.parent} does not exist")
     report = resolve(stage, output, frames=args.frames, prims=args.prim, progress=not args.quiet,
-                     debug_primvars=args.debug_primvars)
+                     debug_primvars=args.debug_primvars, layer_onto=args.layer_onto)
     if stats is not None:
         stats.write_text(json.dumps({"output": str(report.output), "frames": report.frames,
                                      "collisions": report.collisions}, indent=1) + "\n")
@@ -160,7 +163,10 @@ def _resolve(args):
         per_frame = report.seconds / len(report.frames)
         print(f"wrote {report.output}: {len(report.prims)} prim(s), {report.points_per_frame:,} points x "
               f"{len(report.frames)} frames ({report.frames[0]}-{report.frames[-1]}), {per_frame:.2f} s/frame")
-        if args.stage is None:
+        if report.layered is not None:
+            print(f"wrote {report.layered}: the hair layered onto {args.layer_onto}; view it with\n"
+                  f"  PXR_PLUGINPATH_NAME={plugin.PLUGIN_DIR} usdview {report.layered}")
+        elif args.stage is None:
             print(f"view it layered onto the shot:\n  PXR_PLUGINPATH_NAME={plugin.PLUGIN_DIR} "
                   f"usdview {Path(stage).with_name('shot_hair.usda')}")
     return 0

@@ -9,7 +9,7 @@ import os
 from pathlib import Path
 
 import numpy as np
-from pxr import Sdf, Tf, Vt
+from pxr import Sdf, Tf, UsdGeom, Vt
 
 from .errors import UsdHairError
 from .kernels.geometry import bounds
@@ -108,3 +108,28 @@ class OutputLayer(AtomicLayer):
         points_path, extent_path = self.attrs[str(prim_path)]
         self.layer.SetTimeSample(points_path, frame, Vt.Vec3fArray.FromNumpy(points))
         self.layer.SetTimeSample(extent_path, frame, Vt.Vec3fArray.FromNumpy(np.stack([lo, hi]).astype(np.float32)))
+
+
+def write_layered_root(path, output, shot):
+    """Write at `path` a root layer that sublayers `output` above `shot` (a Usd.Stage).
+
+    It carries the shot's timeCodesPerSecond, framesPerSecond, start/end time codes,
+    defaultPrim, upAxis and metersPerUnit, so opening it shows the shot with the resolved
+    hair. Sublayer paths are relative to `path`'s folder. Written atomically.
+    """
+    path = Path(path).absolute()
+    root = shot.GetRootLayer()
+    with AtomicLayer(path) as out:
+        layer = out.layer
+        for sub in (output, root.realPath or root.identifier):
+            layer.subLayerPaths.append(os.path.relpath(Path(sub).absolute(), path.parent))
+        layer.timeCodesPerSecond = shot.GetTimeCodesPerSecond()
+        layer.framesPerSecond = shot.GetFramesPerSecond()
+        if shot.HasAuthoredTimeCodeRange():
+            layer.startTimeCode, layer.endTimeCode = shot.GetStartTimeCode(), shot.GetEndTimeCode()
+        if root.defaultPrim:
+            layer.defaultPrim = root.defaultPrim
+        layer.pseudoRoot.SetInfo("upAxis", UsdGeom.GetStageUpAxis(shot))
+        layer.pseudoRoot.SetInfo("metersPerUnit", UsdGeom.GetStageMetersPerUnit(shot))
+        layer.documentation = f"{Path(output).name} layered onto {root.identifier} by usdhair"
+    return path

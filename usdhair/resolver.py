@@ -19,7 +19,7 @@ from .errors import UsdHairError
 from . import controls
 from .colliders import Colliders
 from .kernels import binding, collision, connectivity, curves, interpolation, pull, spread, weights
-from .output import OutputLayer
+from .output import OutputLayer, write_layered_root
 
 
 def guides_rest_in(guides, space, counts):
@@ -234,6 +234,7 @@ class Report:
     points_per_frame: int
     seconds: float
     collisions: list  # per frame and prim with colliders: {"frame", "prim", "before", "after", "unresolved", ...}
+    layered: Path | None = None  # the --layer-onto root layer, when asked for
 
 
 class Progress:
@@ -255,18 +256,31 @@ class Progress:
         sys.stderr.flush()
 
 
-def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_primvars=False):
+def layered_root_path(output, shot_path):
+    """Where --layer-onto writes its root layer: SHOTNAME_hair.usda beside the output."""
+    return Path(output).absolute().parent / f"{Path(shot_path).stem}_hair.usda"
+
+
+def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_primvars=False, layer_onto=None):
     """Resolve render hairs and write the output layer.
 
     stage_path: the shot; output: the layer to write (.usdc by default); frames: (start, end)
     inclusive, default the stage's start-end time codes; prims: render prim paths, default
     every BasisCurves with HairInterpolationAPI; progress: draw a bar on stderr;
-    debug_primvars: also write primvars:hair:debug:collisionWeight (per CV) for usdview.
+    debug_primvars: also write primvars:hair:debug:collisionWeight (per CV) for usdview;
+    layer_onto: a shot layer: also write, beside the output, SHOTNAME_hair.usda sublayering
+    the output above that shot (Report.layered), never over the shot itself.
     Returns a Report. Raises UsdHairError on bad input; the output path is then untouched.
     """
     began = time.perf_counter()
     stage = io.open_stage(stage_path)
     io.refuse_input_layer(stage, output, "resolve")
+    shot, layered = None, None
+    if layer_onto is not None:
+        shot = io.open_stage(layer_onto)
+        layered = layered_root_path(output, layer_onto)
+        for read in (stage, shot):
+            io.refuse_input_layer(read, layered, "--layer-onto root")
     resolvers = [PrimResolver(p) for p in io.render_prims(stage, prims)]
     frame_list = resolvers[0].frame_range(stage, frames)
     for r in resolvers[1:]:
@@ -284,5 +298,7 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
                     out.write_debug(r.path, frame, r.collision_weight)
             out.save()
             bar.update(i + 1)
+    if shot is not None:
+        write_layered_root(layered, out.path, shot)
     return Report(out.path, [str(r.path) for r in resolvers], frame_list,
-                  sum(int(r.counts.sum()) for r in resolvers), time.perf_counter() - began, collisions)
+                  sum(int(r.counts.sum()) for r in resolvers), time.perf_counter() - began, collisions, layered)
