@@ -212,3 +212,28 @@ def test_authored_connectivity_must_be_guide_triangles(tmp_path):
         with pytest.raises(usdhair.UsdHairError, match="hair:connectivity"):
             usdhair.resolve(path, tmp_path / f"out{i}.usdc")
         assert not (tmp_path / f"out{i}.usdc").exists()
+
+
+def test_debug_primvars_show_clumps_and_blend(tmp_path):
+    from pxr import UsdGeom
+    g, left = two_clump_groom()
+    ids = (~left).astype(int)
+    path = write_stage(tmp_path / "shot.usda", g, clump_id=ids, clump_blend=[0.5])
+    usdhair.resolve(path, tmp_path / "out.usdc", debug_primvars=True)
+    top = Sdf.Layer.CreateAnonymous(".usda")
+    top.subLayerPaths.append(str(tmp_path / "out.usdc"))
+    top.subLayerPaths.append(str(path))
+    stage = Usd.Stage.Open(top)
+    pv = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/World/Groom/Hair"))
+    dom = g.hair_guides[np.arange(len(g.bary)), np.argmax(g.bary, axis=1)]
+    np.testing.assert_array_equal(np.asarray(pv.GetPrimvar("hair:debug:clumpId").Get()), np.repeat(ids[dom], g.counts))
+    blend = np.asarray(pv.GetPrimvar("hair:debug:clumpBlend").Get(2))
+    movable = np.repeat(g.bary.max(axis=1) < 0.999, g.counts) & np.repeat(
+        (ids[g.hair_guides] == ids[dom][:, None]).all(axis=1), g.counts)  # no clump mask at play
+    np.testing.assert_allclose(blend[movable], 0.5, atol=1e-5)
+    color = pv.GetPrimvar("displayColor")
+    assert color.IsIndexed() and color.GetInterpolation() == UsdGeom.Tokens.vertex
+    flat = np.asarray(color.ComputeFlattened(2))
+    assert flat.shape == (len(g.rest), 3)
+    per_clump = [flat[np.repeat(ids[dom] == k, g.counts)] for k in (0, 1)]
+    assert not np.isin(per_clump[0][:, 0], per_clump[1][:, 0]).all()  # the two clumps get different hues

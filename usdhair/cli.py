@@ -30,7 +30,9 @@ def _parser():
     res.add_argument("--stats", metavar="FILE.json",
                      help="write per-frame collision counts (before, after, unresolved) as JSON")
     res.add_argument("--debug-primvars", action="store_true",
-                     help="also write primvars:hair:debug:collisionWeight per CV, for usdview")
+                     help="also write per-CV debug primvars for usdview: hair:debug:clumpId, hair:debug:clumpBlend, "
+                          "an indexed displayColor (a hue per clump, darker where clumped) and, with colliders, "
+                          "hair:debug:collisionWeight")
     res.add_argument("--layer-onto", metavar="SHOT.usda",
                      help="also write SHOT_hair.usda beside the output: the output sublayered over the shot, "
                           "with its time metadata, defaultPrim, upAxis and metersPerUnit (open it in usdview)")

@@ -12,6 +12,7 @@ import numpy as np
 from pxr import Sdf, Tf, UsdGeom, Vt
 
 from .errors import UsdHairError
+from .kernels import debug
 from .kernels.geometry import bounds
 
 
@@ -63,14 +64,16 @@ class AtomicLayer:
 class OutputLayer(AtomicLayer):
     """The resolve output: `with OutputLayer(path, stage, frames, prim_paths) as out: out.write(...); out.save()`."""
 
+    DEBUG_CLUMP_ID = "primvars:hair:debug:clumpId"
+    DEBUG_BLEND = "primvars:hair:debug:clumpBlend"
     DEBUG_COLLISION_WEIGHT = "primvars:hair:debug:collisionWeight"
+    DISPLAY_COLOR = "primvars:displayColor"
 
-    def __init__(self, path, stage, frames, prim_paths, debug_paths=()):
+    def __init__(self, path, stage, frames, prim_paths):
         super().__init__(path)
         self.stage = stage
         self.frames = frames
         self.prim_paths = prim_paths
-        self.debug_paths = debug_paths
 
     def __enter__(self):
         super().__enter__()
@@ -88,17 +91,37 @@ class OutputLayer(AtomicLayer):
             extent = Sdf.AttributeSpec(spec, "extent", Sdf.ValueTypeNames.Float3Array)
             self.attrs[str(path)] = (points.path, extent.path)
         self.debug = {}
-        for path in self.debug_paths:
-            spec = layer.GetPrimAtPath(path)
-            attr = Sdf.AttributeSpec(spec, self.DEBUG_COLLISION_WEIGHT, Sdf.ValueTypeNames.FloatArray)
-            attr.SetInfo("interpolation", "vertex")
-            self.debug[str(path)] = attr.path
         return self
 
-    def write_debug(self, prim_path, frame, collision_weight):
-        """collision_weight (P,) float32: each CV's blend toward its dominant guide from collisions."""
-        value = Vt.FloatArray.FromNumpy(np.ascontiguousarray(collision_weight, dtype=np.float32))
-        self.layer.SetTimeSample(self.debug[str(prim_path)], frame, value)
+    def _vertex_primvar(self, prim_path, name, type_name):
+        spec = self.layer.GetPrimAtPath(prim_path)
+        attr = spec.attributes.get(name) or Sdf.AttributeSpec(spec, name, type_name)
+        attr.SetInfo("interpolation", "vertex")
+        return attr
+
+    def write_debug(self, prim_path, frame, clump_id, blend, collision_weight=None):
+        """Debug primvars for usdview, per CV: clump_id (P,) the dominant guide's clump id (written
+        once), blend (P,) the effective clump blend and collision_weight (P,) or None, per frame;
+        and an indexed displayColor: a hue per clump, darker the more clumped."""
+        types = Sdf.ValueTypeNames
+        key = str(prim_path)
+        if key not in self.debug:
+            ids, index = np.unique(clump_id, return_inverse=True)
+            self._vertex_primvar(prim_path, self.DEBUG_CLUMP_ID, types.IntArray).default = Vt.IntArray.FromNumpy(
+                np.ascontiguousarray(clump_id, dtype=np.int32))
+            color = self._vertex_primvar(prim_path, self.DISPLAY_COLOR, types.Color3fArray)
+            color.default = Vt.Vec3fArray.FromNumpy(debug.palette(ids))
+            indices = Sdf.AttributeSpec(self.layer.GetPrimAtPath(prim_path), self.DISPLAY_COLOR + ":indices",
+                                        types.IntArray)
+            self.debug[key] = (index, indices.path)
+        index, indices_path = self.debug[key]
+        blend_attr = self._vertex_primvar(prim_path, self.DEBUG_BLEND, types.FloatArray)
+        self.layer.SetTimeSample(blend_attr.path, frame, Vt.FloatArray.FromNumpy(np.ascontiguousarray(blend)))
+        self.layer.SetTimeSample(indices_path, frame, Vt.IntArray.FromNumpy(debug.color_indices(index, blend)))
+        if collision_weight is not None:
+            attr = self._vertex_primvar(prim_path, self.DEBUG_COLLISION_WEIGHT, types.FloatArray)
+            value = Vt.FloatArray.FromNumpy(np.ascontiguousarray(collision_weight, dtype=np.float32))
+            self.layer.SetTimeSample(attr.path, frame, value)
 
     def write(self, prim_path, frame, points, pad=0.0):
         """points (P, 3) float32 at `frame`; extent is their bounds grown by `pad` (half the widest width)."""

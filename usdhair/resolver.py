@@ -18,7 +18,7 @@ from . import tokens
 from .errors import UsdHairError
 from . import controls
 from .colliders import Colliders
-from .kernels import binding, collision, connectivity, curves, interpolation, pull, spread, weights
+from .kernels import binding, collision, connectivity, curves, debug, interpolation, pull, spread, weights
 from .output import OutputLayer, write_layered_root
 
 
@@ -101,12 +101,17 @@ class PrimResolver:
         dominant = np.repeat(weights.dominant_slot(bary), self.counts)
         self.onehot = weights.onehot(dominant)
         ids = controls.clump_ids(self.guides, self.guide_counts)
-        self.mask = None
+        self.mask, ids_cv = None, None
         if ids is not None and ids[1] == UsdGeom.Tokens.uniform:
-            self.mask = weights.same_clump(ids[0][curves.offsets(self.guide_counts)[:-1]][t.guides_cv], dominant)
+            ids_cv = ids[0][curves.offsets(self.guide_counts)[:-1]][t.guides_cv]
         elif ids is not None and ids[1] == UsdGeom.Tokens.vertex:
             lookup = weights.guide_cv_lookup(t.guide_u, self.guide_counts, t.guides_cv, t.render_u)
-            self.mask = weights.same_clump(weights.vertex_ids_at_cvs(ids[0], *lookup), dominant)
+            ids_cv = weights.vertex_ids_at_cvs(ids[0], *lookup)
+        if ids_cv is not None:
+            self.mask = weights.same_clump(ids_cv, dominant)
+        # Each CV's clump: its dominant guide's id (debug primvars); 0 when unauthored or constant.
+        self.clump_id = (np.take_along_axis(ids_cv, dominant[None, :].astype(np.int64), axis=0)[0]
+                         if ids_cv is not None else np.zeros(len(dominant), dtype=np.int64))
         self.bary_masked = self.bary if self.mask is None else self.bary * self.mask
         self.blend = controls.clump_blend(render, self.counts)
         self.pull = controls.clump_pull(self.guides, self.guide_counts, t.guide_u)
@@ -132,6 +137,7 @@ class PrimResolver:
 
         self.colliders = Colliders(render)
         self.collisions, self.collision_weight = None, None
+        self.debug = None
 
         widths = UsdGeom.Curves(render).GetWidthsAttr().Get(Usd.TimeCode.Default())
         self.pad = 0.5 * float(np.max(widths)) if widths else 0.0
@@ -190,7 +196,13 @@ class PrimResolver:
         self.collisions, self.collision_weight = None, None
         if self.colliders.active:
             points = self._collide(frame, table, points)
+        if self.debug is not None:
+            self.debug["blend"] = debug.effective_blend(self.frame_weights(frame, table), self.bary, self.onehot)
         return points
+
+    def enable_debug(self):
+        """Make points() also fill self.debug: per CV "clump_id" (N,) and, each frame, "blend" (N,)."""
+        self.debug = {"clump_id": self.clump_id.astype(np.int32)}
 
     def _collide(self, frame, table, points):
         """Shift colliding render CVs toward their dominant guide (kernels.collision), in place.
@@ -267,7 +279,8 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
     stage_path: the shot; output: the layer to write (.usdc by default); frames: (start, end)
     inclusive, default the stage's start-end time codes; prims: render prim paths, default
     every BasisCurves with HairInterpolationAPI; progress: draw a bar on stderr;
-    debug_primvars: also write primvars:hair:debug:collisionWeight (per CV) for usdview;
+    debug_primvars: also write, per render CV, the effective clump blend, the dominant guide's
+    clump id, an indexed displayColor showing both, and (with colliders) the collision blend;
     layer_onto: a shot layer: also write, beside the output, SHOTNAME_hair.usda sublayering
     the output above that shot (Report.layered), never over the shot itself.
     Returns a Report. Raises UsdHairError on bad input; the output path is then untouched.
@@ -286,16 +299,18 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
     for r in resolvers[1:]:
         r.frame_range(stage, (frame_list[0], frame_list[-1]))
     bar = Progress(len(frame_list), f"resolving {len(resolvers)} prim(s)", progress)
-    debug = [r.path for r in resolvers if r.colliders.active] if debug_primvars else []
+    if debug_primvars:
+        for r in resolvers:
+            r.enable_debug()
     collisions = []
-    with OutputLayer(output, stage, frame_list, [r.path for r in resolvers], debug) as out:
+    with OutputLayer(output, stage, frame_list, [r.path for r in resolvers]) as out:
         for i, frame in enumerate(frame_list):
             for r in resolvers:
                 out.write(r.path, frame, r.points(frame), r.pad)
                 if r.collisions is not None:
                     collisions.append(r.collisions)
-                if r.path in debug:
-                    out.write_debug(r.path, frame, r.collision_weight)
+                if debug_primvars:
+                    out.write_debug(r.path, frame, r.debug["clump_id"], r.debug["blend"], r.collision_weight)
             out.save()
             bar.update(i + 1)
     if shot is not None:
