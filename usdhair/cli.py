@@ -70,6 +70,28 @@ def _parser():
                      help="guides prim (repeatable; default: every BasisCurves with HairGuidesAPI)")
     clu.add_argument("--quiet", action="store_true", help="no summary")
 
+    pre = sub.add_parser("preview", help="render one frame of the shot (with an output layer on top) to an image")
+    pre.add_argument("stage", help="shot stage")
+    pre.add_argument("--output-layer", metavar="OUT.usdc", help="resolve output to sublayer over the shot (in memory)")
+    pre.add_argument("--frame", required=True, metavar="N", help="frame to render")
+    pre.add_argument("-o", "--output", required=True, metavar="IMAGE", help="image to write (.png, .exr, .jpg)")
+    pre.add_argument("--camera", metavar="PATH", help="a UsdGeom.Camera prim (default: frame the groom)")
+    pre.add_argument("--size", default="512x512", metavar="WxH", help="image size (default 512x512)")
+    pre.add_argument("--color-by", default="none", choices=["none", "clump", "blend"],
+                     help="colour hairs by clump id or effective clump blend (needs --debug-primvars output)")
+    pre.add_argument("--compare", action="store_true",
+                     help="controls off (left) vs on (right), side by side; resolves that frame in a temp folder")
+    pre.add_argument("--quiet", action="store_true", help="no summary")
+
+    chk = sub.add_parser("check", help="validate stages with the usdhair UsdValidation validators (keyword "
+                                       "'usdhair') and the stock USD ones; one line per finding")
+    chk.add_argument("stages", nargs="+", metavar="STAGE", help="shot stages, or layered roots from resolve --layer-onto")
+    chk.add_argument("--shot", metavar="SHOT.usda",
+                     help="each STAGE is a resolve output: check it sublayered over this shot (time metadata, "
+                          "points and extent on every frame)")
+    chk.add_argument("--strict", action="store_true", help="exit non-zero on warnings too")
+    chk.add_argument("--json", action="store_true", help="print the findings as one JSON document")
+    chk.add_argument("--usdhair-only", action="store_true", help="skip the stock USD validators")
     sub.add_parser("plugin-path", help="print the folder to put on PXR_PLUGINPATH_NAME for usdview and DCCs")
     return parser
 
@@ -174,10 +196,52 @@ def _resolve(args):
     return 0
 
 
+def _preview(args):
+    import time
+
+    from .preview import parse_size, preview
+
+    began = time.perf_counter()
+    pixels = preview(args.stage, args.output, _parsed("--frame", args.frame, float, "a number"),
+                     output_layer=args.output_layer, camera=args.camera, size=parse_size(args.size),
+                     color_by=args.color_by, compare=args.compare)
+    if not args.quiet:
+        print(f"wrote {Path(args.output).absolute()}: {pixels.shape[1]}x{pixels.shape[0]}, "
+              f"{time.perf_counter() - began:.1f} s")
+    return 0
+
+
+def _check(args):
+    from . import validation
+
+    findings, failed = [], []
+    for path in args.stages:
+        try:
+            stage = validation.open_for_check(path, args.shot)
+        except UsdHairError as exc:
+            failed.append({"stage": path, "message": str(exc)})
+            continue
+        findings += validation.check(stage, label=path, stock=not args.usdhair_only)
+    errors = sum(f.severity == "error" for f in findings) + len(failed)
+    warnings = sum(f.severity == "warning" for f in findings)
+    if args.json:
+        print(json.dumps({"findings": [f.as_dict() for f in findings], "unreadable": failed,
+                          "errors": errors, "warnings": warnings}, indent=1))
+    else:
+        for f in failed:
+            print(f"{f['stage']}: error: {f['message']}")
+        for f in findings:
+            print(f.line())
+        print(f"usdhair check: {len(args.stages)} stage(s), {errors} error(s), {warnings} warning(s)", file=sys.stderr)
+    return 1 if errors or (args.strict and warnings) else 0
+
+
 def main(argv=None):
     """Run the CLI; returns the exit code (errors print one line, no traceback)."""
     args = _parser().parse_args(argv)
     try:
+        if args.command == "check":
+            return _check(args)
         if args.command == "plugin-path":
             print(plugin.PLUGIN_DIR)
             return 0
@@ -187,6 +251,8 @@ def main(argv=None):
             return _bind(args)
         if args.command == "clump":
             return _clump(args)
+        if args.command == "preview":
+            return _preview(args)
         return _resolve(args)
     except UsdHairError as exc:
         print(f"usdhair: error: {exc}", file=sys.stderr)
