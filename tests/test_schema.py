@@ -33,6 +33,7 @@ GUIDES_CONTRACT = {
     tokens.CLUMP_CURVES: ("int[]", None, None),
     tokens.CLUMP_VALUE: ("float[]", [0.0], "constant"),
     tokens.CLUMP_FALLOFF: ("float[]", [1.0], "constant"),
+    tokens.MAP_CLUMP_VALUE: ("asset", None, None),
     tokens.WEIGHTS: ("float3[]", None, None),
     tokens.CONNECTIVITY: ("rel", None, None),
 }
@@ -42,6 +43,8 @@ INTERPOLATION_CONTRACT = {
     tokens.CLUMP_BLEND: ("float[]", [0.0], "constant"),
     tokens.BREAK_MIN: ("float", 0.0, None),
     tokens.BREAK_MAX: ("float", 0.0, None),
+    tokens.MAP_CLUMP_BLEND: ("asset", None, None),
+    tokens.MAP_BREAK_DISTANCE: ("asset", None, None),
     tokens.COLLIDERS: ("rel", None, None),
     tokens.COLLISION_FALLOFF: ("float", 0.25, None),
     tokens.COLLISION_OFFSET: ("float", 0.0, None),

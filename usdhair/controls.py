@@ -32,18 +32,27 @@ def clump_ids(guides, counts):
     return per_cv(found[0], found[1], counts), found[1]
 
 
-def clump_blend(render, counts):
-    """primvars:hair:clumpBlend per render CV (N,) float32 in [0, 1], or None when unauthored."""
+def clump_blend(render, counts, painted=None):
+    """primvars:hair:clumpBlend per render CV (N,) float32 in [0, 1], or None when unauthored.
+
+    painted (H,) in [0, 1]: hair:map:clumpBlend at each hair's root, multiplying the blend; with
+    clumpBlend unauthored the map is the blend."""
     found = io.read_primvar(render, tokens.CLUMP_BLEND, io.curve_sizes(counts), np.float32)
     if found is None:
-        return None
+        return None if painted is None else np.repeat(np.asarray(painted, dtype=np.float32), counts)
     if (found[0] < 0).any() or (found[0] > 1).any():
         raise UsdHairError(f"{_where(render, tokens.CLUMP_BLEND)}: values must lie in [0, 1]")
-    return per_cv(found[0], found[1], counts)
+    blend = per_cv(found[0], found[1], counts)
+    if painted is not None:
+        blend = blend * np.repeat(np.asarray(painted, dtype=np.float32), counts)
+    return blend
 
 
-def clump_pull(guides, counts, guide_u):
-    """The art-directed clump pull as (cvs, i0, t, amount) for kernels.pull.pull, or None when off."""
+def clump_pull(guides, counts, guide_u, painted=None):
+    """The art-directed clump pull as (cvs, i0, t, amount) for kernels.pull.pull, or None when off.
+
+    painted (G,) in [0, 1]: hair:map:clumpValue at each guide's root, multiplying clumpValue; with
+    clumpValue unauthored the map is the value."""
     attr = guides.GetAttribute(tokens.CLUMP_CURVES)
     curves_ = attr.Get() if attr and attr.HasAuthoredValue() else None
     if curves_ is None or len(curves_) == 0:
@@ -76,11 +85,16 @@ def clump_pull(guides, counts, guide_u):
     target[is_curve[guide_of_cv]] = -1
 
     value = io.read_primvar(guides, tokens.CLUMP_VALUE, io.curve_sizes(counts), np.float64)
-    if value is None:
+    if value is None and painted is None:
         return None  # fallback clumpValue 0: no pull
-    value = per_cv(value[0], value[1], counts)
-    if (value < 0).any() or (value > 1).any():
-        raise UsdHairError(f"{_where(guides, tokens.CLUMP_VALUE)}: values must lie in [0, 1]")
+    if value is None:
+        value = np.ones(int(counts.sum()))
+    else:
+        value = per_cv(value[0], value[1], counts)
+        if (value < 0).any() or (value > 1).any():
+            raise UsdHairError(f"{_where(guides, tokens.CLUMP_VALUE)}: values must lie in [0, 1]")
+    if painted is not None:
+        value = value * np.repeat(np.asarray(painted, dtype=np.float64), counts)
     sizes = io.curve_sizes(counts)
     sizes.pop(UsdGeom.Tokens.vertex)
     falloff = io.read_primvar(guides, tokens.CLUMP_FALLOFF, sizes, np.float64)
@@ -123,10 +137,15 @@ class ManualWeights:
 
 
 class BreakDistances:
-    """hair:breakDistance:min/max on a render prim; `.at(frame)` -> (min, max) or None when off."""
+    """hair:breakDistance:min/max on a render prim; `.at(frame)` -> (min, max) or None when off.
 
-    def __init__(self, render):
+    scale (N,) float32 >= 0 per render CV (hair:map:breakDistance at the hair's root, repeated
+    per CV) or None: with it, min and max come back as (N,) float32 arrays, scalar x scale; CVs
+    whose scaled max <= min (scale 0) are off, as are all when the scalar distances are."""
+
+    def __init__(self, render, scale=None):
         self.render = render
+        self.scale = None if scale is None else np.asarray(scale, dtype=np.float32)
         self.lo = render.GetAttribute(tokens.BREAK_MIN)
         self.hi = render.GetAttribute(tokens.BREAK_MAX)
 
@@ -143,4 +162,8 @@ class BreakDistances:
         if lo > hi:
             raise UsdHairError(f"{_where(self.render, tokens.BREAK_MIN)}: {lo:g} is greater than "
                                f"{tokens.BREAK_MAX} {hi:g} at frame {time}")
-        return None if hi == lo else (lo, hi)
+        if hi == lo:
+            return None
+        if self.scale is None:
+            return lo, hi
+        return np.float32(lo) * self.scale, np.float32(hi) * self.scale

@@ -17,6 +17,7 @@ from . import stage as io
 from . import tokens
 from .errors import UsdHairError
 from . import controls
+from . import maps
 from .colliders import Colliders
 from .kernels import binding, collision, connectivity, curves, debug, interpolation, pull, spread, weights
 from .output import OutputLayer, write_layered_root
@@ -113,8 +114,14 @@ class PrimResolver:
         self.clump_id = (np.take_along_axis(ids_cv, dominant[None, :].astype(np.int64), axis=0)[0]
                          if ids_cv is not None else np.zeros(len(dominant), dtype=np.int64))
         self.bary_masked = self.bary if self.mask is None else self.bary * self.mask
-        self.blend = controls.clump_blend(render, self.counts)
-        self.pull = controls.clump_pull(self.guides, self.guide_counts, t.guide_u)
+        # Painted maps (hair:map:*), sampled once at the rest roots' UVs on the scalp.
+        scalp_uv = maps.ScalpUV(render, rest_time)
+        roots = rest[curves.offsets(self.counts)[:-1]]
+        painted_blend = maps.at_points(render, tokens.MAP_CLUMP_BLEND, scalp_uv, roots)
+        painted_break = maps.at_points(render, tokens.MAP_BREAK_DISTANCE, scalp_uv, roots, hi=None)
+        painted_value = maps.at_points(self.guides, tokens.MAP_CLUMP_VALUE, scalp_uv, guide_roots)
+        self.blend = controls.clump_blend(render, self.counts, painted_blend)
+        self.pull = controls.clump_pull(self.guides, self.guide_counts, t.guide_u, painted_value)
         # Per-(triangle, grid sample) tables (spread, manual weights) are read at these cells.
         self.cells = weights.grid_cells(self.tri_cv, t.grid_index, t.grid_size)
         self.frac = None if t.grid_frac is None else t.grid_frac.astype(np.float32)
@@ -128,7 +135,8 @@ class PrimResolver:
             if self.manual.static is not None:
                 multipliers = self._multipliers(self.manual.static, 0, len(self.cells))
         self.manual_animated = self.manual is not None and self.manual.static is None
-        self.breaks = controls.BreakDistances(render)
+        self.breaks = controls.BreakDistances(
+            render, None if painted_break is None else np.repeat(painted_break, self.counts))
         # The steps that do not change per frame, folded once.
         self.base = weights.combine(self.bary, self.onehot, self.mask, multipliers)
         self.weights = None  # when constant over frames
@@ -156,9 +164,21 @@ class PrimResolver:
             return self.weights
         manual = weights.manual_on_grid(self.manual.at(frame), *self.manual_grid) if self.manual_animated else None
         distances = self.breaks.at(frame) if self.breaks.authored else None
+        per_cv_distances = distances is not None and np.ndim(distances[0]) > 0  # a breakDistance map
         if distances is not None:
             per_tri = spread.triangle_spread(table[0:3].reshape(3, -1, self.transfer.grid_size), self.triangles)
-            amount_grid = weights.break_amount(per_tri, *distances)
+            if not per_cv_distances:  # one (lo, hi) for all: the amount per (triangle, grid sample)
+                amount_grid = weights.break_amount(per_tri, *distances)
+
+        def break_amount(s, e):
+            frac = None if self.frac is None else self.frac[s:e]
+            if not per_cv_distances:
+                return weights.at_cvs(amount_grid, self.cells[s:e], frac)
+            lo, hi = distances[0][s:e], distances[1][s:e]
+            on = hi > lo  # a map value 0 makes both 0: off at that hair
+            amount = weights.break_amount(weights.at_cvs(per_tri, self.cells[s:e], frac), lo, np.where(on, hi, lo + 1))
+            amount[~on] = 0.0
+            return amount
 
         def chunk(s, e):
             onehot = self.onehot[:, s:e]
@@ -167,7 +187,7 @@ class PrimResolver:
                 w = weights.combine(self.bary_masked[:, s:e], onehot, None, self._multipliers(manual, s, e))
             blend = None if self.blend is None else self.blend[s:e]
             if distances is not None:
-                amount = weights.at_cvs(amount_grid, self.cells[s:e], None if self.frac is None else self.frac[s:e])
+                amount = break_amount(s, e)
                 blend = amount if blend is None else weights.either(blend, amount)
             return w if blend is None else weights.combine(w, onehot, blend=blend)
         return chunk

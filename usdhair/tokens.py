@@ -14,6 +14,7 @@ CLUMP_ID = "primvars:hair:clumpId"
 CLUMP_CURVES = "hair:clumpCurves"
 CLUMP_VALUE = "primvars:hair:clumpValue"
 CLUMP_FALLOFF = "primvars:hair:clumpFalloff"
+MAP_CLUMP_VALUE = "hair:map:clumpValue"
 WEIGHTS = "hair:weights"
 CONNECTIVITY = "hair:connectivity"
 
@@ -23,6 +24,8 @@ SCALP = "hair:scalp"
 CLUMP_BLEND = "primvars:hair:clumpBlend"
 BREAK_MIN = "hair:breakDistance:min"
 BREAK_MAX = "hair:breakDistance:max"
+MAP_CLUMP_BLEND = "hair:map:clumpBlend"
+MAP_BREAK_DISTANCE = "hair:map:breakDistance"
 COLLIDERS = "hair:colliders"
 COLLISION_FALLOFF = "hair:collision:falloff"
 COLLISION_OFFSET = "hair:collision:offset"
@@ -35,6 +38,7 @@ GUIDES_API_PROPERTIES = (
     CLUMP_CURVES,
     CLUMP_VALUE,
     CLUMP_FALLOFF,
+    MAP_CLUMP_VALUE,
     WEIGHTS,
     CONNECTIVITY,
 )
@@ -45,6 +49,8 @@ INTERPOLATION_API_PROPERTIES = (
     CLUMP_BLEND,
     BREAK_MIN,
     BREAK_MAX,
+    MAP_CLUMP_BLEND,
+    MAP_BREAK_DISTANCE,
     COLLIDERS,
     COLLISION_FALLOFF,
     COLLISION_OFFSET,
