@@ -213,7 +213,7 @@ def _controls_off(stage_path, folder):
             for name in OFF_RENDER_RELS:
                 rel = edit.GetPrimAtPath(prim.GetPath()).GetRelationship(name)
                 if rel and rel.HasAuthoredTargets():
-                    rel.BlockTargets()
+                    rel.SetTargets([])  # an explicit empty list: no colliders
     layer.Save()
     return layer.realPath
 
