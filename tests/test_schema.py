@@ -60,8 +60,9 @@ CONTRACTS = {
 
 
 def _token_constants():
+    """The schema's names in tokens.py (the validators' keyword lives there too, but is no schema name)."""
     return {k: v for k, v in vars(tokens).items()
-            if k.isupper() and isinstance(v, str)}
+            if k.isupper() and isinstance(v, str) and not k.startswith("VALIDATION")}
 
 
 def _stage_with_curves():
@@ -102,8 +103,10 @@ def test_plug_info_is_a_filled_codeless_resource_plugin():
     assert "@PLUG_INFO_" not in text
     body = "".join(line for line in text.splitlines(keepends=True)
                    if not line.lstrip().startswith("#"))
-    (entry,) = json.loads(body)["Plugins"]
-    assert entry["Name"] == "usdhair"
+    entry, validators = json.loads(body)["Plugins"]
+    assert (validators["Type"], validators["Name"]) == ("python", "usdhair")  # tests/test_validation.py loads it
+    assert set(validators["Info"]["Validators"]) == {"keywords", *tokens.VALIDATORS}
+    assert entry["Name"] == "usdhairSchema"
     assert entry["Type"] == "resource"
     assert entry["Root"] == "."
     assert entry["ResourcePath"] == "."
@@ -121,7 +124,7 @@ def test_plug_info_is_a_filled_codeless_resource_plugin():
 def test_register_is_idempotent():
     hair_plugin.register()
     hair_plugin.register()
-    plug = Plug.Registry().GetPluginWithName("usdhair")
+    plug = Plug.Registry().GetPluginWithName(schema_gen.SCHEMA_PLUGIN_NAME)
     assert plug is not None
     assert Path(plug.resourcePath).resolve() == hair_plugin.PLUGIN_DIR
 

@@ -1,12 +1,13 @@
 """usdhair's UsdValidation validators: each fires on a small bad stage and is silent on a good one."""
 
 import json
+import os
 import subprocess
 import sys
 
 import numpy as np
 import pytest
-from pxr import Sdf, UsdGeom, UsdValidation, Vt
+from pxr import Sdf, Usd, UsdGeom, UsdValidation, Vt
 
 from conftest import Groom, edit, write_stage
 from usdhair import cli, tokens, validation
@@ -198,3 +199,27 @@ def test_subprocess(tmp_path):
     run = subprocess.run([sys.executable, "-m", "usdhair", "check", str(bad)], capture_output=True, text=True)
     assert run.returncode == 1, run.stderr
     assert "usdhair:GuidesRelationship" in run.stdout and "Traceback" not in run.stderr
+
+
+def test_a_studio_validation_run_finds_and_lazily_loads_the_validators(tmp_path):
+    """Only PXR_PLUGINPATH_NAME, no import of usdhair: the plugInfo.json declares the validators,
+    UsdValidation finds them by keyword and imports usdhair to run them."""
+    bad = tmp_path / "bad.usda"
+    stage = Usd.Stage.CreateNew(str(bad))
+    hair = UsdGeom.BasisCurves.Define(stage, "/Hair")
+    hair.CreateCurveVertexCountsAttr([2])
+    hair.CreatePointsAttr([(0, 0, 0), (0, 0, 1)])
+    hair.GetPrim().ApplyAPI(tokens.INTERPOLATION_API)  # no hair:guides
+    stage.GetRootLayer().Save()
+    script = (
+        "import sys\n"
+        "from pxr import Usd, UsdValidation\n"
+        "ctx = UsdValidation.ValidationContext(['usdhair'], True)\n"
+        "errors = ctx.Validate(Usd.Stage.Open(sys.argv[1]))\n"
+        "print('LOADED' if 'usdhair' in sys.modules else 'NOT LOADED')\n"
+        "print(sorted({e.GetValidator().GetMetadata().name for e in errors}))\n")
+    from usdhair import plugin
+    env = dict(os.environ, PXR_PLUGINPATH_NAME=str(plugin.PLUGIN_DIR))
+    run = subprocess.run([sys.executable, "-c", script, str(bad)], capture_output=True, text=True, env=env)
+    assert run.returncode == 0, run.stderr
+    assert "LOADED" in run.stdout and "usdhair:GuidesRelationship" in run.stdout, run.stdout + run.stderr

@@ -8,6 +8,10 @@ from . import plugin
 
 plugin.register()
 
+from . import validation  # noqa: E402  registers the validators' code (plugInfo.json declares them)
+
+validation.register()
+
 from .errors import UsdHairError  # noqa: E402
 from .resolver import Report, resolve  # noqa: E402
 

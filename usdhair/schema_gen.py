@@ -19,11 +19,14 @@ import sys
 import tempfile
 from pathlib import Path
 
+from . import tokens
+
 REPO_ROOT = Path(__file__).resolve().parent.parent
 SCHEMA_USDA = REPO_ROOT / "schema" / "schema.usda"
 SHIPPED_DIR = Path(__file__).resolve().parent / "plugin"
 
-PLUGIN_NAME = "usdhair"
+PLUGIN_NAME = "usdhair"  # the python plugin: the package, with its validators
+SCHEMA_PLUGIN_NAME = "usdhairSchema"  # the codeless schema resource plugin
 GENERATED_FILES = ("plugInfo.json", "generatedSchema.usda")
 
 # Environment variables that would let already-registered plugins (e.g. a
@@ -57,10 +60,17 @@ def _fill_plug_info(text: str) -> str:
                            "plugInfo.json, found %d" % len(plugins))
     plugin = plugins[0]
     plugin.pop("LibraryPath", None)  # codeless: no shared library
-    plugin["Name"] = PLUGIN_NAME
+    plugin["Name"] = SCHEMA_PLUGIN_NAME
     plugin["Root"] = "."
     plugin["ResourcePath"] = "."
     plugin["Type"] = "resource"
+    # A python plugin that declares the validators: UsdValidation finds them by keyword and
+    # imports the `usdhair` package (which registers their code) only when one is asked for.
+    validators = {"keywords": [tokens.VALIDATION_KEYWORD]}
+    for name, doc in tokens.VALIDATORS.items():
+        validators[name] = {"doc": doc, "keywords": [tokens.VALIDATION_KEYWORD]}
+    plugins.append({"Type": "python", "Name": PLUGIN_NAME, "Root": "..", "LibraryPath": "", "ResourcePath": ".",
+                    "Info": {"Validators": validators}})
     content = "".join(header) + json.dumps(
         info, indent=4, sort_keys=True, separators=(",", ": ")) + "\n"
     if "@PLUG_INFO_" in content:

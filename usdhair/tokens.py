@@ -58,3 +58,21 @@ INTERPOLATION_API_PROPERTIES = (
     BINDING_GUIDES,
     BINDING_WEIGHTS,
 )
+
+
+# The UsdValidation validators (usdhair/validation.py), declared in the generated plugInfo.json
+# so that USD finds them by keyword and loads them lazily: name "usdhair:<key>", doc.
+VALIDATION_KEYWORD = "usdhair"
+VALIDATORS = {
+    "GuidesRelationship": "hair:guides on a HairInterpolationAPI prim resolves to one BasisCurves with HairGuidesAPI.",
+    "PrimvarLengths": "clumpId, clumpValue, clumpFalloff (guides), clumpBlend and the binding (render): length fits "
+                      "interpolation.",
+    "ClumpCurves": "hair:clumpCurves: indices in range, no duplicates, each clump curve's id shared by some other guide.",
+    "BreakDistances": "hair:breakDistance:min/max: >= 0 and min <= max, at default time and at every time sample.",
+    "Weights": "hair:weights: one triple per (connectivity triangle, guide CV), finite and >= 0, at every time sample.",
+    "Colliders": "hair:colliders resolve to Meshes (or prims with Meshes under them) that have faces and finite points.",
+    "Connectivity": "hair:connectivity targets a triangles-only Mesh whose faceVertexIndices are guide indices.",
+    "FinitePoints": "Render and guide points: one per CV and finite, at default time and at every time sample.",
+    "ResolvedOutput": "A usdhair output layer: its time metadata matches the shot's; points and extent sampled on every "
+                      "frame.",
+}

@@ -24,7 +24,7 @@ from . import stage as io
 from . import tokens
 from .errors import UsdHairError
 
-KEYWORD = "usdhair"
+KEYWORD = tokens.VALIDATION_KEYWORD
 OUTPUT_DOC_PREFIX = "usdhair resolve of "  # output.OutputLayer's layer documentation
 
 _Error = UsdValidation.ValidationErrorType.Error
@@ -321,7 +321,7 @@ def register():
                 # declared in a plugInfo.json "Validators" entry: metadata is already known
                 from_plugin(name, _safe(fn))
             else:
-                doc = " ".join((fn.__doc__ or short).split())
+                doc = tokens.VALIDATORS[short]
                 meta = UsdValidation.ValidatorMetadata(name=name, keywords=[KEYWORD], doc=doc)
                 explicit(meta, _safe(fn))
     return NAMES
