@@ -148,3 +148,42 @@ def edit(path, fn):
     stage = Usd.Stage.Open(str(path))
     fn(stage)
     stage.GetRootLayer().Save()
+
+
+def run_cli(*args, **kw):
+    """`python -m usdhair ARGS` in a subprocess -> CompletedProcess with text stdout/stderr."""
+    import subprocess
+    import sys
+
+    return subprocess.run([sys.executable, "-m", "usdhair", *map(str, args)], capture_output=True, text=True, **kw)
+
+
+class Snapshot:
+    """The bytes of every file under some folders, to show that a refused run changed nothing."""
+
+    def __init__(self, *folders):
+        self.folders = [Path(f) for f in folders]
+        self.files = self._read()
+
+    def _read(self):
+        return {p: p.read_bytes() for f in self.folders for p in sorted(f.rglob("*")) if p.is_file()}
+
+    def assert_unchanged(self):
+        now = self._read()
+        assert sorted(set(now) - set(self.files)) == [], "files added"
+        assert sorted(set(self.files) - set(now)) == [], "files removed"
+        assert [p for p in now if now[p] != self.files[p]] == [], "files changed"
+
+
+def assert_refused(done, snapshot, *mentions):
+    """done: a CompletedProcess of the CLI that must have refused its input cleanly: exit 1, no
+    traceback, its last stderr line the one `usdhair: error:` line (naming each of `mentions`),
+    and every file under the snapshot's folders byte-for-byte as before."""
+    err = done.stderr.strip().splitlines()
+    assert done.returncode == 1, (done.returncode, done.stderr)
+    assert "Traceback" not in done.stderr, done.stderr
+    errors = [line for line in err if line.startswith("usdhair: error:")]
+    assert len(errors) == 1 and err[-1] == errors[0], done.stderr
+    for m in mentions:
+        assert str(m) in errors[0], (m, errors[0])
+    snapshot.assert_unchanged()
