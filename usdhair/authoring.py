@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from pxr import Sdf, UsdGeom, Vt
 
+from . import paths
 from . import stage as io
 from . import tokens
 from .errors import UsdHairError
@@ -140,7 +141,7 @@ def connect(stage_path, output, prims=()):
     Returns [(guides path, triangle count)]. Raises UsdHairError; `output` is then untouched.
     """
     stage = io.open_stage(stage_path)
-    io.refuse_input_layer(stage, output, "connect")
+    output = paths.plan_outputs([stage], {"output layer": output})["output layer"]
     found = []
     for guides in guides_prims(stage, prims):
         rel = guides.GetRelationship(tokens.CONNECTIVITY)
@@ -204,7 +205,7 @@ def clump(stage_path, output, count=None, curves=None, value=None, falloff=None,
     value = _check_float(tokens.CLUMP_VALUE, "--value", value, 0.0, 1.0)
     falloff = _check_float(tokens.CLUMP_FALLOFF, "--falloff", falloff, 0.0, np.inf)
     stage = io.open_stage(stage_path)
-    io.refuse_input_layer(stage, output, "clump")
+    output = paths.plan_outputs([stage], {"output layer": output})["output layer"]
     results = []
     for guides in guides_prims(stage, prims):
         where = str(guides.GetPath())
@@ -271,7 +272,7 @@ def bind(stage_path, output, prims=(), unreal=False):
     from .resolver import binding_of
 
     stage = io.open_stage(stage_path)
-    io.refuse_input_layer(stage, output, "bind")
+    output = paths.plan_outputs([stage], {"output layer": output})["output layer"]
     meshes, plans = {}, []
     for render in io.render_prims(stage, prims):
         guides = io.guides_of(render)

@@ -2,19 +2,28 @@
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
-from . import plugin
+from . import paths, plugin
 from .errors import UsdHairError
 
 
+_NUMBER = r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*"
+_RANGE = re.compile(f"^{_NUMBER}(?:-{_NUMBER})?$")
+FRAMES_HELP = ("inclusive START-END of frames, e.g. 1-48, or one frame N; numbers, a negative start written "
+               "with '=', e.g. --frames=-5-10; fractional ends round inward; it must lie within the guides' time "
+               "samples (default: the stage's start-end time codes)")
+
+
 def _frames(text):
-    try:
-        start, _, end = text.partition("-")
-        return (float(start), float(end or start))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not START-END (e.g. 1-24)") from None
+    """'START-END' or 'N' -> (start, end) floats; ValueError on anything else (nan, inf, '3-')."""
+    found = _RANGE.match(text)
+    if not found:
+        raise ValueError(text)
+    start = float(found[1])
+    return (start, float(found[2]) if found[2] is not None else start)
 
 
 def _parser():
@@ -24,7 +33,8 @@ def _parser():
     res = sub.add_parser("resolve", help="interpolate render hairs over a frame range into an output layer")
     res.add_argument("stage", nargs="?", help="shot stage (default: build and resolve the bundled sample)")
     res.add_argument("-o", "--output", help="output layer (.usdc); default hair.usdc beside the stage")
-    res.add_argument("--frames", type=_frames, help="inclusive START-END (default: the stage's time codes)")
+    # Parsed in _resolve, not by argparse, so that a bad range is a one-line error.
+    res.add_argument("--frames", metavar="START-END", help=FRAMES_HELP)
     res.add_argument("--prim", action="append", default=[], metavar="PATH",
                      help="render prim to resolve (repeatable; default: every prim with HairInterpolationAPI)")
     res.add_argument("--stats", metavar="FILE.json",
@@ -155,23 +165,16 @@ def _clump(args):
 def _resolve(args):
     from .resolver import resolve
 
+    frames = _parsed("--frames", args.frames, _frames, "a frame range START-END (e.g. 1-48, or --frames=-5-10)")
     stage = args.stage
     if stage is None:
         from . import sample
 
-        folder = Path.cwd() / "usdhair_sample"
-        if not args.quiet:
-            print(f"no STAGE given: building the bundled sample in {folder}", file=sys.stderr)
-        stage = sample.build(folder)
+        stage = sample.reuse_or_build(Path.cwd() / "usdhair_sample",
+                                      None if args.quiet else lambda line: print(f"no STAGE given: {line}", file=sys.stderr))
     output = Path(args.output) if args.output else Path(stage).with_name("hair.usdc")
-    stats = Path(args.stats).absolute() if args.stats else None
-    if stats is not None and not stats.parent.is_dir():
-        raise UsdHairError(f"{stats}: folder {stats.parent} does not exist")
-    report = resolve(stage, output, frames=args.frames, prims=args.prim, progress=not args.quiet,
-                     debug_primvars=args.debug_primvars, layer_onto=args.layer_onto)
-    if stats is not None:
-        stats.write_text(json.dumps({"output": str(report.output), "frames": report.frames,
-                                     "collisions": report.collisions}, indent=1) + "\n")
+    report = resolve(stage, output, frames=frames, prims=args.prim, progress=not args.quiet,
+                     debug_primvars=args.debug_primvars, layer_onto=args.layer_onto, stats=args.stats)
     unresolved = [c for c in report.collisions if c["after"]]
     for c in unresolved:  # a warning even with --quiet: the result still penetrates there
         why = (f"{c['unresolved']} of them because their dominant guide penetrates the collider there"
@@ -188,11 +191,14 @@ def _resolve(args):
         print(f"wrote {report.output}: {len(report.prims)} prim(s), {report.points_per_frame:,} points x "
               f"{len(report.frames)} frames ({report.frames[0]}-{report.frames[-1]}), {per_frame:.2f} s/frame")
         if report.layered is not None:
-            print(f"wrote {report.layered}: the hair layered onto {args.layer_onto}; view it with\n"
-                  f"  PXR_PLUGINPATH_NAME={plugin.PLUGIN_DIR} usdview {report.layered}")
-        elif args.stage is None:
-            print(f"view it layered onto the shot:\n  PXR_PLUGINPATH_NAME={plugin.PLUGIN_DIR} "
-                  f"usdview {Path(stage).with_name('shot_hair.usda')}")
+            print(f"wrote {report.layered}: the hair layered onto {args.layer_onto}")
+        shown = report.layered or (Path(stage).with_name("shot_hair.usda") if args.stage is None else None)
+        if shown is not None:
+            print(f"view it in usdview (part of an OpenUSD build or of a DCC; usd-core has none):\n"
+                  f"  PXR_PLUGINPATH_NAME={plugin.PLUGIN_DIR} usdview {shown}\n"
+                  f"or render a frame with this package alone:\n"
+                  f"  usdhair preview {stage} --output-layer {report.output} "
+                  f"--frame {report.frames[len(report.frames) // 2]} -o frame.png")
     return 0
 
 
@@ -239,6 +245,7 @@ def _check(args):
 def main(argv=None):
     """Run the CLI; returns the exit code (errors print one line, no traceback)."""
     args = _parser().parse_args(argv)
+    restore = paths.raise_on_termination()  # SIGTERM/SIGHUP unwind like SIGINT: temporary files are removed
     try:
         if args.command == "check":
             return _check(args)
@@ -260,3 +267,8 @@ def main(argv=None):
     except KeyboardInterrupt:
         print("usdhair: interrupted; the previous output is untouched", file=sys.stderr)
         return 130
+    except paths.Terminated as exc:
+        print(f"usdhair: stopped by {exc.name}; the previous output is untouched", file=sys.stderr)
+        return 128 + exc.signum
+    finally:
+        restore()

@@ -1,16 +1,18 @@
 """USD edge, output side: the resolved hair layer, written streaming and atomically.
 
 The layer holds `over` specs at the render prims' paths with `points` and `extent`
-time samples. It is written into a temporary file beside the final path, saved
-after every frame (memory stays flat), and renamed into place only on success.
+time samples. It is written into a temporary file beside the final path (paths.temp_beside),
+saved whenever enough samples are pending (memory stays bounded, the file stays compact),
+and renamed into place only on success.
 """
 
 import os
 from pathlib import Path
 
 import numpy as np
-from pxr import Sdf, Tf, UsdGeom, Vt
+from pxr import Sdf, UsdGeom, Vt
 
+from . import paths
 from .errors import UsdHairError
 from .kernels import debug
 from .kernels.geometry import bounds
@@ -20,50 +22,62 @@ class AtomicLayer:
     """Context manager for a new layer at `path`, written into a temporary file beside it.
 
     `with AtomicLayer(path) as out:` author into `out.layer`; on a clean exit it is saved
-    and renamed over `path`; on an error the temporary file is removed and `path` is untouched.
+    and renamed over `path`; on any exception (in the block or while setting up, including
+    paths.Terminated from SIGTERM/SIGHUP and KeyboardInterrupt) the temporary file is removed
+    and `path` is untouched. Check `path` with paths.plan_outputs first (before any work).
     """
 
     def __init__(self, path):
         self.path = Path(path).absolute()
-        folder = self.path.parent
-        if not folder.is_dir():
-            raise UsdHairError(f"{self.path}: output folder {folder} does not exist")
-        if not os.access(folder, os.W_OK):
-            raise UsdHairError(f"{self.path}: output folder {folder} is not writable")
-        if self.path.exists() and not os.access(self.path, os.W_OK):
-            raise UsdHairError(f"{self.path}: output file exists and is not writable")
-        if Sdf.FileFormat.FindByExtension(self.path.suffix.lstrip(".") or "none") is None:
-            raise UsdHairError(f"{self.path}: not a USD file extension; use .usdc, .usda or .usd")
-        self.temp = folder / f".{self.path.stem}.{os.getpid()}.tmp{self.path.suffix}"
+        self.temp = None
         self.layer = None
 
     def __enter__(self):
+        self.temp = paths.temp_beside(self.path)
         try:
-            self.layer = Sdf.Layer.CreateNew(str(self.temp))
-        except Tf.ErrorException as exc:
-            raise UsdHairError(f"{self.path}: cannot create the output layer ({exc})") from None
+            with paths.usd_errors(self.path, "creating the output layer", "output"):
+                self.layer = Sdf.Layer.CreateNew(str(self.temp))
+            self._author()
+        except BaseException:
+            self._discard()
+            raise
         return self
+
+    def _author(self):
+        """What a subclass authors into the new layer before the block runs."""
 
     def save(self):
         """Flush what is written so far to the temporary file."""
-        if not self.layer.Save():
-            raise UsdHairError(f"{self.path}: saving the output layer failed")
+        with paths.usd_errors(self.path, "saving the output layer", "output"):
+            if not self.layer.Save():
+                raise UsdHairError(f"{self.path}: saving the output layer failed (the previous output is untouched)")
+
+    def _discard(self):
+        self.layer = None
+        paths.discard(self.temp)
 
     def __exit__(self, exc_type, exc, tb):
         try:
             if exc_type is None:
-                self.save()
-                os.replace(self.temp, self.path)
+                AtomicLayer.save(self)
+                with paths.usd_errors(self.path, "renaming the finished layer onto", "output"):
+                    os.replace(self.temp, self.path)
+                paths.release(self.temp)
         finally:
-            self.layer = None
-            if self.temp.exists():
-                self.temp.unlink()
+            self._discard()
         return False
 
 
 class OutputLayer(AtomicLayer):
-    """The resolve output: `with OutputLayer(path, stage, frames, prim_paths) as out: out.write(...); out.save()`."""
+    """The resolve output: `with OutputLayer(path, stage, frames, prim_paths) as out: out.write(...); out.save()`.
 
+    save() after each frame flushes to disk only once SAVE_BYTES of samples are pending: each
+    save of a crate file leaves its previous table of contents behind as dead bytes, so
+    saving every frame grows the file with the square of the frame count, while this keeps
+    memory bounded (by about SAVE_BYTES) and the dead bytes a small fraction of the file.
+    """
+
+    SAVE_BYTES = 64 << 20
     DEBUG_CLUMP_ID = "primvars:hair:debug:clumpId"
     DEBUG_BLEND = "primvars:hair:debug:clumpBlend"
     DEBUG_COLLISION_WEIGHT = "primvars:hair:debug:collisionWeight"
@@ -73,10 +87,16 @@ class OutputLayer(AtomicLayer):
         super().__init__(path)
         self.stage = stage
         self.frames = frames
-        self.prim_paths = prim_paths
+        self.prim_paths = list(dict.fromkeys(prim_paths))  # a prim named twice is written once
+        self.pending = 0  # bytes of samples set since the last save
 
-    def __enter__(self):
-        super().__enter__()
+    def save(self):
+        """Call after each frame: saves once SAVE_BYTES of samples are pending (the exit saves the rest)."""
+        if self.pending >= self.SAVE_BYTES:
+            super().save()
+            self.pending = 0
+
+    def _author(self):
         layer, stage = self.layer, self.stage
         layer.timeCodesPerSecond = stage.GetTimeCodesPerSecond()
         layer.framesPerSecond = stage.GetFramesPerSecond()
@@ -91,7 +111,6 @@ class OutputLayer(AtomicLayer):
             extent = Sdf.AttributeSpec(spec, "extent", Sdf.ValueTypeNames.Float3Array)
             self.attrs[str(path)] = (points.path, extent.path)
         self.debug = {}
-        return self
 
     def _vertex_primvar(self, prim_path, name, type_name):
         spec = self.layer.GetPrimAtPath(prim_path)
@@ -115,12 +134,14 @@ class OutputLayer(AtomicLayer):
                                         types.IntArray)
             self.debug[key] = (index, indices.path)
         index, indices_path = self.debug[key]
+        self.pending += 8 * len(index)  # blend and colour indices, 4 bytes each per CV
         blend_attr = self._vertex_primvar(prim_path, self.DEBUG_BLEND, types.FloatArray)
         self.layer.SetTimeSample(blend_attr.path, frame, Vt.FloatArray.FromNumpy(np.ascontiguousarray(blend)))
         self.layer.SetTimeSample(indices_path, frame, Vt.IntArray.FromNumpy(debug.color_indices(index, blend)))
         if collision_weight is not None:
             attr = self._vertex_primvar(prim_path, self.DEBUG_COLLISION_WEIGHT, types.FloatArray)
             value = Vt.FloatArray.FromNumpy(np.ascontiguousarray(collision_weight, dtype=np.float32))
+            self.pending += 4 * len(value)
             self.layer.SetTimeSample(attr.path, frame, value)
 
     def write(self, prim_path, frame, points, pad=0.0):
@@ -129,6 +150,7 @@ class OutputLayer(AtomicLayer):
         lo, hi = bounds(points)
         lo, hi = lo - pad, hi + pad
         points_path, extent_path = self.attrs[str(prim_path)]
+        self.pending += points.nbytes
         self.layer.SetTimeSample(points_path, frame, Vt.Vec3fArray.FromNumpy(points))
         self.layer.SetTimeSample(extent_path, frame, Vt.Vec3fArray.FromNumpy(np.stack([lo, hi]).astype(np.float32)))
 

@@ -5,6 +5,7 @@ then builds the guide table (origins and frames along the guides), runs the
 weight pipeline and transfers the guides' motion to the render CVs.
 """
 
+import json
 import sys
 import time
 from dataclasses import dataclass
@@ -13,6 +14,7 @@ from pathlib import Path
 import numpy as np
 from pxr import Usd, UsdGeom
 
+from . import paths
 from . import stage as io
 from . import tokens
 from .errors import UsdHairError
@@ -293,7 +295,8 @@ def layered_root_path(output, shot_path):
     return Path(output).absolute().parent / f"{Path(shot_path).stem}_hair.usda"
 
 
-def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_primvars=False, layer_onto=None):
+def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_primvars=False, layer_onto=None,
+            stats=None):
     """Resolve render hairs and write the output layer.
 
     stage_path: the shot; output: the layer to write (.usdc by default); frames: (start, end)
@@ -302,18 +305,19 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
     debug_primvars: also write, per render CV, the effective clump blend, the dominant guide's
     clump id, an indexed displayColor showing both, and (with colliders) the collision blend;
     layer_onto: a shot layer: also write, beside the output, SHOTNAME_hair.usda sublayering
-    the output above that shot (Report.layered), never over the shot itself.
+    the output above that shot (Report.layered), never over the shot itself; stats: also
+    write the per-frame collision counts as JSON to this file.
+    Every path written is checked (paths.plan_outputs) before any frame is computed.
     Returns a Report. Raises UsdHairError on bad input; the output path is then untouched.
     """
     began = time.perf_counter()
     stage = io.open_stage(stage_path)
-    io.refuse_input_layer(stage, output, "resolve")
-    shot, layered = None, None
-    if layer_onto is not None:
-        shot = io.open_stage(layer_onto)
-        layered = layered_root_path(output, layer_onto)
-        for read in (stage, shot):
-            io.refuse_input_layer(read, layered, "--layer-onto root")
+    shot = io.open_stage(layer_onto) if layer_onto is not None else None
+    planned = paths.plan_outputs(
+        [stage, shot], {"output layer": output, "--stats file": stats,
+                        "--layer-onto root": None if shot is None else layered_root_path(output, layer_onto)},
+        files=("--stats file",))
+    output, stats, layered = (planned.get(k) for k in ("output layer", "--stats file", "--layer-onto root"))
     resolvers = [PrimResolver(p) for p in io.render_prims(stage, prims)]
     frame_list = resolvers[0].frame_range(stage, frames)
     for r in resolvers[1:]:
@@ -335,5 +339,8 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
             bar.update(i + 1)
     if shot is not None:
         write_layered_root(layered, out.path, shot)
+    if stats is not None:
+        paths.write_text(stats, json.dumps({"output": str(out.path), "frames": frame_list, "collisions": collisions},
+                                           indent=1) + "\n", "--stats file")
     return Report(out.path, [str(r.path) for r in resolvers], frame_list,
                   sum(int(r.counts.sum()) for r in resolvers), time.perf_counter() - began, collisions, layered)

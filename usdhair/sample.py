@@ -310,6 +310,49 @@ def _write_layers(folder, geo_stage):
     return folder / "shot.usda"
 
 
+SAMPLE_FILES = ("shot.usda", "shot_geo.usdc", "shot_hair.usda")
+STAMP = ".usdhair_sample.json"  # written last by reuse_or_build: which usdhair built the folder
+
+
+def _builder_stamp():
+    """What identifies the sample a build writes: the package version and this module's source."""
+    import hashlib
+    from importlib import metadata
+
+    try:
+        version = metadata.version("usdhair")
+    except metadata.PackageNotFoundError:
+        version = "unknown"
+    return {"usdhair": version, "builder": hashlib.sha256(Path(__file__).read_bytes()).hexdigest()[:16]}
+
+
+def reuse_or_build(folder, say=None):
+    """The sample shot in `folder`: reused when it is complete and was built by this usdhair
+    (same version, same sample builder), else built (say(line), if given, tells which first).
+    -> shot.usda's path."""
+    import json
+
+    folder = Path(folder)
+    stamp_file = folder / STAMP
+    try:
+        stamp = json.loads(stamp_file.read_text())
+    except (OSError, ValueError):
+        stamp = None
+    complete = all((folder / name).is_file() for name in SAMPLE_FILES)
+    if stamp == _builder_stamp() and complete:
+        if say:
+            say(f"reusing the bundled sample in {folder} (built by this usdhair; delete the folder to rebuild it)")
+        return folder / "shot.usda"
+    why = " (the one there was built by another usdhair)" if complete else " (the one there is incomplete)" \
+        if folder.exists() else ""
+    if say:
+        say(f"building the bundled sample in {folder}{why}")
+    stamp_file.unlink(missing_ok=True)
+    shot = build(folder)
+    stamp_file.write_text(json.dumps(_builder_stamp()) + "\n")
+    return shot
+
+
 def _mesh(stage, path, points, counts, indices, color):
     mesh = UsdGeom.Mesh.Define(stage, path)
     mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(np.asarray(points, dtype=np.float32)))

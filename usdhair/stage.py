@@ -6,39 +6,95 @@ Every problem a user can cause raises UsdHairError naming the prim and property.
 from pathlib import Path
 
 import numpy as np
-from pxr import Sdf, Tf, Usd, UsdGeom
+from pxr import Ar, Sdf, Tf, Usd, UsdGeom
 
-from . import tokens
+from . import paths, tokens
 from .errors import UsdHairError
 from .kernels.geometry import fan_triangulate
 
 
-def open_stage(path):
-    """Open a stage read-only in spirit: nothing here ever saves it."""
+def _unreadable(path, exc):
+    """The one-line reason a layer file that exists does not open: not USD, or truncated/corrupt."""
+    with open(path, "rb") as f:
+        head = f.read(8)
+    detail = paths.describe(exc)[1]
+    if not head:
+        return f"{path}: is empty, not a USD file"
+    if head.startswith(b"PXR-USDC"):
+        return f"{path}: truncated or corrupt usdc file ({detail}); restore it or write it again"
+    if head.startswith(b"#usda"):
+        return f"{path}: corrupt usda file ({detail}); fix it or write it again"
+    return f"{path}: not a USD file (it starts with neither '#usda' nor 'PXR-USDC')"
+
+
+def _open_layer(path, sublayer_of=None):
+    """Sdf.Layer at `path` (a file path), or UsdHairError naming it and what is wrong."""
+    where = f"{path}" if sublayer_of is None else f"{sublayer_of}: its sublayer {path}"
+    file = Path(path)
+    if not file.exists():
+        raise UsdHairError(f"{where}: no such file" if sublayer_of is None else
+                           f"{where} does not exist; fix the subLayers path or restore the file")
+    if file.is_dir():
+        raise UsdHairError(f"{where}: is a folder, not a USD file")
+    if Sdf.FileFormat.FindByExtension(file.suffix.lstrip(".") or "none") is None:
+        raise UsdHairError(f"{where}: not a USD file extension (.usd, .usda, .usdc, .usdz)")
     try:
-        stage = Usd.Stage.Open(str(path))
+        layer = Sdf.Layer.FindOrOpen(str(file))
     except Tf.ErrorException as exc:
-        raise UsdHairError(f"{path}: cannot open stage ({str(exc).strip().splitlines()[-1]})") from None
+        why = _unreadable(file, exc)
+        raise UsdHairError(why if sublayer_of is None else f"{sublayer_of}: sublayer {why}") from None
+    except OSError as exc:
+        raise UsdHairError(f"{where}: cannot read it ({exc.strerror})") from None
+    if layer is None:
+        raise UsdHairError(f"{where}: cannot open it as a USD layer")
+    return layer
+
+
+def layer_stack(path):
+    """Every layer of the layer stack rooted at `path` (root first), opened; raises UsdHairError
+    naming the layer when a sublayer is missing, unreadable or a cycle (USD only warns and
+    goes on without it, so the result would silently miss data)."""
+    opened = []
+
+    def walk(layer, chain):
+        opened.append(layer)
+        for sub in layer.subLayerPaths:
+            target = Sdf.ComputeAssetPathRelativeToLayer(layer, sub)
+            resolved = Ar.GetResolver().Resolve(target)
+            if not resolved and "://" not in target:
+                seen = f" ({target})" if target != sub else ""
+                raise UsdHairError(f"{layer.realPath or layer.identifier}: its sublayer @{sub}@ does not exist{seen}; "
+                                   "fix the subLayers path or restore the file")
+            child = _open_layer(str(resolved) or target, layer.realPath or layer.identifier)
+            key = child.realPath or child.identifier
+            if key in chain:
+                raise UsdHairError(f"{layer.realPath or layer.identifier}: its sublayer @{sub}@ sublayers it again "
+                                   "(a sublayer cycle); remove one of the two subLayers entries")
+            walk(child, chain | {key})
+
+    root = _open_layer(Path(path).absolute())
+    walk(root, {root.realPath or root.identifier})
+    return opened
+
+
+def open_stage(path):
+    """Open a stage read-only in spirit: nothing here ever saves it.
+
+    A missing file, a folder, a file that is not USD, a truncated or corrupt one, and a
+    missing, unreadable or cyclic sublayer are each a one-line UsdHairError naming the file."""
+    layers = layer_stack(path)  # kept alive: Stage.Open finds them in the layer registry
+    with paths.usd_errors(path, "opening the stage"):
+        stage = Usd.Stage.Open(layers[0])
     if stage is None:
         raise UsdHairError(f"{path}: cannot open stage")
     return stage
-
-
-def refuse_input_layer(stage, output, command):
-    """Refuse an output path that is any layer the stage reads: writing it would modify the input."""
-    target = Path(output).absolute().resolve()
-    for layer in stage.GetUsedLayers():
-        real = layer.realPath
-        if real and Path(real).resolve() == target:
-            raise UsdHairError(f"{Path(output).absolute()}: is a layer of the input stage ({layer.identifier}); "
-                               f"write the {command} layer to a new file")
 
 
 def render_prims(stage, paths=()):
     """The BasisCurves prims with HairInterpolationAPI, or the ones named by `paths`."""
     if paths:
         prims = []
-        for p in paths:
+        for p in dict.fromkeys(paths):  # a prim named twice is resolved once
             prim = stage.GetPrimAtPath(p) if Sdf.Path.IsValidPathString(p) else None
             if not prim:
                 raise UsdHairError(f"{p}: no such prim on the stage")
