@@ -52,6 +52,10 @@ class AtomicLayer:
             if not self.layer.Save():
                 raise UsdHairError(f"{self.path}: saving the output layer failed (the previous output is untouched)")
 
+    def _finish(self):
+        """The last save before the rename."""
+        AtomicLayer.save(self)
+
     def _discard(self):
         self.layer = None
         paths.discard(self.temp)
@@ -59,7 +63,7 @@ class AtomicLayer:
     def __exit__(self, exc_type, exc, tb):
         try:
             if exc_type is None:
-                AtomicLayer.save(self)
+                self._finish()
                 with paths.usd_errors(self.path, "renaming the finished layer onto", "output"):
                     os.replace(self.temp, self.path)
                 paths.release(self.temp)
@@ -71,13 +75,20 @@ class AtomicLayer:
 class OutputLayer(AtomicLayer):
     """The resolve output: `with OutputLayer(path, stage, frames, prim_paths) as out: out.write(...); out.save()`.
 
-    save() after each frame flushes to disk only once SAVE_BYTES of samples are pending: each
-    save of a crate file leaves its previous table of contents behind as dead bytes, so
-    saving every frame grows the file with the square of the frame count, while this keeps
-    memory bounded (by about SAVE_BYTES) and the dead bytes a small fraction of the file.
+    save() after each frame flushes to the temporary file only when enough is pending: each
+    save of a crate file rewrites its tables (the time-sample index, growing with the frames
+    written) and leaves the previous ones behind as dead bytes, so saving every frame grows
+    the file with the square of the frame count. A save happens once SAVE_BYTES of samples
+    are pending and they outweigh the tables it rewrites SAVE_RATIO times (so the dead bytes
+    stay near 1/SAVE_RATIO of the file), or at MAX_PENDING (memory stays bounded). Should the
+    dead bytes still exceed COMPACT_ABOVE of the file at the end, it is rewritten compactly.
     """
 
-    SAVE_BYTES = 64 << 20
+    SAVE_BYTES = 64 << 20      # sample bytes pending before a save is worth it
+    SAVE_RATIO = 50            # ... and at least this many times the tables that save rewrites
+    MAX_PENDING = 512 << 20    # save by then whatever the ratio: the memory bound
+    TABLE_BYTES = 16           # tables rewritten per time sample written so far (measured: ~13 B)
+    COMPACT_ABOVE = 0.02       # dead fraction above which the finished file is rewritten
     DEBUG_CLUMP_ID = "primvars:hair:debug:clumpId"
     DEBUG_BLEND = "primvars:hair:debug:clumpBlend"
     DEBUG_COLLISION_WEIGHT = "primvars:hair:debug:collisionWeight"
@@ -89,12 +100,38 @@ class OutputLayer(AtomicLayer):
         self.frames = frames
         self.prim_paths = list(dict.fromkeys(prim_paths))  # a prim named twice is written once
         self.pending = 0  # bytes of samples set since the last save
+        self.frames_done = 0
+        self.tables = 0  # estimated bytes of the tables in the temporary file (dead at the next save)
+        self.dead = 0    # estimated dead bytes in the temporary file
+        self.saves = 0
+
+    def _tables_now(self):
+        return self.TABLE_BYTES * self.frames_done * (2 * len(self.attrs) + 3 * len(self.debug))
+
+    def _flush(self):
+        super().save()
+        self.dead += self.tables
+        self.tables = self._tables_now()
+        self.pending = 0
+        self.saves += 1
 
     def save(self):
-        """Call after each frame: saves once SAVE_BYTES of samples are pending (the exit saves the rest)."""
-        if self.pending >= self.SAVE_BYTES:
-            super().save()
-            self.pending = 0
+        """Call after each frame: saves when enough is pending (see the class); the exit saves the rest."""
+        self.frames_done += 1
+        if self.pending >= self.MAX_PENDING or (
+                self.pending >= self.SAVE_BYTES and self.pending >= self.SAVE_RATIO * self._tables_now()):
+            self._flush()
+
+    def _finish(self):
+        self._flush()
+        if self.saves > 1 and self.dead > self.COMPACT_ABOVE * os.path.getsize(self.temp):
+            compact = paths.temp_beside(self.path, "compact")
+            try:
+                with paths.usd_errors(self.path, "compacting the output layer", "output"):
+                    self.layer.Export(str(compact))
+                    os.replace(compact, self.temp)
+            finally:
+                paths.discard(compact)
 
     def _author(self):
         layer, stage = self.layer, self.stage

@@ -132,11 +132,11 @@ _LIVE = set()  # temporary files of this process that are still on disk
 _LOCK = threading.Lock()
 
 
-def temp_beside(path):
-    """A registered temporary file beside `path` (`.NAME.PID.tmpEXT`, same extension, so the
+def temp_beside(path, tag="tmp"):
+    """A registered temporary file beside `path` (`.NAME.PID.TAGEXT`, same extension, so the
     same format): removed by `discard`, or at interpreter exit if still there."""
     path = Path(path)
-    temp = path.parent / f".{path.stem}.{os.getpid()}.tmp{path.suffix}"
+    temp = path.parent / f".{path.stem}.{os.getpid()}.{tag}{path.suffix}"
     with _LOCK:
         _LIVE.add(temp)
     return temp
