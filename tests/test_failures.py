@@ -12,11 +12,10 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from conftest import Groom, Snapshot, assert_refused, edit, read_output, run_cli, write_stage
-from pxr import Sdf, Vt
+from pxr import Sdf
 
 PREVIOUS = b"previous output: must survive a failed run byte for byte\n"
 
@@ -187,8 +186,8 @@ def test_negative_frames_are_accepted_with_equals(tmp_path, shot):
 
 
 def test_help_says_what_a_range_may_be():
-    text = " ".join(run_cli("resolve", "--help").stdout.split())
-    assert "--frames=-5-10" in text and "time samples" in text
+    text = "".join(run_cli("resolve", "--help").stdout.split())  # argparse may wrap lines at hyphens
+    assert "--frames=-5-10" in text and "timesamples" in text
 
 
 # --------------------------------------------------------------------------- broken inputs

@@ -12,9 +12,9 @@ from .errors import UsdHairError
 
 _NUMBER = r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*"
 _RANGE = re.compile(f"^{_NUMBER}(?:-{_NUMBER})?$")
-FRAMES_HELP = ("inclusive START-END of frames, e.g. 1-48, or one frame N; numbers, a negative start written "
-               "with '=', e.g. --frames=-5-10; fractional ends round inward; it must lie within the guides' time "
-               "samples (default: the stage's start-end time codes)")
+FRAMES_HELP = ("inclusive frame range START-END (e.g. 1-48), or one frame N; write a negative start with '=': "
+               "--frames=-5-10; fractional ends round inward; the range must lie within the guides' time samples "
+               "(default: the stage's start-end time codes)")
 
 
 def _frames(text):

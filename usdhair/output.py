@@ -84,7 +84,7 @@ class OutputLayer(AtomicLayer):
     dead bytes still exceed COMPACT_ABOVE of the file at the end, it is rewritten compactly.
     """
 
-    SAVE_BYTES = 64 << 20      # sample bytes pending before a save is worth it
+    SAVE_BYTES = 32 << 20      # sample bytes pending before a save is worth it
     SAVE_RATIO = 50            # ... and at least this many times the tables that save rewrites
     MAX_PENDING = 512 << 20    # save by then whatever the ratio: the memory bound
     TABLE_BYTES = 16           # tables rewritten per time sample written so far (measured: ~13 B)
