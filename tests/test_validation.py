@@ -172,7 +172,8 @@ def test_cli_exit_codes_strict_json(tmp_path, capsys):
     assert cli.main(["check", str(good), "--usdhair-only"]) == 0
     assert cli.main(["check", str(good), str(bad)]) == 1
     out = capsys.readouterr().out
-    assert f"{bad}: error: {HAIR}:" in out and "usdhair:GuidesRelationship" in out
+    assert f"{bad}: error: {HAIR}.hair:guides: targets /World/Sim/Guides" in out  # the path once
+    assert "[usdhair:GuidesRelationship]" in out  # the validator once, not "...Relationship.GuidesRelationship"
     assert cli.main(["check", str(bad), "--json"]) == 1
     doc = json.loads(capsys.readouterr().out)
     assert doc["errors"] >= 1 and any(f["path"] == HAIR for f in doc["findings"])

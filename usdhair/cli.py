@@ -5,7 +5,10 @@ import json
 import sys
 from pathlib import Path
 
-from . import plugin
+# Only light imports here: `usdhair --help`, `--version` and `plugin-path` must answer at once. Every
+# command imports what it needs (pxr, numpy, scipy, the resolver) inside main()'s try, so an
+# interrupt during those imports is the one-line message too.
+from . import __version__, plugin
 from .errors import UsdHairError
 
 
@@ -19,6 +22,7 @@ def _frames(text):
 
 def _parser():
     parser = argparse.ArgumentParser(prog="usdhair", description="Dynamic hair interpolation for USD.")
+    parser.add_argument("--version", action="version", version=f"usdhair {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     res = sub.add_parser("resolve", help="interpolate render hairs over a frame range into an output layer")
@@ -228,8 +232,8 @@ def _check(args):
         print(json.dumps({"findings": [f.as_dict() for f in findings], "unreadable": failed,
                           "errors": errors, "warnings": warnings}, indent=1))
     else:
-        for f in failed:
-            print(f"{f['stage']}: error: {f['message']}")
+        for f in failed:  # the message names the stage first: say it once
+            print(f"{f['stage']}: error: {f['message'].removeprefix(f['stage'] + ': ')}")
         for f in findings:
             print(f.line())
         print(f"usdhair check: {len(args.stages)} stage(s), {errors} error(s), {warnings} warning(s)", file=sys.stderr)

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 from pxr import Usd, UsdGeom
+from tqdm import tqdm
 
 from . import stage as io
 from . import tokens
@@ -270,22 +271,42 @@ class Report:
 
 
 class Progress:
-    """A one-line progress bar on stderr."""
+    """Progress of a multi-frame run on stderr: a tqdm bar on a terminal; else (a log, a pipe)
+    one plain line at every tenth of the frames and at the end; nothing when not enabled.
 
-    def __init__(self, total, label, enabled=True, width=30):
-        self.total, self.label, self.enabled, self.width = total, label, enabled, width
+    Use it as a context manager: leaving it, also on an error or an interrupt, ends the bar's
+    line, so whatever is printed next (``usdhair: error: ...``) starts a line of its own.
+    """
+
+    def __init__(self, total, label, enabled=True, stream=None):
+        self.total, self.label = max(int(total), 1), label
+        self.stream = sys.stderr if stream is None else stream
+        tty = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.bar = tqdm(total=total, desc=label, unit="frame", file=self.stream, leave=True,
+                        dynamic_ncols=True) if tty else None
+        self.plain = enabled and not tty
         self.start = time.perf_counter()
+        self.shown = 0
 
     def update(self, done):
-        if not self.enabled:
-            return
-        filled = int(self.width * done / max(self.total, 1))
-        elapsed = time.perf_counter() - self.start
-        sys.stderr.write(f"\r{self.label} [{'#' * filled}{'.' * (self.width - filled)}] {done}/{self.total} "
-                         f"frames {elapsed:.1f}s")
-        if done == self.total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
+        """`done` of `total` frames are finished."""
+        if self.bar is not None:
+            self.bar.update(done - self.bar.n)
+        elif self.plain and (done == self.total or 10 * done // self.total > 10 * self.shown // self.total):
+            self.shown = done
+            self.stream.write(f"{self.label}: {done}/{self.total} frames, {time.perf_counter() - self.start:.1f} s\n")
+            self.stream.flush()
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 def layered_root_path(output, shot_path):
@@ -318,12 +339,12 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
     frame_list = resolvers[0].frame_range(stage, frames)
     for r in resolvers[1:]:
         r.frame_range(stage, (frame_list[0], frame_list[-1]))
-    bar = Progress(len(frame_list), f"resolving {len(resolvers)} prim(s)", progress)
     if debug_primvars:
         for r in resolvers:
             r.enable_debug()
     collisions = []
-    with OutputLayer(output, stage, frame_list, [r.path for r in resolvers]) as out:
+    with OutputLayer(output, stage, frame_list, [r.path for r in resolvers]) as out, \
+            Progress(len(frame_list), f"resolving {len(resolvers)} prim(s)", progress) as bar:
         for i, frame in enumerate(frame_list):
             for r in resolvers:
                 out.write(r.path, frame, r.points(frame), r.pad)

@@ -327,6 +327,9 @@ def register():
     return NAMES
 
 
+register()  # importing this module registers the validators (usdhair/__init__.py relies on it)
+
+
 # ---- running -------------------------------------------------------------------------------------
 
 @dataclass
@@ -338,7 +341,11 @@ class Finding:
     stage: str
 
     def line(self):
-        return f"{self.stage}: {self.severity}: {self.path}: {self.message} [{self.validator}]"
+        """`STAGE: SEVERITY: PATH: MESSAGE [VALIDATOR]`; PATH left out when the message starts with it."""
+        prim = self.path.split(".")[0]
+        named = prim != "/" and self.message.startswith(prim) and self.message[len(prim):len(prim) + 1] in ("", ".", ":")
+        where = "" if named else f"{self.path}: "
+        return f"{self.stage}: {self.severity}: {where}{self.message} [{self.validator}]"
 
     def as_dict(self):
         return asdict(self)
@@ -362,8 +369,9 @@ def _finding(error, stage_label):
             break
     validator = error.GetValidator()
     name = validator.GetMetadata().name if validator else ""
-    return Finding(_SEVERITY.get(error.GetType(), "info"), f"{name}.{error.GetName()}" if name else error.GetName(),
-                   path, error.GetMessage(), stage_label)
+    short = name.rpartition(":")[2]
+    validator = f"{name}.{error.GetName()}" if name and error.GetName() != short else name or error.GetName()
+    return Finding(_SEVERITY.get(error.GetType(), "info"), validator, path, error.GetMessage(), stage_label)
 
 
 def validators(stock=True):
