@@ -125,8 +125,8 @@ def test_connect_writes_the_resolvers_triangles_and_changes_no_result(tmp_path, 
     top = layered(tmp_path, tmp_path / "conn.usda", path)
     stage = Usd.Stage.Open(str(top))
     guides = stage.GetPrimAtPath("/World/Sim/Guides")
-    assert list(guides.GetRelationship(tokens.CONNECTIVITY).GetTargets()) == ["/World/Sim/Guides/Connectivity"]
-    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Sim/Guides/Connectivity"))
+    assert list(guides.GetRelationship(tokens.CONNECTIVITY).GetTargets()) == ["/World/Sim/Guides_connectivity"]
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Sim/Guides_connectivity"))
     assert mesh and mesh.GetPurposeAttr().Get() == UsdGeom.Tokens.guide
     assert mesh.GetSubdivisionSchemeAttr().Get() == UsdGeom.Tokens.none
     assert set(mesh.GetFaceVertexCountsAttr().Get()) == {3}
@@ -151,8 +151,8 @@ def test_connect_layer_holds_only_overs_on_the_guides(tmp_path):
     layer = Sdf.Layer.OpenAsAnonymous(str(tmp_path / "conn.usdc"))
     specs = {}
     layer.Traverse("/", lambda p: specs.setdefault(str(p), layer.GetObjectAtPath(p)) if p.IsPrimPath() else None)
-    assert set(specs) == {"/World", "/World/Sim", "/World/Sim/Guides", "/World/Sim/Guides/Connectivity"}
-    assert all(s.specifier == Sdf.SpecifierOver for p, s in specs.items() if not p.endswith("Connectivity"))
+    assert set(specs) == {"/World", "/World/Sim", "/World/Sim/Guides", "/World/Sim/Guides_connectivity"}
+    assert all(s.specifier == Sdf.SpecifierOver for p, s in specs.items() if not p.endswith("_connectivity"))
     assert set(specs["/World/Sim/Guides"].properties.keys()) == {tokens.CONNECTIVITY}
     assert not (layer.HasTimeCodesPerSecond() or layer.HasFramesPerSecond() or layer.HasStartTimeCode()
                 or layer.HasEndTimeCode())
@@ -286,7 +286,7 @@ def test_guides_without_render_prims_are_triangulated_in_their_own_space(tmp_pat
     done = authoring.connect(path, tmp_path / "conn.usda", prims=["/World/Sim/Guides", "/World/Sim/Guides"])
     assert done == [("/World/Sim/Guides", len(connectivity.triangulate_roots(g.guide_roots)))]
     layer = Sdf.Layer.OpenAsAnonymous(str(tmp_path / "conn.usda"))
-    faces = layer.GetAttributeAtPath("/World/Sim/Guides/Connectivity.faceVertexIndices").default
+    faces = layer.GetAttributeAtPath("/World/Sim/Guides_connectivity.faceVertexIndices").default
     np.testing.assert_array_equal(np.reshape(faces, (-1, 3)), connectivity.triangulate_roots(g.guide_roots))
     assert cli.main(["connect", str(path), "-o", str(tmp_path / "x.usda"), "--prim", "/World/Groom/Hair"]) == 1
     assert "/World/Groom/Hair: not a BasisCurves prim with HairGuidesAPI" in capsys.readouterr().err
@@ -317,7 +317,7 @@ def test_bind_persists_a_binding_the_resolver_uses_as_is(tmp_path, capsys, monke
     rows = np.arange(len(guides))[:, None]
     np.testing.assert_array_equal(guides[rows, order], g.hair_guides[rows, expected_order])
     np.testing.assert_allclose(weights_[rows, order], g.bary[rows, expected_order], atol=1e-6)
-    assert stage.GetPrimAtPath("/World/Sim/Guides/Connectivity").IsA(UsdGeom.Mesh)
+    assert stage.GetPrimAtPath("/World/Sim/Guides_connectivity").IsA(UsdGeom.Mesh)
     # The resolver binds nothing when the binding is authored, and the results equal computing it.
     resolve(path, tmp_path / "a.usdc")
     def no_binding(*args, **kw):

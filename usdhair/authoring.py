@@ -2,7 +2,7 @@
 
 `connect` writes the connectivity mesh the resolver would compute, `clump` writes
 clump curves and clump ids. Each reads the shot, leaves the math to the kernels
-and writes `over` specs on the guides prims (plus the connectivity Mesh under
+and writes `over` specs on the guides prims (plus the connectivity Mesh beside
 them) into a new layer through AtomicLayer: a temporary file renamed into place
 on success. The input is never modified; layer the output over the shot (a
 sublayer stronger than the shot's own layers) to use it. The layer holds no time
@@ -12,7 +12,7 @@ samples, so it carries no time metadata.
 from dataclasses import dataclass
 
 import numpy as np
-from pxr import Sdf, UsdGeom, Vt
+from pxr import Sdf, Usd, UsdGeom, Vt
 
 from . import stage as io
 from . import tokens
@@ -23,7 +23,13 @@ from .kernels.geometry import bounds
 from .output import AtomicLayer
 from .resolver import connectivity_of, guides_rest_in
 
-CONNECTIVITY_MESH = "Connectivity"  # the Mesh prim `connect` writes under each guides prim
+CONNECTIVITY_SUFFIX = "_connectivity"  # `connect` writes the Mesh <guides>_connectivity beside each guides prim
+
+
+def connectivity_mesh_path(guides):
+    """Where `connect` and `bind` author the connectivity Mesh of a guides prim: its sibling
+    `<guides name>_connectivity` (a Gprim may not live under the BasisCurves; USD reports a nested Gprim)."""
+    return guides.GetPath().GetParentPath().AppendChild(guides.GetName() + CONNECTIVITY_SUFFIX)
 
 
 def guides_prims(stage, paths=()):
@@ -38,13 +44,12 @@ def guides_prims(stage, paths=()):
                 raise UsdHairError(f"{p}: not a BasisCurves prim with {tokens.GUIDES_API}; pass the guides prim")
             prims.append(prim)
     else:
-        prims = [p for p in stage.Traverse() if p.IsA(UsdGeom.BasisCurves) and p.HasAPI(tokens.GUIDES_API)]
+        prims = [p for p in stage.Traverse(Usd.TraverseInstanceProxies())
+                 if p.IsA(UsdGeom.BasisCurves) and p.HasAPI(tokens.GUIDES_API)]
         if not prims:
             raise UsdHairError(f"{stage.GetRootLayer().identifier}: no BasisCurves prim has {tokens.GUIDES_API}")
     for prim in prims:
-        if prim.IsInstanceProxy():
-            raise UsdHairError(f"{prim.GetPath()}: inside an instance, where a layer's overs cannot reach; "
-                               "make it non-instanceable")
+        io.refuse_instance_proxy(prim)
     return prims
 
 
@@ -63,7 +68,7 @@ class _Rest:
     """A guides prim at rest, as the resolver sees it."""
 
     counts: np.ndarray      # (G,) CVs per guide
-    local_roots: np.ndarray  # (G, 3) roots in the guides' own space
+    mesh_points: np.ndarray  # (G, 3) roots in the space of the guides' parent, where the connectivity mesh lives
     roots: np.ndarray       # (G, 3) roots in the space the resolver triangulates in (its render prim's)
     triangles: np.ndarray   # (T, 3) the connectivity the resolver uses
     render: object          # the render prim whose scalp UVs and space are used, or None
@@ -83,7 +88,11 @@ def _rest(guides):
     render = render_of(guides)
     roots = local[first] if render is None else guides_rest_in(guides, render, counts)[0][first]
     triangles = connectivity_of(guides, roots, render, rest_time)
-    return _Rest(counts, local[first], roots, np.asarray(triangles, dtype=np.int64), render)
+    mesh_points = local[first]
+    xformable = UsdGeom.Xformable(guides)
+    if xformable.GetOrderedXformOps() or xformable.GetResetXformStack():  # the mesh is the guides' sibling
+        mesh_points = io.apply_transform(mesh_points, io.local_to(guides, guides.GetParent(), rest_time))
+    return _Rest(counts, mesh_points, roots, np.asarray(triangles, dtype=np.int64), render)
 
 
 def _over(layer, path):
@@ -110,10 +119,12 @@ def _primvar(guides, spec, name, type_name, value, interpolation):
 
 
 def _write_connectivity(layer, guides, mesh_path, rest):
-    """Author `<guides>/Connectivity` (rest.triangles, points = the roots for display) and hair:connectivity."""
+    """Author the Mesh at `mesh_path` (rest.triangles; points = the roots at rest, for display) and
+    the guides' hair:connectivity targeting it."""
     spec = _over(layer, guides.GetPath())
-    mesh = Sdf.PrimSpec(spec, CONNECTIVITY_MESH, Sdf.SpecifierDef, "Mesh")
-    points = rest.local_roots.astype(np.float32)
+    mesh = Sdf.CreatePrimInLayer(layer, mesh_path)
+    mesh.specifier, mesh.typeName = Sdf.SpecifierDef, "Mesh"
+    points = rest.mesh_points.astype(np.float32)
     lo, hi = bounds(points)
     types = Sdf.ValueTypeNames
     _attr(mesh, "points", types.Point3fArray, Vt.Vec3fArray.FromNumpy(points))
@@ -133,8 +144,8 @@ def connect(stage_path, output, prims=()):
     """Write each guides prim's connectivity mesh and its hair:connectivity relationship into `output`.
 
     stage_path: the shot; output: the layer to write (never one of the shot's); prims: guides
-    prim paths, default every BasisCurves with HairGuidesAPI. The mesh is `<guides>/Connectivity`
-    (purpose guide, points = the guide roots for display), its triangles exactly those the
+    prim paths, default every BasisCurves with HairGuidesAPI. The mesh is the guides' sibling
+    `<guides>_connectivity` (purpose guide, points = the guide roots at rest, for display), its triangles exactly those the
     resolver computes: so layering the output changes no resolve result, only makes the mesh
     inspectable and fixed. Guides that already author hair:connectivity are an error.
     Returns [(guides path, triangle count)]. Raises UsdHairError; `output` is then untouched.
@@ -148,7 +159,7 @@ def connect(stage_path, output, prims=()):
             raise UsdHairError(f"{guides.GetPath()}.{tokens.CONNECTIVITY}: already authored (-> "
                                f"{', '.join(map(str, rel.GetTargets()))}); the guides are connected already, "
                                "leave them out with --prim")
-        mesh_path = guides.GetPath().AppendChild(CONNECTIVITY_MESH)
+        mesh_path = connectivity_mesh_path(guides)
         if stage.GetPrimAtPath(mesh_path):
             raise UsdHairError(f"{mesh_path}: a prim already exists where the connectivity mesh goes; "
                                "rename or remove it")
@@ -266,8 +277,6 @@ def bind(stage_path, output, prims=(), unreal=False):
     uniform), Unreal Engine's names for imported interpolation. Resolving with the layer
     gives the same points as without it. Returns [(render path, hairs bound)].
     """
-    from pxr import Usd
-
     from .resolver import binding_of
 
     stage = io.open_stage(stage_path)
@@ -278,7 +287,9 @@ def bind(stage_path, output, prims=(), unreal=False):
         key = str(guides.GetPath())
         if key not in meshes:
             authored = io.single_target(guides, tokens.CONNECTIVITY, required=False) is not None
-            meshes[key] = None if authored else (guides, guides.GetPath().AppendChild(CONNECTIVITY_MESH), _rest(guides))
+            if not authored:  # bind writes the guides' connectivity too
+                io.refuse_instance_proxy(guides)
+            meshes[key] = None if authored else (guides, connectivity_mesh_path(guides), _rest(guides))
             if not authored and stage.GetPrimAtPath(meshes[key][1]):
                 raise UsdHairError(f"{meshes[key][1]}: a prim already exists where the connectivity mesh goes; "
                                    "rename or remove it")

@@ -57,10 +57,23 @@ class Colliders:
         return float(value)
 
     def _topology(self, prim):
+        """(triangles (T, 3) int64, the largest vertex index) of a collider Mesh; its topology checked."""
         mesh = UsdGeom.Mesh(prim)
         fc = np.asarray(mesh.GetFaceVertexCountsAttr().Get() or [], dtype=np.int64)
         fvi = np.asarray(mesh.GetFaceVertexIndicesAttr().Get() or [], dtype=np.int64)
-        tris = fvi[fan_triangulate(fc)] if len(fc) and len(fvi) == fc.sum() else np.zeros((0, 3), np.int64)
+        where, what = _where(prim, "faceVertexIndices"), f"this collider of {self.render.GetPath()}"
+        if len(fc) and len(fvi) != fc.sum():
+            raise UsdHairError(f"{where}: {len(fvi)} entries but faceVertexCounts sums to {int(fc.sum())}; "
+                               f"{what} needs one index per face corner")
+        if (fvi < 0).any():
+            i = int(np.argmax(fvi < 0))
+            raise UsdHairError(f"{where}: entry {i} is {int(fvi[i])}; {what} needs point indices >= 0")
+        points = mesh.GetPointsAttr().Get(Usd.TimeCode.EarliestTime())  # default, else the first sample
+        if points is not None and len(fvi) and fvi.max() >= len(points):
+            i = int(np.argmax(fvi >= len(points)))
+            raise UsdHairError(f"{where}: entry {i} is {int(fvi[i])}, but {what} has {len(points)} points "
+                               f"(indices 0 to {len(points) - 1})")
+        tris = fvi[fan_triangulate(fc)] if len(fc) else np.zeros((0, 3), np.int64)
         if len(tris) == 0:
             raise UsdHairError(f"{_where(prim, 'faceVertexCounts')}: the collider has no faces")
         flip = mesh.GetOrientationAttr().Get() == UsdGeom.Tokens.leftHanded

@@ -199,7 +199,11 @@ class PrimResolver:
         return w(0, self.bary.shape[1]) if callable(w) else w
 
     def frame_range(self, stage, frames_arg):
-        return io.frame_range(stage, self.guides, frames_arg)
+        """The frames to resolve (io.frame_range), with the render and guides topology fixed over them."""
+        frames = io.frame_range(stage, self.guides, frames_arg)
+        io.fixed_counts(self.render, self.counts, (frames[0], frames[-1]))
+        io.fixed_counts(self.guides, self.guide_counts, (frames[0], frames[-1]))
+        return frames
 
     def guide_points(self, frame):
         """(Pg, 3) the guides at `frame`, in the render prim's space, pulled toward their clump curves."""

@@ -24,6 +24,27 @@ def open_stage(path):
     return stage
 
 
+def missing_sublayers(layer):
+    """[(layer identifier, sublayer path as authored)] for every sublayer in `layer`'s sublayer tree
+    (depth first, in order) that does not open: missing, unreadable or not a layer. Cycles are walked once."""
+    missing, seen = [], set()
+
+    def walk(current):
+        seen.add(current.identifier)
+        for path in current.subLayerPaths:
+            try:
+                sub = Sdf.Layer.FindOrOpenRelativeToLayer(current, path)
+            except Tf.ErrorException:
+                sub = None
+            if sub is None:
+                missing.append((current.identifier, path))
+            elif sub.identifier not in seen:
+                walk(sub)
+
+    walk(layer)
+    return missing
+
+
 def refuse_input_layer(stage, output, command):
     """Refuse an output path that is any layer the stage reads: writing it would modify the input."""
     target = Path(output).absolute().resolve()
@@ -34,8 +55,24 @@ def refuse_input_layer(stage, output, command):
                                f"write the {command} layer to a new file")
 
 
+def refuse_instance_proxy(prim, what="a layer's overs"):
+    """Refuse a prim inside an instance (an instance proxy): overs at its path never compose."""
+    if not prim.IsInstanceProxy():
+        return
+    instance = prim.GetParent()
+    while instance and not instance.IsInstance():
+        instance = instance.GetParent()
+    raise UsdHairError(f"{prim.GetPath()}: inside the instance {instance.GetPath()}, where {what} cannot reach; "
+                       f"make {instance.GetPath()} non-instanceable (instanceable = false), or resolve the "
+                       "prototype's source on its own")
+
+
 def render_prims(stage, paths=()):
-    """The BasisCurves prims with HairInterpolationAPI, or the ones named by `paths`."""
+    """The BasisCurves prims with HairInterpolationAPI, or the ones named by `paths`.
+
+    Render prims inside an instance are refused, named ones and found ones alike (the
+    traversal looks inside instances to find them): the output's overs could not reach them.
+    """
     if paths:
         prims = []
         for p in paths:
@@ -45,10 +82,13 @@ def render_prims(stage, paths=()):
             if not prim.HasAPI(tokens.INTERPOLATION_API):
                 raise UsdHairError(f"{p}: has no {tokens.INTERPOLATION_API}; apply it to resolve this prim")
             prims.append(prim)
-        return prims
-    prims = [p for p in stage.Traverse() if p.IsA(UsdGeom.BasisCurves) and p.HasAPI(tokens.INTERPOLATION_API)]
-    if not prims:
-        raise UsdHairError(f"{stage.GetRootLayer().identifier}: no BasisCurves prim has {tokens.INTERPOLATION_API}")
+    else:
+        prims = [p for p in stage.Traverse(Usd.TraverseInstanceProxies())
+                 if p.IsA(UsdGeom.BasisCurves) and p.HasAPI(tokens.INTERPOLATION_API)]
+        if not prims:
+            raise UsdHairError(f"{stage.GetRootLayer().identifier}: no BasisCurves prim has {tokens.INTERPOLATION_API}")
+    for prim in prims:
+        refuse_instance_proxy(prim, "the output's overs")
     return prims
 
 
@@ -57,14 +97,43 @@ def _where(prim, prop):
 
 
 def read_counts(prim):
-    """prim BasisCurves -> curveVertexCounts (C,) int64, each at least 2."""
-    counts = UsdGeom.BasisCurves(prim).GetCurveVertexCountsAttr().Get(Usd.TimeCode.Default())
+    """prim BasisCurves -> curveVertexCounts (C,) int64 at rest (the default value, else the earliest
+    time sample), each at least 2. `fixed_counts` checks that they stay the same over frames."""
+    attr = UsdGeom.BasisCurves(prim).GetCurveVertexCountsAttr()
+    counts = attr.Get(Usd.TimeCode.Default())
+    if counts is None and attr.GetNumTimeSamples():
+        counts = attr.Get(Usd.TimeCode.EarliestTime())
     if counts is None or len(counts) == 0:
         raise UsdHairError(f"{_where(prim, 'curveVertexCounts')}: not authored; a curves prim needs its CV counts")
     counts = np.asarray(counts, dtype=np.int64)
     if (counts < 2).any():
         raise UsdHairError(f"{_where(prim, 'curveVertexCounts')}: curve {int(np.argmax(counts < 2))} has fewer than 2 CVs")
     return counts
+
+
+def fixed_counts(prim, counts, frames=None):
+    """Refuse time-sampled curveVertexCounts whose value on a frame differs from `counts` (the rest
+    counts, from read_counts): the resolver keeps one topology. frames: (first, last) frame, or
+    None for every time sample."""
+    attr = UsdGeom.BasisCurves(prim).GetCurveVertexCountsAttr()
+    times = attr.GetTimeSamples()
+    if not times:
+        return
+    if frames is None:
+        check = times
+    else:  # the value held on the first frame, and every sample within the range
+        check = [frames[0], *(t for t in times if frames[0] < t <= frames[1])]
+    for t in check:
+        value = np.asarray(attr.Get(t), dtype=np.int64)
+        if np.array_equal(value, counts):
+            continue
+        if len(value) != len(counts):
+            change = f"{len(value)} curves at frame {t:g}, {len(counts)} at rest"
+        else:
+            i = int(np.argmax(value != counts))
+            change = f"curve {i} has {value[i]} CVs at frame {t:g}, {counts[i]} at rest"
+        raise UsdHairError(f"{_where(prim, 'curveVertexCounts')}: time-sampled and changing ({change}); usdhair "
+                           "keeps one topology over the frames: author the counts once, without changing time samples")
 
 
 def read_points(prim, time, counts, what="points"):

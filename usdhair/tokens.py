@@ -65,6 +65,9 @@ INTERPOLATION_API_PROPERTIES = (
 VALIDATION_KEYWORD = "usdhair"
 VALIDATORS = {
     "GuidesRelationship": "hair:guides on a HairInterpolationAPI prim resolves to one BasisCurves with HairGuidesAPI.",
+    "CurveVertexCounts": "Guides and render curves: curveVertexCounts authored, at least 2 CVs a curve, the same on "
+                         "every frame (no changing time samples).",
+    "InstanceProxy": "A render prim is not inside an instance, where the output layer's overs cannot reach.",
     "PrimvarLengths": "clumpId, clumpValue, clumpFalloff (guides), clumpBlend and the binding (render): length fits "
                       "interpolation.",
     "ClumpCurves": "hair:clumpCurves: indices in range, no duplicates, each clump curve's id shared by some other guide.",
@@ -73,6 +76,7 @@ VALIDATORS = {
     "Colliders": "hair:colliders resolve to Meshes (or prims with Meshes under them) that have faces and finite points.",
     "Connectivity": "hair:connectivity targets a triangles-only Mesh whose faceVertexIndices are guide indices.",
     "FinitePoints": "Render and guide points: one per CV and finite, at default time and at every time sample.",
+    "Sublayers": "Every sublayer of the stage's root layer (and theirs) exists and opens.",
     "ResolvedOutput": "A usdhair output layer: its time metadata matches the shot's; points and extent sampled on every "
                       "frame.",
 }

@@ -83,6 +83,34 @@ def guides_relationship(prim, time_range=None):
     return _guarded("GuidesRelationship", prim, lambda: io.guides_of(prim))
 
 
+def _stage_range(stage):
+    """(start, end) time codes of the stage, or None when it authors none."""
+    return (stage.GetStartTimeCode(), stage.GetEndTimeCode()) if stage.HasAuthoredTimeCodeRange() else None
+
+
+def curve_vertex_counts(prim, time_range=None):
+    """curveVertexCounts of guides and render prims: authored, >= 2 CVs a curve, the same on every
+    frame of the stage's range (on every time sample when the stage has no range)."""
+    if not prim.IsA(UsdGeom.BasisCurves) or not (_is_render(prim) or _is_guides(prim)):
+        return []
+    try:
+        io.fixed_counts(prim, _counts(prim), _stage_range(prim.GetStage()))
+    except UsdHairError as exc:
+        return [_error("CurveVertexCounts", prim, str(exc), "curveVertexCounts")]
+    return []
+
+
+def instance_proxy(prim, time_range=None):
+    """A render prim inside an instance: the output layer's overs at its path would never compose."""
+    if not _is_render(prim) or not prim.IsInstanceProxy():
+        return []
+    try:
+        io.refuse_instance_proxy(prim, "the output's overs")
+    except UsdHairError as exc:
+        return [_error("InstanceProxy", prim, str(exc))]
+    return []
+
+
 def primvar_lengths(prim, time_range=None):
     """clumpId, clumpValue, clumpFalloff (guides), clumpBlend and the binding (render): length fits interpolation."""
     errors = []
@@ -90,8 +118,8 @@ def primvar_lengths(prim, time_range=None):
         return errors
     try:
         counts = _counts(prim)
-    except UsdHairError as exc:
-        return [_error("CurveVertexCounts", prim, str(exc), "curveVertexCounts")]
+    except UsdHairError:
+        return errors  # curve_vertex_counts reports it
     sizes = io.curve_sizes(counts)
     no_vertex = {k: v for k, v in sizes.items() if k != UsdGeom.Tokens.vertex}
     checks = []
@@ -215,7 +243,22 @@ def finite_points(prim, time_range=None):
     return []
 
 
-# ---- stage validator: a resolved output layered onto its shot ----------------------------------
+# ---- stage validators ----------------------------------------------------------------------------
+
+def sublayers(stage, time_range=None):
+    """Every sublayer of the root layer (and of its sublayers) opens: USD only warns and skips a
+    missing one, and the composed stage silently lacks its data."""
+    errors = []
+    for identifier, path in io.missing_sublayers(stage.GetRootLayer()):
+        layer = Sdf.Layer.Find(identifier)
+        site = UsdValidation.ValidationErrorSite(stage, Sdf.Path.absoluteRootPath, layer)
+        errors.append(UsdValidation.ValidationError(
+            "Sublayers", _Error, [site], f"{identifier}: sublayer @{path}@ is missing or does not open; fix the "
+            "path or remove it from subLayers"))
+    return errors
+
+
+# ---- a resolved output layered onto its shot ----------------------------------
 
 def _output_layers(stage):
     """The usdhair output layers among the root layer's sublayers (by their documentation)."""
@@ -279,6 +322,8 @@ def resolved_output(stage, time_range=None):
 
 PRIM_VALIDATORS = {
     "GuidesRelationship": guides_relationship,
+    "CurveVertexCounts": curve_vertex_counts,
+    "InstanceProxy": instance_proxy,
     "PrimvarLengths": primvar_lengths,
     "ClumpCurves": clump_curves,
     "BreakDistances": break_distances,
@@ -287,7 +332,7 @@ PRIM_VALIDATORS = {
     "Connectivity": connectivity,
     "FinitePoints": finite_points,
 }
-STAGE_VALIDATORS = {"ResolvedOutput": resolved_output}
+STAGE_VALIDATORS = {"Sublayers": sublayers, "ResolvedOutput": resolved_output}
 
 NAMES = tuple(f"{KEYWORD}:{n}" for n in (*PRIM_VALIDATORS, *STAGE_VALIDATORS))
 
@@ -341,11 +386,16 @@ class Finding:
     stage: str
 
     def line(self):
-        """`STAGE: SEVERITY: PATH: MESSAGE [VALIDATOR]`; PATH left out when the message starts with it."""
+        """`STAGE: SEVERITY: PATH: MESSAGE [VALIDATOR]`, saying each thing once: PATH is left out when
+        the message starts with it (usdhair's messages name prim.property, or their layer, first)."""
+        message = self.message.removeprefix(f"{self.stage}: ")
         prim = self.path.split(".")[0]
-        named = prim != "/" and self.message.startswith(prim) and self.message[len(prim):len(prim) + 1] in ("", ".", ":")
+        if prim == "/":
+            named = self.validator.startswith(f"{KEYWORD}:")
+        else:
+            named = message.startswith(prim) and message[len(prim):len(prim) + 1] in ("", ".", ":")
         where = "" if named else f"{self.path}: "
-        return f"{self.stage}: {self.severity}: {where}{self.message} [{self.validator}]"
+        return f"{self.stage}: {self.severity}: {where}{message} [{self.validator}]"
 
     def as_dict(self):
         return asdict(self)
