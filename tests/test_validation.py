@@ -137,6 +137,92 @@ def test_colliders(tmp_path):
     assert names(f) == {"usdhair:Colliders"} and "no Mesh" in f[0].message
 
 
+@pytest.mark.parametrize("indices, needle", [([0, 1, 2, -1, 2, 3], "entry 3 is -1"),
+                                              ([0, 1, 2, 0, 2, 4], "entry 5 is 4, but this collider"),
+                                              ([0, 1, 2, 0, 2], "5 entries but faceVertexCounts sums to 6")],
+                         ids=["negative", "out of range", "short"])
+def test_colliders_topology(tmp_path, indices, needle):
+    path = write_stage(tmp_path / "s.usda", Groom())
+
+    def bad(stage):
+        mesh = UsdGeom.Mesh.Define(stage, "/World/Body")
+        mesh.CreatePointsAttr([(0, 0, 1), (1, 0, 1), (1, 1, 1), (0, 1, 1)])
+        mesh.CreateFaceVertexCountsAttr([3, 3])
+        mesh.CreateFaceVertexIndicesAttr(indices)
+        stage.GetPrimAtPath(HAIR).CreateRelationship(tokens.COLLIDERS).SetTargets(["/World/Body"])
+    edit(path, bad)
+    f = ours(path)
+    assert names(f) == {"usdhair:Colliders"}
+    assert f[0].message.startswith("/World/Body.faceVertexIndices: ") and needle in f[0].message
+
+
+def _sampled_counts(prim_path, changed):
+    def fn(stage):
+        attr = stage.GetPrimAtPath(prim_path).GetAttribute("curveVertexCounts")
+        counts = list(attr.Get())
+        attr.Set(Vt.IntArray(counts), 1)
+        attr.Set(Vt.IntArray([counts[0] + 1, *counts[1:]] if changed else counts), 2)
+    return fn
+
+
+@pytest.mark.parametrize("prim", [HAIR, GUIDES])
+def test_curve_vertex_counts_over_time(tmp_path, prim):
+    path = write_stage(tmp_path / "s.usda", Groom())
+    edit(path, _sampled_counts(prim, changed=False))
+    assert ours(path) == []  # time-sampled but constant: fine
+    path = write_stage(tmp_path / "t.usda", Groom())
+    edit(path, _sampled_counts(prim, changed=True))
+    f = ours(path)
+    assert [x.validator for x in f] == ["usdhair:CurveVertexCounts"]  # reported once, by its validator
+    assert f[0].path == f"{prim}.curveVertexCounts" and "curve 0 has" in f[0].message and "frame 2" in f[0].message
+    # outside the stage's range (frames 1-2) a change is not the resolver's concern
+    path = write_stage(tmp_path / "u.usda", Groom())
+    edit(path, _sampled_counts(prim, changed=False))
+    edit(path, lambda s: s.GetPrimAtPath(prim).GetAttribute("curveVertexCounts").Set(Vt.IntArray([9]), 5))
+    assert ours(path) == []
+
+
+def test_curve_vertex_counts_unauthored(tmp_path):
+    path = write_stage(tmp_path / "s.usda", Groom())
+    edit(path, lambda s: s.GetPrimAtPath(HAIR).GetAttribute("curveVertexCounts").Clear())
+    f = ours(path)
+    assert "usdhair:CurveVertexCounts" in names(f) and "usdhair:PrimvarLengths" not in names(f)
+
+
+def test_instance_proxy(tmp_path):
+    path = write_stage(tmp_path / "s.usda", Groom())
+
+    def instanced(stage):
+        prim = stage.DefinePrim("/Copy")
+        prim.GetReferences().AddInternalReference("/World")
+        prim.SetInstanceable(True)
+    edit(path, instanced)
+    f = [x for x in ours(path) if x.validator == "usdhair:InstanceProxy"]
+    assert [x.path for x in f] == ["/Copy/Groom/Hair"] and "make /Copy non-instanceable" in f[0].message
+
+
+def test_sublayers(tmp_path):
+    good = write_stage(tmp_path / "shot.usda", Groom())
+    root = Sdf.Layer.CreateNew(str(tmp_path / "root.usda"))
+    root.subLayerPaths.append("./middle.usda")
+    root.Save()
+    middle = Sdf.Layer.CreateNew(str(tmp_path / "middle.usda"))
+    middle.subLayerPaths.append("./gone.usda")  # missing one level down
+    middle.subLayerPaths.append("./root.usda")  # a cycle is walked once
+    middle.subLayerPaths.append(good.name)
+    middle.Save()
+    (tmp_path / "junk.usda").write_text("not a layer")
+    middle.subLayerPaths.append("./junk.usda")
+    middle.Save()
+    from usdhair import stage as io
+    assert [p for _, p in io.missing_sublayers(Sdf.Layer.FindOrOpen(str(tmp_path / "root.usda")))] == \
+        ["./gone.usda", "./junk.usda"]
+    f = [x for x in ours(tmp_path / "root.usda") if x.validator == "usdhair:Sublayers"]
+    assert len(f) == 2 and all(x.message.startswith(str(tmp_path / "middle.usda")) for x in f)
+    assert "@./gone.usda@ is missing" in f[0].message and "@./junk.usda@" in f[1].message
+    assert [x for x in ours(good) if x.validator == "usdhair:Sublayers"] == []
+
+
 def test_finite_points(tmp_path):
     g = Groom()
     bad = g.guide_rest.copy()
