@@ -139,6 +139,13 @@ def test_no_stage_resolves_the_bundled_sample(tmp_path):
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "usdhair_sample" / "hair.usdc").exists()
     assert "usdview" in done.stdout and "shot_hair.usda" in done.stdout
+    assert "OpenUSD build" in done.stdout and "usdhair preview" in done.stdout  # where usdview comes from
+    assert "building the bundled sample" in done.stderr
+    shot = tmp_path / "usdhair_sample" / "shot.usda"
+    built = shot.stat().st_mtime_ns
+    again = run("resolve", "--frames", "1-2", cwd=tmp_path)  # a second run reuses the sample, and says so
+    assert again.returncode == 0, again.stderr
+    assert "reusing the bundled sample" in again.stderr and shot.stat().st_mtime_ns == built
 
 
 def test_resolve_refuses_to_write_over_its_input(tmp_path, capsys):
