@@ -361,3 +361,26 @@ def test_the_sample_is_reused_when_built_by_this_version(tmp_path, monkeypatch):
     (folder / "shot_geo.usdc").unlink()
     sample.reuse_or_build(folder, lines.append)
     assert lines[-1].endswith("(the one there is incomplete)") and (folder / "shot_geo.usdc").is_file()
+
+
+# --------------------------------------------------------------------------- the planner's API (farm uses it)
+
+def test_plan_outputs_checks_files_and_folders(tmp_path, shot):
+    from usdhair import paths
+    from usdhair.errors import UsdHairError
+    from usdhair.stage import open_stage
+
+    stage = open_stage(shot)
+    chunks, out = tmp_path / "out" / "chunks", tmp_path / "out" / "stitched.usda"
+    planned = paths.plan_outputs([stage], {"stitched layer": out, "chunk folder": chunks, "log": tmp_path / "l.txt",
+                                           "unused": None}, files=("log",), folders=("chunk folder",))
+    assert planned == {"stitched layer": out, "chunk folder": chunks, "log": tmp_path / "l.txt"}
+    assert not chunks.exists()  # planning writes nothing
+    bad = {"a chunk folder that is a file": ({"chunk folder": shot}, "is a file"),
+           "a folder in a missing folder": ({"chunk folder": tmp_path / "nope" / "chunks"}, "does not exist"),
+           "two roles, one path": ({"a": out, "b": tmp_path / "out" / ".." / "out" / "stitched.usda"}, "also the a"),
+           "a plain file over the shot": ({"log": shot}, "input stage"),
+           "a layer without a USD extension": ({"a": tmp_path / "x.json"}, ".usdc")}
+    for why, (outputs, needle) in bad.items():
+        with pytest.raises(UsdHairError, match=needle):
+            paths.plan_outputs([stage], outputs, files=("log",), folders=("chunk folder",))
