@@ -83,16 +83,21 @@ def test_stats_path_is_checked_before_any_frame(tmp_path, shot, where):
     refused_resolve(tmp_path, shot, "-o", tmp_path / "out" / "hair.usdc", "--stats", stats, mentions=[stats])
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into any folder: no unwritable folder to test with")
-def test_stats_in_an_unwritable_folder_is_refused(tmp_path, shot):
+def test_stats_in_an_unwritable_folder_is_refused(tmp_path, shot, monkeypatch, capsys):
+    # Root (as here and on CI) writes into any folder, so the folder is made unwritable to the
+    # permission check itself; the run is in-process for that reason.
+    from usdhair import cli
+
     locked = tmp_path / "locked"
     locked.mkdir()
-    locked.chmod(0o555)
-    try:
-        refused_resolve(tmp_path, shot, "-o", tmp_path / "out" / "hair.usdc", "--stats", locked / "s.json",
-                        mentions=["not writable"])
-    finally:
-        locked.chmod(0o755)
+    real_access = os.access
+    monkeypatch.setattr(os, "access", lambda p, mode, **kw: False if Path(p) == locked else real_access(p, mode, **kw))
+    snap = Snapshot(tmp_path)
+    assert cli.main(["resolve", str(shot), "-o", str(tmp_path / "out" / "hair.usdc"), "--stats",
+                     str(locked / "s.json"), "--quiet"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("usdhair: error:") and "not writable" in err[0], err
+    snap.assert_unchanged()
 
 
 def test_layered_root_equal_to_the_output_is_refused(tmp_path, shot):
