@@ -1,13 +1,22 @@
-"""Guide frames: a rotation-minimizing frame at every sample along every guide.
+"""Guide frames: a frame at every sample along every guide that travels with the guide.
 
 The frame at a guide's root is fixed to the scalp: it is the guide's rest root frame
 (first-segment tangent, a normal, a binormal) carried by the rotation of the scalp
 around the root, which two connectivity neighbours' roots give. So it sees rotation
 about the guide's own axis, and a guide bending at its root does not swing the render
-roots around it. Up the guide, each sample's frame is the previous one turned by the
-minimal rotation between consecutive segment directions (the segment arriving at the
-sample; before the root, the root frame's tangent). Everything is built from
-differences and dot products, so a rigid motion of the groom moves every frame by it.
+roots around it.
+
+Up the guide, the frames are carried *relative to the rest pose* (`RestFrames`): each
+sample's frame is its rest frame turned by a rotation Q_j, and Q_j is Q_{j-1} followed by
+the minimal rotation from where Q_{j-1} puts the sample's rest segment to where that
+segment is now (Q_0: the root frame's rotation from rest). The rotation-minimizing frame
+of the current curve alone (the rest frames themselves, `transport`) is undefined where
+a segment turns back on the one before (cos -> -1) and spins as the plane of a sharp
+bend swings; carried from rest, a bend or fold the guide already has at rest costs
+nothing, and only a segment turning ~180 degrees away from its rest direction *relative
+to its neighbour*, within one sample, is ill-conditioned (docs/overview.md, "Transfer").
+Everything is built from differences and dot products of this frame's points, so a rigid
+motion of the groom moves every frame by it, and the rest pose gives the rest frames.
 """
 
 import numpy as np
@@ -76,25 +85,100 @@ def _min_rotate(v, a, b):
         axis=1, keepdims=True)
 
 
-def guide_table(samples, root_frames):
-    """Origins and transported frames along the guides.
-
-    samples (G, M, 3) guide points at the parameter grid, root_frames (G, 3, 3) this
-    frame's root frames (columns tangent, normal, binormal) -> table (12, G * M) float64:
-    rows 0-2 origin, 3-5 tangent, 6-8 normal, 9-11 binormal; column g * M + j is guide g
-    at grid sample j.
-    """
-    samples = np.asarray(samples, dtype=np.float64)
-    G, M, _ = samples.shape
-    tan = np.empty_like(samples)
-    nrm = np.empty_like(samples)
-    tan[:, 0], nrm[:, 0] = root_frames[:, :, 0], root_frames[:, :, 1]
+def _segment_directions(samples, first):
+    """samples (G, M, 3), first (G, 3) unit -> (G, M, 3) unit direction of the segment arriving at each
+    sample; sample 0 and zero-length segments take the previous direction (first at the root)."""
     seg = samples[:, 1:] - samples[:, :-1]
     length = np.linalg.norm(seg, axis=2, keepdims=True)
-    for j in range(1, M):
-        t = np.where(length[:, j - 1] > 0, seg[:, j - 1] / np.maximum(length[:, j - 1], 1e-300), tan[:, j - 1])
-        n = _min_rotate(nrm[:, j - 1], tan[:, j - 1], t)
-        tan[:, j] = t
+    out = np.empty_like(samples)
+    out[:, 0] = first
+    for j in range(1, samples.shape[1]):
+        out[:, j] = np.where(length[:, j - 1] > 0, seg[:, j - 1] / np.maximum(length[:, j - 1], 1e-300), out[:, j - 1])
+    return out
+
+
+def transport(samples, root_frames):
+    """Rotation-minimizing frames of the curves as they are: samples (G, M, 3), root_frames (G, 3, 3)
+    (columns tangent, normal, binormal) -> (tangents (G, M, 3), normals (G, M, 3)).
+
+    Each sample's frame is the previous one turned by the minimal rotation between consecutive
+    segment directions. Used once, on the rest pose (`rest_frames`).
+    """
+    samples = np.asarray(samples, dtype=np.float64)
+    tan = _segment_directions(samples, root_frames[:, :, 0])
+    nrm = np.empty_like(samples)
+    nrm[:, 0] = root_frames[:, :, 1]
+    for j in range(1, samples.shape[1]):
+        n = _min_rotate(nrm[:, j - 1], tan[:, j - 1], tan[:, j])
+        t = tan[:, j]
         nrm[:, j] = normalize(n - (n * t).sum(axis=1, keepdims=True) * t)
-    table = np.concatenate([samples, tan, nrm, np.cross(tan, nrm)], axis=2)  # (G, M, 12)
+    return tan, nrm
+
+
+class RestFrames:
+    """The guides' rest frames, which this frame's frames are carried from.
+
+    samples (G, M, 3) the rest guides at the parameter grid, root_frames (G, 3, 3) their rest root
+    frames. Holds frames (G, M, 3, 3) float64 (columns tangent, normal, binormal: the
+    rotation-minimizing frames of the rest curves) and directions (G, M, 3), the rest segment
+    arriving at each sample (the tangent column).
+    """
+
+    def __init__(self, samples, root_frames):
+        tan, nrm = transport(samples, np.asarray(root_frames, dtype=np.float64))
+        self.directions = tan
+        self.frames = np.stack([tan, nrm, np.cross(tan, nrm)], axis=3)
+
+
+def _turn(q, a, b, fallback):
+    """q (G, 3, 3) rotations -> R q, R the minimal rotation taking unit a (G, 3) to unit b (G, 3).
+
+    Where b is (within 1e-9) opposite a there is no minimal rotation: the half turn about the
+    fallback (G, 3) direction made perpendicular to a is used, so the result is always a rotation.
+    """
+    c = (a * b).sum(axis=1)
+    back = c < -1.0 + 1e-9
+    out = np.empty_like(q)
+    for k in range(3):
+        out[:, :, k] = _min_rotate(q[:, :, k], a, b)
+    if back.any():
+        e = fallback[back] - (fallback[back] * a[back]).sum(axis=1, keepdims=True) * a[back]
+        e = normalize(e)
+        half = 2.0 * e[:, :, None] * e[:, None, :] - np.eye(3)
+        out[back] = half @ q[back]
+    # Re-orthonormalize (Gram-Schmidt, columns in order: commutes with rotations), or rounding
+    # grows along the guide.
+    x = normalize(out[:, :, 0])
+    y = out[:, :, 1] - (out[:, :, 1] * x).sum(axis=1, keepdims=True) * x
+    y = normalize(y)
+    out[:, :, 0], out[:, :, 1], out[:, :, 2] = x, y, np.cross(x, y)
+    return out
+
+
+def guide_table(samples, root_frames, rest=None):
+    """Origins and frames along the guides.
+
+    samples (G, M, 3) guide points at the parameter grid, root_frames (G, 3, 3) this
+    frame's root frames (columns tangent, normal, binormal), rest: the guides' `RestFrames`
+    (None: these samples are the rest pose, and the table holds the rest frames) ->
+    table (12, G * M) float64: rows 0-2 origin, 3-5 tangent, 6-8 normal, 9-11 binormal;
+    column g * M + j is guide g at grid sample j. The tangent is the direction of the segment
+    arriving at the sample (the root frame's at the root).
+    """
+    samples = np.asarray(samples, dtype=np.float64)
+    root_frames = np.asarray(root_frames, dtype=np.float64)
+    G, M, _ = samples.shape
+    if rest is None:
+        rest = RestFrames(samples, root_frames)
+        axes = rest.frames
+    else:
+        dirs = _segment_directions(samples, root_frames[:, :, 0])
+        axes = np.empty((G, M, 3, 3))
+        axes[:, 0] = root_frames
+        q = root_frames @ rest.frames[:, 0].transpose(0, 2, 1)  # the root frame's rotation from rest
+        for j in range(1, M):
+            predicted = normalize(np.einsum("gab,gb->ga", q, rest.directions[:, j]))
+            q = _turn(q, predicted, dirs[:, j], axes[:, j - 1, :, 1])
+            axes[:, j] = q @ rest.frames[:, j]
+    table = np.concatenate([samples[:, :, None, :], axes.transpose(0, 1, 3, 2)], axis=2)  # (G, M, 4, 3)
     return np.ascontiguousarray(table.reshape(G * M, TABLE_ROWS).T)

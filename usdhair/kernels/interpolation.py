@@ -159,6 +159,8 @@ class Transfer:
         self.guides_cv = np.ascontiguousarray(np.repeat(np.asarray(hair_guides), self.counts, axis=0).T)
         self.grid, self.grid_index, self.grid_frac = grid, index, frac
         self.lookup = make_lookup(self.guides_cv, index, frac, G_M)
+        rest_samples = curves.lerp(guide_rest, self.sample_i0, self.sample_t).reshape(G, G_M, 3)
+        self.rest_frames = frames.RestFrames(rest_samples, frames.scalp_frames(roots, self.neighbors) @ self.root_local)
         self.offsets = rest_offsets(self.table(guide_rest, np.float64), self.lookup, render_rest)
 
     def table(self, guide_points, dtype=np.float32):
@@ -166,7 +168,7 @@ class Transfer:
         guide_points = np.asarray(guide_points, dtype=np.float64)
         samples = curves.lerp(guide_points, self.sample_i0, self.sample_t).reshape(-1, self.grid_size, 3)
         scalp = frames.scalp_frames(guide_points[self.guide_roots_index], self.neighbors)
-        return frames.guide_table(samples, scalp @ self.root_local).astype(dtype)
+        return frames.guide_table(samples, scalp @ self.root_local, self.rest_frames).astype(dtype)
 
     def points(self, guide_points, weights):
         """guide_points (Pg, 3), weights (3, N) -> render points (N, 3) float32."""
