@@ -49,3 +49,20 @@ def test_static_guides_still_measure_pops():
     assert pop_report(hairs, guides)["pops"] == 0
     hairs[5:, 1, 1] = 1.0
     assert pop_report(hairs, guides)["pops"] == 2
+
+
+def test_the_stream_reports_what_the_whole_sequence_does():
+    from usdhair.kernels.temporal import PopStream
+
+    guides = swing(30, seed=1)
+    hairs = swing(30, n=100, seed=2)
+    jumped = hairs.copy()
+    jumped[12:, 7] += [0.5, 0.0, 0.0]
+    for reference in (None, hairs, jumped):
+        stream = PopStream(guides)
+        for f in range(len(jumped)):
+            stream.add(jumped[f], None if reference is None else reference[f])
+        got, want = stream.report(), pop_report(jumped, guides, reference)
+        assert got["pops"] == want["pops"] and got["pop_frames"] == want["pop_frames"]
+        assert got["worst"] == want["worst"]
+        np.testing.assert_allclose(got["ratio"], want["ratio"], rtol=1e-6)

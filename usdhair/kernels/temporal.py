@@ -44,14 +44,20 @@ def pop_report(seq, guides_seq, reference_seq=None, guide_factor=GUIDE_FACTOR, o
     """
     seq = np.asarray(seq, dtype=np.float64)
     acc = accelerations(seq)
-    guide_acc = accelerations(guides_seq)
+    own = None if reference_seq is None else acc > own_factor * accelerations(reference_seq)
+    flat = seq.reshape(-1, 3)
+    diagonal = float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0))) if flat.size else 0.0
+    return _report(acc, accelerations(guides_seq), own, diagonal, guide_factor, atol)
+
+
+def _report(acc, guide_acc, own, diagonal, guide_factor, atol):
+    """pop_report's dict from acc (F-2, N), guide_acc, own (F-2, N) bool or None, the bounds' diagonal."""
     guide_p = float(np.percentile(guide_acc, PERCENTILE)) if guide_acc.size else 0.0
     if atol is None:
-        flat = seq.reshape(-1, 3)
-        atol = 1e-6 * float(np.linalg.norm(flat.max(axis=0) - flat.min(axis=0))) if flat.size else 0.0
+        atol = 1e-6 * diagonal
     popping = acc > max(guide_factor * guide_p, atol)
-    if reference_seq is not None:
-        popping &= acc > own_factor * accelerations(reference_seq)
+    if own is not None:
+        popping &= own
     max_acc = float(acc.max(initial=0.0))
     frames, cvs = np.nonzero(popping)
     worst = None
@@ -67,3 +73,40 @@ def pop_report(seq, guides_seq, reference_seq=None, guide_factor=GUIDE_FACTOR, o
         "pop_frames": sorted({int(f) + 1 for f in frames}),
         "worst": worst,
     }
+
+
+class PopStream:
+    """pop_report, fed one frame at a time (a shot's render sequence need not fit in memory twice).
+
+    guides_seq (F, Pg, 3) the guides over the frames to come (small, so given whole); then add(points,
+    reference) per frame in order, points and reference (N, 3) (reference None: guide criterion only,
+    on every frame); report() -> pop_report's dict for the frames added. Keeps three frames of each
+    sequence and, per frame, the accelerations as float32 and the own-criterion mask.
+    """
+
+    def __init__(self, guides_seq, guide_factor=GUIDE_FACTOR, own_factor=OWN_FACTOR, atol=None):
+        self.guide_acc = accelerations(guides_seq)
+        self.guide_factor, self.own_factor, self.atol = guide_factor, own_factor, atol
+        self.window, self.ref_window = [], []
+        self.acc, self.own = [], []
+        self.lo = self.hi = None
+
+    def add(self, points, reference=None):
+        points = np.asarray(points, dtype=np.float64)
+        self.lo = points.min(axis=0) if self.lo is None else np.minimum(self.lo, points.min(axis=0))
+        self.hi = points.max(axis=0) if self.hi is None else np.maximum(self.hi, points.max(axis=0))
+        self.window = (self.window + [points])[-3:]
+        if reference is not None:
+            self.ref_window = (self.ref_window + [np.asarray(reference, dtype=np.float64)])[-3:]
+        if len(self.window) == 3:
+            acc = accelerations(np.stack(self.window))[0]
+            self.acc.append(acc.astype(np.float32))
+            if reference is not None:
+                self.own.append(acc > self.own_factor * accelerations(np.stack(self.ref_window))[0])
+
+    def report(self):
+        n = len(self.acc)
+        acc = np.stack(self.acc).astype(np.float64) if n else np.zeros((0, 0))
+        own = np.stack(self.own) if self.own and len(self.own) == n else None
+        diagonal = float(np.linalg.norm(self.hi - self.lo)) if self.lo is not None else 0.0
+        return _report(acc, self.guide_acc, own, diagonal, self.guide_factor, self.atol)
