@@ -78,11 +78,11 @@ def rest_root_frames(rest_tangents, rest_scalp):
 
 
 def _min_rotate(v, a, b):
-    """Apply, per row, the minimal rotation taking unit a to unit b to v: (n, 3) each."""
-    c = (a * b).sum(axis=1, keepdims=True)
+    """Apply, per row, the minimal rotation taking unit a to unit b to v: (..., 3) each (broadcast)."""
+    c = (a * b).sum(axis=-1, keepdims=True)
     s = a + b
-    return v - s * ((s * v).sum(axis=1, keepdims=True) / np.maximum(1.0 + c, 1e-12)) + 2.0 * b * (a * v).sum(
-        axis=1, keepdims=True)
+    return v - s * ((s * v).sum(axis=-1, keepdims=True) / np.maximum(1.0 + c, 1e-12)) + 2.0 * b * (a * v).sum(
+        axis=-1, keepdims=True)
 
 
 def _segment_directions(samples, first):
@@ -136,23 +136,17 @@ def _turn(q, a, b, fallback):
     Where b is (within 1e-9) opposite a there is no minimal rotation: the half turn about the
     fallback (G, 3) direction made perpendicular to a is used, so the result is always a rotation.
     """
-    c = (a * b).sum(axis=1)
-    back = c < -1.0 + 1e-9
-    out = np.empty_like(q)
-    for k in range(3):
-        out[:, :, k] = _min_rotate(q[:, :, k], a, b)
+    back = (a * b).sum(axis=1) < -1.0 + 1e-9
+    cols = _min_rotate(q.transpose(0, 2, 1), a[:, None, :], b[:, None, :])  # (G, column, xyz)
     if back.any():
-        e = fallback[back] - (fallback[back] * a[back]).sum(axis=1, keepdims=True) * a[back]
-        e = normalize(e)
+        e = normalize(fallback[back] - (fallback[back] * a[back]).sum(axis=1, keepdims=True) * a[back])
         half = 2.0 * e[:, :, None] * e[:, None, :] - np.eye(3)
-        out[back] = half @ q[back]
+        cols[back] = np.einsum("gij,gkj->gki", half, q[back].transpose(0, 2, 1))
     # Re-orthonormalize (Gram-Schmidt, columns in order: commutes with rotations), or rounding
     # grows along the guide.
-    x = normalize(out[:, :, 0])
-    y = out[:, :, 1] - (out[:, :, 1] * x).sum(axis=1, keepdims=True) * x
-    y = normalize(y)
-    out[:, :, 0], out[:, :, 1], out[:, :, 2] = x, y, np.cross(x, y)
-    return out
+    x = normalize(cols[:, 0])
+    y = normalize(cols[:, 1] - (cols[:, 1] * x).sum(axis=1, keepdims=True) * x)
+    return np.stack([x, y, np.cross(x, y)], axis=2)
 
 
 def guide_table(samples, root_frames, rest=None):

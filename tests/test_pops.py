@@ -1,0 +1,217 @@
+"""DESIGN.md "Temporal stability": guide frames that survive folds, and no control that pops.
+
+Synthetic grooms whose right answer is known: smooth (C-infinity) guide motion must give smooth
+render motion, measured with kernels/temporal.py's pop_report.
+"""
+
+import numpy as np
+import pytest
+
+from conftest import Groom, edit, write_stage
+from pxr import Sdf, Usd, UsdGeom, Vt
+from usdhair import tokens
+from usdhair.kernels import pull, temporal, weights
+from usdhair.kernels.interpolation import Transfer
+from usdhair.resolver import PrimResolver
+
+HAIR = "/World/Groom/Hair"
+GUIDES = "/World/Sim/Guides"
+CVS = 11  # odd: CV 5 is the top of a hairpin
+
+
+# --- folds ------------------------------------------------------------------------------------
+
+def hairpin(roots, width=0.15, height=2.0, turn=0.0, tilt=0.0):
+    """(n, CVS, 3) strands going up `height` and straight back down at CV 5, the way down `width`
+    beside the way up toward the horizontal direction at angle `turn`: a fold at one CV (as the
+    crown guides of the head-turn sample have), whose plane turns with `turn`."""
+    u = np.linspace(0.0, 1.0, CVS)
+    up = np.minimum(u, 1.0 - u) * 2.0 * height
+    side = width * np.maximum(u - 0.5, 0.0) * 2.0
+    d = np.array([np.cos(turn), np.sin(turn), 0.0])
+    pts = roots[:, None, :] + up[None, :, None] * [0.0, 0.0, 1.0] + side[None, :, None] * d
+    pts[..., 0] += tilt * up[None, :]
+    return pts
+
+
+def folded_groom():
+    g = Groom(nx=4, ny=4, guide_cvs=CVS, hair_cvs=CVS, hairs=60, curl=0.0)
+    g.guides = hairpin(g.guide_roots)
+    jitter = np.random.default_rng(0).normal(scale=0.05, size=(len(g.hair_roots), 1, 3)) * [1.0, 1.0, 0.0]
+    g.rest = (hairpin(g.hair_roots) + jitter).reshape(-1, 3)
+    return g
+
+
+def swinging_folds(g, frames):
+    """The folds' planes swing by 2.5 rad and the strands tilt, and back: sin^2 over `frames` frames."""
+    s = np.sin(np.pi * np.arange(frames) / (frames - 1)) ** 2
+    return [hairpin(g.guide_roots, turn=2.5 * a, tilt=0.3 * a) for a in s]
+
+
+CLUMP = 5  # the clump curve of the pull test: its way down passes behind the other guides'
+
+
+def pulled(g, transfer, seq):
+    """Every guide pulled toward guide CLUMP (value 0.6, falloff 1), whose way down lies 0.6 behind its
+    way up, the other way from theirs: the pull folds them through themselves (cos -> -1)."""
+    target = np.repeat(np.where(np.arange(len(g.guides)) == CLUMP, -1, CLUMP), CVS)
+    cvs, i0, t = pull.targets(target, transfer.guide_u, g.guide_counts)
+    amount = pull.amounts(0.6, 1.0, transfer.guide_u[cvs])
+    out = []
+    for p in seq:
+        p = p.copy()
+        p[CLUMP] = hairpin(g.guide_roots[CLUMP:CLUMP + 1], width=-0.6)[0]
+        out.append(pull.pull(p.reshape(-1, 3), cvs, i0, t, amount))
+    return out
+
+
+def min_cos(seq):
+    s = np.asarray(seq).reshape(len(seq), -1, CVS, 3)
+    d = np.diff(s, axis=2)
+    d /= np.linalg.norm(d, axis=3, keepdims=True)
+    return float((d[:, :, 1:] * d[:, :, :-1]).sum(axis=3).min())
+
+
+def turn_rates(transfer, seq):
+    """(largest rotation of any guide frame between consecutive frames, largest turn of any guide
+    segment's direction between consecutive frames), in radians."""
+    axes = np.array([transfer.table(p, np.float64)[3:] for p in seq]).reshape(len(seq), 3, 3, -1)
+    trace = np.einsum("faxc,faxc->fc", axes[1:], axes[:-1])
+    frame = np.arccos(np.clip((trace - 1.0) / 2.0, -1.0, 1.0)).max()
+    s = np.asarray(seq).reshape(len(seq), -1, CVS, 3)
+    d = np.diff(s, axis=2)
+    d /= np.linalg.norm(d, axis=3, keepdims=True)
+    return frame, np.arccos(np.clip((d[1:] * d[:-1]).sum(axis=3), -1.0, 1.0)).max()
+
+
+@pytest.mark.parametrize("pull_on", [False, True], ids=["folded guides", "folded by a pull"])
+def test_folds_neither_spin_the_frames_nor_pop_the_hairs(pull_on):
+    """Guides folded back on themselves at one CV, the fold's plane swinging (the head-turn sample's
+    crown guides), or folded through themselves by a pull whose clump curve passes behind them: the
+    hairs that follow those guides alone move as smoothly as the guides, at 24 and at 96 frames a
+    second. (The frames transported along the current curve alone spun up to 10x faster than any
+    guide segment turned and gave ratios of 15-19 and hundreds of pops here.)"""
+    g = folded_groom()
+    t = Transfer(g.guide_rest, g.guide_counts, g.rest, g.counts, g.triangles, g.hair_guides)
+    clumped = weights.onehot(np.repeat(weights.dominant_slot(g.bary), g.counts))
+    ratios = []
+    for frames in (24, 96):
+        seq = swinging_folds(g, frames)
+        seq = pulled(g, t, seq) if pull_on else [p.reshape(-1, 3) for p in seq]
+        if pull_on:
+            assert min_cos(seq) < -0.999  # the pull does fold them
+        frame_turn, segment_turn = turn_rates(t, seq)
+        assert frame_turn < 1.5 * segment_turn, (frame_turn, segment_turn)
+        report = temporal.pop_report(np.array([t.points(p, clumped) for p in seq]), np.array(seq))
+        assert report["pops"] == 0, report
+        ratios.append(report["ratio"])
+    print(ratios)
+    assert ratios[1] < 1.25 * ratios[0], ratios
+
+
+# --- every control on smooth motion -------------------------------------------------------------
+
+def smooth_motion(g, frames):
+    """{frame: (Pg, 3)}: one second of C-infinity motion at `frames` frames a second: the guides
+    spread apart toward their tips (across the break thresholds below) and sway, and come back."""
+    K = g.guides.shape[1]
+    u = np.linspace(0.0, 1.0, K)[None, :, None]
+    centre = g.guide_roots.mean(axis=0) * [1, 1, 0]
+    out = {}
+    for f in range(frames + 1):
+        s = np.sin(np.pi * f / frames) ** 2
+        p = g.guides.copy()
+        p[..., :2] = ((g.guides - centre) * (1.0 + 2.0 * s * u) + centre)[..., :2]
+        p[..., 1] += 0.8 * np.sin(np.pi * f / frames) ** 3 * u[..., 0] ** 2
+        out[f + 1] = p.reshape(-1, 3)
+    return out
+
+
+def set_attr(stage, path, name, type_, value, time=None):
+    prim = stage.GetPrimAtPath(path)
+    if name.startswith("primvars:"):
+        attr = UsdGeom.PrimvarsAPI(prim).CreatePrimvar(name.removeprefix("primvars:"), type_, "constant").GetAttr()
+    else:
+        attr = prim.CreateAttribute(name, type_)
+    attr.Set(value) if time is None else attr.Set(value, time)
+
+
+def author_pull(stage, g, frames):
+    set_attr(stage, GUIDES, tokens.CLUMP_CURVES, Sdf.ValueTypeNames.IntArray, Vt.IntArray([7, 22]))
+    set_attr(stage, GUIDES, tokens.CLUMP_VALUE, Sdf.ValueTypeNames.FloatArray, Vt.FloatArray([0.6]))
+    set_attr(stage, GUIDES, tokens.CLUMP_FALLOFF, Sdf.ValueTypeNames.FloatArray, Vt.FloatArray([1.0]))
+
+
+def author_breaking(stage, g, frames):
+    set_attr(stage, HAIR, tokens.BREAK_MIN, Sdf.ValueTypeNames.Float, 1.5)
+    set_attr(stage, HAIR, tokens.BREAK_MAX, Sdf.ValueTypeNames.Float, 2.5)
+
+
+def author_manual(stage, g, frames):
+    """The computed connectivity and manual weights that vary smoothly in time, per triangle and CV."""
+    mesh = UsdGeom.Mesh.Define(stage, GUIDES + "/Connectivity")
+    mesh.CreateFaceVertexCountsAttr(Vt.IntArray([3] * len(g.triangles)))
+    mesh.CreateFaceVertexIndicesAttr(Vt.IntArray([int(i) for i in g.triangles.ravel()]))
+    stage.GetPrimAtPath(GUIDES).CreateRelationship(tokens.CONNECTIVITY).SetTargets([mesh.GetPath()])
+    phase = np.random.default_rng(3).uniform(0, 2 * np.pi, (len(g.triangles) * g.guides.shape[1], 3))
+    for f in range(1, frames + 2):
+        w = 1.0 + 0.6 * np.sin(2 * np.pi * (f - 1) / frames + phase)
+        set_attr(stage, GUIDES, tokens.WEIGHTS, Sdf.ValueTypeNames.Float3Array,
+                 Vt.Vec3fArray.FromNumpy(w.astype(np.float32)), time=f)
+
+
+# control -> (author it, what preview --compare blocks to switch it off)
+CONTROLS = {
+    "clump pull": (author_pull, [(GUIDES, tokens.CLUMP_CURVES)]),
+    "breaking": (author_breaking, [(HAIR, tokens.BREAK_MIN), (HAIR, tokens.BREAK_MAX)]),
+    "manual weights": (author_manual, [(GUIDES, tokens.WEIGHTS)]),
+}
+
+
+def resolved(path, frames, block=()):
+    """(frames + 1, N, 3) render points of every frame, with the (prim, property) pairs in `block`
+    blocked in the session layer (the control off)."""
+    stage = Usd.Stage.Open(str(path))
+    stage.SetEditTarget(stage.GetSessionLayer())
+    for prim, name in block:
+        stage.GetPrimAtPath(prim).GetAttribute(name).Block()
+    r = PrimResolver(stage.GetPrimAtPath(HAIR))
+    return np.array([r.points(f) for f in range(1, frames + 2)])
+
+
+@pytest.mark.parametrize("control", list(CONTROLS))
+def test_no_control_pops_on_smooth_motion_at_24_and_96_fps(tmp_path, control):
+    """Each control against the same shot with it off: 0 pop points at 24 and at 96 frames a second,
+    and a largest-acceleration ratio that does not grow with the frame rate (a kink would grow it 4x,
+    a jump 16x)."""
+    author, block = CONTROLS[control]
+    g = Groom(nx=6, ny=5, guide_cvs=12, hair_cvs=12, hairs=100, curl=0.1)
+    ratios = []
+    for frames in (24, 96):
+        motion = smooth_motion(g, frames)
+        path = write_stage(tmp_path / f"shot_{frames}.usda", g, frames=motion,
+                           clump_id=(g.guide_roots[:, 0] > 2.5).astype(int))
+        edit(path, lambda stage: author(stage, g, frames))
+        on, off = resolved(path, frames), resolved(path, frames, block)
+        assert np.abs(on - off).max() > 0.05  # the control does something
+        report = temporal.pop_report(on, np.stack([motion[f] for f in sorted(motion)]), reference_seq=off)
+        assert report["pops"] == 0, report
+        ratios.append(report["ratio"])
+    print(ratios)
+    assert ratios[1] < 1.25 * ratios[0], ratios
+
+
+def test_a_segment_turned_exactly_back_on_its_rest_direction_still_gets_a_frame():
+    """No minimal rotation exists there; the table stays finite and orthonormal (a half turn)."""
+    from usdhair.kernels import frames
+
+    rest = np.zeros((1, 4, 3))
+    rest[0, :, 2] = np.arange(4.0)  # straight up
+    now = rest.copy()
+    now[0, 3] = now[0, 2] - [0.0, 0.0, 1.0]  # the last segment points straight back down
+    root = np.eye(3)[None][:, :, [2, 0, 1]]  # tangent +z
+    table = frames.guide_table(now, root, frames.RestFrames(rest, root))
+    axes = table[3:].T.reshape(-1, 3, 3)
+    assert np.isfinite(table).all()
+    np.testing.assert_allclose(np.einsum("nia,nja->nij", axes, axes), np.broadcast_to(np.eye(3), (4, 3, 3)), atol=1e-12)
+    np.testing.assert_allclose(axes[3, 0], [0.0, 0.0, -1.0], atol=1e-12)
