@@ -73,20 +73,19 @@ def _groom_shape(dirs, cvs, length, curl=0.0, phase=None):
     return path
 
 
-HEAD_TURN = 35.0    # degrees: the head turns this far to one side, then to the other
+HEAD_TURN = 35.0    # degrees the head turns to one side, at mid-shot
 
 
 def head_angle(frame):
-    """Head rotateY in degrees at a (fractional) frame: a turn to one side (+HEAD_TURN at a third of
-    the shot), across to the other (-HEAD_TURN at two thirds) and back to 0.
+    """Head rotateY in degrees at a (fractional) frame: a turn to one side and back.
 
-    sin(2 pi t) sin^2(pi t), normalized: C-infinity inside the shot, and its value, velocity and
-    acceleration all vanish at both ends (it grows like t^3), so it stays C2 where it is clamped
-    (the guides sample it at frames before the first, lagging). Fastest at mid-shot (t = 1/2).
+    HEAD_TURN sin^4(pi t): C-infinity inside the shot, and its value, velocity and acceleration
+    all vanish at both ends (it grows like t^4), so it stays C2 where it is clamped (the guides
+    sample it at frames before the first, lagging). Fastest a third and two thirds of the way
+    through (frames 16.7 and 32.3: 3.04 degrees a frame), at HEAD_TURN at mid-shot (frame 24.5).
     """
     t = np.clip((np.asarray(frame, dtype=np.float64) - FRAMES[0]) / (FRAMES[1] - FRAMES[0]), 0.0, 1.0)
-    peak = 0.75 * np.sqrt(0.75)  # max of sin(2 pi t) sin^2(pi t) = 2 sin^3 cos at pi t = pi / 3
-    return HEAD_TURN * np.sin(2 * np.pi * t) * np.sin(np.pi * t) ** 2 / peak
+    return HEAD_TURN * np.sin(np.pi * t) ** 4
 
 
 def _scalp(n_lat=24, n_lon=48):
