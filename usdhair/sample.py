@@ -9,7 +9,7 @@ on shrugging shoulders for collision resolution.
   world space, swaying behind the head, each guide with its own lag so neighbours
   part during the turn and come back together after it);
 - the controls: 24 art-directed clumps (clump ids, one clump curve each, clumpValue
-  0.5, falloff 1.5), break distances 5-8 cm on the hair (clumps part where the
+  0.5, falloff 1.5), break distances 3-9 cm on the hair (clumps part where the
   guides spread), and a clumpBlend of 0.7 on 15% of the hairs (stray clumped hairs);
 - shot_hair.usda: the shot with hair.usdc (the resolve output) layered on top.
 
@@ -35,7 +35,8 @@ RADIUS = 10.0       # head radius, cm
 CAP = 0.35          # roots where the unit normal's y > -CAP
 FRAMES = (1, 48)
 CLUMP_VALUE, CLUMP_FALLOFF = 0.5, 1.5   # art-directed clumps: tips pulled halfway onto the clump curve
-BREAK_DISTANCE = (5.0, 8.0)           # cm: interpolation breaks as a triangle's guides part by 5-8 cm
+BREAK_DISTANCE = (3.0, 9.0)           # cm: interpolation breaks as a triangle's guides part by 3-9 cm
+# (a band this wide keeps the break gradual: at 5-8 cm the fastest guides cross it in 2-3 frames)
 
 
 def _cap_directions(n, cap=CAP):
@@ -73,19 +74,21 @@ def _groom_shape(dirs, cvs, length, curl=0.0, phase=None):
     return path
 
 
-HEAD_TURN = 35.0    # degrees the head turns to one side, at mid-shot
+HEAD_TURN = 35.0    # degrees the head turns to each side
 
 
 def head_angle(frame):
-    """Head rotateY in degrees at a (fractional) frame: a turn to one side and back.
+    """Head rotateY in degrees at a (fractional) frame: a turn to one side (+HEAD_TURN at frame
+    16.7), across to the other (-HEAD_TURN at frame 32.3) and back to 0.
 
-    HEAD_TURN sin^4(pi t): C-infinity inside the shot, and its value, velocity and acceleration
-    all vanish at both ends (it grows like t^4), so it stays C2 where it is clamped (the guides
-    sample it at frames before the first, lagging). Fastest a third and two thirds of the way
-    through (frames 16.7 and 32.3: 3.04 degrees a frame), at HEAD_TURN at mid-shot (frame 24.5).
+    sin(2 pi t) sin^2(pi t), normalized: C-infinity inside the shot, and its value, velocity and
+    acceleration all vanish at both ends (it grows like t^3), so it stays C2 where it is clamped
+    (the guides sample it at frames before the first, lagging). Fastest at mid-shot, crossing 0
+    between frames 24 and 25 at 7.2 degrees a frame.
     """
     t = np.clip((np.asarray(frame, dtype=np.float64) - FRAMES[0]) / (FRAMES[1] - FRAMES[0]), 0.0, 1.0)
-    return HEAD_TURN * np.sin(np.pi * t) ** 4
+    peak = 0.75 * np.sqrt(0.75)  # the largest value of sin(2 pi t) sin^2(pi t), at t = 1/3
+    return HEAD_TURN * np.sin(2 * np.pi * t) * np.sin(np.pi * t) ** 2 / peak
 
 
 def _scalp(n_lat=24, n_lon=48):
