@@ -105,7 +105,6 @@ def test_folds_neither_spin_the_frames_nor_pop_the_hairs(pull_on):
         report = temporal.pop_report(np.array([t.points(p, clumped) for p in seq]), np.array(seq))
         assert report["pops"] == 0, report
         ratios.append(report["ratio"])
-    print(ratios)
     assert ratios[1] < 1.25 * ratios[0], ratios
 
 
@@ -197,7 +196,6 @@ def test_no_control_pops_on_smooth_motion_at_24_and_96_fps(tmp_path, control):
         report = temporal.pop_report(on, np.stack([motion[f] for f in sorted(motion)]), reference_seq=off)
         assert report["pops"] == 0, report
         ratios.append(report["ratio"])
-    print(ratios)
     assert ratios[1] < 1.25 * ratios[0], ratios
 
 

@@ -120,33 +120,15 @@ class RestFrames:
 
     samples (G, M, 3) the rest guides at the parameter grid, root_frames (G, 3, 3) their rest root
     frames. Holds frames (G, M, 3, 3) float64 (columns tangent, normal, binormal: the
-    rotation-minimizing frames of the rest curves) and directions (G, M, 3), the rest segment
-    arriving at each sample (the tangent column).
+    rotation-minimizing frames of the rest curves) and steps (G, M, 3, 2): sample j's rest tangent
+    and normal in sample j-1's rest frame (row 0 unused).
     """
 
     def __init__(self, samples, root_frames):
         tan, nrm = transport(samples, np.asarray(root_frames, dtype=np.float64))
-        self.directions = tan
         self.frames = np.stack([tan, nrm, np.cross(tan, nrm)], axis=3)
-
-
-def _turn(q, a, b, fallback):
-    """q (G, 3, 3) rotations -> R q, R the minimal rotation taking unit a (G, 3) to unit b (G, 3).
-
-    Where b is (within 1e-9) opposite a there is no minimal rotation: the half turn about the
-    fallback (G, 3) direction made perpendicular to a is used, so the result is always a rotation.
-    """
-    back = (a * b).sum(axis=1) < -1.0 + 1e-9
-    cols = _min_rotate(q.transpose(0, 2, 1), a[:, None, :], b[:, None, :])  # (G, column, xyz)
-    if back.any():
-        e = normalize(fallback[back] - (fallback[back] * a[back]).sum(axis=1, keepdims=True) * a[back])
-        half = 2.0 * e[:, :, None] * e[:, None, :] - np.eye(3)
-        cols[back] = np.einsum("gij,gkj->gki", half, q[back].transpose(0, 2, 1))
-    # Re-orthonormalize (Gram-Schmidt, columns in order: commutes with rotations), or rounding
-    # grows along the guide.
-    x = normalize(cols[:, 0])
-    y = normalize(cols[:, 1] - (cols[:, 1] * x).sum(axis=1, keepdims=True) * x)
-    return np.stack([x, y, np.cross(x, y)], axis=2)
+        self.steps = np.zeros(tan.shape + (2,))
+        self.steps[:, 1:] = np.einsum("gmai,gmak->gmik", self.frames[:, :-1], self.frames[:, 1:, :, :2])
 
 
 def guide_table(samples, root_frames, rest=None):
@@ -158,21 +140,28 @@ def guide_table(samples, root_frames, rest=None):
     table (12, G * M) float64: rows 0-2 origin, 3-5 tangent, 6-8 normal, 9-11 binormal;
     column g * M + j is guide g at grid sample j. The tangent is the direction of the segment
     arriving at the sample (the root frame's at the root).
+
+    Carried from rest: sample j's frame is predicted as frame j-1 times the rest step from j-1 to
+    j (that is, Q_{j-1} times its rest frame), then turned by the minimal rotation from the
+    predicted tangent to the segment's direction. Where the segment points (within 1e-9) straight
+    back along the prediction there is no minimal rotation; the half turn about the predicted
+    normal is used, so the frame is always defined.
     """
     samples = np.asarray(samples, dtype=np.float64)
     root_frames = np.asarray(root_frames, dtype=np.float64)
     G, M, _ = samples.shape
     if rest is None:
-        rest = RestFrames(samples, root_frames)
-        axes = rest.frames
+        axes = RestFrames(samples, root_frames).frames
     else:
         dirs = _segment_directions(samples, root_frames[:, :, 0])
         axes = np.empty((G, M, 3, 3))
         axes[:, 0] = root_frames
-        q = root_frames @ rest.frames[:, 0].transpose(0, 2, 1)  # the root frame's rotation from rest
         for j in range(1, M):
-            predicted = normalize(np.einsum("gab,gb->ga", q, rest.directions[:, j]))
-            q = _turn(q, predicted, dirs[:, j], axes[:, j - 1, :, 1])
-            axes[:, j] = q @ rest.frames[:, j]
+            prev, step = axes[:, j - 1], rest.steps[:, j]
+            predicted = prev @ step  # (G, 3, 2): the predicted tangent and normal
+            p, m, d = normalize(predicted[:, :, 0]), predicted[:, :, 1], dirs[:, j]
+            n = np.where(((p * d).sum(axis=1) < -1.0 + 1e-9)[:, None], m, _min_rotate(m, p, d))
+            n = normalize(n - (n * d).sum(axis=1, keepdims=True) * d)
+            axes[:, j, :, 0], axes[:, j, :, 1], axes[:, j, :, 2] = d, n, np.cross(d, n)
     table = np.concatenate([samples[:, :, None, :], axes.transpose(0, 1, 3, 2)], axis=2)  # (G, M, 4, 3)
     return np.ascontiguousarray(table.reshape(G * M, TABLE_ROWS).T)
