@@ -123,10 +123,11 @@ class OutputLayer(AtomicLayer):
             value = Vt.FloatArray.FromNumpy(np.ascontiguousarray(collision_weight, dtype=np.float32))
             self.layer.SetTimeSample(attr.path, frame, value)
 
-    def write(self, prim_path, frame, points, pad=0.0):
-        """points (P, 3) float32 at `frame`; extent is their bounds grown by `pad` (half the widest width)."""
+    def write(self, prim_path, frame, points, pad=0.0, extent=None):
+        """points (P, 3) float32 at `frame`; extent is their bounds ((2, 3), computed here when None)
+        grown by `pad` (half the widest width)."""
         points = np.ascontiguousarray(points, dtype=np.float32)
-        lo, hi = bounds(points)
+        lo, hi = bounds(points) if extent is None else extent
         lo, hi = lo - pad, hi + pad
         points_path, extent_path = self.attrs[str(prim_path)]
         self.layer.SetTimeSample(points_path, frame, Vt.Vec3fArray.FromNumpy(points))

@@ -19,7 +19,7 @@ from .errors import UsdHairError
 from . import controls
 from . import maps
 from .colliders import Colliders
-from .kernels import binding, collision, connectivity, curves, debug, interpolation, pull, spread, weights
+from .kernels import binding, collision, connectivity, curves, debug, engine, interpolation, pull, weights
 from .output import OutputLayer, write_layered_root
 
 
@@ -113,7 +113,6 @@ class PrimResolver:
         # Each CV's clump: its dominant guide's id (debug primvars); 0 when unauthored or constant.
         self.clump_id = (np.take_along_axis(ids_cv, dominant[None, :].astype(np.int64), axis=0)[0]
                          if ids_cv is not None else np.zeros(len(dominant), dtype=np.int64))
-        self.bary_masked = self.bary if self.mask is None else self.bary * self.mask
         # Painted maps (hair:map:*), sampled once at the rest roots' UVs on the scalp.
         scalp_uv = maps.ScalpUV(render, rest_time)
         roots = rest[curves.offsets(self.counts)[:-1]]
@@ -122,26 +121,27 @@ class PrimResolver:
         painted_value = maps.at_points(self.guides, tokens.MAP_CLUMP_VALUE, scalp_uv, guide_roots)
         self.blend = controls.clump_blend(render, self.counts, painted_blend)
         self.pull = controls.clump_pull(self.guides, self.guide_counts, t.guide_u, painted_value)
-        # Per-(triangle, grid sample) tables (spread, manual weights) are read at these cells.
-        self.cells = weights.grid_cells(self.tri_cv, t.grid_index, t.grid_size)
-        self.frac = None if t.grid_frac is None else t.grid_frac.astype(np.float32)
 
-        self.manual = None
-        multipliers = None
+        self.manual, manual_grid, multipliers = None, None, None
         if controls.ManualWeights.authored(self.guides):
             connected = io.single_target(self.guides, tokens.CONNECTIVITY, required=False) is not None
             self.manual = controls.ManualWeights(self.guides, self.guide_counts, len(self.triangles), connected)
-            self.manual_grid = weights.manual_grid(self.triangles, t.guide_u, self.guide_counts, t.grid)
-            if self.manual.static is not None:
-                multipliers = self._multipliers(self.manual.static, 0, len(self.cells))
-        self.manual_animated = self.manual is not None and self.manual.static is None
+            manual_grid = weights.manual_grid(self.triangles, t.guide_u, self.guide_counts, t.grid)
+            if self.manual.static is not None:  # per (triangle, grid sample), then at the CVs
+                on_grid = weights.manual_on_grid(self.manual.static, *manual_grid)
+                cells = weights.grid_cells(self.tri_cv, t.grid_index, t.grid_size)
+                frac = None if t.grid_frac is None else t.grid_frac.astype(np.float32)
+                multipliers = np.stack([weights.at_cvs(on_grid[k], cells, frac) for k in range(3)])
+                manual_grid = None
+        self.manual_animated = manual_grid is not None
         self.breaks = controls.BreakDistances(
             render, None if painted_break is None else np.repeat(painted_break, self.counts))
-        # The steps that do not change per frame, folded once.
-        self.base = weights.combine(self.bary, self.onehot, self.mask, multipliers)
-        self.weights = None  # when constant over frames
+        self.engine = e = engine.Engine(t, self.bary, dominant, self.triangles, self.tri_cv, self.mask, multipliers,
+                                        self.blend, manual_grid)
         if not self.manual_animated and not self.breaks.authored:
-            self.weights = weights.combine(self.base, self.onehot, blend=self.blend) if self.blend is not None else self.base
+            e.set_constant()
+        self.base = e.base  # bary x clump mask x static manual weights, renormalized
+        self.weights, self.extent = None, None  # after points(frame): this frame's (3, N) weights, (2, 3) bounds
 
         self.colliders = Colliders(render)
         self.collisions, self.collision_weight = None, None
@@ -150,52 +150,15 @@ class PrimResolver:
         widths = UsdGeom.Curves(render).GetWidthsAttr().Get(Usd.TimeCode.Default())
         self.pad = 0.5 * float(np.max(widths)) if widths else 0.0
 
-    def _multipliers(self, on_grid, s, e):
-        """(3, e - s) manual multipliers of CVs s:e; on_grid (3, T, M) from manual_on_grid, or raw (T*K, 3)."""
-        if on_grid.ndim == 2:
-            on_grid = weights.manual_on_grid(on_grid, *self.manual_grid)
-        frac = None if self.frac is None else self.frac[s:e]
-        return np.stack([weights.at_cvs(on_grid[k], self.cells[s:e], frac) for k in range(3)])
-
-    def _frame_weights(self, frame, table):
-        """The weights at `frame`: a (3, N) array, or a function (s, e) -> weights of CVs s:e
-        that the transfer calls chunk by chunk (on its threads, while the data is in cache)."""
-        if self.weights is not None:
-            return self.weights
-        manual = weights.manual_on_grid(self.manual.at(frame), *self.manual_grid) if self.manual_animated else None
+    def _controls(self, frame):
+        """This frame's animated hair:weights (or None) and break distances (or None) for the engine."""
+        manual = self.manual.at(frame) if self.manual_animated else None
         distances = self.breaks.at(frame) if self.breaks.authored else None
-        per_cv_distances = distances is not None and np.ndim(distances[0]) > 0  # a breakDistance map
-        if distances is not None:
-            per_tri = spread.triangle_spread(table[0:3].reshape(3, -1, self.transfer.grid_size), self.triangles)
-            if not per_cv_distances:  # one (lo, hi) for all: the amount per (triangle, grid sample)
-                amount_grid = weights.break_amount(per_tri, *distances)
-
-        def break_amount(s, e):
-            frac = None if self.frac is None else self.frac[s:e]
-            if not per_cv_distances:
-                return weights.at_cvs(amount_grid, self.cells[s:e], frac)
-            lo, hi = distances[0][s:e], distances[1][s:e]
-            on = hi > lo  # a map value 0 makes both 0: off at that hair
-            amount = weights.break_amount(weights.at_cvs(per_tri, self.cells[s:e], frac), lo, np.where(on, hi, lo + 1))
-            amount[~on] = 0.0
-            return amount
-
-        def chunk(s, e):
-            onehot = self.onehot[:, s:e]
-            w = self.base[:, s:e]
-            if manual is not None:
-                w = weights.combine(self.bary_masked[:, s:e], onehot, None, self._multipliers(manual, s, e))
-            blend = None if self.blend is None else self.blend[s:e]
-            if distances is not None:
-                amount = break_amount(s, e)
-                blend = amount if blend is None else weights.either(blend, amount)
-            return w if blend is None else weights.combine(w, onehot, blend=blend)
-        return chunk
+        return manual, distances
 
     def frame_weights(self, frame, table):
         """(3, N) weights at `frame` given this frame's guide table (its origins give the spread)."""
-        w = self._frame_weights(frame, table)
-        return w(0, self.bary.shape[1]) if callable(w) else w
+        return self.engine.weights_at(table, *self._controls(frame))
 
     def frame_range(self, stage, frames_arg):
         return io.frame_range(stage, self.guides, frames_arg)
@@ -207,17 +170,21 @@ class PrimResolver:
         points = io.apply_transform(points, io.local_to(self.guides, self.render, t))
         return pull.pull(points, *self.pull) if self.pull is not None else points
 
-    def points(self, frame):
-        """(N, 3) float32 render CV positions at `frame`; after it, `collisions` holds this frame's
-        collision stats (None without colliders) and `collision_weight` (N,) the collision blend."""
-        table = self.transfer.table(self.guide_points(frame))
-        t = self.transfer
-        points = interpolation.transfer(table, t.lookup, t.offsets, self._frame_weights(frame, table))
+    def points(self, frame, out=None):
+        """(N, 3) float32 render CV positions at `frame` (into out (N, 3) float32 when given); after
+        it, `extent` holds their bounds (2, 3), `weights` the pipeline's (3, N) weights when collision
+        or debug needs them (overwritten next frame), `collisions` this frame's collision stats (None
+        without colliders) and `collision_weight` (N,) the collision blend."""
+        e = self.engine
+        keep = self.colliders.active or self.debug is not None
+        points = e.evaluate(self.guide_points(frame), *self._controls(frame), out=out, keep_weights=keep)
+        self.weights, self.extent = e.weights, e.extent
         self.collisions, self.collision_weight = None, None
         if self.colliders.active:
-            points = self._collide(frame, table, points)
+            points = self._collide(frame, e.table, points)
+            self.extent = engine.bounds(points)
         if self.debug is not None:
-            self.debug["blend"] = debug.effective_blend(self.frame_weights(frame, table), self.bary, self.onehot)
+            self.debug["blend"] = debug.effective_blend(e.weights, self.bary, self.onehot)
         return points
 
     def enable_debug(self):
@@ -326,7 +293,7 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
     with OutputLayer(output, stage, frame_list, [r.path for r in resolvers]) as out:
         for i, frame in enumerate(frame_list):
             for r in resolvers:
-                out.write(r.path, frame, r.points(frame), r.pad)
+                out.write(r.path, frame, r.points(frame), r.pad, r.extent)
                 if r.collisions is not None:
                     collisions.append(r.collisions)
                 if debug_primvars:

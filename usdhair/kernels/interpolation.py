@@ -7,17 +7,16 @@ weighted sum of the three carried positions. At rest every carried position is
 the rest point itself, so any weights reproduce the groom.
 """
 
-import os
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit, prange
 
 from . import curves, frames
 from .geometry import normalize
 
-CHUNK = 32768  # CVs per block: keeps the temporaries in cache
-THREADS = min(2, os.cpu_count() or 1)
+CHUNK = 16384  # CVs per block of the compiled kernels' parallel loops
+TABLE_STRIDE = 16  # floats per packed guide-table row (12 used): 64-byte rows
 GRID_TOLERANCE = 1e-4  # render hairs whose parameters agree this well share one grid
 
 
@@ -56,78 +55,143 @@ def parameter_grid(u, counts):
 def make_lookup(guides, index, frac, grid_size):
     """guides (3, N) int guide per slot, index (N,) grid sample, frac (N,) or None, grid_size M -> Lookup."""
     rows = (np.asarray(guides, dtype=np.int64) * grid_size + index).astype(np.int32)
-    return Lookup(np.ascontiguousarray(rows), None if frac is None else np.asarray(frac, np.float32))
+    # Stored per CV ((N, 3), what the compiled kernels read); rows is its (3, N) view.
+    return Lookup(np.ascontiguousarray(rows.T).T, None if frac is None else np.asarray(frac, np.float32))
 
 
-def _sample(table, lookup, slot, s, e):
-    """table (12, G*M) -> (12, e - s) the table at CVs s:e for one guide slot."""
-    rows = lookup.rows[slot, s:e]
-    out = np.take(table, rows, axis=1)
-    if lookup.frac is not None:
-        out += lookup.frac[s:e] * (np.take(table, rows + 1, axis=1) - out)
+def pack_table(table, out=None):
+    """table (12, R) -> (R, 16) float32 rows (64 bytes: origin, tangent, normal, binormal, 4 spare),
+    the layout the compiled kernels gather from."""
+    table = np.asarray(table)
+    if out is None:
+        out = np.zeros((table.shape[1], TABLE_STRIDE), dtype=np.float32)
+    _pack(table, out)
     return out
+
+
+@njit(cache=True, nogil=True)
+def _pack(table, out):
+    for r in range(table.shape[1]):
+        for i in range(12):
+            out[r, i] = table[i, r]
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _at(tab, r, i, f, has_frac):
+    """Row r of a packed table, column i, moved fraction f toward row r + 1 (float32, as numpy would)."""
+    v = tab[r, i]
+    if has_frac:
+        v += f * (tab[r + 1, i] - v)
+    return v
+
+
+@njit(cache=True, nogil=True, inline="always")
+def carry_cv(tab, rows, frac, offsets, n, w0, w1, w2, has_frac):
+    """Render CV n carried by its three guides and summed with weights w0..w2 -> (x, y, z) float32.
+
+    tab (R, 16) packed table, rows (N, 3) int32, frac (N,) float32, offsets (N, 3, 3) float32."""
+    f = frac[n] if has_frac else np.float32(0.0)
+    x = np.float32(0.0)
+    y = np.float32(0.0)
+    z = np.float32(0.0)
+    for k in range(3):
+        w = w0 if k == 0 else (w1 if k == 1 else w2)
+        r = rows[n, k]
+        d0, d1, d2 = offsets[n, k, 0], offsets[n, k, 1], offsets[n, k, 2]
+        for i in range(3):
+            c = _at(tab, r, 3 + i, f, has_frac) * d0
+            c += _at(tab, r, 6 + i, f, has_frac) * d1
+            c += _at(tab, r, 9 + i, f, has_frac) * d2
+            c += _at(tab, r, i, f, has_frac)
+            c *= w
+            if i == 0:
+                x += c
+            elif i == 1:
+                y += c
+            else:
+                z += c
+    return x, y, z
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _transfer(tab, rows, frac, offsets, weights, out):
+    n_cv = rows.shape[0]
+    has_frac = frac.shape[0] == n_cv
+    chunks = (n_cv + CHUNK - 1) // CHUNK
+    for c in prange(chunks):
+        for n in range(c * CHUNK, min(n_cv, (c + 1) * CHUNK)):
+            out[n, 0], out[n, 1], out[n, 2] = carry_cv(tab, rows, frac, offsets, n, weights[0, n], weights[1, n],
+                                                       weights[2, n], has_frac)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _rest_offsets(tab, rows, frac, rest, out):
+    n_cv = rows.shape[0]
+    has_frac = frac.shape[0] == n_cv
+    chunks = (n_cv + CHUNK - 1) // CHUNK
+    for c in prange(chunks):
+        m = np.empty((3, 3))
+        col = np.empty((3, 3))
+        rel = np.empty(3)
+        for n in range(c * CHUNK, min(n_cv, (c + 1) * CHUNK)):
+            f = frac[n] if has_frac else 0.0
+            for k in range(3):
+                r = rows[n, k]
+                for i in range(3):
+                    rel[i] = rest[n, i] - _at(tab, r, i, f, has_frac)
+                    for a in range(3):  # m[i, a]: component i of axis a
+                        m[i, a] = _at(tab, r, 3 + 3 * a + i, f, has_frac)
+                if not has_frac:  # orthonormal frames: the inverse is the transpose
+                    for a in range(3):
+                        out[n, k, a] = m[0, a] * rel[0] + m[1, a] * rel[1] + m[2, a] * rel[2]
+                else:  # interpolated frames are not orthonormal: solve m x = rel (Cramer)
+                    det = (m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
+                           - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
+                           + m[0, 2] * (m[1, 0] * m[2, 1] - m[1, 1] * m[2, 0]))
+                    for a in range(3):
+                        for i in range(3):
+                            for b in range(3):
+                                col[i, b] = rel[i] if b == a else m[i, b]
+                        out[n, k, a] = (col[0, 0] * (col[1, 1] * col[2, 2] - col[1, 2] * col[2, 1])
+                                        - col[0, 1] * (col[1, 0] * col[2, 2] - col[1, 2] * col[2, 0])
+                                        + col[0, 2] * (col[1, 0] * col[2, 1] - col[1, 1] * col[2, 0])) / det
 
 
 def rest_offsets(rest_table, lookup, rest_points):
-    """rest_table (12, G*M) float64, lookup, rest_points (N, 3) -> offsets (3, 3, N) float32.
-
-    offsets[k, :, n]: rest CV n relative to guide slot k's origin, in that guide's rest
-    frame (tangent, normal, binormal). Between grid samples the frame is interpolated,
-    so it is inverted rather than transposed: transfer() then reproduces rest exactly.
+    """rest_table (12, G*M) float64, lookup, rest_points (N, 3) -> offsets (N, 3, 3) float32, packed per CV
+    (offsets[n, k, :]: rest CV n relative to guide slot k's origin, in that guide's rest frame:
+    tangent, normal, binormal). Between grid samples the frame is interpolated, so it is
+    inverted rather than transposed: transfer() then reproduces rest exactly.
     """
-    rest_points = np.asarray(rest_points, dtype=np.float64)
-    N = len(rest_points)
-    out = np.empty((3, 3, N), dtype=np.float32)
-    for s in range(0, N, CHUNK):
-        e = min(N, s + CHUNK)
-        for k in range(3):
-            t = _sample(rest_table, lookup, k, s, e)
-            rel = rest_points[s:e] - t[0:3].T
-            if lookup.frac is None:  # orthonormal frames: the inverse is the transpose
-                for a in range(3):
-                    axis = t[3 + 3 * a: 6 + 3 * a]
-                    out[k, a, s:e] = axis[0] * rel[:, 0] + axis[1] * rel[:, 1] + axis[2] * rel[:, 2]
-            else:
-                frame = t[3:].T.reshape(-1, 3, 3).transpose(0, 2, 1)  # (c, 3 xyz, 3 axes)
-                out[k, :, s:e] = np.linalg.solve(frame, rel[..., None])[..., 0].T
+    tab = np.zeros((rest_table.shape[1], TABLE_STRIDE))
+    _pack(np.asarray(rest_table, dtype=np.float64), tab)
+    rows = np.ascontiguousarray(np.asarray(lookup.rows).T)
+    frac = np.zeros(0) if lookup.frac is None else np.asarray(lookup.frac, dtype=np.float64)
+    out = np.empty((len(rows), 3, 3), dtype=np.float32)
+    _rest_offsets(tab, rows, frac, np.ascontiguousarray(rest_points, dtype=np.float64), out)
     return out
 
 
-def _transfer_chunk(table, lookup, offsets, weights, out, s, e):
-    if callable(weights):
-        weights, s0 = weights(s, e), s
-    else:
-        s0 = 0
-    acc = np.zeros((3, e - s), dtype=np.float32)
-    y = np.empty(e - s, dtype=np.float32)
-    for k in range(3):
-        t = _sample(table, lookup, k, s, e)
-        d0, d1, d2 = offsets[k, 0, s:e], offsets[k, 1, s:e], offsets[k, 2, s:e]
-        w = weights[k, s - s0:e - s0]
-        for i in range(3):
-            np.multiply(t[3 + i], d0, out=y)
-            y += t[6 + i] * d1
-            y += t[9 + i] * d2
-            y += t[i]
-            y *= w
-            acc[i] += y
-    out[s:e] = acc.T
+def per_cv_offsets(offsets):
+    """offsets (3, 3, n) as Transfer.offsets -> (n, 3, 3) contiguous (no copy for Transfer.offsets itself)."""
+    return np.ascontiguousarray(np.asarray(offsets, dtype=np.float32).transpose(2, 0, 1))
 
 
-def transfer(table, lookup, offsets, weights):
+def transfer(table, lookup, offsets, weights, out=None):
     """Render CV positions for this frame.
 
-    table (12, G*M) float32 this frame's guide table, lookup, offsets (3, 3, N) from
-    rest_offsets, weights (3, N) float32 per guide slot (sum 1), or a function (s, e) -> the
-    weights (3, e - s) of CVs s:e, computed chunk by chunk -> points (N, 3) float32.
-    Chunks run on THREADS threads (numpy releases the GIL in its loops).
+    table (12, G*M) float32 this frame's guide table (or (G*M, 16) packed by pack_table), lookup,
+    offsets (3, 3, N) as Transfer.offsets, weights (3, N) float32 per guide slot (sum 1)
+    -> points (N, 3) float32 (into out when given). Works on any subset of CVs (a Lookup and
+    offsets of those CVs). Compiled, in chunks on numba's threads, without the GIL.
     """
-    table = np.ascontiguousarray(table, dtype=np.float32)
-    N = offsets.shape[2]
-    out = np.empty((N, 3), dtype=np.float32)
-    starts = range(0, N, CHUNK)
-    with ThreadPoolExecutor(THREADS) as pool:
-        list(pool.map(lambda s: _transfer_chunk(table, lookup, offsets, weights, out, s, min(N, s + CHUNK)), starts))
+    tab = table if table.shape[-1] == TABLE_STRIDE and table.shape[0] != 12 else pack_table(table)
+    rows = np.ascontiguousarray(np.asarray(lookup.rows, dtype=np.int32).T)
+    N = rows.shape[0]
+    frac = np.zeros(0, np.float32) if lookup.frac is None else np.ascontiguousarray(lookup.frac, dtype=np.float32)
+    if out is None:
+        out = np.empty((N, 3), dtype=np.float32)
+    _transfer(tab, rows, frac, per_cv_offsets(offsets), np.ascontiguousarray(weights, dtype=np.float32), out)
     return out
 
 
@@ -159,7 +223,12 @@ class Transfer:
         self.guides_cv = np.ascontiguousarray(np.repeat(np.asarray(hair_guides), self.counts, axis=0).T)
         self.grid, self.grid_index, self.grid_frac = grid, index, frac
         self.lookup = make_lookup(self.guides_cv, index, frac, G_M)
-        self.offsets = rest_offsets(self.table(guide_rest, np.float64), self.lookup, render_rest)
+        self.offsets_cv = rest_offsets(self.table(guide_rest, np.float64), self.lookup, render_rest)
+
+    @property
+    def offsets(self):
+        """(3, 3, N) float32 rest offsets, offsets[k, a, n] (a view of offsets_cv, packed (N, 3, 3) per CV)."""
+        return self.offsets_cv.transpose(1, 2, 0)
 
     def table(self, guide_points, dtype=np.float32):
         """guide_points (Pg, 3) this frame -> (12, G*M) guide table."""

@@ -11,6 +11,7 @@ pipeline, in order (the result is non-negative and sums to 1):
 """
 
 import numpy as np
+from numba import njit, prange
 
 from . import curves
 
@@ -54,11 +55,28 @@ def at_cvs(per_triangle, cells, frac=None):
     per_triangle (T, M), cells (n,) from grid_cells, frac (n,) float32 toward the next grid
     sample or None (on the grid) -> (n,) float32.
     """
-    flat = per_triangle.ravel()
-    v = flat[cells]
-    if frac is not None:
-        v = v + frac * (flat[cells + 1] - v)
+    flat = np.ascontiguousarray(per_triangle, dtype=np.float32).ravel()
+    cells = np.ascontiguousarray(cells, dtype=np.int32)
+    out = np.empty(len(cells), dtype=np.float32)
+    _at_cvs(flat, cells, np.zeros(0, np.float32) if frac is None else np.ascontiguousarray(frac, np.float32), out)
+    return out
+
+
+@njit(cache=True, nogil=True, inline="always")
+def grid_at_cv(flat, cells, frac, n, has_frac):
+    """The flat (T * M,) per-(triangle, grid sample) table at CV n (see at_cvs), float32."""
+    c = cells[n]
+    v = flat[c]
+    if has_frac:
+        v = v + frac[n] * (flat[c + 1] - v)
     return v
+
+
+@njit(cache=True, nogil=True)
+def _at_cvs(flat, cells, frac, out):
+    has_frac = len(frac) == len(cells)
+    for n in range(len(cells)):
+        out[n] = grid_at_cv(flat, cells, frac, n, has_frac)
 
 
 def manual_grid(triangles, guide_u, guide_counts, grid):
@@ -93,14 +111,29 @@ def manual_on_grid(weights, rows, t):
 
 
 def break_amount(spread, lo, hi):
-    """spread (N,), break distances lo < hi -> (N,) float32: 0 below lo, 1 above hi, between them
-    smootherstep (6x^5 - 15x^4 + 10x^3). Its first and second derivatives vanish at both ends,
-    so a CV's acceleration stays continuous as its guides cross a threshold (smoothstep's
+    """spread (N,), break distances lo < hi (scalars, or (N,) arrays) -> (N,) float32: 0 below lo, 1 above
+    hi, between them smootherstep (6x^5 - 15x^4 + 10x^3). Its first and second derivatives vanish at
+    both ends, so a CV's acceleration stays continuous as its guides cross a threshold (smoothstep's
     second derivative jumps there: a pop in acceleration that grows with the frame rate)."""
-    x = np.subtract(spread, np.float32(lo), dtype=np.float32)
-    x *= np.float32(1.0 / (hi - lo))
-    np.clip(x, 0.0, 1.0, out=x)
-    y = x * np.float32(6.0)  # x^3 (x (6x - 15) + 10), in place
+    spread = np.ascontiguousarray(spread, dtype=np.float32)
+    if np.ndim(lo) == 0 and np.ndim(hi) == 0:
+        lo_ = np.full(1, lo, dtype=np.float32)
+        inv = np.full(1, 1.0 / (hi - lo), dtype=np.float32)
+    else:
+        lo_ = np.ascontiguousarray(np.broadcast_to(np.asarray(lo, dtype=np.float32), spread.shape)).ravel()
+        hi_ = np.ascontiguousarray(np.broadcast_to(np.asarray(hi, dtype=np.float32), spread.shape)).ravel()
+        inv = np.float32(1.0) / (hi_ - lo_)
+    out = np.empty(spread.size, dtype=np.float32)
+    _break_amount(spread.ravel(), lo_, inv, out)
+    return out.reshape(spread.shape)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def smootherstep(s, lo, inv):
+    """float32 spread s, lo, inv = 1 / (hi - lo) -> float32 amount in [0, 1] (see break_amount)."""
+    x = (s - lo) * inv
+    x = min(max(x, np.float32(0.0)), np.float32(1.0))
+    y = x * np.float32(6.0)
     y -= np.float32(15.0)
     y *= x
     y += np.float32(10.0)
@@ -108,6 +141,14 @@ def break_amount(spread, lo, hi):
     y *= x
     y *= x
     return y
+
+
+@njit(cache=True, nogil=True)
+def _break_amount(spread, lo, inv, out):
+    one = len(lo) == 1
+    for n in range(len(spread)):
+        i = 0 if one else n
+        out[n] = smootherstep(spread[n], lo[i], inv[i])
 
 
 def onehot(dominant):
@@ -124,7 +165,58 @@ def same_clump(ids, dominant):
 def either(a, b):
     """Blend amounts a, b (N,) in [0, 1] -> 1 - (1 - a)(1 - b): a where b is 0, b where a is 0, 1 where
     either is 1, and smooth in both (max(a, b) would put a kink in the motion where they cross)."""
-    return 1.0 - (1.0 - a) * (1.0 - b)
+    one = np.float32(1.0)
+    return one - (one - np.asarray(a, dtype=np.float32)) * (one - np.asarray(b, dtype=np.float32))
+
+
+@njit(cache=True, nogil=True, inline="always")
+def either_f32(a, b):
+    """either() on float32 scalars."""
+    one = np.float32(1.0)
+    return one - (one - a) * (one - b)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def finish_cv(w0, w1, w2, d0, d1, d2, renormalize, blend):
+    """Steps 4 and 5 of the pipeline at one CV, in float32.
+
+    w0..w2 the product of steps 1-3, d0..d2 the one-hot of the dominant slot, renormalize: the
+    product had a mask or multipliers, blend: the clipped amount, or a negative value for none
+    -> (w0, w1, w2)."""
+    if renormalize:
+        total = w0 + w1
+        total += w2
+        if total <= np.float32(0.0):
+            w0, w1, w2 = d0, d1, d2
+        else:
+            w0 /= total
+            w1 /= total
+            w2 /= total
+    if blend >= np.float32(0.0):
+        b = min(blend, np.float32(1.0))
+        w0 += (d0 - w0) * b
+        w1 += (d1 - w1) * b
+        w2 += (d2 - w2) * b
+    return w0, w1, w2
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _combine(bary, dominant, mask, multipliers, blend, out):
+    n = bary.shape[1]
+    has_mask, has_mult, has_blend = mask.shape[1] == n, multipliers.shape[1] == n, blend.shape[0] == n
+    for i in prange(n):
+        w0, w1, w2 = bary[0, i], bary[1, i], bary[2, i]
+        if has_mask:
+            w0 *= np.float32(mask[0, i])
+            w1 *= np.float32(mask[1, i])
+            w2 *= np.float32(mask[2, i])
+        if has_mult:
+            w0 *= multipliers[0, i]
+            w1 *= multipliers[1, i]
+            w2 *= multipliers[2, i]
+        b = max(blend[i], np.float32(0.0)) if has_blend else np.float32(-1.0)
+        w0, w1, w2 = finish_cv(w0, w1, w2, dominant[0, i], dominant[1, i], dominant[2, i], has_mask or has_mult, b)
+        out[0, i], out[1, i], out[2, i] = w0, w1, w2
 
 
 def combine(bary, dominant, mask=None, multipliers=None, blend=None):
@@ -132,21 +224,15 @@ def combine(bary, dominant, mask=None, multipliers=None, blend=None):
 
     bary (3, n) float32 barycentric weights, dominant (3, n) float32 one-hot of the dominant
     slot (see onehot), mask (3, n) bool or None, multipliers (3, n) non-negative or None,
-    blend (n,) in [0, 1] or None -> weights (3, n) float32.
+    blend (n,) in [0, 1] or None -> weights (3, n) float32. The same per-CV code as the
+    frame engine (kernels.engine) runs, compiled.
     """
-    w = np.array(bary, dtype=np.float32)
-    if mask is not None:
-        w *= mask
-    if multipliers is not None:
-        w *= multipliers
-    if mask is not None or multipliers is not None:
-        total = w.sum(axis=0)
-        dead = total <= 0.0
-        w /= np.where(dead, np.float32(1.0), total)
-        if dead.any():
-            w[:, dead] = dominant[:, dead]
-    if blend is not None:
-        toward = dominant - w
-        toward *= np.clip(np.asarray(blend, dtype=np.float32), 0.0, 1.0)
-        w += toward
-    return w
+    bary = np.ascontiguousarray(bary, dtype=np.float32)
+    n = bary.shape[1]
+    f32 = np.float32
+    out = np.empty((3, n), dtype=f32)
+    _combine(bary, np.ascontiguousarray(dominant, dtype=f32),
+             np.ascontiguousarray(mask, dtype=np.bool_) if mask is not None else np.zeros((3, 0), np.bool_),
+             np.ascontiguousarray(multipliers, dtype=f32) if multipliers is not None else np.zeros((3, 0), f32),
+             np.ascontiguousarray(blend, dtype=f32).ravel() if blend is not None else np.zeros(0, f32), out)
+    return out
