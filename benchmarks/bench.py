@@ -424,6 +424,8 @@ def bench(args):
         res["controls"] = controls_bench(args, stage_path, folder)
     if args.collision:
         res["collision"] = collision_bench(args, stage_path, folder)
+    if args.peer:
+        res["peer"] = peer_bench(args, folder)
     tmp.cleanup()
     report(res, args)
     if args.json:
@@ -432,21 +434,21 @@ def bench(args):
 
 
 class FrameSplit:
-    """PrimResolver.points(frame), step by step."""
+    """PrimResolver.points(frame), step by step (the engine's parts)."""
 
     def __init__(self, r):
-        from usdhair.kernels import interpolation
-        self.r, self.kernel = r, interpolation.transfer
+        self.r = r
 
     def run(self, frame):
         """-> [(step, seconds)]; all but the last add up to points(frame)."""
-        r, tr, out = self.r, self.r.transfer, []
+        r, e, out = self.r, self.r.engine, []
         t, pts = timed(r.guide_points, frame)
         out.append(("read guides (guide_points, incl. clump pull)", t))
-        t, table = timed(tr.table, pts)
+        t, table = timed(e.transfer.table, pts)
         out.append(("guide table (Transfer.table)", t))
-        t, _ = timed(lambda: self.kernel(table, tr.lookup, tr.offsets, r._frame_weights(frame, table)))
-        out.append(("weights + transfer (fused, chunked on the threads)", t))
+        controls = r._controls(frame)
+        t, _ = timed(e.run, table, *controls, None, False, True)
+        out.append(("weights + transfer + extent (engine, one compiled pass)", t))
         t, _ = timed(r.frame_weights, frame, table)
         out.append(("  of which the weight pipeline, run alone (frame_weights)", t))
         return out
@@ -626,7 +628,7 @@ def controls_bench(args, base_path, folder):
                 t, r = timed(PrimResolver, prim)
                 bind.append(t)
             v["bind_median"], v["bind_all"] = median(bind), bind
-            v["static_weights"] = r.weights is not None
+            v["static_weights"] = r.engine.constant is not None
             split = FrameSplit(r)
             r.points(frames[0])  # warm-up, not counted
             pts = []
@@ -734,7 +736,7 @@ class CollisionSplit:
 
         r, t, out = self.r, self.r.transfer, []
         table = t.table(r.guide_points(frame))
-        points = interpolation.transfer(table, t.lookup, t.offsets, r._frame_weights(frame, table))
+        points = interpolation.transfer(table, t.lookup, t.offsets, r.frame_weights(frame, table))
         c = r.colliders
         dt, collider = timed(c.at, frame)
         out.append(("colliders.at (read the mesh, compare, reuse the scene)", dt))
@@ -956,6 +958,8 @@ def report(res, args):
         if "per_frame" in res["collision"]:
             print("collision per frame, before/after/unresolved render CVs: " + " ".join(
                 f"{p['frame']}:{p['before']}/{p['after']}/{p['unresolved']}" for p in res["collision"]["per_frame"]))
+    if "peer" in res:
+        print_table(peer_rows(res))
     print("(medians are over the repeats/frames named; the machine is shared, so expect noise)")
 
 
@@ -966,6 +970,98 @@ def print_table(rows):
     print("-" * (w0 + w1 + w2 + 12))
     for a, v, t, ok in rows:
         print(f"{a:<{w0}}  {v:>{w1}}  {t:<{w2}}  {ok}".rstrip())
+
+
+# --------------------------------------------------------------------------- the peer: Blender (--peer)
+
+TARGET_PEER = {  # DESIGN.md, "Performance budget": ratios against Blender's Interpolate Curves frame
+    "points_all_on": 10.0,    # Blender frame / points(frame) with every control on: >= 10x
+    "e2e_marginal": 4.0,      # Blender frame / end-to-end marginal per frame: >= 4x
+    "setup": 3.0,             # setup / Blender frame: <= 3 frames
+    "collision": 0.25,        # collision added / Blender frame: <= 0.25
+}
+TARGET_PEAK_MB = 600.0
+
+
+def bpy_python():
+    """An interpreter that imports bpy: USDHAIR_BPY_PYTHON, else this one; None without bpy."""
+    for python in filter(None, (os.environ.get("USDHAIR_BPY_PYTHON"), sys.executable)):
+        if subprocess.run([python, "-c", "import bpy"], capture_output=True).returncode == 0:
+            return python
+    return None
+
+
+def peer_bench(args, folder):
+    """Blender 5.0's Interpolate Curves node on the benchmark's counts and guide motion, in a
+    subprocess of a bpy interpreter (peer_blender.py): seconds per evaluated frame."""
+    out = {}
+    python = bpy_python()
+    if python is None:
+        out["error"] = "bpy not importable (set USDHAIR_BPY_PYTHON to a Python with bpy==5.0.1)"
+        print(f"peer: skipped: {out['error']}")
+        return out
+    gdirs = cap_directions(args.guides)
+    grest = arc_hairs(gdirs, args.guide_cvs, np.full(args.guides, LENGTH), np.full(args.guides, 2.0))
+    u = np.linspace(0.0, 1.0, args.guide_cvs)
+    frames = list(range(args.stage_frames_start, args.stage_frames_start + args.frames))
+    guides = [grest] + [np.einsum("kij,gkj->gki", sway_rotations(f, u, args.stage_frames_start), grest) for f in frames]
+    arrays = folder / "peer.npz"
+    np.savez(arrays, guides=np.stack(guides).astype(np.float32),
+             roots=(RADIUS * cap_directions(args.hairs)).astype(np.float32))
+    script = Path(__file__).resolve().parent / "peer_blender.py"
+    timed_frames = list(range(1, len(guides))) * args.repeat
+    proc = subprocess.run([python, str(script), str(arrays), json.dumps(timed_frames)], capture_output=True, text=True)
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT")]
+    arrays.unlink()
+    if proc.returncode != 0 or not line:
+        out["error"] = f"Blender run failed ({proc.returncode}): {(proc.stderr or proc.stdout).strip()[-500:]}"
+        print(f"peer: FAILED: {out['error']}")
+        return out
+    out.update(json.loads(line[0][len("RESULT"):]))
+    out["frame_median"] = median(out["seconds"])
+    print(f"peer: Blender {out['blender']} Interpolate Curves, {out['curves']:,} curves / {out['points']:,} points: "
+          f"{out['frame_median']:.3f} s/frame (median of {len(out['seconds'])})")
+    sys.stdout.flush()
+    return out
+
+
+def peer_rows(res):
+    """Every figure as a ratio to Blender's frame (measured in the same run)."""
+    p = res["peer"]
+    if "error" in p:
+        return [("peer: Blender Interpolate Curves", "n/a", p["error"], "")]
+    B = p["frame_median"]
+    e, m, i = res["e2e"], res["rss"], res["interp"]
+    short, long = e["runs"], e["long"]
+    n_short = short[0]["frames"]
+    marginal = (long["total"] - median([x["total"] for x in short])) / (long["frames"] - n_short)
+    rows = [(f"Blender {p['blender']} Interpolate Curves frame (compute only), median of {len(p['seconds'])}",
+             f"{B:.3f} s", "= 1 Blender frame (B)", "")]
+
+    def faster(label, seconds, target):
+        ratio = B / seconds
+        rows.append((label, f"{seconds:.3f} s = B / {ratio:.1f}", f">= {target:g}x faster",
+                     "PASS" if ratio >= target else "MISS"))
+
+    def fraction(label, seconds, target):
+        ratio = seconds / B
+        rows.append((label, f"{seconds:.3f} s = {ratio:.2f} B", f"<= {target:g} B", "PASS" if ratio <= target else "MISS"))
+
+    faster("points(frame), base shot (clumpId only)", i["points_median"], TARGET_PEER["points_all_on"])
+    d = res.get("controls", {}).get("variants", {}).get("d", {})
+    if "points_median" in d:
+        faster("points(frame), every control on (variant d)", d["points_median"], TARGET_PEER["points_all_on"])
+    faster(f"end-to-end marginal per frame ((resolve {long['frames']} - resolve {n_short}) / "
+           f"{long['frames'] - n_short})", marginal, TARGET_PEER["e2e_marginal"])
+    fraction("setup (stage open + PrimResolver), end-to-end child", e["setup_median"], TARGET_PEER["setup"])
+    rows.append(("peak RSS, resolve of the standard case", f"{m['peak_long_mb']:.0f} MiB",
+                 f"<= {TARGET_PEAK_MB:.0f} MiB", "PASS" if m["peak_long_mb"] <= TARGET_PEAK_MB else "MISS"))
+    rows.append((f"  flat in frames: peak {long['frames']} / {n_short} frames", f"{m['ratio']:.3f}", "<= 1.10",
+                 "PASS" if m["ratio"] <= TARGET_RSS_RATIO else "MISS"))
+    c = res.get("collision", {})
+    if "added_median" in c:
+        fraction("collision adds (rod case), per frame", c["added_median"], TARGET_PEER["collision"])
+    return rows
 
 
 def main(argv=None):
@@ -990,6 +1086,9 @@ def main(argv=None):
     p.add_argument("--collision", action=argparse.BooleanOptionalAction, default=True,
                    help="also time collision resolution against a 20k-triangle collider near ~10%% of the hairs "
                         "(default on; --no-collision skips)")
+    p.add_argument("--peer", action="store_true",
+                   help="also time Blender 5.0's Interpolate Curves node on the same counts (needs bpy, here or in "
+                        "USDHAIR_BPY_PYTHON) and print every figure as a ratio to its frame")
     p.add_argument("--tmpdir", help="where to build the shot (default: the system temp folder)")
     args = p.parse_args(argv)
     args.stage_frames = max(args.stage_frames, 40, args.frames)
