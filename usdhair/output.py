@@ -5,6 +5,7 @@ time samples. It is written into a temporary file beside the final path, saved
 after every frame (memory stays flat), and renamed into place only on success.
 """
 
+import ctypes
 import os
 from pathlib import Path
 
@@ -91,6 +92,7 @@ class OutputLayer(AtomicLayer):
             extent = Sdf.AttributeSpec(spec, "extent", Sdf.ValueTypeNames.Float3Array)
             self.attrs[str(path)] = (points.path, extent.path)
         self.debug = {}
+        self._buffers = {}  # id -> (Vt.Vec3fArray, its numpy view) made by points_buffer, until written
         return self
 
     def _vertex_primvar(self, prim_path, name, type_name):
@@ -123,14 +125,33 @@ class OutputLayer(AtomicLayer):
             value = Vt.FloatArray.FromNumpy(np.ascontiguousarray(collision_weight, dtype=np.float32))
             self.layer.SetTimeSample(attr.path, frame, value)
 
+    def points_buffer(self, count):
+        """A writable (count, 3) float32 array that is the storage of a new Vt.Vec3fArray, so that
+        write() stores it without a copy (Vt.Vec3fArray.FromNumpy copies element by element, the
+        slowest step of the write). Fill it, pass it to write() once, and never touch it after:
+        the layer shares the storage from then on."""
+        value = Vt.Vec3fArray(count)
+        if count == 0:
+            return np.empty((0, 3), dtype=np.float32)
+        # The new array is unshared: writing its storage before anything else refers to it is safe.
+        address = np.asarray(value).__array_interface__["data"][0]
+        view = np.ctypeslib.as_array((ctypes.c_float * (3 * count)).from_address(address)).reshape(count, 3)
+        self._buffers[id(view)] = (value, view)
+        return view
+
     def write(self, prim_path, frame, points, pad=0.0, extent=None):
-        """points (P, 3) float32 at `frame`; extent is their bounds ((2, 3), computed here when None)
-        grown by `pad` (half the widest width)."""
-        points = np.ascontiguousarray(points, dtype=np.float32)
+        """points (P, 3) float32 at `frame` (stored without a copy when from points_buffer); extent is
+        their bounds ((2, 3), computed here when None) grown by `pad` (half the widest width)."""
+        held = getattr(self, "_buffers", {}).pop(id(points), None)
+        if held is not None and held[1] is points:
+            value = held[0]
+        else:
+            points = np.ascontiguousarray(points, dtype=np.float32)
+            value = Vt.Vec3fArray.FromNumpy(points)
         lo, hi = bounds(points) if extent is None else extent
         lo, hi = lo - pad, hi + pad
         points_path, extent_path = self.attrs[str(prim_path)]
-        self.layer.SetTimeSample(points_path, frame, Vt.Vec3fArray.FromNumpy(points))
+        self.layer.SetTimeSample(points_path, frame, value)
         self.layer.SetTimeSample(extent_path, frame, Vt.Vec3fArray.FromNumpy(np.stack([lo, hi]).astype(np.float32)))
 
 
