@@ -59,6 +59,15 @@ def make_lookup(guides, index, frac, grid_size):
     return Lookup(np.ascontiguousarray(rows.T).T, None if frac is None else np.asarray(frac, np.float32))
 
 
+@njit(cache=True, nogil=True)
+def _lerp(points, i0, t, out):
+    """out[q] = points[i0[q]] + t[q] * (points[i0[q] + 1] - points[i0[q]]) (as curves.lerp)."""
+    for q in range(len(i0)):
+        for i in range(3):
+            a = points[i0[q], i]
+            out[q, i] = a + t[q] * (points[i0[q] + 1, i] - a)
+
+
 def pack_table(table, out=None):
     """table (12, R) -> (R, 16) float32 rows (64 bytes: origin, tangent, normal, binormal, 4 spare),
     the layout the compiled kernels gather from."""
@@ -232,8 +241,10 @@ class Transfer:
 
     def table(self, guide_points, dtype=np.float32):
         """guide_points (Pg, 3) this frame -> (12, G*M) guide table."""
-        guide_points = np.asarray(guide_points, dtype=np.float64)
-        samples = curves.lerp(guide_points, self.sample_i0, self.sample_t).reshape(-1, self.grid_size, 3)
+        guide_points = np.ascontiguousarray(guide_points, dtype=np.float64)
+        samples = np.empty((len(self.sample_i0), 3))
+        _lerp(guide_points, self.sample_i0, self.sample_t, samples)  # curves.lerp at the grid, compiled
+        samples = samples.reshape(-1, self.grid_size, 3)
         scalp = frames.scalp_frames(guide_points[self.guide_roots_index], self.neighbors)
         return frames.guide_table(samples, scalp @ self.root_local).astype(dtype)
 
