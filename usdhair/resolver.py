@@ -99,11 +99,10 @@ class PrimResolver:
         hair_guides, bary, tri = binding_of(render, self.counts, rest, guide_roots, self.triangles)
         self.transfer = t = interpolation.Transfer(guide_rest, self.guide_counts, rest, self.counts,
                                                    self.triangles, hair_guides)
-        self.tri_cv = np.repeat(tri, self.counts)
+        self.tri_cv = np.repeat(tri.astype(np.int32), self.counts)
 
         self.bary = weights.per_cv(bary, self.counts)
         dominant = np.repeat(weights.dominant_slot(bary), self.counts)
-        self.onehot = weights.onehot(dominant)
         ids = controls.clump_ids(self.guides, self.guide_counts)
         self.mask, ids_cv = None, None
         if ids is not None and ids[1] == UsdGeom.Tokens.uniform:
@@ -111,11 +110,13 @@ class PrimResolver:
         elif ids is not None and ids[1] == UsdGeom.Tokens.vertex:
             lookup = weights.guide_cv_lookup(t.guide_u, self.guide_counts, t.guides_cv, t.render_u)
             ids_cv = weights.vertex_ids_at_cvs(ids[0], *lookup)
-        if ids_cv is not None:
+            del lookup
+        if ids_cv is not None:  # USD int[]: int32 holds every id
+            ids_cv = ids_cv.astype(np.int32)
             self.mask = weights.same_clump(ids_cv, dominant)
         # Each CV's clump: its dominant guide's id (debug primvars); 0 when unauthored or constant.
         self.clump_id = (np.take_along_axis(ids_cv, dominant[None, :].astype(np.int64), axis=0)[0]
-                         if ids_cv is not None else np.zeros(len(dominant), dtype=np.int64))
+                         if ids_cv is not None else np.zeros(len(dominant), dtype=np.int32))
         # Painted maps (hair:map:*), sampled once at the rest roots' UVs on the scalp.
         scalp_uv = maps.ScalpUV(render, rest_time)
         roots = rest[curves.offsets(self.counts)[:-1]]
@@ -143,7 +144,7 @@ class PrimResolver:
                                         self.blend, manual_grid)
         if not self.manual_animated and not self.breaks.authored:
             e.set_constant()
-        self.base = e.base  # bary x clump mask x static manual weights, renormalized
+        self.base, self.onehot = e.base, e.onehot  # bary x clump mask x static manual weights, renormalized
         self.weights, self.extent = None, None  # after points(frame): this frame's (3, N) weights, (2, 3) bounds
 
         self.colliders = Colliders(render)

@@ -229,10 +229,15 @@ class Transfer:
         i = self.guide_roots_index
         rest_tangents = normalize(guide_rest[i + 1] - guide_rest[i])
         self.root_local = frames.rest_root_frames(rest_tangents, frames.scalp_frames(roots, self.neighbors))
-        self.guides_cv = np.ascontiguousarray(np.repeat(np.asarray(hair_guides), self.counts, axis=0).T)
-        self.grid, self.grid_index, self.grid_frac = grid, index, frac
+        self.hair_guides = np.asarray(hair_guides)
+        self.grid, self.grid_index, self.grid_frac = grid, index.astype(np.int32), frac
         self.lookup = make_lookup(self.guides_cv, index, frac, G_M)
         self.offsets_cv = rest_offsets(self.table(guide_rest, np.float64), self.lookup, render_rest)
+
+    @property
+    def guides_cv(self):
+        """(3, N) each render CV's guide per slot (made on demand: only the rest precompute needs it)."""
+        return np.ascontiguousarray(np.repeat(self.hair_guides, self.counts, axis=0).T)
 
     @property
     def offsets(self):
