@@ -7,7 +7,6 @@ weight pipeline and transfers the guides' motion to the render CVs.
 
 import sys
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,8 +21,6 @@ from . import maps
 from .colliders import Colliders
 from .kernels import binding, collision, connectivity, curves, debug, engine, interpolation, pull, weights
 from .output import OutputLayer, write_layered_root
-
-OVERLAP_WRITE = True  # compute the next frame on a worker thread while this one is written and saved
 
 
 def guides_rest_in(guides, space, counts):
@@ -294,27 +291,14 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
         for r in resolvers:
             r.enable_debug()
     collisions = []
-    with OutputLayer(output, stage, frame_list, [r.path for r in resolvers]) as out, ThreadPoolExecutor(1) as pool:
-        def compute(frame):  # on the worker: this frame's points, straight into new Vt arrays' storage
-            done = []
-            for r in resolvers:
-                points = r.points(frame, out.points_buffer(len(r.bary[0])))
-                done.append((r, points, r.extent, r.collisions, r.debug and r.debug["blend"], r.collision_weight))
-            return done
-
-        # Frame f + 1 is computed (numba kernels, GIL released) while frame f is written and saved.
-        pending = pool.submit(compute, frame_list[0]) if OVERLAP_WRITE else None
+    with OutputLayer(output, stage, frame_list, [r.path for r in resolvers]) as out:
         for i, frame in enumerate(frame_list):
-            done = pending.result() if OVERLAP_WRITE else compute(frame)
-            for r, points, extent, stats, blend, collision_weight in done:
-                out.write(r.path, frame, points, r.pad, extent)
-                if stats is not None:
-                    collisions.append(stats)
+            for r in resolvers:  # the points are computed straight into a new Vt array's storage
+                out.write(r.path, frame, r.points(frame, out.points_buffer(len(r.bary[0]))), r.pad, r.extent)
+                if r.collisions is not None:
+                    collisions.append(r.collisions)
                 if debug_primvars:
-                    out.write_debug(r.path, frame, r.debug["clump_id"], blend, collision_weight)
-            del done, points
-            if OVERLAP_WRITE and i + 1 < len(frame_list):
-                pending = pool.submit(compute, frame_list[i + 1])
+                    out.write_debug(r.path, frame, r.debug["clump_id"], r.debug["blend"], r.collision_weight)
             out.save()
             bar.update(i + 1)
     if shot is not None:
