@@ -1,8 +1,10 @@
 """Resolve: from a shot stage to the render hair points of every frame.
 
-Connectivity and binding are computed once per render prim, at rest; each frame
-then builds the guide table (origins and frames along the guides), runs the
-weight pipeline and transfers the guides' motion to the render CVs.
+Connectivity and binding are computed once per render prim, at rest, and the frame
+engine (kernels.engine) is prepared from them; each frame the resolver reads the guides
+and the animated controls, the engine computes the render points (guide table, then the
+weight pipeline, transfer and extent in one compiled pass) straight into the output
+layer's buffer, and the resolver writes them.
 """
 
 import sys
