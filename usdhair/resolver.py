@@ -106,7 +106,7 @@ class PrimResolver:
         ids = controls.clump_ids(self.guides, self.guide_counts)
         self.mask, ids_cv = None, None
         if ids is not None and ids[1] == UsdGeom.Tokens.uniform:
-            ids_cv = ids[0][curves.offsets(self.guide_counts)[:-1]][t.guides_cv]
+            ids_cv = ids[0].astype(np.int32)[curves.offsets(self.guide_counts)[:-1]][t.guides_cv]
         elif ids is not None and ids[1] == UsdGeom.Tokens.vertex:
             lookup = weights.guide_cv_lookup(t.guide_u, self.guide_counts, t.guides_cv, t.render_u)
             ids_cv = weights.vertex_ids_at_cvs(ids[0], *lookup)
