@@ -53,7 +53,7 @@ def wrapped(guides, amplitude):
 
 
 def shot(tmp_path, colliders=True, sphere_frames=None, xform_frames=None, offset=None, amplitude=1.7,
-         name="shot.usda"):
+         name="shot.usda", band=None):
     """Two columns of guides at x = +-0.3 and render hairs between them, straight at rest. Every frame the
     guides wrap around a unit sphere below the roots, clear of it; the hairs interpolated between them
     cut straight through it. sphere_frames / xform_frames: {frame: shift of the sphere}."""
@@ -101,6 +101,8 @@ def shot(tmp_path, colliders=True, sphere_frames=None, xform_frames=None, offset
         h.GetPrim().CreateRelationship(tokens.COLLIDERS).SetTargets([body.GetPath()])
     if offset is not None:
         h.GetPrim().CreateAttribute(tokens.COLLISION_OFFSET, Sdf.ValueTypeNames.Float).Set(offset)
+    if band is not None:
+        h.GetPrim().CreateAttribute(tokens.COLLISION_BAND, Sdf.ValueTypeNames.Float).Set(band)
     stage.GetRootLayer().Save()
     return tmp_path / name, hairs.reshape(-1, 3)
 
@@ -122,13 +124,14 @@ def crossing(points, shift=(0, 0, 0), radius=1.0, tol=0.02):
 def test_resolution_clears_the_collider_and_leaves_far_hairs_alone(tmp_path):
     (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()
     plain, rest = shot(tmp_path / "a", colliders=False)
-    fixed, _ = shot(tmp_path / "b")
+    fixed, _ = shot(tmp_path / "b", band=0.2)
     usdhair.resolve(plain, tmp_path / "plain.usdc")
     report = usdhair.resolve(fixed, tmp_path / "fixed.usdc")
     before, after = read_output(tmp_path / "plain.usdc")[2], read_output(tmp_path / "fixed.usdc")[2]
     assert inside(before).sum() > 500 and crossing(before).sum() > 500
     assert inside(after).sum() == 0 and crossing(after).sum() == 0
-    far = np.repeat(np.abs(rest.reshape(-1, K, 3)[:, 0, 1]) > 1.25, K)  # hairs that pass beside the sphere
+    # Hairs that pass beside the sphere farther than offset + band (0.2) from it are untouched.
+    far = np.repeat(np.abs(rest.reshape(-1, K, 3)[:, 0, 1]) > 1.25, K)
     assert far.sum() > 0
     np.testing.assert_array_equal(after[far], before[far])
     stats = [c for c in report.collisions if c["frame"] == 2][0]

@@ -144,7 +144,7 @@ def test_within_matches_distance_to_the_sphere(sphere, monkeypatch):
     def no_query(*args, **kwargs):
         raise AssertionError("offset 0 must not query")
 
-    monkeypatch.setattr(collision, "nearest_triangle", no_query)
+    monkeypatch.setattr(collision, "_closest_kernel", no_query)
     rays = col.rays
     assert not col.within(p, 0.0).any()
     assert col.rays == rays
@@ -190,24 +190,39 @@ def segments_cross(col, points, counts):
     return cross & seg
 
 
+def guides(clumped, *others):
+    """A carry callable for resolve: rank 0 -> clumped, ranks 1, 2 -> others (default: no help, interp)."""
+    def carry(rank, rows):
+        if rank == 0:
+            return clumped[rows]
+        return others[rank - 1][rows] if rank - 1 < len(others) else carry.interp[rows]
+    return carry
+
+
+def run(interp, clumped, counts, u, col, *others, **kwargs):
+    carry = guides(clumped, *others)
+    carry.interp = interp
+    return resolve(interp, carry, counts, u, col, **kwargs)
+
+
 def test_resolve_pushes_hairs_around_the_sphere(sphere):
     v, f = sphere
     col = Collider(v, f)
     rng = np.random.default_rng(3)
     hit_x, hit_y = rng.uniform(0.05, 0.75, 40), rng.uniform(-0.5, 0.5, 40)
     # beside the sphere but inside its bounds, and far away
-    x0 = np.concatenate([hit_x, [1.05, -1.1, 6.0, 40.0]])
+    x0 = np.concatenate([hit_x, [1.15, -1.2, 6.0, 40.0]])
     y0 = np.concatenate([hit_y, [0.0, 0.3, 0.0, -20.0]])
     interp, clumped, counts, u = hairs_over_sphere(x0, y0)
-    clumped[-64:] += 0.5  # away hairs differ from their guide too, and still must not move
-    falloff = 0.25
+    clumped[-128:] += 0.5  # away hairs differ from their guide too, and still must not move
+    falloff, band = 0.25, 0.1
     before = colliding(interp, counts, col, 0.0).reshape(len(x0), -1)
     assert before[:40].any(axis=1).all() and not before[40:].any()
 
-    pts, w, stats = resolve(interp, clumped, counts, u, col, offset=0.0, falloff=falloff, max_iterations=8)
+    pts, w, stats = run(interp, clumped, counts, u, col, offset=0.0, band=band, falloff=falloff)
     assert pts.dtype == np.float32 and w.dtype == np.float32
     assert stats["before"] == before.sum() and stats["after"] == 0 and stats["unresolved"] == 0
-    assert 1 <= stats["iterations"] <= 8 and stats["rays"] > 0
+    assert stats["other_guides"] == 0 and stats["surface"] == 0  # the dominant guide clears them all
     assert not col.inside(pts).any()
     r = np.linalg.norm(pts.astype(np.float64) - CENTRE, axis=1)
     assert r.min() > inradius(v, f) - 1e-4
@@ -219,13 +234,16 @@ def test_resolve_pushes_hairs_around_the_sphere(sphere):
     U = u.reshape(len(x0), -1)
     assert (W >= 0).all() and (W <= 1).all()
     assert (np.diff(W, axis=1) >= 0).all()  # non-decreasing tipward along every hair
-    first = np.argmax(before[:40], axis=1)
+    # Nothing beyond the falloff rootward of the first CV within the band; faded, not cut, inside it.
+    eased = (col.signed_distance(interp.astype(np.float64))[0] < band).reshape(len(x0), -1)
+    eased[:, 0] = False
+    first = np.argmax(eased[:40], axis=1)
     uf = U[np.arange(40), first][:, None]
-    shifted = W[:40] > 0
-    assert (W[:40][U[:40] <= uf - falloff] == 0).all()  # nothing beyond the falloff rootward
-    assert shifted[(U[:40] > uf - falloff + 1e-6) & (U[:40] < uf)].all()  # faded, not cut, inside it
+    assert (W[:40][U[:40] <= uf - falloff] == 0).all()
+    assert (W[:40][(U[:40] > uf - falloff + 1e-6) & (U[:40] < uf)] > 0).all()
+    assert (W[:40][:, 0] == 0).all()  # roots never move
 
-    # Hairs without a collision come out bit-identical, weight exactly 0.
+    # Hairs farther than the band come out bit-identical, weight exactly 0.
     assert (pts[40 * 32:] == interp[40 * 32:]).all() and (w[40 * 32:] == 0).all()
 
 
@@ -242,13 +260,25 @@ def test_spread_keeps_tipward_and_fades_rootward():
     np.testing.assert_array_equal(none, np.tile(np.where(u >= u[6], 0.8, 0.0), 2))
 
 
+def test_clearance_target_eases_in_c1():
+    offset, band = 0.1, 0.4
+    d = np.linspace(-1.0, 1.5, 20001)
+    s = collision.clearance_target(d, offset, band)
+    assert (s >= d - 1e-12).all() and (s >= offset + band / 4 - 1e-12).all()
+    np.testing.assert_array_equal(s[d >= offset + band], d[d >= offset + band])  # no fix outside the band
+    slope = np.diff(s) / np.diff(d)
+    assert np.abs(np.diff(slope)).max() < 1e-3  # no jump in the slope anywhere: C1
+    assert (s[d < offset + collision.EASE_FLOOR * band] == offset + band / 4).all()
+    np.testing.assert_array_equal(collision.clearance_target(d, offset, 0.0), np.maximum(d, offset))
+
+
 def test_resolve_hairs_of_different_lengths(sphere):
     col = Collider(*sphere)
     parts = [hairs_over_sphere(np.array([0.3]), np.array([0.1]), cvs=k) for k in (32, 9, 1, 17)]
     parts.insert(2, hairs_over_sphere(np.array([5.0]), np.array([0.0]), cvs=5))  # far away
     interp, clumped, counts, u = (np.concatenate([p[i] for p in parts]) for i in range(4))
     counts = np.concatenate([counts[:2], [0], counts[2:]])  # and an empty hair
-    pts, w, stats = resolve(interp, clumped, counts, u, col, falloff=0.25)
+    pts, w, stats = run(interp, clumped, counts, u, col, falloff=0.25)
     assert stats["before"] > 0 and stats["after"] == 0
     assert not colliding(pts, counts, col, 0.0).any()
     far = slice(32 + 9, 32 + 9 + 5)
@@ -260,7 +290,7 @@ def test_resolve_offset_keeps_clearance(sphere):
     rng = np.random.default_rng(4)
     interp, clumped, counts, u = hairs_over_sphere(rng.uniform(0.05, 0.6, 20), rng.uniform(-0.4, 0.4, 20),
                                                    around=1.5)
-    pts, w, stats = resolve(interp, clumped, counts, u, col, offset=0.1, falloff=0.2)
+    pts, w, stats = run(interp, clumped, counts, u, col, offset=0.1, band=0.2, falloff=0.2)
     assert stats["after"] == 0 and stats["unresolved"] == 0
     assert col.distance(pts).min() >= 0.1 - 1e-4 and not col.inside(pts).any()
 
@@ -279,50 +309,62 @@ def test_resolve_thin_collider_between_cvs():
     counts = np.full(5, 4)
     u = np.tile(np.linspace(0, 1, 4), 5)
     assert segments_cross(col, interp, counts).sum() == 5
-    pts, w, stats = resolve(interp.astype(np.float32), clumped.astype(np.float32), counts, u, col, falloff=0.0)
+    pts, w, stats = run(interp.astype(np.float32), clumped.astype(np.float32), counts, u, col, falloff=0.0,
+                        band=0.2)
     assert stats["before"] == 5 and stats["after"] == 0 and stats["unresolved"] == 0
     assert not segments_cross(col, pts, counts).any()
 
 
-def test_resolve_reports_a_penetrating_guide(sphere):
+def test_a_penetrating_dominant_guide_falls_back_to_other_guides_then_the_surface(sphere):
     col = Collider(*sphere)
     interp, clumped, counts, u = hairs_over_sphere(np.array([0.2, 0.4, 3.0]), np.array([0.0, 0.1, 0.0]))
-    clumped[:64] = interp[:64]  # the first two hairs' guide goes straight through as well
-    pts, w, stats = resolve(interp, clumped, counts, u, col, falloff=0.25)
-    assert stats["unresolved"] > 0 and stats["after"] == stats["unresolved"]
-    assert stats["before"] == stats["after"]
-    bad = colliding(pts, counts, col, 0.0)
-    assert bad.sum() == stats["after"] and (w[bad] == 1).all()
-    np.testing.assert_array_equal(pts[:64][bad[:64]], clumped[:64][bad[:64]])  # the best there is: the guide
-    assert (pts[64:] == interp[64:]).all()
+    clumped[:64] = interp[:64]  # the first two hairs' dominant guide goes straight through as well
+    # Their second guide: clear for hair 0 (around the sphere along -y), through it for hair 1.
+    _, second, _, _ = hairs_over_sphere(np.array([0.2, 0.4, 3.0]), np.array([0.0, 0.1, 0.0]), around=1.4)
+    second = second.copy()
+    second[32:64] = interp[32:64]
+    for band in (0.0, 0.2):
+        pts, w, stats = run(interp, clumped, counts, u, col, second, falloff=0.25, band=band)
+        assert stats["before"] > 0 and stats["after"] == 0 and stats["unresolved"] == 0
+        assert stats["other_guides"] > 0 and stats["surface"] > 0
+        assert not colliding(pts, counts, col, 0.0).any()
+        assert (w[:64].reshape(2, 32)[:, 0] == 0).all() and (pts[[0, 32]] == interp[[0, 32]]).all()
+        assert (pts[64:] == interp[64:]).all()
 
 
-def largest_weight_change(step, direction, frames=16, around=1.3):
-    rng = np.random.default_rng(5)
-    interp, clumped, counts, u = hairs_over_sphere(rng.uniform(0.05, 0.7, 30), rng.uniform(-0.4, 0.4, 30),
-                                                   around=around)
-    v, f = icosphere(level=3, centre=np.zeros(3))
-    weights = []
-    for frame in range(frames):
-        col = Collider(v + CENTRE + frame * step * np.asarray(direction), f)
-        pts, w, stats = resolve(interp, clumped, counts, u, col, falloff=0.25)
-        assert stats["after"] == 0 and stats["before"] > 0
-        weights.append(w.astype(np.float64))
-    return np.abs(np.diff(weights, axis=0)).max()
+def test_roots_stay_put_when_the_falloff_reaches_them(sphere):
+    col = Collider(*sphere)
+    # Short hairs starting just above the sphere and cutting through it: falloff 1 reaches every root.
+    interp, clumped, counts, u = hairs_over_sphere(np.linspace(0.1, 0.6, 6), np.zeros(6), cvs=12, top=1.2,
+                                                   bottom=-1.5)
+    pts, w, stats = run(interp, clumped, counts, u, col, falloff=1.0, band=0.3)
+    roots = np.arange(6) * 12
+    assert stats["after"] == 0 and (w.reshape(6, 12)[:, 1:] > 0).all()
+    np.testing.assert_array_equal(pts[roots], interp[roots])
+    assert (w[roots] == 0).all()
+    # A root inside the collider stays too, and is reported.
+    inside_root, clumped2, counts2, u2 = hairs_over_sphere(np.array([0.1]), np.array([0.0]), cvs=8, top=0.5)
+    pts, w, stats = run(inside_root, clumped2, counts2, u2, col, falloff=1.0)
+    assert (pts[0] == inside_root[0]).all() and stats["unresolved"] == 1 and stats["after"] >= 1
 
 
-@pytest.mark.parametrize("direction", [[1.0, 0.0, 0.0], [0.6, 0.3, 0.74]])
-def test_moving_sphere_gives_a_bounded_weight_change_per_frame(direction):
-    step, around = 0.002, 1.3  # collider motion per frame; the guides' clearance radius
-    change = largest_weight_change(step, direction, around=around)
-    # Along +x (each CV's path to its guide is horizontal along x) the blend that clears a CV
-    # moves by step / gap, the gap (the path's length) being at least around - 1 where the
-    # sphere is cut through; spreading scales changes by at most 1 and bisection adds at most
-    # two quanta of 2**-steps. The oblique motion is held to the same bound (it measures ~2.2 step).
-    quantum = 2.0 ** -collision.BISECTION_STEPS
-    assert 0 < change <= step / (around - 1.0) + 2 * quantum
-    # No step in it: half the motion, about half the change.
-    assert largest_weight_change(step / 2, direction, around=around) <= 0.6 * change + 2 * quantum
+def test_far_apart_colliders_leave_the_space_between_them_alone():
+    a_v, a_f = icosphere(level=2, centre=CENTRE + [-10.0, 0, 0])
+    b_v, b_f = icosphere(level=2, centre=CENTRE + [10.0, 0, 0])
+    col = Collider(np.concatenate([a_v, b_v]), np.concatenate([a_f, b_f + len(a_v)]), parts=[len(a_f), len(b_f)])
+    lo, hi = col.bounds
+    # Hairs between the two spheres, well inside the box around both.
+    interp, clumped, counts, u = hairs_over_sphere(np.linspace(-6.0, 6.0, 9), np.zeros(9), top=0.9, bottom=-0.9)
+    assert ((interp >= lo) & (interp <= hi)).all()
+    assert not near(interp, counts, col, 0.5).any()
+    rays = col.rays
+    pts, w, stats = run(interp, clumped, counts, u, col)
+    assert col.rays == rays and (pts == interp).all() and (w == 0).all()
+    # Hairs through each sphere are near, and get resolved.
+    interp, clumped, counts, u = hairs_over_sphere(np.array([-9.8, 10.2]), np.zeros(2))
+    np.testing.assert_array_equal(near(interp, counts, col, 0.0), [True, True])
+    pts, w, stats = run(interp, clumped, counts, u, col)
+    assert stats["before"] > 0 and stats["after"] == 0
 
 
 def test_near_excludes_far_hairs(sphere):

@@ -2,8 +2,8 @@
 
 Every Mesh targeted by hair:colliders, or under a targeted prim, is brought into the
 render prim's space each frame (animated points and animated transforms alike),
-fan-triangulated, and handed to the collision kernel. The embree scene is rebuilt only
-when the colliders moved since the previous frame.
+fan-triangulated, and handed to the collision kernel as one collider with one bound box
+per mesh. The embree scene is rebuilt only when the colliders moved since the previous frame.
 """
 
 import numpy as np
@@ -38,7 +38,9 @@ class Colliders:
                                    "has no Mesh under it")
             self.meshes += [m for m in found if m not in self.meshes]
         self.topology = [self._topology(m) for m in self.meshes]
+        self.parts = [len(tris) for tris, _ in self.topology]  # triangles per mesh: one bound box each
         self.offset = self._setting(tokens.COLLISION_OFFSET, 0.0, lambda v: v >= 0, "must be >= 0")
+        self.band = self._setting(tokens.COLLISION_BAND, 0.5, lambda v: v >= 0, "must be >= 0")
         self.falloff = self._setting(tokens.COLLISION_FALLOFF, 0.25, lambda v: 0 <= v <= 1, "must lie in [0, 1]")
         self.max_iterations = int(self._setting(tokens.COLLISION_MAX_ITERATIONS, 8, lambda v: v >= 0, "must be >= 0"))
         self._key = None
@@ -67,7 +69,8 @@ class Colliders:
         return (tris[:, [0, 2, 1]] if flip else tris), int(fvi.max())
 
     def geometry(self, frame):
-        """(vertices (V, 3) float64, triangles (T, 3)) of all colliders at `frame`, in the render prim's space."""
+        """(vertices (V, 3) float64, triangles (T, 3)) of all colliders at `frame`, in the render prim's space,
+        mesh after mesh (`parts` triangles each)."""
         time = Usd.TimeCode(frame)
         vertices, triangles, start = [], [], 0
         for prim, (tris, top) in zip(self.meshes, self.topology):
@@ -88,5 +91,5 @@ class Colliders:
         vertices, triangles = self.geometry(frame)
         key = (vertices.tobytes(), triangles.shape)
         if key != self._key:
-            self._key, self._collider = key, collision.Collider(vertices, triangles)
+            self._key, self._collider = key, collision.Collider(vertices, triangles, parts=self.parts)
         return self._collider

@@ -225,33 +225,34 @@ class PrimResolver:
         self.debug = {"clump_id": self.clump_id.astype(np.int32)}
 
     def _collide(self, frame, table, points):
-        """Shift colliding render CVs toward their dominant guide (kernels.collision), in place.
+        """Move colliding render CVs out of the colliders (kernels.collision), in place.
 
-        Detection runs on the interpolated hairs first; only hairs with a colliding CV get their
-        dominant-guide carry computed and go through the resolution."""
+        Only hairs whose box reaches a collider (grown by offset + band) go to the kernel; it asks
+        for carries by a hair's guides (dominant first) on the CVs it needs them for."""
         c, t = self.colliders, self.transfer
         collider = c.at(frame)
         self.collision_weight = np.zeros(len(points), dtype=np.float32)
         rays = collider.rays
-        near = collision.near(points, self.counts, collider, c.offset)
+        near = collision.near(points, self.counts, collider, c.offset + c.band)
         self.collisions = {"frame": frame, "prim": str(self.path), "hairs_near": int(near.sum()), "hairs_colliding": 0,
                            "before": 0, "after": 0, "unresolved": 0, "iterations": 0, "rays": 0}
-        hits = collision.colliding(points, self.counts, collider, c.offset, near) if near.any() else near[:0]
-        hairs = np.logical_or.reduceat(hits, curves.offsets(self.counts)[:-1]) if hits.any() else None
-        if hairs is None:
-            self.collisions["rays"] = collider.rays - rays
-            return points
-        cvs = np.flatnonzero(np.repeat(hairs, self.counts))
-        frac = None if t.lookup.frac is None else t.lookup.frac[cvs]
-        sub = interpolation.Lookup(np.ascontiguousarray(t.lookup.rows[:, cvs]), frac)
-        clumped = interpolation.transfer(table, sub, np.ascontiguousarray(t.offsets[:, :, cvs]),
-                                         np.ascontiguousarray(self.onehot[:, cvs]))
-        fixed, weight, stats = collision.resolve(points[cvs], clumped, self.counts[hairs], t.render_u[cvs], collider,
-                                                 c.offset, c.falloff, c.max_iterations)
-        points[cvs] = fixed
-        self.collision_weight[cvs] = weight
-        self.collisions.update({k: int(v) for k, v in stats.items()})
-        self.collisions["hairs_colliding"] = int(hairs.sum())
+        if near.any():
+            cvs = np.flatnonzero(np.repeat(near, self.counts))
+            ranks = np.argsort(-self.bary[:, cvs], axis=0, kind="stable")  # (3, n) slots, dominant first
+
+            def carry(rank, rows):
+                sel = cvs[rows]
+                frac = None if t.lookup.frac is None else t.lookup.frac[sel]
+                onehot = (np.arange(3)[:, None] == ranks[rank, rows][None, :]).astype(np.float32)
+                return interpolation.transfer(table, interpolation.Lookup(np.ascontiguousarray(t.lookup.rows[:, sel]),
+                                                                          frac),
+                                              np.ascontiguousarray(t.offsets[:, :, sel]), onehot)
+
+            fixed, weight, stats = collision.resolve(points[cvs], carry, self.counts[near], t.render_u[cvs], collider,
+                                                     c.offset, c.band, c.falloff, c.max_iterations)
+            points[cvs] = fixed
+            self.collision_weight[cvs] = weight
+            self.collisions.update({k: int(v) for k, v in stats.items()})
         self.collisions["rays"] = collider.rays - rays
         return points
 

@@ -29,6 +29,7 @@ MAP_BREAK_DISTANCE = "hair:map:breakDistance"
 COLLIDERS = "hair:colliders"
 COLLISION_FALLOFF = "hair:collision:falloff"
 COLLISION_OFFSET = "hair:collision:offset"
+COLLISION_BAND = "hair:collision:band"
 COLLISION_MAX_ITERATIONS = "hair:collision:maxIterations"
 BINDING_GUIDES = "primvars:hair:binding:guides"
 BINDING_WEIGHTS = "primvars:hair:binding:weights"
@@ -54,6 +55,7 @@ INTERPOLATION_API_PROPERTIES = (
     COLLIDERS,
     COLLISION_FALLOFF,
     COLLISION_OFFSET,
+    COLLISION_BAND,
     COLLISION_MAX_ITERATIONS,
     BINDING_GUIDES,
     BINDING_WEIGHTS,

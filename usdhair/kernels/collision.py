@@ -1,30 +1,148 @@
-"""Collision resolution: shift render CVs toward their dominant guide until they clear a collider.
+"""Collision resolution: move render CVs out of colliders, easing in and out over a band of clearance.
 
-The render CV is ``x(c) = interp + c * (clumped - interp)``: ``clumped`` is the CV as carried by
-its dominant guide alone, so the collision blend ``c`` in [0, 1] moves the CV's interpolation
-weights toward that (collision-free) guide. ``resolve`` finds, per colliding CV, about the
-smallest c that clears the collider, spreads it along the hair (kept tipward, faded rootward
-over ``falloff`` of the length) and repeats until no CV or segment penetrates.
+Each render CV near a collider gets a **target clearance** from its interpolated position's signed
+distance ``d`` to the surface (negative inside): ``d`` itself from ``offset + band`` on, eased
+below it (``clearance_target``: C1 in ``d``, never below ``offset + band / 4``). A CV whose
+clearance is under its target is moved to it, by, in order of preference:
+
+1. its **dominant guide**: the blend ``c`` in [0, 1] of ``x(c) = interp + c (carried - interp)``,
+   ``carried`` the CV as that guide alone carries it, that reaches the target;
+2. the hair's **other guides** (by barycentric weight), the same way, for the part the guides
+   before could not take;
+3. the **surface**: the closest point on the collider plus the target clearance along its normal.
+
+How much each candidate takes is a smooth function of how clear its carry is (``_smoothstep``
+over ``band / 4``), so the choice between them changes gradually, never as a step. The amounts
+are spread along the hair (guide blends kept tipward and faded rootward over ``falloff`` of the
+length, the surface push faded both ways), roots never move, and a short safety loop pushes out
+whatever still penetrates. Everything depends on this frame's geometry only.
 
 Ray casting is embree (through embreex), in float32: each ``Collider`` maps its mesh and every
 query into a unit box around the mesh first, so float32 keeps its precision however far from
-the origin the mesh sits. Curves are flat, as USD stores them: ``points (N, 3)`` with
-``counts (H,)`` CVs per hair.
+the origin the mesh sits. Closest points and bound checks are compiled (numba). Curves are flat,
+as USD stores them: ``points (N, 3)`` with ``counts (H,)`` CVs per hair.
 """
 
 import numpy as np
 from embreex import mesh_construction, rtcore_scene
+from numba import njit, prange
 from scipy.spatial import cKDTree
 
-from .binding import centroid_tree, nearest_triangle
+from .binding import CANDIDATES, centroid_tree
 from .curves import offsets
 from .geometry import bounds, normalize
 
 # Fixed, not axis-aligned: rays along it rarely graze the edges of axis-aligned (box) meshes.
 INSIDE_DIRECTION = normalize(np.array([0.5377, 0.6229, 0.5681]))
-BISECTION_STEPS = 12  # c to 2**-12 of its range: far below a visible step, ~1 ray batch each
+BISECTION_STEPS = 12  # bisection steps of the safety push on a crossing segment
+PATH_STEPS = 10  # regula falsi (Illinois) steps solving a guide blend for its target clearance
+EASE_FLOOR = -0.5  # the eased target is constant below offset + EASE_FLOOR * band (at offset + band / 4)
+GUIDE_EASE = 0.25  # a guide's carry takes over fully once it clears the target by this fraction of the band
 _FAR = 1e30  # "no tfar" in the collider's unit frame, finite in float32
 
+
+# --------------------------------------------------------------------------- compiled kernels
+
+@njit(cache=True, nogil=True, parallel=True)
+def _near_kernel(points, starts, counts, lo, hi, pad, out):
+    """points (N, 3), starts/counts (H,), lo/hi (P, 3) part boxes, pad -> out (H,) bool: hair box meets a box."""
+    for h in prange(len(counts)):
+        n = counts[h]
+        hit = False
+        if n > 0:
+            s = starts[h]
+            x0 = x1 = points[s, 0]
+            y0 = y1 = points[s, 1]
+            z0 = z1 = points[s, 2]
+            for i in range(s + 1, s + n):
+                x, y, z = points[i, 0], points[i, 1], points[i, 2]
+                x0, x1 = min(x0, x), max(x1, x)
+                y0, y1 = min(y0, y), max(y1, y)
+                z0, z1 = min(z0, z), max(z1, z)
+            for p in range(lo.shape[0]):
+                if (x0 <= hi[p, 0] + pad and x1 >= lo[p, 0] - pad and y0 <= hi[p, 1] + pad and y1 >= lo[p, 1] - pad
+                        and z0 <= hi[p, 2] + pad and z1 >= lo[p, 2] - pad):
+                    hit = True
+                    break
+        out[h] = hit
+
+
+@njit(cache=True, nogil=True)
+def _in_boxes_kernel(points, lo, hi, pad, out):
+    """points (n, 3), lo/hi (P, 3), pad -> out (n,) bool: the point lies in some part box grown by pad."""
+    for i in range(points.shape[0]):
+        hit = False
+        for p in range(lo.shape[0]):
+            if (lo[p, 0] - pad <= points[i, 0] <= hi[p, 0] + pad and lo[p, 1] - pad <= points[i, 1] <= hi[p, 1] + pad
+                    and lo[p, 2] - pad <= points[i, 2] <= hi[p, 2] + pad):
+                hit = True
+                break
+        out[i] = hit
+
+
+@njit(cache=True, nogil=True)
+def _closest_on_triangle(px, py, pz, tri):
+    """Closest point to (px, py, pz) on triangle tri (3, 3) -> (x, y, z), scalars only
+    (Ericson, Real-Time Collision Detection 5.1.5)."""
+    ax, ay, az = tri[0, 0], tri[0, 1], tri[0, 2]
+    abx, aby, abz = tri[1, 0] - ax, tri[1, 1] - ay, tri[1, 2] - az
+    acx, acy, acz = tri[2, 0] - ax, tri[2, 1] - ay, tri[2, 2] - az
+    apx, apy, apz = px - ax, py - ay, pz - az
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if d1 <= 0.0 and d2 <= 0.0:
+        return ax, ay, az
+    bpx, bpy, bpz = px - tri[1, 0], py - tri[1, 1], pz - tri[1, 2]
+    d3 = abx * bpx + aby * bpy + abz * bpz
+    d4 = acx * bpx + acy * bpy + acz * bpz
+    if d3 >= 0.0 and d4 <= d3:
+        return tri[1, 0], tri[1, 1], tri[1, 2]
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        v = d1 / (d1 - d3)
+        return ax + v * abx, ay + v * aby, az + v * abz
+    cpx, cpy, cpz = px - tri[2, 0], py - tri[2, 1], pz - tri[2, 2]
+    d5 = abx * cpx + aby * cpy + abz * cpz
+    d6 = acx * cpx + acy * cpy + acz * cpz
+    if d6 >= 0.0 and d5 <= d6:
+        return tri[2, 0], tri[2, 1], tri[2, 2]
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        w = d2 / (d2 - d6)
+        return ax + w * acx, ay + w * acy, az + w * acz
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return (tri[1, 0] + w * (tri[2, 0] - tri[1, 0]), tri[1, 1] + w * (tri[2, 1] - tri[1, 1]),
+                tri[1, 2] + w * (tri[2, 2] - tri[1, 2]))
+    total = va + vb + vc
+    if total == 0.0:  # degenerate: a point
+        return ax, ay, az
+    v, w = vb / total, vc / total
+    return ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w
+
+
+@njit(cache=True, nogil=True)
+def _closest_kernel(points, corners, cand, dist, closest, tri):
+    """points (n, 3), corners (T, 3, 3), cand (n, k) candidate triangles -> dist (n,), closest (n, 3), tri (n,)."""
+    for i in range(points.shape[0]):
+        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+        best, bt = np.inf, -1
+        bx = by = bz = 0.0
+        for j in range(cand.shape[1]):
+            t = cand[i, j]
+            if t < 0 or t >= corners.shape[0]:
+                continue
+            qx, qy, qz = _closest_on_triangle(px, py, pz, corners[t])
+            d = (qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2
+            if d < best:
+                best, bt, bx, by, bz = d, t, qx, qy, qz
+        dist[i] = np.sqrt(best)
+        closest[i, 0], closest[i, 1], closest[i, 2] = bx, by, bz
+        tri[i] = bt
+
+
+# --------------------------------------------------------------------------- the collider
 
 class Collider:
     """A triangle mesh for ray casts and distance queries, in world units.
@@ -34,16 +152,24 @@ class Collider:
         with outward normals); True for the opposite winding (USD ``leftHanded``).
     reach: a point counts as inside only if the surface it is behind lies within this
         distance along the inside ray; default the diagonal of the mesh's bounds.
-    Several meshes make one Collider by concatenating them (reverse the triangles,
-    ``triangles[:, ::-1]``, of those wound the other way).
+    parts: (P,) triangle counts of the meshes concatenated into this one, in order (default one
+        part): each part gets its own bounds, so far-apart meshes do not make the space between
+        them "near". Reverse the triangles (``triangles[:, ::-1]``) of meshes wound the other way.
     """
 
-    def __init__(self, vertices, triangles, flip=False, reach=None):
+    def __init__(self, vertices, triangles, flip=False, reach=None, parts=None):
         self.vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
         self.triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
         if len(self.triangles) == 0:
             raise ValueError("a Collider needs at least one triangle")
         self.flip = bool(flip)
+        parts = np.array([len(self.triangles)] if parts is None else parts, dtype=np.int64)
+        if parts.sum() != len(self.triangles) or (parts <= 0).any():
+            raise ValueError("parts must be positive triangle counts summing to the number of triangles")
+        corners = self.vertices[self.triangles]  # (T, 3, 3)
+        ends = offsets(parts)
+        self.part_lo = np.stack([corners[s:e].reshape(-1, 3).min(axis=0) for s, e in zip(ends[:-1], ends[1:])])
+        self.part_hi = np.stack([corners[s:e].reshape(-1, 3).max(axis=0) for s, e in zip(ends[:-1], ends[1:])])
         self._lo, self._hi = (np.asarray(b, dtype=np.float64) for b in bounds(self.vertices))
         self._centre = 0.5 * (self._lo + self._hi)
         extent = float((self._hi - self._lo).max())
@@ -56,7 +182,9 @@ class Collider:
         self._local_vertices = self._to_local(self.vertices)
         self._mesh = mesh_construction.TriangleMesh(
             self._scene, self._local_vertices, np.ascontiguousarray(self.triangles, dtype=np.int32))
-        corners = self.vertices[self.triangles]
+        self._corners = np.ascontiguousarray(corners)
+        face = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        self._normals = normalize(face) * (-1.0 if self.flip else 1.0)  # outward
         edges = corners - np.roll(corners, 1, axis=1)
         # Any surface point lies within the longest edge of some vertex: a safe search radius.
         self._edge = float(np.sqrt((edges ** 2).sum(axis=2)).max(initial=0.0))
@@ -69,12 +197,16 @@ class Collider:
 
     @property
     def bounds(self):
-        """(lo (3,), hi (3,)) float64 world-space bounds of the mesh."""
+        """(lo (3,), hi (3,)) float64 world-space bounds of the mesh (all parts)."""
         return self._lo.copy(), self._hi.copy()
 
     def _in_box(self, points, pad):
-        """points (n, 3) -> (n,) bool: inside the mesh bounds grown by pad."""
-        return ((points >= self._lo - pad) & (points <= self._hi + pad)).all(axis=1)
+        """points (n, 3) -> (n,) bool: inside some part's bounds grown by pad."""
+        out = np.empty(len(points), dtype=bool)
+        if len(points):
+            _in_boxes_kernel(np.ascontiguousarray(points, dtype=np.float64), self.part_lo, self.part_hi, float(pad),
+                             out)
+        return out
 
     def _cast(self, origins, dirs, tfar, query):
         """Cast rays with tfar > 0 (others miss) -> (cast (n,) bool, embree's answer for those)."""
@@ -117,7 +249,7 @@ class Collider:
         ``reach``, is a back face (its outward normal faces along the ray). Exact for
         closed, consistently wound meshes. For an open mesh a point behind a one-sided
         surface (within reach of it along the ray) counts as inside, which is what a
-        shoulder surface open at the bottom wants; points outside the mesh's bounds are
+        shoulder surface open at the bottom wants; points outside every part's bounds are
         never inside, and those farther than ``reach`` from the surface behind them aren't.
         """
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
@@ -129,33 +261,72 @@ class Collider:
             out[box[cast]] = (hits["geomID"] >= 0) & ((facing < 0) if self.flip else (facing > 0))
         return out
 
-    def distance(self, points):
-        """points (n, 3) -> (n,) float64 distance to the surface (closest point on the mesh)."""
-        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        if len(points) == 0 or len(self.triangles) == 0:
-            return np.full(len(points), np.inf)
+    def closest(self, points):
+        """points (n, 3) -> (distance (n,) float64, closest point (n, 3) float64, triangle (n,) int64).
+
+        The closest point over the CANDIDATES triangles with the nearest centroids (compiled)."""
+        points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        n = len(points)
+        dist, closest, tri = np.full(n, np.inf), np.zeros((n, 3)), np.full(n, -1, dtype=np.int64)
+        if n == 0:
+            return dist, closest, tri
         if self._centroid_tree is None:
             self._centroid_tree = centroid_tree(self.vertices, self.triangles)
-        tri, bary = nearest_triangle(points, self.vertices, self.triangles, tree=self._centroid_tree)
-        closest = np.einsum("qk,qkj->qj", bary, self.vertices[self.triangles[tri]])
-        return np.sqrt(((points - closest) ** 2).sum(axis=1))
+        k = min(CANDIDATES, len(self.triangles))
+        _, cand = self._centroid_tree.query(points, k=k)
+        _closest_kernel(points, self._corners, np.ascontiguousarray(cand.reshape(n, k), dtype=np.int64),
+                        dist, closest, tri)
+        return dist, closest, tri
 
-    def within(self, points, offset):
-        """points (n, 3), offset float -> (n,) bool: distance to the surface < offset.
+    def distance(self, points):
+        """points (n, 3) -> (n,) float64 distance to the surface (closest point on the mesh)."""
+        return self.closest(points)[0]
 
-        Only points near some vertex (within offset + the longest edge) are measured.
+    def signed_distance(self, points, limit=np.inf):
+        """Signed distance to the surface, with the closest point and the outward direction there.
+
+        points (n, 3), limit float -> (sd (n,) float64, negative inside; closest (n, 3) float64;
+        outward (n, 3) float64 unit: from the closest point away from the inside). Points outside
+        that are provably farther than limit (beyond every part's bounds grown by limit, or farther
+        than limit + the longest edge from every vertex) get sd = inf and zeros, unmeasured.
         """
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        out = np.zeros(len(points), dtype=bool)
+        n = len(points)
+        sd, closest, outward = np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3))
+        ins = self.inside(points)
+        if np.isfinite(limit):
+            rows = np.flatnonzero(ins | self._in_box(points, limit))
+            out = ~ins[rows]
+            if out.any():
+                near_vertex, _ = self._vertex_tree.query(points[rows[out]], distance_upper_bound=limit + self._edge)
+                keep = np.ones(len(rows), dtype=bool)
+                keep[out] = np.isfinite(near_vertex)
+                rows = rows[keep]
+        else:
+            rows = np.arange(n)
+        if len(rows) == 0:
+            return sd, closest, outward
+        dist, cp, tri = self.closest(points[rows])
+        inside = ins[rows]
+        away = points[rows] - cp
+        length = np.sqrt((away * away).sum(axis=1))
+        tiny = length <= 1e-9 * self._scale
+        direction = np.where(tiny[:, None], self._normals[tri], away / np.where(tiny, 1.0, length)[:, None]
+                             * np.where(inside, -1.0, 1.0)[:, None])
+        sd[rows] = np.where(inside, -np.maximum(dist, 1e-12 * self._scale), dist)
+        closest[rows], outward[rows] = cp, direction
+        if np.isfinite(limit):
+            far = ~inside & (dist >= limit)
+            sd[rows[far]] = np.inf
+        return sd, closest, outward
+
+    def within(self, points, offset):
+        """points (n, 3), offset float -> (n,) bool: distance to the surface < offset (either side)."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         if not offset > 0:
-            return out
-        cand = np.flatnonzero(self._in_box(points, offset))
-        if len(cand):
-            near_vertex, _ = self._vertex_tree.query(points[cand], distance_upper_bound=offset + self._edge)
-            cand = cand[np.isfinite(near_vertex)]
-        if len(cand):
-            out[cand] = self.distance(points[cand]) < offset
-        return out
+            return np.zeros(len(points), dtype=bool)
+        sd, _, _ = self.signed_distance(points, offset)
+        return np.abs(sd) < offset
 
     def crossing(self, a, b):
         """a (n, 3), b (n, 3) -> (n,) bool: the segment a -> b crosses the surface.
@@ -167,7 +338,9 @@ class Collider:
         out = np.zeros(len(a), dtype=bool)
         d = b - a
         length = np.sqrt((d * d).sum(axis=1))
-        cast = (length > 0) & (np.minimum(a, b) <= self._hi).all(axis=1) & (np.maximum(a, b) >= self._lo).all(axis=1)
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        box = ((lo[:, None, :] <= self.part_hi[None]) & (hi[:, None, :] >= self.part_lo[None])).all(axis=2).any(axis=1)
+        cast = (length > 0) & box
         if cast.any():
             rows = np.flatnonzero(cast)
             sent, occluded = self._cast(a[rows], d[rows] / length[rows, None], length[rows], "OCCLUDED")
@@ -175,32 +348,20 @@ class Collider:
         return out
 
 
-def _hair_boxes(lo, hi, counts):
-    """lo, hi (N, 3), counts (H,) -> (lo (H, 3), hi (H, 3)) per hair; empty hairs get an empty box."""
-    counts = np.asarray(counts, dtype=np.int64)
-    H = len(counts)
-    blo, bhi = np.full((H, 3), np.inf), np.full((H, 3), -np.inf)
-    some = counts > 0
-    if some.any():
-        starts = offsets(counts)[:-1][some]
-        blo[some] = np.minimum.reduceat(lo, starts, axis=0)
-        bhi[some] = np.maximum.reduceat(hi, starts, axis=0)
-    return blo, bhi
-
-
-def _near_boxes(blo, bhi, collider, offset):
-    lo, hi = collider.bounds
-    return ((blo <= hi + offset) & (bhi >= lo - offset)).all(axis=1)
-
+# --------------------------------------------------------------------------- detection
 
 def near(points, counts, collider, offset):
-    """points (N, 3), counts (H,) -> (H,) bool: the hair's box, grown by offset, meets the collider's bounds.
+    """points (N, 3), counts (H,) -> (H,) bool: the hair's box, grown by offset, meets some part's bounds.
 
-    A hair that is not near cannot collide: every CV and segment lies in its box.
+    A hair that is not near cannot collide: every CV and segment lies in its box. Compiled, one
+    pass over the CVs.
     """
-    points = np.asarray(points)
-    blo, bhi = _hair_boxes(points, points, counts)
-    return _near_boxes(blo, bhi, collider, offset)
+    points = np.ascontiguousarray(points)
+    counts = np.asarray(counts, dtype=np.int64)
+    out = np.empty(len(counts), dtype=bool)
+    if len(counts):
+        _near_kernel(points, offsets(counts)[:-1], counts, collider.part_lo, collider.part_hi, float(offset), out)
+    return out
 
 
 def _ranges(starts, counts):
@@ -219,17 +380,13 @@ def _point_bad(points, collider, offset):
     return bad
 
 
-def _tests(points, is_root, collider, offset):
-    """points (n, 3) of whole hairs, is_root (n,) -> (point_bad (n,), crossing (n,)) bool.
-
-    point_bad: inside or within offset. crossing: the segment arriving at the CV crosses (roots False).
-    """
-    point_bad = _point_bad(points, collider, offset)
+def _arriving_crossings(points, is_root, collider):
+    """points (n, 3) of whole hairs, is_root (n,) -> (n,) bool: the segment arriving at the CV crosses."""
     crossing = np.zeros(len(points), dtype=bool)
     if len(points) > 1:
         crossing[1:] = collider.crossing(points[:-1], points[1:])
         crossing &= ~is_root
-    return point_bad, crossing
+    return crossing
 
 
 def colliding(points, counts, collider, offset, near_hairs=None):
@@ -248,46 +405,73 @@ def colliding(points, counts, collider, offset, near_hairs=None):
     hairs = np.flatnonzero(near_hairs)
     if len(hairs) == 0:
         return out
-    starts = offsets(counts)[:-1]
-    cv = _ranges(starts[hairs], counts[hairs])
+    cv = _ranges(offsets(counts)[:-1][hairs], counts[hairs])
     is_root = np.zeros(len(cv), dtype=bool)
     is_root[np.cumsum(counts[hairs]) - counts[hairs]] = True
-    point_bad, crossing = _tests(points[cv], is_root, collider, offset)
-    out[cv] = point_bad | crossing
+    pts = points[cv]
+    out[cv] = _point_bad(pts, collider, offset) | _arriving_crossings(pts, is_root, collider)
     return out
 
 
-def _blend(interp, clumped, c):
-    """interp, clumped (n, 3), c (n,) -> (n, 3) float32 render CVs x(c)."""
-    return (interp + c[:, None] * (clumped - interp)).astype(np.float32)
+# --------------------------------------------------------------------------- resolution
 
+def clearance_target(sd, offset, band):
+    """sd (n,) signed distance of the interpolated CV -> (n,) the clearance the CV is moved to.
 
-def _bisect(bad, lo, steps):
-    """Smallest-ish c in [lo, 1] with bad(c) False, for each entry, given bad(lo) is True.
-
-    bad: callable (c (m,) float64, rows (m,) int) -> (m,) bool, tested on the given rows only.
-    lo (m,) -> (c (m,) float64 known clear, or 1 where bad(1) too; stuck (m,) bool: bad at 1).
-    Non-monotone cases (the CV path leaves and re-enters) get some clearing c, not the smallest.
+    With t = (sd - offset) / band: sd itself for t >= 1 (no fix), offset + band / 4 for
+    t <= EASE_FLOOR, and in between the quadratic that joins them with matching slopes, so the
+    target and the fix (target - sd) are C1 in sd: the fix starts at zero with zero slope before
+    contact and grows smoothly. band 0: max(sd, offset) (a kink at contact).
     """
-    m = len(lo)
-    stuck = bad(np.ones(m), np.arange(m))
-    lo = lo.copy()
-    hi = np.ones(m)
-    rows = np.flatnonzero(~stuck)
-    for _ in range(steps):
-        if len(rows) == 0:
-            break
-        mid = 0.5 * (lo[rows] + hi[rows])
-        b = bad(mid, rows)
-        lo[rows] = np.where(b, mid, lo[rows])
-        hi[rows] = np.where(b, hi[rows], mid)
-    return hi, stuck
+    sd = np.asarray(sd, dtype=np.float64)
+    if not band > 0:
+        return np.maximum(sd, offset)
+    t = (sd - offset) / band
+    tc = np.clip(t, EASE_FLOOR, 1.0)
+    return np.where(t >= 1.0, sd, offset + band * (tc + (1.0 - tc) ** 2 / (2.0 * (1.0 - EASE_FLOOR))))
+
+
+def _smoothstep(x):
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
 
 
 def _fade(x):
     """x (...) >= 0 -> 1 - smoothstep(x): 1 at 0, 0 from 1 on, smooth."""
-    x = np.clip(x, 0.0, 1.0)
-    return 1.0 - x * x * (3.0 - 2.0 * x)
+    return 1.0 - _smoothstep(x)
+
+
+def _solve_path(collider, a, g, s, f0, f1, steps=PATH_STEPS):
+    """The blend c in (0, 1] at which x(c) = a + c (g - a) has signed distance s.
+
+    a, g (m, 3), s (m,), f0 (m,) = sd(a) - s < 0, f1 (m,) = sd(g) - s >= 0 -> (m,) float64.
+    Regula falsi with the Illinois modification on [0, 1], a fixed number of steps, then the
+    secant through the final bracket: continuous in its inputs, accurate to float precision where
+    the distance along the path is smooth. (A path that leaves and re-enters gives some root.)
+    """
+    m = len(s)
+    lo, hi = np.zeros(m), np.ones(m)
+    flo, fhi = np.array(f0, dtype=np.float64), np.array(f1, dtype=np.float64)
+    kept = np.zeros(m, dtype=np.int8)  # +1: hi was kept last step, -1: lo was
+    d = g - a
+    for _ in range(steps):
+        c = np.clip((lo * fhi - hi * flo) / np.maximum(fhi - flo, 1e-300), lo, hi)
+        f = collider.signed_distance(a + c[:, None] * d, np.inf)[0] - s
+        left = f < 0
+        fhi = np.where(left & (kept == 1), 0.5 * fhi, fhi)
+        flo = np.where(~left & (kept == -1), 0.5 * flo, flo)
+        lo, flo = np.where(left, c, lo), np.where(left, f, flo)
+        hi, fhi = np.where(left, hi, c), np.where(left, fhi, f)
+        kept = np.where(left, 1, -1).astype(np.int8)
+    return np.clip((lo * fhi - hi * flo) / np.maximum(fhi - flo, 1e-300), lo, hi)
+
+
+def _padded(starts, counts):
+    """starts (h,), counts (h,) -> (idx (h, K) positions in the flat arrays, valid (h, K) bool)."""
+    K = int(counts.max(initial=0))
+    col = np.arange(K)
+    valid = col[None, :] < counts[:, None]
+    return np.where(valid, starts[:, None] + col[None, :], 0), valid
 
 
 def _spread(targets, u, starts, counts, falloff):
@@ -298,10 +482,8 @@ def _spread(targets, u, starts, counts, falloff):
     (n,) float64: c_j = max over sources i of targets_i (j at or tipward of i) or
     targets_i * fade((u_i - u_j) / falloff) (j rootward of i). Non-decreasing tipward.
     """
-    K = int(counts.max(initial=0))
-    col = np.arange(K)
-    valid = col[None, :] < counts[:, None]
-    idx = np.where(valid, starts[:, None] + col[None, :], 0)
+    idx, valid = _padded(starts, counts)
+    K = idx.shape[1]
     t = np.where(valid, targets[idx], 0.0)
     c = np.maximum.accumulate(t, axis=1)
     if falloff > 0:
@@ -316,125 +498,212 @@ def _spread(targets, u, starts, counts, falloff):
     return out
 
 
-def resolve(interp, clumped, counts, u, collider, offset=0.0, falloff=0.25, max_iterations=8,
-            steps=BISECTION_STEPS):
-    """Shift colliding render CVs toward their dominant guide until they clear the collider.
+def _spread_push(push, u, starts, counts, falloff):
+    """Spread surface pushes along their hairs, faded both ways.
 
-    interp (N, 3) interpolated CVs, clumped (N, 3) the same CVs carried by the dominant guide
-    alone, counts (H,), u (N,) normalized arc length per CV, collider Collider, offset float
-    clearance, falloff float fraction of the length over which a shift fades rootward,
-    max_iterations int, steps int bisection steps per fix
-    -> (points (N, 3) float32 = interp + weight * (clumped - interp),
-        weight (N,) float32 collision blend in [0, 1], non-decreasing tipward along a hair,
-        stats dict: before / after CVs colliding before and after, unresolved CVs colliding at
-        weight 1 (their dominant guide penetrates there), iterations, rays cast).
+    push (n, 3) displacement per CV (0: none), u, starts, counts as in _spread -> (n, 3): at each CV
+    the largest faded source length, max_i |push_i| fade(|u_i - u_j| / falloff), along the faded
+    sum of the sources' directions (so it turns gradually where the sources' normals differ).
+    """
+    idx, valid = _padded(starts, counts)
+    K = idx.shape[1]
+    p = np.where(valid[..., None], push[idx], 0.0)
+    length = np.sqrt((p * p).sum(axis=2))
+    mag, vec = length.copy(), p.copy()
+    if falloff > 0:
+        uu = u[idx]
+        for k in range(1, K):
+            du = uu[:, k:] - uu[:, :K - k]
+            if not (du[valid[:, k:]] < falloff).any():
+                break
+            w = np.where(valid[:, k:], _fade(du / falloff), 0.0)
+            np.maximum(mag[:, :K - k], length[:, k:] * w, out=mag[:, :K - k])  # tipward source, rootward CV
+            np.maximum(mag[:, k:], length[:, :K - k] * w, out=mag[:, k:])  # rootward source, tipward CV
+            vec[:, :K - k] += p[:, k:] * w[..., None]
+            vec[:, k:] += p[:, :K - k] * w[..., None]
+    out = np.zeros((len(push), 3))
+    out[idx[valid]] = (normalize(vec) * mag[..., None])[valid]
+    return out
 
-    Per iteration: each CV inside (or within offset) gets, by bisection on its own path,
-    about the smallest blend that clears it; a segment crossing the collider between two
-    clear CVs gets both its ends moved the same fraction of their way to the guide (its
-    tipward end alone after a root), by bisection on the crossing. The required increments
-    are kept tipward and faded rootward, and the changed hairs are tested again. Hairs
-    with no colliding CV come out bit-identical to interp, with weight 0. The result
-    depends on this frame's geometry only and moves with it continuously (up to the
-    bisection's 2**-steps), so a slowly moving collider gives no pops. Where the dominant
-    guide itself penetrates, the CV is left on the guide (weight 1) and counted unresolved.
+
+def _fix_crossings(collider, x, w, near_end, far_end, near_is_root, dominant, lift, steps=BISECTION_STEPS):
+    """Clear segments near_end -> far_end (rows of x) that cross the collider with both ends clear, in place.
+
+    Both ends move the same fraction s of their way to their dominant guide's carry (the far end
+    alone after a root), s by bisection on the crossing test, where the guide's ends are clear by
+    lift and its chord does not cross (a chord wholly inside the collider crosses nothing);
+    otherwise (the guide's chord crosses too) both ends go out along the normal at the
+    segment's midpoint by its shortfall from lift. w (n,) is raised to 1 where a CV moves.
+    """
+    ends = np.concatenate([near_end[~near_is_root], far_end])
+    g = {r: v for r, v in zip(ends, dominant(ends))}
+    gn = np.array([g[r] if not root else x[r] for r, root in zip(near_end, near_is_root)]).reshape(-1, 3)
+    gf = np.array([g[r] for r in far_end]).reshape(-1, 3)
+    xn, xf = x[near_end].copy(), x[far_end].copy()
+
+    def at(s):
+        return xn + s[:, None] * (gn - xn), xf + s[:, None] * (gf - xf)
+
+    m = len(far_end)
+    clear = lambda p: collider.signed_distance(p, lift)[0] >= lift  # noqa: E731
+    ok = ~collider.crossing(*at(np.ones(m))) & clear(gn) & clear(gf)
+    lo, hi = np.zeros(m), np.ones(m)
+    for _ in range(steps):
+        mid = 0.5 * (lo + hi)
+        crosses = collider.crossing(*at(mid))
+        lo, hi = np.where(crosses, mid, lo), np.where(crosses, hi, mid)
+    pn, pf = at(hi)
+    midpoint = 0.5 * (xn + xf)
+    smid, _, nmid = collider.signed_distance(midpoint, np.inf)
+    shift = nmid * (2.0 * (lift - np.minimum(smid, lift)) + 0.25 * lift)[:, None]
+    pn, pf = np.where(ok[:, None], pn, xn + shift), np.where(ok[:, None], pf, xf + shift)
+    pn[near_is_root] = xn[near_is_root]
+    x[near_end], x[far_end] = pn, pf
+    w[near_end[~near_is_root]] = 1.0
+    w[far_end] = 1.0
+
+
+def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.25, max_iterations=8):
+    """Move render CVs out of the collider, easing in over a band of clearance.
+
+    interp (N, 3) interpolated CVs of whole hairs, carry: callable (rank, rows (m,) int64 indices
+    into interp) -> (m, 3) those CVs carried by their hair's rank-th guide alone (rank 0 the
+    dominant guide, 1 and 2 the others by barycentric weight), counts (H,), u (N,) normalized arc
+    length per CV, collider Collider, offset float clearance kept, band float width of the
+    clearance band above offset over which fixes ease in, falloff fraction of the length over
+    which a fix fades along the hair, max_iterations rounds of the final safety push
+    -> (points (N, 3) float32, weight (N,) float32 in [0, 1]: how much of the CV was moved (its
+        guide blends plus its share of surface push; 0 untouched),
+        stats dict: before / after CVs colliding (inside, within offset, or arriving by a crossing
+        segment) as interpolated and in the output; unresolved, of after, root CVs (never moved);
+        hairs_colliding; eased CVs given a target (within offset + band); dominant / other_guides
+        / surface CVs whose fix used each candidate; iterations of the safety push; rays).
+
+    Hairs whose box misses every collider part grown by offset + band come out bit-identical,
+    with weight 0. The result is a function of this frame's geometry alone and moves with it
+    continuously; with band > 0 the fix is C1 in the collider's position (up to the safety
+    push, which only acts where the eased fix still leaves a CV or segment colliding).
     """
     interp = np.asarray(interp)
-    clumped = np.asarray(clumped)
     counts = np.asarray(counts, dtype=np.int64)
     u = np.asarray(u, dtype=np.float64)
+    offset, band = float(offset), max(float(band), 0.0)
     N = len(interp)
     points = np.array(interp, dtype=np.float32)
     weight = np.zeros(N, dtype=np.float32)
-    stats = {"before": 0, "after": 0, "unresolved": 0, "iterations": 0, "rays": 0}
+    stats = {"before": 0, "after": 0, "unresolved": 0, "hairs_colliding": 0, "eased": 0, "dominant": 0,
+             "other_guides": 0, "surface": 0, "iterations": 0, "rays": 0}
     rays0 = collider.rays
-
-    # x(c) stays within the box of interp and clumped, so one box test covers every blend.
-    blo, bhi = _hair_boxes(np.minimum(interp, clumped), np.maximum(interp, clumped), counts)
-    hairs = np.flatnonzero(_near_boxes(blo, bhi, collider, offset))
+    reach = offset + band
+    hairs = np.flatnonzero(near(interp, counts, collider, reach))
     if len(hairs) == 0:
         return points, weight, stats
     hc = counts[hairs]
     cv = _ranges(offsets(counts)[:-1][hairs], hc)  # the near hairs' CVs, hair by hair
     n = len(cv)
     a = interp[cv].astype(np.float64)
-    b = clumped[cv].astype(np.float64)
     uc = u[cv]
     hair_of = np.repeat(np.arange(len(hairs)), hc)
-    first = np.cumsum(hc) - hc  # each near hair's root in the local arrays
+    first = np.cumsum(hc) - hc
     is_root = np.zeros(n, dtype=bool)
     is_root[first] = True
-    c = np.zeros(n)
-    x = a.astype(np.float32)
-    point_bad = np.zeros(n, dtype=bool)
-    crossing = np.zeros(n, dtype=bool)
 
-    def evaluate(sel):
-        """Test the whole hairs sel (local hair indices), store their state."""
-        rows = _ranges(first[sel], hc[sel])
-        x[rows] = _blend(a[rows], b[rows], c[rows])
-        root = np.zeros(len(rows), dtype=bool)
-        root[np.cumsum(hc[sel]) - hc[sel]] = True
-        point_bad[rows], crossing[rows] = _tests(x[rows], root, collider, offset)
+    sd, cp, normal = collider.signed_distance(a, reach)
+    cross = _arriving_crossings(a, is_root, collider)
+    hard = (sd < offset) | cross
+    stats["before"] = int(hard.sum())
+    stats["hairs_colliding"] = int(len(np.unique(hair_of[hard])))
+    need = ((sd < reach) if band > 0 else (sd < offset)) & ~is_root
+    rows_need = np.flatnonzero(need)
+    stats["eased"] = int(len(rows_need))
 
-    def point_test(rows):
-        return lambda cc, k: _point_bad(_blend(a[rows[k]], b[rows[k]], cc), collider, offset)
+    # The candidates' carries, computed on demand and kept (NaN: not computed yet).
+    carried = {}
 
-    evaluate(np.arange(len(hairs)))
-    stats["before"] = int((point_bad | crossing).sum())
-    for _ in range(max_iterations):
-        targets = np.zeros(n)
-        rows = np.flatnonzero(point_bad & (c < 1.0))
-        if len(rows):
-            targets[rows], _ = _bisect(point_test(rows), c[rows], steps)
-        # Crossings between two clear CVs: a thin part of the collider between them, or a chord
-        # of a convex part. Both ends move by the same fraction s of their way to the guide
-        # (the far end alone when the near end is a root): moving the far end alone pivots the
-        # chord on its near end, which the point fix left on the surface, where the answer
-        # hinges on the facet under it and pops from frame to frame.
-        far = np.flatnonzero(crossing & ~point_bad & ~np.roll(point_bad, 1))
-        movable = (c[far] < 1.0) | (~is_root[far - 1] & (c[far - 1] < 1.0))
-        far = far[movable]
-        move_near = ~is_root[far - 1]
-        if len(far):
+    def carries(rank, rows):
+        g = carried.setdefault(rank, np.full((n, 3), np.nan))
+        missing = rows[np.isnan(g[rows, 0])]
+        if len(missing):
+            g[missing] = carry(rank, cv[missing])
+        return g[rows]
 
-            def ends(s, k):
-                cn = np.where(move_near[k], c[far[k] - 1] + s * (1.0 - c[far[k] - 1]), c[far[k] - 1])
-                cf = c[far[k]] + s * (1.0 - c[far[k]])
-                return cn, cf
+    blends = np.zeros((3, n))  # per candidate guide, per CV
+    push = np.zeros((n, 3))  # surface push
+    share = np.zeros(n)  # the surface's share, for the weight
+    if len(rows_need):
+        s = clearance_target(sd[rows_need], offset, band)
+        rest = np.ones(len(rows_need))  # the part of each fix no candidate has taken yet
+        for rank in range(3):
+            idx = np.flatnonzero(rest > 0)
+            if len(idx) == 0:
+                break
+            r = rows_need[idx]
+            g = carries(rank, r)
+            sg = collider.signed_distance(g, np.inf)[0]
+            margin = sg - s[idx]
+            q = _smoothstep(margin / (GUIDE_EASE * band)) if band > 0 else (margin >= 0).astype(np.float64)
+            ok = np.flatnonzero(q > 0)
+            if len(ok):
+                c_hat = _solve_path(collider, a[r[ok]], g[ok], s[idx[ok]], sd[r[ok]] - s[idx[ok]], margin[ok])
+                blends[rank, r[ok]] = rest[idx[ok]] * q[ok] * c_hat
+                stats["dominant" if rank == 0 else "other_guides"] += int(len(ok))
+            rest[idx] *= 1.0 - q
+        left = np.flatnonzero(rest > 0)
+        r = rows_need[left]
+        push[r] = rest[left, None] * (cp[r] + normal[r] * s[left, None] - a[r])
+        share[r] = rest[left]
+        stats["surface"] = int(len(left))
 
-            def segment_test(s, k):
-                cn, cf = ends(s, k)
-                return collider.crossing(_blend(a[far[k] - 1], b[far[k] - 1], cn), _blend(a[far[k]], b[far[k]], cf))
+        changed = np.unique(hair_of[rows_need])
+        rows = _ranges(first[changed], hc[changed])
+        starts = np.cumsum(hc[changed]) - hc[changed]
+        for rank in range(3):
+            if blends[rank].any():
+                blends[rank, rows] = _spread(blends[rank, rows], uc[rows], starts, hc[changed], falloff)
+        if share.any():
+            share[rows] = _spread(share[rows], uc[rows], starts, hc[changed], falloff)
+            push[rows] = _spread_push(push[rows], uc[rows], starts, hc[changed], falloff)
+        blends[:, is_root], push[is_root], share[is_root] = 0.0, 0.0, 0.0  # roots stay on the scalp
+        total = blends.sum(axis=0)
+        over = total > 1.0
+        blends[:, over] /= total[over]
 
-            s_clear, _ = _bisect(segment_test, np.zeros(len(far)), steps)
-            cn, cf = ends(s_clear, np.arange(len(far)))
-            targets[far - 1] = np.maximum(targets[far - 1], cn)
-            targets[far] = np.maximum(targets[far], cf)
-        if not targets.any():
+    x = a + push
+    for rank in range(3):
+        moved = np.flatnonzero(blends[rank] > 0)
+        if len(moved):
+            x[moved] += blends[rank, moved, None] * (carries(rank, moved) - a[moved])
+    w = np.minimum(blends.sum(axis=0) + share, 1.0)
+
+    # Safety push: whatever still collides (a CV short of offset, a chord across the collider)
+    # goes out along the surface normal to offset + a quarter of the band.
+    lift = offset + max(0.25 * band, 1e-3 * collider._scale)
+    test = np.unique(hair_of[need | hard])
+    bad = np.zeros(n, dtype=bool)
+    for it in range(max_iterations + 1):
+        rows = _ranges(first[test], hc[test])
+        root = is_root[rows]
+        sdx, cpx, nx = collider.signed_distance(x[rows], lift)
+        point_bad = sdx < offset
+        crossing = _arriving_crossings(x[rows], root, collider)
+        bad[rows] = point_bad | crossing
+        fix_pt = point_bad & ~root
+        fix_seg = np.flatnonzero(crossing & ~point_bad & ~np.roll(point_bad, 1))
+        if it == max_iterations or not (fix_pt.any() or len(fix_seg)):
             break
-        changed_hairs = np.unique(hair_of[targets > c])
-        if len(changed_hairs) == 0:
-            break
-        rows = _ranges(first[changed_hairs], hc[changed_hairs])
-        # Spread the increments, not the targets: a CV that needs a little more than the blend
-        # it already has from a neighbour's fade must add a little, not restart the fade from
-        # itself at full height (that would pop as the collider moves).
-        increment = np.maximum(targets[rows] - c[rows], 0.0)
-        starts = np.cumsum(hc[changed_hairs]) - hc[changed_hairs]
-        spread = _spread(increment, uc[rows], starts, hc[changed_hairs], falloff)
-        raised = c[rows] + spread
-        raised[raised > 1.0 - 1e-12] = 1.0  # c + (1 - c) may round just below 1: the guide is 1 exactly
-        c[rows] = raised
         stats["iterations"] += 1
-        evaluate(changed_hairs)
+        x[rows[fix_pt]] = cpx[fix_pt] + nx[fix_pt] * lift
+        w[rows[fix_pt]] = 1.0
+        if len(fix_seg):
+            _fix_crossings(collider, x, w, rows[fix_seg - 1], rows[fix_seg], root[fix_seg - 1],
+                           lambda r: carries(0, r), lift)
+        test = np.unique(hair_of[rows[fix_pt | np.isin(np.arange(len(rows)), np.concatenate([fix_seg, fix_seg - 1]))]])
 
-    bad = point_bad | crossing
     stats["after"] = int(bad.sum())
-    stats["unresolved"] = int((bad & (c >= 1.0)).sum())
+    stats["unresolved"] = int((bad & is_root).sum())
     stats["rays"] = collider.rays - rays0
-    touched = np.flatnonzero(np.bincount(hair_of, weights=c, minlength=len(hairs)) > 0)
+    touched = np.flatnonzero(np.bincount(hair_of, weights=w, minlength=len(hairs)) > 0)
     rows = _ranges(first[touched], hc[touched])
-    points[cv[rows]] = x[rows]
-    weight[cv[rows]] = c[rows].astype(np.float32)
+    points[cv[rows]] = x[rows].astype(np.float32)
+    weight[cv[rows]] = w[rows].astype(np.float32)
     return points, weight, stats
