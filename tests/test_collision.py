@@ -9,6 +9,7 @@ from conftest import edit, read_output
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 import usdhair
 from usdhair import cli, tokens
+from usdhair.kernels import temporal
 from usdhair.resolver import PrimResolver
 
 HAIR = "/World/Groom/Hair"
@@ -176,18 +177,129 @@ def test_offset_keeps_clearance(tmp_path):
     assert inside(out, radius=1.1, tol=0.03).sum() == 0
 
 
-def test_unresolvable_collisions_are_reported(tmp_path, capsys):
+def test_penetrating_guides_are_resolved_by_the_other_guides_and_the_surface(tmp_path):
     path, _ = shot(tmp_path, amplitude=0.2)  # the guides themselves pass through the sphere
+    report = usdhair.resolve(path, tmp_path / "out.usdc")
+    assert all(c["before"] > 0 and c["after"] == 0 and c["unresolved"] == 0 for c in report.collisions)
+    assert all(c["surface"] > 0 for c in report.collisions)
+    out = read_output(tmp_path / "out.usdc")
+    for f in (1, 2, 3):
+        assert inside(out[f]).sum() == 0 and crossing(out[f]).sum() == 0
+
+
+def test_roots_inside_the_collider_are_reported(tmp_path, capsys):
+    # The sphere sits on the roots (z = 1.5): those never move, and are counted unresolved.
+    path, _ = shot(tmp_path, sphere_frames={f: (0.0, 0.0, 4.5) for f in (1, 2, 3)})
     assert cli.main(["resolve", str(path), "-o", str(tmp_path / "out.usdc"), "--quiet",
                      "--stats", str(tmp_path / "stats.json"), "--debug-primvars"]) == 0
     err = capsys.readouterr().err
-    assert "warning" in err and "dominant guide penetrates" in err
+    assert "warning" in err and "roots inside the collider" in err
     stats = json.loads((tmp_path / "stats.json").read_text())
-    assert all(c["unresolved"] > 0 for c in stats["collisions"])
+    assert all(c["unresolved"] > 0 and c["after"] >= c["unresolved"] for c in stats["collisions"])
     layer = Sdf.Layer.OpenAsAnonymous(str(tmp_path / "out.usdc"))
-    attr = Sdf.Path(HAIR).AppendProperty("primvars:hair:debug:collisionWeight")
-    weight = np.asarray(layer.QueryTimeSample(attr, 2))
-    assert weight.shape == (400 * K,) and weight.max() == 1.0 and weight.min() == 0.0
+    hair = Sdf.Path(HAIR)
+    weight = np.asarray(layer.QueryTimeSample(hair.AppendProperty("primvars:hair:debug:collisionWeight"), 2))
+    assert weight.shape == (400 * K,) and weight.max() > 0.5 and weight.min() == 0.0
+    points = np.asarray(layer.QueryTimeSample(hair.AppendProperty("points"), 2)).reshape(-1, K, 3)
+    rest = read_output(tmp_path / "out.usdc")[2].reshape(-1, K, 3)
+    np.testing.assert_array_equal(points[:, 0], rest[:, 0])
+    plain, _ = shot(tmp_path, colliders=False, name="plain.usda")
+    usdhair.resolve(plain, tmp_path / "plain.usdc")
+    np.testing.assert_array_equal(read_output(tmp_path / "plain.usdc")[2].reshape(-1, K, 3)[:, 0], points[:, 0])
+
+
+SHEET_K = 16  # CVs per hair and guide in the moving-sphere shot
+
+
+def moving_sphere_shot(path, frames, hairs=120):
+    """A sheet of hairs between two columns of guides, and a sphere that moves along the sheet
+    from well outside it (y = -4) to its middle and back out, C2 in time (sin^2) over `frames`
+    frames. The guides bend out around the sphere wherever it is, clear of it; the hairs
+    interpolated between them cut through it."""
+    z = np.linspace(1.5, -4.5, SHEET_K)
+    ys = np.linspace(-1.5, 1.5, 7)
+    guide_xy = np.array([(x, y) for x in (-0.3, 0.3) for y in ys])
+    rng = np.random.default_rng(1)
+    hair_xy = np.column_stack([rng.uniform(-0.25, 0.25, hairs), rng.uniform(-1.45, 1.45, hairs)])
+
+    def lines(xy):
+        out = np.zeros((len(xy), SHEET_K, 3))
+        out[..., 0], out[..., 1], out[..., 2] = xy[:, None, 0], xy[:, None, 1], z[None, :]
+        return out
+
+    guides, rest = lines(guide_xy), lines(hair_xy)
+    n = len(ys)
+    tris = [t for i in range(n - 1) for t in ((i, n + i, n + i + 1), (i, n + i + 1, i + 1))]
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(frames)
+    g = UsdGeom.BasisCurves.Define(stage, "/World/Guides")
+    g.CreateCurveVertexCountsAttr([SHEET_K] * len(guides))
+    g.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(guides.reshape(-1, 3).astype(np.float32)))
+    g.GetPrim().ApplyAPI(tokens.GUIDES_API)
+    mesh = UsdGeom.Mesh.Define(stage, "/World/Connectivity")
+    mesh.CreateFaceVertexCountsAttr([3] * len(tris))
+    mesh.CreateFaceVertexIndicesAttr([i for t in tris for i in t])
+    g.GetPrim().CreateRelationship(tokens.CONNECTIVITY).SetTargets([mesh.GetPath()])
+    h = UsdGeom.BasisCurves.Define(stage, HAIR)
+    h.CreateCurveVertexCountsAttr([SHEET_K] * len(rest))
+    h.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(rest.reshape(-1, 3).astype(np.float32)))
+    h.GetPrim().ApplyAPI(tokens.INTERPOLATION_API)
+    h.GetPrim().CreateRelationship(tokens.GUIDES).SetTargets([g.GetPath()])
+    pts, counts, idx = uv_sphere()
+    sphere = UsdGeom.Mesh.Define(stage, "/World/Body/Sphere")
+    sphere.CreateFaceVertexCountsAttr(counts)
+    sphere.CreateFaceVertexIndicesAttr(idx)
+    sphere.CreatePointsAttr(Vt.Vec3fArray.FromNumpy((pts + CENTRE).astype(np.float32)))
+    h.GetPrim().CreateRelationship(tokens.COLLIDERS).SetTargets(["/World/Body"])
+    for f in range(1, frames + 1):
+        y = -4.0 + 4.0 * np.sin(np.pi * (f - 1) / (frames - 1)) ** 2
+        c = CENTRE + [0.0, y, 0.0]
+        sphere.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy((pts + c).astype(np.float32)), f)
+        bent = guides.copy()
+        bent[..., 0] += (np.sign(guides[..., 0]) * 2.2 * np.exp(-((guides[..., 2] - c[2]) / 1.2) ** 2)
+                         * np.exp(-((guides[..., 1] - y) / 1.2) ** 2))
+        g.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(bent.reshape(-1, 3).astype(np.float32)), f)
+    stage.GetRootLayer().Save()
+    return path
+
+
+def sequences(path, frames):
+    """(points with collision, points with collision off, guides, collision stats) over every frame."""
+    stage = Usd.Stage.Open(str(path))
+    r = PrimResolver(stage.GetPrimAtPath(HAIR))
+    colliders, off = r.colliders, type("NoColliders", (), {"active": False})()
+    on, plain, guides, stats, weights = [], [], [], [], []
+    for f in range(1, frames + 1):
+        r.colliders = off
+        plain.append(r.points(f))
+        r.colliders = colliders
+        on.append(r.points(f))
+        stats.append(r.collisions)
+        weights.append(r.collision_weight.copy())
+        guides.append(r.guide_points(f))
+    return np.array(on), np.array(plain), np.array(guides), stats, np.array(weights)
+
+
+def test_a_sphere_moving_into_a_sheet_of_hairs_gives_no_pops(tmp_path):
+    ratios = {}
+    for fps in (24, 96):
+        frames = 2 * fps + 1  # two seconds: in, out
+        path = moving_sphere_shot(tmp_path / f"shot{fps}.usda", frames)
+        on, plain, guides, stats, weights = sequences(path, frames)
+        centre = [CENTRE + [0.0, -4.0 + 4.0 * np.sin(np.pi * (f - 1) / (frames - 1)) ** 2, 0.0]
+                  for f in range(1, frames + 1)]
+        assert all(inside(g, c - CENTRE, tol=0.0).sum() == 0 for g, c in zip(guides, centre))  # guides clear
+        assert max(c["before"] for c in stats) > 100 and all(c["after"] == 0 for c in stats)
+        # Onset and release inside the range: untouched at both ends, moved in the middle.
+        assert (weights[0] == 0).all() and (weights[-1] == 0).all() and weights[frames // 2].max() > 0.5
+        against_guides = temporal.pop_report(on, guides)
+        against_off = temporal.pop_report(on, guides, plain)
+        assert against_guides["pops"] == 0, against_guides
+        assert against_off["pops"] == 0, against_off
+        ratios[fps] = against_guides["ratio"]
+    # A kink in the fix (a step in velocity) would show as a ratio growing ~4x from 24 to 96 fps.
+    assert ratios[96] < 1.5 * ratios[24], ratios
 
 
 def no_mesh_target(stage):

@@ -174,7 +174,7 @@ def _resolve(args):
                                      "collisions": report.collisions}, indent=1) + "\n")
     unresolved = [c for c in report.collisions if c["after"]]
     for c in unresolved:  # a warning even with --quiet: the result still penetrates there
-        why = (f"{c['unresolved']} of them because their dominant guide penetrates the collider there"
+        why = (f"{c['unresolved']} of them roots inside the collider, which never move"
                if c["unresolved"] else "hair:collision:maxIterations ran out")
         print(f"usdhair: warning: {c['prim']} frame {c['frame']}: {c['after']} render CVs still collide ({why}); "
               "kept the best result", file=sys.stderr)

@@ -37,7 +37,8 @@ INSIDE_DIRECTION = normalize(np.array([0.5377, 0.6229, 0.5681]))
 BISECTION_STEPS = 12  # bisection steps of the safety push on a crossing segment
 PATH_STEPS = 10  # regula falsi (Illinois) steps solving a guide blend for its target clearance
 EASE_FLOOR = -0.5  # the eased target is constant below offset + EASE_FLOOR * band (at offset + band / 4)
-GUIDE_EASE = 0.25  # a guide's carry takes over fully once it clears the target by this fraction of the band
+EFFICIENCY = 0.5  # a guide's path that gains clearance at this fraction of its length (or more) is used fully
+GUIDE_EASE = 0.25  # x band: how far a guide's carry must clear a CV's target for the guide to take it fully
 _FAR = 1e30  # "no tfar" in the collider's unit frame, finite in float32
 
 
@@ -436,6 +437,14 @@ def _smoothstep(x):
     return x * x * (3.0 - 2.0 * x)
 
 
+def _softmin(a, b, k):
+    """a, b (n,), k >= 0 -> (n,) min(a, b) rounded off over k (C1; never above the min)."""
+    if not k > 0:
+        return np.minimum(a, b)
+    h = np.maximum(k - np.abs(a - b), 0.0) / k
+    return np.minimum(a, b) - h * h * k / 4.0
+
+
 def _fade(x):
     """x (...) >= 0 -> 1 - smoothstep(x): 1 at 0, 0 from 1 on, smooth."""
     return 1.0 - _smoothstep(x)
@@ -631,42 +640,74 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
     push = np.zeros((n, 3))  # surface push
     share = np.zeros(n)  # the surface's share, for the weight
     if len(rows_need):
-        s = clearance_target(sd[rows_need], offset, band)
-        rest = np.ones(len(rows_need))  # the part of each fix no candidate has taken yet
+        # One choice per hair, not per CV: neighbouring CVs fixed by guides on opposite sides of
+        # the collider would leave the segment between them through it.
+        s = np.zeros(n)
+        s[rows_need] = clearance_target(sd[rows_need], offset, band)
+        rest = np.ones(len(hairs))  # per hair: the part of its fix no candidate has taken yet
+        omega = np.zeros((3, len(hairs)))
+        solved = np.zeros((3, n))
+        fraction = np.zeros((3, n))  # per CV: the share of its guide's blend it takes
+        taken = np.zeros(n)  # per CV: the part of its fix the guides took
+        floor = offset + band * (1.0 + EASE_FLOOR) / 2.0  # the smallest target
+        ease = GUIDE_EASE * band
         for rank in range(3):
-            idx = np.flatnonzero(rest > 0)
-            if len(idx) == 0:
+            r = rows_need[rest[hair_of[rows_need]] > 0]
+            if len(r) == 0:
                 break
-            r = rows_need[idx]
             g = carries(rank, r)
             sg = collider.signed_distance(g, np.inf)[0]
-            margin = sg - s[idx]
-            q = _smoothstep(margin / (GUIDE_EASE * band)) if band > 0 else (margin >= 0).astype(np.float64)
-            ok = np.flatnonzero(q > 0)
-            if len(ok):
-                c_hat = _solve_path(collider, a[r[ok]], g[ok], s[idx[ok]], sd[r[ok]] - s[idx[ok]], margin[ok])
-                blends[rank, r[ok]] = rest[idx[ok]] * q[ok] * c_hat
-                stats["dominant" if rank == 0 else "other_guides"] += int(len(ok))
-            rest[idx] *= 1.0 - q
-        left = np.flatnonzero(rest > 0)
+            # A guide takes a hair when its carry clears the smallest target at every CV to fix,
+            # fully from `ease` beyond it; CVs with a small fix (deficit) count less.
+            relevance = _smoothstep((s[r] - sd[r]) / ease) if band > 0 else np.ones(len(r))
+            worst = np.full(len(hairs), np.inf)
+            np.minimum.at(worst, hair_of[r], sg - floor + ease * (1.0 - relevance))
+            q = _smoothstep(worst / ease) if band > 0 else (worst >= 0).astype(np.float64)
+            q[~np.isfinite(worst)] = 0.0  # hairs with nothing to fix, or already taken
+            # Each CV goes as far as its target, or its carry's clearance where that is less (a CV
+            # high in the band whose carry is barely clearer), joined smoothly; and not at all where
+            # the carry is no clearer than the CV (the blend that would help tends to 1 there).
+            want = _softmin(s[r], sg, ease)
+            # Per CV the guide takes the share its path's efficiency allows: clearance gained per unit
+            # of travel (a guide passing on the other side of the collider moves the CV far, across
+            # its surface, for little clearance: there the surface push does better).
+            travel = np.sqrt(((g - a[r]) ** 2).sum(axis=1))
+            gain = (_smoothstep((sg - sd[r]) / np.maximum(EFFICIENCY * travel, 1e-300)) if band > 0
+                    else np.ones(len(r)))
+            ok = (q[hair_of[r]] > 0) & (want > sd[r]) & (gain > 0)
+            if ok.any():
+                ro = r[ok]
+                # The blend at which the path's clearance reaches the target, and for small fixes the
+                # blend a straight-line estimate of the clearance along the path gives: where the path
+                # leaves tangentially the former grows like the square root of the fix (a kink at
+                # onset), the latter linearly. Joined by how large the fix is.
+                exact = _solve_path(collider, a[ro], g[ok], want[ok], sd[ro] - want[ok], sg[ok] - want[ok])
+                linear = np.clip((want[ok] - sd[ro]) / np.maximum(sg[ok] - sd[ro], 1e-300), 0.0, 1.0)
+                solved[rank, ro] = linear + relevance[ok] * (exact - linear)
+                taken[ro] += q[hair_of[ro]] * rest[hair_of[ro]] * gain[ok]
+                fraction[rank, ro] = gain[ok]
+                stats["dominant" if rank == 0 else "other_guides"] += int(ok.sum())
+            omega[rank] = rest * q
+            rest *= 1.0 - q
+        left = (1.0 - taken[rows_need]) > 1e-12
         r = rows_need[left]
-        push[r] = rest[left, None] * (cp[r] + normal[r] * s[left, None] - a[r])
-        share[r] = rest[left]
-        stats["surface"] = int(len(left))
+        push[r] = cp[r] + normal[r] * s[r, None] - a[r]
+        stats["surface"] = int(len(r))
 
         changed = np.unique(hair_of[rows_need])
         rows = _ranges(first[changed], hc[changed])
         starts = np.cumsum(hc[changed]) - hc[changed]
+        h = hair_of[rows]
         for rank in range(3):
-            if blends[rank].any():
-                blends[rank, rows] = _spread(blends[rank, rows], uc[rows], starts, hc[changed], falloff)
-        if share.any():
-            share[rows] = _spread(share[rows], uc[rows], starts, hc[changed], falloff)
-            push[rows] = _spread_push(push[rows], uc[rows], starts, hc[changed], falloff)
+            if omega[rank].any():
+                blends[rank, rows] = omega[rank, h] * _spread(fraction[rank, rows] * solved[rank, rows], uc[rows],
+                                                              starts, hc[changed], falloff)
+        if len(r):
+            left = np.zeros(n)
+            left[r] = 1.0 - taken[r]
+            share[rows] = _spread(left[rows], uc[rows], starts, hc[changed], falloff)
+            push[rows] = _spread_push(left[rows, None] * push[rows], uc[rows], starts, hc[changed], falloff)
         blends[:, is_root], push[is_root], share[is_root] = 0.0, 0.0, 0.0  # roots stay on the scalp
-        total = blends.sum(axis=0)
-        over = total > 1.0
-        blends[:, over] /= total[over]
 
     x = a + push
     for rank in range(3):
