@@ -222,14 +222,12 @@ def test_resolve_pushes_hairs_around_the_sphere(sphere):
     pts, w, stats = run(interp, clumped, counts, u, col, offset=0.0, band=band, falloff=falloff)
     assert pts.dtype == np.float32 and w.dtype == np.float32
     assert stats["before"] == before.sum() and stats["after"] == 0 and stats["unresolved"] == 0
-    assert stats["other_guides"] == 0 and stats["surface"] == 0  # the dominant guide clears them all
+    assert stats["dominant"] > 0 and stats["other_guides"] == 0  # the dominant guide's carry clears them all
     assert not col.inside(pts).any()
     r = np.linalg.norm(pts.astype(np.float64) - CENTRE, axis=1)
     assert r.min() > inradius(v, f) - 1e-4
     assert not segments_cross(col, pts, counts).any()
     assert not colliding(pts, counts, col, 0.0).any()
-    np.testing.assert_allclose(pts, interp + w[:, None] * (clumped - interp), atol=1e-5)
-
     W = w.reshape(len(x0), -1)
     U = u.reshape(len(x0), -1)
     assert (W >= 0).all() and (W <= 1).all()

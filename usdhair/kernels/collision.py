@@ -34,8 +34,9 @@ from .geometry import bounds, normalize
 
 # Fixed, not axis-aligned: rays along it rarely graze the edges of axis-aligned (box) meshes.
 INSIDE_DIRECTION = normalize(np.array([0.5377, 0.6229, 0.5681]))
-BISECTION_STEPS = 12  # bisection steps of the safety push on a crossing segment
-PATH_STEPS = 10  # regula falsi (Illinois) steps solving a guide blend for its target clearance
+BISECTION_STEPS = 12  # bisection steps of the safety push on a segment across a thin part
+RELEVANT = 1e-3  # fixes this small (relative to GUIDE_EASE * band) use the straight-line blend alone
+PATH_STEPS = 6  # regula falsi (Illinois) steps solving a guide blend for its target clearance
 EASE_FLOOR = -0.5  # the eased target is constant below offset + EASE_FLOOR * band (at offset + band / 4)
 EFFICIENCY = 0.5  # a guide's path that gains clearance at this fraction of its length (or more) is used fully
 GUIDE_EASE = 0.25  # x band: how far a guide's carry must clear a CV's target for the guide to take it fully
@@ -141,6 +142,54 @@ def _closest_kernel(points, corners, cand, dist, closest, tri):
         dist[i] = np.sqrt(best)
         closest[i, 0], closest[i, 1], closest[i, 2] = bx, by, bz
         tri[i] = bt
+
+
+@njit(cache=True, nogil=True)
+def _grid_count(lo_cells, hi_cells, dims, counts):
+    """Per cell, how many triangles' grown boxes (cell ranges lo_cells..hi_cells (T, 3)) cover it."""
+    for t in range(lo_cells.shape[0]):
+        for i in range(lo_cells[t, 0], hi_cells[t, 0] + 1):
+            for j in range(lo_cells[t, 1], hi_cells[t, 1] + 1):
+                for k in range(lo_cells[t, 2], hi_cells[t, 2] + 1):
+                    counts[(i * dims[1] + j) * dims[2] + k + 1] += 1
+
+
+@njit(cache=True, nogil=True)
+def _grid_fill(lo_cells, hi_cells, dims, starts, fill, items):
+    for t in range(lo_cells.shape[0]):
+        for i in range(lo_cells[t, 0], hi_cells[t, 0] + 1):
+            for j in range(lo_cells[t, 1], hi_cells[t, 1] + 1):
+                for k in range(lo_cells[t, 2], hi_cells[t, 2] + 1):
+                    c = (i * dims[1] + j) * dims[2] + k
+                    items[starts[c] + fill[c]] = t
+                    fill[c] += 1
+
+
+@njit(cache=True, nogil=True)
+def _grid_closest(points, corners, origin, cell, dims, starts, items, limit, dist, closest, tri):
+    """Closest points within limit through the grid: points outside it, or farther than limit from
+    every triangle listed in their cell, get dist inf and tri -1."""
+    for n in range(points.shape[0]):
+        px, py, pz = points[n, 0], points[n, 1], points[n, 2]
+        dist[n], tri[n] = np.inf, -1
+        i = int(np.floor((px - origin[0]) / cell))
+        j = int(np.floor((py - origin[1]) / cell))
+        k = int(np.floor((pz - origin[2]) / cell))
+        if i < 0 or j < 0 or k < 0 or i >= dims[0] or j >= dims[1] or k >= dims[2]:
+            continue
+        c = (i * dims[1] + j) * dims[2] + k
+        best, bt = limit * limit, -1
+        bx = by = bz = 0.0
+        for m in range(starts[c], starts[c + 1]):
+            t = items[m]
+            qx, qy, qz = _closest_on_triangle(px, py, pz, corners[t])
+            d = (qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2
+            if d < best:
+                best, bt, bx, by, bz = d, t, qx, qy, qz
+        if bt >= 0:
+            dist[n] = np.sqrt(best)
+            closest[n, 0], closest[n, 1], closest[n, 2] = bx, by, bz
+            tri[n] = bt
 
 
 # --------------------------------------------------------------------------- the collider
@@ -279,6 +328,28 @@ class Collider:
                         dist, closest, tri)
         return dist, closest, tri
 
+    def _grid_for(self, limit):
+        """A uniform grid listing, per cell, the triangles within `limit` of it (built once per limit)."""
+        if getattr(self, "_grid_limit", None) == limit:
+            return self._grid
+        cell = max(limit, self._edge, 1e-9 * self._scale)
+        origin = self._lo - limit - cell
+        tlo = self._corners.min(axis=1) - limit
+        thi = self._corners.max(axis=1) + limit
+        dims = (np.floor((self._hi + limit + cell - origin) / cell).astype(np.int64) + 1)
+        if np.prod(dims.astype(np.float64)) > 8e6:  # too fine for this mesh: no grid
+            self._grid_limit, self._grid = limit, None
+            return None
+        lo_cells = np.floor((tlo - origin) / cell).astype(np.int64)
+        hi_cells = np.floor((thi - origin) / cell).astype(np.int64)
+        counts = np.zeros(int(np.prod(dims)) + 1, dtype=np.int64)
+        _grid_count(lo_cells, hi_cells, dims, counts)
+        starts = np.cumsum(counts)
+        items = np.empty(int(starts[-1]), dtype=np.int64)
+        _grid_fill(lo_cells, hi_cells, dims, starts, np.zeros(len(starts) - 1, dtype=np.int64), items)
+        self._grid_limit, self._grid = limit, (origin, float(cell), dims, starts, items)
+        return self._grid
+
     def distance(self, points):
         """points (n, 3) -> (n,) float64 distance to the surface (closest point on the mesh)."""
         return self.closest(points)[0]
@@ -295,7 +366,20 @@ class Collider:
         n = len(points)
         sd, closest, outward = np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3))
         ins = self.inside(points)
-        if np.isfinite(limit):
+        grid = self._grid_for(float(limit)) if np.isfinite(limit) and limit > 0 else None
+        if grid is not None:  # outside points: the grid's triangles within limit (compiled)
+            rows = np.flatnonzero(~ins & self._in_box(points, limit))
+            dist, cp, tri = np.full(len(rows), np.inf), np.zeros((len(rows), 3)), np.full(len(rows), -1)
+            if len(rows):
+                _grid_closest(np.ascontiguousarray(points[rows]), self._corners, grid[0], grid[1], grid[2], grid[3],
+                              grid[4], float(limit), dist, cp, tri)
+            hit = tri >= 0
+            inner = np.flatnonzero(ins)
+            d_in, cp_in, tri_in = self.closest(points[inner])
+            rows = np.concatenate([rows[hit], inner])
+            dist, cp, tri = (np.concatenate([dist[hit], d_in]), np.concatenate([cp[hit], cp_in]),
+                             np.concatenate([tri[hit], tri_in]))
+        elif np.isfinite(limit):
             rows = np.flatnonzero(ins | self._in_box(points, limit))
             out = ~ins[rows]
             if out.any():
@@ -303,11 +387,12 @@ class Collider:
                 keep = np.ones(len(rows), dtype=bool)
                 keep[out] = np.isfinite(near_vertex)
                 rows = rows[keep]
+            dist, cp, tri = self.closest(points[rows])
         else:
             rows = np.arange(n)
+            dist, cp, tri = self.closest(points[rows])
         if len(rows) == 0:
             return sd, closest, outward
-        dist, cp, tri = self.closest(points[rows])
         inside = ins[rows]
         away = points[rows] - cp
         length = np.sqrt((away * away).sum(axis=1))
@@ -538,37 +623,43 @@ def _spread_push(push, u, starts, counts, falloff):
 def _fix_crossings(collider, x, w, near_end, far_end, near_is_root, dominant, lift, steps=BISECTION_STEPS):
     """Clear segments near_end -> far_end (rows of x) that cross the collider with both ends clear, in place.
 
-    Both ends move the same fraction s of their way to their dominant guide's carry (the far end
-    alone after a root), s by bisection on the crossing test, where the guide's ends are clear by
-    lift and its chord does not cross (a chord wholly inside the collider crosses nothing);
-    otherwise (the guide's chord crosses too) both ends go out along the normal at the
-    segment's midpoint by its shortfall from lift. w (n,) is raised to 1 where a CV moves.
+    Ends on the same side (a chord across a curved part): both (not a root) go out along the
+    outward direction at the segment's midpoint, by the midpoint's shortfall from lift (twice it,
+    and a quarter of lift more, so that a few rounds converge). Ends on opposite sides (a thin
+    part between them): both move the same fraction s of their way to their dominant guide's
+    carry (the far end alone after a root), s by bisection on the crossing test, where the
+    carries are clear by lift and their chord does not cross. w (n,) is raised to 1 where a CV moves.
     """
-    ends = np.concatenate([near_end[~near_is_root], far_end])
-    g = {r: v for r, v in zip(ends, dominant(ends))}
-    gn = np.array([g[r] if not root else x[r] for r, root in zip(near_end, near_is_root)]).reshape(-1, 3)
-    gf = np.array([g[r] for r in far_end]).reshape(-1, 3)
     xn, xf = x[near_end].copy(), x[far_end].copy()
-
-    def at(s):
-        return xn + s[:, None] * (gn - xn), xf + s[:, None] * (gf - xf)
-
-    m = len(far_end)
-    clear = lambda p: collider.signed_distance(p, lift)[0] >= lift  # noqa: E731
-    ok = ~collider.crossing(*at(np.ones(m))) & clear(gn) & clear(gf)
-    lo, hi = np.zeros(m), np.ones(m)
-    for _ in range(steps):
-        mid = 0.5 * (lo + hi)
-        crosses = collider.crossing(*at(mid))
-        lo, hi = np.where(crosses, mid, lo), np.where(crosses, hi, mid)
-    pn, pf = at(hi)
     midpoint = 0.5 * (xn + xf)
     smid, _, nmid = collider.signed_distance(midpoint, np.inf)
     shift = nmid * (2.0 * (lift - np.minimum(smid, lift)) + 0.25 * lift)[:, None]
-    pn, pf = np.where(ok[:, None], pn, xn + shift), np.where(ok[:, None], pf, xf + shift)
-    pn[near_is_root] = xn[near_is_root]
-    x[near_end], x[far_end] = pn, pf
-    w[near_end[~near_is_root]] = 1.0
+    pn, pf = xn + shift, xf + shift
+    _, _, on = collider.signed_distance(xn, np.inf)
+    _, _, of = collider.signed_distance(xf, np.inf)
+    thin = np.flatnonzero((on * of).sum(axis=1) < 0)
+    if len(thin):
+        gn, gf = dominant(near_end[thin]), dominant(far_end[thin])
+        gn[near_is_root[thin]] = xn[thin][near_is_root[thin]]
+        an, af = xn[thin], xf[thin]
+
+        def at(t):
+            return an + t[:, None] * (gn - an), af + t[:, None] * (gf - af)
+
+        m = len(thin)
+        ok = ~collider.crossing(*at(np.ones(m)))
+        ok &= (collider.signed_distance(gn, lift)[0] >= lift) & (collider.signed_distance(gf, lift)[0] >= lift)
+        lo, hi = np.zeros(m), np.ones(m)
+        for _ in range(steps):
+            mid = 0.5 * (lo + hi)
+            crosses = collider.crossing(*at(mid))
+            lo, hi = np.where(crosses, mid, lo), np.where(crosses, hi, mid)
+        tn, tf = at(hi)
+        pn[thin[ok]], pf[thin[ok]] = tn[ok], tf[ok]
+    movable = ~near_is_root
+    x[near_end[movable]] = pn[movable]
+    x[far_end] = pf
+    w[near_end[movable]] = 1.0
     w[far_end] = 1.0
 
 
@@ -681,8 +772,12 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
                 # blend a straight-line estimate of the clearance along the path gives: where the path
                 # leaves tangentially the former grows like the square root of the fix (a kink at
                 # onset), the latter linearly. Joined by how large the fix is.
-                exact = _solve_path(collider, a[ro], g[ok], want[ok], sd[ro] - want[ok], sg[ok] - want[ok])
                 linear = np.clip((want[ok] - sd[ro]) / np.maximum(sg[ok] - sd[ro], 1e-300), 0.0, 1.0)
+                big = np.flatnonzero(relevance[ok] > RELEVANT)  # the path solve only where it matters
+                exact = linear.copy()
+                if len(big):
+                    k = np.flatnonzero(ok)[big]
+                    exact[big] = _solve_path(collider, a[r[k]], g[k], want[k], sd[r[k]] - want[k], sg[k] - want[k])
                 solved[rank, ro] = linear + relevance[ok] * (exact - linear)
                 taken[ro] += q[hair_of[ro]] * rest[hair_of[ro]] * gain[ok]
                 fraction[rank, ro] = gain[ok]
