@@ -729,7 +729,7 @@ class CollisionSplit:
         self.r = r
 
     def run(self, frame):
-        """-> ([(step, seconds)], stats of resolve, rays of the detection alone)."""
+        """-> ([(step, seconds)], stats of the pass, rays of the bound check and detection alone)."""
         from usdhair.kernels import collision, interpolation
 
         r, t, out = self.r, self.r.transfer, []
@@ -738,26 +738,15 @@ class CollisionSplit:
         c = r.colliders
         dt, collider = timed(c.at, frame)
         out.append(("colliders.at (read the mesh, compare, reuse the scene)", dt))
-        dt, near = timed(collision.near, points, r.counts, collider, c.offset)
-        out.append(("near (hair boxes vs the collider's bounds)", dt))
+        dt, near = timed(collision.near, points, r.counts, collider, c.offset + c.band)
+        out.append(("near (compiled: hair boxes vs each collider's bounds, grown by offset + band)", dt))
         rays = collider.rays
-        dt, hits = timed(collision.colliding, points, r.counts, collider, c.offset, near)
+        dt, _ = timed(collision.colliding, points, r.counts, collider, c.offset, near)
         detect_rays = collider.rays - rays
-        out.append(("detection: collision.colliding on the near hairs", dt))
-        hairs = np.logical_or.reduceat(hits, np.concatenate([[0], np.cumsum(r.counts)[:-1]]))
-        cvs = np.flatnonzero(np.repeat(hairs, r.counts))
-
-        def carried():
-            frac = None if t.lookup.frac is None else t.lookup.frac[cvs]
-            sub = interpolation.Lookup(np.ascontiguousarray(t.lookup.rows[:, cvs]), frac)
-            return interpolation.transfer(table, sub, np.ascontiguousarray(t.offsets[:, :, cvs]),
-                                          np.ascontiguousarray(r.onehot[:, cvs]))
-        dt, clumped = timed(carried)
-        out.append(("colliding hairs carried by their dominant guide (transfer)", dt))
-        dt_resolve, (_, _, stats) = timed(collision.resolve, points[cvs], clumped, r.counts[hairs], t.render_u[cvs],
-                                          collider, c.offset, c.falloff, c.max_iterations)
-        out.append(("resolution: collision.resolve on the colliding hairs (its own detection included)", dt_resolve))
-        return out, stats, detect_rays
+        out.append(("  detection alone: collision.colliding on the near hairs (not part of the pass)", dt))
+        dt, _ = timed(r._collide, frame, table, points.copy())
+        out.append(("the pass: _collide (bound check, signed distances, carries on demand, fixes, safety push)", dt))
+        return out, dict(r.collisions), detect_rays
 
 
 def collision_bench(args, base_path, folder):
@@ -802,7 +791,8 @@ def collision_bench(args, base_path, folder):
         out["added_median"] = median([a - b for a, b in zip(with_times, without_times)])
         out["per_frame"] = [per_frame[f] for f in frames]
         hairs = len(r.counts)
-        for key in ("hairs_near", "before", "after", "unresolved", "iterations", "rays"):
+        for key in ("hairs_near", "before", "after", "unresolved", "iterations", "rays", "dominant", "other_guides",
+                    "surface"):
             out[f"{key}_median"] = median([c[key] for c in out["per_frame"]])
         out["hairs"], out["near_fraction"] = hairs, out["hairs_near_median"] / hairs
         # The CVs the pass moves, and that every CV it wrote is clear, at the middle frame.
@@ -842,8 +832,10 @@ def collision_rows(c, rep):
     rows = [
         (f"collision: {c['triangles']:,}-triangle collider; hairs whose box reaches its bounds, median",
          f"{c['hairs_near_median']:,.0f} ({100 * c['near_fraction']:.1f} %)", "~10 %", ""),
-        ("  render CVs colliding before / after / unresolved, median per frame",
+        ("  render CVs colliding before / after / unresolved (roots), median per frame",
          f"{c['before_median']:,.0f} / {c['after_median']:,.0f} / {c['unresolved_median']:,.0f}", "", ""),
+        ("  of those eased in the band: by the dominant guide / other guides / surface push, median",
+         f"{c['dominant_median']:,.0f} / {c['other_guides_median']:,.0f} / {c['surface_median']:,.0f}", "", ""),
         (f"  moved by the pass at frame {c['frames'][n // 2]}: CVs / hairs; CVs colliding in the output",
          f"{c['moved_cvs_mid']:,} / {c['moved_hairs_mid']:,}; {c['colliding_after_mid']}", "", ""),
         (f"points(frame) with the collider, median of {len(c['points_with_all'])}", f"{c['points_with_median']:.3f} s/frame",
@@ -853,7 +845,7 @@ def collision_rows(c, rep):
          verdict),
         ("  rays cast per frame (stats['rays']: detection + resolution), median; of which detection",
          f"{c['rays_median']:,.0f}; {c['detect_rays_median']:,.0f}", "", ""),
-        ("  resolve iterations per frame, median", f"{c['iterations_median']:.0f}", "", ""),
+        ("  safety-push rounds per frame, median", f"{c['iterations_median']:.0f}", "", ""),
         *[(f"  {name}, median", f"{x:.3f} s/frame", "", "") for name, x in c["split_median"].items()],
         (f"  embree scene build (collision.Collider), median of {rep}; per frame only if the collider moves",
          f"{c['scene_build_median']:.3f} s", "", ""),
