@@ -620,7 +620,7 @@ def _spread_push(push, u, starts, counts, falloff):
     return out
 
 
-def _fix_crossings(collider, x, w, near_end, far_end, near_is_root, dominant, lift, steps=BISECTION_STEPS):
+def _fix_crossings(collider, x, moved, near_end, far_end, near_is_root, dominant, lift, steps=BISECTION_STEPS):
     """Clear segments near_end -> far_end (rows of x) that cross the collider with both ends clear, in place.
 
     Ends on the same side (a chord across a curved part): both (not a root) go out along the
@@ -628,7 +628,7 @@ def _fix_crossings(collider, x, w, near_end, far_end, near_is_root, dominant, li
     and a quarter of lift more, so that a few rounds converge). Ends on opposite sides (a thin
     part between them): both move the same fraction s of their way to their dominant guide's
     carry (the far end alone after a root), s by bisection on the crossing test, where the
-    carries are clear by lift and their chord does not cross. w (n,) is raised to 1 where a CV moves.
+    carries are clear by lift and their chord does not cross. moved (n,) bool is set where a CV moves.
     """
     xn, xf = x[near_end].copy(), x[far_end].copy()
     midpoint = 0.5 * (xn + xf)
@@ -659,8 +659,8 @@ def _fix_crossings(collider, x, w, near_end, far_end, near_is_root, dominant, li
     movable = ~near_is_root
     x[near_end[movable]] = pn[movable]
     x[far_end] = pf
-    w[near_end[movable]] = 1.0
-    w[far_end] = 1.0
+    moved[near_end[movable]] = True
+    moved[far_end] = True
 
 
 def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.25, max_iterations=8):
@@ -672,8 +672,9 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
     length per CV, collider Collider, offset float clearance kept, band float width of the
     clearance band above offset over which fixes ease in, falloff fraction of the length over
     which a fix fades along the hair, max_iterations rounds of the final safety push
-    -> (points (N, 3) float32, weight (N,) float32 in [0, 1]: how much of the CV was moved (its
-        guide blends plus its share of surface push; 0 untouched),
+    -> (points (N, 3) float32, weight (N,) float32 in [0, 1]: how much of the CV the eased fix
+        moved (its guide blends plus its share of surface push; 0 untouched; the safety push
+        does not change it),
         stats dict: before / after CVs colliding (inside, within offset, or arriving by a crossing
         segment) as interpolated and in the output; unresolved, of after, root CVs (never moved);
         hairs_colliding; eased CVs given a target (within offset + band); dominant / other_guides
@@ -800,8 +801,10 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
         if len(r):
             left = np.zeros(n)
             left[r] = 1.0 - taken[r]
-            share[rows] = _spread(left[rows], uc[rows], starts, hc[changed], falloff)
             push[rows] = _spread_push(left[rows, None] * push[rows], uc[rows], starts, hc[changed], falloff)
+            # Its part of the weight: the push's length over the band (the share alone would jump
+            # from 0 to 1 with a vanishing fix).
+            share[rows] = np.minimum(np.sqrt((push[rows] ** 2).sum(axis=1)) / max(band, 1e-3 * collider._scale), 1.0)
         blends[:, is_root], push[is_root], share[is_root] = 0.0, 0.0, 0.0  # roots stay on the scalp
 
     x = a + push
@@ -816,6 +819,7 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
     lift = offset + max(0.25 * band, 1e-3 * collider._scale)
     test = np.unique(hair_of[need | hard])
     bad = np.zeros(n, dtype=bool)
+    moved = np.zeros(n, dtype=bool)  # by the safety push (the weight stays the eased fix's)
     for it in range(max_iterations + 1):
         rows = _ranges(first[test], hc[test])
         root = is_root[rows]
@@ -829,16 +833,16 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
             break
         stats["iterations"] += 1
         x[rows[fix_pt]] = cpx[fix_pt] + nx[fix_pt] * lift
-        w[rows[fix_pt]] = 1.0
+        moved[rows[fix_pt]] = True
         if len(fix_seg):
-            _fix_crossings(collider, x, w, rows[fix_seg - 1], rows[fix_seg], root[fix_seg - 1],
+            _fix_crossings(collider, x, moved, rows[fix_seg - 1], rows[fix_seg], root[fix_seg - 1],
                            lambda r: carries(0, r), lift)
         test = np.unique(hair_of[rows[fix_pt | np.isin(np.arange(len(rows)), np.concatenate([fix_seg, fix_seg - 1]))]])
 
     stats["after"] = int(bad.sum())
     stats["unresolved"] = int((bad & is_root).sum())
     stats["rays"] = collider.rays - rays0
-    touched = np.flatnonzero(np.bincount(hair_of, weights=w, minlength=len(hairs)) > 0)
+    touched = np.flatnonzero(np.bincount(hair_of, weights=w + moved, minlength=len(hairs)) > 0)
     rows = _ranges(first[touched], hc[touched])
     points[cv[rows]] = x[rows].astype(np.float32)
     weight[cv[rows]] = w[rows].astype(np.float32)
