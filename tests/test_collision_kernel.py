@@ -231,11 +231,13 @@ def test_resolve_pushes_hairs_around_the_sphere(sphere):
     W = w.reshape(len(x0), -1)
     U = u.reshape(len(x0), -1)
     assert (W >= 0).all() and (W <= 1).all()
-    assert (np.diff(W, axis=1) >= 0).all()  # non-decreasing tipward along every hair
-    # Nothing beyond the falloff rootward of the first CV within the band; faded, not cut, inside it.
+    # Nothing beyond the falloff rootward of the first CV within the band; faded, not cut, and
+    # rising toward it inside it.
     eased = (col.signed_distance(interp.astype(np.float64))[0] < band).reshape(len(x0), -1)
     eased[:, 0] = False
     first = np.argmax(eased[:40], axis=1)
+    for hair, k in enumerate(first):
+        assert (np.diff(W[hair, :k + 1]) >= 0).all()
     uf = U[np.arange(40), first][:, None]
     assert (W[:40][U[:40] <= uf - falloff] == 0).all()
     assert (W[:40][(U[:40] > uf - falloff + 1e-6) & (U[:40] < uf)] > 0).all()

@@ -48,6 +48,7 @@ INTERPOLATION_CONTRACT = {
     tokens.COLLIDERS: ("rel", None, None),
     tokens.COLLISION_FALLOFF: ("float", 0.25, None),
     tokens.COLLISION_OFFSET: ("float", 0.0, None),
+    tokens.COLLISION_BAND: ("float", 0.5, None),
     tokens.COLLISION_MAX_ITERATIONS: ("int", 8, None),
     tokens.BINDING_GUIDES: ("int3[]", None, "uniform"),
     tokens.BINDING_WEIGHTS: ("float3[]", None, "uniform"),
