@@ -9,6 +9,7 @@ from conftest import edit, read_output
 from pxr import Gf, Sdf, Usd, UsdGeom, Vt
 import usdhair
 from usdhair import cli, tokens
+from usdhair.kernels import temporal
 from usdhair.resolver import PrimResolver
 
 HAIR = "/World/Groom/Hair"
@@ -53,7 +54,7 @@ def wrapped(guides, amplitude):
 
 
 def shot(tmp_path, colliders=True, sphere_frames=None, xform_frames=None, offset=None, amplitude=1.7,
-         name="shot.usda"):
+         name="shot.usda", band=None):
     """Two columns of guides at x = +-0.3 and render hairs between them, straight at rest. Every frame the
     guides wrap around a unit sphere below the roots, clear of it; the hairs interpolated between them
     cut straight through it. sphere_frames / xform_frames: {frame: shift of the sphere}."""
@@ -101,6 +102,8 @@ def shot(tmp_path, colliders=True, sphere_frames=None, xform_frames=None, offset
         h.GetPrim().CreateRelationship(tokens.COLLIDERS).SetTargets([body.GetPath()])
     if offset is not None:
         h.GetPrim().CreateAttribute(tokens.COLLISION_OFFSET, Sdf.ValueTypeNames.Float).Set(offset)
+    if band is not None:
+        h.GetPrim().CreateAttribute(tokens.COLLISION_BAND, Sdf.ValueTypeNames.Float).Set(band)
     stage.GetRootLayer().Save()
     return tmp_path / name, hairs.reshape(-1, 3)
 
@@ -122,13 +125,14 @@ def crossing(points, shift=(0, 0, 0), radius=1.0, tol=0.02):
 def test_resolution_clears_the_collider_and_leaves_far_hairs_alone(tmp_path):
     (tmp_path / "a").mkdir(), (tmp_path / "b").mkdir()
     plain, rest = shot(tmp_path / "a", colliders=False)
-    fixed, _ = shot(tmp_path / "b")
+    fixed, _ = shot(tmp_path / "b", band=0.2)
     usdhair.resolve(plain, tmp_path / "plain.usdc")
     report = usdhair.resolve(fixed, tmp_path / "fixed.usdc")
     before, after = read_output(tmp_path / "plain.usdc")[2], read_output(tmp_path / "fixed.usdc")[2]
     assert inside(before).sum() > 500 and crossing(before).sum() > 500
     assert inside(after).sum() == 0 and crossing(after).sum() == 0
-    far = np.repeat(np.abs(rest.reshape(-1, K, 3)[:, 0, 1]) > 1.25, K)  # hairs that pass beside the sphere
+    # Hairs that pass beside the sphere farther than offset + band (0.2) from it are untouched.
+    far = np.repeat(np.abs(rest.reshape(-1, K, 3)[:, 0, 1]) > 1.25, K)
     assert far.sum() > 0
     np.testing.assert_array_equal(after[far], before[far])
     stats = [c for c in report.collisions if c["frame"] == 2][0]
@@ -173,18 +177,137 @@ def test_offset_keeps_clearance(tmp_path):
     assert inside(out, radius=1.1, tol=0.03).sum() == 0
 
 
-def test_unresolvable_collisions_are_reported(tmp_path, capsys):
+def test_penetrating_guides_are_resolved_by_the_other_guides_and_the_surface(tmp_path):
     path, _ = shot(tmp_path, amplitude=0.2)  # the guides themselves pass through the sphere
+    report = usdhair.resolve(path, tmp_path / "out.usdc")
+    assert all(c["before"] > 0 and c["after"] == 0 and c["unresolved"] == 0 for c in report.collisions)
+    assert all(c["surface"] > 0 for c in report.collisions)
+    out = read_output(tmp_path / "out.usdc")
+    for f in (1, 2, 3):
+        assert inside(out[f]).sum() == 0 and crossing(out[f]).sum() == 0
+
+
+def test_roots_inside_the_collider_are_reported(tmp_path, capsys):
+    # The sphere sits on the roots (z = 1.5): those never move, and are counted unresolved.
+    path, _ = shot(tmp_path, sphere_frames={f: (0.0, 0.0, 4.5) for f in (1, 2, 3)})
     assert cli.main(["resolve", str(path), "-o", str(tmp_path / "out.usdc"), "--quiet",
                      "--stats", str(tmp_path / "stats.json"), "--debug-primvars"]) == 0
     err = capsys.readouterr().err
-    assert "warning" in err and "dominant guide penetrates" in err
+    assert "warning" in err and "roots inside the collider" in err
     stats = json.loads((tmp_path / "stats.json").read_text())
-    assert all(c["unresolved"] > 0 for c in stats["collisions"])
+    assert all(c["unresolved"] > 0 and c["after"] >= c["unresolved"] for c in stats["collisions"])
     layer = Sdf.Layer.OpenAsAnonymous(str(tmp_path / "out.usdc"))
-    attr = Sdf.Path(HAIR).AppendProperty("primvars:hair:debug:collisionWeight")
-    weight = np.asarray(layer.QueryTimeSample(attr, 2))
-    assert weight.shape == (400 * K,) and weight.max() == 1.0 and weight.min() == 0.0
+    hair = Sdf.Path(HAIR)
+    weight = np.asarray(layer.QueryTimeSample(hair.AppendProperty("primvars:hair:debug:collisionWeight"), 2))
+    assert weight.shape == (400 * K,) and weight.max() > 0.5 and weight.min() == 0.0
+    points = np.asarray(layer.QueryTimeSample(hair.AppendProperty("points"), 2)).reshape(-1, K, 3)
+    rest = read_output(tmp_path / "out.usdc")[2].reshape(-1, K, 3)
+    np.testing.assert_array_equal(points[:, 0], rest[:, 0])
+    plain, _ = shot(tmp_path, colliders=False, name="plain.usda")
+    usdhair.resolve(plain, tmp_path / "plain.usdc")
+    np.testing.assert_array_equal(read_output(tmp_path / "plain.usdc")[2].reshape(-1, K, 3)[:, 0], points[:, 0])
+
+
+SHEET_K = 16  # CVs per hair and guide in the moving-sphere shot
+
+
+def moving_sphere_shot(path, frames, hairs=120):
+    """A sheet of hairs between two columns of guides, and a sphere that moves along the sheet
+    from well outside it (y = -4) to its middle and back out, C2 in time (sin^2) over `frames`
+    frames. The guides bend out around the sphere wherever it is, clear of it; the hairs
+    interpolated between them cut through it."""
+    z = np.linspace(1.5, -4.5, SHEET_K)
+    ys = np.linspace(-1.5, 1.5, 7)
+    guide_xy = np.array([(x, y) for x in (-0.3, 0.3) for y in ys])
+    rng = np.random.default_rng(1)
+    hair_xy = np.column_stack([rng.uniform(-0.25, 0.25, hairs), rng.uniform(-1.45, 1.45, hairs)])
+
+    def lines(xy):
+        out = np.zeros((len(xy), SHEET_K, 3))
+        out[..., 0], out[..., 1], out[..., 2] = xy[:, None, 0], xy[:, None, 1], z[None, :]
+        return out
+
+    guides, rest = lines(guide_xy), lines(hair_xy)
+    n = len(ys)
+    tris = [t for i in range(n - 1) for t in ((i, n + i, n + i + 1), (i, n + i + 1, i + 1))]
+    stage = Usd.Stage.CreateNew(str(path))
+    stage.SetStartTimeCode(1)
+    stage.SetEndTimeCode(frames)
+    g = UsdGeom.BasisCurves.Define(stage, "/World/Guides")
+    g.CreateCurveVertexCountsAttr([SHEET_K] * len(guides))
+    g.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(guides.reshape(-1, 3).astype(np.float32)))
+    g.GetPrim().ApplyAPI(tokens.GUIDES_API)
+    mesh = UsdGeom.Mesh.Define(stage, "/World/Connectivity")
+    mesh.CreateFaceVertexCountsAttr([3] * len(tris))
+    mesh.CreateFaceVertexIndicesAttr([i for t in tris for i in t])
+    g.GetPrim().CreateRelationship(tokens.CONNECTIVITY).SetTargets([mesh.GetPath()])
+    h = UsdGeom.BasisCurves.Define(stage, HAIR)
+    h.CreateCurveVertexCountsAttr([SHEET_K] * len(rest))
+    h.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(rest.reshape(-1, 3).astype(np.float32)))
+    h.GetPrim().ApplyAPI(tokens.INTERPOLATION_API)
+    h.GetPrim().CreateRelationship(tokens.GUIDES).SetTargets([g.GetPath()])
+    pts, counts, idx = uv_sphere()
+    sphere = UsdGeom.Mesh.Define(stage, "/World/Body/Sphere")
+    sphere.CreateFaceVertexCountsAttr(counts)
+    sphere.CreateFaceVertexIndicesAttr(idx)
+    sphere.CreatePointsAttr(Vt.Vec3fArray.FromNumpy((pts + CENTRE).astype(np.float32)))
+    h.GetPrim().CreateRelationship(tokens.COLLIDERS).SetTargets(["/World/Body"])
+    for f in range(1, frames + 1):
+        y = -4.0 + 4.0 * np.sin(np.pi * (f - 1) / (frames - 1)) ** 2
+        c = CENTRE + [0.0, y, 0.0]
+        sphere.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy((pts + c).astype(np.float32)), f)
+        bent = guides.copy()
+        bent[..., 0] += (np.sign(guides[..., 0]) * 2.2 * np.exp(-((guides[..., 2] - c[2]) / 1.2) ** 2)
+                         * np.exp(-((guides[..., 1] - y) / 1.2) ** 2))
+        g.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(bent.reshape(-1, 3).astype(np.float32)), f)
+    stage.GetRootLayer().Save()
+    return path
+
+
+def sequences(path, frames):
+    """(points with collision, points with collision off, guides, collision stats) over every frame."""
+    stage = Usd.Stage.Open(str(path))
+    r = PrimResolver(stage.GetPrimAtPath(HAIR))
+    colliders, off = r.colliders, type("NoColliders", (), {"active": False})()
+    on, plain, guides, stats, weights = [], [], [], [], []
+    for f in range(1, frames + 1):
+        r.colliders = off
+        plain.append(r.points(f))
+        r.colliders = colliders
+        on.append(r.points(f))
+        stats.append(r.collisions)
+        weights.append(r.collision_weight.copy())
+        guides.append(r.guide_points(f))
+    return np.array(on), np.array(plain), np.array(guides), stats, np.array(weights)
+
+
+def sheet_pops(tmp_path, fps):
+    """Pop reports (against the guides, against collision off) of the moving-sphere shot at `fps`."""
+    frames = 2 * fps + 1  # two seconds: in, out
+    path = moving_sphere_shot(tmp_path / f"shot{fps}.usda", frames)
+    on, plain, guides, stats, weights = sequences(path, frames)
+    centre = [[0.0, -4.0 + 4.0 * np.sin(np.pi * (f - 1) / (frames - 1)) ** 2, 0.0] for f in range(1, frames + 1)]
+    assert all(inside(g, c, tol=0.0).sum() == 0 for g, c in zip(guides, centre))  # the guides stay clear
+    assert max(c["before"] for c in stats) > 100 and all(c["after"] == 0 for c in stats)
+    # Onset and release inside the range: untouched at both ends, moved in the middle.
+    assert (weights[0] == 0).all() and (weights[-1] == 0).all() and weights[frames // 2].max() > 0.5
+    return temporal.pop_report(on, guides), temporal.pop_report(on, guides, plain)
+
+
+def test_a_sphere_moving_into_a_sheet_of_hairs_gives_no_pops_at_24_fps(tmp_path):
+    against_guides, against_off = sheet_pops(tmp_path, 24)
+    assert against_guides["pops"] == 0, against_guides
+    assert against_off["pops"] == 0, against_off
+
+
+@pytest.mark.xfail(strict=True, reason="known: at 96 fps the ratio grows (measured 2.3 at 24 fps, 23 at 96 fps; "
+                                        "174 pop points), so the fix is not yet C1 everywhere (docs/collision.md)")
+def test_the_sheet_ratio_does_not_grow_with_frame_rate(tmp_path):
+    at24, _ = sheet_pops(tmp_path, 24)
+    at96, against_off = sheet_pops(tmp_path, 96)
+    assert at96["pops"] == 0 and against_off["pops"] == 0, at96
+    # A kink in the fix (a step in velocity) shows as a ratio growing ~4x from 24 to 96 fps.
+    assert at96["ratio"] < 1.5 * at24["ratio"], (at24["ratio"], at96["ratio"])
 
 
 def no_mesh_target(stage):
