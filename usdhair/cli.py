@@ -2,6 +2,7 @@
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -70,18 +71,26 @@ def _parser():
                      help="guides prim (repeatable; default: every BasisCurves with HairGuidesAPI)")
     clu.add_argument("--quiet", action="store_true", help="no summary")
 
-    pre = sub.add_parser("preview", help="render one frame of the shot (with an output layer on top) to an image")
+    pre = sub.add_parser("preview", help="render frames of the shot (with an output layer on top) to images")
     pre.add_argument("stage", help="shot stage")
     pre.add_argument("--output-layer", metavar="OUT.usdc", help="resolve output to sublayer over the shot (in memory)")
-    pre.add_argument("--frame", required=True, metavar="N", help="frame to render")
-    pre.add_argument("-o", "--output", required=True, metavar="IMAGE", help="image to write (.png, .exr, .jpg)")
+    when = pre.add_mutually_exclusive_group(required=True)
+    when.add_argument("--frame", metavar="N", help="frame to render")
+    when.add_argument("--frames", type=_frames, metavar="A-B",
+                      help="inclusive range of frames to render, one image each: -o needs #### (frame.####.png)")
+    pre.add_argument("-o", "--output", required=True, metavar="IMAGE",
+                     help="image to write (.png, .exr, .jpg); a run of # is the zero-padded frame number")
     pre.add_argument("--camera", metavar="PATH", help="a UsdGeom.Camera prim (default: frame the groom)")
-    pre.add_argument("--size", default="512x512", metavar="WxH", help="image size (default 512x512)")
-    pre.add_argument("--color-by", default="none", choices=["none", "clump", "blend"],
-                     help="colour hairs by clump id or effective clump blend (needs --debug-primvars output)")
-    pre.add_argument("--compare", action="store_true",
-                     help="controls off (left) vs on (right), side by side; resolves that frame in a temp folder")
-    pre.add_argument("--quiet", action="store_true", help="no summary")
+    pre.add_argument("--size", default="512x512", metavar="WxH", help="image size (default 512x512, at most 4096x4096)")
+    pre.add_argument("--color-by", default="none", choices=["none", "clump", "blend", "collision"],
+                     help="colour hairs by clump id, effective clump blend or collision blend (from --debug-primvars "
+                          "output, or computed with --compare)")
+    pre.add_argument("--compare", nargs="?", const="all", choices=["clumps", "breaking", "weights", "collision", "all"],
+                     help="that control off (left) vs on (right), side by side; the off side (and the on side "
+                          "without --output-layer) is computed in memory. Bare --compare: all controls")
+    pre.add_argument("--show-guides", action="store_true", help="draw the guide curves over the picture")
+    pre.add_argument("--contact-sheet", metavar="SHEET.png", help="also tile the frames into this image")
+    pre.add_argument("--quiet", action="store_true", help="no progress bar or summary")
 
     chk = sub.add_parser("check", help="validate stages with the usdhair UsdValidation validators (keyword "
                                        "'usdhair') and the stock USD ones; one line per finding")
@@ -199,15 +208,26 @@ def _resolve(args):
 def _preview(args):
     import time
 
-    from .preview import parse_size, preview
+    from .preview import parse_size, sequence
 
     began = time.perf_counter()
-    pixels = preview(args.stage, args.output, _parsed("--frame", args.frame, float, "a number"),
-                     output_layer=args.output_layer, camera=args.camera, size=parse_size(args.size),
-                     color_by=args.color_by, compare=args.compare)
+    if args.frames is not None:
+        start, end = args.frames
+        frames = list(range(math.ceil(start), math.floor(end) + 1)) if end >= start else []
+        if not frames:
+            raise UsdHairError(f"--frames {start:g}-{end:g}: no whole frame in that range")
+    else:
+        frames = [_parsed("--frame", args.frame, float, "a number")]
+    images = sequence(args.stage, args.output, frames, output_layer=args.output_layer, camera=args.camera,
+                      size=parse_size(args.size), color_by=args.color_by, compare=args.compare,
+                      show_guides=args.show_guides, contact_sheet=args.contact_sheet, progress=not args.quiet)
     if not args.quiet:
-        print(f"wrote {Path(args.output).absolute()}: {pixels.shape[1]}x{pixels.shape[0]}, "
-              f"{time.perf_counter() - began:.1f} s")
+        h, w = images[0].shape[:2]
+        took = time.perf_counter() - began
+        what = Path(args.output).absolute() if len(frames) == 1 else f"{len(frames)} frames {Path(args.output).absolute()}"
+        print(f"wrote {what}: {w}x{h}, {took:.1f} s")
+        if args.contact_sheet:
+            print(f"wrote {Path(args.contact_sheet).absolute()}: {images[-1].shape[1]}x{images[-1].shape[0]}")
     return 0
 
 
