@@ -240,6 +240,14 @@ def _debug_colors(prim, frame, color_by, n, computed):
     return rk.blend_colors(value) if color_by == "blend" else rk.collision_colors(value)
 
 
+def _display_color(prim, frame, n):
+    """(n, 3) the prim's constant displayColor (one value), or None (the renderer's default)."""
+    value = UsdGeom.Gprim(prim).GetDisplayColorAttr().Get(frame)
+    if value is None or len(value) != 1:
+        return None
+    return np.broadcast_to(np.asarray(value, dtype=np.float64).reshape(1, 3), (n, 3))
+
+
 def gather(stage, frame, color_by="none", computed=None, guides=False):
     """-> (hair list, mesh list, (lo, hi) hair bounds, guides (points, counts) or None) for
     kernels.render at `frame`. computed: {prim path: (points, debug)} from Source.computed,
@@ -268,7 +276,8 @@ def gather(stage, frame, color_by="none", computed=None, guides=False):
             widths = np.repeat(np.asarray(widths, dtype=np.float64), counts) * scale
         else:
             widths = None
-        colors = None if color_by == "none" else _debug_colors(prim, frame, color_by, len(pts), mine)
+        colors = _display_color(prim, frame, len(pts))
+        colors = colors if color_by == "none" else _debug_colors(prim, frame, color_by, len(pts), mine)
         hair.append((pts, counts, widths, colors))
         if guides:
             g = guides_of(prim)
@@ -295,7 +304,8 @@ def gather(stage, frame, color_by="none", computed=None, guides=False):
         j = np.arange(n_tri.sum()) - np.repeat(np.cumsum(n_tri) - n_tri, n_tri) + 1
         tri = np.stack([fvi[starts[face]], fvi[starts[face] + j], fvi[starts[face] + j + 1]], axis=1)
         if len(tri) and tri.min() >= 0 and tri.max() < len(pts):
-            meshes.append((pts, tri))
+            color = _display_color(prim, frame, 1)
+            meshes.append((pts, tri, None if color is None else color[0]))
     if hair:
         allp = np.concatenate([h[0] for h in hair])
     elif meshes:

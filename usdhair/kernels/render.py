@@ -365,17 +365,21 @@ def _merge_hair(hair):
 
 
 def _merge_meshes(meshes):
-    verts, tris, base = [], [], 0
-    for v, t in meshes:
+    """mesh list -> (vertices (V, 3), triangles (T, 3), per-triangle colors (T, 3))."""
+    verts, tris, cols, base = [], [], [], 0
+    for mesh in meshes:
+        v, t = mesh[0], mesh[1]
+        color = mesh[2] if len(mesh) > 2 and mesh[2] is not None else MESH_COLOR
         if len(t) == 0:
             continue
         v = np.asarray(v, dtype=np.float64).reshape(-1, 3)
         verts.append(v)
         tris.append(np.asarray(t, dtype=np.int64).reshape(-1, 3) + base)
+        cols.append(np.broadcast_to(np.asarray(color, dtype=np.float64), (len(tris[-1]), 3)))
         base += len(v)
     if not verts:
-        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
-    return np.concatenate(verts), np.concatenate(tris)
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros((0, 3))
+    return np.concatenate(verts), np.concatenate(tris), np.concatenate(cols)
 
 
 def segments(counts):
@@ -398,9 +402,9 @@ def vertex_normals(vertices, triangles):
 
 
 def default_lights(camera):
-    """(key, rim) unit directions toward the lights: key above, right, in front of the camera;
+    """(key, rim) unit directions toward the lights: key above, right, in front of the subject;
     rim behind the subject, above and to the left."""
-    key = normalize(0.5 * camera.right + 0.8 * camera.up + 0.6 * camera.back)
+    key = normalize(0.45 * camera.right + 0.6 * camera.up + 0.7 * camera.back)
     rim = normalize(-0.7 * camera.right + 0.6 * camera.up - 0.9 * camera.back)
     return key, rim
 
@@ -418,7 +422,7 @@ def render(camera, width, height, hair=(), meshes=(), supersample=2, light=None,
     """Rasterize hair ribbons and meshes into an image.
 
     hair: list of (points (N, 3), counts (H,), widths (N,) or None, colors (N, 3) or None).
-    meshes: list of (vertices (V, 3), triangles (T, 3)).
+    meshes: list of (vertices (V, 3), triangles (T, 3)[, color (3,) or None: MESH_COLOR]).
     light: unit direction toward the key light (default: above, right, in front of the camera);
     rim: add the rim light; shadows: transmittance toward the lights (see the module docstring).
     guides: optional (points (N, 3), counts (H,)): drawn over the image as GUIDE_COLOR ribbons.
@@ -430,7 +434,7 @@ def render(camera, width, height, hair=(), meshes=(), supersample=2, light=None,
     if light is not None:
         key = normalize(np.asarray(light, dtype=np.float64))
     points, counts, widths, colors = _merge_hair(hair)
-    vertices, triangles = _merge_meshes(meshes)
+    vertices, triangles, tri_colors = _merge_meshes(meshes)
     seg = segments(counts)
     depth = np.full((H, W), np.inf, dtype=np.float32)
     ident = np.full((H, W), _EMPTY, dtype=np.int64)
@@ -487,7 +491,7 @@ def render(camera, width, height, hair=(), meshes=(), supersample=2, light=None,
         view = camera.view_dirs(p)
         n = np.where(((n * view).sum(axis=1) < 0)[:, None], -n, n)  # two-sided: face the eye
         tk = maps[0].transmittance(p + 1e-4 * n) if maps else np.ones(len(p))
-        c = MESH_COLOR * (AMBIENT + KEY * np.clip(n @ key, 0.0, 1.0) * tk)[:, None]
+        c = tri_colors[k] * (AMBIENT + KEY * np.clip(n @ key, 0.0, 1.0) * tk)[:, None]
         if rim:
             tr = maps[1].transmittance(p + 1e-4 * n) if len(maps) > 1 else np.ones(len(p))
             fres = (1.0 - np.clip((n * view).sum(axis=1), 0.0, 1.0)) ** 3
