@@ -1,20 +1,38 @@
-"""Render the pictures of docs/preview.md into docs/images/ (small PNGs, checked in).
+"""Render the gallery (docs/gallery.md) and the pictures of docs/preview.md into docs/images/.
 
-    python samples/make_pictures.py
+    python samples/make_pictures.py [--hairs N] [--size PX]
 
-Builds the samples into a temp folder, resolves the frames it needs there (with
---debug-primvars) and runs `usdhair preview` on them.
+Builds the samples into a temp folder and renders with usdhair's preview: Figure 1 of the talk
+as three isolated off/on pairs on the character sample (each blocks one control, every other
+control stays on), the cross-section, and a contact sheet of the breaking sequence. Every figure
+quoted in docs/gallery.md comes from this run: it writes docs/images/gallery.json, and
+docs/gallery.md's figures are copied from it. --hairs / --size make a quicker, smaller run
+(for trying it out; the checked-in gallery uses the defaults).
 """
 
+import argparse
+import json
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-from usdhair import cli, sample
+import numpy as np
+
+from usdhair import character, cli, preview, sample
+from usdhair.kernels import temporal
 
 IMAGES = Path(__file__).resolve().parent.parent / "docs" / "images"
 SIZE = "480x360"
+HAIR = "/Shot/Char/Body/Head/Hair"
+CHANGED = 0.05  # a pixel has changed when a channel moves by more than 5% of full scale
+SHOTS = {  # Figure 1: control, camera, frame (None: chosen by the run), colour
+    "clumps": ("clumps", "/Shot/Cams/Back", 1, "none"),
+    "breaking": ("breaking", "/Shot/Cams/Back", 14, "none"),
+    "collision": ("collision", "/Shot/Cams/Shoulder", None, "collision"),
+}
+SEQUENCE = list(range(4, 45, 4))  # the breaking sequence's frames (contact sheet)
+POP_STRIDE = 10                   # pops are counted on every 10th render hair (memory)
 
 
 def run(*argv):
@@ -24,27 +42,122 @@ def run(*argv):
     print(f"usdhair {argv[0]} ... {time.perf_counter() - began:.1f} s")
 
 
-def main():
+def changed_in_roi(off, on):
+    """(fraction of the region of interest changed, ROI pixels): the ROI is every pixel that is not
+    background in either image."""
+    bg = preview.rk.BACKGROUND.astype(np.float32)
+    roi = (np.abs(off - bg).max(axis=2) > 0.02) | (np.abs(on - bg).max(axis=2) > 0.02)
+    diff = np.abs(off - on).max(axis=2) > CHANGED
+    return float(diff[roi].mean()) if roi.any() else 0.0, int(roi.sum())
+
+
+def clumped(dbg):
+    """Fraction of render CVs whose effective clump blend is at least 0.5."""
+    return float((dbg["blend"] >= 0.5).mean())
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--hairs", type=int, default=character.HAIRS)
+    parser.add_argument("--size", type=int, default=320, help="each picture of a pair is PX x PX")
+    args = parser.parse_args(argv)
+    began = time.perf_counter()
     IMAGES.mkdir(parents=True, exist_ok=True)
+    facts = {"hairs": args.hairs, "size": args.size}
     with tempfile.TemporaryDirectory(prefix="usdhair_pictures_") as tmp:
         tmp = Path(tmp)
+        t = time.perf_counter()
+        shot = str(character.build(tmp / "character", hairs=args.hairs))
+        facts["build_seconds"] = round(time.perf_counter() - t, 1)
+        size = (args.size, args.size)
+        on = preview.Source(preview.open_stage(shot), compute=True, debug=True)
+        off = {c: preview.Source(preview.controls_off(shot, c), compute=True, debug=True) for c in SHOTS}
+
+        # (c): the frame where the collision fix moves the most CVs out of the shoulders.
+        stats = {}
+        for f in list(range(1, 9)) + list(range(36, 49, 3)):
+            on.computed(float(f))
+            c = on.resolvers[0].collisions
+            stats[f] = (c["before"], c["after"])
+        best = max(stats, key=lambda f: stats[f][0] - stats[f][1])
+        facts["collision_frames"] = {str(f): {"before": b, "after": a} for f, (b, a) in stats.items()}
+
+        for name, (control, camera, frame, color) in SHOTS.items():
+            frame = float(best if frame is None else frame)
+            views = [(camera, f"fig1_{name}.png")]
+            if name == "collision":
+                views.append(("/Shot/Cams/Section", "fig1_collision_section.png"))
+            for cam, image in views:
+                for color_by in (["none", color] if color != "none" else ["none"]):
+                    pics = [preview.Picture(s, size, cam, color_by) for s in (off[control], on)]
+                    t = time.perf_counter()
+                    pixels = preview.render_frame(pics, frame)
+                    seconds = time.perf_counter() - t
+                    out = IMAGES / (image if color_by == "none" else image.replace(".png", f"_{color_by}.png"))
+                    preview.write_image(out, pixels)
+                    w = size[0]
+                    frac, roi = changed_in_roi(pixels[:, :w], pixels[:, -w:])
+                    facts.setdefault(name, {})[out.name] = {"frame": frame, "camera": cam, "changed_in_roi": round(frac, 4),
+                                                            "roi_pixels": roi, "render_seconds": round(seconds, 1)}
+                    print(f"{out.name}: frame {frame:g}, {frac:.1%} of {roi:,} ROI pixels changed, {seconds:.1f} s")
+            d_on = on.computed(frame)[HAIR][1]
+            d_off = off[control].computed(frame)[HAIR][1]
+            facts[name]["clumped_on"], facts[name]["clumped_off"] = clumped(d_on), clumped(d_off)
+            if name == "collision":
+                c = on.resolvers[0].collisions
+                facts[name]["inside_before"], facts[name]["inside_after"] = c["before"], c["after"]
+                facts[name]["moved_cvs"] = int((d_on["collision"] > 0).sum())
+
+        # The breaking sequence: off/on pairs in a contact sheet, and pops over every frame 1-48 on a
+        # subset of hairs, for each control on against the same control off.
+        counts = on.resolvers[0].counts
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+        pick = np.concatenate([np.arange(s, s + n) for s, n in zip(starts[::POP_STRIDE], counts[::POP_STRIDE])])
+        pics = [preview.Picture(s, (args.size // 2, args.size // 2), "/Shot/Cams/Back") for s in (off["breaking"], on)]
+        sheet = preview.Sheet(len(SEQUENCE), pics, (args.size // 2, args.size // 2), columns=4)
+        seqs = {"on": [], **{c: [] for c in SHOTS}}
+        guides = []
+        from pxr import UsdGeom
+
+        gattr = UsdGeom.PointBased(on.stage.GetPrimAtPath("/Shot/Sim/Guides")).GetPointsAttr()
+        t = time.perf_counter()
+        for f in range(character.FRAMES[0], character.FRAMES[1] + 1):
+            if f in SEQUENCE:
+                sheet.add(SEQUENCE.index(f), preview.render_frame(pics, float(f)))
+            seqs["on"].append(on.computed(float(f))[HAIR][0][pick])
+            for c in SHOTS:
+                seqs[c].append(off[c].computed(float(f))[HAIR][0][pick])
+            guides.append(np.asarray(gattr.Get(f)))
+        facts["sequence_seconds"] = round(time.perf_counter() - t, 1)
+        preview.write_image(IMAGES / "fig1_breaking_sequence.png", sheet.pixels)
+        on_seq = np.asarray(seqs["on"])
+        facts["pops"] = {}
+        for c in SHOTS:
+            r = temporal.pop_report(on_seq, np.asarray(guides), np.asarray(seqs[c]))
+            facts["pops"][c] = {k: r[k] for k in ("pops", "pop_cvs", "pop_frames", "ratio")}
+            print(f"pops with {c} on (vs off): {r['pops']} on {r['pop_cvs']} CVs, frames {r['pop_frames']}")
+        facts["pop_sample_cvs"] = int(len(pick))
+
+        # docs/preview.md's pictures: the older samples, plain and by clump id.
         head = sample.build(tmp / "head_turn")
         out = tmp / "head_turn" / "hair.usdc"
         run("resolve", head, "-o", out, "--frames", "30-30", "--debug-primvars", "--quiet")
-        run("preview", head, "--output-layer", out, "--frame", 30, "-o", IMAGES / "head_turn_30.png", "--size", SIZE)
+        run("preview", head, "--output-layer", out, "--frame", 30, "-o", IMAGES / "head_turn_30.png", "--size", SIZE,
+            "--quiet")
         run("preview", head, "--output-layer", out, "--frame", 30, "-o", IMAGES / "head_turn_30_clump.png",
-            "--size", SIZE, "--color-by", "clump")
+            "--size", SIZE, "--color-by", "clump", "--quiet")
         run("preview", head, "--output-layer", out, "--frame", 30, "-o", IMAGES / "head_turn_30_blend.png",
-            "--size", SIZE, "--color-by", "blend")
-        run("preview", head, "--output-layer", out, "--frame", 30, "-o", IMAGES / "head_turn_30_compare.png",
-            "--size", "360x320", "--color-by", "clump", "--compare")
+            "--size", SIZE, "--color-by", "blend", "--quiet")
+        run("preview", head, "--frame", 30, "-o", IMAGES / "head_turn_30_compare.png", "--size", "360x320",
+            "--color-by", "clump", "--compare", "--quiet")
         shoulders = sample.build_shoulders(tmp / "shoulders")
-        out = tmp / "shoulders" / "hair.usdc"
-        run("resolve", shoulders, "-o", out, "--frames", "24-24", "--quiet")
-        run("preview", shoulders, "--output-layer", out, "--frame", 24, "-o", IMAGES / "shoulders_24.png",
-            "--size", SIZE)
-        run("preview", shoulders, "--output-layer", out, "--frame", 24, "-o", IMAGES / "shoulders_24_compare.png",
-            "--size", "360x320", "--compare")
+        run("preview", shoulders, "--frame", 24, "-o", IMAGES / "shoulders_24_compare.png", "--size", "360x320",
+            "--compare", "collision", "--quiet")
+        for stale in ("shoulders_24.png",):
+            (IMAGES / stale).unlink(missing_ok=True)
+    facts["total_seconds"] = round(time.perf_counter() - began, 1)
+    (IMAGES / "gallery.json").write_text(json.dumps(facts, indent=1) + "\n")
+    print(f"wrote {IMAGES}/gallery.json; {facts['total_seconds']} s in all")
 
 
 if __name__ == "__main__":

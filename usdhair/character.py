@@ -9,11 +9,11 @@ whip whose follow-through spreads the guides apart, for Figure 1 of the talk (do
   hairs x HAIR_CVS, in head space, combed away from a side parting and falling onto the shoulders);
 - /Shot/Char/Body/Neck and /Shot/Char/Body/Shoulders (static; the shoulders are the hair's
   collider);
-- /Shot/Sim/Guides (GUIDES x GUIDE_CVS, world space): each frame the groom's walk with the head's
-  turn (`head_angle`, a C-infinity whip: out, hold, back) plus a per-guide damped-spring
-  follow-through (`follow_through`: the tips lag, overshoot and settle, at different rates, so
-  neighbouring guides part by more than the break distances during the whip and close again);
-  they lie clear of the head, neck and shoulders on every frame (smooth pushes, `walk`);
+- /Shot/Sim/Guides (GUIDES x GUIDE_CVS, world space): the rest groom (`walk`) turned with the
+  head (`head_angle`, a C-infinity whip: out, hold, back) plus a per-guide damped-spring
+  follow-through (`follow_through`: the lengths lag, overshoot and settle, at different rates, so
+  neighbouring guides part by more than the break distances during the whip and close again),
+  pushed clear of the head, neck and shoulders on every frame by smooth pushes (`animate`);
 - controls: CLUMPS art-directed clumps (clump ids, a clump curve each, clumpValue, falloff),
   break distances BREAK_DISTANCE, hair:colliders -> /Shot/Char/Body/Shoulders;
 - cameras /Shot/Cams/Front, /Shot/Cams/Back, /Shot/Cams/Shoulder (close on the shoulder where
@@ -40,7 +40,7 @@ HAIRS, HAIR_CVS = 50_000, 24
 GUIDES, GUIDE_CVS = 600, 24
 CLUMPS = 70
 CLUMP_VALUE, CLUMP_FALLOFF = 0.6, 1.2
-BREAK_DISTANCE = (2.5, 5.0)      # cm: above the guides' spread at rest, below it in the whip
+BREAK_DISTANCE = (2.5, 3.8)      # cm: above the guides' spread at rest, below it in the whip
 HAIR_LENGTH = 34.0               # cm
 HEAD_RADII = np.array([7.6, 10.2, 9.4])   # skull ellipsoid half-axes (x, y, z), centred at the origin
 HEAD_PIVOT = np.array([0.0, -9.0, -1.5])  # the neck: the head turns about the vertical through here
@@ -48,6 +48,8 @@ NECK = (4.6, -1.5, -6.0)         # radius, z of its axis, the height below which
 SHOULDERS = (6.8, -22.5, -1.0, 0.75, 10.0)  # radius, centre y, centre z, z scale (flattened), half length
 WHIP = 45.0                      # degrees the head turns
 PART_X = 2.2                     # the side parting, cm right of the middle, front to crown
+OMEGA = np.linspace(0.25, 0.9, 8)  # radians per frame: the guides' follow-through springs (8 kinds)
+REACH = 2.6                      # how much of the spring's lag the tips take
 SECTION_X = 8.0                  # where the Section camera's near plane cuts the shoulder
 HEAD_CLEARANCE = (0.35, 0.15)    # guides, render hairs (+ jitter) lie this far out of the head
 BODY_CLEARANCE = (0.8, 1.0)      # ... and of the neck and shoulders (hairs outside their guides)
@@ -156,12 +158,13 @@ def _fibonacci(n):
 
 
 def root_dirs(count, seed=None, jitter=0.0):
-    """About `count` unit directions inside the hairline, evenly spread (Fibonacci lattice)."""
+    """`count` unit directions inside the hairline, evenly spread (Fibonacci lattice)."""
     frac = hairline(_fibonacci(20000)).mean()
-    d = _fibonacci(int(count / frac))
+    d = _fibonacci(int(count / frac * 1.03) + 16)
     if jitter:
         d = normalize(d + np.random.default_rng(seed).normal(scale=jitter, size=d.shape))
-    return d[hairline(d)]
+    d = d[hairline(d)]
+    return d[np.sort(np.random.default_rng(0).permutation(len(d))[:count])]
 
 
 def comb(d):
@@ -210,13 +213,12 @@ def shoulder_distance(points):
     return np.linalg.norm(v, axis=1) - radius
 
 
-def walk(dirs, lengths, cvs, angle=0.0, lag=None, head_clear=None, body_clear=None, wave=None):
+def walk(dirs, lengths, cvs, angle=0.0, head_clear=None, body_clear=None, wave=None):
     """The groom: each hair leaves its root along `comb`, runs over the head and falls under gravity
     onto the neck and shoulders, kept out of them by smooth pushes (a cheap stand-in for a sim).
 
-    dirs (n, 3) root directions, lengths (n,), angle: the head's turn (degrees, scalar); lag (n,
-    cvs) extra turn (degrees) of each CV about the neck (follow-through), applied before the
-    pushes; head_clear / body_clear (n,) clearances; wave (n, 2): (amplitude cm, phase) of a
+    dirs (n, 3) root directions, lengths (n,), angle: the head's turn (degrees, scalar);
+    head_clear / body_clear (n,) clearances; wave (n, 2): (amplitude cm, phase) of a
     wave across each hair -> (n, cvs, 3) points. One step per CV, vectorized over the hairs.
     """
     n = len(dirs)
@@ -225,7 +227,7 @@ def walk(dirs, lengths, cvs, angle=0.0, lag=None, head_clear=None, body_clear=No
     R = _rot_y(angle)
     root = (head_surface(dirs) - HEAD_PIVOT) @ R.T + HEAD_PIVOT
     direction = comb(dirs) @ R.T
-    seg = (np.asarray(lengths, dtype=np.float64) / (cvs - 1))[:, None]
+    seg = np.broadcast_to(np.asarray(lengths, dtype=np.float64) / (cvs - 1), (n,))[:, None]
     out = np.empty((n, cvs, 3))
     out[:, 0] = root
     p = root
@@ -233,9 +235,6 @@ def walk(dirs, lengths, cvs, angle=0.0, lag=None, head_clear=None, body_clear=No
     for i in range(1, cvs):  # one step per CV along the hair (vectorized over all hairs)
         direction = normalize(direction + (0.25 + 0.02 * i) * down)
         q = p + seg * direction
-        if lag is not None:
-            Rl = _rot_y(lag[:, i])
-            q = np.einsum("nij,nj->ni", Rl, q - HEAD_PIVOT) + HEAD_PIVOT
         q = _push_body(_push_head(q, angle, head_clear), body_clear)
         q = p + seg * normalize(q - p)  # keep the segment's length ...
         q = _push_body(_push_head(q, angle, head_clear), body_clear)  # ... and end clear of the body
@@ -247,6 +246,38 @@ def walk(dirs, lengths, cvs, angle=0.0, lag=None, head_clear=None, body_clear=No
         side = normalize(np.cross(t, np.array([0.0, 0.0, 1.0])) + np.cross(t, np.array([1.0, 0.0, 0.0])) * 0.3)
         amp = wave[:, :1] * u ** 1.2
         out = out + (amp * np.sin(2 * np.pi * 2.5 * u + wave[:, 1:]))[..., None] * side
+    return out
+
+
+def animate(rest, angle, lag):
+    """The guides at a frame: the rest groom (n, cvs, 3) turned with the head by `angle` degrees
+    about the neck's vertical, each CV further by lag (n, cvs) degrees (the follow-through), less
+    where it lies at the shoulders' height, then pushed out of the turned head and the body.
+    Smooth in angle and lag: C-infinity in the frame."""
+    n, cvs, _ = rest.shape
+    radius, yc = SHOULDERS[0], SHOULDERS[1]
+    # Hair lying at the shoulders' height turns less (it rests on them): a turned point must never
+    # cross the shoulders' axis, where the push out of them would flip sides.
+    held = 1.0 - np.exp(-((rest[..., 1] - yc) / (radius + 2.0)) ** 4)
+    R = _rot_y(held * (angle + lag)).reshape(-1, 3, 3)
+    p = np.einsum("nij,nj->ni", R, rest.reshape(-1, 3) - HEAD_PIVOT) + HEAD_PIVOT
+    p = _push_head(p, angle, np.full(len(p), HEAD_CLEARANCE[0]))
+    p = _push_body(p, np.full(len(p), BODY_CLEARANCE[0]))
+    return p.reshape(n, cvs, 3)
+
+
+def guides_at(rest, groups, frames):
+    """The guides (F, n, cvs, 3) at `frames` (multiples of 1/8): `animate` with the head's angle and
+    each guide's follow-through: a damped spring of frequency OMEGA[groups] (n,), its lag growing
+    along the hair (REACH), so the roots follow the head and the lengths trail, overshoot, settle."""
+    frames = np.asarray(frames, dtype=np.float64)
+    spring = follow_through(frames, OMEGA)  # (len(OMEGA), F) degrees
+    u = np.linspace(0.0, 1.0, rest.shape[1])
+    reach = REACH * _smooth_step((u - 0.3) / 0.1) * u ** 1.2
+    out = np.empty((len(frames),) + rest.shape)
+    for j, f in enumerate(frames):
+        angle = float(head_angle(f))
+        out[j] = animate(rest, angle, (spring[groups, j] - angle)[:, None] * reach[None, :])
     return out
 
 
@@ -363,17 +394,8 @@ def build(folder, hairs=HAIRS, hair_cvs=HAIR_CVS, guides=GUIDES, guide_cvs=GUIDE
     gcurves = _curves(stage, "/Shot/Sim/Guides", guide_rest, 0.08, (0.9, 0.3, 0.1))
     gcurves.CreatePurposeAttr(UsdGeom.Tokens.guide)
     gpts = gcurves.GetPointsAttr()
-    # Follow-through: every guide a damped spring of its own frequency (8 groups), its lag
-    # growing along the hair; the tips trail the whip, overshoot and settle.
-    groups = rng.integers(0, 8, n_guides)
-    omega = np.linspace(0.3, 0.7, 8)
-    spring = follow_through(frames, omega)  # (8, F) degrees
-    u = np.linspace(0.0, 1.0, guide_cvs)
-    reach = 0.6 * _smooth_step((u - 0.35) / 0.1) * u ** 1.2  # roots follow the head; the lengths lag
-    for j, f in enumerate(frames):
-        angle = float(head_angle(f))
-        lag = (spring[groups, j] - angle)[:, None] * reach[None, :]
-        moved = walk(guide_dirs, guide_lengths, guide_cvs, angle=angle, lag=lag)
+    groups = rng.integers(0, len(OMEGA), n_guides)
+    for f, moved in zip(frames, guides_at(guide_rest, groups, frames)):
         gpts.Set(Vt.Vec3fArray.FromNumpy(moved.reshape(-1, 3).astype(np.float32)), float(f))
     gprim = gcurves.GetPrim()
     gprim.ApplyAPI(tokens.GUIDES_API)

@@ -160,7 +160,7 @@ class Source:
     def __init__(self, stage, output_layer=None, compute=False, debug=False):
         self.stage, self.output_layer = stage, output_layer
         self.prims = _render_prims(stage)
-        self.resolvers = None
+        self.resolvers, self._last = None, None
         if compute:
             from .resolver import PrimResolver
 
@@ -199,9 +199,12 @@ class Source:
                 raise UsdHairError(f"frame {frame:g} is outside the stage's time codes {lo:g}-{hi:g}")
 
     def computed(self, frame):
-        """{prim path: (points (N, 3) in the prim's space, {"clump", "blend", "collision"} (N,) each)}."""
+        """{prim path: (points (N, 3) in the prim's space, {"clump", "blend", "collision"} (N,) each)};
+        the last frame's result is kept (asking again for it computes nothing)."""
         if self.resolvers is None:
             return {}
+        if self._last is not None and self._last[0] == frame:
+            return self._last[1]
         out = {}
         for r in self.resolvers:
             points = r.points(frame)
@@ -210,6 +213,7 @@ class Source:
                 weight = r.collision_weight if r.collision_weight is not None else np.zeros(len(points))
                 dbg = {"clump": r.debug["clump_id"], "blend": r.debug["blend"], "collision": weight}
             out[str(r.path)] = (points, dbg)
+        self._last = (frame, out)
         return out
 
 

@@ -1,0 +1,107 @@
+"""The character sample (usdhair/character.py): a head that reads as one, hair that falls onto the
+shoulders, and guide motion that is smooth and spreads the guides past the break distances."""
+
+import numpy as np
+import pytest
+
+from pxr import Usd, UsdGeom
+from usdhair import character as ch
+from usdhair import tokens
+from usdhair.kernels import connectivity, temporal
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("character")
+    shot = ch.build(folder, hairs=1500)
+    return shot, Usd.Stage.Open(str(shot))
+
+
+def _guides(stage):
+    g = UsdGeom.BasisCurves(stage.GetPrimAtPath("/Shot/Sim/Guides"))
+    k = ch.GUIDE_CVS
+    return np.stack([np.asarray(g.GetPointsAttr().Get(f)).reshape(-1, k, 3)
+                     for f in range(ch.FRAMES[0], ch.FRAMES[1] + 1)])
+
+
+def test_defaults_are_the_issue_s_scale():
+    assert ch.HAIRS >= 50_000 and ch.HAIR_CVS >= 24
+
+
+def test_prims_counts_and_cameras(built):
+    _, stage = built
+    for path in ("/Shot/Char/Body/Head/Face", "/Shot/Char/Body/Head/EarL", "/Shot/Char/Body/Head/EarR",
+                 "/Shot/Char/Body/Head/Scalp", "/Shot/Char/Body/Neck", "/Shot/Char/Body/Shoulders"):
+        assert stage.GetPrimAtPath(path).IsA(UsdGeom.Mesh), path
+    for cam in ("Front", "Back", "Shoulder", "Section"):
+        assert stage.GetPrimAtPath(f"/Shot/Cams/{cam}").IsA(UsdGeom.Camera)
+    hair = stage.GetPrimAtPath("/Shot/Char/Body/Head/Hair")
+    counts = UsdGeom.BasisCurves(hair).GetCurveVertexCountsAttr().Get()
+    assert len(counts) == 1500 and set(counts) == {ch.HAIR_CVS}
+    assert hair.HasAPI(tokens.INTERPOLATION_API)
+    assert [str(t) for t in hair.GetRelationship(tokens.COLLIDERS).GetTargets()] == ["/Shot/Char/Body/Shoulders"]
+    guides = stage.GetPrimAtPath("/Shot/Sim/Guides")
+    curves = guides.GetAttribute(tokens.CLUMP_CURVES).Get()
+    ids = np.asarray(guides.GetAttribute(tokens.CLUMP_ID).Get())
+    assert len(curves) >= 30 and len(np.unique(ids)) == len(curves)
+
+
+def test_head_reads_as_a_head():
+    """Nose out in front, eye sockets in, a narrower jaw than skull, a hairline and a parting."""
+    front = ch.head_surface(np.array([[0.0, -0.12, 1.0]]) / np.hypot(0.12, 1.0))
+    eye_dir = ch.normalize(np.array([[0.33, 0.08, 0.94]]))
+    eye = ch.head_surface(eye_dir)
+    assert np.linalg.norm(front) > ch.HEAD_RADII[2] + 1.0
+    assert np.linalg.norm(eye) < np.linalg.norm(eye_dir * ch.HEAD_RADII) - 0.5  # a socket below the skull
+    skull = ch.head_surface(np.array([[1.0, 0.2, 0.0]]) / np.hypot(1.0, 0.2))
+    jaw = ch.head_surface(np.array([[1.0, -0.8, 0.0]]) / np.hypot(1.0, 0.8))
+    assert abs(jaw[0, 0]) < 0.75 * abs(skull[0, 0])
+    d = ch.root_dirs(4000)
+    assert (d[:, 1] > -0.6).all() and not ch.hairline(np.array([[0.0, 0.0, 1.0]]))[0]  # no hair on the face
+    tips_x = ch.walk(d, 30.0, 8)[:, 3, 0]  # a few CVs out: combed away from the parting
+    p = ch.head_surface(d)
+    top = d[:, 1] > 0.6
+    assert (tips_x[top & (p[:, 0] > ch.PART_X + 0.5)] > p[top & (p[:, 0] > ch.PART_X + 0.5), 0]).mean() > 0.9
+    assert (tips_x[top & (p[:, 0] < ch.PART_X - 0.5)] < p[top & (p[:, 0] < ch.PART_X - 0.5), 0]).mean() > 0.9
+
+
+def test_guides_clear_of_the_body_and_smooth(built):
+    _, stage = built
+    seq = _guides(stage)
+    flat = seq.reshape(len(seq), -1, 3)
+    assert (ch.shoulder_distance(flat.reshape(-1, 3)) > 0.3).all()
+    assert temporal.pop_report(flat, flat)["pops"] == 0
+    # C2 in time: sampled finer, second differences shrink as h^2 and third ones as h^3 (a kink in
+    # the motion would give h, a jump in acceleration h^2).
+    rest = seq[0][::6]
+    groups = np.arange(len(rest)) % len(ch.OMEGA)
+
+    def diffs(h, n):
+        frames = np.arange(6.0, 30.0 + 1e-9, h)
+        p = ch.guides_at(rest, groups, frames).reshape(len(frames), -1, 3)
+        return np.linalg.norm(np.diff(p, n=n, axis=0), axis=2).max()
+
+    assert diffs(0.25, 2) / diffs(0.125, 2) > 3.5
+    assert diffs(0.25, 3) / diffs(0.125, 3) > 6.0
+    # The head angle itself: out and back.
+    f = np.linspace(ch.FRAMES[0], ch.FRAMES[1], 2000)
+    a = ch.head_angle(f)
+    assert abs(a[0]) < 0.5 and abs(a[-1]) < 0.5 and a.max() > 0.95 * ch.WHIP
+
+
+def test_whip_spreads_guides_past_the_break_distances(built):
+    """During the whip many connectivity triangles' guides part by more than the max break distance;
+    at rest and once the hair has settled few do."""
+    _, stage = built
+    seq = _guides(stage)
+    d = ch.root_dirs(ch.GUIDES)
+    tri = connectivity.triangulate_roots(seq[0, :, 0], ch.scalp_uv(d))
+
+    def parted(p):
+        a, b, c = p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]]
+        s = np.maximum.reduce([np.linalg.norm(a - b, axis=2), np.linalg.norm(b - c, axis=2),
+                               np.linalg.norm(a - c, axis=2)])
+        return (s > ch.BREAK_DISTANCE[1]).mean()
+
+    rest, whip, settled = parted(seq[0]), max(parted(seq[i]) for i in range(10, 20)), parted(seq[-1])
+    assert whip > 0.18 and rest < 0.06 and settled < 0.06 and whip > 3 * rest
