@@ -3,8 +3,9 @@
     python samples/make_pictures.py [--hairs N] [--size PX]
 
 Builds the samples into a temp folder and renders with usdhair's preview: Figure 1 of the talk
-as three isolated off/on pairs on the character sample (each blocks one control, every other
-control stays on), the cross-section, and a contact sheet of the breaking sequence. Every figure
+as three isolated off/on pairs, each blocking one control with every other control on: (a)
+clumps and (b) breaking on the character sample, (c) collision on the shoulders sample (close-up
+and cross-section), and a contact sheet of the breaking sequence. Every figure
 quoted in docs/gallery.md comes from this run: it writes docs/images/gallery.json, and
 docs/gallery.md's figures are copied from it. --hairs / --size make a quicker, smaller run
 (for trying it out; the checked-in gallery uses the defaults).
@@ -25,6 +26,7 @@ from usdhair.kernels import temporal
 IMAGES = Path(__file__).resolve().parent.parent / "docs" / "images"
 SIZE = "480x360"
 HAIR = "/Shot/Char/Body/Head/Hair"
+SHOULDERS_HAIR = "/Shot/Char/Head/Hair"
 CHANGED = 0.05  # a pixel has changed when a channel moves by more than 5% of full scale
 SHOTS = {  # Figure 1: control, camera, frame (None: chosen by the run), colour
     "clumps": ("clumps", "/Shot/Cams/Back", 1, "none"),
@@ -40,6 +42,18 @@ def run(*argv):
     if cli.main([str(a) for a in argv]) != 0:
         sys.exit(f"failed: usdhair {' '.join(map(str, argv))}")
     print(f"usdhair {argv[0]} ... {time.perf_counter() - began:.1f} s")
+
+
+def add_cameras(shot):
+    """The shoulders sample's close-up and cross-section cameras, authored in its (temp) shot.usda."""
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(shot))
+    UsdGeom.Scope.Define(stage, "/Shot/Cams")
+    character._camera(stage, "/Shot/Cams/Shoulder", (30.0, 8.0, 42.0), (9.0, -19.0, 0.0), focal=45.0)
+    eye = (60.0, -20.0, 0.0)
+    character._camera(stage, "/Shot/Cams/Section", eye, (0.0, -22.0, 0.0), focal=50.0, near=eye[0] - 9.0)
+    stage.GetRootLayer().Save()
 
 
 def changed_in_roi(off, on):
@@ -71,16 +85,21 @@ def main(argv=None):
         facts["build_seconds"] = round(time.perf_counter() - t, 1)
         size = (args.size, args.size)
         on = preview.Source(preview.open_stage(shot), compute=True, debug=True)
-        off = {c: preview.Source(preview.controls_off(shot, c), compute=True, debug=True) for c in SHOTS}
-
-        # (c): the frame where the collision fix moves the most CVs out of the shoulders.
+        off = {c: preview.Source(preview.controls_off(shot, c), compute=True, debug=True) for c in ("clumps", "breaking")}
+        # (c) on the shoulders sample: its drape puts guides either side of the shoulder line (the
+        # character's drape gives too few cut-in CVs to see), with close-up and section cameras.
+        shoulders = sample.build_shoulders(tmp / "shoulders")
+        add_cameras(shoulders)
+        s_on = preview.Source(preview.open_stage(shoulders), compute=True, debug=True)
+        s_off = preview.Source(preview.controls_off(shoulders, "collision"), compute=True, debug=True)
         stats = {}
-        for f in list(range(1, 9)) + list(range(36, 49, 3)):
-            on.computed(float(f))
-            c = on.resolvers[0].collisions
+        for f in range(14, 35, 2):
+            s_on.computed(float(f))
+            c = s_on.resolvers[0].collisions
             stats[f] = (c["before"], c["after"])
         best = max(stats, key=lambda f: stats[f][0] - stats[f][1])
         facts["collision_frames"] = {str(f): {"before": b, "after": a} for f, (b, a) in stats.items()}
+        sides = {"clumps": (off["clumps"], on), "breaking": (off["breaking"], on), "collision": (s_off, s_on)}
 
         for name, (control, camera, frame, color) in SHOTS.items():
             frame = float(best if frame is None else frame)
@@ -88,52 +107,74 @@ def main(argv=None):
             if name == "collision":
                 views.append(("/Shot/Cams/Section", "fig1_collision_section.png"))
             for cam, image in views:
+                rendered = {}
                 for color_by in (["none", color] if color != "none" else ["none"]):
-                    pics = [preview.Picture(s, size, cam, color_by) for s in (off[control], on)]
+                    pics = [preview.Picture(s, size, cam, color_by) for s in sides[name]]
                     t = time.perf_counter()
                     pixels = preview.render_frame(pics, frame)
                     seconds = time.perf_counter() - t
                     out = IMAGES / (image if color_by == "none" else image.replace(".png", f"_{color_by}.png"))
                     preview.write_image(out, pixels)
                     w = size[0]
+                    rendered[color_by] = pixels
                     frac, roi = changed_in_roi(pixels[:, :w], pixels[:, -w:])
                     facts.setdefault(name, {})[out.name] = {"frame": frame, "camera": cam, "changed_in_roi": round(frac, 4),
                                                             "roi_pixels": roi, "render_seconds": round(seconds, 1)}
                     print(f"{out.name}: frame {frame:g}, {frac:.1%} of {roi:,} ROI pixels changed, {seconds:.1f} s")
-            d_on = on.computed(frame)[HAIR][1]
-            d_off = off[control].computed(frame)[HAIR][1]
+                if "collision" in rendered:
+                    # ROI of the collision pair: where the fix acts (red in the collision colouring), grown.
+                    from scipy import ndimage
+
+                    right = rendered["collision"][:, -w:]
+                    red = (right[..., 0] - right[..., 1]) > 0.15
+                    roi = ndimage.binary_dilation(red, iterations=max(2, w // 40))
+                    plain = rendered["none"]
+                    diff = np.abs(plain[:, :w] - plain[:, -w:]).max(axis=2) > CHANGED
+                    frac = float(diff[roi].mean()) if roi.any() else 0.0
+                    key = Path(image).name
+                    facts[name][key]["changed_in_fix_roi"] = round(frac, 4)
+                    facts[name][key]["fix_roi_pixels"] = int(roi.sum())
+                    print(f"{key}: {frac:.1%} of the {int(roi.sum()):,} pixels around the fix changed")
+            hair = HAIR if name != "collision" else SHOULDERS_HAIR
+            d_off, d_on = (s.computed(frame)[hair][1] for s in sides[name])
             facts[name]["clumped_on"], facts[name]["clumped_off"] = clumped(d_on), clumped(d_off)
             if name == "collision":
-                c = on.resolvers[0].collisions
+                c = s_on.resolvers[0].collisions
                 facts[name]["inside_before"], facts[name]["inside_after"] = c["before"], c["after"]
                 facts[name]["moved_cvs"] = int((d_on["collision"] > 0).sum())
+                facts[name]["cvs"] = int(len(d_on["collision"]))
 
         # The breaking sequence: off/on pairs in a contact sheet, and pops over every frame 1-48 on a
         # subset of hairs, for each control on against the same control off.
         counts = on.resolvers[0].counts
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
-        pick = np.concatenate([np.arange(s, s + n) for s, n in zip(starts[::POP_STRIDE], counts[::POP_STRIDE])])
+        pick = np.flatnonzero(np.repeat(np.arange(len(counts)) % POP_STRIDE == 0, counts))
         pics = [preview.Picture(s, (args.size // 2, args.size // 2), "/Shot/Cams/Back") for s in (off["breaking"], on)]
         sheet = preview.Sheet(len(SEQUENCE), pics, (args.size // 2, args.size // 2), columns=4)
-        seqs = {"on": [], **{c: [] for c in SHOTS}}
-        guides = []
+        seqs = {"on": [], "clumps": [], "breaking": [], "s_on": [], "collision": []}
+        guides, s_guides = [], []
         from pxr import UsdGeom
 
         gattr = UsdGeom.PointBased(on.stage.GetPrimAtPath("/Shot/Sim/Guides")).GetPointsAttr()
+        sattr = UsdGeom.PointBased(s_on.stage.GetPrimAtPath("/Shot/Sim/Guides")).GetPointsAttr()
+        s_counts = s_on.resolvers[0].counts
+        s_pick = np.flatnonzero(np.repeat(np.arange(len(s_counts)) % POP_STRIDE == 0, s_counts))
         t = time.perf_counter()
         for f in range(character.FRAMES[0], character.FRAMES[1] + 1):
             if f in SEQUENCE:
                 sheet.add(SEQUENCE.index(f), preview.render_frame(pics, float(f)))
             seqs["on"].append(on.computed(float(f))[HAIR][0][pick])
-            for c in SHOTS:
+            for c in ("clumps", "breaking"):
                 seqs[c].append(off[c].computed(float(f))[HAIR][0][pick])
+            seqs["s_on"].append(s_on.computed(float(f))[SHOULDERS_HAIR][0][s_pick])
+            seqs["collision"].append(s_off.computed(float(f))[SHOULDERS_HAIR][0][s_pick])
             guides.append(np.asarray(gattr.Get(f)))
+            s_guides.append(np.asarray(sattr.Get(f)))
         facts["sequence_seconds"] = round(time.perf_counter() - t, 1)
         preview.write_image(IMAGES / "fig1_breaking_sequence.png", sheet.pixels)
-        on_seq = np.asarray(seqs["on"])
         facts["pops"] = {}
         for c in SHOTS:
-            r = temporal.pop_report(on_seq, np.asarray(guides), np.asarray(seqs[c]))
+            mine, g = ("s_on", s_guides) if c == "collision" else ("on", guides)
+            r = temporal.pop_report(np.asarray(seqs[mine]), np.asarray(g), np.asarray(seqs[c]))
             facts["pops"][c] = {k: r[k] for k in ("pops", "pop_cvs", "pop_frames", "ratio")}
             print(f"pops with {c} on (vs off): {r['pops']} on {r['pop_cvs']} CVs, frames {r['pop_frames']}")
         facts["pop_sample_cvs"] = int(len(pick))
@@ -150,7 +191,6 @@ def main(argv=None):
             "--size", SIZE, "--color-by", "blend", "--quiet")
         run("preview", head, "--frame", 30, "-o", IMAGES / "head_turn_30_compare.png", "--size", "360x320",
             "--color-by", "clump", "--compare", "--quiet")
-        shoulders = sample.build_shoulders(tmp / "shoulders")
         run("preview", shoulders, "--frame", 24, "-o", IMAGES / "shoulders_24_compare.png", "--size", "360x320",
             "--compare", "collision", "--quiet")
         for stale in ("shoulders_24.png",):

@@ -69,7 +69,8 @@ def test_guides_clear_of_the_body_and_smooth(built):
     _, stage = built
     seq = _guides(stage)
     flat = seq.reshape(len(seq), -1, 3)
-    assert (ch.shoulder_distance(flat.reshape(-1, 3)) > 0.3).all()
+    for i, f in enumerate(range(ch.FRAMES[0], ch.FRAMES[1] + 1)):
+        assert (ch.shoulder_distance(flat[i], float(ch.shoulder_lift(f))) > 0.3).all()
     assert temporal.pop_report(flat, flat)["pops"] == 0
     # C2 in time: sampled finer, second differences shrink as h^2 and third ones as h^3 (a kink in
     # the motion would give h, a jump in acceleration h^2).
@@ -77,7 +78,7 @@ def test_guides_clear_of_the_body_and_smooth(built):
     groups = np.arange(len(rest)) % len(ch.OMEGA)
 
     def diffs(h, n):
-        frames = np.arange(6.0, 30.0 + 1e-9, h)
+        frames = np.arange(6.0, 46.0 + 1e-9, h)
         p = ch.guides_at(rest, groups, frames).reshape(len(frames), -1, 3)
         return np.linalg.norm(np.diff(p, n=n, axis=0), axis=2).max()
 

@@ -7,8 +7,9 @@ whip whose follow-through spreads the guides apart, for Figure 1 of the talk (do
   brow, eye sockets, nose, lips, jaw and chin, from a shaped sphere), the ears, the Scalp (the
   head's faces inside the hairline, with st) and the groom /Shot/Char/Body/Head/Hair (HAIRS render
   hairs x HAIR_CVS, in head space, combed away from a side parting and falling onto the shoulders);
-- /Shot/Char/Body/Neck and /Shot/Char/Body/Shoulders (static; the shoulders are the hair's
-  collider);
+- /Shot/Char/Body/Neck and /Shot/Char/Body/Shoulders (the hair's collider; it shrugs,
+  `shoulder_lift`, once the whip has settled: the drape changes, the guides stay clear of it and
+  hairs interpolated between guides either side of the shoulder line cut in);
 - /Shot/Sim/Guides (GUIDES x GUIDE_CVS, world space): the rest groom (`walk`) turned with the
   head (`head_angle`, a C-infinity whip: out, hold, back) plus a per-guide damped-spring
   follow-through (`follow_through`: the lengths lag, overshoot and settle, at different rates, so
@@ -45,7 +46,8 @@ HAIR_LENGTH = 34.0               # cm
 HEAD_RADII = np.array([7.6, 10.2, 9.4])   # skull ellipsoid half-axes (x, y, z), centred at the origin
 HEAD_PIVOT = np.array([0.0, -9.0, -1.5])  # the neck: the head turns about the vertical through here
 NECK = (4.6, -1.5, -6.0)         # radius, z of its axis, the height below which it pushes hair
-SHOULDERS = (6.8, -22.5, -1.0, 0.75, 10.0)  # radius, centre y, centre z, z scale (flattened), half length
+SHOULDERS = (6.8, -22.5, -4.0, 0.75, 10.0)  # radius, centre y, centre z, z scale (flattened), half length
+SHRUG = 3.5                      # cm the shoulders rise in the shrug (frames ~34-45)
 WHIP = 45.0                      # degrees the head turns
 PART_X = 2.2                     # the side parting, cm right of the middle, front to crown
 OMEGA = np.linspace(0.25, 0.9, 8)  # radians per frame: the guides' follow-through springs (8 kinds)
@@ -66,6 +68,13 @@ def head_angle(frame):
     fast whip to WHIP degrees around frame 10, a hold, and back around frame 24; C-infinity."""
     f = np.asarray(frame, dtype=np.float64)
     return WHIP * (_smooth_step((f - 10.0) / 2.2) - _smooth_step((f - 24.0) / 2.6))
+
+
+def shoulder_lift(frame):
+    """How far (cm) the shoulders have risen at a (fractional) frame: a shrug after the whip has
+    settled (up around frame 34, down around frame 45); C-infinity."""
+    f = np.asarray(frame, dtype=np.float64)
+    return SHRUG * (_smooth_step((f - 34.0) / 2.0) - _smooth_step((f - 45.0) / 2.0))
 
 
 def follow_through(frames, omega, zeta=0.4):
@@ -174,7 +183,7 @@ def comb(d):
     side = np.where(p[:, 0] >= PART_X, 1.0, -1.0)
     front = _smooth_step(d[:, 2] / 0.3)
     v = (side[:, None] * np.array([1.0, 0.0, 0.0]) * (0.3 + 0.9 * front)[:, None]
-         + np.array([0.0, 0.0, -1.0]) * (0.8 + 0.4 * front)[:, None] + np.array([0.0, -0.6, 0.0]))
+         + np.array([0.0, 0.0, -1.0]) * (0.15 + 0.9 * front)[:, None] + np.array([0.0, -0.6, 0.0]))
     n = normalize(p / HEAD_RADII ** 2)
     v = v - (v * n).sum(axis=1, keepdims=True) * n
     return normalize(v + 0.35 * n)
@@ -191,25 +200,27 @@ def _push_head(p, angle, clearance):
     return (local - HEAD_PIVOT) @ R.T + HEAD_PIVOT
 
 
-def _push_body(p, clearance):
-    """Move points (n, 3) out of the neck (below NECK's height) and the shoulders, smoothly."""
+def _push_body(p, clearance, lift=0.0):
+    """Move points (n, 3) out of the neck (below NECK's height) and the shoulders (risen by
+    lift cm), smoothly."""
     radius, zc, below = NECK
     v = np.stack([p[:, 0], np.zeros(len(p)), p[:, 2] - zc], axis=1)
     dist = np.maximum(np.linalg.norm(v, axis=1), 1e-6)
     w = _smooth_step((below - p[:, 1]) / 1.0)
     p = p + (w * _softplus(radius + clearance - dist) / dist)[:, None] * v
     radius, yc, zc, zs, _ = SHOULDERS
-    v = np.stack([np.zeros(len(p)), p[:, 1] - yc, (p[:, 2] - zc) / zs], axis=1)  # in the unflattened cylinder
+    v = np.stack([np.zeros(len(p)), p[:, 1] - yc - lift, (p[:, 2] - zc) / zs], axis=1)  # in the unflattened cylinder
     dist = np.maximum(np.linalg.norm(v, axis=1), 1e-6)
     v = v * (_softplus(radius + clearance / zs - dist) / dist)[:, None]
     return p + v * np.array([0.0, 1.0, zs])
 
 
-def shoulder_distance(points):
+def shoulder_distance(points, lift=0.0):
     """points (n, 3) -> (n,) distance (cm, approximate: in the unflattened frame) outside the
-    shoulders' capsule, negative inside."""
+    shoulders' capsule (risen by lift cm), negative inside."""
     radius, yc, zc, zs, half = SHOULDERS
-    v = np.stack([points[:, 0] - np.clip(points[:, 0], -half, half), points[:, 1] - yc, (points[:, 2] - zc) / zs], 1)
+    v = np.stack([points[:, 0] - np.clip(points[:, 0], -half, half), points[:, 1] - yc - lift,
+                  (points[:, 2] - zc) / zs], 1)
     return np.linalg.norm(v, axis=1) - radius
 
 
@@ -249,10 +260,11 @@ def walk(dirs, lengths, cvs, angle=0.0, head_clear=None, body_clear=None, wave=N
     return out
 
 
-def animate(rest, angle, lag):
+def animate(rest, angle, lag, lift=0.0):
     """The guides at a frame: the rest groom (n, cvs, 3) turned with the head by `angle` degrees
     about the neck's vertical, each CV further by lag (n, cvs) degrees (the follow-through), less
-    where it lies at the shoulders' height, then pushed out of the turned head and the body.
+    where it lies at the shoulders' height, then pushed out of the turned head and the body (its
+    shoulders risen by lift cm).
     Smooth in angle and lag: C-infinity in the frame."""
     n, cvs, _ = rest.shape
     radius, yc = SHOULDERS[0], SHOULDERS[1]
@@ -262,7 +274,7 @@ def animate(rest, angle, lag):
     R = _rot_y(held * (angle + lag)).reshape(-1, 3, 3)
     p = np.einsum("nij,nj->ni", R, rest.reshape(-1, 3) - HEAD_PIVOT) + HEAD_PIVOT
     p = _push_head(p, angle, np.full(len(p), HEAD_CLEARANCE[0]))
-    p = _push_body(p, np.full(len(p), BODY_CLEARANCE[0]))
+    p = _push_body(p, np.full(len(p), BODY_CLEARANCE[0]), lift)
     return p.reshape(n, cvs, 3)
 
 
@@ -277,7 +289,7 @@ def guides_at(rest, groups, frames):
     out = np.empty((len(frames),) + rest.shape)
     for j, f in enumerate(frames):
         angle = float(head_angle(f))
-        out[j] = animate(rest, angle, (spring[groups, j] - angle)[:, None] * reach[None, :])
+        out[j] = animate(rest, angle, (spring[groups, j] - angle)[:, None] * reach[None, :], float(shoulder_lift(f)))
     return out
 
 
@@ -388,7 +400,10 @@ def build(folder, hairs=HAIRS, hair_cvs=HAIR_CVS, guides=GUIDES, guide_cvs=GUIDE
     radius, yc, zc, zs, half = SHOULDERS
     cpts, ccounts, cidx = capsule(radius=radius, half=half)
     cpts = cpts * [1.0, 1.0, zs] + [0.0, yc, zc]
-    _mesh(stage, "/Shot/Char/Body/Shoulders", cpts, ccounts, cidx, (0.42, 0.45, 0.55))
+    shoulders = _mesh(stage, "/Shot/Char/Body/Shoulders", cpts, ccounts, cidx, (0.42, 0.45, 0.55))
+    up = shoulders.AddTranslateOp()
+    for f in frames:
+        up.Set(Gf.Vec3d(0.0, float(shoulder_lift(f)), 0.0), float(f))
 
     UsdGeom.Scope.Define(stage, "/Shot/Sim")
     gcurves = _curves(stage, "/Shot/Sim/Guides", guide_rest, 0.08, (0.9, 0.3, 0.1))
@@ -431,8 +446,8 @@ def _cameras(shot_path):
     """Author the cameras in the root layer shot.usda (small, text)."""
     stage = Usd.Stage.Open(str(shot_path))
     UsdGeom.Scope.Define(stage, "/Shot/Cams")
-    _camera(stage, "/Shot/Cams/Front", (38.0, 4.0, 82.0), (0.0, -10.0, 0.0))
-    _camera(stage, "/Shot/Cams/Back", (-34.0, 6.0, -80.0), (0.0, -12.0, 0.0))
+    _camera(stage, "/Shot/Cams/Front", (40.0, 4.0, 95.0), (0.0, -10.0, 0.0), focal=40.0)
+    _camera(stage, "/Shot/Cams/Back", (-38.0, 8.0, -95.0), (0.0, -10.0, 0.0), focal=40.0)
     _camera(stage, "/Shot/Cams/Shoulder", (20.0, 14.0, 34.0), (7.0, -17.0, 0.0), focal=45.0)
     eye = (60.0, -16.0, -1.0)
     _camera(stage, "/Shot/Cams/Section", eye, (0.0, -17.0, -1.0), focal=60.0, near=eye[0] - SECTION_X)

@@ -122,11 +122,13 @@ def _open(root, shot):
 
 
 def controls_off(stage_path, control="all"):
-    """The shot with one control blocked (CONTROLS[control], or all of them), in memory: an
-    anonymous root layer over the shot holding the blocks."""
-    if control not in COMPARE:
-        raise UsdHairError(f"--compare {control}: use one of {', '.join(COMPARE)}")
-    names = [CONTROLS[control]] if control != "all" else list(CONTROLS.values())
+    """The shot with one control blocked (CONTROLS[control], or all of them; or a tuple of
+    controls), in memory: an anonymous root layer over the shot holding the blocks."""
+    wanted = (control,) if isinstance(control, str) else tuple(control)
+    for c in wanted:
+        if c not in COMPARE:
+            raise UsdHairError(f"--compare {c}: use one of {', '.join(COMPARE)}")
+    names = list(CONTROLS.values()) if "all" in wanted else [CONTROLS[c] for c in wanted]
     guide_attrs = [n for c in names for n in c[0]]
     render_attrs = [n for c in names for n in c[1]]
     render_rels = [n for c in names for n in c[2]]

@@ -462,8 +462,14 @@ def render(camera, width, height, hair=(), meshes=(), supersample=2, light=None,
         wseg = 0.5 * (widths[seg] + widths[seg + 1]) if len(seg) else np.zeros(0)
         # Unauthored widths: a nominal 1/2000 of the scene per ribbon.
         wseg = np.where(np.isnan(wseg), float(np.linalg.norm(hi - lo)) / 2000.0, wseg)
+        s_seg, s_tri = np.arange(len(seg)), triangles
+        if camera.near > 0:  # a cross-section: what the near plane cuts away casts no shadow either
+            beyond = camera.project(points, W, H)[2] >= camera.near if len(points) else np.zeros(0, bool)
+            s_seg = np.flatnonzero(beyond[seg] | beyond[seg + 1]) if len(seg) else s_seg
+            vb = camera.project(vertices, W, H)[2] >= camera.near if len(vertices) else np.zeros(0, bool)
+            s_tri = triangles[vb[triangles].any(axis=1)] if len(triangles) else triangles
         for d in (key, rim_dir) if rim else (key,):
-            maps.append(LightMaps(d, (points, seg, wseg, seg_len), (vertices, triangles), lo, hi))
+            maps.append(LightMaps(d, (points, seg[s_seg], wseg[s_seg], seg_len[s_seg]), (vertices, s_tri), lo, hi))
     if len(rows_h):
         k = hit[rows_h]
         t = param.reshape(-1)[rows_h].astype(np.float64)[:, None]
