@@ -53,6 +53,7 @@ def add_cameras(shot):
     character._camera(stage, "/Shot/Cams/Shoulder", (30.0, 8.0, 42.0), (9.0, -19.0, 0.0), focal=45.0)
     eye = (60.0, -20.0, 0.0)
     character._camera(stage, "/Shot/Cams/Section", eye, (0.0, -22.0, 0.0), focal=50.0, near=eye[0] - 9.0)
+    character._camera(stage, "/Shot/Cams/SectionClose", eye, (0.0, -17.0, 0.0), focal=150.0, near=eye[0] - 9.0)
     stage.GetRootLayer().Save()
 
 
@@ -105,7 +106,8 @@ def main(argv=None):
             frame = float(best if frame is None else frame)
             views = [(camera, f"fig1_{name}.png")]
             if name == "collision":
-                views.append(("/Shot/Cams/Section", "fig1_collision_section.png"))
+                views += [("/Shot/Cams/Section", "fig1_collision_section.png"),
+                          ("/Shot/Cams/SectionClose", "fig1_collision_section_close.png")]
             for cam, image in views:
                 rendered = {}
                 for color_by in (["none", color] if color != "none" else ["none"]):

@@ -18,6 +18,7 @@ Meshes are opaque: a depth map along each light gives their shadows (on hair and
 Hair is shaded Kajiya-Kay, meshes Lambert (smooth vertex normals, two-sided).
 """
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -109,13 +110,15 @@ def _axes(up_axis):
 # --------------------------------------------------------------------------- rasterization kernels
 
 @njit(cache=True, nogil=True)
-def raster_segments(x, y, z, half, seg, depth, ident, param, id_base, near=0.0):
+def raster_segments(x, y, z, half, seg, depth, ident, param, id_base, near=0.0, row0=0, row1=-1):
     """Z-buffer thick round-capped lines. x, y (P,) pixel coords, z (P,) depth (> 0 in front),
     half (P,) half-width in pixels; seg (S,) int64 first CV of each segment (CV seg[k] to
     seg[k] + 1). depth (H, W) float32, ident (H, W) int64, param (H, W) float32 are updated in
     place where a segment is nearer (and not nearer than `near`): ident = id_base + k, param =
-    the segment parameter t."""
+    the segment parameter t. Only rows row0 .. row1 - 1 are drawn (row1 < 0: to the last), so
+    that threads can share the image by bands."""
     h, w = depth.shape
+    top = h if row1 < 0 else min(row1, h)
     for k in range(len(seg)):
         a = seg[k]
         b = a + 1
@@ -123,8 +126,8 @@ def raster_segments(x, y, z, half, seg, depth, ident, param, id_base, near=0.0):
             continue
         x0, y0, x1, y1 = x[a], y[a], x[b], y[b]
         r = max(half[a], half[b])
-        ymin = max(int(np.floor(min(y0, y1) - r)), 0)
-        ymax = min(int(np.ceil(max(y0, y1) + r)), h - 1)
+        ymin = max(int(np.floor(min(y0, y1) - r)), row0)
+        ymax = min(int(np.ceil(max(y0, y1) + r)), top - 1)
         bx0 = max(int(np.floor(min(x0, x1) - r)), 0)
         bx1 = min(int(np.ceil(max(x0, x1) + r)), w - 1)
         if ymin > ymax or bx0 > bx1:
@@ -213,6 +216,13 @@ def splat_segments(gx, gy, gz, amount, seg, grid):
                 grid[ix, iy, iz] += share
 
 
+def _banded(kernel, args, rows, threads=2):
+    """Run a raster kernel (its last two arguments row0, row1) on `threads` bands of rows at once."""
+    cuts = np.linspace(0, rows, threads + 1).astype(int)
+    with ThreadPoolExecutor(threads) as pool:
+        list(pool.map(lambda i: kernel(*args, int(cuts[i]), int(cuts[i + 1])), range(threads)))
+
+
 # --------------------------------------------------------------------------- shadows
 
 class LightMaps:
@@ -242,8 +252,13 @@ class LightMaps:
             sigma = -np.log1p(-opacity)
             # optical depth per segment: its covered fraction of a texel, times -ln(1 - opacity)
             amount = (sigma * seg_width * seg_length / texel).astype(np.float64)
-            grid = np.zeros(OPACITY_MAP, dtype=np.float32)
-            splat_segments(g[:, 0], g[:, 1], g[:, 2], amount, seg, grid)
+            cuts = (0, len(seg) // 2, len(seg))  # two threads, a grid each (the kernel releases the GIL)
+            grids = [np.zeros(OPACITY_MAP, dtype=np.float32) for _ in range(2)]
+            gx, gy, gz = (np.ascontiguousarray(g[:, i]) for i in range(3))
+            with ThreadPoolExecutor(2) as pool:
+                list(pool.map(lambda i: splat_segments(gx, gy, gz, amount[cuts[i]:cuts[i + 1]], seg[cuts[i]:cuts[i + 1]],
+                                                       grids[i]), range(2)))
+            grid = grids[0] + grids[1]
             grid = ndimage.uniform_filter(grid, size=(3, 3, 1), mode="constant")
             optical = np.zeros((OPACITY_MAP[0], OPACITY_MAP[1], OPACITY_MAP[2] + 1), dtype=np.float32)
             np.cumsum(grid, axis=2, out=optical[:, :, 1:])
@@ -431,6 +446,8 @@ def render(camera, width, height, hair=(), meshes=(), supersample=2, light=None,
     s = int(supersample)
     W, H = width * s, height * s
     key, rim_dir = default_lights(camera)
+    if camera.near > 0:  # a cross-section: light it from the camera, through the cut
+        key = normalize(0.2 * camera.right + 0.25 * camera.up + camera.back)
     if light is not None:
         key = normalize(np.asarray(light, dtype=np.float64))
     points, counts, widths, colors = _merge_hair(hair)
@@ -445,7 +462,7 @@ def render(camera, width, height, hair=(), meshes=(), supersample=2, light=None,
         pixel = camera.pixel_size(points, height)
         w = np.where(np.isnan(widths), pixel, np.maximum(widths, 0.0))
         half = 0.5 * s * np.maximum(w / pixel, MIN_WIDTH_PIXELS)
-        raster_segments(x, y, z, half, seg, depth, ident, param, 0, camera.near)
+        _banded(raster_segments, (x, y, z, half, seg, depth, ident, param, 0, camera.near), H)
     if len(triangles):
         x, y, z = camera.project(vertices, W, H)
         raster_triangles(x, y, z, triangles, depth, ident, bary, len(seg), camera.near)
