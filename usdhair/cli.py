@@ -3,29 +3,43 @@
 import argparse
 import json
 import math
+import re
 import sys
 from pathlib import Path
 
-from . import plugin
+# Only light imports here: `usdhair --help`, `--version` and `plugin-path` must answer at once. Every
+# command imports what it needs (pxr, numpy, scipy, the resolver) inside main()'s try, so an
+# interrupt during those imports is the one-line message too. (paths imports no pxr.)
+from . import __version__, paths, plugin
 from .errors import UsdHairError
 
 
+_NUMBER = r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*"
+_RANGE = re.compile(f"^{_NUMBER}(?:-{_NUMBER})?$")
+FRAMES_HELP = ("inclusive frame range START-END (e.g. 1-48), or one frame N; write a negative start with '=': "
+               "--frames=-5-10; fractional ends round inward; the range must lie within the guides' time samples "
+               "(default: the stage's start-end time codes)")
+
+
 def _frames(text):
-    try:
-        start, _, end = text.partition("-")
-        return (float(start), float(end or start))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not START-END (e.g. 1-24)") from None
+    """'START-END' or 'N' -> (start, end) floats; ValueError on anything else (nan, inf, '3-')."""
+    found = _RANGE.match(text)
+    if not found:
+        raise ValueError(text)
+    start = float(found[1])
+    return (start, float(found[2]) if found[2] is not None else start)
 
 
 def _parser():
     parser = argparse.ArgumentParser(prog="usdhair", description="Dynamic hair interpolation for USD.")
+    parser.add_argument("--version", action="version", version=f"usdhair {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     res = sub.add_parser("resolve", help="interpolate render hairs over a frame range into an output layer")
     res.add_argument("stage", nargs="?", help="shot stage (default: build and resolve the bundled sample)")
     res.add_argument("-o", "--output", help="output layer (.usdc); default hair.usdc beside the stage")
-    res.add_argument("--frames", type=_frames, help="inclusive START-END (default: the stage's time codes)")
+    # Parsed in _resolve, not by argparse, so that a bad range is a one-line error.
+    res.add_argument("--frames", metavar="START-END", help=FRAMES_HELP)
     res.add_argument("--prim", action="append", default=[], metavar="PATH",
                      help="render prim to resolve (repeatable; default: every prim with HairInterpolationAPI)")
     res.add_argument("--stats", metavar="FILE.json",
@@ -76,7 +90,7 @@ def _parser():
     pre.add_argument("--output-layer", metavar="OUT.usdc", help="resolve output to sublayer over the shot (in memory)")
     when = pre.add_mutually_exclusive_group(required=True)
     when.add_argument("--frame", metavar="N", help="frame to render")
-    when.add_argument("--frames", type=_frames, metavar="A-B",
+    when.add_argument("--frames", metavar="A-B",
                       help="inclusive range of frames to render, one image each: -o needs #### (frame.####.png)")
     pre.add_argument("-o", "--output", required=True, metavar="IMAGE",
                      help="image to write (.png, .exr, .jpg); a run of # is the zero-padded frame number")
@@ -164,23 +178,16 @@ def _clump(args):
 def _resolve(args):
     from .resolver import resolve
 
+    frames = _parsed("--frames", args.frames, _frames, "a frame range START-END (e.g. 1-48, or --frames=-5-10)")
     stage = args.stage
     if stage is None:
         from . import sample
 
-        folder = Path.cwd() / "usdhair_sample"
-        if not args.quiet:
-            print(f"no STAGE given: building the bundled sample in {folder}", file=sys.stderr)
-        stage = sample.build(folder)
+        stage = sample.reuse_or_build(Path.cwd() / "usdhair_sample",
+                                      None if args.quiet else lambda line: print(f"no STAGE given: {line}", file=sys.stderr))
     output = Path(args.output) if args.output else Path(stage).with_name("hair.usdc")
-    stats = Path(args.stats).absolute() if args.stats else None
-    if stats is not None and not stats.parent.is_dir():
-        raise UsdHairError(f"{stats}: folder {stats.parent} does not exist")
-    report = resolve(stage, output, frames=args.frames, prims=args.prim, progress=not args.quiet,
-                     debug_primvars=args.debug_primvars, layer_onto=args.layer_onto)
-    if stats is not None:
-        stats.write_text(json.dumps({"output": str(report.output), "frames": report.frames,
-                                     "collisions": report.collisions}, indent=1) + "\n")
+    report = resolve(stage, output, frames=frames, prims=args.prim, progress=not args.quiet,
+                     debug_primvars=args.debug_primvars, layer_onto=args.layer_onto, stats=args.stats)
     unresolved = [c for c in report.collisions if c["after"]]
     for c in unresolved:  # a warning even with --quiet: the result still penetrates there
         why = (f"{c['unresolved']} of them because their dominant guide penetrates the collider there"
@@ -197,11 +204,14 @@ def _resolve(args):
         print(f"wrote {report.output}: {len(report.prims)} prim(s), {report.points_per_frame:,} points x "
               f"{len(report.frames)} frames ({report.frames[0]}-{report.frames[-1]}), {per_frame:.2f} s/frame")
         if report.layered is not None:
-            print(f"wrote {report.layered}: the hair layered onto {args.layer_onto}; view it with\n"
-                  f"  PXR_PLUGINPATH_NAME={plugin.PLUGIN_DIR} usdview {report.layered}")
-        elif args.stage is None:
-            print(f"view it layered onto the shot:\n  PXR_PLUGINPATH_NAME={plugin.PLUGIN_DIR} "
-                  f"usdview {Path(stage).with_name('shot_hair.usda')}")
+            print(f"wrote {report.layered}: the hair layered onto {args.layer_onto}")
+        shown = report.layered or (Path(stage).with_name("shot_hair.usda") if args.stage is None else None)
+        if shown is not None:
+            print(f"view it in usdview (part of an OpenUSD build or of a DCC; usd-core has none):\n"
+                  f"  PXR_PLUGINPATH_NAME={plugin.PLUGIN_DIR} usdview {shown}\n"
+                  f"or render a frame with this package alone:\n"
+                  f"  usdhair preview {stage} --output-layer {report.output} "
+                  f"--frame {report.frames[len(report.frames) // 2]} -o frame.png")
     return 0
 
 
@@ -212,7 +222,7 @@ def _preview(args):
 
     began = time.perf_counter()
     if args.frames is not None:
-        start, end = args.frames
+        start, end = _parsed("--frames", args.frames, _frames, "a frame range A-B (e.g. 1-48, or --frames=-5-10)")
         frames = list(range(math.ceil(start), math.floor(end) + 1)) if end >= start else []
         if not frames:
             raise UsdHairError(f"--frames {start:g}-{end:g}: no whole frame in that range")
@@ -248,8 +258,8 @@ def _check(args):
         print(json.dumps({"findings": [f.as_dict() for f in findings], "unreadable": failed,
                           "errors": errors, "warnings": warnings}, indent=1))
     else:
-        for f in failed:
-            print(f"{f['stage']}: error: {f['message']}")
+        for f in failed:  # the message names the stage first: say it once
+            print(f"{f['stage']}: error: {f['message'].removeprefix(f['stage'] + ': ')}")
         for f in findings:
             print(f.line())
         print(f"usdhair check: {len(args.stages)} stage(s), {errors} error(s), {warnings} warning(s)", file=sys.stderr)
@@ -259,6 +269,7 @@ def _check(args):
 def main(argv=None):
     """Run the CLI; returns the exit code (errors print one line, no traceback)."""
     args = _parser().parse_args(argv)
+    restore = paths.raise_on_termination()  # SIGTERM/SIGHUP unwind like SIGINT: temporary files are removed
     try:
         if args.command == "check":
             return _check(args)
@@ -280,3 +291,8 @@ def main(argv=None):
     except KeyboardInterrupt:
         print("usdhair: interrupted; the previous output is untouched", file=sys.stderr)
         return 130
+    except paths.Terminated as exc:
+        print(f"usdhair: stopped by {exc.name}; the previous output is untouched", file=sys.stderr)
+        return 128 + exc.signum
+    finally:
+        restore()

@@ -426,14 +426,14 @@ def sequence(stage_path, pattern, frames, output_layer=None, camera=None, size=(
     for p in pics:
         p.source.check_frames(frames)
     sheet = Sheet(len(frames), pics, size, columns) if contact_sheet is not None else None
-    bar = Progress(len(frames), "rendering", progress and len(frames) > 1)
     last = None
-    for i, (frame, path) in enumerate(zip(frames, paths)):
-        last = render_frame(pics, frame)
-        write_image(path, last)
-        if sheet is not None:
-            sheet.add(i, last)
-        bar.update(i + 1)
+    with Progress(len(frames), "rendering", progress and len(frames) > 1) as bar:
+        for i, (frame, path) in enumerate(zip(frames, paths)):
+            last = render_frame(pics, frame)
+            write_image(path, last)
+            if sheet is not None:
+                sheet.add(i, last)
+            bar.update(i + 1)
     if sheet is not None:
         write_image(contact_sheet, sheet.pixels)
         return [last, sheet.pixels]

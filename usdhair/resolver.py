@@ -5,6 +5,7 @@ then builds the guide table (origins and frames along the guides), runs the
 weight pipeline and transfers the guides' motion to the render CVs.
 """
 
+import json
 import sys
 import time
 from dataclasses import dataclass
@@ -12,7 +13,9 @@ from pathlib import Path
 
 import numpy as np
 from pxr import Usd, UsdGeom
+from tqdm import tqdm
 
+from . import paths
 from . import stage as io
 from . import tokens
 from .errors import UsdHairError
@@ -198,7 +201,11 @@ class PrimResolver:
         return w(0, self.bary.shape[1]) if callable(w) else w
 
     def frame_range(self, stage, frames_arg):
-        return io.frame_range(stage, self.guides, frames_arg)
+        """The frames to resolve (io.frame_range), with the render and guides topology fixed over them."""
+        frames = io.frame_range(stage, self.guides, frames_arg)
+        io.fixed_counts(self.render, self.counts, (frames[0], frames[-1]))
+        io.fixed_counts(self.guides, self.guide_counts, (frames[0], frames[-1]))
+        return frames
 
     def guide_points(self, frame):
         """(Pg, 3) the guides at `frame`, in the render prim's space, pulled toward their clump curves."""
@@ -270,22 +277,42 @@ class Report:
 
 
 class Progress:
-    """A one-line progress bar on stderr."""
+    """Progress of a multi-frame run on stderr: a tqdm bar on a terminal; else (a log, a pipe)
+    one plain line at every tenth of the frames and at the end; nothing when not enabled.
 
-    def __init__(self, total, label, enabled=True, width=30):
-        self.total, self.label, self.enabled, self.width = total, label, enabled, width
+    Use it as a context manager: leaving it, also on an error or an interrupt, ends the bar's
+    line, so whatever is printed next (``usdhair: error: ...``) starts a line of its own.
+    """
+
+    def __init__(self, total, label, enabled=True, stream=None):
+        self.total, self.label = max(int(total), 1), label
+        self.stream = sys.stderr if stream is None else stream
+        tty = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
+        self.bar = tqdm(total=total, desc=label, unit="frame", file=self.stream, leave=True,
+                        dynamic_ncols=True) if tty else None
+        self.plain = enabled and not tty
         self.start = time.perf_counter()
+        self.shown = 0
 
     def update(self, done):
-        if not self.enabled:
-            return
-        filled = int(self.width * done / max(self.total, 1))
-        elapsed = time.perf_counter() - self.start
-        sys.stderr.write(f"\r{self.label} [{'#' * filled}{'.' * (self.width - filled)}] {done}/{self.total} "
-                         f"frames {elapsed:.1f}s")
-        if done == self.total:
-            sys.stderr.write("\n")
-        sys.stderr.flush()
+        """`done` of `total` frames are finished."""
+        if self.bar is not None:
+            self.bar.update(done - self.bar.n)
+        elif self.plain and (done == self.total or 10 * done // self.total > 10 * self.shown // self.total):
+            self.shown = done
+            self.stream.write(f"{self.label}: {done}/{self.total} frames, {time.perf_counter() - self.start:.1f} s\n")
+            self.stream.flush()
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
 
 
 def layered_root_path(output, shot_path):
@@ -293,7 +320,8 @@ def layered_root_path(output, shot_path):
     return Path(output).absolute().parent / f"{Path(shot_path).stem}_hair.usda"
 
 
-def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_primvars=False, layer_onto=None):
+def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_primvars=False, layer_onto=None,
+            stats=None):
     """Resolve render hairs and write the output layer.
 
     stage_path: the shot; output: the layer to write (.usdc by default); frames: (start, end)
@@ -302,28 +330,29 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
     debug_primvars: also write, per render CV, the effective clump blend, the dominant guide's
     clump id, an indexed displayColor showing both, and (with colliders) the collision blend;
     layer_onto: a shot layer: also write, beside the output, SHOTNAME_hair.usda sublayering
-    the output above that shot (Report.layered), never over the shot itself.
+    the output above that shot (Report.layered), never over the shot itself; stats: also
+    write the per-frame collision counts as JSON to this file.
+    Every path written is checked (paths.plan_outputs) before any frame is computed.
     Returns a Report. Raises UsdHairError on bad input; the output path is then untouched.
     """
     began = time.perf_counter()
     stage = io.open_stage(stage_path)
-    io.refuse_input_layer(stage, output, "resolve")
-    shot, layered = None, None
-    if layer_onto is not None:
-        shot = io.open_stage(layer_onto)
-        layered = layered_root_path(output, layer_onto)
-        for read in (stage, shot):
-            io.refuse_input_layer(read, layered, "--layer-onto root")
+    shot = io.open_stage(layer_onto) if layer_onto is not None else None
+    planned = paths.plan_outputs(
+        [stage, shot], {"output layer": output, "--stats file": stats,
+                        "--layer-onto root": None if shot is None else layered_root_path(output, layer_onto)},
+        files=("--stats file",))
+    output, stats, layered = (planned.get(k) for k in ("output layer", "--stats file", "--layer-onto root"))
     resolvers = [PrimResolver(p) for p in io.render_prims(stage, prims)]
     frame_list = resolvers[0].frame_range(stage, frames)
     for r in resolvers[1:]:
         r.frame_range(stage, (frame_list[0], frame_list[-1]))
-    bar = Progress(len(frame_list), f"resolving {len(resolvers)} prim(s)", progress)
     if debug_primvars:
         for r in resolvers:
             r.enable_debug()
     collisions = []
-    with OutputLayer(output, stage, frame_list, [r.path for r in resolvers]) as out:
+    with OutputLayer(output, stage, frame_list, [r.path for r in resolvers]) as out, \
+            Progress(len(frame_list), f"resolving {len(resolvers)} prim(s)", progress) as bar:
         for i, frame in enumerate(frame_list):
             for r in resolvers:
                 out.write(r.path, frame, r.points(frame), r.pad)
@@ -335,5 +364,8 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
             bar.update(i + 1)
     if shot is not None:
         write_layered_root(layered, out.path, shot)
+    if stats is not None:
+        paths.write_text(stats, json.dumps({"output": str(out.path), "frames": frame_list, "collisions": collisions},
+                                           indent=1) + "\n", "--stats file")
     return Report(out.path, [str(r.path) for r in resolvers], frame_list,
                   sum(int(r.counts.sum()) for r in resolvers), time.perf_counter() - began, collisions, layered)
