@@ -37,6 +37,30 @@ def _parser():
                      help="also write SHOT_hair.usda beside the output: the output sublayered over the shot, "
                           "with its time metadata, defaultPrim, upAxis and metersPerUnit (open it in usdview)")
     res.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    res.add_argument("--chunk-size", type=int, metavar="N",
+                     help="resolve in chunks of N frames as Dask tasks, written under OUT.chunks/ and published "
+                          "as one value-clip set at OUT (see docs/farm.md)")
+    farm = res.add_mutually_exclusive_group()
+    farm.add_argument("--workers", type=int, default=2, metavar="K",
+                      help="with --chunk-size: a local cluster of K worker processes (default 2)")
+    farm.add_argument("--scheduler", metavar="ADDRESS",
+                      help="with --chunk-size: a running Dask scheduler (e.g. tcp://host:8786) instead")
+
+    sti = sub.add_parser("stitch", help="publish chunk layers of usdhair resolve --frames as one USD value-clip set "
+                                        "(OUT, OUT.topology.usda, OUT.manifest.usda)")
+    sti.add_argument("output", metavar="OUT.usda", help="the clip set to write; layer it over the shot")
+    sti.add_argument("chunks", nargs="+", metavar="CHUNK", help="chunk layers, in any order")
+    sti.add_argument("--frames", type=_frames, help="refuse unless the chunks cover exactly START-END")
+    sti.add_argument("--quiet", action="store_true", help="no summary")
+
+    pla = sub.add_parser("plan", help="print the farm's command lines: one resolve per frame chunk, then the stitch")
+    pla.add_argument("stage", help="shot stage")
+    pla.add_argument("-o", "--output", required=True, metavar="OUT.usda", help="the clip set the stitch will write")
+    pla.add_argument("--chunk-size", type=int, required=True, metavar="N", help="frames per chunk")
+    pla.add_argument("--frames", type=_frames, help="inclusive START-END (default: the stage's time codes)")
+    pla.add_argument("--prim", action="append", default=[], metavar="PATH", help="render prim (repeatable)")
+    pla.add_argument("--format", choices=["shell", "json"], default="shell",
+                     help="shell: one command per line, in order; json: the chunks and the stitch as argv lists")
 
     con = sub.add_parser("connect", help="write the guides' connectivity mesh and hair:connectivity into a layer "
                                          "of its own (the stage is never modified)")
@@ -152,6 +176,27 @@ def _clump(args):
     return 0
 
 
+def _stitch(args):
+    from .farm import stitch
+
+    report = stitch(args.output, args.chunks, frames=args.frames)
+    if not args.quiet:
+        for p in report.swept:
+            print(f"removed {p}: left by a killed writer")
+        print(f"wrote {report.output} (+ {report.topology.name}, {report.manifest.name}): {len(report.chunks)} "
+              f"chunk(s), frames {report.frames[0]}-{report.frames[1]}, clip set on {report.clip_prim}; "
+              "layer it over the shot")
+    return 0
+
+
+def _plan(args):
+    from .farm import plan, shell_lines
+
+    planned = plan(args.stage, args.output, args.chunk_size, frames=args.frames, prims=args.prim)
+    print(json.dumps(planned, indent=1) if args.format == "json" else "\n".join(shell_lines(planned)))
+    return 0
+
+
 def _resolve(args):
     from .resolver import resolve
 
@@ -167,8 +212,16 @@ def _resolve(args):
     stats = Path(args.stats).absolute() if args.stats else None
     if stats is not None and not stats.parent.is_dir():
         raise UsdHairError(f"{stats}: folder {stats.parent} does not exist")
-    report = resolve(stage, output, frames=args.frames, prims=args.prim, progress=not args.quiet,
-                     debug_primvars=args.debug_primvars, layer_onto=args.layer_onto)
+    if args.chunk_size is not None:
+        from .farm import resolve_chunked
+
+        report = resolve_chunked(stage, output, args.chunk_size, frames=args.frames, prims=args.prim,
+                                 workers=None if args.scheduler else args.workers, scheduler=args.scheduler,
+                                 progress=not args.quiet, debug_primvars=args.debug_primvars,
+                                 layer_onto=args.layer_onto)
+    else:
+        report = resolve(stage, output, frames=args.frames, prims=args.prim, progress=not args.quiet,
+                         debug_primvars=args.debug_primvars, layer_onto=args.layer_onto)
     if stats is not None:
         stats.write_text(json.dumps({"output": str(report.output), "frames": report.frames,
                                      "collisions": report.collisions}, indent=1) + "\n")
@@ -187,6 +240,10 @@ def _resolve(args):
         per_frame = report.seconds / len(report.frames)
         print(f"wrote {report.output}: {len(report.prims)} prim(s), {report.points_per_frame:,} points x "
               f"{len(report.frames)} frames ({report.frames[0]}-{report.frames[-1]}), {per_frame:.2f} s/frame")
+        if args.chunk_size is not None:
+            setup = sorted(c["setup"] for c in report.chunks)[len(report.chunks) // 2]
+            print(f"  as a value-clip set of {len(report.chunks)} chunk(s) in {report.folder} "
+                  f"(median setup {setup:.1f} s per chunk)")
         if report.layered is not None:
             print(f"wrote {report.layered}: the hair layered onto {args.layer_onto}; view it with\n"
                   f"  PXR_PLUGINPATH_NAME={plugin.PLUGIN_DIR} usdview {report.layered}")
@@ -253,6 +310,10 @@ def main(argv=None):
             return _clump(args)
         if args.command == "preview":
             return _preview(args)
+        if args.command == "stitch":
+            return _stitch(args)
+        if args.command == "plan":
+            return _plan(args)
         return _resolve(args)
     except UsdHairError as exc:
         print(f"usdhair: error: {exc}", file=sys.stderr)
