@@ -26,6 +26,7 @@ from .errors import UsdHairError
 
 KEYWORD = tokens.VALIDATION_KEYWORD
 OUTPUT_DOC_PREFIX = "usdhair resolve of "  # output.OutputLayer's layer documentation
+STITCH_DOC_PREFIX = "usdhair stitch of "  # farm.stitch's clip set: its samples come through value clips
 
 _Error = UsdValidation.ValidationErrorType.Error
 _Warn = UsdValidation.ValidationErrorType.Warn
@@ -221,7 +222,7 @@ def _output_layers(stage):
     """The usdhair output layers among the root layer's sublayers (by their documentation)."""
     found = []
     for layer in stage.GetLayerStack(includeSessionLayers=False):
-        if layer.documentation.startswith(OUTPUT_DOC_PREFIX):
+        if layer.documentation.startswith((OUTPUT_DOC_PREFIX, STITCH_DOC_PREFIX)):
             found.append(layer)
     return found
 
@@ -249,16 +250,22 @@ def resolved_output(stage, time_range=None):
             err(f"frames {start:g}-{end:g} reach outside the shot's {stage.GetStartTimeCode():g}-"
                 f"{stage.GetEndTimeCode():g}", kind=_Warn)
         frames = set(range(int(np.ceil(start)), int(np.floor(end)) + 1))
+        stitched = layer.documentation.startswith(STITCH_DOC_PREFIX)
+        specs = Sdf.Layer.FindOrOpenRelativeToLayer(layer, layer.subLayerPaths[0]) if stitched else layer
         overs = []
-        layer.Traverse(Sdf.Path.absoluteRootPath,
+        specs.Traverse(Sdf.Path.absoluteRootPath,
                        lambda p: overs.append(p) if p.IsPrimPropertyPath() and p.name == "points" else None)
         if not overs:
             err("no points; not a resolved output")
         for points_path in overs:
             prim_path = points_path.GetPrimPath()
             extent_path = prim_path.AppendProperty("extent")
-            p_times = set(layer.ListTimeSamplesForPath(points_path))
-            e_times = set(layer.ListTimeSamplesForPath(extent_path))
+            if stitched:  # the clips' samples, as composed
+                p_times, e_times = (set(stage.GetAttributeAtPath(p).GetTimeSamples()) if stage.GetAttributeAtPath(p)
+                                    else set() for p in (points_path, extent_path))
+            else:
+                p_times = set(layer.ListTimeSamplesForPath(points_path))
+                e_times = set(layer.ListTimeSamplesForPath(extent_path))
             missing = sorted(frames - p_times)
             if missing:
                 err(f"{points_path}: no time sample at frame(s) {', '.join(f'{f:g}' for f in missing[:5])}"
@@ -395,7 +402,7 @@ def open_for_check(path, shot=None):
     out = Sdf.Layer.FindOrOpen(str(Path(path).absolute()))
     if out is None:
         raise UsdHairError(f"{path}: cannot open layer")
-    if not out.documentation.startswith(OUTPUT_DOC_PREFIX):
+    if not out.documentation.startswith((OUTPUT_DOC_PREFIX, STITCH_DOC_PREFIX)):
         raise UsdHairError(f"{path}: not a usdhair resolve output (its documentation does not start with "
                            f"'{OUTPUT_DOC_PREFIX.strip()}'); --shot takes the output of usdhair resolve")
     root = Sdf.Layer.CreateAnonymous("usdhair_check.usda")
