@@ -959,6 +959,94 @@ def report(res, args):
     print("(medians are over the repeats/frames named; the machine is shared, so expect noise)")
 
 
+# --------------------------------------------------------------------------- --farm: frame chunks on Dask
+
+FARM_SINGLE = """
+import json, sys, time
+t = time.perf_counter()
+from usdhair import farm
+imported = time.perf_counter() - t
+r = farm.resolve_chunk(sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]))
+print(json.dumps({**r, "import": imported}))
+"""
+
+
+def _children_cpu():
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _self_cpu():
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
+
+
+def farm_bench(args):
+    """1 process vs a local Dask cluster of 2 workers on the standard case: wall, CPU, per-chunk setup.
+
+    The single run is a fresh `python` resolving frames 1-F into one layer (2 threads); the farm
+    run is usdhair.farm.resolve_chunked with chunks of F/2 frames on 2 spawned worker processes
+    (1 thread each), stitched. CPU counts every process (this one, the workers, the child)."""
+    from usdhair import farm
+
+    n = args.farm_frames
+    chunk = max(1, n // 2)
+    tmp = tempfile.TemporaryDirectory(prefix="usdhair-farm-", dir=args.tmpdir)
+    folder = Path(tmp.name)
+    stage_path = folder / "shot.usdc"
+    t, facts = timed(build_stage, stage_path, args.hairs, args.hair_cvs, args.guides, args.guide_cvs,
+                     max(args.stage_frames, n))
+    print(f"farm benchmark: {args.hairs:,} hairs x {args.hair_cvs} CVs, {args.guides:,} guides; frames 1-{n}, "
+          f"chunks of {chunk}; built the shot in {t:.1f} s; repeat {args.repeat}, commit {environment()['commit']}")
+    single, farmed = [], []
+    for rep in range(args.repeat):
+        cpu0, t0 = _children_cpu(), time.perf_counter()
+        proc = subprocess.run([sys.executable, "-c", FARM_SINGLE, str(stage_path), str(folder / "single.usdc"),
+                               "1", str(n)], capture_output=True, text=True)
+        if proc.returncode != 0:
+            raise RuntimeError(f"single resolve failed:\n{proc.stderr.strip()}")
+        r = json.loads(proc.stdout.strip().splitlines()[-1])
+        r.update(wall=time.perf_counter() - t0, cpu_all=_children_cpu() - cpu0)
+        single.append(r)
+        cpu0, self0, t0 = _children_cpu(), _self_cpu(), time.perf_counter()
+        report = farm.resolve_chunked(stage_path, folder / "farm.usda", chunk, frames=(1, n), workers=2)
+        wall = time.perf_counter() - t0
+        farmed.append({"wall": wall, "cpu_all": _children_cpu() - cpu0 + _self_cpu() - self0,
+                       "chunks": report.chunks})
+        setups = ", ".join(f"{x['setup']:.1f}" for x in report.chunks)
+        cpus = ", ".join(f"{x['cpu']:.1f}" for x in report.chunks)
+        print(f"  run {rep + 1}: 1 process {r['wall']:.1f} s wall, {r['cpu_all']:.1f} s CPU (setup {r['setup']:.1f} s); "
+              f"2 workers {wall:.1f} s wall, {farmed[-1]['cpu_all']:.1f} s CPU (chunk setups {setups} s, "
+              f"chunk CPU {cpus} s)")
+        sys.stdout.flush()
+    setups = [x["setup"] for f in farmed for x in f["chunks"]]
+    per_frame_2 = [(x["seconds"] - x["setup"]) / (x["frames"][1] - x["frames"][0] + 1) for f in farmed for x in f["chunks"]]
+    per_frame_1 = [(r["seconds"] - r["setup"]) / n for r in single]
+    res = {"frames": n, "chunk_size": chunk,
+           "single": {"wall": median([r["wall"] for r in single]), "cpu": median([r["cpu_all"] for r in single]),
+                      "setup": median([r["setup"] for r in single]), "import": median([r["import"] for r in single]),
+                      "per_frame": median(per_frame_1)},
+           "two_workers": {"wall": median([f["wall"] for f in farmed]), "cpu": median([f["cpu_all"] for f in farmed]),
+                           "chunk_setup": median(setups),
+                           "per_frame_per_worker": median(per_frame_2)}}
+    s1, w2 = res["single"], res["two_workers"]
+    rows = [("1 process: wall / CPU", f"{s1['wall']:.1f} / {s1['cpu']:.1f} s", "", ""),
+            ("  its setup / marginal per frame (2 threads)", f"{s1['setup']:.2f} / {s1['per_frame']:.3f} s", "", ""),
+            ("2 workers: wall / CPU (incl. cluster start)", f"{w2['wall']:.1f} / {w2['cpu']:.1f} s", "", ""),
+            ("  per-chunk setup / marginal per frame (1 thread)",
+             f"{w2['chunk_setup']:.2f} / {w2['per_frame_per_worker']:.3f} s", "", ""),
+            ("speed-up, wall", f"{s1['wall'] / w2['wall']:.2f}x", "", "")]
+    print_table(rows)
+    print(f"\n240-frame shot on M machines, one chunk of 240/M frames each, one process per machine "
+          f"(setup {s1['setup']:.1f} s + frames x {s1['per_frame']:.3f} s):")
+    for m in (1, 4, 8, 24, 48):
+        print(f"  M={m:>2}: {s1['setup'] + 240 / m * s1['per_frame']:6.1f} s per machine, "
+              f"{m * s1['setup']:5.0f} s of setup in all")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"farm": res, "runs": {"single": single, "two_workers": farmed}},
+                                              indent=1) + "\n")
+
+
 def print_table(rows):
     w0, w1, w2 = (max(len(r[k]) for r in rows) for k in range(3))
     print()
@@ -991,11 +1079,18 @@ def main(argv=None):
                    help="also time collision resolution against a 20k-triangle collider near ~10%% of the hairs "
                         "(default on; --no-collision skips)")
     p.add_argument("--tmpdir", help="where to build the shot (default: the system temp folder)")
+    p.add_argument("--farm", action="store_true",
+                   help="only the farm figures: 1 process vs a local Dask cluster of 2 workers (wall, CPU, "
+                        "per-chunk setup) over --farm-frames frames in 2 chunks")
+    p.add_argument("--farm-frames", type=int, default=12, help="frames for --farm (default 12)")
     args = p.parse_args(argv)
     args.stage_frames = max(args.stage_frames, 40, args.frames)
     args.stage_frames_start = 1
     if min(args.hairs, args.guides, args.repeat, args.frames) < 1 or min(args.hair_cvs, args.guide_cvs) < 2:
         p.error("counts must be positive and CV counts at least 2")
+    if args.farm:
+        farm_bench(args)
+        return 0
     bench(args)
     return 0
 

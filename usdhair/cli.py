@@ -41,7 +41,7 @@ def _parser():
                      help="resolve in chunks of N frames as Dask tasks, written under OUT.chunks/ and published "
                           "as one value-clip set at OUT (see docs/farm.md)")
     farm = res.add_mutually_exclusive_group()
-    farm.add_argument("--workers", type=int, default=2, metavar="K",
+    farm.add_argument("--workers", type=int, metavar="K",
                       help="with --chunk-size: a local cluster of K worker processes (default 2)")
     farm.add_argument("--scheduler", metavar="ADDRESS",
                       help="with --chunk-size: a running Dask scheduler (e.g. tcp://host:8786) instead")
@@ -212,11 +212,14 @@ def _resolve(args):
     stats = Path(args.stats).absolute() if args.stats else None
     if stats is not None and not stats.parent.is_dir():
         raise UsdHairError(f"{stats}: folder {stats.parent} does not exist")
+    if args.chunk_size is None and (args.workers is not None or args.scheduler is not None):
+        raise UsdHairError(f"{'--workers' if args.workers is not None else '--scheduler'} needs --chunk-size N "
+                           "(without it resolve writes one layer in this process)")
     if args.chunk_size is not None:
         from .farm import resolve_chunked
 
         report = resolve_chunked(stage, output, args.chunk_size, frames=args.frames, prims=args.prim,
-                                 workers=None if args.scheduler else args.workers, scheduler=args.scheduler,
+                                 workers=args.workers, scheduler=args.scheduler,
                                  progress=not args.quiet, debug_primvars=args.debug_primvars,
                                  layer_onto=args.layer_onto)
     else:

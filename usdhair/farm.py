@@ -292,7 +292,6 @@ def stitch(output, chunk_paths, frames=None):
     if not chunk_paths:
         raise UsdHairError("stitch: no chunks given")
     output, topology, manifest = check_publish_paths(output, chunk_paths)
-    swept = sweep_stale_temps([output, topology, manifest, *chunk_paths])
     seen = {}
     for p in chunk_paths:
         key = Path(p).absolute().resolve()
@@ -300,6 +299,7 @@ def stitch(output, chunk_paths, frames=None):
             raise UsdHairError(f"{p}: given twice; give each chunk once")
         seen[key] = p
     chunks = tile([read_chunk(p) for p in chunk_paths], frames)
+    swept = sweep_stale_temps([output, topology, manifest, *chunk_paths])  # only once we publish
     first, last = chunks[0], chunks[-1]
     clip_prim = _clip_prim(first.prims)
     folder = output.parent
@@ -416,14 +416,14 @@ def local_cluster(workers):
                                         dashboard_address=None, silence_logs=logging.ERROR)
 
 
-def resolve_chunked(stage_path, output, chunk_size, frames=None, prims=(), workers=2, scheduler=None,
+def resolve_chunked(stage_path, output, chunk_size, frames=None, prims=(), workers=None, scheduler=None,
                     progress=False, debug_primvars=False, layer_onto=None, retries=1):
     """Resolve in frame chunks of `chunk_size` as Dask tasks and stitch them into `output`.
 
     Chunks go to a new version folder OUT.chunks/vNNN/ (see the module doc); a failed chunk is
     retried `retries` times; then `output` (a clip set) is published with stitch. workers: the
-    size of a local cluster; scheduler: the address of a running one instead (its workers must
-    see the same paths). Returns a FarmReport.
+    size of a local cluster (default 2); scheduler: the address of a running one instead (its
+    workers must see the same paths). Returns a FarmReport.
     """
     from .output import write_layered_root
     from .resolver import Progress, layered_root_path
@@ -436,7 +436,8 @@ def resolve_chunked(stage_path, output, chunk_size, frames=None, prims=(), worke
     layered = None
     if layer_onto is not None:
         layered = layered_root_path(output, layer_onto)
-        io.refuse_input_layer(io.open_stage(layer_onto), layered, "--layer-onto root")
+        for read in (stage, io.open_stage(layer_onto)):
+            io.refuse_input_layer(read, layered, "--layer-onto root")
     if workers is not None and workers < 1:
         raise UsdHairError(f"--workers {workers}: must be at least 1")
     ranges = chunk_ranges(frame_list, chunk_size)
@@ -446,6 +447,7 @@ def resolve_chunked(stage_path, output, chunk_size, frames=None, prims=(), worke
     cluster, published = None, False
     try:
         if scheduler is None:
+            workers = 2 if workers is None else workers
             try:
                 cluster = local_cluster(workers)
             except RuntimeError as exc:
