@@ -1019,29 +1019,38 @@ def farm_bench(args):
               f"2 workers {wall:.1f} s wall, {farmed[-1]['cpu_all']:.1f} s CPU (chunk setups {setups} s, "
               f"chunk CPU {cpus} s)")
         sys.stdout.flush()
-    setups = [x["setup"] for f in farmed for x in f["chunks"]]
-    per_frame_2 = [(x["seconds"] - x["setup"]) / (x["frames"][1] - x["frames"][0] + 1) for f in farmed for x in f["chunks"]]
-    per_frame_1 = [(r["seconds"] - r["setup"]) / n for r in single]
+    chunks = [x for f in farmed for x in f["chunks"]]
+
+    def frames_in(x):
+        return x["frames"][1] - x["frames"][0] + 1
+
     res = {"frames": n, "chunk_size": chunk,
            "single": {"wall": median([r["wall"] for r in single]), "cpu": median([r["cpu_all"] for r in single]),
-                      "setup": median([r["setup"] for r in single]), "import": median([r["import"] for r in single]),
-                      "per_frame": median(per_frame_1)},
+                      "setup": median([r["setup"] for r in single]), "setup_cpu": median([r["setup_cpu"] for r in single]),
+                      "import": median([r["import"] for r in single]),
+                      "frame": median([(r["seconds"] - r["setup"]) / n for r in single]),
+                      "frame_cpu": median([(r["cpu"] - r["setup_cpu"]) / n for r in single])},
            "two_workers": {"wall": median([f["wall"] for f in farmed]), "cpu": median([f["cpu_all"] for f in farmed]),
-                           "chunk_setup": median(setups),
-                           "per_frame_per_worker": median(per_frame_2)}}
+                           "setup": median([x["setup"] for x in chunks]),
+                           "setup_cpu": median([x["setup_cpu"] for x in chunks]),
+                           "frame": median([(x["seconds"] - x["setup"]) / frames_in(x) for x in chunks]),
+                           "frame_cpu": median([(x["cpu"] - x["setup_cpu"]) / frames_in(x) for x in chunks])}}
     s1, w2 = res["single"], res["two_workers"]
-    rows = [("1 process: wall / CPU", f"{s1['wall']:.1f} / {s1['cpu']:.1f} s", "", ""),
-            ("  its setup / marginal per frame (2 threads)", f"{s1['setup']:.2f} / {s1['per_frame']:.3f} s", "", ""),
-            ("2 workers: wall / CPU (incl. cluster start)", f"{w2['wall']:.1f} / {w2['cpu']:.1f} s", "", ""),
-            ("  per-chunk setup / marginal per frame (1 thread)",
-             f"{w2['chunk_setup']:.2f} / {w2['per_frame_per_worker']:.3f} s", "", ""),
-            ("speed-up, wall", f"{s1['wall'] / w2['wall']:.2f}x", "", "")]
+    rows = [("1 process (2 threads): wall / CPU, all processes", f"{s1['wall']:.1f} / {s1['cpu']:.1f} s", "", ""),
+            ("  setup wall / CPU", f"{s1['setup']:.2f} / {s1['setup_cpu']:.2f} s", "", ""),
+            ("  marginal per frame wall / CPU", f"{s1['frame']:.3f} / {s1['frame_cpu']:.3f} s", "", ""),
+            ("2 workers (1 thread each): wall / CPU, all processes", f"{w2['wall']:.1f} / {w2['cpu']:.1f} s", "", ""),
+            ("  per-chunk setup wall / CPU", f"{w2['setup']:.2f} / {w2['setup_cpu']:.2f} s", "", ""),
+            ("  marginal per frame and worker wall / CPU", f"{w2['frame']:.3f} / {w2['frame_cpu']:.3f} s", "", ""),
+            ("wall, 1 process / 2 workers", f"{s1['wall'] / w2['wall']:.2f}x", "", ""),
+            ("CPU, 2 workers / 1 process", f"{w2['cpu'] / s1['cpu']:.2f}x", "", "")]
     print_table(rows)
-    print(f"\n240-frame shot on M machines, one chunk of 240/M frames each, one process per machine "
-          f"(setup {s1['setup']:.1f} s + frames x {s1['per_frame']:.3f} s):")
-    for m in (1, 4, 8, 24, 48):
-        print(f"  M={m:>2}: {s1['setup'] + 240 / m * s1['per_frame']:6.1f} s per machine, "
-              f"{m * s1['setup']:5.0f} s of setup in all")
+    print(f"\n240-frame shot on M dedicated 2-core machines, 2 workers each, one chunk of 240/(2M) frames per worker, "
+          f"from the workers' CPU figures (setup {w2['setup_cpu']:.2f} s + frames x {w2['frame_cpu']:.3f} s):")
+    for m in (1, 2, 4, 8, 12, 24):
+        frames = 240 / (2 * m)
+        print(f"  M={m:>2}: {frames:5.1f} frames per worker, {w2['setup_cpu'] + frames * w2['frame_cpu']:6.1f} s, "
+              f"setup {w2['setup_cpu'] / (w2['setup_cpu'] + frames * w2['frame_cpu']):.0%} of it")
     if args.json:
         Path(args.json).write_text(json.dumps({"farm": res, "runs": {"single": single, "two_workers": farmed}},
                                               indent=1) + "\n")

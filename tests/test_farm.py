@@ -249,6 +249,8 @@ def test_reruns_publish_new_versions_and_a_failed_chunk_is_retried(tmp_path, sho
     assert cli.main(run) == 0
     first = {p: p.read_bytes() for p in (tmp_path / "hair.chunks" / "v001").iterdir()}
     with Client(scheduler) as client:
+        # spawned workers without dask's malloc trim threshold (it doubles the setup's CPU)
+        assert set(client.run(os.environ.get, "MALLOC_TRIM_THRESHOLD_").values()) == {None}
         client.run(fail_once, "once")  # every worker's first chunk fails: retried, the run succeeds
         assert cli.main(run) == 0
         assert all(p.read_bytes() == data for p, data in first.items())  # v001 never rewritten

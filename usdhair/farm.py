@@ -364,18 +364,20 @@ def frames_of(stage_path, frames=None, prims=()):
 def resolve_chunk(stage_path, chunk, start, end, prims=(), debug_primvars=False):
     """Resolve frames start-end of stage_path into chunk (a Dask task; runs in a worker process).
 
-    Returns {"chunk", "frames", "seconds", "setup", "cpu", "collisions"}: wall seconds of the
-    whole chunk, of its setup (stage open, binding, rest precompute), and process CPU seconds."""
+    Returns {"chunk", "frames", "seconds", "setup", "cpu", "setup_cpu", "collisions", ...}: wall
+    seconds of the whole chunk and of its setup (the render prims' PrimResolver: connectivity,
+    binding, rest precompute), and this process's CPU seconds for both."""
     from . import resolver
 
     began, cpu = time.perf_counter(), time.process_time()
-    setup = [0.0]
+    setup = [0.0, 0.0]
     init = resolver.PrimResolver.__init__
 
     def timed_init(self, *a, **k):  # setup = the resolvers' preparation, this call only
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         init(self, *a, **k)
         setup[0] += time.perf_counter() - t
+        setup[1] += time.process_time() - c
 
     resolver.PrimResolver.__init__ = timed_init
     try:
@@ -383,7 +385,7 @@ def resolve_chunk(stage_path, chunk, start, end, prims=(), debug_primvars=False)
     finally:
         resolver.PrimResolver.__init__ = init
     return {"chunk": str(report.output), "frames": [start, end], "seconds": time.perf_counter() - began,
-            "setup": setup[0], "cpu": time.process_time() - cpu, "collisions": report.collisions,
+            "setup": setup[0], "cpu": time.process_time() - cpu, "setup_cpu": setup[1], "collisions": report.collisions,
             "points_per_frame": report.points_per_frame, "prims": report.prims}
 
 
