@@ -27,9 +27,8 @@ from pxr import Sdf, Tf, UsdUtils
 from . import stage as io
 from .errors import UsdHairError
 from .output import AtomicLayer
+from .validation import OUTPUT_DOC_PREFIX, STITCH_DOC_PREFIX  # what a chunk is, what stitch writes
 
-OUTPUT_DOC_PREFIX = "usdhair resolve of "  # output.OutputLayer's documentation: what a chunk is
-STITCH_DOC_PREFIX = "usdhair stitch of "   # the published clip set's documentation
 TOPOLOGY_DOC = "usdhair stitch: clip topology"
 CHUNK_EXT = ".usdc"
 KEEP_VERSIONS = 2
