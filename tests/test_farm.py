@@ -269,6 +269,32 @@ def test_reruns_publish_new_versions_and_a_failed_chunk_is_retried(tmp_path, sho
     assert_same(out, single, shot_path)
 
 
+def die_on_first_save():
+    """On a worker: SIGKILL this worker process the first time a chunk saves (mid-write)."""
+    import signal as signals
+
+    from usdhair import output
+
+    def save(self):
+        output.AtomicLayer.save(self)
+        os.kill(os.getpid(), signals.SIGKILL)
+    output.OutputLayer.save = save
+
+
+def test_a_killed_worker_is_replaced_and_its_temp_file_swept(tmp_path, shot, scheduler):
+    import cloudpickle
+    from distributed import Client
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    shot_path, single = shot
+    with Client(scheduler) as client:
+        client.run(die_on_first_save)  # every worker dies in its first chunk; the nannies start new ones
+    report = farm.resolve_chunked(shot_path, tmp_path / "hair.usda", 4, scheduler=scheduler)
+    assert report.swept and all(p.parent == report.folder and p.name.startswith(".hair.") for p in report.swept)
+    assert sorted(p.name for p in report.folder.iterdir()) == ["hair.0001-0004.usdc", "hair.0005-0007.usdc"]
+    assert_same(tmp_path / "hair.usda", single, shot_path)
+
+
 def test_without_distributed_the_message_names_the_extra(tmp_path, shot, capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "distributed", None)  # import distributed -> ImportError
     out = tmp_path / "hair.usda"
@@ -283,9 +309,9 @@ def test_without_distributed_the_message_names_the_extra(tmp_path, shot, capsys,
 def test_plan_commands_run_in_order_reproduce_the_single_layer(tmp_path, shot, capsys):
     shot_path, single = shot
     out = tmp_path / "hair.usda"
-    assert cli.main(["plan", str(shot_path), "-o", str(out), "--chunk-size", "3"]) == 0
+    assert cli.main(["plan", str(shot_path), "-o", str(out), "--chunk-size", "4"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert len(lines) == 4 and all(f"--frames {r}" in line for r, line in zip(["1-3", "4-6", "7-7"], lines))
+    assert len(lines) == 3 and all(f"--frames {r}" in line for r, line in zip(["1-4", "5-7"], lines))
     assert " stitch " in lines[-1] and str(out) in lines[-1] and str(shot_path) in lines[0]
     for line in lines:  # as a farm would: a shell per task, elsewhere
         done = subprocess.run(line, shell=True, cwd="/", capture_output=True, text=True)

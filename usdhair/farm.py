@@ -401,6 +401,7 @@ class FarmReport:
     chunks: list  # per chunk: resolve_chunk's dict
     folder: Path
     layered: Path | None = None
+    swept: list = field(default_factory=list)  # temp files of killed workers that stitch removed
 
 
 def local_cluster(workers):
@@ -476,7 +477,7 @@ def resolve_chunked(stage_path, output, chunk_size, frames=None, prims=(), worke
                 done += b - a + 1
                 bar.update(done)
         results.sort(key=lambda r: r["frames"][0])
-        stitch(output, [r["chunk"] for r in results], (frame_list[0], frame_list[-1]))
+        stitched = stitch(output, [r["chunk"] for r in results], (frame_list[0], frame_list[-1]))
         published = True
     finally:
         if cluster is not None:
@@ -488,7 +489,7 @@ def resolve_chunked(stage_path, output, chunk_size, frames=None, prims=(), worke
         write_layered_root(layered, output, io.open_stage(layer_onto))
     return FarmReport(output, results[0]["prims"], frame_list, results[0]["points_per_frame"],
                       time.perf_counter() - began, [c for r in results for c in r["collisions"]], results, folder,
-                      layered)
+                      layered, stitched.swept)
 
 
 # ---- plan -------------------------------------------------------------------------------------
