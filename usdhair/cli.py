@@ -246,7 +246,8 @@ def _resolve(args):
         if args.chunk_size is not None:
             setup = sorted(c["setup"] for c in report.chunks)[len(report.chunks) // 2]
             print(f"  as a value-clip set of {len(report.chunks)} chunk(s) in {report.folder} "
-                  f"(median setup {setup:.1f} s per chunk)")
+                  f"(median setup {setup:.1f} s per chunk)"
+                  + (f"; removed {len(report.swept)} temp file(s) of killed workers" if report.swept else ""))
         if report.layered is not None:
             print(f"wrote {report.layered}: the hair layered onto {args.layer_onto}; view it with\n"
                   f"  PXR_PLUGINPATH_NAME={plugin.PLUGIN_DIR} usdview {report.layered}")
