@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import Groom, edit, wave, write_stage
+from conftest import Groom, Snapshot, edit, wave, write_stage
 from pxr import Sdf, UsdGeom
 import usdhair
 from usdhair import cli, farm, validation
@@ -147,14 +147,13 @@ def test_stitch_refuses_and_leaves_the_previous_output_untouched(tmp_path, shot,
         p.write_bytes(data)
     if extra == ["OUT=CHUNK"]:
         out, extra = chunks[0], []
-    before = sorted(os.listdir(tmp_path)), sorted(os.listdir(tmp_path / "chunks"))
+    snapshot = Snapshot(tmp_path)  # the previous OUT, its topology and manifest, the chunks
     code = cli.main(["stitch", str(out), *map(str, chunks), *extra])
     err = capsys.readouterr().err
     assert code == 1
     assert needle in err and "Traceback" not in err, err
     assert len(err.strip().splitlines()) == 1, err
-    assert (sorted(os.listdir(tmp_path)), sorted(os.listdir(tmp_path / "chunks"))) == before
-    assert all(p.read_bytes() == data for p, data in previous.items())
+    snapshot.assert_unchanged()
 
 
 KILLED_WRITER = textwrap.dedent("""
