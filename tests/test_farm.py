@@ -46,15 +46,16 @@ def shot(tmp_path_factory):
 
 
 def composed(output, shot_path):
-    """The hair prim of `output` sublayered over the shot (as usdhair check --shot composes it)."""
+    """`output` sublayered over the shot (as usdhair check --shot composes it)."""
     stage = validation.open_for_check(output, shot_path)
     assert stage.GetTimeCodesPerSecond() == 30
-    return stage, stage.GetPrimAtPath("/World/Groom/Hair")
+    return stage
 
 
 def assert_same(output, single, shot_path):
     """Points and extent equal bit for bit at every frame, at chunk boundaries and between frames."""
-    (sa, a), (sb, b) = composed(output, shot_path), composed(single, shot_path)
+    stage_a, stage_b = composed(output, shot_path), composed(single, shot_path)
+    a, b = stage_a.GetPrimAtPath("/World/Groom/Hair"), stage_b.GetPrimAtPath("/World/Groom/Hair")
     for t in [*FRAMES, 3.5, 4.25, 6.5, 6.99]:
         for name in ("points", "extent"):
             x, y = a.GetAttribute(name).Get(t), b.GetAttribute(name).Get(t)
