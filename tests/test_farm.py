@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from conftest import Groom, Snapshot, edit, wave, write_stage
-from pxr import Sdf, UsdGeom
+from pxr import Sdf, UsdGeom, Vt
 import usdhair
 from usdhair import cli, farm, validation
 
@@ -293,6 +293,24 @@ def test_a_killed_worker_is_replaced_and_its_temp_file_swept(tmp_path, shot, sch
     assert report.swept and all(p.parent == report.folder and p.name.startswith(".hair.") for p in report.swept)
     assert sorted(p.name for p in report.folder.iterdir()) == ["hair.0001-0004.usdc", "hair.0005-0007.usdc"]
     assert_same(tmp_path / "hair.usda", single, shot_path)
+
+
+def test_workers_reuse_their_setup_until_the_shot_changes(tmp_path, scheduler):
+    shot_path = shot30(tmp_path / "shot.usda")
+    usdhair.resolve(shot_path, tmp_path / "single.usdc")
+    report = farm.resolve_chunked(shot_path, tmp_path / "hair.usda", 2, scheduler=scheduler)  # 4 chunks, 2 workers
+    assert sum(c["reused"] for c in report.chunks) >= 2 and all(c["setup"] == 0 for c in report.chunks if c["reused"])
+    assert_same(tmp_path / "hair.usda", tmp_path / "single.usdc", shot_path)
+
+    def swing(stage):  # the sim was redone: the guides move otherwise
+        attr = stage.GetPrimAtPath("/World/Sim/Guides").GetAttribute("points")
+        for f in FRAMES:
+            attr.Set(Vt.Vec3fArray.FromNumpy((np.asarray(attr.Get(f)) * [1.0, 1.0, 0.9]).astype(np.float32)), f)
+    edit(shot_path, swing)
+    usdhair.resolve(shot_path, tmp_path / "single2.usdc")
+    report = farm.resolve_chunked(shot_path, tmp_path / "hair2.usda", 2, scheduler=scheduler)
+    assert not report.chunks[0]["reused"] or not report.chunks[1]["reused"]  # each worker set up anew
+    assert_same(tmp_path / "hair2.usda", tmp_path / "single2.usdc", shot_path)  # never the old shot's result
 
 
 def test_without_distributed_the_message_names_the_extra(tmp_path, shot, capsys, monkeypatch):

@@ -360,31 +360,55 @@ def frames_of(stage_path, frames=None, prims=()):
     return stage, frame_list
 
 
+_PREPARED = {}  # in a worker process: the last prepared stage, reused by the chunks that follow
+
+
+def _stamp(stage):
+    """(path, mtime, size) of every file the stage reads: changes when the shot is edited."""
+    try:
+        return tuple((layer.realPath, os.stat(layer.realPath).st_mtime_ns, os.stat(layer.realPath).st_size)
+                     for layer in stage.GetUsedLayers() if layer.realPath)
+    except OSError:
+        return None
+
+
+def _prepared(stage_path, prims, debug_primvars):
+    """(stage, [PrimResolver]) of the shot's render prims, kept for the next chunk of the same
+    unchanged shot. -> (prepared, reused). The stage stays alive with its resolvers (they hold
+    its prims)."""
+    from .resolver import PrimResolver
+
+    key = (stage_path, tuple(prims), debug_primvars)
+    hit = _PREPARED.get(key)
+    if hit is not None and hit[0] is not None and hit[0] == _stamp(hit[1][0]):
+        return hit[1], True
+    _PREPARED.clear()
+    stage = io.open_stage(stage_path)
+    # A layer still in memory from an earlier chunk (Sdf's registry) would give the old shot:
+    # re-read the ones whose file changed since.
+    stage.Reload()
+    prepared = stage, [PrimResolver(p) for p in io.render_prims(stage, prims)]
+    _PREPARED[key] = (_stamp(stage), prepared)
+    return prepared, False
+
+
 def resolve_chunk(stage_path, chunk, start, end, prims=(), debug_primvars=False):
     """Resolve frames start-end of stage_path into chunk (a Dask task; runs in a worker process).
 
-    Returns {"chunk", "frames", "seconds", "setup", "cpu", "setup_cpu", "collisions", ...}: wall
-    seconds of the whole chunk and of its setup (the render prims' PrimResolver: connectivity,
-    binding, rest precompute), and this process's CPU seconds for both."""
+    The worker keeps the setup (stage open, connectivity, binding, rest precompute) for its next
+    chunk of the same shot, unless a file of the shot changed. Returns {"chunk", "frames",
+    "seconds", "setup", "cpu", "setup_cpu", "reused", "collisions", ...}: wall seconds of the
+    whole chunk and of its setup (0 when reused), and this process's CPU seconds for both."""
     from . import resolver
 
     began, cpu = time.perf_counter(), time.process_time()
-    setup = [0.0, 0.0]
-    init = resolver.PrimResolver.__init__
-
-    def timed_init(self, *a, **k):  # setup = the resolvers' preparation, this call only
-        t, c = time.perf_counter(), time.process_time()
-        init(self, *a, **k)
-        setup[0] += time.perf_counter() - t
-        setup[1] += time.process_time() - c
-
-    resolver.PrimResolver.__init__ = timed_init
-    try:
-        report = resolver.resolve(stage_path, chunk, frames=(start, end), prims=prims, debug_primvars=debug_primvars)
-    finally:
-        resolver.PrimResolver.__init__ = init
+    prepared, reused = _prepared(stage_path, prims, debug_primvars)
+    setup, setup_cpu = time.perf_counter() - began, time.process_time() - cpu
+    report = resolver.resolve(stage_path, chunk, frames=(start, end), prims=prims, debug_primvars=debug_primvars,
+                              prepared=prepared)
     return {"chunk": str(report.output), "frames": [start, end], "seconds": time.perf_counter() - began,
-            "setup": setup[0], "cpu": time.process_time() - cpu, "setup_cpu": setup[1], "collisions": report.collisions,
+            "setup": 0.0 if reused else setup, "cpu": time.process_time() - cpu,
+            "setup_cpu": 0.0 if reused else setup_cpu, "reused": reused, "collisions": report.collisions,
             "points_per_frame": report.points_per_frame, "prims": report.prims}
 
 

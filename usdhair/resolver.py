@@ -318,7 +318,8 @@ def layered_root_path(output, shot_path):
     return Path(output).absolute().parent / f"{Path(shot_path).stem}_hair.usda"
 
 
-def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_primvars=False, layer_onto=None):
+def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_primvars=False, layer_onto=None,
+            prepared=None):
     """Resolve render hairs and write the output layer.
 
     stage_path: the shot; output: the layer to write (.usdc by default); frames: (start, end)
@@ -327,11 +328,13 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
     debug_primvars: also write, per render CV, the effective clump blend, the dominant guide's
     clump id, an indexed displayColor showing both, and (with colliders) the collision blend;
     layer_onto: a shot layer: also write, beside the output, SHOTNAME_hair.usda sublayering
-    the output above that shot (Report.layered), never over the shot itself.
+    the output above that shot (Report.layered), never over the shot itself; prepared:
+    (stage, [PrimResolver]) of stage_path's prims from an earlier call, to skip the setup
+    (frames depend on nothing else; usdhair.farm's workers keep it between chunks).
     Returns a Report. Raises UsdHairError on bad input; the output path is then untouched.
     """
     began = time.perf_counter()
-    stage = io.open_stage(stage_path)
+    stage = io.open_stage(stage_path) if prepared is None else prepared[0]
     io.refuse_input_layer(stage, output, "resolve")
     shot, layered = None, None
     if layer_onto is not None:
@@ -339,7 +342,7 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
         layered = layered_root_path(output, layer_onto)
         for read in (stage, shot):
             io.refuse_input_layer(read, layered, "--layer-onto root")
-    resolvers = [PrimResolver(p) for p in io.render_prims(stage, prims)]
+    resolvers = [PrimResolver(p) for p in io.render_prims(stage, prims)] if prepared is None else prepared[1]
     frame_list = resolvers[0].frame_range(stage, frames)
     for r in resolvers[1:]:
         r.frame_range(stage, (frame_list[0], frame_list[-1]))
