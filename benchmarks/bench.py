@@ -986,7 +986,8 @@ def farm_bench(args):
 
     The single run is a fresh `python` resolving frames 1-F into one layer (2 threads); the farm
     run is usdhair.farm.resolve_chunked with chunks of F/2 frames on 2 spawned worker processes
-    (1 thread each), stitched. CPU counts every process (this one, the workers, the child)."""
+    (1 thread each), stitched, and again as 4 chunks of F/4 (each worker keeps its setup for its
+    second chunk). CPU counts every process (this one, the workers, the child)."""
     from usdhair import farm
 
     n = args.farm_frames
@@ -1013,11 +1014,16 @@ def farm_bench(args):
         wall = time.perf_counter() - t0
         farmed.append({"wall": wall, "cpu_all": _children_cpu() - cpu0 + _self_cpu() - self0,
                        "chunks": report.chunks})
+        cpu0, self0, t0 = _children_cpu(), _self_cpu(), time.perf_counter()
+        quarter = farm.resolve_chunked(stage_path, folder / "farm4.usda", max(1, n // 4), frames=(1, n), workers=2)
+        farmed[-1]["four"] = {"wall": time.perf_counter() - t0, "cpu_all": _children_cpu() - cpu0 + _self_cpu() - self0,
+                              "chunks": quarter.chunks}
         setups = ", ".join(f"{x['setup']:.1f}" for x in report.chunks)
         cpus = ", ".join(f"{x['cpu']:.1f}" for x in report.chunks)
         print(f"  run {rep + 1}: 1 process {r['wall']:.1f} s wall, {r['cpu_all']:.1f} s CPU (setup {r['setup']:.1f} s); "
               f"2 workers {wall:.1f} s wall, {farmed[-1]['cpu_all']:.1f} s CPU (chunk setups {setups} s, "
-              f"chunk CPU {cpus} s)")
+              f"chunk CPU {cpus} s); 4 chunks on 2 workers {farmed[-1]['four']['wall']:.1f} s wall, "
+              f"{farmed[-1]['four']['cpu_all']:.1f} s CPU, {sum(x['reused'] for x in quarter.chunks)} setups reused")
         sys.stdout.flush()
     chunks = [x for f in farmed for x in f["chunks"]]
 
@@ -1042,6 +1048,9 @@ def farm_bench(args):
             ("2 workers (1 thread each): wall / CPU, all processes", f"{w2['wall']:.1f} / {w2['cpu']:.1f} s", "", ""),
             ("  per-chunk setup wall / CPU", f"{w2['setup']:.2f} / {w2['setup_cpu']:.2f} s", "", ""),
             ("  marginal per frame and worker wall / CPU", f"{w2['frame']:.3f} / {w2['frame_cpu']:.3f} s", "", ""),
+            ("4 chunks on 2 workers (each keeps its setup): wall / CPU",
+             f"{median([f['four']['wall'] for f in farmed]):.1f} / {median([f['four']['cpu_all'] for f in farmed]):.1f} s",
+             "", ""),
             ("wall, 1 process / 2 workers", f"{s1['wall'] / w2['wall']:.2f}x", "", ""),
             ("CPU, 2 workers / 1 process", f"{w2['cpu'] / s1['cpu']:.2f}x", "", "")]
     print_table(rows)
