@@ -2,22 +2,31 @@
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
 # Only light imports here: `usdhair --help`, `--version` and `plugin-path` must answer at once. Every
 # command imports what it needs (pxr, numpy, scipy, the resolver) inside main()'s try, so an
-# interrupt during those imports is the one-line message too.
-from . import __version__, plugin
+# interrupt during those imports is the one-line message too. (paths imports no pxr.)
+from . import __version__, paths, plugin
 from .errors import UsdHairError
 
 
+_NUMBER = r"\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*"
+_RANGE = re.compile(f"^{_NUMBER}(?:-{_NUMBER})?$")
+FRAMES_HELP = ("inclusive frame range START-END (e.g. 1-48), or one frame N; write a negative start with '=': "
+               "--frames=-5-10; fractional ends round inward; the range must lie within the guides' time samples "
+               "(default: the stage's start-end time codes)")
+
+
 def _frames(text):
-    try:
-        start, _, end = text.partition("-")
-        return (float(start), float(end or start))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not START-END (e.g. 1-24)") from None
+    """'START-END' or 'N' -> (start, end) floats; ValueError on anything else (nan, inf, '3-')."""
+    found = _RANGE.match(text)
+    if not found:
+        raise ValueError(text)
+    start = float(found[1])
+    return (start, float(found[2]) if found[2] is not None else start)
 
 
 def _parser():
@@ -28,7 +37,8 @@ def _parser():
     res = sub.add_parser("resolve", help="interpolate render hairs over a frame range into an output layer")
     res.add_argument("stage", nargs="?", help="shot stage (default: build and resolve the bundled sample)")
     res.add_argument("-o", "--output", help="output layer (.usdc); default hair.usdc beside the stage")
-    res.add_argument("--frames", type=_frames, help="inclusive START-END (default: the stage's time codes)")
+    # Parsed in _resolve, not by argparse, so that a bad range is a one-line error.
+    res.add_argument("--frames", metavar="START-END", help=FRAMES_HELP)
     res.add_argument("--prim", action="append", default=[], metavar="PATH",
                      help="render prim to resolve (repeatable; default: every prim with HairInterpolationAPI)")
     res.add_argument("--stats", metavar="FILE.json",
@@ -54,14 +64,14 @@ def _parser():
                                         "(OUT, OUT.topology.usda, OUT.manifest.usda)")
     sti.add_argument("output", metavar="OUT.usda", help="the clip set to write; layer it over the shot")
     sti.add_argument("chunks", nargs="+", metavar="CHUNK", help="chunk layers, in any order")
-    sti.add_argument("--frames", type=_frames, help="refuse unless the chunks cover exactly START-END")
+    sti.add_argument("--frames", metavar="START-END", help="refuse unless the chunks cover exactly START-END")
     sti.add_argument("--quiet", action="store_true", help="no summary")
 
     pla = sub.add_parser("plan", help="print the farm's command lines: one resolve per frame chunk, then the stitch")
     pla.add_argument("stage", help="shot stage")
     pla.add_argument("-o", "--output", required=True, metavar="OUT.usda", help="the clip set the stitch will write")
     pla.add_argument("--chunk-size", type=int, required=True, metavar="N", help="frames per chunk")
-    pla.add_argument("--frames", type=_frames, help="inclusive START-END (default: the stage's time codes)")
+    pla.add_argument("--frames", metavar="START-END", help=FRAMES_HELP)
     pla.add_argument("--prim", action="append", default=[], metavar="PATH", help="render prim (repeatable)")
     pla.add_argument("--format", choices=["shell", "json"], default="shell",
                      help="shell: one command per line, in order; json: the chunks and the stitch as argv lists")
@@ -183,7 +193,7 @@ def _clump(args):
 def _stitch(args):
     from .farm import stitch
 
-    report = stitch(args.output, args.chunks, frames=args.frames)
+    report = stitch(args.output, args.chunks, frames=_parsed("--frames", args.frames, _frames, "a frame range START-END"))
     if not args.quiet:
         for p in report.swept:
             print(f"removed {p}: left by a killed writer")
@@ -196,7 +206,8 @@ def _stitch(args):
 def _plan(args):
     from .farm import plan, shell_lines
 
-    planned = plan(args.stage, args.output, args.chunk_size, frames=args.frames, prims=args.prim)
+    planned = plan(args.stage, args.output, args.chunk_size, prims=args.prim,
+                   frames=_parsed("--frames", args.frames, _frames, "a frame range START-END (e.g. 1-48)"))
     print(json.dumps(planned, indent=1) if args.format == "json" else "\n".join(shell_lines(planned)))
     return 0
 
@@ -204,34 +215,26 @@ def _plan(args):
 def _resolve(args):
     from .resolver import resolve
 
+    frames = _parsed("--frames", args.frames, _frames, "a frame range START-END (e.g. 1-48, or --frames=-5-10)")
     stage = args.stage
     if stage is None:
         from . import sample
 
-        folder = Path.cwd() / "usdhair_sample"
-        if not args.quiet:
-            print(f"no STAGE given: building the bundled sample in {folder}", file=sys.stderr)
-        stage = sample.build(folder)
+        stage = sample.reuse_or_build(Path.cwd() / "usdhair_sample",
+                                      None if args.quiet else lambda line: print(f"no STAGE given: {line}", file=sys.stderr))
     output = Path(args.output) if args.output else Path(stage).with_name("hair.usdc")
-    stats = Path(args.stats).absolute() if args.stats else None
-    if stats is not None and not stats.parent.is_dir():
-        raise UsdHairError(f"{stats}: folder {stats.parent} does not exist")
     if args.chunk_size is None and (args.workers is not None or args.scheduler is not None):
         raise UsdHairError(f"{'--workers' if args.workers is not None else '--scheduler'} needs --chunk-size N "
                            "(without it resolve writes one layer in this process)")
     if args.chunk_size is not None:
         from .farm import resolve_chunked
 
-        report = resolve_chunked(stage, output, args.chunk_size, frames=args.frames, prims=args.prim,
-                                 workers=args.workers, scheduler=args.scheduler,
-                                 progress=not args.quiet, debug_primvars=args.debug_primvars,
-                                 layer_onto=args.layer_onto)
+        report = resolve_chunked(stage, output, args.chunk_size, frames=frames, prims=args.prim,
+                                 workers=args.workers, scheduler=args.scheduler, progress=not args.quiet,
+                                 debug_primvars=args.debug_primvars, layer_onto=args.layer_onto, stats=args.stats)
     else:
-        report = resolve(stage, output, frames=args.frames, prims=args.prim, progress=not args.quiet,
-                         debug_primvars=args.debug_primvars, layer_onto=args.layer_onto)
-    if stats is not None:
-        stats.write_text(json.dumps({"output": str(report.output), "frames": report.frames,
-                                     "collisions": report.collisions}, indent=1) + "\n")
+        report = resolve(stage, output, frames=frames, prims=args.prim, progress=not args.quiet,
+                         debug_primvars=args.debug_primvars, layer_onto=args.layer_onto, stats=args.stats)
     unresolved = [c for c in report.collisions if c["after"]]
     for c in unresolved:  # a warning even with --quiet: the result still penetrates there
         why = (f"{c['unresolved']} of them because their dominant guide penetrates the collider there"
@@ -253,11 +256,14 @@ def _resolve(args):
                   f"(median setup {setup:.1f} s per chunk)"
                   + (f"; removed {len(report.swept)} temp file(s) of killed workers" if report.swept else ""))
         if report.layered is not None:
-            print(f"wrote {report.layered}: the hair layered onto {args.layer_onto}; view it with\n"
-                  f"  PXR_PLUGINPATH_NAME={plugin.PLUGIN_DIR} usdview {report.layered}")
-        elif args.stage is None:
-            print(f"view it layered onto the shot:\n  PXR_PLUGINPATH_NAME={plugin.PLUGIN_DIR} "
-                  f"usdview {Path(stage).with_name('shot_hair.usda')}")
+            print(f"wrote {report.layered}: the hair layered onto {args.layer_onto}")
+        shown = report.layered or (Path(stage).with_name("shot_hair.usda") if args.stage is None else None)
+        if shown is not None:
+            print(f"view it in usdview (part of an OpenUSD build or of a DCC; usd-core has none):\n"
+                  f"  PXR_PLUGINPATH_NAME={plugin.PLUGIN_DIR} usdview {shown}\n"
+                  f"or render a frame with this package alone:\n"
+                  f"  usdhair preview {stage} --output-layer {report.output} "
+                  f"--frame {report.frames[len(report.frames) // 2]} -o frame.png")
     return 0
 
 
@@ -304,6 +310,7 @@ def _check(args):
 def main(argv=None):
     """Run the CLI; returns the exit code (errors print one line, no traceback)."""
     args = _parser().parse_args(argv)
+    restore = paths.raise_on_termination()  # SIGTERM/SIGHUP unwind like SIGINT: temporary files are removed
     try:
         if args.command == "check":
             return _check(args)
@@ -329,3 +336,8 @@ def main(argv=None):
     except KeyboardInterrupt:
         print("usdhair: interrupted; the previous output is untouched", file=sys.stderr)
         return 130
+    except paths.Terminated as exc:
+        print(f"usdhair: stopped by {exc.name}; the previous output is untouched", file=sys.stderr)
+        return 128 + exc.signum
+    finally:
+        restore()

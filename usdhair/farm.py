@@ -13,6 +13,7 @@ the old version until it reloads. Versions older than the previous one are prune
 chunked resolve publishes.
 """
 
+import json
 import os
 import re
 import shlex
@@ -24,6 +25,7 @@ from pathlib import Path
 
 from pxr import Sdf, Tf, UsdUtils
 
+from . import paths
 from . import stage as io
 from .errors import UsdHairError
 from .output import AtomicLayer
@@ -79,9 +81,9 @@ def check_publish_paths(output, chunks=(), chunk_folder=None, stage=None):
         parent = next(p for p in [chunk_folder, *chunk_folder.parents] if p.exists())
         if not parent.is_dir() or not os.access(parent, os.W_OK):
             raise UsdHairError(f"{chunk_folder}: chunk folder cannot be created ({parent} is not a writable folder)")
-    if stage is not None:
-        for path in written:
-            io.refuse_input_layer(stage, path, "stitch")
+    if stage is not None:  # none of them a layer the stage reads, nor one another (the shared planner)
+        paths.plan_outputs([stage], {"output layer": output, "clip topology": written[1], "clip manifest": written[2],
+                                     "chunk folder": chunk_folder}, folders=("chunk folder",))
     return written[0], written[1], written[2]
 
 
@@ -443,7 +445,7 @@ def local_cluster(workers):
 
 
 def resolve_chunked(stage_path, output, chunk_size, frames=None, prims=(), workers=None, scheduler=None,
-                    progress=False, debug_primvars=False, layer_onto=None, retries=1):
+                    progress=False, debug_primvars=False, layer_onto=None, stats=None, retries=1):
     """Resolve in frame chunks of `chunk_size` as Dask tasks and stitch them into `output`.
 
     Chunks go to a new version folder OUT.chunks/vNNN/ (see the module doc); a failed chunk is
@@ -459,11 +461,12 @@ def resolve_chunked(stage_path, output, chunk_size, frames=None, prims=(), worke
     stage, frame_list = frames_of(stage_path, frames, prims)
     output = Path(output).absolute()
     check_publish_paths(output, chunk_folder=chunk_folder_of(output), stage=stage)
-    layered = None
-    if layer_onto is not None:
-        layered = layered_root_path(output, layer_onto)
-        for read in (stage, io.open_stage(layer_onto)):
-            io.refuse_input_layer(read, layered, "--layer-onto root")
+    shot = io.open_stage(layer_onto) if layer_onto is not None else None
+    planned = paths.plan_outputs(
+        [stage, shot], {"output layer": output, "--stats file": stats,
+                        "--layer-onto root": None if shot is None else layered_root_path(output, layer_onto)},
+        files=("--stats file",))
+    stats, layered = planned.get("--stats file"), planned.get("--layer-onto root")
     if workers is not None and workers < 1:
         raise UsdHairError(f"--workers {workers}: must be at least 1")
     ranges = chunk_ranges(frame_list, chunk_size)
@@ -510,9 +513,13 @@ def resolve_chunked(stage_path, output, chunk_size, frames=None, prims=(), worke
             shutil.rmtree(folder, ignore_errors=True)
     prune_versions(output)
     if layer_onto is not None:
-        write_layered_root(layered, output, io.open_stage(layer_onto))
+        write_layered_root(layered, output, shot)
+    collisions = [c for r in results for c in r["collisions"]]
+    if stats is not None:
+        paths.write_text(stats, json.dumps({"output": str(output), "frames": frame_list, "collisions": collisions},
+                                           indent=1) + "\n", "--stats file")
     return FarmReport(output, results[0]["prims"], frame_list, results[0]["points_per_frame"],
-                      time.perf_counter() - began, [c for r in results for c in r["collisions"]], results, folder,
+                      time.perf_counter() - began, collisions, results, folder,
                       layered, stitched.swept)
 
 

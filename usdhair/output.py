@@ -1,16 +1,18 @@
 """USD edge, output side: the resolved hair layer, written streaming and atomically.
 
 The layer holds `over` specs at the render prims' paths with `points` and `extent`
-time samples. It is written into a temporary file beside the final path, saved
-after every frame (memory stays flat), and renamed into place only on success.
+time samples. It is written into a temporary file beside the final path (paths.temp_beside),
+saved whenever enough samples are pending (memory stays bounded, the file stays compact),
+and renamed into place only on success.
 """
 
 import os
 from pathlib import Path
 
 import numpy as np
-from pxr import Sdf, Tf, UsdGeom, Vt
+from pxr import Sdf, UsdGeom, Vt
 
+from . import paths
 from .errors import UsdHairError
 from .kernels import debug
 from .kernels.geometry import bounds
@@ -20,50 +22,73 @@ class AtomicLayer:
     """Context manager for a new layer at `path`, written into a temporary file beside it.
 
     `with AtomicLayer(path) as out:` author into `out.layer`; on a clean exit it is saved
-    and renamed over `path`; on an error the temporary file is removed and `path` is untouched.
+    and renamed over `path`; on any exception (in the block or while setting up, including
+    paths.Terminated from SIGTERM/SIGHUP and KeyboardInterrupt) the temporary file is removed
+    and `path` is untouched. Check `path` with paths.plan_outputs first (before any work).
     """
 
     def __init__(self, path):
         self.path = Path(path).absolute()
-        folder = self.path.parent
-        if not folder.is_dir():
-            raise UsdHairError(f"{self.path}: output folder {folder} does not exist")
-        if not os.access(folder, os.W_OK):
-            raise UsdHairError(f"{self.path}: output folder {folder} is not writable")
-        if self.path.exists() and not os.access(self.path, os.W_OK):
-            raise UsdHairError(f"{self.path}: output file exists and is not writable")
-        if Sdf.FileFormat.FindByExtension(self.path.suffix.lstrip(".") or "none") is None:
-            raise UsdHairError(f"{self.path}: not a USD file extension; use .usdc, .usda or .usd")
-        self.temp = folder / f".{self.path.stem}.{os.getpid()}.tmp{self.path.suffix}"
+        self.temp = None
         self.layer = None
 
     def __enter__(self):
+        self.temp = paths.temp_beside(self.path)
         try:
-            self.layer = Sdf.Layer.CreateNew(str(self.temp))
-        except Tf.ErrorException as exc:
-            raise UsdHairError(f"{self.path}: cannot create the output layer ({exc})") from None
+            with paths.usd_errors(self.path, "creating the output layer", "output"):
+                self.layer = Sdf.Layer.CreateNew(str(self.temp))
+            self._author()
+        except BaseException:
+            self._discard()
+            raise
         return self
+
+    def _author(self):
+        """What a subclass authors into the new layer before the block runs."""
 
     def save(self):
         """Flush what is written so far to the temporary file."""
-        if not self.layer.Save():
-            raise UsdHairError(f"{self.path}: saving the output layer failed")
+        with paths.usd_errors(self.path, "saving the output layer", "output"):
+            if not self.layer.Save():
+                raise UsdHairError(f"{self.path}: saving the output layer failed (the previous output is untouched)")
+
+    def _finish(self):
+        """The last save before the rename."""
+        AtomicLayer.save(self)
+
+    def _discard(self):
+        self.layer = None
+        paths.discard(self.temp)
 
     def __exit__(self, exc_type, exc, tb):
         try:
             if exc_type is None:
-                self.save()
-                os.replace(self.temp, self.path)
+                self._finish()
+                with paths.usd_errors(self.path, "renaming the finished layer onto", "output"):
+                    os.replace(self.temp, self.path)
+                paths.release(self.temp)
         finally:
-            self.layer = None
-            if self.temp.exists():
-                self.temp.unlink()
+            self._discard()
         return False
 
 
 class OutputLayer(AtomicLayer):
-    """The resolve output: `with OutputLayer(path, stage, frames, prim_paths) as out: out.write(...); out.save()`."""
+    """The resolve output: `with OutputLayer(path, stage, frames, prim_paths) as out: out.write(...); out.save()`.
 
+    save() after each frame flushes to the temporary file only when enough is pending: each
+    save of a crate file rewrites its tables (the time-sample index, growing with the frames
+    written) and leaves the previous ones behind as dead bytes, so saving every frame grows
+    the file with the square of the frame count. A save happens once SAVE_BYTES of samples
+    are pending and they outweigh the tables it rewrites SAVE_RATIO times (so the dead bytes
+    stay near 1/SAVE_RATIO of the file), or at MAX_PENDING (memory stays bounded). Should the
+    dead bytes still exceed COMPACT_ABOVE of the file at the end, it is rewritten compactly.
+    """
+
+    SAVE_BYTES = 32 << 20      # sample bytes pending before a save is worth it
+    SAVE_RATIO = 50            # ... and at least this many times the tables that save rewrites
+    MAX_PENDING = 512 << 20    # save by then whatever the ratio: the memory bound
+    TABLE_BYTES = 16           # tables rewritten per time sample written so far (measured: ~13 B)
+    COMPACT_ABOVE = 0.02       # dead fraction above which the finished file is rewritten
     DEBUG_CLUMP_ID = "primvars:hair:debug:clumpId"
     DEBUG_BLEND = "primvars:hair:debug:clumpBlend"
     DEBUG_COLLISION_WEIGHT = "primvars:hair:debug:collisionWeight"
@@ -73,10 +98,42 @@ class OutputLayer(AtomicLayer):
         super().__init__(path)
         self.stage = stage
         self.frames = frames
-        self.prim_paths = prim_paths
+        self.prim_paths = list(dict.fromkeys(prim_paths))  # a prim named twice is written once
+        self.pending = 0  # bytes of samples set since the last save
+        self.frames_done = 0
+        self.tables = 0  # estimated bytes of the tables in the temporary file (dead at the next save)
+        self.dead = 0    # estimated dead bytes in the temporary file
+        self.saves = 0
 
-    def __enter__(self):
-        super().__enter__()
+    def _tables_now(self):
+        return self.TABLE_BYTES * self.frames_done * (2 * len(self.attrs) + 3 * len(self.debug))
+
+    def _flush(self):
+        super().save()
+        self.dead += self.tables
+        self.tables = self._tables_now()
+        self.pending = 0
+        self.saves += 1
+
+    def save(self):
+        """Call after each frame: saves when enough is pending (see the class); the exit saves the rest."""
+        self.frames_done += 1
+        if self.pending >= self.MAX_PENDING or (
+                self.pending >= self.SAVE_BYTES and self.pending >= self.SAVE_RATIO * self._tables_now()):
+            self._flush()
+
+    def _finish(self):
+        self._flush()
+        if self.saves > 1 and self.dead > self.COMPACT_ABOVE * os.path.getsize(self.temp):
+            compact = paths.temp_beside(self.path, "compact")
+            try:
+                with paths.usd_errors(self.path, "compacting the output layer", "output"):
+                    self.layer.Export(str(compact))
+                    os.replace(compact, self.temp)
+            finally:
+                paths.discard(compact)
+
+    def _author(self):
         layer, stage = self.layer, self.stage
         layer.timeCodesPerSecond = stage.GetTimeCodesPerSecond()
         layer.framesPerSecond = stage.GetFramesPerSecond()
@@ -91,7 +148,6 @@ class OutputLayer(AtomicLayer):
             extent = Sdf.AttributeSpec(spec, "extent", Sdf.ValueTypeNames.Float3Array)
             self.attrs[str(path)] = (points.path, extent.path)
         self.debug = {}
-        return self
 
     def _vertex_primvar(self, prim_path, name, type_name):
         spec = self.layer.GetPrimAtPath(prim_path)
@@ -115,12 +171,14 @@ class OutputLayer(AtomicLayer):
                                         types.IntArray)
             self.debug[key] = (index, indices.path)
         index, indices_path = self.debug[key]
+        self.pending += 8 * len(index)  # blend and colour indices, 4 bytes each per CV
         blend_attr = self._vertex_primvar(prim_path, self.DEBUG_BLEND, types.FloatArray)
         self.layer.SetTimeSample(blend_attr.path, frame, Vt.FloatArray.FromNumpy(np.ascontiguousarray(blend)))
         self.layer.SetTimeSample(indices_path, frame, Vt.IntArray.FromNumpy(debug.color_indices(index, blend)))
         if collision_weight is not None:
             attr = self._vertex_primvar(prim_path, self.DEBUG_COLLISION_WEIGHT, types.FloatArray)
             value = Vt.FloatArray.FromNumpy(np.ascontiguousarray(collision_weight, dtype=np.float32))
+            self.pending += 4 * len(value)
             self.layer.SetTimeSample(attr.path, frame, value)
 
     def write(self, prim_path, frame, points, pad=0.0):
@@ -129,6 +187,7 @@ class OutputLayer(AtomicLayer):
         lo, hi = bounds(points)
         lo, hi = lo - pad, hi + pad
         points_path, extent_path = self.attrs[str(prim_path)]
+        self.pending += points.nbytes
         self.layer.SetTimeSample(points_path, frame, Vt.Vec3fArray.FromNumpy(points))
         self.layer.SetTimeSample(extent_path, frame, Vt.Vec3fArray.FromNumpy(np.stack([lo, hi]).astype(np.float32)))
 

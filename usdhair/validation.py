@@ -455,7 +455,7 @@ def check(stage, label=None, stock=True):
 def open_for_check(path, shot=None):
     """A stage to check: `path` alone, or with `shot` an in-memory root sublayering the output over the shot."""
     if shot is None:
-        return io.open_stage(path)
+        return io.open_stage(path, sublayers=False)  # a missing sublayer is a finding of its own
     shot_stage = io.open_stage(shot)
     out = Sdf.Layer.FindOrOpen(str(Path(path).absolute()))
     if out is None:
