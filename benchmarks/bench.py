@@ -429,6 +429,8 @@ def bench(args):
         res["collision"] = collision_bench(args, stage_path, folder)
     if args.pops:
         res["pops"] = pops_bench(args, folder)
+    if args.peer:
+        res["peer"] = peer_bench(args, folder)
     tmp.cleanup()
     report(res, args)
     if args.json:
@@ -437,21 +439,21 @@ def bench(args):
 
 
 class FrameSplit:
-    """PrimResolver.points(frame), step by step."""
+    """PrimResolver.points(frame), step by step (the engine's parts)."""
 
     def __init__(self, r):
-        from usdhair.kernels import interpolation
-        self.r, self.kernel = r, interpolation.transfer
+        self.r = r
 
     def run(self, frame):
         """-> [(step, seconds)]; all but the last add up to points(frame)."""
-        r, tr, out = self.r, self.r.transfer, []
+        r, e, out = self.r, self.r.engine, []
         t, pts = timed(r.guide_points, frame)
         out.append(("read guides (guide_points, incl. clump pull)", t))
-        t, table = timed(tr.table, pts)
+        t, table = timed(e.transfer.table, pts)
         out.append(("guide table (Transfer.table)", t))
-        t, _ = timed(lambda: self.kernel(table, tr.lookup, tr.offsets, r._frame_weights(frame, table)))
-        out.append(("weights + transfer (fused, chunked on the threads)", t))
+        controls = r._controls(frame)
+        t, _ = timed(e.run, table, *controls, None, False, True)
+        out.append(("weights + transfer + extent (engine, one compiled pass)", t))
         t, _ = timed(r.frame_weights, frame, table)
         out.append(("  of which the weight pipeline, run alone (frame_weights)", t))
         return out
@@ -631,7 +633,7 @@ def controls_bench(args, base_path, folder):
                 t, r = timed(PrimResolver, prim)
                 bind.append(t)
             v["bind_median"], v["bind_all"] = median(bind), bind
-            v["static_weights"] = r.weights is not None
+            v["static_weights"] = r.engine.constant is not None
             split = FrameSplit(r)
             r.points(frames[0])  # warm-up, not counted
             pts = []
@@ -734,35 +736,24 @@ class CollisionSplit:
         self.r = r
 
     def run(self, frame):
-        """-> ([(step, seconds)], stats of resolve, rays of the detection alone)."""
+        """-> ([(step, seconds)], stats of the pass, rays of the bound check and detection alone)."""
         from usdhair.kernels import collision, interpolation
 
         r, t, out = self.r, self.r.transfer, []
         table = t.table(r.guide_points(frame))
-        points = interpolation.transfer(table, t.lookup, t.offsets, r._frame_weights(frame, table))
+        points = interpolation.transfer(table, t.lookup, t.offsets, r.frame_weights(frame, table))
         c = r.colliders
         dt, collider = timed(c.at, frame)
         out.append(("colliders.at (read the mesh, compare, reuse the scene)", dt))
-        dt, near = timed(collision.near, points, r.counts, collider, c.offset)
-        out.append(("near (hair boxes vs the collider's bounds)", dt))
+        dt, near = timed(collision.near, points, r.counts, collider, c.offset + c.band)
+        out.append(("near (compiled: hair boxes vs each collider's bounds, grown by offset + band)", dt))
         rays = collider.rays
-        dt, hits = timed(collision.colliding, points, r.counts, collider, c.offset, near)
+        dt, _ = timed(collision.colliding, points, r.counts, collider, c.offset, near)
         detect_rays = collider.rays - rays
-        out.append(("detection: collision.colliding on the near hairs", dt))
-        hairs = np.logical_or.reduceat(hits, np.concatenate([[0], np.cumsum(r.counts)[:-1]]))
-        cvs = np.flatnonzero(np.repeat(hairs, r.counts))
-
-        def carried():
-            frac = None if t.lookup.frac is None else t.lookup.frac[cvs]
-            sub = interpolation.Lookup(np.ascontiguousarray(t.lookup.rows[:, cvs]), frac)
-            return interpolation.transfer(table, sub, np.ascontiguousarray(t.offsets[:, :, cvs]),
-                                          np.ascontiguousarray(r.onehot[:, cvs]))
-        dt, clumped = timed(carried)
-        out.append(("colliding hairs carried by their dominant guide (transfer)", dt))
-        dt_resolve, (_, _, stats) = timed(collision.resolve, points[cvs], clumped, r.counts[hairs], t.render_u[cvs],
-                                          collider, c.offset, c.falloff, c.max_iterations)
-        out.append(("resolution: collision.resolve on the colliding hairs (its own detection included)", dt_resolve))
-        return out, stats, detect_rays
+        out.append(("  detection alone: collision.colliding on the near hairs (not part of the pass)", dt))
+        dt, _ = timed(r._collide, frame, table, points.copy())
+        out.append(("the pass: _collide (bound check, signed distances, carries on demand, fixes, safety push)", dt))
+        return out, dict(r.collisions), detect_rays
 
 
 def collision_bench(args, base_path, folder):
@@ -807,7 +798,8 @@ def collision_bench(args, base_path, folder):
         out["added_median"] = median([a - b for a, b in zip(with_times, without_times)])
         out["per_frame"] = [per_frame[f] for f in frames]
         hairs = len(r.counts)
-        for key in ("hairs_near", "before", "after", "unresolved", "iterations", "rays"):
+        for key in ("hairs_near", "before", "after", "unresolved", "iterations", "rays", "dominant", "other_guides",
+                    "surface"):
             out[f"{key}_median"] = median([c[key] for c in out["per_frame"]])
         out["hairs"], out["near_fraction"] = hairs, out["hairs_near_median"] / hairs
         # The CVs the pass moves, and that every CV it wrote is clear, at the middle frame.
@@ -847,8 +839,10 @@ def collision_rows(c, rep):
     rows = [
         (f"collision: {c['triangles']:,}-triangle collider; hairs whose box reaches its bounds, median",
          f"{c['hairs_near_median']:,.0f} ({100 * c['near_fraction']:.1f} %)", "~10 %", ""),
-        ("  render CVs colliding before / after / unresolved, median per frame",
+        ("  render CVs colliding before / after / unresolved (roots), median per frame",
          f"{c['before_median']:,.0f} / {c['after_median']:,.0f} / {c['unresolved_median']:,.0f}", "", ""),
+        ("  of those eased in the band: by the dominant guide / other guides / surface push, median",
+         f"{c['dominant_median']:,.0f} / {c['other_guides_median']:,.0f} / {c['surface_median']:,.0f}", "", ""),
         (f"  moved by the pass at frame {c['frames'][n // 2]}: CVs / hairs; CVs colliding in the output",
          f"{c['moved_cvs_mid']:,} / {c['moved_hairs_mid']:,}; {c['colliding_after_mid']}", "", ""),
         (f"points(frame) with the collider, median of {len(c['points_with_all'])}", f"{c['points_with_median']:.3f} s/frame",
@@ -858,7 +852,7 @@ def collision_rows(c, rep):
          verdict),
         ("  rays cast per frame (stats['rays']: detection + resolution), median; of which detection",
          f"{c['rays_median']:,.0f}; {c['detect_rays_median']:,.0f}", "", ""),
-        ("  resolve iterations per frame, median", f"{c['iterations_median']:.0f}", "", ""),
+        ("  safety-push rounds per frame, median", f"{c['iterations_median']:.0f}", "", ""),
         *[(f"  {name}, median", f"{x:.3f} s/frame", "", "") for name, x in c["split_median"].items()],
         (f"  embree scene build (collision.Collider), median of {rep}; per frame only if the collider moves",
          f"{c['scene_build_median']:.3f} s", "", ""),
@@ -963,6 +957,8 @@ def report(res, args):
                 f"{p['frame']}:{p['before']}/{p['after']}/{p['unresolved']}" for p in res["collision"]["per_frame"]))
     if "pops" in res:
         print_table(pops_rows(res["pops"]))
+    if "peer" in res:
+        print_table(peer_rows(res))
     print("(medians are over the repeats/frames named; the machine is shared, so expect noise)")
 
 
@@ -1205,6 +1201,96 @@ def pops_rows(p):
             rows.append((f"  {control}" + (f" (pops at sequence frames {frames})" if r["pops"] else ""),
                          f"{r['ratio']:.2f}; {r['pops']:,} ({r['pop_cvs']:,})", "0 pop points",
                          "PASS" if r["pops"] == 0 else "MISS"))
+
+# --------------------------------------------------------------------------- the peer: Blender (--peer)
+
+TARGET_PEER = {  # DESIGN.md, "Performance budget": ratios against Blender's Interpolate Curves frame
+    "points_all_on": 10.0,    # Blender frame / points(frame) with every control on: >= 10x
+    "e2e_marginal": 4.0,      # Blender frame / end-to-end marginal per frame: >= 4x
+    "setup": 3.0,             # setup / Blender frame: <= 3 frames
+    "collision": 0.25,        # collision added / Blender frame: <= 0.25
+}
+TARGET_PEAK_MB = 600.0
+
+
+def bpy_python():
+    """An interpreter that imports bpy: USDHAIR_BPY_PYTHON, else this one; None without bpy."""
+    for python in filter(None, (os.environ.get("USDHAIR_BPY_PYTHON"), sys.executable)):
+        if subprocess.run([python, "-c", "import bpy"], capture_output=True).returncode == 0:
+            return python
+    return None
+
+
+def peer_bench(args, folder):
+    """Blender 5.0's Interpolate Curves node on the benchmark's counts and guide motion, in a
+    subprocess of a bpy interpreter (peer_blender.py): seconds per evaluated frame."""
+    out = {}
+    python = bpy_python()
+    if python is None:
+        out["error"] = "bpy not importable (set USDHAIR_BPY_PYTHON to a Python with bpy==5.0.1)"
+        print(f"peer: skipped: {out['error']}")
+        return out
+    gdirs = cap_directions(args.guides)
+    grest = arc_hairs(gdirs, args.guide_cvs, np.full(args.guides, LENGTH), np.full(args.guides, 2.0))
+    u = np.linspace(0.0, 1.0, args.guide_cvs)
+    frames = list(range(args.stage_frames_start, args.stage_frames_start + args.frames))
+    guides = [grest] + [np.einsum("kij,gkj->gki", sway_rotations(f, u, args.stage_frames_start), grest) for f in frames]
+    arrays = folder / "peer.npz"
+    np.savez(arrays, guides=np.stack(guides).astype(np.float32),
+             roots=(RADIUS * cap_directions(args.hairs)).astype(np.float32))
+    script = Path(__file__).resolve().parent / "peer_blender.py"
+    timed_frames = list(range(1, len(guides))) * args.repeat
+    proc = subprocess.run([python, str(script), str(arrays), json.dumps(timed_frames)], capture_output=True, text=True)
+    line = [ln for ln in proc.stdout.splitlines() if ln.startswith("RESULT")]
+    arrays.unlink()
+    if proc.returncode != 0 or not line:
+        out["error"] = f"Blender run failed ({proc.returncode}): {(proc.stderr or proc.stdout).strip()[-500:]}"
+        print(f"peer: FAILED: {out['error']}")
+        return out
+    out.update(json.loads(line[0][len("RESULT"):]))
+    out["frame_median"] = median(out["seconds"])
+    print(f"peer: Blender {out['blender']} Interpolate Curves, {out['curves']:,} curves / {out['points']:,} points: "
+          f"{out['frame_median']:.3f} s/frame (median of {len(out['seconds'])})")
+    sys.stdout.flush()
+    return out
+
+
+def peer_rows(res):
+    """Every figure as a ratio to Blender's frame (measured in the same run)."""
+    p = res["peer"]
+    if "error" in p:
+        return [("peer: Blender Interpolate Curves", "n/a", p["error"], "")]
+    B = p["frame_median"]
+    e, m, i = res["e2e"], res["rss"], res["interp"]
+    short, long = e["runs"], e["long"]
+    n_short = short[0]["frames"]
+    marginal = (long["total"] - median([x["total"] for x in short])) / (long["frames"] - n_short)
+    rows = [(f"Blender {p['blender']} Interpolate Curves frame (compute only), median of {len(p['seconds'])}",
+             f"{B:.3f} s", "= 1 Blender frame (B)", "")]
+
+    def faster(label, seconds, target):
+        ratio = B / seconds
+        rows.append((label, f"{seconds:.3f} s = B / {ratio:.1f}", f">= {target:g}x faster",
+                     "PASS" if ratio >= target else "MISS"))
+
+    def fraction(label, seconds, target):
+        ratio = seconds / B
+        rows.append((label, f"{seconds:.3f} s = {ratio:.2f} B", f"<= {target:g} B", "PASS" if ratio <= target else "MISS"))
+
+    faster("points(frame), base shot (clumpId only)", i["points_median"], TARGET_PEER["points_all_on"])
+    d = res.get("controls", {}).get("variants", {}).get("d", {})
+    if "points_median" in d:
+        faster("points(frame), every control on (variant d)", d["points_median"], TARGET_PEER["points_all_on"])
+    faster(f"end-to-end marginal per frame ((resolve {long['frames']} - resolve {n_short}) / "
+           f"{long['frames'] - n_short})", marginal, TARGET_PEER["e2e_marginal"])
+    fraction("setup (stage open + PrimResolver), end-to-end child", e["setup_median"], TARGET_PEER["setup"])
+    rows.append(("peak RSS, resolve of the standard case", f"{m['peak_long_mb']:.0f} MiB",
+                 f"<= {TARGET_PEAK_MB:.0f} MiB", "PASS" if m["peak_long_mb"] <= TARGET_PEAK_MB else "MISS"))
+    rows.append((f"  flat in frames: peak {long['frames']} / {n_short} frames", f"{m['ratio']:.3f}", "<= 1.10",
+                 "PASS" if m["ratio"] <= TARGET_RSS_RATIO else "MISS"))
+    c = res.get("collision", {})
+    if "added_median" in c:
+        fraction("collision adds (rod case), per frame", c["added_median"], TARGET_PEER["collision"])
     return rows
 
 
@@ -1234,6 +1320,9 @@ def main(argv=None):
                    help="also measure pops on both bundled samples: per control (clump pull, breaking, manual "
                         "weights, collision), max render acceleration / guides' p99.9 and pop points against "
                         "that control off (default on; --no-pops skips)")
+    p.add_argument("--peer", action="store_true",
+                   help="also time Blender 5.0's Interpolate Curves node on the same counts (needs bpy, here or in "
+                        "USDHAIR_BPY_PYTHON) and print every figure as a ratio to its frame")
     p.add_argument("--tmpdir", help="where to build the shot (default: the system temp folder)")
     p.add_argument("--farm", action="store_true",
                    help="only the farm figures: 1 process vs a local Dask cluster of 2 workers (wall, CPU, "
