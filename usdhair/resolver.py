@@ -292,7 +292,7 @@ def layered_root_path(output, shot_path):
 
 
 def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_primvars=False, layer_onto=None,
-            stats=None):
+            stats=None, prepared=None):
     """Resolve render hairs and write the output layer.
 
     stage_path: the shot; output: the layer to write (.usdc by default); frames: (start, end)
@@ -302,19 +302,21 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
     clump id, an indexed displayColor showing both, and (with colliders) the collision blend;
     layer_onto: a shot layer: also write, beside the output, SHOTNAME_hair.usda sublayering
     the output above that shot (Report.layered), never over the shot itself; stats: also
-    write the per-frame collision counts as JSON to this file.
+    write the per-frame collision counts as JSON to this file; prepared: (stage,
+    [PrimResolver]) of stage_path's prims from an earlier call, to skip the setup (frames
+    depend on nothing else; usdhair.farm's workers keep it between chunks).
     Every path written is checked (paths.plan_outputs) before any frame is computed.
     Returns a Report. Raises UsdHairError on bad input; the output path is then untouched.
     """
     began = time.perf_counter()
-    stage = io.open_stage(stage_path)
+    stage = io.open_stage(stage_path) if prepared is None else prepared[0]
     shot = io.open_stage(layer_onto) if layer_onto is not None else None
     planned = paths.plan_outputs(
         [stage, shot], {"output layer": output, "--stats file": stats,
                         "--layer-onto root": None if shot is None else layered_root_path(output, layer_onto)},
         files=("--stats file",))
     output, stats, layered = (planned.get(k) for k in ("output layer", "--stats file", "--layer-onto root"))
-    resolvers = [PrimResolver(p) for p in io.render_prims(stage, prims)]
+    resolvers = [PrimResolver(p) for p in io.render_prims(stage, prims)] if prepared is None else prepared[1]
     frame_list = resolvers[0].frame_range(stage, frames)
     for r in resolvers[1:]:
         r.frame_range(stage, (frame_list[0], frame_list[-1]))
