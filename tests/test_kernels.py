@@ -126,3 +126,38 @@ def test_weights_pipeline_stays_a_partition_of_unity():
     full = weights.combine(bary, weights.onehot(dom), mask, blend=np.ones(1000, np.float32))
     np.testing.assert_array_equal(full, np.eye(3, dtype=np.float32)[dom].T)
     np.testing.assert_array_equal(weights.combine(bary, weights.onehot(dom), None, blend=np.zeros(1000, np.float32)), bary)
+
+
+def test_guide_table_turns_with_the_guide_and_keeps_the_direction_over_a_zero_length_segment():
+    """Straight guide up z (normal x) turned 90 degrees about x: tangent -y, normal x, binormal z;
+    a repeated sample (zero-length segment) keeps the previous tangent."""
+    from usdhair.kernels import frames
+
+    rest = np.zeros((1, 4, 3))
+    rest[0, :, 2] = [0.0, 1.0, 2.0, 2.0]
+    root = np.array([[[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]])  # columns z, x, y
+    turn = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])  # z -> -y, y -> z
+    at_rest = frames.guide_table(rest, root, frames.RestFrames(rest, root))
+    np.testing.assert_allclose(at_rest[3:].T, np.tile([0, 0, 1, 1, 0, 0, 0, 1, 0], (4, 1)), atol=1e-12)
+    now = frames.guide_table(rest @ turn.T + 5.0, turn @ root, frames.RestFrames(rest, root), out_dtype=np.float32)
+    assert now.dtype == np.float32 and now.shape == (12, 4)
+    np.testing.assert_allclose(now[:3].T, rest[0] @ turn.T + 5.0, atol=1e-6)
+    np.testing.assert_allclose(now[3:].T, np.tile([0, -1, 0, 1, 0, 0, 0, 0, 1], (4, 1)), atol=1e-6)
+
+
+def test_scalp_frames_times_a_local_frame_and_identity_without_neighbours():
+    from usdhair.kernels import frames
+
+    rng = np.random.default_rng(3)
+    points = rng.normal(size=(12, 3))
+    index = np.array([0, 4, 8])
+    neighbors = np.array([[1, 2], [2, 0], [-1, -1]])
+    local = np.linalg.qr(rng.normal(size=(3, 3, 3)))[0]
+    scalp = frames.scalp_frames(points[index], neighbors)
+    np.testing.assert_allclose(np.einsum("gia,gja->gij", scalp, scalp), np.broadcast_to(np.eye(3), (3, 3, 3)),
+                               atol=1e-12)
+    e1 = points[4] - points[0]
+    np.testing.assert_allclose(scalp[0, :, 0], e1 / np.linalg.norm(e1), atol=1e-12)
+    np.testing.assert_allclose(scalp[0, :, 2] @ (points[8] - points[0]), 0.0, atol=1e-12)  # normal to the triangle
+    np.testing.assert_array_equal(scalp[2], np.eye(3))
+    np.testing.assert_allclose(frames.scalp_frames(points, neighbors, local, index), scalp @ local, atol=1e-12)

@@ -20,6 +20,7 @@ motion of the groom moves every frame by it, and the rest pose gives the rest fr
 """
 
 import numpy as np
+from numba import njit, prange
 
 from .geometry import normalize
 
@@ -46,20 +47,54 @@ def scalp_neighbors(roots, triangles):
     return out
 
 
-def scalp_frames(roots, neighbors):
-    """roots (G, 3), neighbors (G, 2) -> (G, 3, 3) orthonormal frames (columns) of the scalp at each root.
+def scalp_frames(roots, neighbors, local=None, root_index=None):
+    """Orthonormal frames (columns) of the scalp at each root, optionally times a local frame.
 
-    Identity for guides without neighbours (they then do not follow rotations of the groom).
+    roots (P, 3) points holding the roots (root_index (G,) int64 picks them; None: every row is
+    a root), neighbors (G, 2), local (G, 3, 3) or None -> (G, 3, 3) float64 S or S @ local.
+    S is identity for guides without neighbours (they then do not follow rotations of the groom).
+    Compiled (numba, parallel over guides).
     """
-    frames = np.broadcast_to(np.eye(3), (len(roots), 3, 3)).copy()
-    has = (neighbors >= 0).all(axis=1)
-    g = np.flatnonzero(has)
-    e1 = roots[neighbors[g, 0]] - roots[g]
-    e2 = roots[neighbors[g, 1]] - roots[g]
-    x = normalize(e1)
-    z = normalize(np.cross(e1, e2))
-    frames[g] = np.stack([x, np.cross(z, x), z], axis=2)
-    return frames
+    roots = np.ascontiguousarray(roots, dtype=np.float64)
+    if root_index is None:
+        root_index = np.arange(len(neighbors), dtype=np.int64)
+    local = np.zeros((0, 3, 3)) if local is None else np.ascontiguousarray(local, dtype=np.float64)
+    out = np.empty((len(neighbors), 3, 3))
+    _scalp_frames(roots, np.ascontiguousarray(root_index, dtype=np.int64),
+                  np.ascontiguousarray(neighbors, dtype=np.int64), local, out)
+    return out
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _unit(x, y, z, eps):
+    """(x, y, z) / max(|(x, y, z)|, eps), as geometry.normalize."""
+    n = max(np.sqrt(x * x + y * y + z * z), eps)
+    return x / n, y / n, z / n
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _scalp_frames(points, root_index, neighbors, local, out):
+    """See scalp_frames: out (G, 3, 3) = S (or S @ local when local has G rows)."""
+    G = neighbors.shape[0]
+    has_local = local.shape[0] == G
+    for g in prange(G):
+        s = np.eye(3)
+        if neighbors[g, 0] >= 0 and neighbors[g, 1] >= 0:
+            r = root_index[g]
+            a, b = root_index[neighbors[g, 0]], root_index[neighbors[g, 1]]
+            e1x, e1y, e1z = points[a, 0] - points[r, 0], points[a, 1] - points[r, 1], points[a, 2] - points[r, 2]
+            e2x, e2y, e2z = points[b, 0] - points[r, 0], points[b, 1] - points[r, 1], points[b, 2] - points[r, 2]
+            xx, xy, xz = _unit(e1x, e1y, e1z, 1e-12)
+            zx, zy, zz = _unit(e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x, 1e-12)
+            s[0, 0], s[1, 0], s[2, 0] = xx, xy, xz
+            s[0, 1], s[1, 1], s[2, 1] = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
+            s[0, 2], s[1, 2], s[2, 2] = zx, zy, zz
+        if has_local:
+            for i in range(3):
+                for j in range(3):
+                    out[g, i, j] = s[i, 0] * local[g, 0, j] + s[i, 1] * local[g, 1, j] + s[i, 2] * local[g, 2, j]
+        else:
+            out[g] = s
 
 
 def rest_root_frames(rest_tangents, rest_scalp):
@@ -131,13 +166,13 @@ class RestFrames:
         self.steps[:, 1:] = np.einsum("gmai,gmak->gmik", self.frames[:, :-1], self.frames[:, 1:, :, :2])
 
 
-def guide_table(samples, root_frames, rest=None):
+def guide_table(samples, root_frames, rest, out_dtype=None):
     """Origins and frames along the guides.
 
     samples (G, M, 3) guide points at the parameter grid, root_frames (G, 3, 3) this
-    frame's root frames (columns tangent, normal, binormal), rest: the guides' `RestFrames`
-    (None: these samples are the rest pose, and the table holds the rest frames) ->
-    table (12, G * M) float64: rows 0-2 origin, 3-5 tangent, 6-8 normal, 9-11 binormal;
+    frame's root frames (columns tangent, normal, binormal), rest: the guides' `RestFrames` (at
+    the rest pose the table holds the rest frames), out_dtype (default float64) ->
+    table (12, G * M): rows 0-2 origin, 3-5 tangent, 6-8 normal, 9-11 binormal;
     column g * M + j is guide g at grid sample j. The tangent is the direction of the segment
     arriving at the sample (the root frame's at the root).
 
@@ -145,23 +180,62 @@ def guide_table(samples, root_frames, rest=None):
     j (that is, Q_{j-1} times its rest frame), then turned by the minimal rotation from the
     predicted tangent to the segment's direction. Where the segment points (within 1e-9) straight
     back along the prediction there is no minimal rotation; the half turn about the predicted
-    normal is used, so the frame is always defined.
+    normal is used, so the frame is always defined. Compiled (numba, parallel over guides, float64
+    arithmetic).
     """
-    samples = np.asarray(samples, dtype=np.float64)
-    root_frames = np.asarray(root_frames, dtype=np.float64)
+    samples = np.ascontiguousarray(samples, dtype=np.float64)
+    root_frames = np.ascontiguousarray(root_frames, dtype=np.float64)
     G, M, _ = samples.shape
-    if rest is None:
-        axes = RestFrames(samples, root_frames).frames
-    else:
-        dirs = _segment_directions(samples, root_frames[:, :, 0])
-        axes = np.empty((G, M, 3, 3))
-        axes[:, 0] = root_frames
-        for j in range(1, M):
-            prev, step = axes[:, j - 1], rest.steps[:, j]
-            predicted = prev @ step  # (G, 3, 2): the predicted tangent and normal
-            p, m, d = normalize(predicted[:, :, 0]), predicted[:, :, 1], dirs[:, j]
-            n = np.where(((p * d).sum(axis=1) < -1.0 + 1e-9)[:, None], m, _min_rotate(m, p, d))
-            n = normalize(n - (n * d).sum(axis=1, keepdims=True) * d)
-            axes[:, j, :, 0], axes[:, j, :, 1], axes[:, j, :, 2] = d, n, np.cross(d, n)
-    table = np.concatenate([samples[:, :, None, :], axes.transpose(0, 1, 3, 2)], axis=2)  # (G, M, 4, 3)
-    return np.ascontiguousarray(table.reshape(G * M, TABLE_ROWS).T)
+    table = np.empty((TABLE_ROWS, G * M), dtype=np.float64 if out_dtype is None else out_dtype)
+    _carried_table(samples, root_frames, np.ascontiguousarray(rest.steps, dtype=np.float64), table)
+    return table
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _carried_table(samples, root_frames, steps, table):
+    """The carried-from-rest table (see guide_table), computed in float64 and stored in table's dtype.
+
+    samples (G, M, 3), root_frames (G, 3, 3), steps (G, M, 3, 2) (RestFrames.steps), table (12, G*M)."""
+    G, M = samples.shape[0], samples.shape[1]
+    for g in prange(G):
+        prev = np.empty((3, 3))
+        prev[:, :] = root_frames[g]
+        d = np.empty(3)
+        d[:] = root_frames[g, :, 0]  # the direction before the first segment
+        for j in range(M):
+            col = g * M + j
+            if j > 0:
+                sx = samples[g, j, 0] - samples[g, j - 1, 0]
+                sy = samples[g, j, 1] - samples[g, j - 1, 1]
+                sz = samples[g, j, 2] - samples[g, j - 1, 2]
+                length = np.sqrt(sx * sx + sy * sy + sz * sz)
+                if length > 0:  # a zero-length segment keeps the previous direction
+                    d[0], d[1], d[2] = sx / length, sy / length, sz / length
+                # Predicted tangent p and normal m: the previous frame times the rest step.
+                px = prev[0, 0] * steps[g, j, 0, 0] + prev[0, 1] * steps[g, j, 1, 0] + prev[0, 2] * steps[g, j, 2, 0]
+                py = prev[1, 0] * steps[g, j, 0, 0] + prev[1, 1] * steps[g, j, 1, 0] + prev[1, 2] * steps[g, j, 2, 0]
+                pz = prev[2, 0] * steps[g, j, 0, 0] + prev[2, 1] * steps[g, j, 1, 0] + prev[2, 2] * steps[g, j, 2, 0]
+                mx = prev[0, 0] * steps[g, j, 0, 1] + prev[0, 1] * steps[g, j, 1, 1] + prev[0, 2] * steps[g, j, 2, 1]
+                my = prev[1, 0] * steps[g, j, 0, 1] + prev[1, 1] * steps[g, j, 1, 1] + prev[1, 2] * steps[g, j, 2, 1]
+                mz = prev[2, 0] * steps[g, j, 0, 1] + prev[2, 1] * steps[g, j, 1, 1] + prev[2, 2] * steps[g, j, 2, 1]
+                px, py, pz = _unit(px, py, pz, 1e-12)
+                c = px * d[0] + py * d[1] + pz * d[2]
+                if c < -1.0 + 1e-9:  # straight back: the half turn about m keeps m
+                    nx, ny, nz = mx, my, mz
+                else:  # the minimal rotation taking p to d, applied to m
+                    ax, ay, az = px + d[0], py + d[1], pz + d[2]
+                    k = (ax * mx + ay * my + az * mz) / max(1.0 + c, 1e-12)
+                    pm = 2.0 * (px * mx + py * my + pz * mz)
+                    nx, ny, nz = mx - ax * k + d[0] * pm, my - ay * k + d[1] * pm, mz - az * k + d[2] * pm
+                nd = nx * d[0] + ny * d[1] + nz * d[2]
+                nx, ny, nz = _unit(nx - nd * d[0], ny - nd * d[1], nz - nd * d[2], 1e-12)
+                prev[0, 0], prev[1, 0], prev[2, 0] = d[0], d[1], d[2]
+                prev[0, 1], prev[1, 1], prev[2, 1] = nx, ny, nz
+                prev[0, 2] = d[1] * nz - d[2] * ny
+                prev[1, 2] = d[2] * nx - d[0] * nz
+                prev[2, 2] = d[0] * ny - d[1] * nx
+            for i in range(3):
+                table[i, col] = samples[g, j, i]
+                table[3 + i, col] = prev[i, 0]
+                table[6 + i, col] = prev[i, 1]
+                table[9 + i, col] = prev[i, 2]

@@ -252,8 +252,8 @@ class Transfer:
         samples = np.empty((len(self.sample_i0), 3))
         _lerp(guide_points, self.sample_i0, self.sample_t, samples)  # curves.lerp at the grid, compiled
         samples = samples.reshape(-1, self.grid_size, 3)
-        scalp = frames.scalp_frames(guide_points[self.guide_roots_index], self.neighbors)
-        return frames.guide_table(samples, scalp @ self.root_local, self.rest_frames).astype(dtype)
+        root_frames = frames.scalp_frames(guide_points, self.neighbors, self.root_local, self.guide_roots_index)
+        return frames.guide_table(samples, root_frames, self.rest_frames, out_dtype=dtype)
 
     def points(self, guide_points, weights):
         """guide_points (Pg, 3), weights (3, N) -> render points (N, 3) float32."""
