@@ -7,6 +7,7 @@ weight pipeline, transfer and extent in one compiled pass) straight into the out
 layer's buffer, and the resolver writes them.
 """
 
+import functools
 import json
 import sys
 import time
@@ -66,7 +67,8 @@ def binding_of(render, counts, rest, guide_roots, triangles, use_authored=True):
     g = io.read_primvar(render, tokens.BINDING_GUIDES, sizes, np.int64) if use_authored else None
     w = io.read_primvar(render, tokens.BINDING_WEIGHTS, sizes, np.float64) if use_authored else None
     if g is None and w is None:
-        hair_guides, bary = binding.bind(rest[curves.offsets(counts)[:-1]], guide_roots, triangles)
+        hair_guides, bary = binding.bind(np.asarray(rest[curves.offsets(counts)[:-1]], dtype=np.float64), guide_roots,
+                                         triangles)
     elif g is None or w is None:
         missing = tokens.BINDING_WEIGHTS if w is None else tokens.BINDING_GUIDES
         raise UsdHairError(f"{path}.{missing}: not authored; author both binding primvars or neither")
@@ -92,7 +94,7 @@ class PrimResolver:
         self.render = render
         self.path = render.GetPath()
         self.counts = io.read_counts(render)
-        rest = io.read_points(render, Usd.TimeCode.Default(), self.counts, "rest points (the groom)")
+        rest = io.read_points(render, Usd.TimeCode.Default(), self.counts, "rest points (the groom)", np.float32)
         self.guides = io.guides_of(render)
         self.guide_counts = io.read_counts(self.guides)
         guide_rest, rest_time = guides_rest_in(self.guides, render, self.guide_counts)
@@ -101,27 +103,20 @@ class PrimResolver:
         hair_guides, bary, tri = binding_of(render, self.counts, rest, guide_roots, self.triangles)
         self.transfer = t = interpolation.Transfer(guide_rest, self.guide_counts, rest, self.counts,
                                                    self.triangles, hair_guides)
-        self.tri_cv = np.repeat(tri.astype(np.int32), self.counts)
-
-        self.bary = weights.per_cv(bary, self.counts)
+        roots = rest[curves.offsets(self.counts)[:-1]].astype(np.float64)
+        del rest  # the groom: only its roots from here on
+        self._tri, self._bary_hair = tri.astype(np.int32), bary  # per hair; per CV on demand (tri_cv, bary)
+        bary_cv = weights.per_cv(bary, self.counts)
         dominant = np.repeat(weights.dominant_slot(bary), self.counts)
-        ids = controls.clump_ids(self.guides, self.guide_counts)
-        self.mask, ids_cv = None, None
-        if ids is not None and ids[1] == UsdGeom.Tokens.uniform:
-            ids_cv = ids[0].astype(np.int32)[curves.offsets(self.guide_counts)[:-1]][t.guides_cv]
-        elif ids is not None and ids[1] == UsdGeom.Tokens.vertex:
-            lookup = weights.guide_cv_lookup(t.guide_u, self.guide_counts, t.guides_cv, t.render_u)
-            ids_cv = weights.vertex_ids_at_cvs(ids[0], *lookup)
-            del lookup
-        if ids_cv is not None:  # USD int[]: int32 holds every id
-            ids_cv = ids_cv.astype(np.int32)
-            self.mask = weights.same_clump(ids_cv, dominant)
-        # Each CV's clump: its dominant guide's id (debug primvars); 0 when unauthored or constant.
-        self.clump_id = (np.take_along_axis(ids_cv, dominant[None, :].astype(np.int64), axis=0)[0]
-                         if ids_cv is not None else np.zeros(len(dominant), dtype=np.int32))
+        ids, per_hair = self._clump_ids()
+        mask = None
+        if per_hair:  # uniform ids: the mask is per hair
+            mask = weights.per_cv(weights.same_clump(ids.T, weights.dominant_slot(bary)).T, self.counts)
+        elif ids is not None:
+            mask = weights.same_clump(ids, dominant)
+        del ids
         # Painted maps (hair:map:*), sampled once at the rest roots' UVs on the scalp.
         scalp_uv = maps.ScalpUV(render, rest_time)
-        roots = rest[curves.offsets(self.counts)[:-1]]
         painted_blend = maps.at_points(render, tokens.MAP_CLUMP_BLEND, scalp_uv, roots)
         painted_break = maps.at_points(render, tokens.MAP_BREAK_DISTANCE, scalp_uv, roots, hi=None)
         painted_value = maps.at_points(self.guides, tokens.MAP_CLUMP_VALUE, scalp_uv, guide_roots)
@@ -142,11 +137,12 @@ class PrimResolver:
         self.manual_animated = manual_grid is not None
         self.breaks = controls.BreakDistances(
             render, None if painted_break is None else np.repeat(painted_break, self.counts))
-        self.engine = e = engine.Engine(t, self.bary, dominant, self.triangles, self.tri_cv, self.mask, multipliers,
+        self.engine = e = engine.Engine(t, bary_cv, dominant, self.triangles, self.tri_cv, mask, multipliers,
                                         self.blend, manual_grid)
+        del bary_cv, dominant, mask, multipliers
         if not self.manual_animated and not self.breaks.authored:
             e.set_constant()
-        self.base, self.onehot = e.base, e.onehot  # bary x clump mask x static manual weights, renormalized
+        self.base = e.base  # bary x clump mask x static manual weights, renormalized
         self.weights, self.extent = None, None  # after points(frame): this frame's (3, N) weights, (2, 3) bounds
 
         self.colliders = Colliders(render)
@@ -155,6 +151,43 @@ class PrimResolver:
 
         widths = UsdGeom.Curves(render).GetWidthsAttr().Get(Usd.TimeCode.Default())
         self.pad = 0.5 * float(np.max(widths)) if widths else 0.0
+
+    @property
+    def tri_cv(self):
+        """(N,) int32 each CV's bound triangle (made on demand)."""
+        return np.repeat(self._tri, self.counts)
+
+    @functools.cached_property
+    def bary(self):
+        """(3, N) float32 each CV's barycentric weights (made on first use: collision and debug need it)."""
+        return weights.per_cv(self._bary_hair, self.counts)
+
+    @property
+    def onehot(self):
+        """(3, N) float32 1 at each CV's dominant slot (made on demand)."""
+        return self.engine.onehot
+
+    def _clump_ids(self):
+        """The clump id of each slot's guide: ((H, 3) int32 per hair, True) for uniform hair:clump:id,
+        ((3, N) int32 per CV, False) for vertex ones, (None, False) without."""
+        t = self.transfer
+        ids = controls.clump_ids(self.guides, self.guide_counts)
+        if ids is not None and ids[1] == UsdGeom.Tokens.uniform:  # USD int[]: int32 holds every id
+            return ids[0].astype(np.int32)[curves.offsets(self.guide_counts)[:-1]][t.hair_guides], True
+        if ids is not None and ids[1] == UsdGeom.Tokens.vertex:
+            lookup = weights.guide_cv_lookup(t.guide_u, self.guide_counts, t.guides_cv, t.render_u)
+            return weights.vertex_ids_at_cvs(ids[0], *lookup).astype(np.int32), False
+        return None, False
+
+    def _clump_id(self):
+        """(N,) int32 each CV's clump: its dominant guide's id (debug primvars); 0 when unauthored or constant."""
+        ids, per_hair = self._clump_ids()
+        if ids is None:
+            return np.zeros(self.engine.N, dtype=np.int32)
+        if per_hair:
+            dom = weights.dominant_slot(self._bary_hair).astype(np.int64)
+            return np.repeat(ids[np.arange(len(ids)), dom], self.counts)
+        return np.take_along_axis(ids, self.engine.dominant[None, :].astype(np.int64), axis=0)[0]
 
     def _controls(self, frame):
         """This frame's animated hair:weights (or None) and break distances (or None) for the engine."""
@@ -199,7 +232,7 @@ class PrimResolver:
 
     def enable_debug(self):
         """Make points() also fill self.debug: per CV "clump_id" (N,) and, each frame, "blend" (N,)."""
-        self.debug = {"clump_id": self.clump_id.astype(np.int32)}
+        self.debug = {"clump_id": self._clump_id().astype(np.int32)}
 
     def _collide(self, frame, table, points):
         """Move colliding render CVs out of the colliders (kernels.collision), in place.
@@ -326,7 +359,7 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
             Progress(len(frame_list), f"resolving {len(resolvers)} prim(s)", progress) as bar:
         for i, frame in enumerate(frame_list):
             for r in resolvers:  # the points are computed straight into a new Vt array's storage
-                out.write(r.path, frame, r.points(frame, out.points_buffer(len(r.bary[0]))), r.pad, r.extent)
+                out.write(r.path, frame, r.points(frame, out.points_buffer(r.engine.N)), r.pad, r.extent)
                 if r.collisions is not None:
                     collisions.append(r.collisions)
                 if debug_primvars:

@@ -194,13 +194,14 @@ def fixed_counts(prim, counts, frames=None):
                            "keeps one topology over the frames: author the counts once, without changing time samples")
 
 
-def read_points(prim, time, counts, what="points"):
-    """prim's points at `time` as (P, 3) float64, checked against counts and for NaN/inf."""
+def read_points(prim, time, counts, what="points", dtype=np.float64):
+    """prim's points at `time` as (P, 3) float64 (or dtype: float32 holds USD's points exactly),
+    checked against counts and for NaN/inf."""
     value = UsdGeom.PointBased(prim).GetPointsAttr().Get(time)
     label = "default time" if time == Usd.TimeCode.Default() else f"frame {time.GetValue():g}"
     if value is None:
         raise UsdHairError(f"{_where(prim, 'points')}: no {what} at {label}")
-    points = np.asarray(value, dtype=np.float64).reshape(-1, 3)
+    points = np.asarray(value, dtype=dtype).reshape(-1, 3)
     if len(points) != counts.sum():
         raise UsdHairError(
             f"{_where(prim, 'points')}: {len(points)} points at {label} but curveVertexCounts sums to "

@@ -5,6 +5,7 @@ with curve ``c`` owning ``points[offsets[c]:offsets[c + 1]]``.
 """
 
 import numpy as np
+from numba import njit, prange
 
 
 def offsets(counts):
@@ -22,23 +23,33 @@ def curve_index(counts):
 def arc_length_params(points, counts):
     """Normalized arc length of every CV along its curve.
 
-    points (P, 3), counts (C,) -> u (P,) float64 in [0, 1], 0 at the root, 1 at the tip.
-    A curve of zero length is parameterized by CV index.
+    points (P, 3) (any float dtype; the sums are float64), counts (C,) -> u (P,) float64 in
+    [0, 1], 0 at the root, 1 at the tip. A curve of zero length is parameterized by CV index.
+    Compiled (numba, parallel over curves): no temporaries beyond u.
     """
-    points = np.asarray(points, dtype=np.float64)
-    starts = offsets(counts)
-    seg = np.zeros(len(points))
-    d = np.diff(points, axis=0)
-    seg[1:] = np.sqrt(np.einsum("ij,ij->i", d, d))
-    seg[starts[:-1]] = 0.0
-    cum = np.cumsum(seg)
-    cum -= np.repeat(cum[starts[:-1]], counts)
-    total = np.repeat(cum[starts[1:] - 1], counts)
-    index = np.arange(len(points)) - np.repeat(starts[:-1], counts)
-    by_index = index / np.maximum(np.repeat(counts, counts) - 1, 1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        u = np.where(total > 0, cum / np.where(total > 0, total, 1.0), by_index)
+    points = np.ascontiguousarray(points)
+    if points.dtype not in (np.float32, np.float64):
+        points = points.astype(np.float64)
+    u = np.empty(len(points))
+    _arc_length(points, offsets(counts), u)
     return u
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _arc_length(points, starts, u):
+    for c in prange(len(starts) - 1):
+        a, b = starts[c], starts[c + 1]
+        if b <= a:
+            continue
+        u[a] = 0.0
+        for p in range(a + 1, b):
+            dx = np.float64(points[p, 0]) - np.float64(points[p - 1, 0])
+            dy = np.float64(points[p, 1]) - np.float64(points[p - 1, 1])
+            dz = np.float64(points[p, 2]) - np.float64(points[p - 1, 2])
+            u[p] = u[p - 1] + np.sqrt(dx * dx + dy * dy + dz * dz)
+        total = u[b - 1]
+        for p in range(a, b):
+            u[p] = u[p] / total if total > 0 else (p - a) / max(b - a - 1, 1)
 
 
 def lerp_indices(u, counts, curves, queries):

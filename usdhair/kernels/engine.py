@@ -37,7 +37,6 @@ class Engine:
         t = self.transfer = transfer
         self.N = N = bary.shape[1]
         self.dominant = np.ascontiguousarray(dominant, dtype=np.int8)
-        self.onehot = weights.onehot(self.dominant)
         self.triangles = np.ascontiguousarray(triangles, dtype=np.int64)
         self.cells = weights.grid_cells(tri, t.grid_index, t.grid_size)
         self.frac = (np.zeros(0, np.float32) if t.grid_frac is None
@@ -46,7 +45,7 @@ class Engine:
         self.blend = None if blend is None else np.ascontiguousarray(blend, dtype=np.float32)
         self.manual_grid = manual_grid
         # The steps that do not change per frame, folded once.
-        self.base = weights.combine(bary, self.onehot, mask, multipliers)
+        self.base = weights.combine(bary, self.dominant, mask, multipliers)
         self.masked = None
         if manual_grid is not None:  # per frame: (bary x mask) x this frame's multipliers
             self.masked = np.ascontiguousarray(bary if mask is None else bary * mask, dtype=np.float32)
@@ -59,10 +58,15 @@ class Engine:
         self._w = None  # the weights buffer, allocated on first use
         self.table, self.weights, self.extent = None, None, None
 
+    @property
+    def onehot(self):
+        """(3, N) float32 1 at each CV's dominant slot (made on demand from `dominant`)."""
+        return weights.onehot(self.dominant)
+
     def set_constant(self):
         """Declare that neither manual weights nor break distances vary: fold clumpBlend in once."""
         self.constant = (self.base if self.blend is None
-                         else weights.combine(self.base, self.onehot, blend=self.blend))
+                         else weights.combine(self.base, self.dominant, blend=self.blend))
 
     def evaluate(self, guide_points, manual=None, distances=None, out=None, keep_weights=False):
         """guide_points (Pg, 3) this frame (after the clump pull), manual (T*K, 3) this frame's

@@ -35,8 +35,8 @@ class Lookup:
 def parameter_grid(u, counts):
     """Choose the guide sampling grid for a render prim.
 
-    u (N,) render CV normalized arc length, counts (H,) -> (grid (M,), index (N,) int64,
-    frac (N,) float or None). When every hair has the same CV count and the same
+    u (N,) render CV normalized arc length, counts (H,) -> (grid (M,), index (N,) int32,
+    frac (N,) float32 or None). When every hair has the same CV count and the same
     parameters (the usual groom), the grid is those parameters and no interpolation
     is needed; otherwise a uniform grid of twice the longest hair's CV count.
     """
@@ -45,18 +45,22 @@ def parameter_grid(u, counts):
     if (counts == K).all():
         per_hair = u.reshape(-1, K)
         if np.abs(per_hair - per_hair[0]).max(initial=0.0) <= GRID_TOLERANCE:
-            return per_hair[0].copy(), np.tile(np.arange(K), len(counts)), None
+            return per_hair[0].copy(), np.tile(np.arange(K, dtype=np.int32), len(counts)), None
     M = max(2 * int(counts.max()), 8)
     f = np.clip(u, 0.0, 1.0) * (M - 1)
-    index = np.minimum(np.floor(f).astype(np.int64), M - 2)
-    return np.linspace(0.0, 1.0, M), index, f - index
+    index = np.minimum(np.floor(f).astype(np.int32), M - 2)
+    f -= index
+    return np.linspace(0.0, 1.0, M), index, f.astype(np.float32)
 
 
-def make_lookup(guides, index, frac, grid_size):
-    """guides (3, N) int guide per slot, index (N,) grid sample, frac (N,) or None, grid_size M -> Lookup."""
-    rows = (np.asarray(guides, dtype=np.int64) * grid_size + index).astype(np.int32)
+def make_lookup(hair_guides, counts, index, frac, grid_size):
+    """hair_guides (H, 3) int guide per slot, counts (H,), index (N,) grid sample, frac (N,) or None,
+    grid_size M -> Lookup (rows int32: G * M must fit)."""
+    rows = np.repeat(np.asarray(hair_guides, dtype=np.int32), counts, axis=0)  # (N, 3)
+    rows *= np.int32(grid_size)
+    rows += np.asarray(index, dtype=np.int32)[:, None]
     # Stored per CV ((N, 3), what the compiled kernels read); rows is its (3, N) view.
-    return Lookup(np.ascontiguousarray(rows.T).T, None if frac is None else np.asarray(frac, np.float32))
+    return Lookup(rows.T, None if frac is None else np.asarray(frac, np.float32))
 
 
 @njit(cache=True, nogil=True)
@@ -177,7 +181,7 @@ def rest_offsets(rest_table, lookup, rest_points):
     rows = np.ascontiguousarray(np.asarray(lookup.rows).T)
     frac = np.zeros(0) if lookup.frac is None else np.asarray(lookup.frac, dtype=np.float64)
     out = np.empty((len(rows), 3, 3), dtype=np.float32)
-    _rest_offsets(tab, rows, frac, np.ascontiguousarray(rest_points, dtype=np.float64), out)
+    _rest_offsets(tab, rows, frac, np.ascontiguousarray(rest_points), out)  # float32 rest read as float64
     return out
 
 
@@ -217,8 +221,10 @@ class Transfer:
         self.counts = np.asarray(counts, dtype=np.int64)
         self.guide_roots_index = curves.offsets(self.guide_counts)[:-1]
         self.guide_u = curves.arc_length_params(guide_rest, self.guide_counts)
-        self.render_u = curves.arc_length_params(render_rest, self.counts)
-        grid, index, frac = parameter_grid(self.render_u, self.counts)
+        render_u = curves.arc_length_params(render_rest, self.counts)
+        grid, index, frac = parameter_grid(render_u, self.counts)
+        self.render_u = render_u.astype(np.float32)  # (N,) kept for collision and per-CV lookups
+        del render_u
         self.grid_size = G_M = len(grid)
         G = len(self.guide_counts)
         self.sample_i0, self.sample_t = curves.lerp_indices(
@@ -230,16 +236,21 @@ class Transfer:
         rest_tangents = normalize(guide_rest[i + 1] - guide_rest[i])
         self.root_local = frames.rest_root_frames(rest_tangents, frames.scalp_frames(roots, self.neighbors))
         self.hair_guides = np.asarray(hair_guides)
-        self.grid, self.grid_index, self.grid_frac = grid, index.astype(np.int32), frac
-        self.lookup = make_lookup(self.guides_cv, index, frac, G_M)
+        self.lookup = make_lookup(self.hair_guides, self.counts, index, frac, G_M)
+        self.grid, self.grid_frac = grid, self.lookup.frac
         rest_samples = curves.lerp(guide_rest, self.sample_i0, self.sample_t).reshape(G, G_M, 3)
         self.rest_frames = frames.RestFrames(rest_samples, frames.scalp_frames(roots, self.neighbors) @ self.root_local)
         self.offsets_cv = rest_offsets(self.table(guide_rest, np.float64), self.lookup, render_rest)
 
     @property
+    def grid_index(self):
+        """(N,) int32 each render CV's grid sample (made on demand from the lookup)."""
+        return self.lookup.rows[0] % np.int32(self.grid_size)
+
+    @property
     def guides_cv(self):
         """(3, N) each render CV's guide per slot (made on demand: only the rest precompute needs it)."""
-        return np.ascontiguousarray(np.repeat(self.hair_guides, self.counts, axis=0).T)
+        return np.repeat(self.hair_guides, self.counts, axis=0).T
 
     @property
     def offsets(self):

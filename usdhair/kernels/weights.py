@@ -46,7 +46,10 @@ def vertex_ids_at_cvs(ids, i0, t):
 
 def grid_cells(tri, index, grid_size):
     """tri (N,) triangle of each CV, index (N,) grid sample -> (N,) int32 cell of a (T, M) per-triangle table."""
-    return (np.asarray(tri, dtype=np.int64) * grid_size + index).astype(np.int32)
+    cells = np.array(tri, dtype=np.int32)  # T * M fits int32
+    cells *= np.int32(grid_size)
+    cells += np.asarray(index, dtype=np.int32)
+    return cells
 
 
 def at_cvs(per_triangle, cells, frac=None):
@@ -215,15 +218,18 @@ def _combine(bary, dominant, mask, multipliers, blend, out):
             w1 *= multipliers[1, i]
             w2 *= multipliers[2, i]
         b = max(blend[i], np.float32(0.0)) if has_blend else np.float32(-1.0)
-        w0, w1, w2 = finish_cv(w0, w1, w2, dominant[0, i], dominant[1, i], dominant[2, i], has_mask or has_mult, b)
+        d = dominant[i]
+        one, zero = np.float32(1.0), np.float32(0.0)
+        w0, w1, w2 = finish_cv(w0, w1, w2, one if d == 0 else zero, one if d == 1 else zero, one if d == 2 else zero,
+                               has_mask or has_mult, b)
         out[0, i], out[1, i], out[2, i] = w0, w1, w2
 
 
 def combine(bary, dominant, mask=None, multipliers=None, blend=None):
     """Run the pipeline (on all CVs or any slice of them).
 
-    bary (3, n) float32 barycentric weights, dominant (3, n) float32 one-hot of the dominant
-    slot (see onehot), mask (3, n) bool or None, multipliers (3, n) non-negative or None,
+    bary (3, n) float32 barycentric weights, dominant (n,) int the dominant slot (or (3, n) its
+    one-hot, see onehot), mask (3, n) bool or None, multipliers (3, n) non-negative or None,
     blend (n,) in [0, 1] or None -> weights (3, n) float32. The same per-CV code as the
     frame engine (kernels.engine) runs, compiled.
     """
@@ -231,7 +237,9 @@ def combine(bary, dominant, mask=None, multipliers=None, blend=None):
     n = bary.shape[1]
     f32 = np.float32
     out = np.empty((3, n), dtype=f32)
-    _combine(bary, np.ascontiguousarray(dominant, dtype=f32),
+    dominant = np.asarray(dominant)
+    slots = np.ascontiguousarray(dominant if dominant.ndim == 1 else np.argmax(dominant, axis=0), dtype=np.int8)
+    _combine(bary, slots,
              np.ascontiguousarray(mask, dtype=np.bool_) if mask is not None else np.zeros((3, 0), np.bool_),
              np.ascontiguousarray(multipliers, dtype=f32) if multipliers is not None else np.zeros((3, 0), f32),
              np.ascontiguousarray(blend, dtype=f32).ravel() if blend is not None else np.zeros(0, f32), out)
