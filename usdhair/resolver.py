@@ -7,6 +7,7 @@ weight pipeline, transfer and extent in one compiled pass) straight into the out
 layer's buffer, and the resolver writes them.
 """
 
+import ctypes
 import functools
 import json
 import sys
@@ -87,6 +88,17 @@ def binding_of(render, counts, rest, guide_roots, triangles, use_authored=True):
             tri)
 
 
+def release_freed_memory():
+    """Return the heap pages freed by setup's temporaries to the OS (glibc malloc_trim; a no-op elsewhere).
+
+    glibc serves arrays below its (growing, up to 32 MB) mmap threshold from the heap and keeps the
+    pages after they are freed: without this the setup's per-CV temporaries stay in the peak RSS."""
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass
+
+
 class PrimResolver:
     """Everything one render prim needs per frame, prepared at rest."""
 
@@ -106,14 +118,10 @@ class PrimResolver:
         roots = rest[curves.offsets(self.counts)[:-1]].astype(np.float64)
         del rest  # the groom: only its roots from here on
         self._tri, self._bary_hair = tri.astype(np.int32), bary  # per hair; per CV on demand (tri_cv, bary)
-        bary_cv = weights.per_cv(bary, self.counts)
         dominant = np.repeat(weights.dominant_slot(bary), self.counts)
         ids, per_hair = self._clump_ids()
-        mask = None
-        if per_hair:  # uniform ids: the mask is per hair
-            mask = weights.per_cv(weights.same_clump(ids.T, weights.dominant_slot(bary)).T, self.counts)
-        elif ids is not None:
-            mask = weights.same_clump(ids, dominant)
+        mask_hair = weights.same_clump(ids.T, weights.dominant_slot(bary)).T if per_hair else None
+        mask = None if per_hair or ids is None else weights.same_clump(ids, dominant)
         del ids
         # Painted maps (hair:map:*), sampled once at the rest roots' UVs on the scalp.
         scalp_uv = maps.ScalpUV(render, rest_time)
@@ -137,9 +145,18 @@ class PrimResolver:
         self.manual_animated = manual_grid is not None
         self.breaks = controls.BreakDistances(
             render, None if painted_break is None else np.repeat(painted_break, self.counts))
+        release_freed_memory()  # the setup temporaries, before the engine's per-CV arrays
+        folded = mask is None and multipliers is None and manual_grid is None
+        if folded:  # bary x (per-hair) clump mask, renormalized, is per hair: fold it before going per CV
+            on_hair = bary if mask_hair is None else weights.combine(bary.T, weights.dominant_slot(bary), mask_hair.T).T
+            bary_cv = weights.per_cv(on_hair, self.counts)
+        else:
+            bary_cv = weights.per_cv(bary, self.counts)
+            if mask_hair is not None:
+                mask = weights.per_cv(mask_hair, self.counts)
         self.engine = e = engine.Engine(t, bary_cv, dominant, self.triangles, self.tri_cv, mask, multipliers,
-                                        self.blend, manual_grid)
-        del bary_cv, dominant, mask, multipliers
+                                        self.blend, manual_grid, folded=folded)
+        del bary_cv, dominant, mask, mask_hair, multipliers
         if not self.manual_animated and not self.breaks.authored:
             e.set_constant()
         self.base = e.base  # bary x clump mask x static manual weights, renormalized

@@ -26,14 +26,15 @@ class Engine:
     dominant (N,) int dominant slot; triangles (T, 3) connectivity; tri (N,) int each CV's
     triangle; mask (3, N) bool clump mask or None; multipliers (3, N) float32 static manual
     weights at the CVs or None; blend (N,) float32 clumpBlend or None; manual_grid (rows, t)
-    from weights.manual_grid when hair:weights are animated, else None.
+    from weights.manual_grid when hair:weights are animated, else None; folded: bary is already
+    the folded base (bary x mask x multipliers, renormalized), kept without a copy.
     After evaluate: `table` (12, G*M) float32 this frame's guide table, `weights` (3, N)
     float32 the pipeline's weights (None unless asked for or constant), `extent` (2, 3)
     float32 the points' bounds.
     """
 
     def __init__(self, transfer, bary, dominant, triangles, tri, mask=None, multipliers=None, blend=None,
-                 manual_grid=None):
+                 manual_grid=None, folded=False):
         t = self.transfer = transfer
         self.N = N = bary.shape[1]
         self.dominant = np.ascontiguousarray(dominant, dtype=np.int8)
@@ -45,7 +46,8 @@ class Engine:
         self.blend = None if blend is None else np.ascontiguousarray(blend, dtype=np.float32)
         self.manual_grid = manual_grid
         # The steps that do not change per frame, folded once.
-        self.base = weights.combine(bary, self.dominant, mask, multipliers)
+        # folded: bary already holds mask x multipliers x bary renormalized (mask and multipliers None); kept as is.
+        self.base = bary if folded else weights.combine(bary, self.dominant, mask, multipliers)
         self.masked = None
         if manual_grid is not None:  # per frame: (bary x mask) x this frame's multipliers
             self.masked = np.ascontiguousarray(bary if mask is None else bary * mask, dtype=np.float32)
