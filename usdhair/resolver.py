@@ -168,6 +168,7 @@ class PrimResolver:
 
         widths = UsdGeom.Curves(render).GetWidthsAttr().Get(Usd.TimeCode.Default())
         self.pad = 0.5 * float(np.max(widths)) if widths else 0.0
+        release_freed_memory()  # and the engine's own setup temporaries
 
     @property
     def tri_cv(self):
