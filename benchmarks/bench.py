@@ -252,6 +252,16 @@ def child_main(stage_path, out_path, start, end):
 
 
 def peak_rss_mb():
+    """This process's peak RSS: VmHWM, the high-water mark of its own address space. (ru_maxrss is
+    not: Linux carries the parent's RSS at fork into the child's ru_maxrss across exec, so a child
+    started by this benchmark, which holds a resolver, reported the parent's ~950 MiB.)"""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0  # kB
+    except OSError:
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # KiB on Linux
 
 
