@@ -273,7 +273,7 @@ def test_sigint_during_the_imports_is_one_line_and_exit_130(tmp_path, module):
     hook.mkdir()
     marker = tmp_path / "importing"
     (hook / "sitecustomize.py").write_text(SITECUSTOMIZE.format(module=module, marker=str(marker),
-                                                                action="time.sleep(30)"))
+                                                                action="time.sleep(600)"))  # never ends by itself: only the signal stops it
     snap = Snapshot(tmp_path / "in", out_dir)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(hook), *filter(None, [os.environ.get("PYTHONPATH")])]))
     proc = subprocess.Popen([sys.executable, "-m", "usdhair", "resolve", str(path), "-o", str(out)],
