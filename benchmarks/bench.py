@@ -1211,6 +1211,8 @@ def pops_rows(p):
             rows.append((f"  {control}" + (f" (pops at sequence frames {frames})" if r["pops"] else ""),
                          f"{r['ratio']:.2f}; {r['pops']:,} ({r['pop_cvs']:,})", "0 pop points",
                          "PASS" if r["pops"] == 0 else "MISS"))
+    return rows
+
 
 # --------------------------------------------------------------------------- the peer: Blender (--peer)
 
