@@ -34,12 +34,14 @@ from .geometry import bounds, normalize
 
 # Fixed, not axis-aligned: rays along it rarely graze the edges of axis-aligned (box) meshes.
 INSIDE_DIRECTION = normalize(np.array([0.5377, 0.6229, 0.5681]))
-BISECTION_STEPS = 12  # bisection steps of the safety push on a segment across a thin part
-RELEVANT = 1e-3  # fixes this small (relative to GUIDE_EASE * band) use the straight-line blend alone
-PATH_STEPS = 6  # regula falsi (Illinois) steps solving a guide blend for its target clearance
 EASE_FLOOR = -0.5  # the eased target is constant below offset + EASE_FLOOR * band (at offset + band / 4)
-EFFICIENCY = 0.5  # a guide's path that gains clearance at this fraction of its length (or more) is used fully
-GUIDE_EASE = 0.25  # x band: how far a guide's carry must clear a CV's target for the guide to take it fully
+GUIDE_EASE = 0.25  # x band: how far a guide's carry must clear a target for the guide to take it fully
+SMOOTH_MAX_P = 8  # p of the p-norm that stands in for a max (which would kink where its argument changes)
+EFFICIENCY = 0.5  # a way to a carry that gains clearance at this fraction of its length (or more) is used fully
+APPROACH_STEPS = 2  # forward straight-line steps of a guide blend toward its target clearance
+SATURATE = 0.2  # blends reach 1 over this much beyond it, smoothly
+SETTLED = 1e-2  # x the guide ease: a later round's push this small counts as none
+GRID_ENTRIES = 4e6  # most (triangle, cell) pairs a distance grid may list
 _FAR = 1e30  # "no tfar" in the collider's unit frame, finite in float32
 
 
@@ -83,31 +85,31 @@ def _in_boxes_kernel(points, lo, hi, pad, out):
 
 
 @njit(cache=True, nogil=True)
-def _closest_on_triangle(px, py, pz, tri):
-    """Closest point to (px, py, pz) on triangle tri (3, 3) -> (x, y, z), scalars only
+def _closest_on_triangle(px, py, pz, corners, t):
+    """Closest point to (px, py, pz) on triangle corners[t] (corners (T, 3, 3)) -> (x, y, z), scalars only
     (Ericson, Real-Time Collision Detection 5.1.5)."""
-    ax, ay, az = tri[0, 0], tri[0, 1], tri[0, 2]
-    abx, aby, abz = tri[1, 0] - ax, tri[1, 1] - ay, tri[1, 2] - az
-    acx, acy, acz = tri[2, 0] - ax, tri[2, 1] - ay, tri[2, 2] - az
+    ax, ay, az = corners[t, 0, 0], corners[t, 0, 1], corners[t, 0, 2]
+    abx, aby, abz = corners[t, 1, 0] - ax, corners[t, 1, 1] - ay, corners[t, 1, 2] - az
+    acx, acy, acz = corners[t, 2, 0] - ax, corners[t, 2, 1] - ay, corners[t, 2, 2] - az
     apx, apy, apz = px - ax, py - ay, pz - az
     d1 = abx * apx + aby * apy + abz * apz
     d2 = acx * apx + acy * apy + acz * apz
     if d1 <= 0.0 and d2 <= 0.0:
         return ax, ay, az
-    bpx, bpy, bpz = px - tri[1, 0], py - tri[1, 1], pz - tri[1, 2]
+    bpx, bpy, bpz = px - corners[t, 1, 0], py - corners[t, 1, 1], pz - corners[t, 1, 2]
     d3 = abx * bpx + aby * bpy + abz * bpz
     d4 = acx * bpx + acy * bpy + acz * bpz
     if d3 >= 0.0 and d4 <= d3:
-        return tri[1, 0], tri[1, 1], tri[1, 2]
+        return corners[t, 1, 0], corners[t, 1, 1], corners[t, 1, 2]
     vc = d1 * d4 - d3 * d2
     if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
         v = d1 / (d1 - d3)
         return ax + v * abx, ay + v * aby, az + v * abz
-    cpx, cpy, cpz = px - tri[2, 0], py - tri[2, 1], pz - tri[2, 2]
+    cpx, cpy, cpz = px - corners[t, 2, 0], py - corners[t, 2, 1], pz - corners[t, 2, 2]
     d5 = abx * cpx + aby * cpy + abz * cpz
     d6 = acx * cpx + acy * cpy + acz * cpz
     if d6 >= 0.0 and d5 <= d6:
-        return tri[2, 0], tri[2, 1], tri[2, 2]
+        return corners[t, 2, 0], corners[t, 2, 1], corners[t, 2, 2]
     vb = d5 * d2 - d1 * d6
     if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
         w = d2 / (d2 - d6)
@@ -115,8 +117,8 @@ def _closest_on_triangle(px, py, pz, tri):
     va = d3 * d6 - d5 * d4
     if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:
         w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        return (tri[1, 0] + w * (tri[2, 0] - tri[1, 0]), tri[1, 1] + w * (tri[2, 1] - tri[1, 1]),
-                tri[1, 2] + w * (tri[2, 2] - tri[1, 2]))
+        return (corners[t, 1, 0] + w * (corners[t, 2, 0] - corners[t, 1, 0]), corners[t, 1, 1] + w * (corners[t, 2, 1] - corners[t, 1, 1]),
+                corners[t, 1, 2] + w * (corners[t, 2, 2] - corners[t, 1, 2]))
     total = va + vb + vc
     if total == 0.0:  # degenerate: a point
         return ax, ay, az
@@ -135,7 +137,7 @@ def _closest_kernel(points, corners, cand, dist, closest, tri):
             t = cand[i, j]
             if t < 0 or t >= corners.shape[0]:
                 continue
-            qx, qy, qz = _closest_on_triangle(px, py, pz, corners[t])
+            qx, qy, qz = _closest_on_triangle(px, py, pz, corners, t)
             d = (qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2
             if d < best:
                 best, bt, bx, by, bz = d, t, qx, qy, qz
@@ -165,11 +167,14 @@ def _grid_fill(lo_cells, hi_cells, dims, starts, fill, items):
                     fill[c] += 1
 
 
-@njit(cache=True, nogil=True)
-def _grid_closest(points, corners, origin, cell, dims, starts, items, limit, dist, closest, tri):
+@njit(cache=True, nogil=True, parallel=True)
+def _grid_closest(points, corners, spheres, origin, cell, dims, starts, items, bound, limit, dist, closest, tri):
     """Closest points within limit through the grid: points outside it, or farther than limit from
-    every triangle listed in their cell, get dist inf and tri -1."""
-    for n in range(points.shape[0]):
+    every triangle listed in their cell, get dist inf and tri -1. spheres (T, 4): each triangle's
+    bounding sphere (centre, radius), to skip triangles that cannot be closer than the best so far;
+    bound (entries,): per listed triangle a lower bound of its distance from any point of the cell,
+    ascending within each cell."""
+    for n in prange(points.shape[0]):
         px, py, pz = points[n, 0], points[n, 1], points[n, 2]
         dist[n], tri[n] = np.inf, -1
         i = int(np.floor((px - origin[0]) / cell))
@@ -178,14 +183,28 @@ def _grid_closest(points, corners, origin, cell, dims, starts, items, limit, dis
         if i < 0 or j < 0 or k < 0 or i >= dims[0] or j >= dims[1] or k >= dims[2]:
             continue
         c = (i * dims[1] + j) * dims[2] + k
-        best, bt = limit * limit, -1
+        best, reach, bt = limit * limit, limit, -1
         bx = by = bz = 0.0
-        for m in range(starts[c], starts[c + 1]):
+        for m in range(starts[c], starts[c + 1]):  # the centroids are on their triangles: a first bound
+            if bound[m] >= reach:
+                break
             t = items[m]
-            qx, qy, qz = _closest_on_triangle(px, py, pz, corners[t])
+            d = np.sqrt((px - spheres[t, 0]) ** 2 + (py - spheres[t, 1]) ** 2 + (pz - spheres[t, 2]) ** 2)
+            reach = min(reach, d)
+        reach = min(reach * (1.0 + 1e-9), limit)
+        for m in range(starts[c], starts[c + 1]):
+            if bound[m] >= reach:
+                break
+            t = items[m]
+            sx, sy, sz = px - spheres[t, 0], py - spheres[t, 1], pz - spheres[t, 2]
+            r = reach + spheres[t, 3]
+            if sx * sx + sy * sy + sz * sz >= r * r:
+                continue
+            qx, qy, qz = _closest_on_triangle(px, py, pz, corners, t)
             d = (qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2
             if d < best:
                 best, bt, bx, by, bz = d, t, qx, qy, qz
+                reach = np.sqrt(d)
         if bt >= 0:
             dist[n] = np.sqrt(best)
             closest[n, 0], closest[n, 1], closest[n, 2] = bx, by, bz
@@ -233,6 +252,9 @@ class Collider:
         self._mesh = mesh_construction.TriangleMesh(
             self._scene, self._local_vertices, np.ascontiguousarray(self.triangles, dtype=np.int32))
         self._corners = np.ascontiguousarray(corners)
+        centres = corners.mean(axis=1)
+        self._spheres = np.ascontiguousarray(np.column_stack(
+            [centres, np.sqrt(((corners - centres[:, None]) ** 2).sum(axis=2)).max(axis=1) * (1 + 1e-9)]))
         face = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
         self._normals = normalize(face) * (-1.0 if self.flip else 1.0)  # outward
         edges = corners - np.roll(corners, 1, axis=1)
@@ -329,13 +351,19 @@ class Collider:
         return dist, closest, tri
 
     def _grid_for(self, limit):
-        """A uniform grid listing, per cell, the triangles within `limit` of it (built once per limit)."""
+        """A uniform grid listing, per cell, the triangles within `limit` of it (built once per limit).
+
+        Cells are as small as GRID_ENTRIES (triangle-cell pairs) allows, down to limit / 2: a query
+        looks at its own cell's list only."""
         if getattr(self, "_grid_limit", None) == limit:
             return self._grid
-        cell = max(limit, self._edge, 1e-9 * self._scale)
-        origin = self._lo - limit - cell
         tlo = self._corners.min(axis=1) - limit
         thi = self._corners.max(axis=1) + limit
+        span = thi - tlo
+        cell = max(0.5 * limit, 1e-9 * self._scale)
+        while np.prod(span / cell + 1.0, axis=1).sum() > GRID_ENTRIES:
+            cell *= 1.5
+        origin = self._lo - limit - cell
         dims = (np.floor((self._hi + limit + cell - origin) / cell).astype(np.int64) + 1)
         if np.prod(dims.astype(np.float64)) > 8e6:  # too fine for this mesh: no grid
             self._grid_limit, self._grid = limit, None
@@ -345,9 +373,18 @@ class Collider:
         counts = np.zeros(int(np.prod(dims)) + 1, dtype=np.int64)
         _grid_count(lo_cells, hi_cells, dims, counts)
         starts = np.cumsum(counts)
-        items = np.empty(int(starts[-1]), dtype=np.int64)
+        items = np.empty(int(starts[-1]), dtype=np.int32)
         _grid_fill(lo_cells, hi_cells, dims, starts, np.zeros(len(starts) - 1, dtype=np.int64), items)
-        self._grid_limit, self._grid = limit, (origin, float(cell), dims, starts, items)
+        # Each cell's triangles nearest first (by a lower bound of their distance from the cell), so
+        # that a query can stop at the first one that cannot beat its best.
+        cell_of = np.repeat(np.arange(len(starts) - 1), np.diff(starts))
+        ijk = np.stack(np.unravel_index(cell_of, tuple(dims)), axis=1)
+        centre = origin + (ijk + 0.5) * cell
+        near_bound = (np.sqrt(((self._spheres[items, :3] - centre) ** 2).sum(axis=1)) - self._spheres[items, 3]
+                      - 0.5 * np.sqrt(3.0) * cell)
+        order = np.lexsort((near_bound, cell_of))
+        items, near_bound = items[order], near_bound[order]
+        self._grid_limit, self._grid = limit, (origin, float(cell), dims, starts, items, near_bound)
         return self._grid
 
     def distance(self, points):
@@ -371,8 +408,8 @@ class Collider:
             rows = np.flatnonzero(~ins & self._in_box(points, limit))
             dist, cp, tri = np.full(len(rows), np.inf), np.zeros((len(rows), 3)), np.full(len(rows), -1)
             if len(rows):
-                _grid_closest(np.ascontiguousarray(points[rows]), self._corners, grid[0], grid[1], grid[2], grid[3],
-                              grid[4], float(limit), dist, cp, tri)
+                _grid_closest(np.ascontiguousarray(points[rows]), self._corners, self._spheres, grid[0], grid[1], grid[2], grid[3],
+                              grid[4], grid[5], float(limit), dist, cp, tri)
             hit = tri >= 0
             inner = np.flatnonzero(ins)
             d_in, cp_in, tri_in = self.closest(points[inner])
@@ -502,12 +539,13 @@ def colliding(points, counts, collider, offset, near_hairs=None):
 # --------------------------------------------------------------------------- resolution
 
 def clearance_target(sd, offset, band):
-    """sd (n,) signed distance of the interpolated CV -> (n,) the clearance the CV is moved to.
+    """sd (n,) signed distance of a point -> (n,) the clearance the point is moved to.
 
     With t = (sd - offset) / band: sd itself for t >= 1 (no fix), offset + band / 4 for
     t <= EASE_FLOOR, and in between the quadratic that joins them with matching slopes, so the
     target and the fix (target - sd) are C1 in sd: the fix starts at zero with zero slope before
-    contact and grows smoothly. band 0: max(sd, offset) (a kink at contact).
+    contact and grows smoothly. band 0: max(sd, offset) (a kink at contact). sd inf (unmeasured,
+    far): inf.
     """
     sd = np.asarray(sd, dtype=np.float64)
     if not band > 0:
@@ -530,137 +568,114 @@ def _softmin(a, b, k):
     return np.minimum(a, b) - h * h * k / 4.0
 
 
-def _fade(x):
-    """x (...) >= 0 -> 1 - smoothstep(x): 1 at 0, 0 from 1 on, smooth."""
-    return 1.0 - _smoothstep(x)
+def _saturate(x):
+    """x (n,) >= 0 -> (n,) min(x, 1) rounded off over +-SATURATE (C1, 0 at 0, 1 from 1 + SATURATE on)."""
+    return _softmin(x, 1.0, SATURATE)
 
 
-def _solve_path(collider, a, g, s, f0, f1, steps=PATH_STEPS):
-    """The blend c in (0, 1] at which x(c) = a + c (g - a) has signed distance s.
+def _approach(collider, a, g, s, sd_a, sg, limit, steps=APPROACH_STEPS):
+    """How far to blend each point toward its carry to reach clearance s.
 
-    a, g (m, 3), s (m,), f0 (m,) = sd(a) - s < 0, f1 (m,) = sd(g) - s >= 0 -> (m,) float64.
-    Regula falsi with the Illinois modification on [0, 1], a fixed number of steps, then the
-    secant through the final bracket: continuous in its inputs, accurate to float precision where
-    the distance along the path is smooth. (A path that leaves and re-enters gives some root.)
+    a, g (m, 3) the points and their carries, s (m,) targets, sd_a, sg (m,) their clearances
+    (capped at limit) -> (m,) float64 blend c in [0, 1] of a + c (g - a). Forward steps from
+    c = 0, each taking the straight-line estimate from where the last one left (the first is the
+    straight-line estimate from a), never stepping back: the blend grows from zero with the fix
+    and is continuous in every input, where a root solve would jump across a dip in the way.
     """
-    m = len(s)
-    lo, hi = np.zeros(m), np.ones(m)
-    flo, fhi = np.array(f0, dtype=np.float64), np.array(f1, dtype=np.float64)
-    kept = np.zeros(m, dtype=np.int8)  # +1: hi was kept last step, -1: lo was
+    c = np.zeros(len(s))
+    now = np.asarray(sd_a, dtype=np.float64)
     d = g - a
-    for _ in range(steps):
-        c = np.clip((lo * fhi - hi * flo) / np.maximum(fhi - flo, 1e-300), lo, hi)
-        f = collider.signed_distance(a + c[:, None] * d, np.inf)[0] - s
-        left = f < 0
-        fhi = np.where(left & (kept == 1), 0.5 * fhi, fhi)
-        flo = np.where(~left & (kept == -1), 0.5 * flo, flo)
-        lo, flo = np.where(left, c, lo), np.where(left, f, flo)
-        hi, fhi = np.where(left, hi, c), np.where(left, fhi, f)
-        kept = np.where(left, 1, -1).astype(np.int8)
-    return np.clip((lo * fhi - hi * flo) / np.maximum(fhi - flo, 1e-300), lo, hi)
+    for step in range(steps):
+        if step:
+            now = np.minimum(collider.signed_distance(a + c[:, None] * d, limit)[0], limit)
+        need = np.maximum(s - now, 0.0)
+        c += (1.0 - c) * _saturate(need / np.maximum(sg - now, 1e-300))
+    return np.minimum(c, 1.0)
 
 
-def _padded(starts, counts):
-    """starts (h,), counts (h,) -> (idx (h, K) positions in the flat arrays, valid (h, K) bool)."""
-    K = int(counts.max(initial=0))
-    col = np.arange(K)
-    valid = col[None, :] < counts[:, None]
-    return np.where(valid, starts[:, None] + col[None, :], 0), valid
+@njit(cache=True, nogil=True, parallel=True)
+def _spread_kernel(sources, u, starts, counts, falloff, p, out):
+    """Smooth spread along hairs; see _spread. sources, u (n,) float64, starts/counts (h,) -> out (n,)."""
+    for h in prange(len(counts)):
+        s, k = starts[h], counts[h]
+        for j in range(k):
+            total = sources[s + j] ** p
+            if falloff > 0.0:
+                for step in (-1, 1):  # rootward, then tipward sources
+                    i = j + step
+                    while 0 <= i < k:
+                        x = abs(u[s + i] - u[s + j]) / falloff
+                        if x >= 1.0:
+                            break  # u grows along a hair: the rest is farther
+                        t = sources[s + i]
+                        if t > 0.0:
+                            total += (t * (1.0 - x * x * (3.0 - 2.0 * x))) ** p
+                        i += step
+            out[s + j] = total ** (1.0 / p)
 
 
-def _spread(targets, u, starts, counts, falloff):
-    """Spread required blends along their hairs.
+def _spread(sources, u, starts, counts, falloff):
+    """Spread blends along their hairs, smoothly.
 
-    targets (n,) float64 required c per CV (0: none), u (n,) normalized arc length, flat over
-    whole hairs given by starts (h,) positions in those arrays and counts (h,) ->
-    (n,) float64: c_j = max over sources i of targets_i (j at or tipward of i) or
-    targets_i * fade((u_i - u_j) / falloff) (j rootward of i). Non-decreasing tipward.
+    sources (n,) float64 blend wanted per CV (0: none), u (n,) normalized arc length, flat over
+    whole hairs given by starts (h,) positions in those arrays and counts (h,) -> (n,) float64:
+    at CV j the p-norm (p = SMOOTH_MAX_P) over sources i of sources_i * fade(|u_i - u_j| / falloff):
+    a smooth stand-in for their max (never below it) that fades out both ways along the hair over
+    the falloff. Compiled.
     """
-    idx, valid = _padded(starts, counts)
-    K = idx.shape[1]
-    t = np.where(valid, targets[idx], 0.0)
-    c = np.maximum.accumulate(t, axis=1)
-    if falloff > 0:
-        uu = u[idx]
-        for k in range(1, K):
-            du = uu[:, k:] - uu[:, :K - k]
-            if not (du[valid[:, k:]] < falloff).any():
-                break  # u grows along a hair: farther CVs are beyond the falloff too
-            np.maximum(c[:, :K - k], t[:, k:] * _fade(du / falloff), out=c[:, :K - k])
-    out = np.zeros(len(targets))
-    out[idx[valid]] = c[valid]
+    out = np.zeros(len(sources))
+    if len(counts):
+        _spread_kernel(np.ascontiguousarray(sources, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
+                       np.asarray(starts, dtype=np.int64), np.asarray(counts, dtype=np.int64), float(falloff),
+                       float(SMOOTH_MAX_P), out)
     return out
 
 
-def _spread_push(push, u, starts, counts, falloff):
-    """Spread surface pushes along their hairs, faded both ways.
+class _Hairs:
+    """The near hairs' CVs and their samples: every CV, the midpoint of every segment, and on long
+    segments the points at a quarter and three quarters of the way.
 
-    push (n, 3) displacement per CV (0: none), u, starts, counts as in _spread -> (n, 3): at each CV
-    the largest faded source length, max_i |push_i| fade(|u_i - u_j| / falloff), along the faded
-    sum of the sources' directions (so it turns gradually where the sources' normals differ).
+    counts (h,), x (n, 3) the CVs -> first (h,), is_root (n,), and per sample (m,): `ends` (2, m)
+    the CVs it lies between (the same CV twice for a CV sample), `t` (m,) how far from the first,
+    `weight` (m,) in [0, 1] how much its fix counts (quarter points fade in as their segment grows
+    from `long` to twice that, so that none appears with a fix), `hair` (m,), `root` (m,) a root CV.
     """
-    idx, valid = _padded(starts, counts)
-    K = idx.shape[1]
-    p = np.where(valid[..., None], push[idx], 0.0)
-    length = np.sqrt((p * p).sum(axis=2))
-    mag, vec = length.copy(), p.copy()
-    if falloff > 0:
-        uu = u[idx]
-        for k in range(1, K):
-            du = uu[:, k:] - uu[:, :K - k]
-            if not (du[valid[:, k:]] < falloff).any():
-                break
-            w = np.where(valid[:, k:], _fade(du / falloff), 0.0)
-            np.maximum(mag[:, :K - k], length[:, k:] * w, out=mag[:, :K - k])  # tipward source, rootward CV
-            np.maximum(mag[:, k:], length[:, :K - k] * w, out=mag[:, k:])  # rootward source, tipward CV
-            vec[:, :K - k] += p[:, k:] * w[..., None]
-            vec[:, k:] += p[:, :K - k] * w[..., None]
-    out = np.zeros((len(push), 3))
-    out[idx[valid]] = (normalize(vec) * mag[..., None])[valid]
-    return out
 
+    def __init__(self, counts, x, long):
+        self.counts = counts
+        self.n = n = int(counts.sum())
+        self.first = np.cumsum(counts) - counts
+        self.hair_of = np.repeat(np.arange(len(counts)), counts)
+        self.is_root = np.zeros(n, dtype=bool)
+        self.is_root[self.first] = True
+        last = np.zeros(n, dtype=bool)
+        last[self.first + counts - 1] = True
+        mids = np.flatnonzero(~last)
+        length = np.sqrt(((x[mids + 1] - x[mids]) ** 2).sum(axis=1))
+        fade = _smoothstep(length / long - 1.0) if long > 0 else np.ones(len(mids))
+        quarter = mids[fade > 0]
+        cvs = np.arange(n)
+        self.ends = np.stack([np.concatenate([cvs, mids, quarter, quarter]),
+                              np.concatenate([cvs, mids + 1, quarter + 1, quarter + 1])])
+        self.t = np.concatenate([np.zeros(n), np.full(len(mids), 0.5), np.full(len(quarter), 0.25),
+                                 np.full(len(quarter), 0.75)])
+        self.weight = np.concatenate([np.ones(n + len(mids)), fade[fade > 0], fade[fade > 0]])
+        self.hair = self.hair_of[self.ends[0]]
+        self.root = np.concatenate([self.is_root, np.zeros(len(self.t) - n, dtype=bool)])
 
-def _fix_crossings(collider, x, moved, near_end, far_end, near_is_root, dominant, lift, steps=BISECTION_STEPS):
-    """Clear segments near_end -> far_end (rows of x) that cross the collider with both ends clear, in place.
+    def points(self, x, rows=None):
+        """x (n, 3) values at the CVs -> (m, 3) at the samples (those of `rows` only when given)."""
+        e, t = (self.ends, self.t) if rows is None else (self.ends[:, rows], self.t[rows])
+        return (1.0 - t)[:, None] * x[e[0]] + t[:, None] * x[e[1]]
 
-    Ends on the same side (a chord across a curved part): both (not a root) go out along the
-    outward direction at the segment's midpoint, by the midpoint's shortfall from lift (twice it,
-    and a quarter of lift more, so that a few rounds converge). Ends on opposite sides (a thin
-    part between them): both move the same fraction s of their way to their dominant guide's
-    carry (the far end alone after a root), s by bisection on the crossing test, where the
-    carries are clear by lift and their chord does not cross. moved (n,) bool is set where a CV moves.
-    """
-    xn, xf = x[near_end].copy(), x[far_end].copy()
-    midpoint = 0.5 * (xn + xf)
-    smid, _, nmid = collider.signed_distance(midpoint, np.inf)
-    shift = nmid * (2.0 * (lift - np.minimum(smid, lift)) + 0.25 * lift)[:, None]
-    pn, pf = xn + shift, xf + shift
-    _, _, on = collider.signed_distance(xn, np.inf)
-    _, _, of = collider.signed_distance(xf, np.inf)
-    thin = np.flatnonzero((on * of).sum(axis=1) < 0)
-    if len(thin):
-        gn, gf = dominant(near_end[thin]), dominant(far_end[thin])
-        gn[near_is_root[thin]] = xn[thin][near_is_root[thin]]
-        an, af = xn[thin], xf[thin]
-
-        def at(t):
-            return an + t[:, None] * (gn - an), af + t[:, None] * (gf - af)
-
-        m = len(thin)
-        ok = ~collider.crossing(*at(np.ones(m)))
-        ok &= (collider.signed_distance(gn, lift)[0] >= lift) & (collider.signed_distance(gf, lift)[0] >= lift)
-        lo, hi = np.zeros(m), np.ones(m)
-        for _ in range(steps):
-            mid = 0.5 * (lo + hi)
-            crosses = collider.crossing(*at(mid))
-            lo, hi = np.where(crosses, mid, lo), np.where(crosses, hi, mid)
-        tn, tf = at(hi)
-        pn[thin[ok]], pf[thin[ok]] = tn[ok], tf[ok]
-    movable = ~near_is_root
-    x[near_end[movable]] = pn[movable]
-    x[far_end] = pf
-    moved[near_end[movable]] = True
-    moved[far_end] = True
+    def to_cvs(self, values, rows, power):
+        """values (r,) >= 0 at samples `rows` -> (n,) per CV the p-norm over its samples (a CV's own,
+        those on the segments either side) of values ** power summed, then the 1/power root."""
+        e = self.ends[:, rows]
+        v = values ** power
+        total = (np.bincount(e[0], weights=v, minlength=self.n)
+                 + np.bincount(e[1], weights=np.where(e[0] != e[1], v, 0.0), minlength=self.n))
+        return total ** (1.0 / power)
 
 
 def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.25, max_iterations=8):
@@ -671,19 +686,18 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
     dominant guide, 1 and 2 the others by barycentric weight), counts (H,), u (N,) normalized arc
     length per CV, collider Collider, offset float clearance kept, band float width of the
     clearance band above offset over which fixes ease in, falloff fraction of the length over
-    which a fix fades along the hair, max_iterations rounds of the final safety push
-    -> (points (N, 3) float32, weight (N,) float32 in [0, 1]: how much of the CV the eased fix
-        moved (its guide blends plus its share of surface push; 0 untouched; the safety push
-        does not change it),
+    which a guide blend fades along the hair, max_iterations rounds of the surface push
+    -> (points (N, 3) float32, weight (N,) float32 in [0, 1]: how much of the CV the fix moved
+        (its guide blends plus the surface push over the band; 0 untouched),
         stats dict: before / after CVs colliding (inside, within offset, or arriving by a crossing
         segment) as interpolated and in the output; unresolved, of after, root CVs (never moved);
-        hairs_colliding; eased CVs given a target (within offset + band); dominant / other_guides
-        / surface CVs whose fix used each candidate; iterations of the safety push; rays).
+        hairs_colliding; eased samples (CVs and segment midpoints) within offset + band; dominant /
+        other_guides CVs blended toward each; surface CVs pushed; iterations of the surface push; rays).
 
     Hairs whose box misses every collider part grown by offset + band come out bit-identical,
-    with weight 0. The result is a function of this frame's geometry alone and moves with it
-    continuously; with band > 0 the fix is C1 in the collider's position (up to the safety
-    push, which only acts where the eased fix still leaves a CV or segment colliding).
+    with weight 0. Every step is a smooth function of this frame's geometry (no choice is a
+    step, no loop runs until something holds), so the fix is C1 in the collider's position where
+    the distance to the surface is, and needs no state from other frames.
     """
     interp = np.asarray(interp)
     counts = np.asarray(counts, dtype=np.int64)
@@ -696,29 +710,32 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
              "other_guides": 0, "surface": 0, "iterations": 0, "rays": 0}
     rays0 = collider.rays
     reach = offset + band
+    ease = max(GUIDE_EASE * band, 1e-4 * collider._scale)
+    limit = reach + ease  # every distance query measures this far (one grid per collider)
     hairs = np.flatnonzero(near(interp, counts, collider, reach))
     if len(hairs) == 0:
         return points, weight, stats
     hc = counts[hairs]
     cv = _ranges(offsets(counts)[:-1][hairs], hc)  # the near hairs' CVs, hair by hair
-    n = len(cv)
     a = interp[cv].astype(np.float64)
     uc = u[cv]
-    hair_of = np.repeat(np.arange(len(hairs)), hc)
-    first = np.cumsum(hc) - hc
-    is_root = np.zeros(n, dtype=bool)
-    is_root[first] = True
+    hs = _Hairs(hc, a, band)
+    n, H = hs.n, len(hairs)
 
-    sd, cp, normal = collider.signed_distance(a, reach)
-    cross = _arriving_crossings(a, is_root, collider)
-    hard = (sd < offset) | cross
+    sd, _, _ = collider.signed_distance(hs.points(a), limit)
+    cross = _arriving_crossings(a, hs.is_root, collider)
+    hard = (sd[:n] < offset) | cross
     stats["before"] = int(hard.sum())
-    stats["hairs_colliding"] = int(len(np.unique(hair_of[hard])))
-    need = ((sd < reach) if band > 0 else (sd < offset)) & ~is_root
-    rows_need = np.flatnonzero(need)
-    stats["eased"] = int(len(rows_need))
+    stats["hairs_colliding"] = int(len(np.unique(hs.hair_of[hard])))
+    measured = np.isfinite(sd)
+    target = np.where(measured, clearance_target(np.where(measured, sd, 0.0), offset, band), np.inf)
+    deficit = np.where(measured, target - np.where(measured, sd, 0.0), 0.0) * hs.weight
+    target = np.where(measured, sd + deficit, target)
+    wanted = np.flatnonzero((deficit > 0) & ~hs.root)
+    stats["eased"] = int(len(wanted))
 
-    # The candidates' carries, computed on demand and kept (NaN: not computed yet).
+    # The guides, dominant first: each takes the part of a hair's fix the ones before left, as
+    # much as its carry clears the hair's targets (a smooth product over the samples to fix).
     carried = {}
 
     def carries(rank, rows):
@@ -728,122 +745,107 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
             g[missing] = carry(rank, cv[missing])
         return g[rows]
 
-    blends = np.zeros((3, n))  # per candidate guide, per CV
-    push = np.zeros((n, 3))  # surface push
-    share = np.zeros(n)  # the surface's share, for the weight
-    if len(rows_need):
-        # One choice per hair, not per CV: neighbouring CVs fixed by guides on opposite sides of
-        # the collider would leave the segment between them through it.
-        s = np.zeros(n)
-        s[rows_need] = clearance_target(sd[rows_need], offset, band)
-        rest = np.ones(len(hairs))  # per hair: the part of its fix no candidate has taken yet
-        omega = np.zeros((3, len(hairs)))
-        solved = np.zeros((3, n))
-        fraction = np.zeros((3, n))  # per CV: the share of its guide's blend it takes
-        taken = np.zeros(n)  # per CV: the part of its fix the guides took
-        floor = offset + band * (1.0 + EASE_FLOOR) / 2.0  # the smallest target
-        ease = GUIDE_EASE * band
-        for rank in range(3):
-            r = rows_need[rest[hair_of[rows_need]] > 0]
-            if len(r) == 0:
-                break
-            g = carries(rank, r)
-            sg = collider.signed_distance(g, np.inf)[0]
-            # A guide takes a hair when its carry clears the smallest target at every CV to fix,
-            # fully from `ease` beyond it; CVs with a small fix (deficit) count less.
-            relevance = _smoothstep((s[r] - sd[r]) / ease) if band > 0 else np.ones(len(r))
-            worst = np.full(len(hairs), np.inf)
-            np.minimum.at(worst, hair_of[r], sg - floor + ease * (1.0 - relevance))
-            q = _smoothstep(worst / ease) if band > 0 else (worst >= 0).astype(np.float64)
-            q[~np.isfinite(worst)] = 0.0  # hairs with nothing to fix, or already taken
-            # Each CV goes as far as its target, or its carry's clearance where that is less (a CV
-            # high in the band whose carry is barely clearer), joined smoothly; and not at all where
-            # the carry is no clearer than the CV (the blend that would help tends to 1 there).
-            want = _softmin(s[r], sg, ease)
-            # Per CV the guide takes the share its path's efficiency allows: clearance gained per unit
-            # of travel (a guide passing on the other side of the collider moves the CV far, across
-            # its surface, for little clearance: there the surface push does better).
-            travel = np.sqrt(((g - a[r]) ** 2).sum(axis=1))
-            gain = (_smoothstep((sg - sd[r]) / np.maximum(EFFICIENCY * travel, 1e-300)) if band > 0
-                    else np.ones(len(r)))
-            ok = (q[hair_of[r]] > 0) & (want > sd[r]) & (gain > 0)
-            if ok.any():
-                ro = r[ok]
-                # The blend at which the path's clearance reaches the target, and for small fixes the
-                # blend a straight-line estimate of the clearance along the path gives: where the path
-                # leaves tangentially the former grows like the square root of the fix (a kink at
-                # onset), the latter linearly. Joined by how large the fix is.
-                linear = np.clip((want[ok] - sd[ro]) / np.maximum(sg[ok] - sd[ro], 1e-300), 0.0, 1.0)
-                big = np.flatnonzero(relevance[ok] > RELEVANT)  # the path solve only where it matters
-                exact = linear.copy()
-                if len(big):
-                    k = np.flatnonzero(ok)[big]
-                    exact[big] = _solve_path(collider, a[r[k]], g[k], want[k], sd[r[k]] - want[k], sg[k] - want[k])
-                solved[rank, ro] = linear + relevance[ok] * (exact - linear)
-                taken[ro] += q[hair_of[ro]] * rest[hair_of[ro]] * gain[ok]
-                fraction[rank, ro] = gain[ok]
-                stats["dominant" if rank == 0 else "other_guides"] += int(ok.sum())
-            omega[rank] = rest * q
-            rest *= 1.0 - q
-        left = (1.0 - taken[rows_need]) > 1e-12
-        r = rows_need[left]
-        push[r] = cp[r] + normal[r] * s[r, None] - a[r]
-        stats["surface"] = int(len(r))
-
-        changed = np.unique(hair_of[rows_need])
-        rows = _ranges(first[changed], hc[changed])
-        starts = np.cumsum(hc[changed]) - hc[changed]
-        h = hair_of[rows]
-        for rank in range(3):
-            if omega[rank].any():
-                blends[rank, rows] = omega[rank, h] * _spread(fraction[rank, rows] * solved[rank, rows], uc[rows],
-                                                              starts, hc[changed], falloff)
-        if len(r):
-            left = np.zeros(n)
-            left[r] = 1.0 - taken[r]
-            push[rows] = _spread_push(left[rows, None] * push[rows], uc[rows], starts, hc[changed], falloff)
-            # Its part of the weight: the push's length over the band (the share alone would jump
-            # from 0 to 1 with a vanishing fix).
-            share[rows] = np.minimum(np.sqrt((push[rows] ** 2).sum(axis=1)) / max(band, 1e-3 * collider._scale), 1.0)
-        blends[:, is_root], push[is_root], share[is_root] = 0.0, 0.0, 0.0  # roots stay on the scalp
-
-    x = a + push
+    # The guides, dominant first, each from where the ones before left the hair: a guide takes the
+    # hair's part its predecessors left (`rest`) times how clear its carry is over the samples to
+    # fix (a smooth product), and moves each sample toward its carry until the sample reaches its
+    # target or the carry's own clearance, whichever is less.
+    x = a.copy()
+    w = np.zeros(n)
+    rest = np.ones(H)
+    now = sd  # the samples' clearance where the hair is now
     for rank in range(3):
-        moved = np.flatnonzero(blends[rank] > 0)
-        if len(moved):
-            x[moved] += blends[rank, moved, None] * (carries(rank, moved) - a[moved])
-    w = np.minimum(blends.sum(axis=0) + share, 1.0)
-
-    # Safety push: whatever still collides (a CV short of offset, a chord across the collider)
-    # goes out along the surface normal to offset + a quarter of the band.
-    lift = offset + max(0.25 * band, 1e-3 * collider._scale)
-    test = np.unique(hair_of[need | hard])
-    bad = np.zeros(n, dtype=bool)
-    moved = np.zeros(n, dtype=bool)  # by the safety push (the weight stays the eased fix's)
-    for it in range(max_iterations + 1):
-        rows = _ranges(first[test], hc[test])
-        root = is_root[rows]
-        sdx, cpx, nx = collider.signed_distance(x[rows], lift)
-        point_bad = sdx < offset
-        crossing = _arriving_crossings(x[rows], root, collider)
-        bad[rows] = point_bad | crossing
-        fix_pt = point_bad & ~root
-        fix_seg = np.flatnonzero(crossing & ~point_bad & ~np.roll(point_bad, 1))
-        if it == max_iterations or not (fix_pt.any() or len(fix_seg)):
+        rows = wanted[(rest[hs.hair[wanted]] > 1e-9) & (now[wanted] < target[wanted])]
+        if len(rows) == 0:
             break
-        stats["iterations"] += 1
-        x[rows[fix_pt]] = cpx[fix_pt] + nx[fix_pt] * lift
-        moved[rows[fix_pt]] = True
-        if len(fix_seg):
-            _fix_crossings(collider, x, moved, rows[fix_seg - 1], rows[fix_seg], root[fix_seg - 1],
-                           lambda r: carries(0, r), lift)
-        test = np.unique(hair_of[rows[fix_pt | np.isin(np.arange(len(rows)), np.concatenate([fix_seg, fix_seg - 1]))]])
+        e0, e1 = hs.ends[:, rows]
+        t = hs.t[rows, None]
+        g = (1.0 - t) * carries(rank, e0) + t * carries(rank, e1)
+        sg = np.minimum(collider.signed_distance(g, limit)[0], limit)  # unmeasured: at least limit clear
+        short = target[rows] - now[rows]
+        relevance = _smoothstep(short / ease)
+        start = hs.points(x, rows)
+        # The carry is outside: from half a band inside to half a band outside (a narrower window makes
+        # the hair's choice of guide swing with small changes in the carry).
+        helps = _smoothstep((sg - offset) / max(band, ease) + 0.5)
+        q = np.exp(np.bincount(hs.hair[rows], weights=np.log(np.maximum(1.0 - relevance * (1.0 - helps), 1e-300)),
+                               minlength=H))
+        omega = rest * q
+        rest = rest * (1.0 - q)
+        # Per sample the share its way to the carry is worth: clearance gained per unit of travel (a
+        # carry on the far side of the collider moves the sample far, across it, for little).
+        travel = np.sqrt(((g - start) ** 2).sum(axis=1))
+        gain = _smoothstep((sg - now[rows]) / np.maximum(EFFICIENCY * travel, 1e-12 * collider._scale))
+        c = np.zeros(len(rows))
+        go = np.flatnonzero((gain > 0) & (omega[hs.hair[rows]] > 0))
+        if len(go):
+            k = rows[go]
+            c[go] = gain[go] * _approach(collider, start[go], g[go], target[k], now[k], sg[go], limit)
+        source = hs.to_cvs(c, rows, SMOOTH_MAX_P)  # per CV: its own and its segments' blends
+        moving = np.flatnonzero(omega > 0)
+        if len(moving) == 0:
+            continue
+        sel = _ranges(hs.first[moving], hc[moving])
+        starts = np.cumsum(hc[moving]) - hc[moving]
+        b = omega[hs.hair_of[sel]] * _saturate(_spread(source[sel], uc[sel], starts, hc[moving], falloff))
+        b[hs.is_root[sel]] = 0.0  # roots stay on the scalp
+        sel, b = sel[b > 0], b[b > 0]
+        if len(sel):
+            x[sel] += b[:, None] * (carries(rank, sel) - x[sel])
+            w[sel] = w[sel] + b * (1.0 - w[sel])
+            stats["dominant" if rank == 0 else "other_guides"] += int(len(sel))
+            now = now.copy()
+            now[wanted] = np.minimum(collider.signed_distance(hs.points(x, wanted), limit)[0], limit)
 
+    # The surface push: whatever the guides left within the band goes out along the surface, by
+    # the eased fix of where it now is; further rounds only finish that aim.
+    touched = np.unique(hs.hair[wanted])
+    pushed = np.zeros((n, 3))
+    if len(touched):
+        rows = _ranges(hs.first[touched], hc[touched])
+        xs = x[rows]
+        sub = _Hairs(hc[touched], xs, band)
+        sdx, _, outward = collider.signed_distance(sub.points(xs), limit)
+        live = np.flatnonzero(np.isfinite(sdx) & ~sub.root)  # samples beyond limit have nothing to aim at
+        aim = sdx[live] + (clearance_target(sdx[live], offset, band) - sdx[live]) * sub.weight[live]
+        sdx, outward = sdx[live], outward[live]
+        e0, e1 = sub.ends[:, live]
+        two = e0 != e1
+        for it in range(max(int(max_iterations), 1)):
+            if it:
+                sdx, _, outward = collider.signed_distance(sub.points(xs, live), limit)
+            push = np.maximum(aim - sdx, 0.0)  # inf (now beyond limit): nothing
+            if it:
+                push[push < SETTLED * ease] = 0.0
+            if not (push > 0).any():
+                break
+            stats["iterations"] += 1
+            # Per CV its samples' pushes (its own, the segments either side), averaged with weights push^4 (near their max).
+            wgt = push ** 4
+            vec = (wgt * push)[:, None] * outward
+            num = np.stack([np.bincount(e0, weights=vec[:, k], minlength=sub.n)
+                            + np.bincount(e1, weights=np.where(two, vec[:, k], 0.0), minlength=sub.n)
+                            for k in range(3)], axis=1)
+            den = np.bincount(e0, weights=wgt, minlength=sub.n) + np.bincount(e1, weights=np.where(two, wgt, 0.0),
+                                                                             minlength=sub.n)
+            step = num / np.where(den > 0, den, 1.0)[:, None]
+            step[sub.is_root] = 0.0
+            xs += step
+            pushed[rows] += step
+        x[rows] = xs
+        stats["surface"] = int((np.abs(pushed).sum(axis=1) > 0).sum())
+    w = np.minimum(w + np.minimum(np.sqrt((pushed ** 2).sum(axis=1)) / max(band, ease), 1.0), 1.0)
+
+    # What still collides, on the hairs the fix changed (the others are as they were).
+    bad = hard.copy()
+    if len(touched):
+        rows = _ranges(hs.first[touched], hc[touched])
+        sdx, _, _ = collider.signed_distance(x[rows], limit)
+        bad[rows] = (sdx < offset) | _arriving_crossings(x[rows], hs.is_root[rows], collider)
     stats["after"] = int(bad.sum())
-    stats["unresolved"] = int((bad & is_root).sum())
+    stats["unresolved"] = int((bad & hs.is_root).sum())
     stats["rays"] = collider.rays - rays0
-    touched = np.flatnonzero(np.bincount(hair_of, weights=w + moved, minlength=len(hairs)) > 0)
-    rows = _ranges(first[touched], hc[touched])
+    changed = np.flatnonzero(np.bincount(hs.hair_of, weights=w, minlength=H) > 0)
+    rows = _ranges(hs.first[changed], hc[changed])
     points[cv[rows]] = x[rows].astype(np.float32)
     weight[cv[rows]] = w[rows].astype(np.float32)
     return points, weight, stats
