@@ -6,10 +6,17 @@ guide points and controls into render points: per chunk of CVs (numba threads, n
 each CV's weights (barycentrics x clump mask x manual weights, renormalized, blended toward
 the dominant guide by either(clumpBlend, break amount)) are computed and used at once to
 carry it by its three guides, and the chunk's bounds are kept for the extent. Each CV is
-read and written once. The semantics are those of kernels.weights and kernels.interpolation
+read and written once. When every hair has the same CV count on the guides' own parameter grid
+(Lookup.frac None: the usual groom), CV j of a hair reads table column j of each of its guides:
+the pass then goes hair by hair (`_frame_grid`), the table unpacked (12, G*M) and the offsets and
+weights component-major, so the carry reads every array at unit stride and LLVM vectorizes it
+(8 CVs per instruction); otherwise CV by CV from the packed table (`_frame`). The semantics are those of kernels.weights and kernels.interpolation
 (docs/controls.md): the per-CV code is theirs (weights.finish_cv, interpolation.carry_cv).
 """
 
+import functools
+
+import llvmlite.binding as llvm
 import numpy as np
 from numba import njit, prange
 
@@ -17,6 +24,15 @@ from . import spread, weights
 from .interpolation import CHUNK, TABLE_STRIDE, carry_cv, pack_table
 
 BREAK_OFF, BREAK_GRID, BREAK_PER_CV = 0, 1, 2  # break amount: none / per (triangle, grid sample) / per CV
+HAIRS = 512  # hairs per block of the on-grid kernel's parallel loop
+
+# The on-grid kernel's inner loop (one hair's CVs) reads 48 rows (36 of the table, 9 of offsets, 3 of
+# weights) and writes one: LLVM's loop vectorizer proves them apart with one runtime check per pair, and
+# by default gives up above 128 checks when the loop has no pragma ("too many memory checks needed"),
+# which numba cannot attach: without this the loop stays scalar, at 2-2.5x the time. Raising the limit
+# only lets LLVM vectorize loops it would otherwise not (the checks keep them correct); it must be set
+# before the kernels compile (a cached kernel keeps the code it was compiled to).
+llvm.set_option("usdhair", "-vectorize-memory-check-threshold=1024")
 
 
 class Engine:
@@ -39,7 +55,8 @@ class Engine:
         self.N = N = bary.shape[1]
         self.dominant = np.ascontiguousarray(dominant, dtype=np.int8)
         self.triangles = np.ascontiguousarray(triangles, dtype=np.int64)
-        self.cells = weights.grid_cells(tri, t.grid_index, t.grid_size)
+        self.on_grid = t.grid_frac is None  # every hair's CV j at grid sample j (interpolation.parameter_grid)
+        self._tri_hair = np.asarray(tri, dtype=np.int32)[np.cumsum(t.counts) - t.counts]  # (H,) per hair
         self.frac = (np.zeros(0, np.float32) if t.grid_frac is None
                      else np.ascontiguousarray(t.grid_frac, dtype=np.float32))
         self.rows = np.ascontiguousarray(t.lookup.rows.T)  # (N, 3): no copy for Transfer's own lookup
@@ -52,13 +69,27 @@ class Engine:
         if manual_grid is not None:  # per frame: (bary x mask) x this frame's multipliers
             self.masked = np.ascontiguousarray(bary if mask is None else bary * mask, dtype=np.float32)
         self.constant = None  # the weights, when no control changes them per frame (set_constant)
-        self._tab = np.zeros((t.grid_size * len(t.guide_counts), TABLE_STRIDE), dtype=np.float32)
+        G_M = t.grid_size * len(t.guide_counts)
+        if self.on_grid:
+            self._tab = None  # the kernel reads the (12, G*M) table as it is
+            self._hair_rows = np.ascontiguousarray(t.hair_guides, dtype=np.int64) * t.grid_size  # (H, 3)
+            self._bounds = np.empty(((len(t.counts) + HAIRS - 1) // HAIRS, 6), dtype=np.float32)
+        else:
+            self._tab = np.zeros((G_M, TABLE_STRIDE), dtype=np.float32)
+            self._bounds = np.empty(((N + CHUNK - 1) // CHUNK, 6), dtype=np.float32)
         self._grid = np.empty(len(self.triangles) * t.grid_size, dtype=np.float32)
-        self._bounds = np.empty(((N + CHUNK - 1) // CHUNK, 6), dtype=np.float32)
         self._empty = np.zeros(0, np.float32)
         self._empty3 = np.zeros((3, 0), np.float32)
+        self._no_cells = np.zeros(0, np.int32)
         self._w = None  # the weights buffer, allocated on first use
         self.table, self.weights, self.extent = None, None, None
+
+    @functools.cached_property
+    def cells(self):
+        """(N,) int32 each CV's cell of a per-(triangle, grid sample) table (weights.grid_cells), made on
+        first use: only break distances and animated hair:weights read it."""
+        t = self.transfer
+        return weights.grid_cells(np.repeat(self._tri_hair, t.counts), t.grid_index, t.grid_size)
 
     @property
     def onehot(self):
@@ -86,7 +117,6 @@ class Engine:
     def run(self, table, manual, distances, out, keep_weights, carry, fresh=False):
         """The pass behind evaluate/weights_at; `weights` reuses one buffer across frames unless fresh."""
         N, f32 = self.N, np.float32
-        pack_table(table, self._tab)
         multipliers, masked = self._empty3, self._empty3
         if manual is not None and self.manual_grid is not None:
             on_grid = weights.manual_on_grid(manual, *self.manual_grid)
@@ -105,6 +135,7 @@ class Engine:
         constant = self.constant is not None and mode == BREAK_OFF and masked is self._empty3
         base = self.constant if constant else self.base
         blend = self._empty if (constant or self.blend is None) else self.blend
+        cells = self.cells if (mode != BREAK_OFF or masked is not self._empty3) else self._no_cells
         if keep_weights and not constant:
             if self._w is None or fresh:
                 w_out = np.empty((3, N), f32)
@@ -116,8 +147,18 @@ class Engine:
             w_out = self._empty3
         if out is None:
             out = np.empty((N, 3), f32) if carry else np.zeros((0, 3), f32)
-        _frame(self._tab, self.rows, self.frac, self.transfer.offsets_cv, base, self.dominant, masked, multipliers,
-               self.cells, blend, self._grid, mode, lo, hi, carry, out, w_out, self._bounds)
+        if self.on_grid:
+            # computed: some step changes the weights per CV this frame, or they are asked for (else `base` is
+            # read as it is)
+            computed = mode != BREAK_OFF or masked is not self._empty3 or len(blend) == N or len(w_out[0]) == N
+            flat = out.reshape(-1)  # (N * 3,) a view (out is C-contiguous)
+            _frame_grid(np.ascontiguousarray(table, dtype=f32), self._hair_rows, int(self.transfer.counts[0]),
+                        self.transfer.offsets, base, self.dominant, masked, multipliers, cells, blend, self._grid,
+                        mode, lo, hi, computed, carry, flat, w_out, self._bounds)
+        else:
+            pack_table(table, self._tab)
+            _frame(self._tab, self.rows, self.frac, self.transfer.offsets, base, self.dominant, masked, multipliers,
+                   cells, blend, self._grid, mode, lo, hi, carry, out, w_out, self._bounds)
         self.weights = self.constant if constant else (w_out if keep_weights else None)
         if carry:
             b = self._bounds
@@ -125,39 +166,49 @@ class Engine:
         return out
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _cv_weights(n, base, dominant, masked, multipliers, cells, frac, has_frac, manual, blend, has_blend, grid, mode,
+                lo, hi):
+    """The weight pipeline at CV n (see Engine; inputs of steps that are off are zero-length) -> (w0, w1, w2)."""
+    one, zero = np.float32(1.0), np.float32(0.0)
+    dom = dominant[n]
+    d0 = one if dom == 0 else zero
+    d1 = one if dom == 1 else zero
+    d2 = one if dom == 2 else zero
+    if manual:
+        w0 = masked[0, n] * weights.grid_at_cv(multipliers[0], cells, frac, n, has_frac)
+        w1 = masked[1, n] * weights.grid_at_cv(multipliers[1], cells, frac, n, has_frac)
+        w2 = masked[2, n] * weights.grid_at_cv(multipliers[2], cells, frac, n, has_frac)
+    else:
+        w0, w1, w2 = base[0, n], base[1, n], base[2, n]
+    b = blend[n] if has_blend else np.float32(-1.0)
+    if mode != BREAK_OFF:
+        a = weights.grid_at_cv(grid, cells, frac, n, has_frac)
+        if mode == BREAK_PER_CV:
+            a = weights.smootherstep(a, lo[n], one / (hi[n] - lo[n])) if hi[n] > lo[n] else zero
+        b = a if b < zero else weights.either_f32(b, a)
+    if b >= zero or manual:
+        w0, w1, w2 = weights.finish_cv(w0, w1, w2, d0, d1, d2, manual, b)
+    return w0, w1, w2
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def _frame(tab, rows, frac, offsets, base, dominant, masked, multipliers, cells, blend, grid, mode, lo, hi, carry,
            out, weights_out, bounds):
-    """The fused pass over CV chunks (see Engine). Inputs of steps that are off are zero-length."""
+    """The fused pass over CV chunks (see Engine): tab (R, 16) packed table, rows (N, 3), frac (N,) or empty,
+    offsets (3, 3, N), out (N, 3). Inputs of steps that are off are zero-length."""
     N = rows.shape[0]
     has_frac = frac.shape[0] == N
     manual = masked.shape[1] == N
     has_blend = blend.shape[0] == N
     keep = weights_out.shape[1] == N
-    one, zero = np.float32(1.0), np.float32(0.0)
     chunks = (N + CHUNK - 1) // CHUNK
     for c in prange(chunks):
         x0 = y0 = z0 = np.float32(np.inf)
         x1 = y1 = z1 = np.float32(-np.inf)
         for n in range(c * CHUNK, min(N, (c + 1) * CHUNK)):
-            dom = dominant[n]
-            d0 = one if dom == 0 else zero
-            d1 = one if dom == 1 else zero
-            d2 = one if dom == 2 else zero
-            if manual:
-                w0 = masked[0, n] * weights.grid_at_cv(multipliers[0], cells, frac, n, has_frac)
-                w1 = masked[1, n] * weights.grid_at_cv(multipliers[1], cells, frac, n, has_frac)
-                w2 = masked[2, n] * weights.grid_at_cv(multipliers[2], cells, frac, n, has_frac)
-            else:
-                w0, w1, w2 = base[0, n], base[1, n], base[2, n]
-            b = blend[n] if has_blend else np.float32(-1.0)
-            if mode != BREAK_OFF:
-                a = weights.grid_at_cv(grid, cells, frac, n, has_frac)
-                if mode == BREAK_PER_CV:
-                    a = weights.smootherstep(a, lo[n], one / (hi[n] - lo[n])) if hi[n] > lo[n] else zero
-                b = a if b < zero else weights.either_f32(b, a)
-            if b >= zero or manual:
-                w0, w1, w2 = weights.finish_cv(w0, w1, w2, d0, d1, d2, manual, b)
+            w0, w1, w2 = _cv_weights(n, base, dominant, masked, multipliers, cells, frac, has_frac, manual, blend,
+                                     has_blend, grid, mode, lo, hi)
             if keep:
                 weights_out[0, n], weights_out[1, n], weights_out[2, n] = w0, w1, w2
             if carry:
@@ -167,6 +218,121 @@ def _frame(tab, rows, frac, offsets, base, dominant, masked, multipliers, cells,
                 x1, y1, z1 = max(x1, x), max(y1, y), max(z1, z)
         bounds[c, 0], bounds[c, 1], bounds[c, 2] = x0, y0, z0
         bounds[c, 3], bounds[c, 4], bounds[c, 5] = x1, y1, z1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _carry_hair(tab, p0, p1, p2, K, offsets, s, w, ws, out):
+    """Carry the K CVs of one hair on the grid (CVs s..s+K-1, CV s+j at table column p_k + j of its slot-k
+    guide) and sum them with weights w[:, ws + j] into out[3 s : 3 (s + K)].
+
+    Every read is a unit-stride slice, so LLVM vectorizes the loop over j; the arithmetic is carry_cv's,
+    in its order (float32, no fastmath): the same bits."""
+    t00, t01, t02 = tab[0, p0:p0 + K], tab[1, p0:p0 + K], tab[2, p0:p0 + K]
+    t03, t04, t05 = tab[3, p0:p0 + K], tab[4, p0:p0 + K], tab[5, p0:p0 + K]
+    t06, t07, t08 = tab[6, p0:p0 + K], tab[7, p0:p0 + K], tab[8, p0:p0 + K]
+    t09, t10, t11 = tab[9, p0:p0 + K], tab[10, p0:p0 + K], tab[11, p0:p0 + K]
+    u00, u01, u02 = tab[0, p1:p1 + K], tab[1, p1:p1 + K], tab[2, p1:p1 + K]
+    u03, u04, u05 = tab[3, p1:p1 + K], tab[4, p1:p1 + K], tab[5, p1:p1 + K]
+    u06, u07, u08 = tab[6, p1:p1 + K], tab[7, p1:p1 + K], tab[8, p1:p1 + K]
+    u09, u10, u11 = tab[9, p1:p1 + K], tab[10, p1:p1 + K], tab[11, p1:p1 + K]
+    v00, v01, v02 = tab[0, p2:p2 + K], tab[1, p2:p2 + K], tab[2, p2:p2 + K]
+    v03, v04, v05 = tab[3, p2:p2 + K], tab[4, p2:p2 + K], tab[5, p2:p2 + K]
+    v06, v07, v08 = tab[6, p2:p2 + K], tab[7, p2:p2 + K], tab[8, p2:p2 + K]
+    v09, v10, v11 = tab[9, p2:p2 + K], tab[10, p2:p2 + K], tab[11, p2:p2 + K]
+    a0, a1, a2 = offsets[0, 0, s:s + K], offsets[0, 1, s:s + K], offsets[0, 2, s:s + K]
+    b0, b1, b2 = offsets[1, 0, s:s + K], offsets[1, 1, s:s + K], offsets[1, 2, s:s + K]
+    c0, c1, c2 = offsets[2, 0, s:s + K], offsets[2, 1, s:s + K], offsets[2, 2, s:s + K]
+    w0, w1, w2 = w[0, ws:ws + K], w[1, ws:ws + K], w[2, ws:ws + K]
+    o = out[3 * s:3 * (s + K)]
+    for j in range(K):
+        x = t03[j] * a0[j]
+        x += t06[j] * a1[j]
+        x += t09[j] * a2[j]
+        x += t00[j]
+        x *= w0[j]
+        y = t04[j] * a0[j]
+        y += t07[j] * a1[j]
+        y += t10[j] * a2[j]
+        y += t01[j]
+        y *= w0[j]
+        z = t05[j] * a0[j]
+        z += t08[j] * a1[j]
+        z += t11[j] * a2[j]
+        z += t02[j]
+        z *= w0[j]
+        c = u03[j] * b0[j]
+        c += u06[j] * b1[j]
+        c += u09[j] * b2[j]
+        c += u00[j]
+        x += c * w1[j]
+        c = u04[j] * b0[j]
+        c += u07[j] * b1[j]
+        c += u10[j] * b2[j]
+        c += u01[j]
+        y += c * w1[j]
+        c = u05[j] * b0[j]
+        c += u08[j] * b1[j]
+        c += u11[j] * b2[j]
+        c += u02[j]
+        z += c * w1[j]
+        c = v03[j] * c0[j]
+        c += v06[j] * c1[j]
+        c += v09[j] * c2[j]
+        c += v00[j]
+        x += c * w2[j]
+        c = v04[j] * c0[j]
+        c += v07[j] * c1[j]
+        c += v10[j] * c2[j]
+        c += v01[j]
+        y += c * w2[j]
+        c = v05[j] * c0[j]
+        c += v08[j] * c1[j]
+        c += v11[j] * c2[j]
+        c += v02[j]
+        z += c * w2[j]
+        o[3 * j] = x
+        o[3 * j + 1] = y
+        o[3 * j + 2] = z
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _frame_grid(tab, hair_rows, K, offsets, base, dominant, masked, multipliers, cells, blend, grid, mode, lo, hi,
+                computed, carry, out, weights_out, bounds):
+    """The fused pass over blocks of HAIRS hairs, all with K CVs on the grid (see Engine): tab (12, G*M) table,
+    hair_rows (H, 3) int64 table column of grid sample 0 of each hair's guide per slot, offsets (3, 3, N),
+    out (N * 3,) the points flat. computed: run the weight pipeline per CV (into weights_out when it has N
+    columns, else a block's scratch), else carry by `base` as it is. Per block: the weights of each hair, its
+    carry (vectorized, _carry_hair), then the block's bounds from the points just written (still in cache)."""
+    H = hair_rows.shape[0]
+    N = H * K
+    frac = np.zeros(0, np.float32)
+    manual = masked.shape[1] == N
+    has_blend = blend.shape[0] == N
+    keep = weights_out.shape[1] == N
+    blocks = (H + HAIRS - 1) // HAIRS
+    for b in prange(blocks):
+        scratch = np.empty((3, K), np.float32)
+        for h in range(b * HAIRS, min(H, (b + 1) * HAIRS)):
+            s = h * K
+            src, at = base, s
+            if computed:
+                dst, off = (weights_out, s) if keep else (scratch, 0)
+                for j in range(K):
+                    w0, w1, w2 = _cv_weights(s + j, base, dominant, masked, multipliers, cells, frac, False, manual,
+                                             blend, has_blend, grid, mode, lo, hi)
+                    dst[0, off + j], dst[1, off + j], dst[2, off + j] = w0, w1, w2
+                src, at = dst, off
+            if carry:
+                _carry_hair(tab, hair_rows[h, 0], hair_rows[h, 1], hair_rows[h, 2], K, offsets, s, src, at, out)
+        if carry:
+            x0 = y0 = z0 = np.float32(np.inf)
+            x1 = y1 = z1 = np.float32(-np.inf)
+            for q in range(3 * b * HAIRS * K, 3 * min(H, (b + 1) * HAIRS) * K, 3):
+                x, y, z = out[q], out[q + 1], out[q + 2]
+                x0, y0, z0 = min(x0, x), min(y0, y), min(z0, z)
+                x1, y1, z1 = max(x1, x), max(y1, y), max(z1, z)
+            bounds[b, 0], bounds[b, 1], bounds[b, 2] = x0, y0, z0
+            bounds[b, 3], bounds[b, 4], bounds[b, 5] = x1, y1, z1
 
 
 @njit(cache=True, nogil=True, parallel=True)

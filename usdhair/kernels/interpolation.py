@@ -102,7 +102,7 @@ def _at(tab, r, i, f, has_frac):
 def carry_cv(tab, rows, frac, offsets, n, w0, w1, w2, has_frac):
     """Render CV n carried by its three guides and summed with weights w0..w2 -> (x, y, z) float32.
 
-    tab (R, 16) packed table, rows (N, 3) int32, frac (N,) float32, offsets (N, 3, 3) float32."""
+    tab (R, 16) packed table, rows (N, 3) int32, frac (N,) float32, offsets (3, 3, N) float32."""
     f = frac[n] if has_frac else np.float32(0.0)
     x = np.float32(0.0)
     y = np.float32(0.0)
@@ -110,7 +110,7 @@ def carry_cv(tab, rows, frac, offsets, n, w0, w1, w2, has_frac):
     for k in range(3):
         w = w0 if k == 0 else (w1 if k == 1 else w2)
         r = rows[n, k]
-        d0, d1, d2 = offsets[n, k, 0], offsets[n, k, 1], offsets[n, k, 2]
+        d0, d1, d2 = offsets[k, 0, n], offsets[k, 1, n], offsets[k, 2, n]
         for i in range(3):
             c = _at(tab, r, 3 + i, f, has_frac) * d0
             c += _at(tab, r, 6 + i, f, has_frac) * d1
@@ -156,7 +156,7 @@ def _rest_offsets(tab, rows, frac, rest, out):
                         m[i, a] = _at(tab, r, 3 + 3 * a + i, f, has_frac)
                 if not has_frac:  # orthonormal frames: the inverse is the transpose
                     for a in range(3):
-                        out[n, k, a] = m[0, a] * rel[0] + m[1, a] * rel[1] + m[2, a] * rel[2]
+                        out[k, a, n] = m[0, a] * rel[0] + m[1, a] * rel[1] + m[2, a] * rel[2]
                 else:  # interpolated frames are not orthonormal: solve m x = rel (Cramer)
                     det = (m[0, 0] * (m[1, 1] * m[2, 2] - m[1, 2] * m[2, 1])
                            - m[0, 1] * (m[1, 0] * m[2, 2] - m[1, 2] * m[2, 0])
@@ -165,29 +165,25 @@ def _rest_offsets(tab, rows, frac, rest, out):
                         for i in range(3):
                             for b in range(3):
                                 col[i, b] = rel[i] if b == a else m[i, b]
-                        out[n, k, a] = (col[0, 0] * (col[1, 1] * col[2, 2] - col[1, 2] * col[2, 1])
+                        out[k, a, n] = (col[0, 0] * (col[1, 1] * col[2, 2] - col[1, 2] * col[2, 1])
                                         - col[0, 1] * (col[1, 0] * col[2, 2] - col[1, 2] * col[2, 0])
                                         + col[0, 2] * (col[1, 0] * col[2, 1] - col[1, 1] * col[2, 0])) / det
 
 
 def rest_offsets(rest_table, lookup, rest_points):
-    """rest_table (12, G*M) float64, lookup, rest_points (N, 3) -> offsets (N, 3, 3) float32, packed per CV
-    (offsets[n, k, :]: rest CV n relative to guide slot k's origin, in that guide's rest frame:
-    tangent, normal, binormal). Between grid samples the frame is interpolated, so it is
+    """rest_table (12, G*M) float64, lookup, rest_points (N, 3) -> offsets (3, 3, N) float32, component-major
+    (offsets[k, :, n]: rest CV n relative to guide slot k's origin, in that guide's rest frame:
+    tangent, normal, binormal; each of the 9 components contiguous over the CVs, what the vectorized
+    frame kernel streams). Between grid samples the frame is interpolated, so it is
     inverted rather than transposed: transfer() then reproduces rest exactly.
     """
     tab = np.zeros((rest_table.shape[1], TABLE_STRIDE))
     _pack(np.asarray(rest_table, dtype=np.float64), tab)
     rows = np.ascontiguousarray(np.asarray(lookup.rows).T)
     frac = np.zeros(0) if lookup.frac is None else np.asarray(lookup.frac, dtype=np.float64)
-    out = np.empty((len(rows), 3, 3), dtype=np.float32)
+    out = np.empty((3, 3, len(rows)), dtype=np.float32)
     _rest_offsets(tab, rows, frac, np.ascontiguousarray(rest_points), out)  # float32 rest read as float64
     return out
-
-
-def per_cv_offsets(offsets):
-    """offsets (3, 3, n) as Transfer.offsets -> (n, 3, 3) contiguous (no copy for Transfer.offsets itself)."""
-    return np.ascontiguousarray(np.asarray(offsets, dtype=np.float32).transpose(2, 0, 1))
 
 
 def transfer(table, lookup, offsets, weights, out=None):
@@ -204,7 +200,8 @@ def transfer(table, lookup, offsets, weights, out=None):
     frac = np.zeros(0, np.float32) if lookup.frac is None else np.ascontiguousarray(lookup.frac, dtype=np.float32)
     if out is None:
         out = np.empty((N, 3), dtype=np.float32)
-    _transfer(tab, rows, frac, per_cv_offsets(offsets), np.ascontiguousarray(weights, dtype=np.float32), out)
+    _transfer(tab, rows, frac, np.ascontiguousarray(offsets, dtype=np.float32),
+              np.ascontiguousarray(weights, dtype=np.float32), out)
     return out
 
 
@@ -240,7 +237,8 @@ class Transfer:
         self.grid, self.grid_frac = grid, self.lookup.frac
         rest_samples = curves.lerp(guide_rest, self.sample_i0, self.sample_t).reshape(G, G_M, 3)
         self.rest_frames = frames.RestFrames(rest_samples, frames.scalp_frames(roots, self.neighbors) @ self.root_local)
-        self.offsets_cv = rest_offsets(self.table(guide_rest, np.float64), self.lookup, render_rest)
+        # (3, 3, N) float32 rest offsets, offsets[k, a, n] (rest_offsets)
+        self.offsets = rest_offsets(self.table(guide_rest, np.float64), self.lookup, render_rest)
 
     @property
     def grid_index(self):
@@ -251,11 +249,6 @@ class Transfer:
     def guides_cv(self):
         """(3, N) each render CV's guide per slot (made on demand: only the rest precompute needs it)."""
         return np.repeat(self.hair_guides, self.counts, axis=0).T
-
-    @property
-    def offsets(self):
-        """(3, 3, N) float32 rest offsets, offsets[k, a, n] (a view of offsets_cv, packed (N, 3, 3) per CV)."""
-        return self.offsets_cv.transpose(1, 2, 0)
 
     def table(self, guide_points, dtype=np.float32):
         """guide_points (Pg, 3) this frame -> (12, G*M) guide table."""
