@@ -118,13 +118,20 @@ def make_engine(g, **kw):
     return engine.Engine(t, bary, dominant, g.triangles, np.repeat(tri, g.counts), **kw)
 
 
-def test_engine_reproduces_rest_with_every_control_on():
-    g = Groom(guide_cvs=9, hair_cvs=7)
+# curl 0: every hair has the same parameters, so the engine runs on the grid (hair by hair, vectorized);
+# curled hairs read the table between grid samples (CV by CV).
+CURLS = pytest.mark.parametrize("curl", [0.0, 0.15], ids=["on-grid", "between-samples"])
+
+
+@CURLS
+def test_engine_reproduces_rest_with_every_control_on(curl):
+    g = Groom(guide_cvs=9, hair_cvs=7, curl=curl)
     N, T, K = len(g.rest), len(g.triangles), 9
     rng = np.random.default_rng(4)
     t0 = Transfer(g.guide_rest, g.guide_counts, g.rest, g.counts, g.triangles, g.hair_guides)
     grid = weights.manual_grid(g.triangles, t0.guide_u, g.guide_counts, t0.grid)
     e = make_engine(g, mask=rng.random((3, N)) > 0.3, blend=rng.random(N).astype(np.float32), manual_grid=grid)
+    assert e.on_grid == (curl == 0.0)
     manual = rng.uniform(0.0, 2.0, (T * K, 3)).astype(np.float32)
     pts = e.evaluate(g.guide_rest, manual, (0.1, 0.6), keep_weights=True)
     np.testing.assert_allclose(pts, g.rest, atol=2e-5)
@@ -132,8 +139,9 @@ def test_engine_reproduces_rest_with_every_control_on():
     np.testing.assert_array_equal(e.extent, np.stack([pts.min(axis=0), pts.max(axis=0)]))
 
 
-def test_engine_break_fully_on_is_the_dominant_guide():
-    g = Groom(guide_cvs=8, hair_cvs=8)
+@CURLS
+def test_engine_break_fully_on_is_the_dominant_guide(curl):
+    g = Groom(guide_cvs=8, hair_cvs=8, curl=curl)
     e = make_engine(g)
     moved = wave(g.guides).reshape(-1, 3)
     on = e.evaluate(moved, None, (0.0, 1e-6), keep_weights=True)  # every spread is above max
@@ -150,8 +158,9 @@ def test_engine_break_fully_on_is_the_dominant_guide():
     assert not np.array_equal(on, off)
 
 
-def test_engine_constant_weights_are_folded_once():
-    g = Groom()
+@CURLS
+def test_engine_constant_weights_are_folded_once(curl):
+    g = Groom(curl=curl)
     blend = np.full(len(g.rest), 0.25, np.float32)
     e = make_engine(g, blend=blend)
     e.set_constant()
@@ -161,15 +170,50 @@ def test_engine_constant_weights_are_folded_once():
     assert e.weights is e.constant
 
 
+@pytest.mark.parametrize("keep", [False, True])
+def test_engine_on_grid_is_the_per_cv_transfer_bit_for_bit(keep):
+    # The hair-by-hair pass does carry_cv's arithmetic in its order: the same bits as transfer() (the
+    # CV-by-CV kernel) with the same weights, with the controls on (weights computed per CV) and off.
+    g = Groom(guide_cvs=8, hair_cvs=8, hairs=700, curl=0.0)  # > HAIRS hairs: several blocks, the last partial
+    N = len(g.rest)
+    rng = np.random.default_rng(5)
+    moved = wave(g.guides).reshape(-1, 3)
+    for kw, distances in (({}, None), ({"blend": rng.random(N).astype(np.float32)}, (0.2, 0.9))):
+        e = make_engine(g, mask=rng.random((3, N)) > 0.2, **kw)
+        assert e.on_grid
+        pts = e.evaluate(moved, None, distances, keep_weights=keep)
+        w = e.weights if keep else e.weights_at(e.table, None, distances)
+        np.testing.assert_array_equal(pts, interpolation.transfer(e.table, e.transfer.lookup, e.transfer.offsets, w))
+        np.testing.assert_array_equal(e.extent, np.stack([pts.min(axis=0), pts.max(axis=0)]))
+
+
+def test_engine_on_grid_by_hand():
+    # Three straight guides along z (3 CVs each) in one triangle, two hairs inside it: moved rigidly by
+    # (5, 0, 0), both hairs move by it, whatever their weights, and the extent is theirs.
+    guides = np.array([[[0, 0, z] for z in (0, 1, 2)], [[1, 0, z] for z in (0, 1, 2)], [[0, 1, z] for z in (0, 1, 2)]],
+                      np.float64)
+    hairs = np.array([[[0.2, 0.2, z] for z in (0, 1, 2)], [[0.4, 0.3, z] for z in (0, 1, 2)]], np.float32)
+    triangles = np.array([[0, 1, 2]])
+    hair_guides = np.array([[0, 1, 2], [0, 1, 2]])
+    t = Transfer(guides.reshape(-1, 3), [3, 3, 3], hairs.reshape(-1, 3), [3, 3], triangles, hair_guides)
+    bary = weights.per_cv(np.array([[0.6, 0.2, 0.2], [0.3, 0.4, 0.3]], np.float32), [3, 3])
+    e = engine.Engine(t, bary, np.repeat([0, 1], 3), triangles, np.zeros(6, int))
+    assert e.on_grid
+    pts = e.evaluate(guides.reshape(-1, 3) + [5.0, 0.0, 0.0])
+    np.testing.assert_allclose(pts, hairs.reshape(-1, 3) + [5.0, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(e.extent, [[5.2, 0.2, 0.0], [5.4, 0.3, 2.0]], atol=1e-6)
+
+
 CACHE_PROBE = r'''
 import json, numpy as np
 from conftest import Groom, wave
 from test_engine import make_engine
 from usdhair.kernels import binding, engine, interpolation, spread, weights
-g = Groom()
-e = make_engine(g, blend=np.full(len(g.rest), 0.5, np.float32))
-e.evaluate(wave(g.guides).reshape(-1, 3), None, (0.1, 0.5), keep_weights=True)
-kernels = {"engine._frame": engine._frame, "interpolation._rest_offsets": interpolation._rest_offsets,
+for curl in (0.0, 0.15):  # on the grid and between grid samples: both passes
+    g = Groom(curl=curl)
+    e = make_engine(g, blend=np.full(len(g.rest), 0.5, np.float32))
+    e.evaluate(wave(g.guides).reshape(-1, 3), None, (0.1, 0.5), keep_weights=True)
+kernels = {"engine._frame": engine._frame, "engine._frame_grid": engine._frame_grid, "interpolation._rest_offsets": interpolation._rest_offsets,
            "interpolation._pack": interpolation._pack, "binding._nearest": binding._nearest,
            "weights._combine": weights._combine, "spread._triangle_spread": spread._triangle_spread}
 print("STATS" + json.dumps({k: [len(f.stats.cache_hits), len(f.stats.cache_misses)] for k, f in kernels.items()}))
