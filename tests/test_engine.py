@@ -187,6 +187,32 @@ def test_engine_on_grid_is_the_per_cv_transfer_bit_for_bit(keep):
         np.testing.assert_array_equal(e.extent, np.stack([pts.min(axis=0), pts.max(axis=0)]))
 
 
+@CURLS
+def test_engine_takes_folded_weights_per_hair(curl):
+    # Folded weights given per hair (3, H) are the same weights as given per CV: same points, weights, base.
+    g = Groom(guide_cvs=8, hair_cvs=8, hairs=600, curl=curl)
+    t = Transfer(g.guide_rest, g.guide_counts, g.rest, g.counts, g.triangles, g.hair_guides)
+    tri = np.repeat(binding.triangle_of(g.hair_guides, g.triangles)[0], g.counts)
+    dominant = np.repeat(weights.dominant_slot(g.bary), g.counts)
+    blend = np.random.default_rng(6).random(len(g.rest)).astype(np.float32)
+    moved = wave(g.guides).reshape(-1, 3)
+    for kw in ({}, {"blend": blend}):
+        per_hair = engine.Engine(t, np.ascontiguousarray(g.bary.T, np.float32), dominant, g.triangles, tri,
+                                 folded=True, **kw)
+        per_cv = engine.Engine(t, weights.per_cv(g.bary, g.counts), dominant, g.triangles, tri, folded=True, **kw)
+        np.testing.assert_array_equal(per_hair.base, per_cv.base)
+        for distances in (None, (0.2, 0.9)):
+            a = per_hair.evaluate(moved, None, distances, keep_weights=True)
+            b = per_cv.evaluate(moved, None, distances, keep_weights=True)
+            np.testing.assert_array_equal(a, b)
+            np.testing.assert_array_equal(per_hair.weights, per_cv.weights)
+            np.testing.assert_array_equal(per_hair.extent, per_cv.extent)
+        per_hair.set_constant()
+        per_cv.set_constant()
+        np.testing.assert_array_equal(per_hair.evaluate(moved), per_cv.evaluate(moved))
+        np.testing.assert_array_equal(per_hair.constant, per_cv.constant)
+
+
 def test_engine_on_grid_by_hand():
     # Three straight guides along z (3 CVs each) in one triangle, two hairs inside it: moved rigidly by
     # (5, 0, 0), both hairs move by it, whatever their weights, and the extent is theirs.

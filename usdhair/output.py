@@ -19,6 +19,32 @@ from .kernels import debug
 from .kernels.geometry import bounds
 
 
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters
+
+
+def reuse_heap_for(nbytes):
+    """Have glibc serve allocations of up to `nbytes` (and a little more) from its heap, and keep freed
+    heap memory up to twice that, rather than map fresh pages for each and unmap them when freed.
+
+    glibc maps every allocation above its mmap threshold (at most 32 MB by default) anew and unmaps it on
+    free: a frame's 38 MB points array then costs ~9,000 fresh zero pages (page faults, ~45 ms a frame here,
+    more than the kernel pass). From the heap, each frame's array reuses the previous frame's freed one
+    (~10 ms: Vt's zero fill). Only raises the thresholds (never lowers them); a no-op without glibc."""
+    global _heap_bytes
+    if nbytes <= _heap_bytes:
+        return
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        threshold = int(nbytes) + (1 << 20)
+        if libc.mallopt(M_MMAP_THRESHOLD, threshold) and libc.mallopt(M_TRIM_THRESHOLD, 2 * threshold):
+            _heap_bytes = int(nbytes)
+    except (OSError, AttributeError):
+        pass
+
+
+_heap_bytes = 0  # the largest allocation reuse_heap_for has arranged for
+
+
 class AtomicLayer:
     """Context manager for a new layer at `path`, written into a temporary file beside it.
 
@@ -188,6 +214,7 @@ class OutputLayer(AtomicLayer):
         write() stores it without a copy (Vt.Vec3fArray.FromNumpy copies element by element, the
         slowest step of the write). Fill it, pass it to write() once, and never touch it after:
         the layer shares the storage from then on."""
+        reuse_heap_for(12 * count)
         value = Vt.Vec3fArray(count)
         if count == 0:
             return np.empty((0, 3), dtype=np.float32)

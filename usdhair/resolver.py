@@ -147,9 +147,9 @@ class PrimResolver:
             render, None if painted_break is None else np.repeat(painted_break, self.counts))
         release_freed_memory()  # the setup temporaries, before the engine's per-CV arrays
         folded = mask is None and multipliers is None and manual_grid is None
-        if folded:  # bary x (per-hair) clump mask, renormalized, is per hair: fold it before going per CV
+        if folded:  # bary x (per-hair) clump mask, renormalized, is per hair: fold it, and keep it per hair
             on_hair = bary if mask_hair is None else weights.combine(bary.T, weights.dominant_slot(bary), mask_hair.T).T
-            bary_cv = weights.per_cv(on_hair, self.counts)
+            bary_cv = np.ascontiguousarray(on_hair.T, dtype=np.float32)  # (3, H): the engine goes per CV if it must
         else:
             bary_cv = weights.per_cv(bary, self.counts)
             if mask_hair is not None:
@@ -159,7 +159,6 @@ class PrimResolver:
         del bary_cv, dominant, mask, mask_hair, multipliers
         if not self.manual_animated and not self.breaks.authored:
             e.set_constant()
-        self.base = e.base  # bary x clump mask x static manual weights, renormalized
         self.weights, self.extent = None, None  # after points(frame): this frame's (3, N) weights, (2, 3) bounds
 
         self.colliders = Colliders(render)
@@ -169,6 +168,11 @@ class PrimResolver:
         widths = UsdGeom.Curves(render).GetWidthsAttr().Get(Usd.TimeCode.Default())
         self.pad = 0.5 * float(np.max(widths)) if widths else 0.0
         release_freed_memory()  # and the engine's own setup temporaries
+
+    @property
+    def base(self):
+        """(3, N) float32 bary x clump mask x static manual weights, renormalized (made on demand)."""
+        return self.engine.base
 
     @property
     def tri_cv(self):
@@ -239,7 +243,7 @@ class PrimResolver:
         e = self.engine
         keep = self.colliders.active or self.debug is not None
         points = e.evaluate(self.guide_points(frame), *self._controls(frame), out=out, keep_weights=keep)
-        self.weights, self.extent = e.weights, e.extent
+        self.weights, self.extent = (e.weights if keep else None), e.extent
         self.collisions, self.collision_weight = None, None
         if self.colliders.active:
             points = self._collide(frame, e.table, points)

@@ -25,6 +25,7 @@ from .interpolation import CHUNK, TABLE_STRIDE, carry_cv, pack_table
 
 BREAK_OFF, BREAK_GRID, BREAK_PER_CV = 0, 1, 2  # break amount: none / per (triangle, grid sample) / per CV
 HAIRS = 512  # hairs per block of the on-grid kernel's parallel loop
+CONSTANT = object()  # Engine._weights after a pass whose weights are the constant ones
 
 # The on-grid kernel's inner loop (one hair's CVs) reads 48 rows (36 of the table, 9 of offsets, 3 of
 # weights) and writes one: LLVM's loop vectorizer proves them apart with one runtime check per pair, and
@@ -38,7 +39,9 @@ llvm.set_option("usdhair", "-vectorize-memory-check-threshold=1024")
 class Engine:
     """One render prim's per-frame evaluation.
 
-    transfer: interpolation.Transfer; bary (3, N) float32 barycentric weights per CV;
+    transfer: interpolation.Transfer; bary (3, N) float32 barycentric weights per CV (when folded, (3, H)
+    per hair is accepted too: on the grid the pass then reads them per hair, 12 bytes a CV less to stream
+    and to keep);
     dominant (N,) int dominant slot; triangles (T, 3) connectivity; tri (N,) int each CV's
     triangle; mask (3, N) bool clump mask or None; multipliers (3, N) float32 static manual
     weights at the CVs or None; blend (N,) float32 clumpBlend or None; manual_grid (rows, t)
@@ -46,16 +49,19 @@ class Engine:
     the folded base (bary x mask x multipliers, renormalized), kept without a copy.
     After evaluate: `table` (12, G*M) float32 this frame's guide table, `weights` (3, N)
     float32 the pipeline's weights (None unless asked for or constant), `extent` (2, 3)
-    float32 the points' bounds.
+    float32 the points' bounds. `base` and `constant` are (3, N) per CV (made from the per-hair
+    weights on demand, when those are what is kept).
     """
 
     def __init__(self, transfer, bary, dominant, triangles, tri, mask=None, multipliers=None, blend=None,
                  manual_grid=None, folded=False):
         t = self.transfer = transfer
-        self.N = N = bary.shape[1]
         self.dominant = np.ascontiguousarray(dominant, dtype=np.int8)
         self.triangles = np.ascontiguousarray(triangles, dtype=np.int64)
         self.on_grid = t.grid_frac is None  # every hair's CV j at grid sample j (interpolation.parameter_grid)
+        self.N = N = int(t.counts.sum())
+        if bary.shape[1] != N and not self.on_grid:  # per hair (folded): the per-CV pass reads them per CV
+            bary = weights.per_cv(np.asarray(bary).T, t.counts)
         self._tri_hair = np.asarray(tri, dtype=np.int32)[np.cumsum(t.counts) - t.counts]  # (H,) per hair
         self.frac = (np.zeros(0, np.float32) if t.grid_frac is None
                      else np.ascontiguousarray(t.grid_frac, dtype=np.float32))
@@ -64,11 +70,12 @@ class Engine:
         self.manual_grid = manual_grid
         # The steps that do not change per frame, folded once.
         # folded: bary already holds mask x multipliers x bary renormalized (mask and multipliers None); kept as is.
-        self.base = bary if folded else weights.combine(bary, self.dominant, mask, multipliers)
+        self._base = bary if folded else weights.combine(bary, self.dominant, mask, multipliers)
         self.masked = None
         if manual_grid is not None:  # per frame: (bary x mask) x this frame's multipliers
             self.masked = np.ascontiguousarray(bary if mask is None else bary * mask, dtype=np.float32)
-        self.constant = None  # the weights, when no control changes them per frame (set_constant)
+        self._constant = None  # the weights, when no control changes them per frame (set_constant), as _base
+        self._constant_cv = None  # ... per CV, made when asked for (collision, debug)
         G_M = t.grid_size * len(t.guide_counts)
         if self.on_grid:
             self._tab = None  # the kernel reads the (12, G*M) table as it is
@@ -82,7 +89,7 @@ class Engine:
         self._empty3 = np.zeros((3, 0), np.float32)
         self._no_cells = np.zeros(0, np.int32)
         self._w = None  # the weights buffer, allocated on first use
-        self.table, self.weights, self.extent = None, None, None
+        self.table, self._weights, self.extent = None, None, None
 
     @functools.cached_property
     def cells(self):
@@ -91,6 +98,27 @@ class Engine:
         t = self.transfer
         return weights.grid_cells(np.repeat(self._tri_hair, t.counts), t.grid_index, t.grid_size)
 
+    def _per_cv(self, w):
+        return w if w.shape[1] == self.N else weights.per_cv(w.T, self.transfer.counts)
+
+    @property
+    def weights(self):
+        """(3, N) float32 the last pass's weights (None unless asked for or constant; constant: `constant`)."""
+        return self.constant if self._weights is CONSTANT else self._weights
+
+    @property
+    def base(self):
+        """(3, N) float32 bary x clump mask x static manual weights, renormalized (per CV; made on demand when
+        kept per hair)."""
+        return self._per_cv(self._base)
+
+    @property
+    def constant(self):
+        """(3, N) float32 the weights when no control changes them per frame (after set_constant), else None."""
+        if self._constant is not None and self._constant_cv is None:
+            self._constant_cv = self._per_cv(self._constant)
+        return self._constant_cv
+
     @property
     def onehot(self):
         """(3, N) float32 1 at each CV's dominant slot (made on demand from `dominant`)."""
@@ -98,8 +126,9 @@ class Engine:
 
     def set_constant(self):
         """Declare that neither manual weights nor break distances vary: fold clumpBlend in once."""
-        self.constant = (self.base if self.blend is None
-                         else weights.combine(self.base, self.dominant, blend=self.blend))
+        self._constant = (self._base if self.blend is None
+                          else weights.combine(self.base, self.dominant, blend=self.blend))
+        self._constant_cv = None
 
     def evaluate(self, guide_points, manual=None, distances=None, out=None, keep_weights=False):
         """guide_points (Pg, 3) this frame (after the clump pull), manual (T*K, 3) this frame's
@@ -132,8 +161,8 @@ class Engine:
                 mode = BREAK_PER_CV
                 lo = np.ascontiguousarray(distances[0], dtype=f32)
                 hi = np.ascontiguousarray(distances[1], dtype=f32)
-        constant = self.constant is not None and mode == BREAK_OFF and masked is self._empty3
-        base = self.constant if constant else self.base
+        constant = self._constant is not None and mode == BREAK_OFF and masked is self._empty3
+        base = self._constant if constant else self._base
         blend = self._empty if (constant or self.blend is None) else self.blend
         cells = self.cells if (mode != BREAK_OFF or masked is not self._empty3) else self._no_cells
         if keep_weights and not constant:
@@ -150,7 +179,7 @@ class Engine:
         if self.on_grid:
             # computed: some step changes the weights per CV this frame, or they are asked for (else `base` is
             # read as it is)
-            computed = mode != BREAK_OFF or masked is not self._empty3 or len(blend) == N or len(w_out[0]) == N
+            computed = mode != BREAK_OFF or masked is not self._empty3 or len(blend) == N or w_out.shape[1] == N
             flat = out.reshape(-1)  # (N * 3,) a view (out is C-contiguous)
             _frame_grid(np.ascontiguousarray(table, dtype=f32), self._hair_rows, int(self.transfer.counts[0]),
                         self.transfer.offsets, base, self.dominant, masked, multipliers, cells, blend, self._grid,
@@ -159,7 +188,7 @@ class Engine:
             pack_table(table, self._tab)
             _frame(self._tab, self.rows, self.frac, self.transfer.offsets, base, self.dominant, masked, multipliers,
                    cells, blend, self._grid, mode, lo, hi, carry, out, w_out, self._bounds)
-        self.weights = self.constant if constant else (w_out if keep_weights else None)
+        self._weights = CONSTANT if constant else (w_out if keep_weights else None)
         if carry:
             b = self._bounds
             self.extent = np.stack([b[:, :3].min(axis=0), b[:, 3:].max(axis=0)])
@@ -167,9 +196,10 @@ class Engine:
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _cv_weights(n, base, dominant, masked, multipliers, cells, frac, has_frac, manual, blend, has_blend, grid, mode,
+def _cv_weights(n, nb, base, dominant, masked, multipliers, cells, frac, has_frac, manual, blend, has_blend, grid, mode,
                 lo, hi):
-    """The weight pipeline at CV n (see Engine; inputs of steps that are off are zero-length) -> (w0, w1, w2)."""
+    """The weight pipeline at CV n, base read at column nb (n, or n's hair) (see Engine; inputs of steps that are
+    off are zero-length) -> (w0, w1, w2)."""
     one, zero = np.float32(1.0), np.float32(0.0)
     dom = dominant[n]
     d0 = one if dom == 0 else zero
@@ -180,7 +210,7 @@ def _cv_weights(n, base, dominant, masked, multipliers, cells, frac, has_frac, m
         w1 = masked[1, n] * weights.grid_at_cv(multipliers[1], cells, frac, n, has_frac)
         w2 = masked[2, n] * weights.grid_at_cv(multipliers[2], cells, frac, n, has_frac)
     else:
-        w0, w1, w2 = base[0, n], base[1, n], base[2, n]
+        w0, w1, w2 = base[0, nb], base[1, nb], base[2, nb]
     b = blend[n] if has_blend else np.float32(-1.0)
     if mode != BREAK_OFF:
         a = weights.grid_at_cv(grid, cells, frac, n, has_frac)
@@ -207,7 +237,7 @@ def _frame(tab, rows, frac, offsets, base, dominant, masked, multipliers, cells,
         x0 = y0 = z0 = np.float32(np.inf)
         x1 = y1 = z1 = np.float32(-np.inf)
         for n in range(c * CHUNK, min(N, (c + 1) * CHUNK)):
-            w0, w1, w2 = _cv_weights(n, base, dominant, masked, multipliers, cells, frac, has_frac, manual, blend,
+            w0, w1, w2 = _cv_weights(n, n, base, dominant, masked, multipliers, cells, frac, has_frac, manual, blend,
                                      has_blend, grid, mode, lo, hi)
             if keep:
                 weights_out[0, n], weights_out[1, n], weights_out[2, n] = w0, w1, w2
@@ -300,8 +330,8 @@ def _frame_grid(tab, hair_rows, K, offsets, base, dominant, masked, multipliers,
                 computed, carry, out, weights_out, bounds):
     """The fused pass over blocks of HAIRS hairs, all with K CVs on the grid (see Engine): tab (12, G*M) table,
     hair_rows (H, 3) int64 table column of grid sample 0 of each hair's guide per slot, offsets (3, 3, N),
-    out (N * 3,) the points flat. computed: run the weight pipeline per CV (into weights_out when it has N
-    columns, else a block's scratch), else carry by `base` as it is. Per block: the weights of each hair, its
+    out (N * 3,) the points flat, base (3, N) per CV or (3, H) per hair. computed: run the weight pipeline per
+    CV (into weights_out when it has N columns, else a block's scratch), else carry by `base` as it is. Per block: the weights of each hair, its
     carry (vectorized, _carry_hair), then the block's bounds from the points just written (still in cache)."""
     H = hair_rows.shape[0]
     N = H * K
@@ -309,6 +339,7 @@ def _frame_grid(tab, hair_rows, K, offsets, base, dominant, masked, multipliers,
     manual = masked.shape[1] == N
     has_blend = blend.shape[0] == N
     keep = weights_out.shape[1] == N
+    hair_base = base.shape[1] != N  # per hair
     blocks = (H + HAIRS - 1) // HAIRS
     for b in prange(blocks):
         scratch = np.empty((3, K), np.float32)
@@ -318,10 +349,14 @@ def _frame_grid(tab, hair_rows, K, offsets, base, dominant, masked, multipliers,
             if computed:
                 dst, off = (weights_out, s) if keep else (scratch, 0)
                 for j in range(K):
-                    w0, w1, w2 = _cv_weights(s + j, base, dominant, masked, multipliers, cells, frac, False, manual,
-                                             blend, has_blend, grid, mode, lo, hi)
+                    w0, w1, w2 = _cv_weights(s + j, h if hair_base else s + j, base, dominant, masked, multipliers,
+                                             cells, frac, False, manual, blend, has_blend, grid, mode, lo, hi)
                     dst[0, off + j], dst[1, off + j], dst[2, off + j] = w0, w1, w2
                 src, at = dst, off
+            elif hair_base:  # the hair's weights for each of its CVs (in cache: the carry then reads them per CV)
+                for j in range(K):
+                    scratch[0, j], scratch[1, j], scratch[2, j] = base[0, h], base[1, h], base[2, h]
+                src, at = scratch, 0
             if carry:
                 _carry_hair(tab, hair_rows[h, 0], hair_rows[h, 1], hair_rows[h, 2], K, offsets, s, src, at, out)
         if carry:
