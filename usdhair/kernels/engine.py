@@ -9,9 +9,11 @@ carry it by its three guides, and the chunk's bounds are kept for the extent. Ea
 read and written once. When every hair has the same CV count on the guides' own parameter grid
 (Lookup.frac None: the usual groom), CV j of a hair reads table column j of each of its guides:
 the pass then goes hair by hair (`_frame_grid`), the table unpacked (12, G*M) and the offsets and
-weights component-major, so the carry reads every array at unit stride and LLVM vectorizes it
-(8 CVs per instruction); otherwise CV by CV from the packed table (`_frame`). The semantics are those of kernels.weights and kernels.interpolation
-(docs/controls.md): the per-CV code is theirs (weights.finish_cv, interpolation.carry_cv).
+weights component-major (folded weights per hair), so the carry reads every array at unit stride
+and LLVM vectorizes it (8 CVs per instruction); otherwise CV by CV from the packed table (`_frame`).
+The semantics are those of kernels.weights and kernels.interpolation (docs/controls.md): the per-CV
+code is theirs (weights.finish_cv; the carry is interpolation.carry_cv's arithmetic in its order, so
+both passes give the same bits).
 """
 
 import functools
@@ -28,11 +30,11 @@ HAIRS = 512  # hairs per block of the on-grid kernel's parallel loop
 CONSTANT = object()  # Engine._weights after a pass whose weights are the constant ones
 
 # The on-grid kernel's inner loop (one hair's CVs) reads 48 rows (36 of the table, 9 of offsets, 3 of
-# weights) and writes one: LLVM's loop vectorizer proves them apart with one runtime check per pair, and
-# by default gives up above 128 checks when the loop has no pragma ("too many memory checks needed"),
-# which numba cannot attach: without this the loop stays scalar, at 2-2.5x the time. Raising the limit
-# only lets LLVM vectorize loops it would otherwise not (the checks keep them correct); it must be set
-# before the kernels compile (a cached kernel keeps the code it was compiled to).
+# weights) and writes one: LLVM's loop vectorizer proves them apart with runtime checks, and above its
+# default number of checks it gives up ("too many memory checks needed"; C code would use a pragma, which
+# numba cannot attach): the loop then stays scalar. Raising the limit only lets LLVM vectorize loops it
+# would otherwise leave scalar (the checks keep them correct). It must be set before the kernels compile
+# (a cached kernel keeps the code it was compiled to); it applies to everything LLVM compiles in the process.
 llvm.set_option("usdhair", "-vectorize-memory-check-threshold=1024")
 
 
@@ -222,11 +224,14 @@ def _cv_weights(n, nb, base, dominant, masked, multipliers, cells, frac, has_fra
     return w0, w1, w2
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
 def _frame(tab, rows, frac, offsets, base, dominant, masked, multipliers, cells, blend, grid, mode, lo, hi, carry,
            out, weights_out, bounds):
     """The fused pass over CV chunks (see Engine): tab (R, 16) packed table, rows (N, 3), frac (N,) or empty,
-    offsets (3, 3, N), out (N, 3). Inputs of steps that are off are zero-length."""
+    offsets (3, 3, N), out (N, 3). Inputs of steps that are off are zero-length.
+
+    error_model "numpy" (here and in _frame_grid): no zero-division checks, whose raising branches keep LLVM
+    from vectorizing the weight pipeline's loop; every division in it is guarded (finish_cv, _cv_weights)."""
     N = rows.shape[0]
     has_frac = frac.shape[0] == N
     manual = masked.shape[1] == N
@@ -325,7 +330,7 @@ def _carry_hair(tab, p0, p1, p2, K, offsets, s, w, ws, out):
         o[3 * j + 2] = z
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True, parallel=True, error_model="numpy")
 def _frame_grid(tab, hair_rows, K, offsets, base, dominant, masked, multipliers, cells, blend, grid, mode, lo, hi,
                 computed, carry, out, weights_out, bounds):
     """The fused pass over blocks of HAIRS hairs, all with K CVs on the grid (see Engine): tab (12, G*M) table,
