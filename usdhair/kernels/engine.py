@@ -230,8 +230,8 @@ def _frame(tab, rows, frac, offsets, base, dominant, masked, multipliers, cells,
     """The fused pass over CV chunks (see Engine): tab (R, 16) packed table, rows (N, 3), frac (N,) or empty,
     offsets (3, 3, N), out (N, 3). Inputs of steps that are off are zero-length.
 
-    error_model "numpy" (here and in _frame_grid): no zero-division checks, whose raising branches keep LLVM
-    from vectorizing the weight pipeline's loop; every division in it is guarded (finish_cv, _cv_weights)."""
+    error_model "numpy" (here and in _frame_grid): no zero-division checks (raising branches in the weight
+    pipeline's loop, measurably slower); every division in it is guarded (finish_cv, _cv_weights)."""
     N = rows.shape[0]
     has_frac = frac.shape[0] == N
     manual = masked.shape[1] == N
