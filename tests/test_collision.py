@@ -300,12 +300,17 @@ def test_a_sphere_moving_into_a_sheet_of_hairs_gives_no_pops_at_24_fps(tmp_path)
     assert against_off["pops"] == 0, against_off
 
 
-@pytest.mark.xfail(strict=True, reason="known: at 96 fps the ratio grows (measured 2.3 at 24 fps, 23 at 96 fps; "
-                                        "174 pop points), so the fix is not yet C1 everywhere (docs/collision.md)")
+def test_a_sphere_moving_into_a_sheet_of_hairs_gives_no_pops_at_96_fps(tmp_path):
+    against_guides, against_off = sheet_pops(tmp_path, 96)
+    assert against_guides["pops"] == 0, against_guides
+    assert against_off["pops"] == 0, against_off
+
+
+@pytest.mark.xfail(strict=True, reason="known: the ratio grows 1.8x from 24 to 96 fps (measured 2.76 -> 4.94): no "
+                                        "pops, but not yet as C1 as a 1.5x bound asks (docs/collision.md)")
 def test_the_sheet_ratio_does_not_grow_with_frame_rate(tmp_path):
     at24, _ = sheet_pops(tmp_path, 24)
-    at96, against_off = sheet_pops(tmp_path, 96)
-    assert at96["pops"] == 0 and against_off["pops"] == 0, at96
+    at96, _ = sheet_pops(tmp_path, 96)
     # A kink in the fix (a step in velocity) shows as a ratio growing ~4x from 24 to 96 fps.
     assert at96["ratio"] < 1.5 * at24["ratio"], (at24["ratio"], at96["ratio"])
 

@@ -40,6 +40,7 @@ SMOOTH_MAX_P = 8  # p of the p-norm that stands in for a max (which would kink w
 EFFICIENCY = 0.5  # a way to a carry that gains clearance at this fraction of its length (or more) is used fully
 APPROACH_STEPS = 2  # forward straight-line steps of a guide blend toward its target clearance
 SATURATE = 0.2  # blends reach 1 over this much beyond it, smoothly
+MIN_BAND = 1e-3  # x the collider's size: the band used when none is given
 SETTLED = 1e-2  # x the guide ease: a later round's push this small counts as none
 GRID_ENTRIES = 4e6  # most (triangle, cell) pairs a distance grid may list
 _FAR = 1e30  # "no tfar" in the collider's unit frame, finite in float32
@@ -702,7 +703,8 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
     interp = np.asarray(interp)
     counts = np.asarray(counts, dtype=np.int64)
     u = np.asarray(u, dtype=np.float64)
-    offset, band = float(offset), max(float(band), 0.0)
+    offset = float(offset)
+    band = max(float(band), MIN_BAND * collider._scale)  # 0: as small as clears float32 noise
     N = len(interp)
     points = np.array(interp, dtype=np.float32)
     weight = np.zeros(N, dtype=np.float32)
@@ -710,7 +712,7 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
              "other_guides": 0, "surface": 0, "iterations": 0, "rays": 0}
     rays0 = collider.rays
     reach = offset + band
-    ease = max(GUIDE_EASE * band, 1e-4 * collider._scale)
+    ease = GUIDE_EASE * band
     limit = reach + ease  # every distance query measures this far (one grid per collider)
     hairs = np.flatnonzero(near(interp, counts, collider, reach))
     if len(hairs) == 0:
