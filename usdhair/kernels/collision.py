@@ -1,21 +1,19 @@
 """Collision resolution: move render CVs out of colliders, easing in and out over a band of clearance.
 
-Each render CV near a collider gets a **target clearance** from its interpolated position's signed
-distance ``d`` to the surface (negative inside): ``d`` itself from ``offset + band`` on, eased
-below it (``clearance_target``: C1 in ``d``, never below ``offset + band / 4``). A CV whose
-clearance is under its target is moved to it, by, in order of preference:
+Each render CV near a collider, each segment midpoint and (on long segments) quarter point,
+gets a **target clearance** from its signed distance ``d`` to the surface (negative inside):
+``d`` itself from ``offset + band`` on, eased below it (``clearance_target``: C1 in ``d``, never
+below ``offset + band / 4``). What falls short is moved, in order:
 
-1. its **dominant guide**: the blend ``c`` in [0, 1] of ``x(c) = interp + c (carried - interp)``,
-   ``carried`` the CV as that guide alone carries it, that reaches the target;
-2. the hair's **other guides** (by barycentric weight), the same way, for the part the guides
-   before could not take;
-3. the **surface**: the closest point on the collider plus the target clearance along its normal.
+1. toward the hair's **guides**, dominant first, then the other two by barycentric weight, each
+   from where the last left the hair: per sample the blend two straight-line steps give
+   (``_approach``), scaled by the way's efficiency (clearance gained per unit of travel); per
+   hair the share its predecessors left times a smooth product of how clear its carries are;
+   spread along the hair by a smooth max faded both ways over ``falloff``;
+2. out along the **surface** by the eased fix of where the blended hair now is, in a few rounds.
 
-How much each candidate takes is a smooth function of how clear its carry is (``_smoothstep``
-over ``band / 4``), so the choice between them changes gradually, never as a step. The amounts
-are spread along the hair (guide blends kept tipward and faded rootward over ``falloff`` of the
-length, the surface push faded both ways), roots never move, and a short safety loop pushes out
-whatever still penetrates. Everything depends on this frame's geometry only.
+No step is a choice or a loop until something holds, so the fix is a smooth function of this
+frame's geometry (C1 where the distance to the surface is); roots never move.
 
 Ray casting is embree (through embreex), in float32: each ``Collider`` maps its mesh and every
 query into a unit box around the mesh first, so float32 keeps its precision however far from
