@@ -187,6 +187,33 @@ def test_engine_on_grid_is_the_per_cv_transfer_bit_for_bit(keep):
         np.testing.assert_array_equal(e.extent, np.stack([pts.min(axis=0), pts.max(axis=0)]))
 
 
+@pytest.mark.parametrize("blend", [False, True], ids=["break-only", "break-and-blend"])
+def test_engine_on_grid_weights_are_the_pipeline_by_hand(blend):
+    # On the grid, the weights with break distances (with and without clumpBlend) are the pipeline's steps
+    # run one by one: spread per (triangle, grid sample) -> amount at each CV -> either(blend, amount) ->
+    # base blended toward the dominant guide; bit for bit (the same float32 arithmetic, in its order).
+    g = Groom(guide_cvs=8, hair_cvs=8, hairs=700, curl=0.0)
+    N, K = len(g.rest), 8
+    rng = np.random.default_rng(8)
+    b = rng.random(N).astype(np.float32) if blend else None
+    e = make_engine(g, mask=rng.random((3, N)) > 0.2, blend=b)
+    assert e.on_grid
+    moved = wave(g.guides).reshape(-1, 3)
+    s = np.empty(len(g.triangles) * K, np.float32)
+    spread.triangle_spread(e.transfer.table(moved)[0:3].reshape(3, -1, K), g.triangles, s)
+    lo, hi = (float(x) for x in np.percentile(s, [25.0, 75.0]))  # some spreads below, between, above
+    pts = e.evaluate(moved, None, (lo, hi), keep_weights=True)
+    tri = np.repeat(binding.triangle_of(g.hair_guides, g.triangles)[0], g.counts)
+    cells = weights.grid_cells(tri, np.tile(np.arange(K), len(g.counts)), K)
+    amount = weights.at_cvs(weights.break_amount(s, lo, hi), cells)
+    if blend:
+        amount = weights.either(b, amount)
+    expected = weights.combine(e.base, e.dominant, blend=amount)
+    assert ((amount > 0.0) & (amount < 1.0)).any()  # some CVs between the distances
+    np.testing.assert_array_equal(e.weights, expected)
+    np.testing.assert_array_equal(pts, interpolation.transfer(e.table, e.transfer.lookup, e.transfer.offsets, expected))
+
+
 @CURLS
 def test_engine_takes_folded_weights_per_hair(curl):
     # Folded weights given per hair (3, H) are the same weights as given per CV: same points, weights, base.

@@ -82,6 +82,7 @@ class Engine:
         if self.on_grid:
             self._tab = None  # the kernel reads the (12, G*M) table as it is
             self._hair_rows = np.ascontiguousarray(t.hair_guides, dtype=np.int64) * t.grid_size  # (H, 3)
+            self._hair_cells = self._tri_hair.astype(np.int64) * t.grid_size  # (H,) cell of each hair's grid sample 0
             self._bounds = np.empty(((len(t.counts) + HAIRS - 1) // HAIRS, 6), dtype=np.float32)
         else:
             self._tab = np.zeros((G_M, TABLE_STRIDE), dtype=np.float32)
@@ -166,7 +167,6 @@ class Engine:
         constant = self._constant is not None and mode == BREAK_OFF and masked is self._empty3
         base = self._constant if constant else self._base
         blend = self._empty if (constant or self.blend is None) else self.blend
-        cells = self.cells if (mode != BREAK_OFF or masked is not self._empty3) else self._no_cells
         if keep_weights and not constant:
             if self._w is None or fresh:
                 w_out = np.empty((3, N), f32)
@@ -184,10 +184,12 @@ class Engine:
             computed = mode != BREAK_OFF or masked is not self._empty3 or len(blend) == N or w_out.shape[1] == N
             flat = out.reshape(-1)  # (N * 3,) a view (out is C-contiguous)
             _frame_grid(np.ascontiguousarray(table, dtype=f32), self._hair_rows, int(self.transfer.counts[0]),
-                        self.transfer.offsets, base, self.dominant, masked, multipliers, cells, blend, self._grid,
+                        self.transfer.offsets, base, self.dominant, masked, multipliers, self._hair_cells, blend,
+                        self._grid,
                         mode, lo, hi, computed, carry, flat, w_out, self._bounds)
         else:
             pack_table(table, self._tab)
+            cells = self.cells if (mode != BREAK_OFF or masked is not self._empty3) else self._no_cells
             _frame(self._tab, self.rows, self.frac, self.transfer.offsets, base, self.dominant, masked, multipliers,
                    cells, blend, self._grid, mode, lo, hi, carry, out, w_out, self._bounds)
         self._weights = CONSTANT if constant else (w_out if keep_weights else None)
@@ -330,17 +332,73 @@ def _carry_hair(tab, p0, p1, p2, K, offsets, s, w, ws, out):
         o[3 * j + 2] = z
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _weights_hair(s, h, K, cell, base, hair_base, dominant, masked, multipliers, manual, blend, has_blend, grid, mode,
+                  lo, hi, dst, off):
+    """The weight pipeline for the K CVs of hair h on the grid (CVs s..s+K-1, CV s+j in cell `cell` + j of the
+    per-(triangle, grid sample) tables) into dst[:, off:off + K]: _cv_weights's steps and arithmetic, in its
+    order (the same bits), every read a unit-stride slice (or the hair's own base), so LLVM vectorizes it."""
+    one, zero = np.float32(1.0), np.float32(0.0)
+    dom = dominant[s:s + K]
+    has_grid = mode != BREAK_OFF
+    per_cv = mode == BREAK_PER_CV
+    a_row = grid[cell:cell + K] if has_grid else grid[0:0]
+    lo_row = lo[s:s + K] if per_cv else lo[0:0]
+    hi_row = hi[s:s + K] if per_cv else hi[0:0]
+    bl = blend[s:s + K] if has_blend else blend[0:0]
+    if manual:
+        m0, m1, m2 = masked[0, s:s + K], masked[1, s:s + K], masked[2, s:s + K]
+        x0, x1, x2 = multipliers[0, cell:cell + K], multipliers[1, cell:cell + K], multipliers[2, cell:cell + K]
+    else:
+        m0 = m1 = m2 = x0 = x1 = x2 = masked[0, 0:0]
+    if hair_base:
+        h0, h1, h2 = base[0, h], base[1, h], base[2, h]
+        b0 = b1 = b2 = base[0, 0:0]
+    else:
+        h0 = h1 = h2 = zero
+        b0, b1, b2 = base[0, s:s + K], base[1, s:s + K], base[2, s:s + K]
+    d0_out, d1_out, d2_out = dst[0, off:off + K], dst[1, off:off + K], dst[2, off:off + K]
+    if mode == BREAK_GRID and not manual and not has_blend and not hair_base:  # the usual case, its own loop
+        for j in range(K):  # (the general loop below with these steps on and the others off: the same bits)
+            d = dom[j]
+            w0, w1, w2 = weights.finish_cv(b0[j], b1[j], b2[j], one if d == 0 else zero, one if d == 1 else zero,
+                                           one if d == 2 else zero, False, a_row[j])
+            d0_out[j], d1_out[j], d2_out[j] = w0, w1, w2
+        return
+    for j in range(K):
+        d = dom[j]
+        d0 = one if d == 0 else zero
+        d1 = one if d == 1 else zero
+        d2 = one if d == 2 else zero
+        if manual:
+            w0, w1, w2 = m0[j] * x0[j], m1[j] * x1[j], m2[j] * x2[j]
+        elif hair_base:
+            w0, w1, w2 = h0, h1, h2
+        else:
+            w0, w1, w2 = b0[j], b1[j], b2[j]
+        b = bl[j] if has_blend else np.float32(-1.0)
+        if has_grid:
+            a = a_row[j]
+            if per_cv:
+                a = weights.smootherstep(a, lo_row[j], one / (hi_row[j] - lo_row[j])) if hi_row[j] > lo_row[j] else zero
+            b = a if b < zero else weights.either_f32(b, a)
+        if b >= zero or manual:
+            w0, w1, w2 = weights.finish_cv(w0, w1, w2, d0, d1, d2, manual, b)
+        d0_out[j], d1_out[j], d2_out[j] = w0, w1, w2
+
+
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
-def _frame_grid(tab, hair_rows, K, offsets, base, dominant, masked, multipliers, cells, blend, grid, mode, lo, hi,
-                computed, carry, out, weights_out, bounds):
+def _frame_grid(tab, hair_rows, K, offsets, base, dominant, masked, multipliers, hair_cells, blend, grid, mode, lo,
+                hi, computed, carry, out, weights_out, bounds):
     """The fused pass over blocks of HAIRS hairs, all with K CVs on the grid (see Engine): tab (12, G*M) table,
     hair_rows (H, 3) int64 table column of grid sample 0 of each hair's guide per slot, offsets (3, 3, N),
-    out (N * 3,) the points flat, base (3, N) per CV or (3, H) per hair. computed: run the weight pipeline per
-    CV (into weights_out when it has N columns, else a block's scratch), else carry by `base` as it is. Per block: the weights of each hair, its
-    carry (vectorized, _carry_hair), then the block's bounds from the points just written (still in cache)."""
+    out (N * 3,) the points flat, base (3, N) per CV or (3, H) per hair, hair_cells (H,) int64 each hair's
+    triangle x K (its cell of grid sample 0 in the per-(triangle, grid sample) tables; M = K on the grid).
+    computed: run the weight pipeline (_weights_hair, into weights_out when it has N columns, else a block's
+    scratch), else carry by `base` as it is. Per block: the weights of each hair, its carry (vectorized,
+    _carry_hair), then the block's bounds from the points just written (still in cache)."""
     H = hair_rows.shape[0]
     N = H * K
-    frac = np.zeros(0, np.float32)
     manual = masked.shape[1] == N
     has_blend = blend.shape[0] == N
     keep = weights_out.shape[1] == N
@@ -353,10 +411,8 @@ def _frame_grid(tab, hair_rows, K, offsets, base, dominant, masked, multipliers,
             src, at = base, s
             if computed:
                 dst, off = (weights_out, s) if keep else (scratch, 0)
-                for j in range(K):
-                    w0, w1, w2 = _cv_weights(s + j, h if hair_base else s + j, base, dominant, masked, multipliers,
-                                             cells, frac, False, manual, blend, has_blend, grid, mode, lo, hi)
-                    dst[0, off + j], dst[1, off + j], dst[2, off + j] = w0, w1, w2
+                _weights_hair(s, h, K, hair_cells[h], base, hair_base, dominant, masked, multipliers, manual, blend,
+                              has_blend, grid, mode, lo, hi, dst, off)
                 src, at = dst, off
             elif hair_base:  # the hair's weights for each of its CVs (in cache: the carry then reads them per CV)
                 for j in range(K):
