@@ -97,7 +97,8 @@ class Engine:
     @functools.cached_property
     def cells(self):
         """(N,) int32 each CV's cell of a per-(triangle, grid sample) table (weights.grid_cells), made on
-        first use: only break distances and animated hair:weights read it."""
+        first use: only the per-CV pass reads it (break distances, animated hair:weights; on the grid the
+        pass reads each hair's cell of grid sample 0 instead)."""
         t = self.transfer
         return weights.grid_cells(np.repeat(self._tri_hair, t.counts), t.grid_index, t.grid_size)
 
