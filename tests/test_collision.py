@@ -53,6 +53,25 @@ def wrapped(guides, amplitude):
     return out
 
 
+def author_groom(stage, guides, hairs, tris):
+    """Guides (G, K, 3) with their connectivity triangles and render hairs (H, K, 3) at rest, on
+    stage -> (guides BasisCurves, render BasisCurves)."""
+    g = UsdGeom.BasisCurves.Define(stage, "/World/Guides")
+    g.CreateCurveVertexCountsAttr([guides.shape[1]] * len(guides))
+    g.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(guides.reshape(-1, 3).astype(np.float32)))
+    g.GetPrim().ApplyAPI(tokens.GUIDES_API)
+    mesh = UsdGeom.Mesh.Define(stage, "/World/Connectivity")
+    mesh.CreateFaceVertexCountsAttr([3] * len(tris))
+    mesh.CreateFaceVertexIndicesAttr([i for t in tris for i in t])
+    g.GetPrim().CreateRelationship(tokens.CONNECTIVITY).SetTargets([mesh.GetPath()])
+    h = UsdGeom.BasisCurves.Define(stage, HAIR)
+    h.CreateCurveVertexCountsAttr([hairs.shape[1]] * len(hairs))
+    h.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(hairs.reshape(-1, 3).astype(np.float32)))
+    h.GetPrim().ApplyAPI(tokens.INTERPOLATION_API)
+    h.GetPrim().CreateRelationship(tokens.GUIDES).SetTargets([g.GetPath()])
+    return g, h
+
+
 def shot(tmp_path, colliders=True, sphere_frames=None, xform_frames=None, offset=None, amplitude=1.7,
          name="shot.usda", band=None):
     """Two columns of guides at x = +-0.3 and render hairs between them, straight at rest. Every frame the
@@ -70,21 +89,9 @@ def shot(tmp_path, colliders=True, sphere_frames=None, xform_frames=None, offset
     stage = Usd.Stage.CreateNew(str(tmp_path / name))
     stage.SetStartTimeCode(1)
     stage.SetEndTimeCode(3)
-    g = UsdGeom.BasisCurves.Define(stage, "/World/Guides")
-    g.CreateCurveVertexCountsAttr([K] * len(guides))
-    g.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(guides.reshape(-1, 3).astype(np.float32)))
+    g, h = author_groom(stage, guides, hairs, tris)
     for f in (1, 2, 3):
         g.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(wrapped(guides, amplitude).reshape(-1, 3).astype(np.float32)), f)
-    g.GetPrim().ApplyAPI(tokens.GUIDES_API)
-    mesh = UsdGeom.Mesh.Define(stage, "/World/Connectivity")
-    mesh.CreateFaceVertexCountsAttr([3] * len(tris))
-    mesh.CreateFaceVertexIndicesAttr([i for t in tris for i in t])
-    g.GetPrim().CreateRelationship(tokens.CONNECTIVITY).SetTargets([mesh.GetPath()])
-    h = UsdGeom.BasisCurves.Define(stage, HAIR)
-    h.CreateCurveVertexCountsAttr([K] * len(hairs))
-    h.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(hairs.reshape(-1, 3).astype(np.float32)))
-    h.GetPrim().ApplyAPI(tokens.INTERPOLATION_API)
-    h.GetPrim().CreateRelationship(tokens.GUIDES).SetTargets([g.GetPath()])
     pts, counts, idx = uv_sphere()
     pts = pts + CENTRE
     body = UsdGeom.Xform.Define(stage, "/World/Body")
@@ -233,19 +240,7 @@ def moving_sphere_shot(path, frames, hairs=120):
     stage = Usd.Stage.CreateNew(str(path))
     stage.SetStartTimeCode(1)
     stage.SetEndTimeCode(frames)
-    g = UsdGeom.BasisCurves.Define(stage, "/World/Guides")
-    g.CreateCurveVertexCountsAttr([SHEET_K] * len(guides))
-    g.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(guides.reshape(-1, 3).astype(np.float32)))
-    g.GetPrim().ApplyAPI(tokens.GUIDES_API)
-    mesh = UsdGeom.Mesh.Define(stage, "/World/Connectivity")
-    mesh.CreateFaceVertexCountsAttr([3] * len(tris))
-    mesh.CreateFaceVertexIndicesAttr([i for t in tris for i in t])
-    g.GetPrim().CreateRelationship(tokens.CONNECTIVITY).SetTargets([mesh.GetPath()])
-    h = UsdGeom.BasisCurves.Define(stage, HAIR)
-    h.CreateCurveVertexCountsAttr([SHEET_K] * len(rest))
-    h.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(rest.reshape(-1, 3).astype(np.float32)))
-    h.GetPrim().ApplyAPI(tokens.INTERPOLATION_API)
-    h.GetPrim().CreateRelationship(tokens.GUIDES).SetTargets([g.GetPath()])
+    g, h = author_groom(stage, guides, rest, tris)
     pts, counts, idx = uv_sphere()
     sphere = UsdGeom.Mesh.Define(stage, "/World/Body/Sphere")
     sphere.CreateFaceVertexCountsAttr(counts)
