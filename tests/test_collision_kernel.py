@@ -272,6 +272,25 @@ def test_spread_fades_both_ways_and_is_never_below_the_max():
     assert (c <= faded.max(axis=1) * 11 ** (1 / collision.SMOOTH_MAX_P) + 1e-12).all()
 
 
+def test_spread_never_moves_a_cv_farther_than_its_source_moves():
+    # One source whose carry is next to it (a blend of 1 moves it 0.01) between CVs whose carries
+    # are far (1.0): they must not swing by the source's full blend.
+    u = np.linspace(0.0, 1.0, 11)
+    sources = np.zeros(11)
+    sources[5] = 1.0
+    travel = np.ones(11)
+    travel[5] = 0.01
+    c = collision._spread(sources, u, np.array([0]), np.array([11]), 0.5, travel)
+    assert c[5] == 1.0
+    moved = c * travel
+    assert (moved[np.arange(11) != 5] <= 0.01 + 1e-12).all() and moved[4] > 0
+    # Where the neighbours' ways are as short or shorter, the spread is the plain one (to the rounding).
+    c = collision._spread(sources, u, np.array([0]), np.array([11]), 0.5, np.full(11, 0.01) * np.where(u < 0.5, 0.5, 1))
+    plain = collision._spread(sources, u, np.array([0]), np.array([11]), 0.5)
+    np.testing.assert_allclose(c[:5], plain[:5], atol=1e-12)
+    assert (c[6:] <= plain[6:]).all() and (c[6:] >= 0.9 * plain[6:]).all()
+
+
 def test_clearance_target_eases_in_c1():
     offset, band = 0.1, 0.4
     d = np.linspace(-1.0, 1.5, 20001)

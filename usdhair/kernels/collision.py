@@ -593,8 +593,8 @@ def _approach(collider, a, g, s, sd_a, sg, limit, steps=APPROACH_STEPS):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _spread_kernel(sources, u, starts, counts, falloff, p, out):
-    """Smooth spread along hairs; see _spread. sources, u (n,) float64, starts/counts (h,) -> out (n,)."""
+def _spread_kernel(sources, u, travel, starts, counts, falloff, p, out):
+    """Smooth spread along hairs; see _spread. sources, u, travel (n,) float64, starts/counts (h,) -> out (n,)."""
     for h in prange(len(counts)):
         s, k = starts[h], counts[h]
         for j in range(k):
@@ -608,25 +608,37 @@ def _spread_kernel(sources, u, starts, counts, falloff, p, out):
                             break  # u grows along a hair: the rest is farther
                         t = sources[s + i]
                         if t > 0.0:
-                            total += (t * (1.0 - x * x * (3.0 - 2.0 * x))) ** p
+                            # No farther than the source itself moves: min(1, ratio), rounded off over
+                            # +-SATURATE (C1) as _saturate does.
+                            r = 1.0
+                            if len(travel):
+                                r = travel[s + i] / travel[s + j] if travel[s + j] > 0.0 else 2.0
+                                g = max(SATURATE - abs(r - 1.0), 0.0) / SATURATE
+                                r = min(r, 1.0) - g * g * SATURATE / 4.0
+                            total += (t * r * (1.0 - x * x * (3.0 - 2.0 * x))) ** p
                         i += step
             out[s + j] = total ** (1.0 / p)
 
 
-def _spread(sources, u, starts, counts, falloff):
-    """Spread blends along their hairs, smoothly.
+def _spread(sources, u, starts, counts, falloff, travel=None):
+    """Spread blends along their hairs, smoothly, never moving a CV farther than its source moves.
 
-    sources (n,) float64 blend wanted per CV (0: none), u (n,) normalized arc length, flat over
-    whole hairs given by starts (h,) positions in those arrays and counts (h,) -> (n,) float64:
-    at CV j the p-norm (p = SMOOTH_MAX_P) over sources i of sources_i * fade(|u_i - u_j| / falloff):
-    a smooth stand-in for their max (never below it) that fades out both ways along the hair over
-    the falloff. Compiled.
+    sources (n,) float64 blend wanted per CV (0: none), u (n,) normalized arc length, travel (n,)
+    how far a blend of 1 moves each CV (default: no such limit), flat over whole hairs given by starts
+    (h,) positions in those arrays and counts (h,) -> (n,) float64: at CV j the p-norm
+    (p = SMOOTH_MAX_P) over sources i of sources_i * reach_ij * fade(|u_i - u_j| / falloff), with
+    reach_ij = min(1, travel_i / travel_j) rounded off over +-SATURATE (C1; 1 for i = j, and
+    everywhere when travel is None): a smooth stand-in for their max (never below it) that fades
+    out both ways along the hair over the falloff, and moves CV j at most as far as source i moves
+    itself (a source whose carry is next to it does not swing the CVs beside it, whose ways may be
+    long). Compiled.
     """
     out = np.zeros(len(sources))
+    travel = np.zeros(0) if travel is None else travel
     if len(counts):
         _spread_kernel(np.ascontiguousarray(sources, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
-                       np.asarray(starts, dtype=np.int64), np.asarray(counts, dtype=np.int64), float(falloff),
-                       float(SMOOTH_MAX_P), out)
+                       np.ascontiguousarray(travel, dtype=np.float64), np.asarray(starts, dtype=np.int64),
+                       np.asarray(counts, dtype=np.int64), float(falloff), float(SMOOTH_MAX_P), out)
     return out
 
 
@@ -667,13 +679,15 @@ class _Hairs:
         e, t = (self.ends, self.t) if rows is None else (self.ends[:, rows], self.t[rows])
         return (1.0 - t)[:, None] * x[e[0]] + t[:, None] * x[e[1]]
 
-    def to_cvs(self, values, rows, power):
+    def to_cvs(self, values, rows, power, reach=None):
         """values (r,) >= 0 at samples `rows` -> (n,) per CV the p-norm over its samples (a CV's own,
-        those on the segments either side) of values ** power summed, then the 1/power root."""
+        those on the segments either side) of values ** power summed, then the 1/power root.
+        reach (2, r): per sample the factor its value counts with at its first and second CV
+        (default 1)."""
         e = self.ends[:, rows]
-        v = values ** power
-        total = (np.bincount(e[0], weights=v, minlength=self.n)
-                 + np.bincount(e[1], weights=np.where(e[0] != e[1], v, 0.0), minlength=self.n))
+        v0, v1 = (values, values) if reach is None else (values * reach[0], values * reach[1])
+        total = (np.bincount(e[0], weights=v0 ** power, minlength=self.n)
+                 + np.bincount(e[1], weights=np.where(e[0] != e[1], v1 ** power, 0.0), minlength=self.n))
         return total ** (1.0 / power)
 
 
@@ -780,13 +794,18 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
         if len(go):
             k = rows[go]
             c[go] = gain[go] * _approach(collider, start[go], g[go], target[k], now[k], sg[go], limit)
-        source = hs.to_cvs(c, rows, SMOOTH_MAX_P)  # per CV: its own and its segments' blends
+        # Per CV its own and its segments' blends, each no farther than the sample itself moves.
+        both = np.concatenate([e0, e1])
+        ways = np.sqrt(((carries(rank, both) - x[both]) ** 2).sum(axis=1)).reshape(2, -1)
+        reach = np.where(e0 == e1, 1.0, _saturate(travel / np.maximum(ways, 1e-300)))
+        source = hs.to_cvs(c, rows, SMOOTH_MAX_P, reach)
         moving = np.flatnonzero(omega > 0)
         if len(moving) == 0:
             continue
         sel = _ranges(hs.first[moving], hc[moving])
         starts = np.cumsum(hc[moving]) - hc[moving]
-        b = omega[hs.hair_of[sel]] * _saturate(_spread(source[sel], uc[sel], starts, hc[moving], falloff))
+        way = np.sqrt(((carries(rank, sel) - x[sel]) ** 2).sum(axis=1))
+        b = omega[hs.hair_of[sel]] * _saturate(_spread(source[sel], uc[sel], starts, hc[moving], falloff, way))
         b[hs.is_root[sel]] = 0.0  # roots stay on the scalp
         sel, b = sel[b > 0], b[b > 0]
         if len(sel):
