@@ -301,8 +301,6 @@ def test_a_sphere_moving_into_a_sheet_of_hairs_gives_no_pops_at_96_fps(tmp_path)
     assert against_off["pops"] == 0, against_off
 
 
-@pytest.mark.xfail(strict=True, reason="known: the ratio grows 1.8x from 24 to 96 fps (measured 2.76 -> 4.94): no "
-                                        "pops, but not yet as C1 as a 1.5x bound asks (docs/collision.md)")
 def test_the_sheet_ratio_does_not_grow_with_frame_rate(tmp_path):
     at24, _ = sheet_pops(tmp_path, 24)
     at96, _ = sheet_pops(tmp_path, 96)

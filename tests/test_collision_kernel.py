@@ -128,6 +128,36 @@ def test_crossing_thin_box():
     np.testing.assert_array_equal(col.crossing(a, b), [True, False, False, True, False])
 
 
+def test_outward_inside_a_coarse_sphere_turns_smoothly_across_facet_edges():
+    # Just inside a coarse sphere the closest point jumps from facet to facet; the push direction
+    # must not: along a path under the surface it turns by small steps, not by the facet angle.
+    v, f = icosphere(level=1)
+    col = Collider(v, f)
+    t = np.linspace(0.0, np.pi / 2, 2001)
+    ring = np.stack([np.cos(t), np.sin(t), 0.2 * np.ones_like(t)], axis=1)
+    path = CENTRE + (inradius(v, f) - 0.02) * ring / np.linalg.norm(ring, axis=1, keepdims=True)
+    sd, _, out = col.signed_distance(path)
+    assert (sd < 0).all()
+    turn = np.degrees(np.arccos(np.clip((out[1:] * out[:-1]).sum(axis=1), -1, 1)))
+    tri = col.closest(path)[2]
+    facet = np.cross(v[f[tri, 1]] - v[f[tri, 0]], v[f[tri, 2]] - v[f[tri, 0]])
+    facet /= np.linalg.norm(facet, axis=1, keepdims=True)
+    jump = np.degrees(np.arccos(np.clip((facet[1:] * facet[:-1]).sum(axis=1), -1, 1)))
+    assert jump.max() > 10 and turn.max() < 2.0, (jump.max(), turn.max())
+
+
+def test_points_outside_over_a_vertex_are_never_inside(sphere):
+    # The inside ray of a point straight over a vertex meets the surface at that vertex: a graze
+    # must not make the point inside (a one-frame sign flip would push it by twice its distance).
+    v, f = icosphere(level=2)
+    col = Collider(v, f)
+    entering = (v - CENTRE) @ collision.INSIDE_DIRECTION < 0
+    points = v[entering] - 0.05 * collision.INSIDE_DIRECTION
+    exact = np.linalg.norm(points - CENTRE, axis=1) > 1.0  # outside the sphere through the vertices
+    sd, _, _ = col.signed_distance(points)
+    assert exact.sum() > 10 and (sd[exact] > 0).all()
+
+
 def test_within_matches_distance_to_the_sphere(sphere, monkeypatch):
     v, f = sphere
     col = Collider(v, f)

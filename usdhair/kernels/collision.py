@@ -40,6 +40,7 @@ APPROACH_STEPS = 2  # forward straight-line steps of a guide blend toward its ta
 SATURATE = 0.2  # blends reach 1 over this much beyond it, smoothly
 MIN_BAND = 1e-3  # x the collider's size: the band used when none is given
 SETTLED = 1e-2  # x the guide ease: a later round's push this small counts as none
+KNEE = 1.0  # x the guide ease: where a quantity is capped or clipped at zero, it is rounded off over this
 GRID_ENTRIES = 4e6  # most (triangle, cell) pairs a distance grid may list
 _FAR = 1e30  # "no tfar" in the collider's unit frame, finite in float32
 
@@ -261,6 +262,7 @@ class Collider:
         self._edge = float(np.sqrt((edges ** 2).sum(axis=2)).max(initial=0.0))
         self._vertex_tree = cKDTree(self.vertices)
         self._centroid_tree = None  # built on the first distance query
+        self._vertex_normals = None  # built on the first signed distance
 
     def _to_local(self, points):
         return np.ascontiguousarray((np.asarray(points, dtype=np.float64) - self._centre) / self._scale,
@@ -432,15 +434,44 @@ class Collider:
         inside = ins[rows]
         away = points[rows] - cp
         length = np.sqrt((away * away).sum(axis=1))
-        tiny = length <= 1e-9 * self._scale
-        direction = np.where(tiny[:, None], self._normals[tri], away / np.where(tiny, 1.0, length)[:, None]
-                             * np.where(inside, -1.0, 1.0)[:, None])
+        # One ray can take a point just outside for inside where it grazes an edge: a point whose
+        # closest point lies inside a facet, on that facet's outer side, is outside whatever the ray says.
+        facing = (away * self._normals[tri]).sum(axis=1)
+        inside &= ~(facing > 0.999 * length)
+        # Outward: the surface's smooth (vertex-interpolated) normal at the closest point on and inside
+        # the surface, turning to the direction away from the closest point over the first longest edge
+        # outside it. Inside, and on, a faceted surface the closest point jumps between facets, which
+        # would kink a push along the facet normals.
+        smooth = self._smooth_normal(cp, tri)
+        turn = _smoothstep(np.where(inside, 0.0, length / max(self._edge, 1e-12 * self._scale)))[:, None]
+        direction = normalize((1.0 - turn) * smooth + turn * away / np.maximum(length, 1e-300)[:, None])
         sd[rows] = np.where(inside, -np.maximum(dist, 1e-12 * self._scale), dist)
         closest[rows], outward[rows] = cp, direction
         if np.isfinite(limit):
             far = ~inside & (dist >= limit)
             sd[rows[far]] = np.inf
         return sd, closest, outward
+
+    def _smooth_normal(self, points, tri):
+        """points (n, 3) on triangles tri (n,) -> (n, 3) unit outward normals interpolated from the
+        vertex normals (area-weighted face normals) by the points' barycentric coordinates."""
+        if self._vertex_normals is None:
+            face = np.cross(self._corners[:, 1] - self._corners[:, 0], self._corners[:, 2] - self._corners[:, 0])
+            face *= -1.0 if self.flip else 1.0
+            idx = self.triangles.ravel()
+            self._vertex_normals = normalize(np.stack(
+                [np.bincount(idx, weights=np.repeat(face[:, k], 3), minlength=len(self.vertices)) for k in range(3)],
+                axis=1))
+        a = self._corners[tri, 0]
+        e1, e2, d = self._corners[tri, 1] - a, self._corners[tri, 2] - a, points - a
+        d11, d12, d22 = (e1 * e1).sum(axis=1), (e1 * e2).sum(axis=1), (e2 * e2).sum(axis=1)
+        p1, p2 = (d * e1).sum(axis=1), (d * e2).sum(axis=1)
+        det = np.maximum(d11 * d22 - d12 * d12, 1e-300)
+        v = np.clip((d22 * p1 - d12 * p2) / det, 0.0, 1.0)
+        w = np.clip((d11 * p2 - d12 * p1) / det, 0.0, 1.0 - v)
+        vn = self._vertex_normals[self.triangles[tri]]  # (n, 3 corners, 3)
+        n = (1.0 - v - w)[:, None] * vn[:, 0] + v[:, None] * vn[:, 1] + w[:, None] * vn[:, 2]
+        return np.where((np.abs(n).sum(axis=1) > 0)[:, None], normalize(n), self._normals[tri])
 
     def within(self, points, offset):
         """points (n, 3), offset float -> (n,) bool: distance to the surface < offset (either side)."""
@@ -567,17 +598,29 @@ def _softmin(a, b, k):
     return np.minimum(a, b) - h * h * k / 4.0
 
 
+def _ramp(x, k):
+    """x (n,), k > 0 -> (n,) max(x, 0) rounded off over [0, 2k] (C1): 0 up to 0, x^2 / 4k, then x - k."""
+    return np.where(x <= 0.0, 0.0, np.where(x < 2.0 * k, x * x / (4.0 * k), x - k))
+
+
+def _capped(sd, limit, k):
+    """sd (n,) signed distances measured up to limit (inf beyond) -> (n,) min(sd, limit - k) rounded
+    off over +-k (C1): the same value for every point at or beyond limit."""
+    return _softmin(sd, limit - k, k)
+
+
 def _saturate(x):
     """x (n,) >= 0 -> (n,) min(x, 1) rounded off over +-SATURATE (C1, 0 at 0, 1 from 1 + SATURATE on)."""
     return _softmin(x, 1.0, SATURATE)
 
 
-def _approach(collider, a, g, s, sd_a, sg, limit, steps=APPROACH_STEPS):
+def _approach(collider, a, g, s, sd_a, sg, limit, knee, eased, steps=APPROACH_STEPS):
     """How far to blend each point toward its carry to reach clearance s.
 
     a, g (m, 3) the points and their carries, s (m,) targets, sd_a, sg (m,) their clearances
-    (capped at limit) -> (m,) float64 blend c in [0, 1] of a + c (g - a). Forward steps from
-    c = 0, each taking the straight-line estimate from where the last one left (the first is the
+    (capped by _capped(., limit, knee)), eased: s - sd_a is already C1 where it reaches 0 (else
+    every step's shortfall is rounded off over the knee) -> (m,) float64 blend c in [0, 1] of
+    a + c (g - a). Forward steps from c = 0, each taking the straight-line estimate from where the last one left (the first is the
     straight-line estimate from a), never stepping back: the blend grows from zero with the fix
     and is continuous in every input, where a root solve would jump across a dip in the way.
     """
@@ -586,8 +629,8 @@ def _approach(collider, a, g, s, sd_a, sg, limit, steps=APPROACH_STEPS):
     d = g - a
     for step in range(steps):
         if step:
-            now = np.minimum(collider.signed_distance(a + c[:, None] * d, limit)[0], limit)
-        need = np.maximum(s - now, 0.0)
+            now = _capped(collider.signed_distance(a + c[:, None] * d, limit)[0], limit, knee)
+        need = np.maximum(s - now, 0.0) if eased and not step else _ramp(s - now, knee)
         c += (1.0 - c) * _saturate(need / np.maximum(sg - now, 1e-300))
     return np.minimum(c, 1.0)
 
@@ -726,6 +769,7 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
     reach = offset + band
     ease = GUIDE_EASE * band
     limit = reach + ease  # every distance query measures this far (one grid per collider)
+    knee = KNEE * ease
     hairs = np.flatnonzero(near(interp, counts, collider, reach))
     if len(hairs) == 0:
         return points, weight, stats
@@ -774,7 +818,7 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
         e0, e1 = hs.ends[:, rows]
         t = hs.t[rows, None]
         g = (1.0 - t) * carries(rank, e0) + t * carries(rank, e1)
-        sg = np.minimum(collider.signed_distance(g, limit)[0], limit)  # unmeasured: at least limit clear
+        sg = _capped(collider.signed_distance(g, limit)[0], limit, knee)  # unmeasured: at least limit clear
         short = target[rows] - now[rows]
         relevance = _smoothstep(short / ease)
         start = hs.points(x, rows)
@@ -793,7 +837,8 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
         go = np.flatnonzero((gain > 0) & (omega[hs.hair[rows]] > 0))
         if len(go):
             k = rows[go]
-            c[go] = gain[go] * _approach(collider, start[go], g[go], target[k], now[k], sg[go], limit)
+            c[go] = gain[go] * _approach(collider, start[go], g[go], target[k], now[k], sg[go], limit, knee,
+                                           eased=rank == 0)
         # Per CV its own and its segments' blends, each no farther than the sample itself moves.
         both = np.concatenate([e0, e1])
         ways = np.sqrt(((carries(rank, both) - x[both]) ** 2).sum(axis=1)).reshape(2, -1)
@@ -813,7 +858,7 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
             w[sel] = w[sel] + b * (1.0 - w[sel])
             stats["dominant" if rank == 0 else "other_guides"] += int(len(sel))
             now = now.copy()
-            now[wanted] = np.minimum(collider.signed_distance(hs.points(x, wanted), limit)[0], limit)
+            now[wanted] = _capped(collider.signed_distance(hs.points(x, wanted), limit)[0], limit, knee)
 
     # The surface push: whatever the guides left within the band goes out along the surface, by
     # the eased fix of where it now is; further rounds only finish that aim.
@@ -832,9 +877,10 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
         for it in range(max(int(max_iterations), 1)):
             if it:
                 sdx, _, outward = collider.signed_distance(sub.points(xs, live), limit)
-            push = np.maximum(aim - sdx, 0.0)  # inf (now beyond limit): nothing
+            # The first round's is the eased fix itself; later rounds' round off where the aim is met.
+            push = _ramp(aim - sdx, knee) if it else np.maximum(aim - sdx, 0.0)  # sdx inf: nothing
             if it:
-                push[push < SETTLED * ease] = 0.0
+                push[push < SETTLED * ease] = 0.0  # a step, but too small to see: rounds stop when nothing is left
             if not (push > 0).any():
                 break
             stats["iterations"] += 1
