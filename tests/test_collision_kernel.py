@@ -145,9 +145,117 @@ def test_within_matches_distance_to_the_sphere(sphere, monkeypatch):
         raise AssertionError("offset 0 must not query")
 
     monkeypatch.setattr(collision, "_closest_kernel", no_query)
+    monkeypatch.setattr(collision, "_signed_kernel", no_query)
     rays = col.rays
     assert not col.within(p, 0.0).any()
     assert col.rays == rays
+
+
+def brute_distance(points, corners):
+    """Distance from each point to the nearest of all triangles, by numpy and its own geometry (projection
+    onto the plane when it falls inside, else the nearest edge): points (n, 3), corners (T, 3, 3) -> (n,)."""
+    p = points[:, None, :]
+    a, b, c = corners[None, :, 0], corners[None, :, 1], corners[None, :, 2]
+    best = np.full(len(points), np.inf)
+    for s, e in ((a, b), (b, c), (c, a)):
+        d = e - s
+        t = np.clip(((p - s) * d).sum(axis=2) / np.maximum((d * d).sum(axis=2), 1e-300), 0.0, 1.0)
+        best = np.minimum(best, np.linalg.norm(p - (s + t[..., None] * d), axis=2).min(axis=1))
+    n = np.cross(b - a, c - a)
+    area = np.linalg.norm(n, axis=2)
+    n = n / np.maximum(area, 1e-300)[..., None]
+    h = ((p - a) * n).sum(axis=2)
+    q = p - h[..., None] * n
+    over = (area > 0) & np.all([(np.cross(e - s, q - s) * n).sum(axis=2) >= 0 for s, e in ((a, b), (b, c), (c, a))],
+                               axis=0)
+    return np.minimum(best, np.where(over, np.abs(h), np.inf).min(axis=1))
+
+
+def soup(n, centre, seed):
+    """n random triangles around centre, of sizes from 1e-3 to 5 (log-uniform), a third of them slivers
+    (a corner near the middle of the opposite edge), one of them 50 long: (3n, 3), (n, 3)."""
+    rng = np.random.default_rng(seed)
+    a = centre + rng.uniform(-3, 3, (n, 3))
+    size = np.exp(rng.uniform(np.log(1e-3), np.log(5.0), n))[:, None]
+    b, c = a + size * rng.normal(size=(n, 3)), a + size * rng.normal(size=(n, 3))
+    sliver = rng.random(n) < 1 / 3
+    c[sliver] = 0.5 * (a[sliver] + b[sliver]) + 1e-4 * size[sliver] * rng.normal(size=(sliver.sum(), 3))
+    b[0] = a[0] + [50.0, 0.5, 0.0]
+    v = np.stack([a, b, c], axis=1).reshape(-1, 3)
+    return v, np.arange(3 * n).reshape(-1, 3)
+
+
+def meshes():
+    return {"sphere": icosphere(2), "thin box": box([0, 0, 0], [10, 0.05, 3]),
+            "soup far from the origin": soup(300, np.array([1e5, -2e5, 3e4]), seed=3), "soup": soup(200, CENTRE, seed=4)}
+
+
+@pytest.mark.parametrize("name", list(meshes()))
+def test_closest_is_the_nearest_of_all_triangles(name):
+    v, f = meshes()[name]
+    col = Collider(v, f)
+    corners = v[f]
+    lo, hi = col.bounds
+    rng = np.random.default_rng(5)
+    on = corners[rng.integers(0, len(f), 400)].mean(axis=1) + 1e-3 * rng.normal(size=(400, 3))  # near the surface
+    p = np.concatenate([rng.uniform(lo - 2, hi + 2, (1200, 3)), on, v[:50]])
+    dist, cp, tri = col.closest(p)
+    ref = brute_distance(p, corners)
+    tol = 1e-12 * np.abs(v).max() + 1e-13
+    np.testing.assert_allclose(dist, ref, rtol=1e-9, atol=tol)
+    np.testing.assert_allclose(np.linalg.norm(p - cp, axis=1), dist, rtol=1e-9, atol=tol)
+    # The closest point lies on the triangle it names.
+    on_tri = np.array([brute_distance(cp[i:i + 1], corners[tri[i]:tri[i] + 1])[0] for i in range(0, len(p), 7)])
+    assert on_tri.max() <= 10 * tol
+
+
+@pytest.mark.parametrize("name", list(meshes()))
+def test_signed_distance_measures_within_the_limit_exactly(name):
+    v, f = meshes()[name]
+    col = Collider(v, f)
+    corners = v[f]
+    lo, hi = col.bounds
+    p = np.random.default_rng(6).uniform(lo - 1.5, hi + 1.5, (2000, 3))
+    ref = brute_distance(p, corners)
+    ins = col.inside(p)
+    tol = 1e-12 * np.abs(v).max() + 1e-13
+    for limit in (0.3, 1.0, np.inf):
+        sd, cp, out = col.signed_distance(p, limit)
+        measured = np.isfinite(sd)
+        clear = np.abs(ref - limit) > tol
+        np.testing.assert_array_equal(measured[clear], (ins | (ref < limit))[clear])
+        np.testing.assert_allclose(sd[measured], np.where(ins, -ref, ref)[measured], rtol=1e-9, atol=tol)
+        np.testing.assert_allclose(np.linalg.norm(p - cp, axis=1)[measured], ref[measured], rtol=1e-9, atol=tol)
+        np.testing.assert_allclose(np.linalg.norm(out[measured], axis=1), 1.0, rtol=1e-9)
+        assert not cp[~measured].any() and not out[~measured].any()  # unmeasured: zeros
+        # outward points from the surface to the outside point, into the inside point's way out
+        away = (p - cp)[measured] * np.where(ins[measured], -1.0, 1.0)[:, None]
+        far = ref[measured] > 1e-6
+        np.testing.assert_allclose(out[measured][far], away[far] / np.linalg.norm(away[far], axis=1)[:, None],
+                                   atol=1e-9)
+        if limit == np.inf:
+            assert measured.all()
+        else:
+            assert (~measured).any() and (measured & ~ins).any()
+
+
+def test_signed_distance_on_the_surface_takes_the_face_normal():
+    v, f = box([0, 0, 0], [2, 2, 2])
+    col = Collider(v, f)
+    p = np.array([[1.0, 1.0, 2.0], [0.3, 0.0, 1.1], [1.2, 0.7, 2.0 + 1e-12]])  # on the top and front faces
+    sd, cp, out = col.signed_distance(p, 0.5)
+    np.testing.assert_allclose(np.abs(sd), 0.0, atol=1e-11)
+    np.testing.assert_allclose(cp, p, atol=1e-11)
+    np.testing.assert_allclose(out, [[0, 0, 1], [0, -1, 0], [0, 0, 1]], atol=1e-12)
+
+
+def test_signed_distance_non_positive_limit_measures_only_inside(sphere):
+    col = Collider(*sphere)
+    p, r = random_points(500, 0.0, 2.0, seed=7)
+    for limit in (0.0, -1.0):
+        sd, _, _ = col.signed_distance(p, limit)
+        ins = col.inside(p)
+        assert np.isfinite(sd[ins]).all() and (sd[ins] < 0).all() and np.isinf(sd[~ins]).all()
 
 
 def test_colliding_never_flags_a_root_by_crossing(sphere):

@@ -24,9 +24,7 @@ as USD stores them: ``points (N, 3)`` with ``counts (H,)`` CVs per hair.
 import numpy as np
 from embreex import mesh_construction, rtcore_scene
 from numba import njit, prange
-from scipy.spatial import cKDTree
 
-from .binding import CANDIDATES, centroid_tree
 from .curves import offsets
 from .geometry import bounds, normalize
 
@@ -40,7 +38,7 @@ APPROACH_STEPS = 2  # forward straight-line steps of a guide blend toward its ta
 SATURATE = 0.2  # blends reach 1 over this much beyond it, smoothly
 MIN_BAND = 1e-3  # x the collider's size: the band used when none is given
 SETTLED = 1e-2  # x the guide ease: a later round's push this small counts as none
-GRID_ENTRIES = 4e6  # most (triangle, cell) pairs a distance grid may list
+BVH_LEAF = 4  # most triangles in a leaf of a collider's bounding-volume hierarchy
 _FAR = 1e30  # "no tfar" in the collider's unit frame, finite in float32
 
 
@@ -84,31 +82,30 @@ def _in_boxes_kernel(points, lo, hi, pad, out):
 
 
 @njit(cache=True, nogil=True)
-def _closest_on_triangle(px, py, pz, corners, t):
-    """Closest point to (px, py, pz) on triangle corners[t] (corners (T, 3, 3)) -> (x, y, z), scalars only
+def _closest_on_triangle(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
+    """Closest point to (px, py, pz) on the triangle with corners a, b, c -> (x, y, z), scalars only
     (Ericson, Real-Time Collision Detection 5.1.5)."""
-    ax, ay, az = corners[t, 0, 0], corners[t, 0, 1], corners[t, 0, 2]
-    abx, aby, abz = corners[t, 1, 0] - ax, corners[t, 1, 1] - ay, corners[t, 1, 2] - az
-    acx, acy, acz = corners[t, 2, 0] - ax, corners[t, 2, 1] - ay, corners[t, 2, 2] - az
+    abx, aby, abz = bx - ax, by - ay, bz - az
+    acx, acy, acz = cx - ax, cy - ay, cz - az
     apx, apy, apz = px - ax, py - ay, pz - az
     d1 = abx * apx + aby * apy + abz * apz
     d2 = acx * apx + acy * apy + acz * apz
     if d1 <= 0.0 and d2 <= 0.0:
         return ax, ay, az
-    bpx, bpy, bpz = px - corners[t, 1, 0], py - corners[t, 1, 1], pz - corners[t, 1, 2]
+    bpx, bpy, bpz = px - bx, py - by, pz - bz
     d3 = abx * bpx + aby * bpy + abz * bpz
     d4 = acx * bpx + acy * bpy + acz * bpz
     if d3 >= 0.0 and d4 <= d3:
-        return corners[t, 1, 0], corners[t, 1, 1], corners[t, 1, 2]
+        return bx, by, bz
     vc = d1 * d4 - d3 * d2
     if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
         v = d1 / (d1 - d3)
         return ax + v * abx, ay + v * aby, az + v * abz
-    cpx, cpy, cpz = px - corners[t, 2, 0], py - corners[t, 2, 1], pz - corners[t, 2, 2]
+    cpx, cpy, cpz = px - cx, py - cy, pz - cz
     d5 = abx * cpx + aby * cpy + abz * cpz
     d6 = acx * cpx + acy * cpy + acz * cpz
     if d6 >= 0.0 and d5 <= d6:
-        return corners[t, 2, 0], corners[t, 2, 1], corners[t, 2, 2]
+        return cx, cy, cz
     vb = d5 * d2 - d1 * d6
     if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
         w = d2 / (d2 - d6)
@@ -116,8 +113,7 @@ def _closest_on_triangle(px, py, pz, corners, t):
     va = d3 * d6 - d5 * d4
     if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:
         w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        return (corners[t, 1, 0] + w * (corners[t, 2, 0] - corners[t, 1, 0]), corners[t, 1, 1] + w * (corners[t, 2, 1] - corners[t, 1, 1]),
-                corners[t, 1, 2] + w * (corners[t, 2, 2] - corners[t, 1, 2]))
+        return bx + w * (cx - bx), by + w * (cy - by), bz + w * (cz - bz)
     total = va + vb + vc
     if total == 0.0:  # degenerate: a point
         return ax, ay, az
@@ -126,88 +122,200 @@ def _closest_on_triangle(px, py, pz, corners, t):
 
 
 @njit(cache=True, nogil=True)
-def _closest_kernel(points, corners, cand, dist, closest, tri):
-    """points (n, 3), corners (T, 3, 3), cand (n, k) candidate triangles -> dist (n,), closest (n, 3), tri (n,)."""
-    for i in range(points.shape[0]):
+def _select(order, keys, s, e, k):
+    """Reorder order[s:e] so that keys[order[k]] is the k-th smallest, none before it larger and
+    none after it smaller (Wirth's selection: linear on average, in place)."""
+    lo, hi = s, e - 1
+    while lo < hi:
+        pivot = keys[order[k]]
+        i, j = lo, hi
+        while i <= j:
+            while keys[order[i]] < pivot:
+                i += 1
+            while pivot < keys[order[j]]:
+                j -= 1
+            if i <= j:
+                order[i], order[j] = order[j], order[i]
+                i += 1
+                j -= 1
+        if j < k:
+            lo = i
+        if k < i:
+            hi = j
+
+
+@njit(cache=True, nogil=True)
+def _bvh_build(corners, leaf):
+    """A bounding-volume hierarchy over triangles: corners (T, 3, 3), leaf int (most triangles a leaf holds)
+    -> (order (T,) int64: the triangles in leaf order; boxes (M, 6) float64: each node's (lo, hi);
+    right (M,) int64: an inner node's second child (its first is the next node), -1 at leaves;
+    first, count (M,) int64: a leaf's triangles are order[first:first + count], count 0 at inner nodes).
+
+    Depth first; each inner node splits its triangles at the median centroid along the centroids'
+    longest extent (a linear-time selection, so the build is O(T log T))."""
+    T = corners.shape[0]
+    tlo = np.empty((T, 3))
+    thi = np.empty((T, 3))
+    cen = np.empty((3, T))
+    for t in range(T):
+        for a in range(3):
+            x0 = min(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a])
+            x1 = max(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a])
+            tlo[t, a], thi[t, a] = x0, x1
+            cen[a, t] = 0.5 * (x0 + x1)
+    order = np.arange(T)
+    size = 2 * T  # a binary tree with at most T leaves has fewer than 2T nodes
+    boxes = np.empty((size, 6))
+    right = np.full(size, -1, dtype=np.int64)
+    first = np.zeros(size, dtype=np.int64)
+    count = np.zeros(size, dtype=np.int64)
+    stack = np.empty((128, 3), dtype=np.int64)  # (start, end, parent waiting for its second child)
+    stack[0, 0], stack[0, 1], stack[0, 2] = 0, T, -1
+    sp, n = 1, 0
+    while sp > 0:
+        sp -= 1
+        s, e, parent = stack[sp, 0], stack[sp, 1], stack[sp, 2]
+        node = n
+        n += 1
+        if parent >= 0:
+            right[parent] = node
+        lo = np.full(3, np.inf)
+        hi = np.full(3, -np.inf)
+        clo = np.full(3, np.inf)
+        chi = np.full(3, -np.inf)
+        for i in range(s, e):
+            t = order[i]
+            for a in range(3):
+                lo[a] = min(lo[a], tlo[t, a])
+                hi[a] = max(hi[a], thi[t, a])
+                clo[a] = min(clo[a], cen[a, t])
+                chi[a] = max(chi[a], cen[a, t])
+        for a in range(3):
+            boxes[node, a], boxes[node, 3 + a] = lo[a], hi[a]
+        if e - s <= leaf:
+            first[node], count[node] = s, e - s
+            continue
+        axis = 0
+        for a in range(1, 3):
+            if chi[a] - clo[a] > chi[axis] - clo[axis]:
+                axis = a
+        m = (s + e) // 2
+        _select(order, cen[axis], s, e, m)
+        stack[sp, 0], stack[sp, 1], stack[sp, 2] = m, e, node  # second child: numbered after the first's subtree
+        stack[sp + 1, 0], stack[sp + 1, 1], stack[sp + 1, 2] = s, m, -1  # first child: the next node
+        sp += 2
+    return order, boxes[:n].copy(), right[:n].copy(), first[:n].copy(), count[:n].copy()
+
+
+@njit(cache=True, nogil=True)
+def _box_d2(px, py, pz, x0, y0, z0, x1, y1, z1):
+    """Squared distance from (px, py, pz) to the box (x0, y0, z0)-(x1, y1, z1) (0 inside it)."""
+    dx = max(x0 - px, 0.0, px - x1)
+    dy = max(y0 - py, 0.0, py - y1)
+    dz = max(z0 - pz, 0.0, pz - z1)
+    return dx * dx + dy * dy + dz * dz
+
+
+@njit(cache=True, nogil=True)
+def _bvh_query(points, s, e, inside, cap_in, cap_out, boxes, right, first, count, corners, best, tri, near):
+    """The closest points to points[s:e] (points (n, 3)) on the BVH's triangles (from _bvh_build; corners
+    (T, 3, 3) in its leaf order) closer than the cap: cap_in for points with inside[i] (inside (n,) bool,
+    or empty: none), else cap_out (inf: none) -> best[i] squared distance (cap² if none is closer),
+    tri[i] triangle in leaf order (-1 if none), near[i] (3,) the closest point (zeros if none).
+
+    Nearest box first; boxes no nearer than the best so far are skipped. One call per block of
+    points: the scalar work per point passes no arrays."""
+    stack = np.empty(128, dtype=np.int64)  # deeper than any tree _bvh_build makes (its depth is log2(T))
+    stack_d = np.empty(128)
+    for i in range(s, e):
         px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-        best, bt = np.inf, -1
+        cap = cap_in if inside.shape[0] > 0 and inside[i] else cap_out
+        b = cap * cap if cap > 0.0 else 0.0  # nothing is closer than 0
+        bt = -1
         bx = by = bz = 0.0
-        for j in range(cand.shape[1]):
-            t = cand[i, j]
-            if t < 0 or t >= corners.shape[0]:
-                continue
-            qx, qy, qz = _closest_on_triangle(px, py, pz, corners, t)
-            d = (qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2
-            if d < best:
-                best, bt, bx, by, bz = d, t, qx, qy, qz
-        dist[i] = np.sqrt(best)
-        closest[i, 0], closest[i, 1], closest[i, 2] = bx, by, bz
-        tri[i] = bt
+        node = 0 if _box_d2(px, py, pz, boxes[0, 0], boxes[0, 1], boxes[0, 2], boxes[0, 3], boxes[0, 4],
+                            boxes[0, 5]) < b else -1
+        sp = 0
+        while node >= 0:
+            if count[node] > 0:
+                for t in range(first[node], first[node] + count[node]):
+                    qx, qy, qz = _closest_on_triangle(px, py, pz, corners[t, 0, 0], corners[t, 0, 1], corners[t, 0, 2],
+                                                      corners[t, 1, 0], corners[t, 1, 1], corners[t, 1, 2],
+                                                      corners[t, 2, 0], corners[t, 2, 1], corners[t, 2, 2])
+                    d = (qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2
+                    if d < b:
+                        b, bt, bx, by, bz = d, t, qx, qy, qz
+                node = -1
+            else:
+                l, r = node + 1, right[node]
+                dl = _box_d2(px, py, pz, boxes[l, 0], boxes[l, 1], boxes[l, 2], boxes[l, 3], boxes[l, 4], boxes[l, 5])
+                dr = _box_d2(px, py, pz, boxes[r, 0], boxes[r, 1], boxes[r, 2], boxes[r, 3], boxes[r, 4], boxes[r, 5])
+                if dr < dl:
+                    l, r, dl, dr = r, l, dr, dl
+                node = -1
+                if dl < b:
+                    node = l
+                    if dr < b:
+                        stack[sp], stack_d[sp] = r, dr
+                        sp += 1
+            while node < 0 and sp > 0:
+                sp -= 1
+                if stack_d[sp] < b:
+                    node = stack[sp]
+        best[i], tri[i] = b, bt
+        near[i, 0], near[i, 1], near[i, 2] = bx, by, bz
 
 
-@njit(cache=True, nogil=True)
-def _grid_count(lo_cells, hi_cells, dims, counts):
-    """Per cell, how many triangles' grown boxes (cell ranges lo_cells..hi_cells (T, 3)) cover it."""
-    for t in range(lo_cells.shape[0]):
-        for i in range(lo_cells[t, 0], hi_cells[t, 0] + 1):
-            for j in range(lo_cells[t, 1], hi_cells[t, 1] + 1):
-                for k in range(lo_cells[t, 2], hi_cells[t, 2] + 1):
-                    counts[(i * dims[1] + j) * dims[2] + k + 1] += 1
-
-
-@njit(cache=True, nogil=True)
-def _grid_fill(lo_cells, hi_cells, dims, starts, fill, items):
-    for t in range(lo_cells.shape[0]):
-        for i in range(lo_cells[t, 0], hi_cells[t, 0] + 1):
-            for j in range(lo_cells[t, 1], hi_cells[t, 1] + 1):
-                for k in range(lo_cells[t, 2], hi_cells[t, 2] + 1):
-                    c = (i * dims[1] + j) * dims[2] + k
-                    items[starts[c] + fill[c]] = t
-                    fill[c] += 1
+_BLOCK = 256  # points per parallel task of the BVH queries
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _grid_closest(points, corners, spheres, origin, cell, dims, starts, items, bound, limit, dist, closest, tri):
-    """Closest points within limit through the grid: points outside it, or farther than limit from
-    every triangle listed in their cell, get dist inf and tri -1. spheres (T, 4): each triangle's
-    bounding sphere (centre, radius), to skip triangles that cannot be closer than the best so far;
-    bound (entries,): per listed triangle a lower bound of its distance from any point of the cell,
-    ascending within each cell."""
-    for n in prange(points.shape[0]):
-        px, py, pz = points[n, 0], points[n, 1], points[n, 2]
-        dist[n], tri[n] = np.inf, -1
-        i = int(np.floor((px - origin[0]) / cell))
-        j = int(np.floor((py - origin[1]) / cell))
-        k = int(np.floor((pz - origin[2]) / cell))
-        if i < 0 or j < 0 or k < 0 or i >= dims[0] or j >= dims[1] or k >= dims[2]:
-            continue
-        c = (i * dims[1] + j) * dims[2] + k
-        best, reach, bt = limit * limit, limit, -1
-        bx = by = bz = 0.0
-        for m in range(starts[c], starts[c + 1]):  # the centroids are on their triangles: a first bound
-            if bound[m] >= reach:
-                break
-            t = items[m]
-            d = np.sqrt((px - spheres[t, 0]) ** 2 + (py - spheres[t, 1]) ** 2 + (pz - spheres[t, 2]) ** 2)
-            reach = min(reach, d)
-        reach = min(reach * (1.0 + 1e-9), limit)
-        for m in range(starts[c], starts[c + 1]):
-            if bound[m] >= reach:
-                break
-            t = items[m]
-            sx, sy, sz = px - spheres[t, 0], py - spheres[t, 1], pz - spheres[t, 2]
-            r = reach + spheres[t, 3]
-            if sx * sx + sy * sy + sz * sz >= r * r:
+def _closest_kernel(points, cap, boxes, right, first, count, corners, order, dist, closest, tri):
+    """Closest points through the BVH (from _bvh_build; corners (T, 3, 3) in its leaf order, order (T,)):
+    points (n, 3), cap float (inf: none) -> dist (n,), closest (n, 3), tri (n,) triangle index; points
+    no closer than cap to every triangle get dist inf, zeros and tri -1."""
+    n = points.shape[0]
+    none = np.zeros(0, dtype=np.bool_)
+    for block in prange((n + _BLOCK - 1) // _BLOCK):
+        s, e = block * _BLOCK, min(n, (block + 1) * _BLOCK)
+        _bvh_query(points, s, e, none, cap, cap, boxes, right, first, count, corners, dist, tri, closest)
+        for i in range(s, e):
+            if tri[i] < 0:
+                dist[i] = np.inf
+            else:
+                dist[i], tri[i] = np.sqrt(dist[i]), order[tri[i]]
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _signed_kernel(points, inside, limit, boxes, right, first, count, corners, order, normals, tiny, floor, sd,
+                   closest, outward):
+    """Collider.signed_distance's answers through the BVH: points (n, 3), inside (n,) bool, limit float
+    (inf: none), normals (T, 3) outward face normals, tiny (the face normal is the direction where the
+    point is this close to its closest point), floor (least |sd| inside) -> sd (n,), closest (n, 3),
+    outward (n, 3); outside points no closer than limit get sd inf and zeros."""
+    n = points.shape[0]
+    tri = np.empty(n, dtype=np.int64)
+    for block in prange((n + _BLOCK - 1) // _BLOCK):
+        s, e = block * _BLOCK, min(n, (block + 1) * _BLOCK)
+        _bvh_query(points, s, e, inside, np.inf, limit, boxes, right, first, count, corners, sd, tri, closest)
+        for i in range(s, e):
+            dist = np.sqrt(sd[i])
+            if tri[i] < 0 or (not inside[i] and dist >= limit):
+                sd[i] = np.inf
+                closest[i, 0] = closest[i, 1] = closest[i, 2] = 0.0
+                outward[i, 0] = outward[i, 1] = outward[i, 2] = 0.0
                 continue
-            qx, qy, qz = _closest_on_triangle(px, py, pz, corners, t)
-            d = (qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2
-            if d < best:
-                best, bt, bx, by, bz = d, t, qx, qy, qz
-                reach = np.sqrt(d)
-        if bt >= 0:
-            dist[n] = np.sqrt(best)
-            closest[n, 0], closest[n, 1], closest[n, 2] = bx, by, bz
-            tri[n] = bt
+            ax, ay, az = points[i, 0] - closest[i, 0], points[i, 1] - closest[i, 1], points[i, 2] - closest[i, 2]
+            length = np.sqrt(ax * ax + ay * ay + az * az)
+            if length <= tiny:
+                k = order[tri[i]]
+                ax, ay, az = normals[k, 0], normals[k, 1], normals[k, 2]
+            else:
+                ax, ay, az = ax / length, ay / length, az / length
+                if inside[i]:
+                    ax, ay, az = -ax, -ay, -az
+            sd[i] = -max(dist, floor) if inside[i] else dist
+            outward[i, 0], outward[i, 1], outward[i, 2] = ax, ay, az
 
 
 # --------------------------------------------------------------------------- the collider
@@ -251,16 +359,9 @@ class Collider:
         self._mesh = mesh_construction.TriangleMesh(
             self._scene, self._local_vertices, np.ascontiguousarray(self.triangles, dtype=np.int32))
         self._corners = np.ascontiguousarray(corners)
-        centres = corners.mean(axis=1)
-        self._spheres = np.ascontiguousarray(np.column_stack(
-            [centres, np.sqrt(((corners - centres[:, None]) ** 2).sum(axis=2)).max(axis=1) * (1 + 1e-9)]))
         face = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-        self._normals = normalize(face) * (-1.0 if self.flip else 1.0)  # outward
-        edges = corners - np.roll(corners, 1, axis=1)
-        # Any surface point lies within the longest edge of some vertex: a safe search radius.
-        self._edge = float(np.sqrt((edges ** 2).sum(axis=2)).max(initial=0.0))
-        self._vertex_tree = cKDTree(self.vertices)
-        self._centroid_tree = None  # built on the first distance query
+        self._normals = np.ascontiguousarray(normalize(face) * (-1.0 if self.flip else 1.0))  # outward
+        self._bvh_tree = None  # built on the first distance query
 
     def _to_local(self, points):
         return np.ascontiguousarray((np.asarray(points, dtype=np.float64) - self._centre) / self._scale,
@@ -332,59 +433,24 @@ class Collider:
             out[box[cast]] = (hits["geomID"] >= 0) & ((facing < 0) if self.flip else (facing > 0))
         return out
 
+    def _bvh(self):
+        """(boxes, right, first, count, corners in leaf order, order): the BVH over the triangles
+        (``_bvh_build``), built on first use."""
+        if self._bvh_tree is None:
+            order, boxes, right, first, count = _bvh_build(self._corners, BVH_LEAF)
+            self._bvh_tree = (boxes, right, first, count, np.ascontiguousarray(self._corners[order]), order)
+        return self._bvh_tree
+
     def closest(self, points):
         """points (n, 3) -> (distance (n,) float64, closest point (n, 3) float64, triangle (n,) int64).
 
-        The closest point over the CANDIDATES triangles with the nearest centroids (compiled)."""
+        The exact closest point on the mesh (compiled, through a bounding-volume hierarchy)."""
         points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         n = len(points)
-        dist, closest, tri = np.full(n, np.inf), np.zeros((n, 3)), np.full(n, -1, dtype=np.int64)
-        if n == 0:
-            return dist, closest, tri
-        if self._centroid_tree is None:
-            self._centroid_tree = centroid_tree(self.vertices, self.triangles)
-        k = min(CANDIDATES, len(self.triangles))
-        _, cand = self._centroid_tree.query(points, k=k)
-        _closest_kernel(points, self._corners, np.ascontiguousarray(cand.reshape(n, k), dtype=np.int64),
-                        dist, closest, tri)
+        dist, closest, tri = np.empty(n), np.empty((n, 3)), np.empty(n, dtype=np.int64)
+        if n:
+            _closest_kernel(points, np.inf, *self._bvh(), dist, closest, tri)
         return dist, closest, tri
-
-    def _grid_for(self, limit):
-        """A uniform grid listing, per cell, the triangles within `limit` of it (built once per limit).
-
-        Cells are as small as GRID_ENTRIES (triangle-cell pairs) allows, down to limit / 2: a query
-        looks at its own cell's list only."""
-        if getattr(self, "_grid_limit", None) == limit:
-            return self._grid
-        tlo = self._corners.min(axis=1) - limit
-        thi = self._corners.max(axis=1) + limit
-        span = thi - tlo
-        cell = max(0.5 * limit, 1e-9 * self._scale)
-        while np.prod(span / cell + 1.0, axis=1).sum() > GRID_ENTRIES:
-            cell *= 1.5
-        origin = self._lo - limit - cell
-        dims = (np.floor((self._hi + limit + cell - origin) / cell).astype(np.int64) + 1)
-        if np.prod(dims.astype(np.float64)) > 8e6:  # too fine for this mesh: no grid
-            self._grid_limit, self._grid = limit, None
-            return None
-        lo_cells = np.floor((tlo - origin) / cell).astype(np.int64)
-        hi_cells = np.floor((thi - origin) / cell).astype(np.int64)
-        counts = np.zeros(int(np.prod(dims)) + 1, dtype=np.int64)
-        _grid_count(lo_cells, hi_cells, dims, counts)
-        starts = np.cumsum(counts)
-        items = np.empty(int(starts[-1]), dtype=np.int32)
-        _grid_fill(lo_cells, hi_cells, dims, starts, np.zeros(len(starts) - 1, dtype=np.int64), items)
-        # Each cell's triangles nearest first (by a lower bound of their distance from the cell), so
-        # that a query can stop at the first one that cannot beat its best.
-        cell_of = np.repeat(np.arange(len(starts) - 1), np.diff(starts))
-        ijk = np.stack(np.unravel_index(cell_of, tuple(dims)), axis=1)
-        centre = origin + (ijk + 0.5) * cell
-        near_bound = (np.sqrt(((self._spheres[items, :3] - centre) ** 2).sum(axis=1)) - self._spheres[items, 3]
-                      - 0.5 * np.sqrt(3.0) * cell)
-        order = np.lexsort((near_bound, cell_of))
-        items, near_bound = items[order], near_bound[order]
-        self._grid_limit, self._grid = limit, (origin, float(cell), dims, starts, items, near_bound)
-        return self._grid
 
     def distance(self, points):
         """points (n, 3) -> (n,) float64 distance to the surface (closest point on the mesh)."""
@@ -395,51 +461,17 @@ class Collider:
 
         points (n, 3), limit float -> (sd (n,) float64, negative inside; closest (n, 3) float64;
         outward (n, 3) float64 unit: from the closest point away from the inside). Points outside
-        that are provably farther than limit (beyond every part's bounds grown by limit, or farther
-        than limit + the longest edge from every vertex) get sd = inf and zeros, unmeasured.
+        that are no closer than limit to the surface get sd = inf and zeros, unmeasured (the BVH
+        query stops there). Where the closest point is (within 1e-9 x the mesh's size of) the point
+        itself, outward is the face normal.
         """
-        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         n = len(points)
-        sd, closest, outward = np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3))
-        ins = self.inside(points)
-        grid = self._grid_for(float(limit)) if np.isfinite(limit) and limit > 0 else None
-        if grid is not None:  # outside points: the grid's triangles within limit (compiled)
-            rows = np.flatnonzero(~ins & self._in_box(points, limit))
-            dist, cp, tri = np.full(len(rows), np.inf), np.zeros((len(rows), 3)), np.full(len(rows), -1)
-            if len(rows):
-                _grid_closest(np.ascontiguousarray(points[rows]), self._corners, self._spheres, grid[0], grid[1], grid[2], grid[3],
-                              grid[4], grid[5], float(limit), dist, cp, tri)
-            hit = tri >= 0
-            inner = np.flatnonzero(ins)
-            d_in, cp_in, tri_in = self.closest(points[inner])
-            rows = np.concatenate([rows[hit], inner])
-            dist, cp, tri = (np.concatenate([dist[hit], d_in]), np.concatenate([cp[hit], cp_in]),
-                             np.concatenate([tri[hit], tri_in]))
-        elif np.isfinite(limit):
-            rows = np.flatnonzero(ins | self._in_box(points, limit))
-            out = ~ins[rows]
-            if out.any():
-                near_vertex, _ = self._vertex_tree.query(points[rows[out]], distance_upper_bound=limit + self._edge)
-                keep = np.ones(len(rows), dtype=bool)
-                keep[out] = np.isfinite(near_vertex)
-                rows = rows[keep]
-            dist, cp, tri = self.closest(points[rows])
-        else:
-            rows = np.arange(n)
-            dist, cp, tri = self.closest(points[rows])
-        if len(rows) == 0:
-            return sd, closest, outward
-        inside = ins[rows]
-        away = points[rows] - cp
-        length = np.sqrt((away * away).sum(axis=1))
-        tiny = length <= 1e-9 * self._scale
-        direction = np.where(tiny[:, None], self._normals[tri], away / np.where(tiny, 1.0, length)[:, None]
-                             * np.where(inside, -1.0, 1.0)[:, None])
-        sd[rows] = np.where(inside, -np.maximum(dist, 1e-12 * self._scale), dist)
-        closest[rows], outward[rows] = cp, direction
-        if np.isfinite(limit):
-            far = ~inside & (dist >= limit)
-            sd[rows[far]] = np.inf
+        sd, closest, outward = np.empty(n), np.empty((n, 3)), np.empty((n, 3))
+        if n:
+            boxes, right, first, count, corners, order = self._bvh()
+            _signed_kernel(points, self.inside(points), float(limit), boxes, right, first, count, corners, order,
+                           self._normals, 1e-9 * self._scale, 1e-12 * self._scale, sd, closest, outward)
         return sd, closest, outward
 
     def within(self, points, offset):
