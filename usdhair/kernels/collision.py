@@ -18,8 +18,8 @@ frame's geometry (C1 where the distance to the surface is); roots never move.
 Ray casting is embree (through embreex), in float32: each ``Collider`` maps its mesh and every
 query into a unit box around the mesh first, so float32 keeps its precision however far from
 the origin the mesh sits. Closest points (exact, through a bounding-volume hierarchy over the
-triangles) and bound checks are compiled (numba). Curves are flat,
-as USD stores them: ``points (N, 3)`` with ``counts (H,)`` CVs per hair.
+triangles) and bound checks are compiled (numba). Curves are flat, as USD stores them:
+``points (N, 3)`` with ``counts (H,)`` CVs per hair.
 """
 
 import numpy as np
