@@ -187,7 +187,8 @@ def soup(n, centre, seed):
 
 def meshes():
     return {"sphere": icosphere(2), "thin box": box([0, 0, 0], [10, 0.05, 3]),
-            "soup far from the origin": soup(300, np.array([1e5, -2e5, 3e4]), seed=3), "soup": soup(200, CENTRE, seed=4)}
+            "soup far from the origin": soup(300, np.array([1e5, -2e5, 3e4]), seed=3), "soup": soup(200, CENTRE, seed=4),
+            "one triangle": (np.array([[0.0, 0, 0], [2, 0, 0], [0, 1.5, 0.5]]), np.array([[0, 1, 2]]))}
 
 
 @pytest.mark.parametrize("name", list(meshes()))
