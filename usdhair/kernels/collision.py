@@ -937,8 +937,9 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
         for it in range(max(int(max_iterations), 1)):
             if it:
                 sdx, _, outward = collider.signed_distance(sub.points(xs, live), limit)
-            # The first round's is the eased fix itself; later rounds' round off where the aim is met.
-            push = _ramp(aim - sdx, knee) if it else np.maximum(aim - sdx, 0.0)  # sdx inf: nothing
+            # The first round's is the eased fix itself; later rounds' round off where the aim is met, over
+            # a quarter of the knee (a wider rounding leaves samples short of their aim, within offset).
+            push = _ramp(aim - sdx, 0.25 * knee) if it else np.maximum(aim - sdx, 0.0)  # sdx inf: nothing
             if it:
                 push[push < SETTLED * ease] = 0.0  # a step, but too small to see: rounds stop when nothing is left
             if not (push > 0).any():
