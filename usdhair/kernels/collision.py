@@ -9,11 +9,14 @@ below ``offset + band / 4``). What falls short is moved, in order:
    from where the last left the hair: per sample the blend two straight-line steps give
    (``_approach``), scaled by the way's efficiency (clearance gained per unit of travel); per
    hair the share its predecessors left times a smooth product of how clear its carries are;
-   spread along the hair by a smooth max faded both ways over ``falloff``;
-2. out along the **surface** by the eased fix of where the blended hair now is, in a few rounds.
+   spread along the hair by a smooth max faded both ways over ``falloff``, never moving a CV
+   farther than the sample it spreads from moves itself;
+2. out along the **surface** (its smooth, vertex-interpolated normal) by the eased fix of where
+   the blended hair now is, in a few rounds.
 
-No step is a choice or a loop until something holds, so the fix is a smooth function of this
-frame's geometry (C1 where the distance to the surface is); roots never move.
+No step is a choice or a loop until something holds, and every cap or clip at zero is rounded
+off, so the fix is a smooth function of this frame's geometry (C1 where the distance to the
+surface is); roots never move.
 
 Ray casting is embree (through embreex), in float32: each ``Collider`` maps its mesh and every
 query into a unit box around the mesh first, so float32 keeps its precision however far from
