@@ -748,6 +748,16 @@ def _spread(sources, u, starts, counts, falloff, travel=None):
     return out
 
 
+@njit(cache=True, nogil=True, parallel=True)
+def _lerp_kernel(x, ends, t, rows, out):
+    """x (n, 3), ends (2, m), t (m,), rows (r,) -> out (r, 3): (1 - t) x[ends[0]] + t x[ends[1]] at rows."""
+    for j in prange(len(rows)):
+        k = rows[j]
+        a, b, w = ends[0, k], ends[1, k], t[k]
+        for c in range(3):
+            out[j, c] = (1.0 - w) * x[a, c] + w * x[b, c]
+
+
 class _Hairs:
     """The near hairs' CVs and their samples: every CV, the midpoint of every segment, and on long
     segments the points at a quarter and three quarters of the way.
@@ -782,8 +792,10 @@ class _Hairs:
 
     def points(self, x, rows=None):
         """x (n, 3) values at the CVs -> (m, 3) at the samples (those of `rows` only when given)."""
-        e, t = (self.ends, self.t) if rows is None else (self.ends[:, rows], self.t[rows])
-        return (1.0 - t)[:, None] * x[e[0]] + t[:, None] * x[e[1]]
+        rows = np.arange(len(self.t)) if rows is None else np.asarray(rows, dtype=np.int64)
+        out = np.empty((len(rows), 3))
+        _lerp_kernel(np.ascontiguousarray(x, dtype=np.float64), self.ends, self.t, rows, out)
+        return out
 
     def to_cvs(self, values, rows, power, reach=None):
         """values (r,) >= 0 at samples `rows` -> (n,) per CV the p-norm over its samples (a CV's own,
@@ -885,9 +897,11 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
         short = target[rows] - now[rows]
         relevance = _smoothstep(short / ease)
         start = hs.points(x, rows)
-        # The carry is outside: from half a band inside to half a band outside (a narrower window makes
-        # the hair's choice of guide swing with small changes in the carry).
-        helps = _smoothstep((sg - offset) / max(band, ease) + 0.5)
+        # The carry is clear: from 3/4 band inside to the target's floor (offset + band / 4) outside. A
+        # narrower window makes the hair's choice of guide swing with small changes in the carry; one
+        # centred on offset took the share from carries that were still clear enough (shoulders: 12
+        # pop points on 6 CVs, 4 on 2 with this one).
+        helps = _smoothstep((sg - offset) / max(band, ease) + 0.75)
         q = np.exp(np.bincount(hs.hair[rows], weights=np.log(np.maximum(1.0 - relevance * (1.0 - helps), 1e-300)),
                                minlength=H))
         omega = rest * q
