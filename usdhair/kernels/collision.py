@@ -299,7 +299,9 @@ def _smooth_normal(px, py, pz, corners, corner_normals, t):
     e1x, e1y, e1z = corners[t, 1, 0] - ax, corners[t, 1, 1] - ay, corners[t, 1, 2] - az
     e2x, e2y, e2z = corners[t, 2, 0] - ax, corners[t, 2, 1] - ay, corners[t, 2, 2] - az
     dx, dy, dz = px - ax, py - ay, pz - az
-    d11, d12, d22 = e1x * e1x + e1y * e1y + e1z * e1z, e1x * e2x + e1y * e2y + e1z * e2z, e2x * e2x + e2y * e2y + e2z * e2z
+    d11 = e1x * e1x + e1y * e1y + e1z * e1z
+    d12 = e1x * e2x + e1y * e2y + e1z * e2z
+    d22 = e2x * e2x + e2y * e2y + e2z * e2z
     p1, p2 = dx * e1x + dy * e1y + dz * e1z, dx * e2x + dy * e2y + dz * e2z
     det = max(d11 * d22 - d12 * d12, 1e-300)
     v = min(max((d22 * p1 - d12 * p2) / det, 0.0), 1.0)
@@ -494,8 +496,8 @@ class Collider:
             face = np.cross(self._corners[:, 1] - self._corners[:, 0], self._corners[:, 2] - self._corners[:, 0])
             face *= -1.0 if self.flip else 1.0
             idx = self.triangles.ravel()
-            vertex = normalize(np.stack([np.bincount(idx, weights=np.repeat(face[:, k], 3), minlength=len(self.vertices))
-                                         for k in range(3)], axis=1))
+            vertex = normalize(np.stack([np.bincount(idx, weights=np.repeat(face[:, k], 3),
+                                                     minlength=len(self.vertices)) for k in range(3)], axis=1))
             self._corner_normals = np.ascontiguousarray(vertex[self.triangles[order]])
         return self._bvh_tree
 
@@ -683,8 +685,8 @@ def _approach(collider, a, g, s, sd_a, sg, limit, knee, eased, steps=APPROACH_ST
     a, g (m, 3) the points and their carries, s (m,) targets, sd_a, sg (m,) their clearances
     (capped by _capped(., limit, knee)), eased: s - sd_a is already C1 where it reaches 0 (else
     every step's shortfall is rounded off over the knee) -> (m,) float64 blend c in [0, 1] of
-    a + c (g - a). Forward steps from c = 0, each taking the straight-line estimate from where the last one left (the first is the
-    straight-line estimate from a), never stepping back: the blend grows from zero with the fix
+    a + c (g - a). Forward steps from c = 0, each taking the straight-line estimate from where the
+    last one left (the first is the straight-line estimate from a), never stepping back: the blend grows from zero with the fix
     and is continuous in every input, where a root solve would jump across a dip in the way.
     """
     c = np.zeros(len(s))
@@ -962,7 +964,8 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
             if not (push > 0).any():
                 break
             stats["iterations"] += 1
-            # Per CV its samples' pushes (its own, the segments either side), averaged with weights push^4 (near their max).
+            # Per CV its samples' pushes (its own, the segments either side), averaged with weights
+            # push^4 (near their max).
             wgt = push ** 4
             vec = (wgt * push)[:, None] * outward
             num = np.stack([np.bincount(e0, weights=vec[:, k], minlength=sub.n)
