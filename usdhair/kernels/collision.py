@@ -686,8 +686,9 @@ def _approach(collider, a, g, s, sd_a, sg, limit, knee, eased, steps=APPROACH_ST
     (capped by _capped(., limit, knee)), eased: s - sd_a is already C1 where it reaches 0 (else
     every step's shortfall is rounded off over the knee) -> (m,) float64 blend c in [0, 1] of
     a + c (g - a). Forward steps from c = 0, each taking the straight-line estimate from where the
-    last one left (the first is the straight-line estimate from a), never stepping back: the blend grows from zero with the fix
-    and is continuous in every input, where a root solve would jump across a dip in the way.
+    last one left (the first is the straight-line estimate from a), never stepping back: the blend
+    grows from zero with the fix and is continuous in every input, where a root solve would jump
+    across a dip in the way.
     """
     c = np.zeros(len(s))
     now = np.asarray(sd_a, dtype=np.float64)
