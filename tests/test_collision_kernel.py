@@ -221,18 +221,21 @@ def meshes():
             "one triangle": (np.array([[0.0, 0, 0], [2, 0, 0], [0, 1.5, 0.5]]), np.array([[0, 1, 2]]))}
 
 
-@pytest.mark.parametrize("name", list(meshes()))
-def test_closest_is_the_nearest_of_all_triangles(name):
-    v, f = meshes()[name]
+@pytest.fixture(params=list(meshes()))
+def mesh_case(request):
+    """(vertices, collider, corners (T, 3, 3), bounds lo, hi, distance tolerance) of each mesh of meshes()."""
+    v, f = meshes()[request.param]
     col = Collider(v, f)
-    corners = v[f]
-    lo, hi = col.bounds
+    return v, col, v[f], *col.bounds, 1e-12 * np.abs(v).max() + 1e-13
+
+
+def test_closest_is_the_nearest_of_all_triangles(mesh_case):
+    v, col, corners, lo, hi, tol = mesh_case
     rng = np.random.default_rng(5)
-    on = corners[rng.integers(0, len(f), 400)].mean(axis=1) + 1e-3 * rng.normal(size=(400, 3))  # near the surface
+    on = corners[rng.integers(0, len(corners), 400)].mean(axis=1) + 1e-3 * rng.normal(size=(400, 3))  # near the surface
     p = np.concatenate([rng.uniform(lo - 2, hi + 2, (1200, 3)), on, v[:50]])
     dist, cp, tri = col.closest(p)
     ref = brute_distance(p, corners)
-    tol = 1e-12 * np.abs(v).max() + 1e-13
     np.testing.assert_allclose(dist, ref, rtol=1e-9, atol=tol)
     np.testing.assert_allclose(np.linalg.norm(p - cp, axis=1), dist, rtol=1e-9, atol=tol)
     # The closest point lies on the triangle it names.
@@ -240,18 +243,13 @@ def test_closest_is_the_nearest_of_all_triangles(name):
     assert on_tri.max() <= 10 * tol
 
 
-@pytest.mark.parametrize("name", list(meshes()))
-def test_signed_distance_measures_within_the_limit_exactly(name):
-    v, f = meshes()[name]
-    col = Collider(v, f)
-    corners = v[f]
-    lo, hi = col.bounds
+def test_signed_distance_measures_within_the_limit_exactly(mesh_case):
+    v, col, corners, lo, hi, tol = mesh_case
     p = np.random.default_rng(6).uniform(lo - 1.5, hi + 1.5, (2000, 3))
     ref = brute_distance(p, corners)
     _, cp_all, tri = col.closest(p)
     facing = ((p - cp_all) * col._normals[tri]).sum(axis=1)
     ins = col.inside(p) & ~(facing > 0.999 * np.linalg.norm(p - cp_all, axis=1))  # the ray, but for grazes
-    tol = 1e-12 * np.abs(v).max() + 1e-13
     for limit in (0.3, 1.0, np.inf):
         sd, cp, out = col.signed_distance(p, limit)
         measured = np.isfinite(sd)

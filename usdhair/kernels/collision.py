@@ -929,12 +929,14 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
             continue
         sel = _ranges(hs.first[moving], hc[moving])
         starts = np.cumsum(hc[moving]) - hc[moving]
-        way = np.sqrt(((carries(rank, sel) - x[sel]) ** 2).sum(axis=1))
+        toward = carries(rank, sel) - x[sel]
+        way = np.sqrt((toward ** 2).sum(axis=1))
         b = omega[hs.hair_of[sel]] * _saturate(_spread(source[sel], uc[sel], starts, hc[moving], falloff, way))
         b[hs.is_root[sel]] = 0.0  # roots stay on the scalp
-        sel, b = sel[b > 0], b[b > 0]
+        keep = b > 0
+        sel, b, toward = sel[keep], b[keep], toward[keep]
         if len(sel):
-            x[sel] += b[:, None] * (carries(rank, sel) - x[sel])
+            x[sel] += b[:, None] * toward
             w[sel] = w[sel] + b * (1.0 - w[sel])
             stats["dominant" if rank == 0 else "other_guides"] += int(len(sel))
             now = now.copy()
