@@ -1,6 +1,6 @@
 """Collision resolution: move render CVs out of colliders, easing in and out over a band of clearance.
 
-Each render CV near a collider, each segment midpoint and (on long segments) quarter point,
+Each render CV near a collider, each segment midpoint and (on long segments) more points between,
 gets a **target clearance** from its signed distance ``d`` to the surface (negative inside):
 ``d`` itself from ``offset + band`` on, eased below it (``clearance_target``: C1 in ``d``, never
 below ``offset + band / 4``). What falls short is moved, in order:
@@ -43,6 +43,7 @@ SATURATE = 0.2  # blends reach 1 over this much beyond it, smoothly
 MIN_BAND = 1e-3  # x the collider's size: the band used when none is given
 SETTLED = 1e-2  # x the guide ease: a later round's push this small counts as none
 KNEE = 1.0  # x the guide ease: where a quantity is capped or clipped at zero, it is rounded off over this
+SUBDIVISIONS = 6  # most levels of samples on a long segment (64ths, from 16 bands long on)
 BVH_LEAF = 4  # most triangles in a leaf of a collider's bounding-volume hierarchy
 _FAR = 1e30  # "no tfar" in the collider's unit frame, finite in float32
 
@@ -763,12 +764,13 @@ def _lerp_kernel(x, ends, t, rows, out):
 
 class _Hairs:
     """The near hairs' CVs and their samples: every CV, the midpoint of every segment, and on long
-    segments the points at a quarter and three quarters of the way.
+    segments more points between, so that samples lie no farther apart than about `long` / 2.
 
     counts (h,), x (n, 3) the CVs -> first (h,), is_root (n,), and per sample (m,): `ends` (2, m)
     the CVs it lies between (the same CV twice for a CV sample), `t` (m,) how far from the first,
-    `weight` (m,) in [0, 1] how much its fix counts (quarter points fade in as their segment grows
-    from `long` to twice that, so that none appears with a fix), `hair` (m,), `root` (m,) a root CV.
+    `weight` (m,) in [0, 1] how much its fix counts, `hair` (m,), `root` (m,) a root CV.
+    Level k = 2, 3, ... adds the points at odd multiples of 1 / 2^k, fading in as the segment grows
+    from 2^(k-2) to 2^(k-1) times `long` (so that none appears with a fix), up to SUBDIVISIONS levels.
     """
 
     def __init__(self, counts, x, long):
@@ -782,14 +784,21 @@ class _Hairs:
         last[self.first + counts - 1] = True
         mids = np.flatnonzero(~last)
         length = np.sqrt(((x[mids + 1] - x[mids]) ** 2).sum(axis=1))
-        fade = _smoothstep(length / long - 1.0) if long > 0 else np.ones(len(mids))
-        quarter = mids[fade > 0]
         cvs = np.arange(n)
-        self.ends = np.stack([np.concatenate([cvs, mids, quarter, quarter]),
-                              np.concatenate([cvs, mids + 1, quarter + 1, quarter + 1])])
-        self.t = np.concatenate([np.zeros(n), np.full(len(mids), 0.5), np.full(len(quarter), 0.25),
-                                 np.full(len(quarter), 0.75)])
-        self.weight = np.concatenate([np.ones(n + len(mids)), fade[fade > 0], fade[fade > 0]])
+        first, t, weight = [cvs, mids], [np.zeros(n), np.full(len(mids), 0.5)], [np.ones(n + len(mids))]
+        for level in range(2, SUBDIVISIONS + 1) if long > 0 else ():
+            fade = _smoothstep(length / (long * 2.0 ** (level - 2)) - 1.0)
+            on = fade > 0
+            if not on.any():
+                break  # longer segments have faded in every level before this one
+            k = 2 ** (level - 1)  # the new points: (2i + 1) / 2^level, i < k
+            first.append(np.repeat(mids[on], k))
+            t.append(np.tile((2.0 * np.arange(k) + 1.0) / 2.0 ** level, int(on.sum())))
+            weight.append(np.repeat(fade[on], k))
+        first = np.concatenate(first)
+        self.ends = np.stack([first, np.where(np.arange(len(first)) < n, first, first + 1)])
+        self.t = np.concatenate(t)
+        self.weight = np.concatenate(weight)
         self.hair = self.hair_of[self.ends[0]]
         self.root = np.concatenate([self.is_root, np.zeros(len(self.t) - n, dtype=bool)])
 
