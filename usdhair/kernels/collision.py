@@ -3,7 +3,7 @@
 Each render CV near a collider, each segment midpoint and (on long segments) more points between,
 gets a **target clearance** from its signed distance ``d`` to the surface (negative inside):
 ``d`` itself from ``offset + band`` on, eased below it (``clearance_target``: C1 in ``d``, never
-below ``offset + band / 4``). What falls short is moved, in order:
+below ``offset + band / 8``). What falls short is moved, in order:
 
 1. toward the hair's **guides**, dominant first, then the other two by barycentric weight, each
    from where the last left the hair: per sample the blend two straight-line steps give
@@ -34,7 +34,7 @@ from .geometry import bounds, normalize
 
 # Fixed, not axis-aligned: rays along it rarely graze the edges of axis-aligned (box) meshes.
 INSIDE_DIRECTION = normalize(np.array([0.5377, 0.6229, 0.5681]))
-EASE_FLOOR = -0.5  # the eased target is constant below offset + EASE_FLOOR * band (at offset + band / 4)
+EASE_FLOOR = -0.75  # the eased target is constant below offset + EASE_FLOOR * band, at offset + (1 + EASE_FLOOR) / 2 * band
 GUIDE_EASE = 0.25  # x band: how far a guide's carry must clear a target for the guide to take it fully
 SMOOTH_MAX_P = 8  # p of the p-norm that stands in for a max (which would kink where its argument changes)
 EFFICIENCY = 0.5  # a way to a carry that gains clearance at this fraction of its length (or more) is used fully
@@ -637,7 +637,7 @@ def colliding(points, counts, collider, offset, near_hairs=None):
 def clearance_target(sd, offset, band):
     """sd (n,) signed distance of a point -> (n,) the clearance the point is moved to.
 
-    With t = (sd - offset) / band: sd itself for t >= 1 (no fix), offset + band / 4 for
+    With t = (sd - offset) / band: sd itself for t >= 1 (no fix), offset + band / 8 for
     t <= EASE_FLOOR, and in between the quadratic that joins them with matching slopes, so the
     target and the fix (target - sd) are C1 in sd: the fix starts at zero with zero slope before
     contact and grows smoothly. band 0: max(sd, offset) (a kink at contact). sd inf (unmeasured,
@@ -857,6 +857,7 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
     ease = GUIDE_EASE * band
     limit = reach + ease  # every distance query measures this far
     knee = KNEE * ease
+    late = (1.0 + EASE_FLOOR) / 8.0 * band  # a quarter of the eased target's floor above offset
     hairs = np.flatnonzero(near(interp, counts, collider, reach))
     if len(hairs) == 0:
         return points, weight, stats
@@ -909,11 +910,11 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
         short = target[rows] - now[rows]
         relevance = _smoothstep(short / ease)
         start = hs.points(x, rows)
-        # The carry is clear: from 3/4 band inside to the target's floor (offset + band / 4) outside. A
+        # The carry is clear: from 7/8 band inside to the target's floor (offset + band / 8) outside. A
         # narrower window makes the hair's choice of guide swing with small changes in the carry; one
         # centred on offset took the share from carries that were still clear enough (shoulders: 12
         # pop points on 6 CVs, 4 on 2 with this one).
-        helps = _smoothstep((sg - offset) / max(band, ease) + 0.75)
+        helps = _smoothstep((sg - offset) / max(band, ease) + (1.0 - EASE_FLOOR) / 2.0)
         q = np.exp(np.bincount(hs.hair[rows], weights=np.log(np.maximum(1.0 - relevance * (1.0 - helps), 1e-300)),
                                minlength=H))
         omega = rest * q
@@ -958,19 +959,26 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
     if len(touched):
         rows = _ranges(hs.first[touched], hc[touched])
         xs = x[rows]
-        sub = _Hairs(hc[touched], xs, band)
-        sdx, _, outward = collider.signed_distance(sub.points(xs), limit)
-        live = np.flatnonzero(np.isfinite(sdx) & ~sub.root)  # samples beyond limit have nothing to aim at
-        aim = sdx[live] + (clearance_target(sdx[live], offset, band) - sdx[live]) * sub.weight[live]
-        sdx, outward = sdx[live], outward[live]
-        e0, e1 = sub.ends[:, live]
-        two = e0 != e1
+        start = xs.copy()
+
         for it in range(max(int(max_iterations), 1)):
+            if it < 2:
+                # The samples, again after the first round, which can stretch a segment many times over
+                # (two CVs pushed apart around a curved surface) past its samples. Each aims at the eased
+                # fix of where it was when the push started; samples then beyond limit aim at nothing.
+                sub = _Hairs(hc[touched], xs, band)
+                sd0, _, outward = collider.signed_distance(sub.points(start), limit)
+                live = np.flatnonzero(np.isfinite(sd0) & ~sub.root)
+                sdx, outward = sd0[live], outward[live]
+                aim = sdx + (clearance_target(sdx, offset, band) - sdx) * sub.weight[live]
+                e0, e1 = sub.ends[:, live]
+                two = e0 != e1
             if it:
                 sdx, _, outward = collider.signed_distance(sub.points(xs, live), limit)
             # The first round's is the eased fix itself; later rounds' round off where the aim is met, over
-            # a quarter of the knee (a wider rounding leaves samples short of their aim, within offset).
-            push = _ramp(aim - sdx, 0.25 * knee) if it else np.maximum(aim - sdx, 0.0)  # sdx inf: nothing
+            # a quarter of the target's floor above offset (a wider rounding leaves samples short of their
+            # aim, within offset).
+            push = _ramp(aim - sdx, late) if it else np.maximum(aim - sdx, 0.0)  # sdx inf: nothing
             if it:
                 push[push < SETTLED * ease] = 0.0  # a step, but too small to see: rounds stop when nothing is left
             if not (push > 0).any():
