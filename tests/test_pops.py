@@ -108,6 +108,49 @@ def test_folds_neither_spin_the_frames_nor_pop_the_hairs(pull_on):
     assert ratios[1] < 1.25 * ratios[0], ratios
 
 
+KINK = 4  # the squashed segment of `kinked`: from CV 4 to CV 5
+
+
+def kinked(roots, squash=0.0, tilt=0.0, turn=0.0):
+    """(n, CVS, 3) strands going up +z, then across +x, joined at CV 4 by a segment along the diagonal
+    (a 90-degree bend, as the character sample's guides bend over its shoulders). That segment is
+    shortened by `squash` (a fraction of its length) and tilted off the diagonal by `tilt` toward the
+    direction at angle `turn` around it; the strand above it moves with it, unturned."""
+    a = np.array([1.0, 0.0, 1.0]) / np.sqrt(2.0)
+    e1, e2 = np.array([-1.0, 0.0, 1.0]) / np.sqrt(2.0), np.array([0.0, 1.0, 0.0])
+    b = np.cos(tilt) * a + np.sin(tilt) * (np.cos(turn) * e1 + np.sin(turn) * e2)
+    k = np.arange(CVS)
+    pts = np.zeros((len(roots), CVS, 3))
+    pts[:, :KINK + 1, 2] = 0.5 * k[:KINK + 1]
+    pts[:, KINK + 1:] = (pts[:, KINK] + 0.5 * (1.0 - squash) * b)[:, None]
+    pts[:, KINK + 1:, 0] += 0.5 * (k[KINK + 1:] - KINK - 1)
+    return pts + roots[:, None, :]
+
+
+def test_a_squashed_segment_swinging_about_does_not_twist_the_frames_above_it():
+    """The character sample's clump pops: its guides, pushed against the shrugging shoulders (and
+    pulled toward their clump curves), squash a segment to a few percent of its rest length, and its
+    direction swings by tens of degrees a frame while the guide hardly moves. Carried by minimal
+    rotations through that direction, the frames above it twisted about the guide by the area of the
+    spherical triangle (direction below, the short segment's, direction above), and the hairs that
+    follow the guide swung around it (ratios of 17 and hundreds of pops here). A segment much
+    shorter than at rest now turns the frames only by as much as its length can say: no pops at 24
+    or at 96 frames a second."""
+    g = Groom(nx=4, ny=4, guide_cvs=CVS, hair_cvs=CVS, hairs=60, curl=0.0)
+    g.guides = kinked(g.guide_roots)
+    jitter = np.random.default_rng(0).normal(scale=0.05, size=(len(g.hair_roots), 1, 3)) * [1.0, 1.0, 0.0]
+    g.rest = (kinked(g.hair_roots) + jitter).reshape(-1, 3)
+    t = Transfer(g.guide_rest, g.guide_counts, g.rest, g.counts, g.triangles, g.hair_guides)
+    clumped = weights.onehot(np.repeat(weights.dominant_slot(g.bary), g.counts))
+    for frames in (24, 96):
+        s = np.sin(np.pi * np.arange(frames) / (frames - 1)) ** 2  # squashed to 1% and back
+        seq = [kinked(g.guide_roots, squash=0.99 * x, tilt=1.2 * x ** 8, turn=4.0 * np.pi * i / (frames - 1))
+               .reshape(-1, 3) for i, x in enumerate(s)]
+        report = temporal.pop_report(np.array([t.points(p, clumped) for p in seq]), np.array(seq))
+        assert report["pops"] == 0, report
+        assert report["ratio"] < 3.0, report
+
+
 # --- every control on smooth motion -------------------------------------------------------------
 
 def smooth_motion(g, frames):

@@ -15,6 +15,12 @@ a segment turns back on the one before (cos -> -1) and spins as the plane of a s
 bend swings; carried from rest, a bend or fold the guide already has at rest costs
 nothing, and only a segment turning ~180 degrees away from its rest direction *relative
 to its neighbour*, within one sample, is ill-conditioned (docs/overview.md, "Transfer").
+A segment squashed far below its rest length (a guide pushed against a collider, or pulled
+unevenly toward its clump curve) has a direction its few millimetres barely define, which can
+swing tens of degrees a frame while the guide hardly moves; carried through it by minimal
+rotations, the frames above it twist about the guide. Below SHORT x its rest length the
+segment is read together with the predicted tangent (scaled by up to SPAN x its rest length,
+smoothly in the length), so it turns the frames only by as much as its length can say.
 Everything is built from differences and dot products of this frame's points, so a rigid
 motion of the groom moves every frame by it, and the rest pose gives the rest frames.
 """
@@ -25,6 +31,8 @@ from numba import njit, prange
 from .geometry import normalize
 
 TABLE_ROWS = 12  # origin (3), tangent (3), normal (3), binormal (3)
+SHORT = 0.5  # a segment shorter than this fraction of its rest length ...
+SPAN = 0.5   # ... has the prediction, up to this fraction of its rest length, added to it (guide_table)
 
 
 def scalp_neighbors(roots, triangles):
@@ -160,10 +168,13 @@ class RestFrames:
     """
 
     def __init__(self, samples, root_frames):
+        samples = np.asarray(samples, dtype=np.float64)
         tan, nrm = transport(samples, np.asarray(root_frames, dtype=np.float64))
         self.frames = np.stack([tan, nrm, np.cross(tan, nrm)], axis=3)
         self.steps = np.zeros(tan.shape + (2,))
         self.steps[:, 1:] = np.einsum("gmai,gmak->gmik", self.frames[:, :-1], self.frames[:, 1:, :, :2])
+        self.lengths = np.zeros(tan.shape[:2])
+        self.lengths[:, 1:] = np.linalg.norm(samples[:, 1:] - samples[:, :-1], axis=2)
 
 
 def guide_table(samples, root_frames, rest, out_dtype=None):
@@ -174,11 +185,14 @@ def guide_table(samples, root_frames, rest, out_dtype=None):
     the rest pose the table holds the rest frames), out_dtype (default float64) ->
     table (12, G * M): rows 0-2 origin, 3-5 tangent, 6-8 normal, 9-11 binormal;
     column g * M + j is guide g at grid sample j. The tangent is the direction of the segment
-    arriving at the sample (the root frame's at the root).
+    arriving at the sample (the root frame's at the root), unless the segment is squashed (below).
 
     Carried from rest: sample j's frame is predicted as frame j-1 times the rest step from j-1 to
     j (that is, Q_{j-1} times its rest frame), then turned by the minimal rotation from the
-    predicted tangent to the segment's direction. Where the segment points (within 1e-9) straight
+    predicted tangent p to the segment's direction. A segment s shorter than SHORT x its rest
+    length L is read as s + k p, k = SPAN L (1 - x^2)^3 with x = |s| / (SHORT L) (C2 in |s|, 0 from
+    x = 1 up, so longer segments and the rest pose, where s is along p anyway, are unchanged): at
+    length 0 the frame keeps the prediction. Where that direction points (within 1e-9) straight
     back along the prediction there is no minimal rotation; the half turn about the predicted
     normal is used, so the frame is always defined. Compiled (numba, parallel over guides, float64
     arithmetic).
@@ -187,15 +201,17 @@ def guide_table(samples, root_frames, rest, out_dtype=None):
     root_frames = np.ascontiguousarray(root_frames, dtype=np.float64)
     G, M, _ = samples.shape
     table = np.empty((TABLE_ROWS, G * M), dtype=np.float64 if out_dtype is None else out_dtype)
-    _carried_table(samples, root_frames, np.ascontiguousarray(rest.steps, dtype=np.float64), table)
+    _carried_table(samples, root_frames, np.ascontiguousarray(rest.steps, dtype=np.float64),
+                   np.ascontiguousarray(rest.lengths, dtype=np.float64), SHORT, SPAN, table)
     return table
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _carried_table(samples, root_frames, steps, table):
+def _carried_table(samples, root_frames, steps, lengths, short, span, table):
     """The carried-from-rest table (see guide_table), computed in float64 and stored in table's dtype.
 
-    samples (G, M, 3), root_frames (G, 3, 3), steps (G, M, 3, 2) (RestFrames.steps), table (12, G*M)."""
+    samples (G, M, 3), root_frames (G, 3, 3), steps (G, M, 3, 2) and lengths (G, M) (RestFrames),
+    short, span (SHORT, SPAN), table (12, G*M)."""
     G, M = samples.shape[0], samples.shape[1]
     for g in prange(G):
         prev = np.empty((3, 3))
@@ -205,12 +221,6 @@ def _carried_table(samples, root_frames, steps, table):
         for j in range(M):
             col = g * M + j
             if j > 0:
-                sx = samples[g, j, 0] - samples[g, j - 1, 0]
-                sy = samples[g, j, 1] - samples[g, j - 1, 1]
-                sz = samples[g, j, 2] - samples[g, j - 1, 2]
-                length = np.sqrt(sx * sx + sy * sy + sz * sz)
-                if length > 0:  # a zero-length segment keeps the previous direction
-                    d[0], d[1], d[2] = sx / length, sy / length, sz / length
                 # Predicted tangent p and normal m: the previous frame times the rest step.
                 px = prev[0, 0] * steps[g, j, 0, 0] + prev[0, 1] * steps[g, j, 1, 0] + prev[0, 2] * steps[g, j, 2, 0]
                 py = prev[1, 0] * steps[g, j, 0, 0] + prev[1, 1] * steps[g, j, 1, 0] + prev[1, 2] * steps[g, j, 2, 0]
@@ -219,6 +229,21 @@ def _carried_table(samples, root_frames, steps, table):
                 my = prev[1, 0] * steps[g, j, 0, 1] + prev[1, 1] * steps[g, j, 1, 1] + prev[1, 2] * steps[g, j, 2, 1]
                 mz = prev[2, 0] * steps[g, j, 0, 1] + prev[2, 1] * steps[g, j, 1, 1] + prev[2, 2] * steps[g, j, 2, 1]
                 px, py, pz = _unit(px, py, pz, 1e-12)
+                # The segment, plus the prediction scaled by a length that grows from 0 (at or above
+                # short x its rest length) to span x its rest length (at length 0): a segment much
+                # shorter than at rest turns the frame only by as much as its length can say.
+                sx = samples[g, j, 0] - samples[g, j - 1, 0]
+                sy = samples[g, j, 1] - samples[g, j - 1, 1]
+                sz = samples[g, j, 2] - samples[g, j - 1, 2]
+                rest = lengths[g, j]
+                if rest > 0:
+                    x = np.sqrt(sx * sx + sy * sy + sz * sz) / (short * rest)
+                    if x < 1.0:
+                        k = span * rest * (1.0 - x * x) ** 3
+                        sx, sy, sz = sx + k * px, sy + k * py, sz + k * pz
+                length = np.sqrt(sx * sx + sy * sy + sz * sz)
+                if length > 0:  # a zero-length segment (at rest too) keeps the previous direction
+                    d[0], d[1], d[2] = sx / length, sy / length, sz / length
                 c = px * d[0] + py * d[1] + pz * d[2]
                 if c < -1.0 + 1e-9:  # straight back: the half turn about m keeps m
                     nx, ny, nz = mx, my, mz
