@@ -7,7 +7,7 @@ render motion, measured with kernels/temporal.py's pop_report.
 import numpy as np
 import pytest
 
-from conftest import Groom, edit, write_stage
+from conftest import Groom, edit, random_rigid, write_stage
 from pxr import Sdf, Usd, UsdGeom, Vt
 from usdhair import tokens
 from usdhair.kernels import pull, temporal, weights
@@ -127,6 +127,14 @@ def kinked(roots, squash=0.0, tilt=0.0, turn=0.0):
     return pts + roots[:, None, :]
 
 
+def kinked_groom():
+    g = Groom(nx=4, ny=4, guide_cvs=CVS, hair_cvs=CVS, hairs=60, curl=0.0)
+    g.guides = kinked(g.guide_roots)
+    jitter = np.random.default_rng(0).normal(scale=0.05, size=(len(g.hair_roots), 1, 3)) * [1.0, 1.0, 0.0]
+    g.rest = (kinked(g.hair_roots) + jitter).reshape(-1, 3)
+    return g
+
+
 def test_a_squashed_segment_swinging_about_does_not_twist_the_frames_above_it():
     """The character sample's clump pops: its guides, pushed against the shrugging shoulders (and
     pulled toward their clump curves), squash a segment to a few percent of its rest length, and its
@@ -136,10 +144,7 @@ def test_a_squashed_segment_swinging_about_does_not_twist_the_frames_above_it():
     follow the guide swung around it (ratios of 17 and hundreds of pops here). A segment much
     shorter than at rest now turns the frames only by as much as its length can say: no pops at 24
     or at 96 frames a second."""
-    g = Groom(nx=4, ny=4, guide_cvs=CVS, hair_cvs=CVS, hairs=60, curl=0.0)
-    g.guides = kinked(g.guide_roots)
-    jitter = np.random.default_rng(0).normal(scale=0.05, size=(len(g.hair_roots), 1, 3)) * [1.0, 1.0, 0.0]
-    g.rest = (kinked(g.hair_roots) + jitter).reshape(-1, 3)
+    g = kinked_groom()
     t = Transfer(g.guide_rest, g.guide_counts, g.rest, g.counts, g.triangles, g.hair_guides)
     clumped = weights.onehot(np.repeat(weights.dominant_slot(g.bary), g.counts))
     for frames in (24, 96):
@@ -149,6 +154,19 @@ def test_a_squashed_segment_swinging_about_does_not_twist_the_frames_above_it():
         report = temporal.pop_report(np.array([t.points(p, clumped) for p in seq]), np.array(seq))
         assert report["pops"] == 0, report
         assert report["ratio"] < 3.0, report
+
+
+def test_squashed_guides_keep_the_rest_pose_and_move_rigidly_with_the_groom():
+    """The squashed-segment reading is relative to rest and built from lengths and the carried
+    prediction: the rest pose is reproduced exactly, and squashed guides moved rigidly move the
+    hairs by the same rigid motion."""
+    g = kinked_groom()
+    t = Transfer(g.guide_rest, g.guide_counts, g.rest, g.counts, g.triangles, g.hair_guides)
+    w = np.ascontiguousarray(weights.per_cv(g.bary, g.counts), dtype=np.float32)
+    np.testing.assert_allclose(t.points(g.guide_rest, w), g.rest, atol=1e-5)
+    squashed = kinked(g.guide_roots, squash=0.97, tilt=0.9, turn=1.0).reshape(-1, 3)
+    R, shift = random_rigid()
+    np.testing.assert_allclose(t.points(squashed @ R.T + shift, w), t.points(squashed, w) @ R.T + shift, atol=1e-4)
 
 
 # --- every control on smooth motion -------------------------------------------------------------
