@@ -16,7 +16,7 @@ bend swings; carried from rest, a bend or fold the guide already has at rest cos
 nothing, and only a segment turning ~180 degrees away from its rest direction *relative
 to its neighbour*, within one sample, is ill-conditioned (docs/overview.md, "Transfer").
 A segment squashed far below its rest length (a guide pushed against a collider, or pulled
-unevenly toward its clump curve) has a direction its few millimetres barely define, which can
+unevenly toward its clump curve) has a direction its short length barely defines, which can
 swing tens of degrees a frame while the guide hardly moves; carried through it by minimal
 rotations, the frames above it twist about the guide. Below SHORT x its rest length the
 segment is read together with the predicted tangent (scaled by up to SPAN x its rest length,
