@@ -296,6 +296,73 @@ def test_signed_distance_non_positive_limit_measures_only_inside(sphere):
         assert np.isfinite(sd[ins]).all() and (sd[ins] < 0).all() and np.isinf(sd[~ins]).all()
 
 
+def unmemoized(col, p, limit):
+    """signed_distance as one query over all points, with no box cull and no memo: (sd, closest, outward)."""
+    boxes, right, first, count, corners, order = col._bvh()
+    n = len(p)
+    sd, cp, out = np.empty(n), np.empty((n, 3)), np.empty((n, 3))
+    collision._signed_kernel(p, col.inside(p), float(limit), boxes, right, first, count, corners, order, col._normals,
+                             col._corner_normals, max(col._edge, 1e-12 * col._scale), 1e-9 * col._scale,
+                             1e-12 * col._scale, sd, cp, out)
+    return sd, cp, out
+
+
+def bits(arrays):
+    return [np.ascontiguousarray(a).view(np.uint64) for a in arrays]
+
+
+def test_signed_distance_answers_each_point_alone_bit_for_bit(mesh_case, monkeypatch):
+    # However the points come (culled far from the boxes, asked again, in other batches, twice in one
+    # call, under other limits, through a memo that grows and starts over), each answer is the one
+    # query gives that point alone.
+    v, col, corners, lo, hi, tol = mesh_case
+    monkeypatch.setattr(collision, "MEMO_SLOTS", 1 << 13)  # small: the memo grows, fills and starts over
+    rng = np.random.default_rng(9)
+    size = (hi - lo).max()
+    on = corners[rng.integers(0, len(corners), 600)].mean(axis=1) + 1e-2 * size * rng.normal(size=(600, 3))
+    p = np.concatenate([rng.uniform(lo - 0.5 * size, hi + 0.5 * size, (3000, 3)), on, v[:20]])
+    limits = (0.05 * size, 0.3 * size, np.inf, 0.0, -1.0)
+    ref = {limit: unmemoized(col, p, limit) for limit in limits}
+    for limit in limits:
+        assert np.isfinite(ref[limit][0]).any() or limit <= 0
+    rays = col.rays
+    for limit in limits + limits[:2]:
+        for step in range(6):
+            rows = rng.choice(len(p), int(rng.integers(1, 6000)))  # repeats within a call too
+            got = col.signed_distance(p[rows], limit)
+            for a, b in zip(bits(got), bits(r[rows] for r in ref[limit])):
+                np.testing.assert_array_equal(a, b)
+    assert col.rays > rays
+    # Asking again for what was just answered costs no ray.
+    rows = rng.choice(len(p), 500, replace=False)
+    first = col.signed_distance(p[rows], limits[1])
+    rays = col.rays
+    again = col.signed_distance(p[rows[::-1]], limits[1])
+    assert col.rays == rays
+    for a, b in zip(bits(again), bits(r[::-1] for r in first)):
+        np.testing.assert_array_equal(a, b)
+    # A call with more points than the memo keeps still answers them all.
+    big = np.repeat(p, 3, axis=0)[: 1 << 13]
+    for a, b in zip(bits(col.signed_distance(big + 1e-9 * size, limits[1])), bits(unmemoized(col, big + 1e-9 * size,
+                                                                                             limits[1]))):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_signed_distance_far_points_cost_no_ray_or_query(sphere, monkeypatch):
+    col = Collider(*sphere)
+    p, r = random_points(2000, 2.0, 5.0, seed=10)
+    far = p[(np.abs(p - CENTRE) > 1.5).any(axis=1)]  # outside the box grown by the limit
+    assert len(far) > 1000
+
+    def no_query(*args, **kwargs):
+        raise AssertionError("points this far must not be queried")
+
+    monkeypatch.setattr(collision, "_signed_kernel", no_query)
+    rays = col.rays
+    sd, cp, out = col.signed_distance(far, 0.5)
+    assert np.isinf(sd).all() and not cp.any() and not out.any() and col.rays == rays
+
+
 def test_colliding_never_flags_a_root_by_crossing(sphere):
     col = Collider(*sphere)
     # Hair 0 ends above the sphere, hair 1 starts below it: the flat layout puts a segment

@@ -25,6 +25,8 @@ triangles) and bound checks are compiled (numba). Curves are flat, as USD stores
 ``points (N, 3)`` with ``counts (H,)`` CVs per hair.
 """
 
+import threading
+
 import numpy as np
 from embreex import mesh_construction, rtcore_scene
 from numba import njit, prange
@@ -45,6 +47,8 @@ SETTLED = 1e-2  # x the guide ease: a later round's push this small counts as no
 KNEE = 1.0  # x the guide ease: where a quantity is capped or clipped at zero, it is rounded off over this
 BVH_LEAF = 4  # most triangles in a leaf of a collider's bounding-volume hierarchy
 _FAR = 1e30  # "no tfar" in the collider's unit frame, finite in float32
+MEMO_SLOTS = 1 << 19  # most slots of a collider's signed-distance memo per limit (~40 MB); cleared when full
+MEMO_LIMITS = 4  # limits a collider keeps a memo for (the least recently used goes first)
 
 
 # --------------------------------------------------------------------------- compiled kernels
@@ -368,7 +372,105 @@ def _signed_kernel(points, inside, limit, boxes, right, first, count, corners, o
             outward[i, 0], outward[i, 1], outward[i, 2] = nx, ny, nz
 
 
+@njit(cache=True, nogil=True)
+def _memo_slot(keys, used, k0, k1, k2):
+    """The slot of the key (k0, k1, k2) (uint64: a point's coordinates, bit for bit) in an open-addressing
+    table keys (C, 3) uint64, used (C,) bool, C a power of two -> int: where it is, or the free slot
+    where it goes (used[slot] False). The table is never full (callers keep it at most half full)."""
+    mask = used.shape[0] - 1
+    h = k0 * np.uint64(0x9E3779B97F4A7C15) ^ k1 * np.uint64(0xC2B2AE3D27D4EB4F) ^ k2 * np.uint64(0x165667B19E3779F9)
+    h ^= h >> np.uint64(31)
+    j = np.int64(h & np.uint64(mask))
+    while used[j] and not (keys[j, 0] == k0 and keys[j, 1] == k1 and keys[j, 2] == k2):
+        j = (j + 1) & mask
+    return j
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _memo_lookup(points, bits, limit, root, lo, hi, keys, used, msd, mclosest, moutward, sd, closest, outward, todo):
+    """signed_distance's answers that need no query, and the points that do: points (n, 3) float64, bits
+    (n, 3) uint64 the same bit for bit, limit, root (6,) the BVH's root box, lo/hi (P, 3) part boxes,
+    the memo (keys, used, msd (C,), mclosest, moutward (C, 3)) -> sd (n,), closest, outward (n, 3)
+    (zeros on entry) for the points answered, todo (n,) bool for the others.
+
+    A point outside every part's box (never inside) with the root box no closer than limit gets what
+    the query would give it (sd inf, zeros) without one; a point the memo holds gets what it holds."""
+    n = points.shape[0]
+    b = limit * limit if limit > 0.0 else 0.0  # as _bvh_query's cap for points outside
+    for block in prange((n + _BLOCK - 1) // _BLOCK):
+        for i in range(block * _BLOCK, min(n, (block + 1) * _BLOCK)):
+            px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+            hit = _box_d2(px, py, pz, root[0], root[1], root[2], root[3], root[4], root[5]) < b
+            for p in range(lo.shape[0]):
+                if hit:
+                    break
+                hit = (lo[p, 0] <= px <= hi[p, 0] and lo[p, 1] <= py <= hi[p, 1] and lo[p, 2] <= pz <= hi[p, 2])
+            todo[i] = False
+            if not hit:
+                sd[i] = np.inf
+                continue
+            j = _memo_slot(keys, used, bits[i, 0], bits[i, 1], bits[i, 2])
+            if not used[j]:
+                todo[i] = True
+                continue
+            sd[i] = msd[j]
+            for c in range(3):
+                closest[i, c], outward[i, c] = mclosest[j, c], moutward[j, c]
+
+
+@njit(cache=True, nogil=True)
+def _memo_store(bits, rows, qsd, qclosest, qoutward, keys, used, msd, mclosest, moutward, store, sd, closest,
+                outward):
+    """Answers queried for points[rows] (qsd (r,), qclosest, qoutward (r, 3)) -> written to sd (n,),
+    closest, outward (n, 3) at rows and, when store, kept in the memo (see _memo_lookup) under bits (n, 3)
+    uint64 -> int: the number of keys added (a point twice in rows is kept once)."""
+    added = 0
+    for k in range(rows.shape[0]):
+        i = rows[k]
+        sd[i] = qsd[k]
+        for c in range(3):
+            closest[i, c], outward[i, c] = qclosest[k, c], qoutward[k, c]
+        if store:
+            j = _memo_slot(keys, used, bits[i, 0], bits[i, 1], bits[i, 2])
+            if not used[j]:
+                used[j] = True
+                added += 1
+                msd[j] = qsd[k]
+                for c in range(3):
+                    keys[j, c] = bits[i, c]
+                    mclosest[j, c], moutward[j, c] = qclosest[k, c], qoutward[k, c]
+    return added
+
+
+@njit(cache=True, nogil=True)
+def _memo_rehash(keys, used, msd, mclosest, moutward, nkeys, nused, nsd, nclosest, noutward):
+    """Every entry of one memo table (see _memo_lookup) moved into another, larger one (empty on entry)."""
+    for j in range(used.shape[0]):
+        if used[j]:
+            s = _memo_slot(nkeys, nused, keys[j, 0], keys[j, 1], keys[j, 2])
+            nused[s] = True
+            nsd[s] = msd[j]
+            for c in range(3):
+                nkeys[s, c], nclosest[s, c], noutward[s, c] = keys[j, c], mclosest[j, c], moutward[j, c]
+
+
 # --------------------------------------------------------------------------- the collider
+
+class _Memo:
+    """Signed-distance answers already given, per point (bit for bit), for one limit: an open-addressing
+    table of capacity C (a power of two), at most half full."""
+
+    def __init__(self, capacity):
+        self.keys = np.zeros((capacity, 3), dtype=np.uint64)
+        self.used = np.zeros(capacity, dtype=np.bool_)
+        self.sd = np.zeros(capacity)
+        self.closest = np.zeros((capacity, 3))
+        self.outward = np.zeros((capacity, 3))
+        self.count = 0
+
+    def arrays(self):
+        return self.keys, self.used, self.sd, self.closest, self.outward
+
 
 class Collider:
     """A triangle mesh for ray casts and distance queries, in world units.
@@ -415,6 +517,8 @@ class Collider:
         self._edge = float(np.sqrt((edges ** 2).sum(axis=2)).max(initial=0.0))  # the longest edge
         self._bvh_tree = None  # built on the first distance query
         self._corner_normals = None  # (T, 3, 3) in the BVH's leaf order, built with it
+        self._memos = {}  # limit -> _Memo: signed_distance's answers so far (the mesh never changes)
+        self._lock = threading.Lock()  # the memo is shared by the calls
 
     def _to_local(self, points):
         return np.ascontiguousarray((np.asarray(points, dtype=np.float64) - self._centre) / self._scale,
@@ -527,16 +631,66 @@ class Collider:
         Points outside that are no closer than limit to the surface get sd = inf and zeros,
         unmeasured (the BVH query stops there). A point the inside ray takes for inside whose
         closest point lies inside a facet, on that facet's outer side, is outside (a graze).
+
+        Each answer is a function of the point alone (bit for bit) and the limit: points outside
+        every part's box whose distance to the mesh's box is at least limit get sd = inf without a
+        ray or a query, and answers already given for the same point and limit come from a memo
+        (the collision pass asks again for the many samples a step leaves where they were).
         """
         points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         n = len(points)
-        sd, closest, outward = np.empty(n), np.empty((n, 3)), np.empty((n, 3))
-        if n:
-            boxes, right, first, count, corners, order = self._bvh()
-            _signed_kernel(points, self.inside(points), float(limit), boxes, right, first, count, corners, order,
-                           self._normals, self._corner_normals, max(self._edge, 1e-12 * self._scale),
-                           1e-9 * self._scale, 1e-12 * self._scale, sd, closest, outward)
+        sd, closest, outward = np.empty(n), np.zeros((n, 3)), np.zeros((n, 3))
+        if n == 0:
+            return sd, closest, outward
+        limit = float(limit)
+        boxes, right, first, count, corners, order = self._bvh()
+        bits = points.view(np.uint64)
+        todo = np.empty(n, dtype=np.bool_)
+        with self._lock:
+            memo = self._memos.pop(limit, None) or _Memo(1 << 12)
+            self._memos[limit] = memo  # the most recently used last
+            while len(self._memos) > MEMO_LIMITS:
+                del self._memos[next(iter(self._memos))]
+            _memo_lookup(points, bits, limit, boxes[0], self.part_lo, self.part_hi, *memo.arrays(), sd, closest,
+                         outward, todo)
+            rows = np.flatnonzero(todo)
+            if len(rows) == 0:
+                return sd, closest, outward
+            sub = points[rows]
+            m = len(rows)
+            qsd, qclosest, qoutward = np.empty(m), np.empty((m, 3)), np.empty((m, 3))
+            _signed_kernel(sub, self.inside(sub), limit, boxes, right, first, count, corners, order, self._normals,
+                           self._corner_normals, max(self._edge, 1e-12 * self._scale), 1e-9 * self._scale,
+                           1e-12 * self._scale, qsd, qclosest, qoutward)
+            memo = self._room(limit, memo, m)
+            store = memo is not None
+            if not store:
+                memo = _Memo(1)
+            memo.count += _memo_store(bits, rows, qsd, qclosest, qoutward, *memo.arrays(), store, sd, closest, outward)
         return sd, closest, outward
+
+    def _room(self, limit, memo, m):
+        """The memo for limit with room for m more answers: grown (twice as large, or more) while it
+        fits MEMO_SLOTS, else a new empty one; None when m alone is too many to keep."""
+        need = memo.count + m
+        if 2 * need <= len(memo.used):
+            return memo
+        if 2 * m > MEMO_SLOTS:
+            return None
+        size = len(memo.used)
+        while 2 * need > size and size < MEMO_SLOTS:
+            size *= 2
+        if 2 * need > size:  # full: start again (old answers are the least likely to be asked for again)
+            size = len(memo.used)
+            while 2 * m > size:
+                size *= 2
+            grown = _Memo(size)
+        else:
+            grown = _Memo(size)
+            _memo_rehash(*memo.arrays(), *grown.arrays())
+            grown.count = memo.count
+        self._memos[limit] = grown
+        return grown
 
     def within(self, points, offset):
         """points (n, 3), offset float -> (n,) bool: distance to the surface < offset (either side)."""
