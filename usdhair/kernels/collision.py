@@ -21,15 +21,16 @@ surface is); roots never move.
 Ray casting is embree (through embreex), in float32: each ``Collider`` maps its mesh and every
 query into a unit box around the mesh first, so float32 keeps its precision however far from
 the origin the mesh sits. Closest points (exact, through a bounding-volume hierarchy over the
-triangles) and bound checks are compiled (numba). Curves are flat, as USD stores them:
-``points (N, 3)`` with ``counts (H,)`` CVs per hair.
+triangles) and bound checks are compiled (numba); a collider answers a signed-distance query it
+has answered before (the same point, bit for bit, and limit) from a memo, without a ray or a
+BVH walk. Curves are flat, as USD stores them: ``points (N, 3)`` with ``counts (H,)`` CVs per hair.
 """
 
 import threading
 
 import numpy as np
 from embreex import mesh_construction, rtcore_scene
-from numba import njit, prange
+from numba import get_num_threads, njit, prange, set_num_threads
 
 from .curves import offsets
 from .geometry import bounds, normalize
@@ -48,7 +49,7 @@ KNEE = 1.0  # x the guide ease: where a quantity is capped or clipped at zero, i
 BVH_LEAF = 4  # most triangles in a leaf of a collider's bounding-volume hierarchy
 _FAR = 1e30  # "no tfar" in the collider's unit frame, finite in float32
 MEMO_SLOTS = 1 << 19  # most slots of a collider's signed-distance memo per limit (~40 MB); cleared when full
-MEMO_LIMITS = 4  # limits a collider keeps a memo for (the least recently used goes first)
+MEMO_LIMITS = 2  # limits a collider keeps a memo for (the least recently used goes first)
 
 
 # --------------------------------------------------------------------------- compiled kernels
@@ -276,6 +277,23 @@ def _bvh_query(points, s, e, inside, cap_in, cap_out, boxes, right, first, count
 
 
 _BLOCK = 256  # points per parallel task of the BVH queries
+_PARALLEL = 8  # blocks: a query on fewer points runs on the calling thread alone (waking the others costs more)
+
+
+class _Threads:
+    """with _Threads(n): numba kernels run on one thread when n points make fewer than _PARALLEL blocks."""
+
+    def __init__(self, n):
+        self.serial = n < _PARALLEL * _BLOCK
+
+    def __enter__(self):
+        if self.serial:
+            self.threads = get_num_threads()
+            set_num_threads(1)
+
+    def __exit__(self, *exc):
+        if self.serial:
+            set_num_threads(self.threads)
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -651,17 +669,19 @@ class Collider:
             self._memos[limit] = memo  # the most recently used last
             while len(self._memos) > MEMO_LIMITS:
                 del self._memos[next(iter(self._memos))]
-            _memo_lookup(points, bits, limit, boxes[0], self.part_lo, self.part_hi, *memo.arrays(), sd, closest,
-                         outward, todo)
+            with _Threads(n):
+                _memo_lookup(points, bits, limit, boxes[0], self.part_lo, self.part_hi, *memo.arrays(), sd, closest,
+                             outward, todo)
             rows = np.flatnonzero(todo)
             if len(rows) == 0:
                 return sd, closest, outward
             sub = points[rows]
             m = len(rows)
             qsd, qclosest, qoutward = np.empty(m), np.empty((m, 3)), np.empty((m, 3))
-            _signed_kernel(sub, self.inside(sub), limit, boxes, right, first, count, corners, order, self._normals,
-                           self._corner_normals, max(self._edge, 1e-12 * self._scale), 1e-9 * self._scale,
-                           1e-12 * self._scale, qsd, qclosest, qoutward)
+            with _Threads(m):
+                _signed_kernel(sub, self.inside(sub), limit, boxes, right, first, count, corners, order,
+                               self._normals, self._corner_normals, max(self._edge, 1e-12 * self._scale),
+                               1e-9 * self._scale, 1e-12 * self._scale, qsd, qclosest, qoutward)
             memo = self._room(limit, memo, m)
             store = memo is not None
             if not store:
