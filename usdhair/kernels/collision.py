@@ -277,14 +277,15 @@ def _bvh_query(points, s, e, inside, cap_in, cap_out, boxes, right, first, count
 
 
 _BLOCK = 256  # points per parallel task of the BVH queries
-_PARALLEL = 8  # blocks: a query on fewer points runs on the calling thread alone (waking the others costs more)
+_PARALLEL = 8 * _BLOCK  # points: a query on fewer runs on the calling thread alone (waking the others costs more)
+_PARALLEL_LOOKUP = 1 << 18  # points: the same for the memo's lookup (~1/50 of a query's work a point)
 
 
 class _Threads:
-    """with _Threads(n): numba kernels run on one thread when n points make fewer than _PARALLEL blocks."""
+    """with _Threads(n, least): numba kernels run on the calling thread alone when n < least."""
 
-    def __init__(self, n):
-        self.serial = n < _PARALLEL * _BLOCK
+    def __init__(self, n, least):
+        self.serial = n < least
 
     def __enter__(self):
         if self.serial:
@@ -669,7 +670,7 @@ class Collider:
             self._memos[limit] = memo  # the most recently used last
             while len(self._memos) > MEMO_LIMITS:
                 del self._memos[next(iter(self._memos))]
-            with _Threads(n):
+            with _Threads(n, _PARALLEL_LOOKUP):
                 _memo_lookup(points, bits, limit, boxes[0], self.part_lo, self.part_hi, *memo.arrays(), sd, closest,
                              outward, todo)
             rows = np.flatnonzero(todo)
@@ -678,7 +679,7 @@ class Collider:
             sub = points[rows]
             m = len(rows)
             qsd, qclosest, qoutward = np.empty(m), np.empty((m, 3)), np.empty((m, 3))
-            with _Threads(m):
+            with _Threads(m, _PARALLEL):
                 _signed_kernel(sub, self.inside(sub), limit, boxes, right, first, count, corners, order,
                                self._normals, self._corner_normals, max(self._edge, 1e-12 * self._scale),
                                1e-9 * self._scale, 1e-12 * self._scale, qsd, qclosest, qoutward)
