@@ -433,22 +433,25 @@ def _memo_lookup(points, bits, limit, root, lo, hi, keys, used, msd, mclosest, m
                 todo[i] = True
                 continue
             sd[i] = msd[j]
-            for c in range(3):
-                closest[i, c], outward[i, c] = mclosest[j, c], moutward[j, c]
+            if msd[j] != np.inf:  # else zeros, as closest and outward are
+                for c in range(3):
+                    closest[i, c], outward[i, c] = mclosest[j, c], moutward[j, c]
 
 
 @njit(cache=True, nogil=True)
 def _memo_store(bits, rows, qsd, qclosest, qoutward, keys, used, msd, mclosest, moutward, store, sd, closest,
                 outward):
     """Answers queried for points[rows] (qsd (r,), qclosest, qoutward (r, 3)) -> written to sd (n,),
-    closest, outward (n, 3) at rows and, when store, kept in the memo (see _memo_lookup) under bits (n, 3)
+    closest, outward (n, 3) (zeros on entry, and the rows of unmeasured points left so) at rows and, when store, kept in the memo (see _memo_lookup) under bits (n, 3)
     uint64 -> int: the number of keys added (a point twice in rows is kept once)."""
     added = 0
     for k in range(rows.shape[0]):
         i = rows[k]
         sd[i] = qsd[k]
-        for c in range(3):
-            closest[i, c], outward[i, c] = qclosest[k, c], qoutward[k, c]
+        measured = qsd[k] != np.inf  # else closest and outward are zeros, as the arrays are
+        if measured:
+            for c in range(3):
+                closest[i, c], outward[i, c] = qclosest[k, c], qoutward[k, c]
         if store:
             j = _memo_slot(keys, used, bits[i, 0], bits[i, 1], bits[i, 2])
             if not used[j]:
@@ -457,7 +460,8 @@ def _memo_store(bits, rows, qsd, qclosest, qoutward, keys, used, msd, mclosest, 
                 msd[j] = qsd[k]
                 for c in range(3):
                     keys[j, c] = bits[i, c]
-                    mclosest[j, c], moutward[j, c] = qclosest[k, c], qoutward[k, c]
+                    if measured:
+                        mclosest[j, c], moutward[j, c] = qclosest[k, c], qoutward[k, c]
     return added
 
 
