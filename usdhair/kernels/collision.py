@@ -438,30 +438,39 @@ def _memo_lookup(points, bits, limit, root, lo, hi, keys, used, msd, mclosest, m
                     closest[i, c], outward[i, c] = mclosest[j, c], moutward[j, c]
 
 
-@njit(cache=True, nogil=True)
-def _memo_store(bits, rows, qsd, qclosest, qoutward, keys, used, msd, mclosest, moutward, store, sd, closest,
-                outward):
+@njit(cache=True, nogil=True, parallel=True)
+def _scatter(rows, qsd, qclosest, qoutward, sd, closest, outward):
     """Answers queried for points[rows] (qsd (r,), qclosest, qoutward (r, 3)) -> written to sd (n,),
-    closest, outward (n, 3) (zeros on entry, and the rows of unmeasured points left so) at rows and, when store, kept in the memo (see _memo_lookup) under bits (n, 3)
-    uint64 -> int: the number of keys added (a point twice in rows is kept once)."""
+    closest, outward (n, 3) at rows; the closest and outward rows of unmeasured points (qsd inf) are
+    left as they are (zeros on entry)."""
+    r = rows.shape[0]
+    for block in prange((r + _BLOCK - 1) // _BLOCK):
+        for k in range(block * _BLOCK, min(r, (block + 1) * _BLOCK)):
+            i = rows[k]
+            sd[i] = qsd[k]
+            if qsd[k] != np.inf:
+                for c in range(3):
+                    closest[i, c], outward[i, c] = qclosest[k, c], qoutward[k, c]
+
+
+@njit(cache=True, nogil=True)
+def _memo_store(bits, rows, qsd, qclosest, qoutward, keys, used, msd, mclosest, moutward):
+    """Answers queried for points[rows] (qsd (r,), qclosest, qoutward (r, 3)) kept in the memo (see
+    _memo_lookup) under bits (n, 3) uint64 -> int: the number of keys added (a point twice in rows is
+    kept once)."""
     added = 0
     for k in range(rows.shape[0]):
         i = rows[k]
-        sd[i] = qsd[k]
-        measured = qsd[k] != np.inf  # else closest and outward are zeros, as the arrays are
-        if measured:
+        j = _memo_slot(keys, used, bits[i, 0], bits[i, 1], bits[i, 2])
+        if not used[j]:
+            used[j] = True
+            added += 1
+            msd[j] = qsd[k]
             for c in range(3):
-                closest[i, c], outward[i, c] = qclosest[k, c], qoutward[k, c]
-        if store:
-            j = _memo_slot(keys, used, bits[i, 0], bits[i, 1], bits[i, 2])
-            if not used[j]:
-                used[j] = True
-                added += 1
-                msd[j] = qsd[k]
+                keys[j, c] = bits[i, c]
+            if qsd[k] != np.inf:  # else zeros, as the table is
                 for c in range(3):
-                    keys[j, c] = bits[i, c]
-                    if measured:
-                        mclosest[j, c], moutward[j, c] = qclosest[k, c], qoutward[k, c]
+                    mclosest[j, c], moutward[j, c] = qclosest[k, c], qoutward[k, c]
     return added
 
 
@@ -687,27 +696,27 @@ class Collider:
                 _signed_kernel(sub, self.inside(sub), limit, boxes, right, first, count, corners, order,
                                self._normals, self._corner_normals, max(self._edge, 1e-12 * self._scale),
                                1e-9 * self._scale, 1e-12 * self._scale, qsd, qclosest, qoutward)
+            with _Threads(m, _PARALLEL):
+                _scatter(rows, qsd, qclosest, qoutward, sd, closest, outward)
             memo = self._room(limit, memo, m)
-            store = memo is not None
-            if not store:
-                memo = _Memo(1)
-            memo.count += _memo_store(bits, rows, qsd, qclosest, qoutward, *memo.arrays(), store, sd, closest, outward)
+            if memo is not None:
+                memo.count += _memo_store(bits, rows, qsd, qclosest, qoutward, *memo.arrays())
         return sd, closest, outward
 
     def _room(self, limit, memo, m):
-        """The memo for limit with room for m more answers: grown (twice as large, or more) while it
-        fits MEMO_SLOTS, else a new empty one; None when m alone is too many to keep."""
+        """The memo for limit with room for m more answers (at most half full after them): grown to a
+        quarter full, within MEMO_SLOTS, else a new one for the m alone; None when m alone is too many."""
         need = memo.count + m
         if 2 * need <= len(memo.used):
             return memo
         if 2 * m > MEMO_SLOTS:
             return None
         size = len(memo.used)
-        while 2 * need > size and size < MEMO_SLOTS:
+        while 4 * need > size and size < MEMO_SLOTS:  # a quarter full: a frame's calls rarely grow it twice
             size *= 2
         if 2 * need > size:  # full: start again (old answers are the least likely to be asked for again)
             size = len(memo.used)
-            while 2 * m > size:
+            while 4 * m > size and size < MEMO_SLOTS:
                 size *= 2
             grown = _Memo(size)
         else:
