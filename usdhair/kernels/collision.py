@@ -3,7 +3,7 @@
 Each render CV near a collider, each segment midpoint and (on long segments) more points between,
 gets a **target clearance** from its signed distance ``d`` to the surface (negative inside):
 ``d`` itself from ``offset + band`` on, eased below it (``clearance_target``: C1 in ``d``, never
-below ``offset + band / 8``). What falls short is moved, in order:
+below ``offset + band / 16``). What falls short is moved, in order:
 
 1. toward the hair's **guides**, dominant first, then the other two by barycentric weight, each
    from where the last left the hair: per sample the blend two straight-line steps give
@@ -37,10 +37,10 @@ from .geometry import bounds, normalize
 
 # Fixed, not axis-aligned: rays along it rarely graze the edges of axis-aligned (box) meshes.
 INSIDE_DIRECTION = normalize(np.array([0.5377, 0.6229, 0.5681]))
-EASE_FLOOR = -0.75  # the eased target is constant below offset + EASE_FLOOR * band, at offset + (1 + EASE_FLOOR) / 2 * band
+EASE_FLOOR = -0.875  # the eased target is constant below offset + EASE_FLOOR * band, at offset + (1 + EASE_FLOOR) / 2 * band
 GUIDE_EASE = 0.25  # x band: how far a guide's carry must clear a target for the guide to take it fully
 SMOOTH_MAX_P = 8  # p of the p-norm that stands in for a max (which would kink where its argument changes)
-EFFICIENCY = 0.5  # a way to a carry that gains clearance at this fraction of its length (or more) is used fully
+EFFICIENCY = 0.55  # a way to a carry that gains clearance at this fraction of its length (or more) is used fully
 APPROACH_STEPS = 2  # forward straight-line steps of a guide blend toward its target clearance
 SATURATE = 0.2  # blends reach 1 over this much beyond it, smoothly
 MIN_BAND = 1e-3  # x the collider's size: the band used when none is given
@@ -825,7 +825,7 @@ def colliding(points, counts, collider, offset, near_hairs=None):
 def clearance_target(sd, offset, band):
     """sd (n,) signed distance of a point -> (n,) the clearance the point is moved to.
 
-    With t = (sd - offset) / band: sd itself for t >= 1 (no fix), offset + band / 8 for
+    With t = (sd - offset) / band: sd itself for t >= 1 (no fix), offset + band / 16 for
     t <= EASE_FLOOR, and in between the quadratic that joins them with matching slopes, so the
     target and the fix (target - sd) are C1 in sd: the fix starts at zero with zero slope before
     contact and grows smoothly. band 0: max(sd, offset) (a kink at contact). sd inf (unmeasured,
@@ -1098,7 +1098,7 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
         short = target[rows] - now[rows]
         relevance = _smoothstep(short / ease)
         start = hs.points(x, rows)
-        # The carry is clear: from 7/8 band inside to the target's floor (offset + band / 8) outside. A
+        # The carry is clear: from 15/16 band inside to the target's floor (offset + band / 16) outside. A
         # narrower window makes the hair's choice of guide swing with small changes in the carry; one
         # centred on offset took the share from carries that were still clear enough (shoulders: 12
         # pop points on 6 CVs, 4 on 2 with this one).
@@ -1150,9 +1150,9 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
         start = xs.copy()
 
         for it in range(max(int(max_iterations), 1)):
-            if it < 2:
-                # The samples, again after the first round, which can stretch a segment many times over
-                # (two CVs pushed apart around a curved surface) past its samples. Each aims at the eased
+            if it < 3:
+                # The samples, again after the first and the second round, which can stretch a segment many
+                # times over (two CVs pushed apart around a curved surface) past its samples. Each aims at the eased
                 # fix of where it was when the push started; samples then beyond limit aim at nothing.
                 sub = _Hairs(hc[touched], xs, band)
                 sd0, _, outward = collider.signed_distance(sub.points(start), limit)
