@@ -34,11 +34,13 @@ def hairpin(roots, width=0.15, height=2.0, turn=0.0, tilt=0.0):
     return pts
 
 
-def folded_groom():
+def shaped_groom(shape):
+    """A 4 x 4 grid of guides and 60 hairs in the rest shape `shape(roots) -> (n, CVS, 3)`, the hairs
+    jittered sideways."""
     g = Groom(nx=4, ny=4, guide_cvs=CVS, hair_cvs=CVS, hairs=60, curl=0.0)
-    g.guides = hairpin(g.guide_roots)
+    g.guides = shape(g.guide_roots)
     jitter = np.random.default_rng(0).normal(scale=0.05, size=(len(g.hair_roots), 1, 3)) * [1.0, 1.0, 0.0]
-    g.rest = (hairpin(g.hair_roots) + jitter).reshape(-1, 3)
+    g.rest = (shape(g.hair_roots) + jitter).reshape(-1, 3)
     return g
 
 
@@ -91,7 +93,7 @@ def test_folds_neither_spin_the_frames_nor_pop_the_hairs(pull_on):
     hairs that follow those guides alone move as smoothly as the guides, at 24 and at 96 frames a
     second. (The frames transported along the current curve alone spun up to 10x faster than any
     guide segment turned and gave ratios of 15-19 and hundreds of pops here.)"""
-    g = folded_groom()
+    g = shaped_groom(hairpin)
     t = Transfer(g.guide_rest, g.guide_counts, g.rest, g.counts, g.triangles, g.hair_guides)
     clumped = weights.onehot(np.repeat(weights.dominant_slot(g.bary), g.counts))
     ratios = []
@@ -127,14 +129,6 @@ def kinked(roots, squash=0.0, tilt=0.0, turn=0.0):
     return pts + roots[:, None, :]
 
 
-def kinked_groom():
-    g = Groom(nx=4, ny=4, guide_cvs=CVS, hair_cvs=CVS, hairs=60, curl=0.0)
-    g.guides = kinked(g.guide_roots)
-    jitter = np.random.default_rng(0).normal(scale=0.05, size=(len(g.hair_roots), 1, 3)) * [1.0, 1.0, 0.0]
-    g.rest = (kinked(g.hair_roots) + jitter).reshape(-1, 3)
-    return g
-
-
 def test_a_squashed_segment_swinging_about_does_not_twist_the_frames_above_it():
     """The character sample's clump pops: its guides, pushed against the shrugging shoulders (and
     pulled toward their clump curves), squash a segment to a few percent of its rest length, and its
@@ -144,7 +138,7 @@ def test_a_squashed_segment_swinging_about_does_not_twist_the_frames_above_it():
     follow the guide swung around it (ratios of 17 and hundreds of pops here). A segment much
     shorter than at rest now turns the frames only by as much as its length can say: no pops at 24
     or at 96 frames a second."""
-    g = kinked_groom()
+    g = shaped_groom(kinked)
     t = Transfer(g.guide_rest, g.guide_counts, g.rest, g.counts, g.triangles, g.hair_guides)
     clumped = weights.onehot(np.repeat(weights.dominant_slot(g.bary), g.counts))
     for frames in (24, 96):
@@ -160,7 +154,7 @@ def test_squashed_guides_keep_the_rest_pose_and_move_rigidly_with_the_groom():
     """The squashed-segment reading is relative to rest and built from lengths and the carried
     prediction: the rest pose is reproduced exactly, and squashed guides moved rigidly move the
     hairs by the same rigid motion."""
-    g = kinked_groom()
+    g = shaped_groom(kinked)
     t = Transfer(g.guide_rest, g.guide_counts, g.rest, g.counts, g.triangles, g.hair_guides)
     w = np.ascontiguousarray(weights.per_cv(g.bary, g.counts), dtype=np.float32)
     np.testing.assert_allclose(t.points(g.guide_rest, w), g.rest, atol=1e-5)
