@@ -259,33 +259,24 @@ class PrimResolver:
     def _collide(self, frame, table, points):
         """Move colliding render CVs out of the colliders (kernels.collision), in place.
 
-        Only hairs whose box reaches a collider (grown by offset + band) go to the kernel; it asks
-        for carries by a hair's guides (dominant first) on the CVs it needs them for."""
+        The kernel's first test picks the hairs that may need a fix; it asks for carries by a hair's
+        guides (dominant first) on the CVs of those alone."""
         c, t = self.colliders, self.transfer
         collider = c.at(frame)
         self.collision_weight = np.zeros(len(points), dtype=np.float32)
-        rays = collider.rays
-        near = collision.near(points, self.counts, collider, c.offset + c.band)
-        self.collisions = {"frame": frame, "prim": str(self.path), "hairs_near": int(near.sum()), "hairs_colliding": 0,
-                           "before": 0, "after": 0, "unresolved": 0, "iterations": 0, "rays": 0}
-        if near.any():
-            cvs = np.flatnonzero(np.repeat(near, self.counts))
-            ranks = np.argsort(-self.bary[:, cvs], axis=0, kind="stable")  # (3, n) slots, dominant first
+        starts = curves.offsets(self.counts)
 
-            def carry(rank, rows):
-                sel = cvs[rows]
-                frac = None if t.lookup.frac is None else t.lookup.frac[sel]
-                onehot = (np.arange(3)[:, None] == ranks[rank, rows][None, :]).astype(np.float32)
-                return interpolation.transfer(table, interpolation.Lookup(np.ascontiguousarray(t.lookup.rows[:, sel]),
-                                                                          frac),
-                                              np.ascontiguousarray(t.offsets[:, :, sel]), onehot)
+        def carry(rank, rows):
+            hair = np.searchsorted(starts, rows, side="right") - 1
+            slot = np.argsort(-self._bary_hair[hair], axis=1, kind="stable")[:, rank]  # dominant first
+            frac = None if t.lookup.frac is None else t.lookup.frac[rows]
+            onehot = (np.arange(3)[:, None] == slot[None, :]).astype(np.float32)
+            return interpolation.transfer(table, interpolation.Lookup(np.ascontiguousarray(t.lookup.rows[:, rows]), frac),
+                                          np.ascontiguousarray(t.offsets[:, :, rows]), onehot)
 
-            fixed, weight, stats = collision.resolve(points[cvs], carry, self.counts[near], t.render_u[cvs], collider,
-                                                     c.offset, c.band, c.falloff, c.max_iterations)
-            points[cvs] = fixed
-            self.collision_weight[cvs] = weight
-            self.collisions.update({k: int(v) for k, v in stats.items()})
-        self.collisions["rays"] = collider.rays - rays
+        stats = collision.resolve_into(points, self.collision_weight, carry, self.counts, t.render_u, collider,
+                                       c.offset, c.band, c.falloff, c.max_iterations)
+        self.collisions = {"frame": frame, "prim": str(self.path), **{k: int(v) for k, v in stats.items()}}
         return points
 
 

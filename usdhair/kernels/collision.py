@@ -51,6 +51,9 @@ BVH_LEAF = 4  # most triangles in a leaf of a collider's bounding-volume hierarc
 _FAR = 1e30  # "no tfar" in the collider's unit frame, finite in float32
 MEMO_SLOTS = 1 << 19  # most slots of a collider's signed-distance memo per limit (~40 MB); cleared when full
 MEMO_LIMITS = 2  # limits a collider keeps a memo for (the least recently used goes first)
+BAND_POINTS = 1 << 23  # most lattice points of a collider's narrow band (32 MB of float32)
+BAND_PAD = 1.0 / 8.0  # x the band's lattice step: how far its trilinear distances are trusted (a smooth surface's error is far less)
+ROOT_RISE = 0.5  # the fix asks no hair to rise from its root more steeply than this (sin 30 degrees) above the surface
 
 
 # --------------------------------------------------------------------------- compiled kernels
@@ -487,6 +490,165 @@ def _memo_rehash(keys, used, msd, mclosest, moutward, nkeys, nused, nsd, ncloses
                 nkeys[s, c], nclosest[s, c], noutward[s, c] = keys[j, c], mclosest[j, c], moutward[j, c]
 
 
+# --------------------------------------------------------------------------- the narrow band
+
+@njit(cache=True, nogil=True, parallel=True)
+def _band_kernel(corners, lo, h, nb, dist):
+    """Unsigned distances from the lattice lo + h (i, j, k) to the triangles corners (T, 3, 3), for the
+    lattice points within nb of some triangle -> dist (nx, ny, nz) float32 (nb on entry; left nb elsewhere)."""
+    T = corners.shape[0]
+    nx, ny, nz = dist.shape
+    dims = (nx, ny, nz)
+    tlo = np.empty((T, 3), dtype=np.int64)
+    thi = np.empty((T, 3), dtype=np.int64)
+    for t in range(T):
+        for a in range(3):
+            mn = min(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a]) - nb
+            mx = max(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a]) + nb
+            tlo[t, a] = max(int(np.ceil((mn - lo[a]) / h)), 0)
+            thi[t, a] = min(int(np.floor((mx - lo[a]) / h)), dims[a] - 1)
+    for k in prange(nz):  # one z-slice per task: no two tasks write the same lattice point
+        pz = lo[2] + k * h
+        for t in range(T):
+            if k < tlo[t, 2] or k > thi[t, 2]:
+                continue
+            for i in range(tlo[t, 0], thi[t, 0] + 1):
+                px = lo[0] + i * h
+                for j in range(tlo[t, 1], thi[t, 1] + 1):
+                    py = lo[1] + j * h
+                    qx, qy, qz = _closest_on_triangle(px, py, pz, corners[t, 0, 0], corners[t, 0, 1], corners[t, 0, 2],
+                                                      corners[t, 1, 0], corners[t, 1, 1], corners[t, 1, 2],
+                                                      corners[t, 2, 0], corners[t, 2, 1], corners[t, 2, 2])
+                    d = np.sqrt((qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2)
+                    if d < dist[i, j, k]:
+                        dist[i, j, k] = d
+
+
+@njit(cache=True, nogil=True)
+def _flood_outside(dist, nb, outside):
+    """outside (nx, ny, nz) bool (False on entry) -> True at the lattice points with dist >= nb reached from the
+    lattice's boundary through such points: two neighbours no closer than nb (> h / 2) to the surface have no
+    surface between them, so these are all outside a closed mesh whose bounds the lattice contains."""
+    nx, ny, nz = dist.shape
+    queue = np.empty(nx * ny * nz, dtype=np.int32)
+    tail = 0
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                if (i == 0 or j == 0 or k == 0 or i == nx - 1 or j == ny - 1 or k == nz - 1) and dist[i, j, k] >= nb:
+                    outside[i, j, k] = True
+                    queue[tail] = (i * ny + j) * nz + k
+                    tail += 1
+    head = 0
+    while head < tail:
+        q = queue[head]
+        head += 1
+        i, r = q // (ny * nz), q % (ny * nz)
+        j, k = r // nz, r % nz
+        for di, dj, dk in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)):
+            a, b, c = i + di, j + dj, k + dk
+            if 0 <= a < nx and 0 <= b < ny and 0 <= c < nz and not outside[a, b, c] and dist[a, b, c] >= nb:
+                outside[a, b, c] = True
+                queue[tail] = (a * ny + b) * nz + c
+                tail += 1
+
+
+@njit(cache=True, nogil=True)
+def _trilinear(grid, lo, h, px, py, pz, far):
+    """grid (nx, ny, nz) values at lo + h (i, j, k), trilinear at (px, py, pz); far outside the lattice."""
+    nx, ny, nz = grid.shape
+    fx, fy, fz = (px - lo[0]) / h, (py - lo[1]) / h, (pz - lo[2]) / h
+    if not (0.0 <= fx < nx - 1 and 0.0 <= fy < ny - 1 and 0.0 <= fz < nz - 1):
+        return far
+    i, j, k = int(fx), int(fy), int(fz)
+    x, y, z = fx - i, fy - j, fz - k
+    c00 = grid[i, j, k] * (1.0 - x) + grid[i + 1, j, k] * x
+    c10 = grid[i, j + 1, k] * (1.0 - x) + grid[i + 1, j + 1, k] * x
+    c01 = grid[i, j, k + 1] * (1.0 - x) + grid[i + 1, j, k + 1] * x
+    c11 = grid[i, j + 1, k + 1] * (1.0 - x) + grid[i + 1, j + 1, k + 1] * x
+    return (c00 * (1.0 - y) + c10 * y) * (1.0 - z) + (c01 * (1.0 - y) + c11 * y) * z
+
+
+@njit(cache=True, nogil=True)
+def _target(sd, offset, band):
+    """clearance_target for one finite sd (band > 0)."""
+    t = (sd - offset) / band
+    if t >= 1.0:
+        return sd
+    tc = min(max(t, EASE_FLOOR), 1.0)
+    return offset + band * (tc + (1.0 - tc) ** 2 / (2.0 * (1.0 - EASE_FLOOR)))
+
+
+@njit(cache=True, nogil=True)
+def _wants(e, root, s, offset, band, knee, pad):
+    """A sample at estimated clearance e, arc length s from a root at estimated clearance root: may its target
+    (clearance_target, capped as _root_capped does) lie above e, within pad?"""
+    if e >= offset + band + pad:
+        return False
+    a, b = _target(e, offset, band), root + ROOT_RISE * s
+    g = max(knee - abs(a - b), 0.0) / knee
+    return min(a, b) - g * g * knee / 4.0 - e > -pad
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _candidates_kernel(points, starts, counts, u, falloff, grid, lo, h, far, offset, band, knee, pad, first, last):
+    """The first test per hair, on the narrow band's trilinear distances (grid, lo, h; far beyond it), of the samples
+    _Hairs makes (every CV, every segment's midpoint and, on long segments, the points between; long = band): ->
+    first[h], last[h] the CVs (offsets within the hair) of the window the exact pass must see: from falloff (in u)
+    and one CV before the first CV or segment with a sample that may want a fix (_wants; a root that may collide
+    counts) to as far after the last; -1 when none does. A segment whose ends read clearances e0, e1 is skipped
+    when (e0 + e1 - sqrt(3) length) / 2 (the least trilinear distance along it) leaves no room for a fix."""
+    for hh in prange(len(counts)):
+        s0, n = starts[hh], counts[hh]
+        lo_cv, hi_cv = -1, -1
+        if n > 0:
+            root = _trilinear(grid, lo, h, points[s0, 0], points[s0, 1], points[s0, 2], far)
+            if root < offset + pad:
+                lo_cv, hi_cv = 0, 0
+            arc = 0.0
+            e0 = root
+            for j in range(n):
+                i = s0 + j
+                if j > 0 and _wants(e0, root, arc, offset, band, knee, pad):
+                    if lo_cv < 0:
+                        lo_cv = j
+                    hi_cv = j
+                if j == n - 1:
+                    break
+                dx, dy, dz = points[i + 1, 0] - points[i, 0], points[i + 1, 1] - points[i, 1], points[i + 1, 2] - points[i, 2]
+                length = np.sqrt(dx * dx + dy * dy + dz * dz)
+                e1 = _trilinear(grid, lo, h, points[i + 1, 0], points[i + 1, 1], points[i + 1, 2], far)
+                if 0.5 * (e0 + e1 - np.sqrt(3.0) * length) < offset + band + pad:
+                    hit = False
+                    level, k = 1, 1  # level 1: the midpoint; level L >= 2: 2^(L-1) points at odd multiples of 1 / 2^L
+                    while level <= SUBDIVISIONS and not hit:
+                        if level >= 2 and length <= band * 2.0 ** (level - 2):
+                            break  # this level has not faded in yet
+                        for m in range(k):
+                            t = (2.0 * m + 1.0) / (2.0 * k)
+                            e = _trilinear(grid, lo, h, points[i, 0] + t * dx, points[i, 1] + t * dy,
+                                           points[i, 2] + t * dz, far)
+                            if _wants(e, root, arc + t * length, offset, band, knee, pad):
+                                hit = True
+                                break
+                        level += 1
+                        k *= 2
+                    if hit:
+                        if lo_cv < 0:
+                            lo_cv = j
+                        hi_cv = j + 1
+                arc += length
+                e0 = e1
+            if lo_cv >= 0:
+                a, b = u[s0 + lo_cv] - falloff, u[s0 + hi_cv] + falloff
+                while lo_cv > 0 and u[s0 + lo_cv] > a:
+                    lo_cv -= 1
+                while hi_cv < n - 1 and u[s0 + hi_cv] < b:
+                    hi_cv += 1
+                lo_cv, hi_cv = max(lo_cv - 1, 0), min(hi_cv + 1, n - 1)
+        first[hh], last[hh] = lo_cv, hi_cv
+
+
 # --------------------------------------------------------------------------- the collider
 
 class _Memo:
@@ -552,6 +714,8 @@ class Collider:
         self._corner_normals = None  # (T, 3, 3) in the BVH's leaf order, built with it
         self._memos = {}  # limit -> _Memo: signed_distance's answers so far (the mesh never changes)
         self._lock = threading.Lock()  # the memo is shared by the calls
+        self._closed = None  # closed() on first use
+        self._bands = {}  # reach -> band(reach), built on first use
 
     def _to_local(self, points):
         return np.ascontiguousarray((np.asarray(points, dtype=np.float64) - self._centre) / self._scale,
@@ -622,6 +786,50 @@ class Collider:
             facing = hits["Ng"] @ INSIDE_DIRECTION.astype(np.float32)
             out[box[cast]] = (hits["geomID"] >= 0) & ((facing < 0) if self.flip else (facing > 0))
         return out
+
+    def closed(self):
+        """True when every edge is shared by exactly two triangles, once each way (a closed, consistently
+        wound surface: what the narrow band's inside-outside fill needs)."""
+        if self._closed is None:
+            t = self.triangles
+            edges = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+            key = edges[:, 0] * (len(self.vertices) + 1) + edges[:, 1]
+            back = edges[:, 1] * (len(self.vertices) + 1) + edges[:, 0]
+            self._closed = bool(len(np.unique(key)) == len(key) and np.isin(back, key).all())
+        return self._closed
+
+    def band(self, reach):
+        """The narrow band around the surface for the first test of the collision pass, or None for a mesh
+        that is not closed: (grid (nx, ny, nz) float32 signed distances at lo + h (i, j, k), clamped to
+        +-nb; lo (3,); h; nb). h = reach / 2 (coarser if the lattice would pass BAND_POINTS points); the
+        lattice covers the bounds grown by nb + h, nb = reach + 2 h, so every point within reach + h of the
+        surface reads a trilinear distance from exact values. Built on first use per reach."""
+        reach = float(reach)
+        if reach not in self._bands:
+            self._bands[reach] = self._build_band(reach) if self.closed() else None
+        return self._bands[reach]
+
+    def _build_band(self, reach):
+        size = self._hi - self._lo
+        h = max(reach, 1e-6 * self._scale) / 2.0
+        while np.prod(np.floor((size + 2.0 * (reach + 3.0 * h)) / h) + 2.0) > BAND_POINTS:
+            h *= 1.25
+        nb = reach + 2.0 * h
+        lo = self._lo - (nb + h)
+        dims = tuple(int(d) for d in np.floor((size + 2.0 * (nb + h)) / h) + 2)
+        dist = np.full(dims, nb, dtype=np.float32)
+        _band_kernel(self._corners, lo, h, nb, dist)
+        outside = np.zeros(dims, dtype=np.bool_)
+        _flood_outside(dist, np.float32(nb), outside)
+        near = np.flatnonzero(dist < nb)
+        ijk = np.stack(np.unravel_index(near, dims), axis=1)
+        flat = dist.reshape(-1)
+        rays = self.rays  # the band is the collider's own setup, not a query's cost
+        flat[near] = np.where(self.inside(lo + h * ijk), -flat[near], flat[near])
+        self.rays = rays
+        far = dist >= nb
+        dist[far & ~outside] = -nb
+        return dist, lo, h, nb
 
     def _bvh(self):
         """(boxes, right, first, count, corners in leaf order, order): the BVH over the triangles
@@ -771,6 +979,32 @@ def near(points, counts, collider, offset):
     return out
 
 
+def candidates(points, counts, u, collider, offset, band, falloff):
+    """The first test of the collision pass, per hair: points (N, 3), counts (H,), u (N,) normalized arc length,
+    offset, band > 0, falloff -> (hairs (h,) int64 whose samples (see _Hairs) may want a fix: within
+    offset + band of the surface past what their root allows (_root_capped), or a root that may collide;
+    first, count (h,) int64 each one's window: the CVs first .. first + count - 1 (offsets within the hair) that
+    hold those samples and falloff beyond them, the only ones the fix can move).
+
+    One compiled pass over the CVs reading the collider's narrow band (Collider.band: trilinear distances,
+    trusted within BAND_PAD lattice steps); the windows go to the exact queries. A collider that is not closed
+    has no band: every hair whose box comes within offset + band of its bounds is a candidate, whole."""
+    points = np.ascontiguousarray(points)
+    counts = np.asarray(counts, dtype=np.int64)
+    reach = offset + band
+    grid = collider.band(reach)
+    if grid is None:
+        hairs = np.flatnonzero(near(points, counts, collider, reach))
+        return hairs, np.zeros(len(hairs), dtype=np.int64), counts[hairs]
+    g, lo, h, nb = grid
+    first, last = np.empty(len(counts), dtype=np.int64), np.empty(len(counts), dtype=np.int64)
+    if len(counts):
+        _candidates_kernel(points, offsets(counts)[:-1], counts, np.ascontiguousarray(u), float(falloff), g, lo, h,
+                           nb, float(offset), float(band), KNEE * GUIDE_EASE * band, BAND_PAD * h, first, last)
+    hairs = np.flatnonzero(first >= 0)
+    return hairs, first[hairs], last[hairs] - first[hairs] + 1
+
+
 def _ranges(starts, counts):
     """starts (h,), counts (h,) -> flat indices of all CVs of those hairs, hair by hair."""
     counts = np.asarray(counts, dtype=np.int64)
@@ -837,6 +1071,14 @@ def clearance_target(sd, offset, band):
     t = (sd - offset) / band
     tc = np.clip(t, EASE_FLOOR, 1.0)
     return np.where(t >= 1.0, sd, offset + band * (tc + (1.0 - tc) ** 2 / (2.0 * (1.0 - EASE_FLOOR))))
+
+
+def _root_capped(target, root_sd, arc, knee):
+    """target (m,) clearances wanted at samples arc (m,) along their hairs from roots at clearance root_sd (m,;
+    inf: unmeasured) -> (m,) target no higher than root_sd + ROOT_RISE * arc, rounded off over knee (C1): a hair
+    leaving a scalp inside the band is not pushed off it, nor made to rise from it more steeply than ROOT_RISE."""
+    cap = root_sd + ROOT_RISE * arc
+    return np.where(np.isfinite(cap), _softmin(target, np.where(np.isfinite(cap), cap, 0.0), knee), target)
 
 
 def _smoothstep(x):
@@ -990,6 +1232,15 @@ class _Hairs:
         self.hair = self.hair_of[self.ends[0]]
         self.root = np.concatenate([self.is_root, np.zeros(len(self.t) - n, dtype=bool)])
 
+    def arc(self, x):
+        """x (n, 3) the CVs -> (m,) each sample's arc length from its hair's root along x."""
+        seg = np.zeros(self.n)
+        seg[1:] = np.sqrt(((x[1:] - x[:-1]) ** 2).sum(axis=1))
+        seg[self.is_root] = 0.0
+        along = np.cumsum(seg)
+        along -= np.repeat(along[self.first], self.counts)
+        return (1.0 - self.t) * along[self.ends[0]] + self.t * along[self.ends[1]]
+
     def points(self, x, rows=None):
         """x (n, 3) values at the CVs -> (m, 3) at the samples (those of `rows` only when given)."""
         rows = np.arange(len(self.t)) if rows is None else np.asarray(rows, dtype=np.int64)
@@ -1025,44 +1276,53 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
         hairs_colliding; eased samples (CVs and segment midpoints) within offset + band; dominant /
         other_guides CVs blended toward each; surface CVs pushed; iterations of the surface push; rays).
 
-    Hairs whose box misses every collider part grown by offset + band come out bit-identical,
-    with weight 0. Every step is a smooth function of this frame's geometry (no choice is a
+    Only the hairs `candidates` names are fixed (every other one comes out bit-identical, with
+    weight 0). Every step is a smooth function of this frame's geometry (no choice is a
     step, no loop runs until something holds), so the fix is C1 in the collider's position where
     the distance to the surface is, and needs no state from other frames.
     """
-    interp = np.asarray(interp)
+    points = np.array(interp, dtype=np.float32)
+    weight = np.zeros(len(points), dtype=np.float32)
+    stats = resolve_into(points, weight, carry, counts, u, collider, offset, band, falloff, max_iterations)
+    return points, weight, stats
+
+
+def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.25, max_iterations=8):
+    """resolve, in place: points (N, 3) float32 the interpolated CVs, fixed where the pass moves them; weight (N,)
+    float32, zeros on entry, the collision weight written where it moves them -> the stats dict. Arrays of the
+    candidate hairs' size only (plus the first test's (H,) flags)."""
     counts = np.asarray(counts, dtype=np.int64)
-    u = np.asarray(u, dtype=np.float64)
     offset = float(offset)
     band = max(float(band), MIN_BAND * collider._scale)  # 0: as small as clears float32 noise
-    N = len(interp)
-    points = np.array(interp, dtype=np.float32)
-    weight = np.zeros(N, dtype=np.float32)
-    stats = {"before": 0, "after": 0, "unresolved": 0, "hairs_colliding": 0, "eased": 0, "dominant": 0,
-             "other_guides": 0, "surface": 0, "iterations": 0, "rays": 0}
+    stats = {"before": 0, "after": 0, "unresolved": 0, "hairs_near": 0, "hairs_colliding": 0, "eased": 0,
+             "dominant": 0, "other_guides": 0, "surface": 0, "iterations": 0, "rays": 0}
     rays0 = collider.rays
     reach = offset + band
     ease = GUIDE_EASE * band
     limit = reach + ease  # every distance query measures this far
     knee = KNEE * ease
     late = (1.0 + EASE_FLOOR) / 8.0 * band  # a quarter of the eased target's floor above offset
-    hairs = np.flatnonzero(near(interp, counts, collider, reach))
+    hairs, win0, hc = candidates(points, counts, u, collider, offset, band, falloff)
+    stats["hairs_near"] = int(len(hairs))
     if len(hairs) == 0:
-        return points, weight, stats
-    hc = counts[hairs]
-    cv = _ranges(offsets(counts)[:-1][hairs], hc)  # the near hairs' CVs, hair by hair
-    a = interp[cv].astype(np.float64)
-    uc = u[cv]
-    hs = _Hairs(hc, a, band)
+        return stats
+    cv = _ranges(offsets(counts)[:-1][hairs] + win0, hc)  # the candidates' windows' CVs, hair by hair
+    a = points[cv].astype(np.float64)
+    uc = np.asarray(u, dtype=np.float64)[cv]
+    hs = _Hairs(hc, a, band)  # a window's first CV stays where it is (a root, or falloff from every fix)
     n, H = hs.n, len(hairs)
+    at_root = np.repeat(win0 == 0, hc)  # CVs of windows that start at the hair's root
 
     sd, _, _ = collider.signed_distance(hs.points(a), limit)
     cross = _arriving_crossings(a, hs.is_root, collider)
     hard = (sd[:n] < offset) | cross
-    stats["before"] = int(hard.sum())
+    stats["before"] += int(hard.sum())
     stats["hairs_colliding"] = int(len(np.unique(hs.hair_of[hard])))
     measured = np.isfinite(sd)
-    target = np.where(measured, clearance_target(np.where(measured, sd, 0.0), offset, band), np.inf)
+    root_sd = np.where((win0 == 0)[hs.hair], sd[hs.first[hs.hair]], np.inf)  # caps the target (_root_capped)
+    arc = hs.arc(a)
+    target = np.where(measured, _root_capped(clearance_target(np.where(measured, sd, 0.0), offset, band), root_sd,
+                                             arc, knee), np.inf)
     deficit = np.where(measured, target - np.where(measured, sd, 0.0), 0.0) * hs.weight
     target = np.where(measured, sd + deficit, target)
     wanted = np.flatnonzero((deficit > 0) & ~hs.root)
@@ -1158,7 +1418,9 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
                 sd0, _, outward = collider.signed_distance(sub.points(start), limit)
                 live = np.flatnonzero(np.isfinite(sd0) & ~sub.root)
                 sdx, outward = sd0[live], outward[live]
-                aim = sdx + (clearance_target(sdx, offset, band) - sdx) * sub.weight[live]
+                roots = np.where((win0[touched] == 0)[sub.hair[live]], sd0[sub.first[sub.hair[live]]], np.inf)
+                capped = _root_capped(clearance_target(sdx, offset, band), roots, sub.arc(start)[live], knee)
+                aim = sdx + (capped - sdx) * sub.weight[live]
                 e0, e1 = sub.ends[:, live]
                 two = e0 != e1
             if it:
@@ -1195,11 +1457,11 @@ def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.
         rows = _ranges(hs.first[touched], hc[touched])
         sdx, _, _ = collider.signed_distance(x[rows], limit)
         bad[rows] = (sdx < offset) | _arriving_crossings(x[rows], hs.is_root[rows], collider)
-    stats["after"] = int(bad.sum())
-    stats["unresolved"] = int((bad & hs.is_root).sum())
+    stats["after"] += int(bad.sum())
+    stats["unresolved"] += int((bad & hs.is_root & at_root).sum())
     stats["rays"] = collider.rays - rays0
     changed = np.flatnonzero(np.bincount(hs.hair_of, weights=w, minlength=H) > 0)
     rows = _ranges(hs.first[changed], hc[changed])
     points[cv[rows]] = x[rows].astype(np.float32)
     weight[cv[rows]] = w[rows].astype(np.float32)
-    return points, weight, stats
+    return stats
