@@ -3,7 +3,8 @@
 Every Mesh targeted by hair:colliders, or under a targeted prim, is brought into the
 render prim's space each frame (animated points and animated transforms alike),
 fan-triangulated, and handed to the collision kernel as one collider with one bound box
-per mesh. The embree scene is rebuilt only when the colliders moved since the previous frame.
+per mesh. The embree scene is rebuilt only when the colliders changed shape since the previous frame (a
+translation moves the previous one).
 """
 
 import numpy as np
@@ -103,6 +104,7 @@ class Colliders:
         """The kernel Collider at `frame`; the previous frame's when nothing moved."""
         vertices, triangles = self.geometry(frame)
         key = (vertices.tobytes(), triangles.shape)
-        if key != self._key:
-            self._key, self._collider = key, collision.Collider(vertices, triangles, parts=self.parts)
+        if key != self._key:  # a collider that only translated keeps its scene, hierarchy and narrow band
+            moved = self._collider.translated(vertices) if self._collider is not None else None
+            self._key, self._collider = key, moved or collision.Collider(vertices, triangles, parts=self.parts)
         return self._collider

@@ -26,6 +26,7 @@ has answered before (the same point, bit for bit, and limit) from a memo, withou
 BVH walk. Curves are flat, as USD stores them: ``points (N, 3)`` with ``counts (H,)`` CVs per hair.
 """
 
+import copy
 import threading
 
 import numpy as np
@@ -280,6 +281,7 @@ def _bvh_query(points, s, e, inside, cap_in, cap_out, boxes, right, first, count
         near[i, 0], near[i, 1], near[i, 2] = bx, by, bz
 
 
+_NO_BAND = np.zeros((1, 1, 1), dtype=np.float32)
 _BLOCK = 256  # points per parallel task of the BVH queries
 _PARALLEL = 8 * _BLOCK  # points: a query on fewer runs on the calling thread alone (waking the others costs more)
 _PARALLEL_LOOKUP = 1 << 18  # points: the same for the memo's lookup (~1/50 of a query's work a point)
@@ -410,14 +412,17 @@ def _memo_slot(keys, used, k0, k1, k2):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _memo_lookup(points, bits, limit, root, lo, hi, keys, used, msd, mclosest, moutward, sd, closest, outward, todo):
+def _memo_lookup(points, bits, limit, root, lo, hi, grid, glo, h, far, trust, keys, used, msd, mclosest, moutward, sd,
+                 closest, outward, todo):
     """signed_distance's answers that need no query, and the points that do: points (n, 3) float64, bits
     (n, 3) uint64 the same bit for bit, limit, root (6,) the BVH's root box, lo/hi (P, 3) part boxes,
-    the memo (keys, used, msd (C,), mclosest, moutward (C, 3)) -> sd (n,), closest, outward (n, 3)
-    (zeros on entry) for the points answered, todo (n,) bool for the others.
+    the narrow band (grid, glo, h, far; far -inf: none) and how far it is trusted, the memo (keys, used,
+    msd (C,), mclosest, moutward (C, 3)) -> sd (n,), closest, outward (n, 3) (zeros on entry) for the
+    points answered, todo (n,) bool for the others.
 
-    A point outside every part's box (never inside) with the root box no closer than limit gets what
-    the query would give it (sd inf, zeros) without one; a point the memo holds gets what it holds."""
+    A point outside every part's box (never inside) with the root box no closer than limit, or whose band
+    distance is at least limit + trust, gets what the query would give it (sd inf, zeros) without one; a
+    point the memo holds gets what it holds."""
     n = points.shape[0]
     b = limit * limit if limit > 0.0 else 0.0  # as _bvh_query's cap for points outside
     for block in prange((n + _BLOCK - 1) // _BLOCK):
@@ -428,6 +433,8 @@ def _memo_lookup(points, bits, limit, root, lo, hi, keys, used, msd, mclosest, m
                 if hit:
                     break
                 hit = (lo[p, 0] <= px <= hi[p, 0] and lo[p, 1] <= py <= hi[p, 1] and lo[p, 2] <= pz <= hi[p, 2])
+            if hit and _trilinear(grid, glo, h, px, py, pz, far) >= limit + trust:
+                hit = False
             todo[i] = False
             if not hit:
                 sd[i] = np.inf
@@ -787,6 +794,27 @@ class Collider:
             out[box[cast]] = (hits["geomID"] >= 0) & ((facing < 0) if self.flip else (facing > 0))
         return out
 
+    def translated(self, vertices):
+        """This collider moved to `vertices` (V, 3), when that is a translation of its own (to 1e-9 of its size),
+        sharing its ray-tracing scene, hierarchy and narrow band (moved along); else None."""
+        vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+        if vertices.shape != self.vertices.shape:
+            return None
+        delta = vertices[0] - self.vertices[0]
+        if np.abs(vertices - self.vertices - delta).max(initial=0.0) > 1e-9 * self._scale:
+            return None
+        new = copy.copy(self)
+        new.vertices = vertices
+        new.part_lo, new.part_hi = self.part_lo + delta, self.part_hi + delta
+        new._lo, new._hi, new._centre = self._lo + delta, self._hi + delta, self._centre + delta
+        new._corners = self._corners + delta
+        if self._bvh_tree is not None:
+            boxes, right, first, count, corners, order = self._bvh_tree
+            new._bvh_tree = (boxes + np.concatenate([delta, delta]), right, first, count, corners + delta, order)
+        new._bands = {k: None if b is None else (b[0], b[1] + delta, b[2], b[3]) for k, b in self._bands.items()}
+        new._memos, new._lock = {}, threading.Lock()
+        return new
+
     def closed(self):
         """True when every edge is shared by exactly two triangles, once each way (a closed, consistently
         wound surface: what the narrow band's inside-outside fill needs)."""
@@ -892,9 +920,11 @@ class Collider:
             self._memos[limit] = memo  # the most recently used last
             while len(self._memos) > MEMO_LIMITS:
                 del self._memos[next(iter(self._memos))]
+            band = next((b for b in self._bands.values() if b is not None), None)
+            grid, glo, h, far = band if band is not None else (_NO_BAND, self._lo, 1.0, -np.inf)
             with _Threads(n, _PARALLEL_LOOKUP):
-                _memo_lookup(points, bits, limit, boxes[0], self.part_lo, self.part_hi, *memo.arrays(), sd, closest,
-                             outward, todo)
+                _memo_lookup(points, bits, limit, boxes[0], self.part_lo, self.part_hi, grid, glo, h, far,
+                             BAND_PAD * h, *memo.arrays(), sd, closest, outward, todo)
             rows = np.flatnonzero(todo)
             if len(rows) == 0:
                 return sd, closest, outward
