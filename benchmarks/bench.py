@@ -1340,6 +1340,9 @@ def main(argv=None):
                    help="only the farm figures: 1 process vs a local Dask cluster of 2 workers (wall, CPU, "
                         "per-chunk setup) over --farm-frames frames in 2 chunks")
     p.add_argument("--farm-frames", type=int, default=12, help="frames for --farm (default 12)")
+    p.add_argument("--collision-head", action="store_true",
+                   help="only the collision-cost figures: the head as collider and the shoulders, with and without "
+                        "(benchmarks/collision_head.py; --hairs, --json, --tmpdir apply)")
     args = p.parse_args(argv)
     args.stage_frames = max(args.stage_frames, 40, args.frames)
     args.stage_frames_start = 1
@@ -1347,6 +1350,12 @@ def main(argv=None):
         p.error("counts must be positive and CV counts at least 2")
     if args.farm:
         farm_bench(args)
+        return 0
+    if args.collision_head:
+        import collision_head  # beside this file
+        res = collision_head.run(args.hairs, pops=args.pops, folder=args.tmpdir)
+        if args.json:
+            Path(args.json).write_text(json.dumps(res, indent=1) + "\n")
         return 0
     bench(args)
     return 0

@@ -624,3 +624,80 @@ def test_near_excludes_far_hairs(sphere):
     rays = col.rays
     colliding(interp[-32:], counts[-1:], col, 0.0)
     assert col.rays == rays  # a far hair costs no rays
+
+
+def hairs_out_of_sphere(n, radius=1.0, lift=0.02, length=0.6, cvs=12, seed=4):
+    """n straight hairs rooted lift above a sphere of radius `radius` (at CENTRE), growing along its normal:
+    (points (n*cvs, 3) float32, counts, u)."""
+    rng = np.random.default_rng(seed)
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    s = np.linspace(0.0, length, cvs)
+    pts = CENTRE + d[:, None, :] * (radius + lift + s[None, :, None])
+    return pts.reshape(-1, 3).astype(np.float32), np.full(n, cvs), np.tile(s / length, n)
+
+
+def test_hairs_rising_from_a_scalp_inside_the_band_are_left_alone(sphere):
+    # The head as collider: every root sits inside the band, every hair box touches the sphere. Hairs that
+    # rise from their roots are no candidates (no ray, no query) and come out bit-identical.
+    col = Collider(*sphere)
+    interp, counts, u = hairs_out_of_sphere(200)
+    rays = col.rays
+    pts, w, stats = run(interp, interp + 0.3, counts, u, col, offset=0.0, band=0.1)
+    assert stats["hairs_near"] == 0 and col.rays == rays
+    assert (pts == interp).all() and (w == 0).all() and stats["before"] == 0
+
+
+def test_the_first_test_keeps_every_hair_the_exact_pass_would_fix(sphere, monkeypatch):
+    # Hairs around the sphere, some cutting into it, some rising from roots in the band, some far: the pass
+    # with the narrow band's first test gives what it gives with every hair near the sphere treated whole.
+    col = Collider(*sphere)
+    rng = np.random.default_rng(5)
+    x0, y0 = rng.uniform(-1.3, 1.3, 120), rng.uniform(-1.3, 1.3, 120)
+    interp, clumped, counts, u = hairs_over_sphere(x0, y0)
+    rising, rcounts, ru = hairs_out_of_sphere(60, cvs=32)
+    interp, clumped = np.concatenate([interp, rising]), np.concatenate([clumped, rising + 0.2])
+    counts, u = np.concatenate([counts, rcounts]), np.concatenate([u, ru])
+    pts, w, stats = run(interp, clumped, counts, u, col, offset=0.0, band=0.1)
+    assert stats["before"] > 0 and stats["after"] == 0
+    whole = Collider(*sphere)
+    monkeypatch.setattr(whole, "band", lambda reach: None)
+    ref, wref, sref = run(interp, clumped, counts, u, whole, offset=0.0, band=0.1)
+    assert sref["hairs_near"] > stats["hairs_near"]
+    for key in ("before", "after", "unresolved", "hairs_colliding"):
+        assert stats[key] == sref[key]
+    np.testing.assert_allclose(pts, ref, atol=1e-6)
+    np.testing.assert_allclose(w, wref, atol=1e-6)
+
+
+def test_the_narrow_band_reads_the_signed_distance(sphere):
+    col = Collider(*sphere)
+    grid, lo, h, nb = col.band(0.1)
+    p, r = random_points(2000, 0.5, 1.5)
+    exact = col.signed_distance(p)[0]
+    est = np.array([collision._trilinear(grid, lo, h, *q, nb) for q in p])
+    inner = np.abs(exact) < 0.1 + h
+    assert inner.sum() > 100
+    np.testing.assert_allclose(est[inner], exact[inner], atol=collision.BAND_PAD * h)
+    assert (est[~inner & (exact > 0)] > 0.1).all() and (est[~inner & (exact < 0)] < -0.1).all()
+    v, f = box([0, 0, 0], [1, 1, 1])
+    assert Collider(v, f).band(0.1) is not None and Collider(v, f[2:]).band(0.1) is None  # open: no band
+
+
+def test_a_translated_collider_answers_as_one_built_there(sphere):
+    v, f = sphere
+    col = Collider(v, f)
+    p, _ = random_points(500, 0.8, 1.3)
+    col.signed_distance(p, 0.2)
+    col.band(0.2)
+    delta = np.array([0.3, -0.2, 0.1])
+    moved = col.translated(v + delta)
+    fresh = Collider(v + delta, f)
+    for a, b in zip(moved.signed_distance(p, 0.2), fresh.signed_distance(p, 0.2)):
+        np.testing.assert_allclose(a, b, atol=1e-9)
+    np.testing.assert_array_equal(moved.inside(p), fresh.inside(p))
+    np.testing.assert_array_equal(moved.crossing(p[:-1], p[1:]), fresh.crossing(p[:-1], p[1:]))
+    assert moved.band(0.2)[1] == pytest.approx(col.band(0.2)[1] + delta)
+    bent = v.copy()
+    bent[0] += 0.01
+    assert col.translated(bent) is None
