@@ -202,18 +202,19 @@ def case(name, stage_path, prim_path, frames, repeat, rss, profile):
     return out
 
 
-def run(hairs=100_000, frames=5, repeat=2, shoulders=True, pops=False, rss=True, profile=False, folder=None):
+def run(hairs=100_000, frames=5, repeat=2, shoulders=True, pops=False, rss=True, profile=False, folder=None,
+        head=True):
     """The collision-cost figures (see the module docstring) -> dict; prints a short table."""
     from usdhair import sample
 
     res = {"hairs": hairs}
     with tempfile.TemporaryDirectory(dir=folder) as tmp:
         tmp = Path(tmp)
-        head = build_head(tmp, hairs)
-        picks = [int(f) for f in np.linspace(8, 40, frames).round()]
-        res["head"] = case(f"head case ({hairs:,} hairs x 32, head sphere)", head, HAIR_PATH, picks, repeat, rss,
-                           profile)
-        print_rows(res["head"])
+        if head:
+            picks = [int(f) for f in np.linspace(8, 40, frames).round()]
+            res["head"] = case(f"head case ({hairs:,} hairs x 32, head sphere)", build_head(tmp, hairs), HAIR_PATH,
+                               picks, repeat, rss, profile)
+            print_rows(res["head"])
         if shoulders or pops:
             sh = sample.build_shoulders(tmp / "shoulders")
         if shoulders:
@@ -249,6 +250,7 @@ def main(argv=None):
     p.add_argument("--hairs", type=int, default=100_000, help="render hairs of the head case (default 100,000)")
     p.add_argument("--frames", type=int, default=5, help="frames timed per case (default 5)")
     p.add_argument("--repeat", type=int, default=2, help="times each frame is timed (default 2)")
+    p.add_argument("--head", action=argparse.BooleanOptionalAction, default=True)
     p.add_argument("--shoulders", action=argparse.BooleanOptionalAction, default=True)
     p.add_argument("--pops", action="store_true", help="also the shoulders' pops over frames 1-48")
     p.add_argument("--rss", action=argparse.BooleanOptionalAction, default=True,
@@ -259,7 +261,8 @@ def main(argv=None):
     args = p.parse_args(argv)
     if min(args.hairs, args.frames, args.repeat) < 1:
         p.error("--hairs, --frames and --repeat must be positive")
-    res = run(args.hairs, args.frames, args.repeat, args.shoulders, args.pops, args.rss, args.profile, args.tmpdir)
+    res = run(args.hairs, args.frames, args.repeat, args.shoulders, args.pops, args.rss, args.profile, args.tmpdir,
+              args.head)
     res["environment"] = bench.environment()
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1) + "\n")

@@ -16,7 +16,13 @@ below ``offset + band / 16``). What falls short is moved, in order:
 
 No step is a choice or a loop until something holds, and every cap or clip at zero is rounded
 off, so the fix is a smooth function of this frame's geometry (C1 where the distance to the
-surface is); roots never move.
+surface is); roots never move, and no target asks more than the root's clearance plus ROOT_RISE
+times the arc length from it.
+
+The cost follows the hairs near the surface: a first test (``candidates``, one compiled pass over
+the CVs) reads each sample's distance from the collider's narrow band (``Collider.band``: a lattice
+of signed distances around the surface, trilinear), and only the windows of the hairs that may want
+a fix go to the exact queries and the steps above.
 
 Ray casting is embree (through embreex), in float32: each ``Collider`` maps its mesh and every
 query into a unit box around the mesh first, so float32 keeps its precision however far from
@@ -433,7 +439,7 @@ def _memo_lookup(points, bits, limit, root, lo, hi, grid, glo, h, far, trust, ke
                 if hit:
                     break
                 hit = (lo[p, 0] <= px <= hi[p, 0] and lo[p, 1] <= py <= hi[p, 1] and lo[p, 2] <= pz <= hi[p, 2])
-            if hit and _trilinear(grid, glo, h, px, py, pz, far) >= limit + trust:
+            if hit and _estimate(grid, glo, h, px, py, pz, far, far, far - 0.5 * np.sqrt(3.0) * h - trust) >= limit + trust:
                 hit = False
             todo[i] = False
             if not hit:
@@ -577,6 +583,19 @@ def _trilinear(grid, lo, h, px, py, pz, far):
 
 
 @njit(cache=True, nogil=True)
+def _estimate(grid, lo, h, px, py, pz, far, clamp, quick):
+    """_trilinear, except that a point whose nearest lattice point reads clamp (as far out as the band measures)
+    gets quick, a lower bound of its distance, from that one read."""
+    nx, ny, nz = grid.shape
+    fx, fy, fz = (px - lo[0]) / h, (py - lo[1]) / h, (pz - lo[2]) / h
+    if not (0.0 <= fx < nx - 1 and 0.0 <= fy < ny - 1 and 0.0 <= fz < nz - 1):
+        return far
+    if grid[int(fx + 0.5), int(fy + 0.5), int(fz + 0.5)] >= clamp:
+        return quick
+    return _trilinear(grid, lo, h, px, py, pz, far)
+
+
+@njit(cache=True, nogil=True)
 def _target(sd, offset, band):
     """clearance_target for one finite sd (band > 0)."""
     t = (sd - offset) / band
@@ -603,13 +622,15 @@ def _candidates_kernel(points, starts, counts, u, falloff, grid, lo, h, far, off
     _Hairs makes (every CV, every segment's midpoint and, on long segments, the points between; long = band): ->
     first[h], last[h] the CVs (offsets within the hair) of the window the exact pass must see: from falloff (in u)
     and one CV before the first CV or segment with a sample that may want a fix (_wants; a root that may collide
-    counts) to as far after the last; -1 when none does. A segment whose ends read clearances e0, e1 is skipped
-    when (e0 + e1 - sqrt(3) length) / 2 (the least trilinear distance along it) leaves no room for a fix."""
+    counts) to as far after the last; -1 when none does. A segment whose ends read clearances e0, e1 (each trusted
+    within pad; _estimate's lower bound where the band is clamped) is skipped when (e0 + e1 - length) / 2 - 2 pad,
+    the least clearance along it, leaves no room for a fix."""
+    quick = far - 0.5 * np.sqrt(3.0) * h - pad  # a point whose nearest lattice point is clamped is at least this far
     for hh in prange(len(counts)):
         s0, n = starts[hh], counts[hh]
         lo_cv, hi_cv = -1, -1
         if n > 0:
-            root = _trilinear(grid, lo, h, points[s0, 0], points[s0, 1], points[s0, 2], far)
+            root = _estimate(grid, lo, h, points[s0, 0], points[s0, 1], points[s0, 2], far, far, quick)
             if root < offset + pad:
                 lo_cv, hi_cv = 0, 0
             arc = 0.0
@@ -624,8 +645,8 @@ def _candidates_kernel(points, starts, counts, u, falloff, grid, lo, h, far, off
                     break
                 dx, dy, dz = points[i + 1, 0] - points[i, 0], points[i + 1, 1] - points[i, 1], points[i + 1, 2] - points[i, 2]
                 length = np.sqrt(dx * dx + dy * dy + dz * dz)
-                e1 = _trilinear(grid, lo, h, points[i + 1, 0], points[i + 1, 1], points[i + 1, 2], far)
-                if 0.5 * (e0 + e1 - np.sqrt(3.0) * length) < offset + band + pad:
+                e1 = _estimate(grid, lo, h, points[i + 1, 0], points[i + 1, 1], points[i + 1, 2], far, far, quick)
+                if 0.5 * (e0 + e1 - length) - 2.0 * pad < offset + band + pad:
                     hit = False
                     level, k = 1, 1  # level 1: the midpoint; level L >= 2: 2^(L-1) points at odd multiples of 1 / 2^L
                     while level <= SUBDIVISIONS and not hit:
@@ -633,8 +654,8 @@ def _candidates_kernel(points, starts, counts, u, falloff, grid, lo, h, far, off
                             break  # this level has not faded in yet
                         for m in range(k):
                             t = (2.0 * m + 1.0) / (2.0 * k)
-                            e = _trilinear(grid, lo, h, points[i, 0] + t * dx, points[i, 1] + t * dy,
-                                           points[i, 2] + t * dz, far)
+                            e = _estimate(grid, lo, h, points[i, 0] + t * dx, points[i, 1] + t * dy,
+                                          points[i, 2] + t * dz, far, far, quick)
                             if _wants(e, root, arc + t * length, offset, band, knee, pad):
                                 hit = True
                                 break
@@ -830,8 +851,9 @@ class Collider:
         """The narrow band around the surface for the first test of the collision pass, or None for a mesh
         that is not closed: (grid (nx, ny, nz) float32 signed distances at lo + h (i, j, k), clamped to
         +-nb; lo (3,); h; nb). h = reach / 2 (coarser if the lattice would pass BAND_POINTS points); the
-        lattice covers the bounds grown by nb + h, nb = reach + 2 h, so every point within reach + h of the
-        surface reads a trilinear distance from exact values. Built on first use per reach."""
+        lattice covers the bounds grown by nb + h, nb = reach + 3 h, so every point within reach + h of the
+        surface reads a trilinear distance from exact values, and one whose nearest lattice point is clamped
+        is farther than reach + 2 h. Built on first use per reach."""
         reach = float(reach)
         if reach not in self._bands:
             self._bands[reach] = self._build_band(reach) if self.closed() else None
@@ -840,9 +862,9 @@ class Collider:
     def _build_band(self, reach):
         size = self._hi - self._lo
         h = max(reach, 1e-6 * self._scale) / 2.0
-        while np.prod(np.floor((size + 2.0 * (reach + 3.0 * h)) / h) + 2.0) > BAND_POINTS:
+        while np.prod(np.floor((size + 2.0 * (reach + 4.0 * h)) / h) + 2.0) > BAND_POINTS:
             h *= 1.25
-        nb = reach + 2.0 * h
+        nb = float(np.float32(reach + 3.0 * h))  # as the lattice stores it: a clamped value reads == nb
         lo = self._lo - (nb + h)
         dims = tuple(int(d) for d in np.floor((size + 2.0 * (nb + h)) / h) + 2)
         dist = np.full(dims, nb, dtype=np.float32)
