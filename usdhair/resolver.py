@@ -247,7 +247,8 @@ class PrimResolver:
         self.collisions, self.collision_weight = None, None
         if self.colliders.active:
             points = self._collide(frame, e.table, points)
-            self.extent = engine.bounds(points)
+            if self.collisions["hairs_near"]:  # the pass may have moved CVs (else the engine's extent holds)
+                self.extent = engine.bounds(points)
         if self.debug is not None:
             self.debug["blend"] = debug.effective_blend(e.weights, self.bary, self.onehot)
         return points
