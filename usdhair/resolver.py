@@ -163,6 +163,7 @@ class PrimResolver:
 
         self.colliders = Colliders(render)
         self.collisions, self.collision_weight = None, None
+        self._unmoved = None  # (N,) float32 zeros the collision pass may start its weights from
         self.debug = None
 
         widths = UsdGeom.Curves(render).GetWidthsAttr().Get(Usd.TimeCode.Default())
@@ -237,17 +238,17 @@ class PrimResolver:
 
     def points(self, frame, out=None):
         """(N, 3) float32 render CV positions at `frame` (into out (N, 3) float32 when given); after
-        it, `extent` holds their bounds (2, 3), `weights` the pipeline's (3, N) weights when collision
-        or debug needs them (overwritten next frame), `collisions` this frame's collision stats (None
+        it, `extent` holds their bounds (2, 3), `weights` the pipeline's (3, N) weights when debug
+        needs them (overwritten next frame), `collisions` this frame's collision stats (None
         without colliders) and `collision_weight` (N,) the collision blend."""
         e = self.engine
-        keep = self.colliders.active or self.debug is not None
+        keep = self.debug is not None
         points = e.evaluate(self.guide_points(frame), *self._controls(frame), out=out, keep_weights=keep)
         self.weights, self.extent = (e.weights if keep else None), e.extent
         self.collisions, self.collision_weight = None, None
         if self.colliders.active:
             points = self._collide(frame, e.table, points)
-            if self.collisions["hairs_near"]:  # the pass may have moved CVs (else the engine's extent holds)
+            if self._unmoved is None:  # the pass moved CVs
                 self.extent = engine.bounds(points)
         if self.debug is not None:
             self.debug["blend"] = debug.effective_blend(e.weights, self.bary, self.onehot)
@@ -264,7 +265,9 @@ class PrimResolver:
         guides (dominant first) on the CVs of those alone."""
         c, t = self.colliders, self.transfer
         collider = c.at(frame)
-        self.collision_weight = np.zeros(len(points), dtype=np.float32)
+        if self._unmoved is None or len(self._unmoved) != len(points):
+            self._unmoved = np.zeros(len(points), dtype=np.float32)
+        self.collision_weight, self._unmoved = self._unmoved, None  # zeros: last frame's, if the pass moved nothing
         starts = curves.offsets(self.counts)
 
         def carry(rank, rows):
@@ -278,6 +281,8 @@ class PrimResolver:
         stats = collision.resolve_into(points, self.collision_weight, carry, self.counts, t.render_u, collider,
                                        c.offset, c.band, c.falloff, c.max_iterations)
         self.collisions = {"frame": frame, "prim": str(self.path), **{k: int(v) for k, v in stats.items()}}
+        if not any(stats[k] for k in ("dominant", "other_guides", "surface")):
+            self._unmoved = self.collision_weight  # still all zeros: next frame starts from it
         return points
 
 

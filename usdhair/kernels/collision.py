@@ -1360,7 +1360,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
         return stats
     cv = _ranges(offsets(counts)[:-1][hairs] + win0, hc)  # the candidates' windows' CVs, hair by hair
     a = points[cv].astype(np.float64)
-    uc = np.asarray(u, dtype=np.float64)[cv]
+    uc = np.asarray(u)[cv].astype(np.float64)
     hs = _Hairs(hc, a, band)  # a window's first CV stays where it is (a root, or falloff from every fix)
     n, H = hs.n, len(hairs)
     at_root = np.repeat(win0 == 0, hc)  # CVs of windows that start at the hair's root
