@@ -181,3 +181,69 @@ def test_layer_onto_writes_a_root_that_shows_the_hair_over_the_shot(tmp_path, ca
     points = top.GetPrimAtPath("/World/Groom/Hair").GetAttribute("points")
     assert points.GetPropertyStack(2)[0].layer.realPath == str(out)  # the hair layer is the strongest opinion
     np.testing.assert_allclose(np.asarray(points.Get(2)), read_output(out)[2])
+
+
+def shot_with_metadata(tmp_path):
+    """The small shot with the stage metadata a checked shot needs (defaultPrim, upAxis, metersPerUnit)."""
+    from pxr import Usd, UsdGeom
+    stage_path, g = shot(tmp_path)
+    stage = Usd.Stage.Open(str(stage_path))
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
+    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
+    stage.GetRootLayer().defaultPrim = "World"
+    stage.GetRootLayer().Save()
+    return stage_path, g
+
+
+def test_resolve_reports_the_compiling_apart_from_the_frames(tmp_path, capsys, monkeypatch):
+    """The summary gives setup and s/frame without numba's compiling, and the compiling apart when there was some."""
+    import numba
+
+    from usdhair import resolver
+    stage, _ = shot(tmp_path)
+    out = tmp_path / "hair.usdc"
+    assert cli.main(["resolve", str(stage), "-o", str(out), "--quiet"]) == 0  # compiles what this process lacks
+    assert cli.main(["resolve", str(stage), "-o", str(out)]) == 0  # every kernel compiled already
+    lines = capsys.readouterr().out.splitlines()
+    timing = [line.strip() for line in lines if line.strip().startswith("time:")]
+    assert len(timing) == 1 and "s/frame" in timing[0] and "setup" in timing[0]
+    assert "compiling" not in timing[0] and not any("s/frame" in line for line in lines if "wrote" in line)
+
+    def cold(*a, **k):  # a kernel no cache holds, compiled during the setup, as after a fresh install
+        numba.njit(lambda x: x + 1.0)(1.0)
+        return original(*a, **k)
+    original = resolver.PrimResolver
+    monkeypatch.setattr(resolver, "PrimResolver", cold)
+    assert cli.main(["resolve", str(stage), "-o", str(out)]) == 0
+    timing = [line for line in capsys.readouterr().out.splitlines() if line.strip().startswith("time:")]
+    assert len(timing) == 1 and "compiling the kernels took" in timing[0] and "once after an install" in timing[0]
+
+
+def test_compile_timer_counts_compiling_only():
+    import numba
+
+    from usdhair.resolver import CompileTimer
+    f = numba.njit(lambda x: 2.0 * x)
+    with CompileTimer() as timer:
+        f(1.0)
+        compiled = timer.seconds
+        f(2.0)  # compiled already: costs no compiling
+    assert compiled > 0 and timer.seconds == compiled
+    with CompileTimer() as timer:
+        f(3.0)
+    assert timer.seconds == 0.0
+
+
+def test_check_of_an_output_alone_checks_it_over_the_shot_it_names(tmp_path):
+    stage, _ = shot_with_metadata(tmp_path)
+    out = tmp_path / "hair.usdc"
+    assert cli.main(["resolve", str(stage), "-o", str(out), "--quiet"]) == 0
+    done = run("check", str(out))
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert done.stdout == "" and f"checking it over the shot it names, {stage}" in done.stderr
+    stage.rename(tmp_path / "moved.usda")  # the shot it names is gone: say how to check it
+    done = run("check", str(out))
+    assert done.returncode == 1 and "Traceback" not in done.stderr
+    assert done.stdout.splitlines() == [f"{out}: error: a usdhair output layer, not a stage: check it over its shot "
+                                        "with --shot SHOT.usda (or check the root layer resolve --layer-onto wrote)"]
+    assert run("check", str(out), "--shot", str(tmp_path / "moved.usda")).returncode == 0

@@ -221,6 +221,19 @@ def _plan(args):
     return 0
 
 
+COMPILED_NOTE = 0.05  # seconds of compiling below which resolve does not mention it
+
+
+def _timing(report):
+    """Where a single-layer resolve's time went: the setup, the frames and, apart, numba's compiling
+    (once after an install; it would otherwise read as a slow frame)."""
+    line = f"time: setup {report.setup:.1f} s, then {report.per_frame:.2f} s/frame"
+    if report.compiling >= COMPILED_NOTE:
+        line += (f"; compiling the kernels took {report.compiling:.1f} s more (once after an install: later runs "
+                 "load them from the cache)")
+    return line
+
+
 def _resolve(args):
     from .resolver import resolve
 
@@ -256,13 +269,14 @@ def _resolve(args):
             after = sum(c["after"] for c in report.collisions)
             print(f"collisions: {before:,} colliding render CVs before resolution, {after:,} after, summed over "
                   f"{len(report.frames)} frames ({len(unresolved)} frame(s) with unresolved CVs)")
-        per_frame = report.seconds / len(report.frames)
         print(f"wrote {report.output}: {len(report.prims)} prim(s), {report.points_per_frame:,} points x "
-              f"{len(report.frames)} frames ({report.frames[0]}-{report.frames[-1]}), {per_frame:.2f} s/frame")
-        if args.chunk_size is not None:
+              f"{len(report.frames)} frames ({report.frames[0]}-{report.frames[-1]})")
+        if args.chunk_size is None:
+            print(f"  {_timing(report)}")
+        else:
             setup = sorted(c["setup"] for c in report.chunks)[len(report.chunks) // 2]
-            print(f"  as a value-clip set of {len(report.chunks)} chunk(s) in {report.folder} "
-                  f"(median setup {setup:.1f} s per chunk)"
+            print(f"  {report.seconds:.1f} s in all, as a value-clip set of {len(report.chunks)} chunk(s) in "
+                  f"{report.folder} (median setup {setup:.1f} s per chunk)"
                   + (f"; removed {len(report.swept)} temp file(s) of killed workers" if report.swept else ""))
         if report.layered is not None:
             print(f"wrote {report.layered}: the hair layered onto {args.layer_onto}")
@@ -307,8 +321,17 @@ def _check(args):
 
     findings, failed = [], []
     for path in args.stages:
+        shot = args.shot
+        if shot is None and (named := validation.output_shot(path)) is not None:
+            if not named:  # the layer of overs alone has no stage metadata to check: say what to do instead
+                failed.append({"stage": path, "message": "a usdhair output layer, not a stage: check it over its "
+                               "shot with --shot SHOT.usda (or check the root layer resolve --layer-onto wrote)"})
+                continue
+            print(f"usdhair check: {path} is a usdhair resolve output: checking it over the shot it names, {named} "
+                  "(--shot SHOT.usda picks another)", file=sys.stderr)
+            shot = named
         try:
-            stage = validation.open_for_check(path, args.shot)
+            stage = validation.open_for_check(path, shot)
         except UsdHairError as exc:
             failed.append({"stage": path, "message": str(exc)})
             continue

@@ -300,6 +300,34 @@ class Report:
     seconds: float
     collisions: list  # per frame and prim with colliders: {"frame", "prim", "before", "after", "unresolved", ...}
     layered: Path | None = None  # the --layer-onto root layer, when asked for
+    setup: float = 0.0      # seconds before the first frame (stage open, binding, rest precompute), compiling excluded
+    compiling: float = 0.0  # seconds numba spent compiling kernels in this run (0 when all came from its cache)
+
+    @property
+    def per_frame(self):
+        """Seconds a frame, without the setup and the compiling."""
+        return max(self.seconds - self.setup - self.compiling, 0.0) / max(len(self.frames), 1)
+
+
+class CompileTimer:
+    """Seconds numba spends compiling kernels while installed (numba's "numba:compile" event, which
+    fires only when a kernel is compiled, not when it is loaded from the cache)."""
+
+    def __init__(self):
+        from numba.core import event
+
+        self._event, self._listener = event, event.TimingListener()
+
+    @property
+    def seconds(self):
+        return self._listener.duration if self._listener.done else 0.0
+
+    def __enter__(self):
+        self._event.register("numba:compile", self._listener)
+        return self
+
+    def __exit__(self, *exc):
+        self._event.unregister("numba:compile", self._listener)
 
 
 class Progress:
@@ -363,6 +391,12 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
     Every path written is checked (paths.plan_outputs) before any frame is computed.
     Returns a Report. Raises UsdHairError on bad input; the output path is then untouched.
     """
+    with CompileTimer() as compiling:
+        return _resolve(stage_path, output, frames, prims, progress, debug_primvars, layer_onto, stats, prepared,
+                        compiling)
+
+
+def _resolve(stage_path, output, frames, prims, progress, debug_primvars, layer_onto, stats, prepared, compiling):
     began = time.perf_counter()
     stage = io.open_stage(stage_path) if prepared is None else prepared[0]
     shot = io.open_stage(layer_onto) if layer_onto is not None else None
@@ -379,6 +413,7 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
         for r in resolvers:
             r.enable_debug()
     collisions = []
+    setup, setup_compiling = time.perf_counter() - began, compiling.seconds
     with OutputLayer(output, stage, frame_list, [r.path for r in resolvers]) as out, \
             Progress(len(frame_list), f"resolving {len(resolvers)} prim(s)", progress) as bar:
         for i, frame in enumerate(frame_list):
@@ -396,4 +431,5 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
         paths.write_text(stats, json.dumps({"output": str(out.path), "frames": frame_list, "collisions": collisions},
                                            indent=1) + "\n", "--stats file")
     return Report(out.path, [str(r.path) for r in resolvers], frame_list,
-                  sum(int(r.counts.sum()) for r in resolvers), time.perf_counter() - began, collisions, layered)
+                  sum(int(r.counts.sum()) for r in resolvers), time.perf_counter() - began, collisions, layered,
+                  setup - setup_compiling, compiling.seconds)

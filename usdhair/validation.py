@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from pxr import Sdf, Usd, UsdGeom, UsdValidation
+from pxr import Sdf, Tf, Usd, UsdGeom, UsdValidation
 
 from . import colliders as colliders_
 from . import controls
@@ -450,6 +450,20 @@ def check(stage, label=None, stock=True):
     findings = [_finding(e, label) for e in context.Validate(stage) if not e.HasNoError()]
     order = {"error": 0, "warning": 1, "info": 2}
     return sorted(findings, key=lambda f: (order[f.severity], f.path, f.validator))
+
+
+def output_shot(path):
+    """When `path` is a usdhair output layer (a resolve output, a stitched clip set): the shot a resolve
+    output names in its documentation when that file exists, else "" (a clip set names none); None for
+    any other file, or one that does not open as a layer (open_for_check then says why)."""
+    try:
+        layer = Sdf.Layer.FindOrOpen(str(Path(path).absolute()))
+    except Tf.ErrorException:
+        return None
+    if layer is None or not layer.documentation.startswith((OUTPUT_DOC_PREFIX, STITCH_DOC_PREFIX)):
+        return None
+    named = layer.documentation.removeprefix(OUTPUT_DOC_PREFIX)
+    return named if layer.documentation.startswith(OUTPUT_DOC_PREFIX) and Path(named).is_file() else ""
 
 
 def open_for_check(path, shot=None):
