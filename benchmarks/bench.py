@@ -69,16 +69,21 @@ def bench(args, argv):
         print(f"figures written to {args.json}; render docs/benchmarks.md with: python -m benchmarks.report {args.json}")
 
 
+TITLES = {"frame": "Setup and per-frame interpolation", "e2e": "End to end", "controls": "Dynamic controls",
+          "collision": "Collision", "pops": "Pops (temporal stability)",
+          "scaling": "Seconds per frame against hair count", "peer": "Against Blender (the peer)"}
+
+
 def sections(res):
-    """[(title, rows)] of every section the figures hold, in order (the printed report and docs/benchmarks.md)."""
-    out = [("Setup and per-frame interpolation", frame.frame_rows(res)), ("End to end", e2e.e2e_rows(res))]
-    titles = {"controls": "Dynamic controls", "collision": "Collision", "pops": "Pops (temporal stability)",
-              "scaling": "Seconds per frame against hair count", "peer": "Against Blender (the peer)"}
-    return out + [(titles.get(m.FLAG, m.FLAG), m.rows(res)) for m in MEASUREMENTS if m.FLAG in res]
+    """[(key, title, rows)] of every section the figures hold, in order: the printed report and
+    docs/benchmarks.md (benchmarks/report.py)."""
+    out = [("frame", frame.frame_rows(res)), ("e2e", e2e.e2e_rows(res))]
+    out += [(m.FLAG, m.rows(res)) for m in MEASUREMENTS if m.FLAG in res]
+    return [(key, TITLES.get(key, key), rows) for key, rows in out]
 
 
 def report(res):
-    for _, rows in sections(res):
+    for _, _, rows in sections(res):
         print_table(rows)
     print("(medians are over the repeats/frames named; the machine is shared, so expect noise)")
 

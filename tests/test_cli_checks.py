@@ -1,6 +1,6 @@
 """Issue 8 part B through the CLI as a subprocess: instance proxies, time-sampled curveVertexCounts,
 collider topology, progress and error lines, lazy imports, --version, interrupts during imports,
-and the project's own outputs (connect, bind, the README's root layer) passing `usdhair check`."""
+and the project's own outputs (connect, bind, the documented root layer) passing `usdhair check`."""
 
 import importlib.metadata
 import os
@@ -369,9 +369,9 @@ def test_connectivity_mesh_shows_the_roots_where_the_guides_are(tmp_path):
     np.testing.assert_allclose(world[1], world[0], atol=1e-5)
 
 
-def test_the_readme_root_layer_passes_check(tmp_path):
-    """The README's minimal root layer, written beside the bundled sample and its resolved hair, checks clean."""
-    text = (REPO / "README.md").read_text()
+def test_the_documented_root_layer_passes_check(tmp_path):
+    """docs/howto/layering.md's root layer, written beside the bundled sample and its resolved hair, checks clean."""
+    text = (REPO / "docs" / "howto" / "layering.md").read_text()
     snippet = re.search(r"```usda\n(.*?)```", text, re.S).group(1)
     folder = tmp_path / "sample"
     shot_path = sample.build(folder, hairs=1500, guides=120)

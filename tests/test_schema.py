@@ -311,9 +311,10 @@ def test_import_usdhair_registers_in_fresh_process(tmp_path):
 
 
 def test_schema_reference_doc_is_current():
-    """docs/schema.md is generated from schema.usda: regenerate with `python -m usdhair.schema_doc`."""
+    """docs/reference/schema.md is generated from schema.usda: regenerate with `python -m usdhair.schema_doc`."""
     from usdhair import schema_doc
 
     if not schema_gen.SCHEMA_USDA.exists():
         pytest.skip("schema/schema.usda not present (running from an installed wheel)")
-    assert schema_doc.DOC_PATH.read_text() == schema_doc.reference_markdown()
+    assert schema_doc.DOC_PATH.read_text() == schema_doc.reference_markdown(), \
+        "docs/reference/schema.md is stale: regenerate it with `python -m usdhair.schema_doc`"

@@ -54,7 +54,7 @@ def _parser():
     res.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     res.add_argument("--chunk-size", type=int, metavar="N",
                      help="resolve in chunks of N frames as Dask tasks, written under OUT.chunks/ and published "
-                          "as one value-clip set at OUT (see docs/farm.md)")
+                          "as one value-clip set at OUT (see docs/howto/farm.md)")
     farm = res.add_mutually_exclusive_group()
     farm.add_argument("--workers", type=int, metavar="K",
                       help="with --chunk-size: a local cluster of K worker processes (default 2)")

@@ -19,7 +19,7 @@ capsule mesh of shoulders, /Shot/Char/Body/Shoulders, that shrugs 3.5 cm and bac
 guides stay clear of the shoulders on every frame, the hairs interpolated between
 guides that fall either side of the shoulder line cut into them (up to ~1 cm deep, up
 to ~2,300 render CVs a frame), and the hair's hair:colliders targets /Shot/Char/Body,
-so `usdhair resolve` moves them back out (see docs/collision.md).
+so `usdhair resolve` moves them back out (see docs/howto/collision.md).
 """
 
 from pathlib import Path

@@ -1,6 +1,6 @@
-"""Render docs/schema.md, the schema reference, from schema/schema.usda.
+"""Render docs/reference/schema.md, the schema reference, from schema/schema.usda.
 
-``python -m usdhair.schema_doc`` rewrites docs/schema.md; a test fails when it is stale.
+``python -m usdhair.schema_doc`` rewrites docs/reference/schema.md; a test fails when it is stale.
 """
 
 import sys
@@ -9,7 +9,7 @@ from pxr import Sdf
 
 from .schema_gen import REPO_ROOT, SCHEMA_USDA
 
-DOC_PATH = REPO_ROOT / "docs" / "schema.md"
+DOC_PATH = REPO_ROOT / "docs" / "reference" / "schema.md"
 
 
 def _one_line(text):
@@ -20,7 +20,9 @@ def reference_markdown(schema=SCHEMA_USDA):
     """The reference page: one table per API schema, one row per property."""
     layer = Sdf.Layer.OpenAsAnonymous(str(schema))
     lines = ["# Schema reference", "",
-             "Generated from `schema/schema.usda` by `python -m usdhair.schema_doc`; do not edit.", ""]
+             "Every property of the two applied API schemas, for looking one up: its type, interpolation, fallback "
+             "and meaning. Generated from `schema/schema.usda` by `python -m usdhair.schema_doc`; do not edit. "
+             "How to use them: the how-to guides (`docs/index.md`).", ""]
     for prim in layer.rootPrims:
         if prim.name == "GLOBAL":
             continue

@@ -7,7 +7,7 @@ reuses the resolver's own readers (``stage``, ``controls``, ``colliders``), so a
 says what the resolver would fail on, naming the prim and property.
 
 ``check(stage)`` runs them together with the stock USD validators and returns
-``Finding``s; ``usdhair check`` is its front end (see docs/validation.md).
+``Finding``s; ``usdhair check`` is its front end (see docs/reference/validation.md).
 """
 
 from __future__ import annotations
