@@ -200,6 +200,7 @@ def test_resolve_reports_the_compiling_apart_from_the_frames(tmp_path, capsys, m
     import numba
 
     from usdhair import resolver
+    monkeypatch.setattr(cli, "COMPILED_NOTE", 0.0)  # any compiling at all is said: the test times nothing
     stage, _ = shot(tmp_path)
     out = tmp_path / "hair.usdc"
     assert cli.main(["resolve", str(stage), "-o", str(out), "--quiet"]) == 0  # compiles what this process lacks

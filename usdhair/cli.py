@@ -228,7 +228,7 @@ def _timing(report):
     """Where a single-layer resolve's time went: the setup, the frames and, apart, numba's compiling
     (once after an install; it would otherwise read as a slow frame)."""
     line = f"time: setup {report.setup:.1f} s, then {report.per_frame:.2f} s/frame"
-    if report.compiling >= COMPILED_NOTE:
+    if report.compiling > COMPILED_NOTE:
         line += (f"; compiling the kernels took {report.compiling:.1f} s more (once after an install: later runs "
                  "load them from the cache)")
     return line
