@@ -196,7 +196,6 @@ def run(args, base_path, folder):
     return out
 
 
-
 def rows(res):
     """Rows of the report table for the collision section."""
     c, rep = res["collision"], res["config"]["repeat"]

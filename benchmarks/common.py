@@ -75,7 +75,6 @@ def environment():
     return env
 
 
-
 def print_table(rows):
     w0, w1, w2 = (max(len(r[k]) for r in rows) for k in range(3))
     print()
@@ -83,8 +82,6 @@ def print_table(rows):
     print("-" * (w0 + w1 + w2 + 12))
     for a, v, t, ok in rows:
         print(f"{a:<{w0}}  {v:>{w1}}  {t:<{w2}}  {ok}".rstrip())
-
-
 
 
 def profile(prim, frame, top=30):
@@ -114,7 +111,6 @@ def _print_profile(label, pr, top, pstats, _io):
     pstats.Stats(pr, stream=s).sort_stats("cumulative").print_stats(top)
     print(f"\n===== cProfile: {label} (sorted by cumulative time) =====")
     print(s.getvalue().rstrip())
-
 
 
 def profile_points(r, frame, label, top=25):

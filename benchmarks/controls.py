@@ -9,7 +9,7 @@ import numpy as np
 from pxr import Usd
 
 from benchmarks.common import median, profile_points, timed
-from benchmarks.frame import TARGET_BIND, FrameSplit
+from benchmarks.frame import TARGET_BIND, FrameSplit, time_points
 from benchmarks.shot import (HAIR_PATH, all_of, author_breaks, author_clumps, author_connectivity, author_weights,
                              write_variant)
 
@@ -70,7 +70,6 @@ def blend_fractions(r, frame):
             float((ok & (b >= 1.0 - eps)).sum() / n))
 
 
-
 def run(args, base_path, folder):
     """The standard case with the dynamic controls on: per-frame points(frame), its split, bind."""
     from usdhair.resolver import PrimResolver
@@ -129,19 +128,8 @@ def run(args, base_path, folder):
             v["bind_median"], v["bind_all"] = median(bind), bind
             v["static_weights"] = r.engine.constant is not None
             split = FrameSplit(r)
-            r.points(frames[0])  # warm-up, not counted
-            pts = []
-            for _ in range(args.repeat):
-                for f in frames:
-                    t, _ = timed(r.points, f)
-                    pts.append(t)
-            parts = {}
-            for _ in range(args.repeat):
-                for f in frames:
-                    for name, seconds in split.run(f):
-                        parts.setdefault(name, []).append(seconds)
+            pts, v["split_median"] = time_points(r, split, frames, args.repeat)
             v["points_median"], v["points_min"], v["calls"] = median(pts), min(pts), len(pts)
-            v["split_median"] = {name: median(x) for name, x in parts.items()}
             p = r.points(mid)
             v["finite"] = bool(np.isfinite(p).all())
             v["mean_change_vs_base_mid"] = float(np.linalg.norm(p - base_mid, axis=1).mean())
@@ -160,7 +148,6 @@ def run(args, base_path, folder):
             print(f"controls ({key}) {label}: FAILED: {v['error']}")
         sys.stdout.flush()
     return out
-
 
 
 def rows(res):

@@ -58,7 +58,6 @@ def child_main(stage_path, out_path, start, end):
                       "peak_rss_mb": peak_rss_mb(), "bytes": os.path.getsize(out_path), **acc, **rss}))
 
 
-
 def peak_rss_mb():
     """This process's peak RSS: VmHWM, the high-water mark of its own address space. (ru_maxrss is
     not: Linux carries the parent's RSS at fork into the child's ru_maxrss across exec, so a child
@@ -79,7 +78,6 @@ def current_rss_mb():
             return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
     except OSError:
         return float("nan")
-
 
 
 def run_child(stage_path, out_path, start, end):

@@ -53,20 +53,9 @@ def run(args, stage_path, folder):
 
     frames = list(range(args.stage_frames_start, args.stage_frames_start + args.frames))
     split = FrameSplit(r)
-    r.points(frames[0])  # warm-up, not counted
-    pts_times = []
-    for _ in range(args.repeat):
-        for f in frames:
-            t, _ = timed(r.points, f)
-            pts_times.append(t)
-    parts = {}
-    for _ in range(args.repeat):
-        for f in frames:
-            for name, seconds in split.run(f):
-                parts.setdefault(name, []).append(seconds)
+    pts_times, split_median = time_points(r, split, frames, args.repeat)
     res["interp"] = {"points_median": median(pts_times), "points_min": min(pts_times),
-                     "calls": len(pts_times),
-                     "split_median": {name: median(v) for name, v in parts.items()}}
+                     "calls": len(pts_times), "split_median": split_median}
 
     # sanity: at rest the output reproduces the groom (DESIGN, "Interpolation semantics")
     try:
@@ -80,6 +69,19 @@ def run(args, stage_path, folder):
     del r, split, stage, prim, guides, rest, roots
     gc.collect()
     return res
+
+
+def time_points(r, split, frames, repeat):
+    """-> (seconds of every r.points(f) call over frames x repeat, after one warm-up call;
+    {step: median seconds} of split.run over the same calls)."""
+    r.points(frames[0])  # warm-up, not counted
+    times = [timed(r.points, f)[0] for _ in range(repeat) for f in frames]
+    parts = {}
+    for _ in range(repeat):
+        for f in frames:
+            for name, seconds in split.run(f):
+                parts.setdefault(name, []).append(seconds)
+    return times, {name: median(v) for name, v in parts.items()}
 
 
 class FrameSplit:
@@ -105,7 +107,6 @@ class FrameSplit:
     def rest_points(self, guide_rest):
         """The output for the guides at rest."""
         return self.r.transfer.points(guide_rest, self.r.frame_weights(1, self.r.transfer.table(guide_rest)))
-
 
 
 def frame_rows(res):

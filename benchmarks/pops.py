@@ -104,7 +104,6 @@ def pops_of_sample(name, stage_path, folder):
     return {"frames": [start, end], "cvs": int(on.counts.sum()), "controls": out}
 
 
-
 def run(args, stage_path, folder):
     """DESIGN.md "Temporal stability" on both bundled samples: per control, the largest render CV
     acceleration over the guides' 99.9th percentile, and the pop points against that control off."""
@@ -122,7 +121,6 @@ def run(args, stage_path, folder):
             print(f"pops ({name}): FAILED: {out[name]['error']}")
         sys.stdout.flush()
     return out
-
 
 
 def rows(res):

@@ -156,14 +156,22 @@ def test_resolve_refuses_to_write_over_its_input(tmp_path, capsys):
     assert stage.read_bytes() == before
 
 
-def test_layer_onto_writes_a_root_that_shows_the_hair_over_the_shot(tmp_path, capsys):
-    from pxr import Sdf, Usd, UsdGeom
+def shot_with_metadata(tmp_path):
+    """The small shot with the stage metadata a checked shot needs (defaultPrim, upAxis, metersPerUnit)."""
+    from pxr import Usd, UsdGeom
     stage_path, g = shot(tmp_path)
     stage = Usd.Stage.Open(str(stage_path))
     UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
     UsdGeom.SetStageMetersPerUnit(stage, 0.01)
     stage.GetRootLayer().defaultPrim = "World"
     stage.GetRootLayer().Save()
+    return stage_path, g
+
+
+def test_layer_onto_writes_a_root_that_shows_the_hair_over_the_shot(tmp_path, capsys):
+    from pxr import Sdf, Usd, UsdGeom
+    stage_path, g = shot_with_metadata(tmp_path)
+    stage = Usd.Stage.Open(str(stage_path))
     before = stage_path.read_bytes()
     (tmp_path / "out").mkdir()
     out = tmp_path / "out" / "hair.usdc"
@@ -181,18 +189,6 @@ def test_layer_onto_writes_a_root_that_shows_the_hair_over_the_shot(tmp_path, ca
     points = top.GetPrimAtPath("/World/Groom/Hair").GetAttribute("points")
     assert points.GetPropertyStack(2)[0].layer.realPath == str(out)  # the hair layer is the strongest opinion
     np.testing.assert_allclose(np.asarray(points.Get(2)), read_output(out)[2])
-
-
-def shot_with_metadata(tmp_path):
-    """The small shot with the stage metadata a checked shot needs (defaultPrim, upAxis, metersPerUnit)."""
-    from pxr import Usd, UsdGeom
-    stage_path, g = shot(tmp_path)
-    stage = Usd.Stage.Open(str(stage_path))
-    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.y)
-    UsdGeom.SetStageMetersPerUnit(stage, 0.01)
-    stage.GetRootLayer().defaultPrim = "World"
-    stage.GetRootLayer().Save()
-    return stage_path, g
 
 
 def test_resolve_reports_the_compiling_apart_from_the_frames(tmp_path, capsys, monkeypatch):
