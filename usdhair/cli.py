@@ -132,10 +132,12 @@ def _parser():
 
     chk = sub.add_parser("check", help="validate stages with the usdhair UsdValidation validators (keyword "
                                        "'usdhair') and the stock USD ones; one line per finding")
-    chk.add_argument("stages", nargs="+", metavar="STAGE", help="shot stages, or layered roots from resolve --layer-onto")
+    chk.add_argument("stages", nargs="+", metavar="STAGE",
+                     help="shot stages, layered roots from resolve --layer-onto, or resolve outputs (checked over "
+                          "the shot they name)")
     chk.add_argument("--shot", metavar="SHOT.usda",
                      help="each STAGE is a resolve output: check it sublayered over this shot (time metadata, "
-                          "points and extent on every frame)")
+                          "points and extent on every frame); default: the shot a resolve output names")
     chk.add_argument("--strict", action="store_true", help="exit non-zero on warnings too")
     chk.add_argument("--json", action="store_true", help="print the findings as one JSON document")
     chk.add_argument("--usdhair-only", action="store_true", help="skip the stock USD validators")

@@ -39,6 +39,8 @@ def _help(parser, action):
     extra = []
     if action.choices and action.metavar:
         extra.append("one of " + ", ".join(f"`{c}`" for c in action.choices))
+    if action.nargs == "?" and action.option_strings:
+        extra.append("the value is optional")
     if action.required and action.option_strings:
         extra.append("required")
     if action.default not in (None, False, [], argparse.SUPPRESS) and action.option_strings \
