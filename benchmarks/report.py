@@ -96,6 +96,17 @@ def plots(res):
     return out
 
 
+def _argv(argv):
+    """bench.py's arguments as run, with the --json path shown as figures.json (where it went is no concern)."""
+    out = list(argv)
+    for i, a in enumerate(out):
+        if a == "--json" and i + 1 < len(out):
+            out[i + 1] = "figures.json"
+        elif a.startswith("--json="):
+            out[i] = "--json=figures.json"
+    return out
+
+
 def machine(res):
     env, cfg = res["env"], res["config"]
     lines = [f"Made on {env.get('date', '?')} from commit `{env.get('commit', '?')}` on {env.get('cpu', '?')}, "
@@ -103,7 +114,7 @@ def machine(res):
              f"{env.get('numpy')}, numba {env.get('numba', '?')}, USD {env.get('usd')}.", "",
              f"Shot: {cfg['hairs']:,} render hairs x {cfg['hair_cvs']} CVs, {cfg['guides']:,} guides x "
              f"{cfg['guide_cvs']} CVs; timings are medians over {cfg['frames']} frames x {cfg['repeat']} repeats. "
-             "Command: `python benchmarks/bench.py " + " ".join(res.get("argv") or []) + "`."]
+             f"Command: `python benchmarks/bench.py {' '.join(_argv(res.get('argv') or []))}`."]
     if cfg["hairs"] < STANDARD_HAIRS:
         lines += ["", f"**A reduced run** ({cfg['hairs']:,} hairs, not the standard {STANDARD_HAIRS:,}): the "
                   "DESIGN budgets (the targets below) are for the standard case, so read the PASS/MISS column as "
