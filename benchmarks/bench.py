@@ -26,7 +26,7 @@ if __package__ in (None, ""):  # `python benchmarks/bench.py`: import the packag
     sys.path.insert(0, str(_HERE.parent))
 
 from benchmarks import collision, controls, e2e, farm, frame, peer, pops, scaling  # noqa: E402
-from benchmarks.common import environment, print_table, timed  # noqa: E402
+from benchmarks.common import environment, load_average, print_table, timed  # noqa: E402
 from benchmarks.shot import build_stage  # noqa: E402
 
 # The optional measurements, in the order they run and print (peer last: its ratios use the others).
@@ -63,6 +63,7 @@ def bench(args, argv):
         if getattr(args, m.FLAG):
             res[m.FLAG] = m.run(args, stage_path, folder)
     tmp.cleanup()
+    res["env"]["load_end"] = load_average()
     report(res)
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=2, default=float) + "\n")

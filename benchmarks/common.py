@@ -21,6 +21,14 @@ def timed(fn, *args):
     return time.perf_counter() - t, out
 
 
+def load_average():
+    """The 1-minute load average (how busy the shared machine was), None where the OS has none."""
+    try:
+        return os.getloadavg()[0]
+    except OSError:
+        return None
+
+
 def cpu_model():
     """The CPU's model name (Linux /proc/cpuinfo), else the platform's processor string."""
     try:
@@ -37,7 +45,7 @@ def environment():
     env = {"python": platform.python_version(), "numpy": np.__version__,
            "usd": ".".join(map(str, Usd.GetVersion())), "cpus": os.cpu_count(),
            "platform": platform.platform(), "cpu": cpu_model(),
-           "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+           "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()), "load_start": load_average()}
     try:
         import numba
         env["numba"] = numba.__version__

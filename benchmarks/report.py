@@ -47,10 +47,16 @@ def _label(v):
     return f"{v:,.0f}" if abs(v) >= 10 or v == int(v) else f"{v:.2g}"
 
 
-def svg_plot(points, xlabel, ylabel, title, line=True):
-    """A small scatter (or line) plot of points [(x, y)] as SVG text, axes from 0."""
+COLOURS = ("#3465a4", "#cc6600")
+
+
+def svg_plot(series, xlabel, ylabel, title, line=True):
+    """A small scatter (or line) plot as SVG text, axes from 0: series {label: [(x, y)]} (a legend when
+    there are several) or one list of points."""
+    series = series if isinstance(series, dict) else {"": series}
     w, h, left, right, top, bottom = 560, 340, 70, 20, 36, 50
-    xs, ys = [p[0] for p in points], [p[1] for p in points]
+    xs = [p[0] for pts in series.values() for p in pts]
+    ys = [p[1] for pts in series.values() for p in pts]
     xt, yt = _ticks(max(xs) * 1.05), _ticks(max(ys) * 1.1)
     xmax, ymax = xt[-1], yt[-1]
 
@@ -73,10 +79,15 @@ def svg_plot(points, xlabel, ylabel, title, line=True):
     out.append(f'<text x="{(X(0) + X(xmax)) / 2:.1f}" y="{h - 12}" text-anchor="middle">{xlabel}</text>')
     out.append(f'<text x="16" y="{(Y(0) + Y(ymax)) / 2:.1f}" text-anchor="middle" '
                f'transform="rotate(-90 16 {(Y(0) + Y(ymax)) / 2:.1f})">{ylabel}</text>')
-    if line and len(points) > 1:
-        path = " ".join(f"{X(x):.1f},{Y(y):.1f}" for x, y in sorted(points))
-        out.append(f'<polyline points="{path}" fill="none" stroke="#3465a4" stroke-width="2"/>')
-    out += [f'<circle cx="{X(x):.1f}" cy="{Y(y):.1f}" r="4" fill="#3465a4"/>' for x, y in points]
+    for k, (label, points) in enumerate(series.items()):
+        colour = COLOURS[k % len(COLOURS)]
+        if line and len(points) > 1:
+            path = " ".join(f"{X(x):.1f},{Y(y):.1f}" for x, y in sorted(points))
+            out.append(f'<polyline points="{path}" fill="none" stroke="{colour}" stroke-width="2"/>')
+        out += [f'<circle cx="{X(x):.1f}" cy="{Y(y):.1f}" r="4" fill="{colour}"/>' for x, y in points]
+        if label:
+            out.append(f'<circle cx="{left + 16}" cy="{top + 10 + 18 * k}" r="4" fill="{colour}"/>')
+            out.append(f'<text x="{left + 26}" y="{top + 14 + 18 * k}">{label}</text>')
     return "\n".join(out + ["</svg>"]) + "\n"
 
 
@@ -85,7 +96,10 @@ def plots(res):
     out = {}
     s = res.get("scaling")
     if s and len(s.get("hairs", [])) >= 2:
-        out["scaling"] = svg_plot(list(zip(s["hairs"], s["points_median"])), "render hairs (x 32 CVs)",
+        lines = {"wall": list(zip(s["hairs"], s["points_median"]))}
+        if s.get("points_cpu_median"):
+            lines["CPU, all threads"] = list(zip(s["hairs"], s["points_cpu_median"]))
+        out["scaling"] = svg_plot(lines if len(lines) > 1 else lines["wall"], f"render hairs (x {s['cvs_per_hair']} CVs)",
                                   "seconds per frame", "points(frame), base shot: seconds per frame against hairs")
     c = res.get("collision")
     if c and "added_per_frame" in c:
@@ -115,6 +129,9 @@ def machine(res):
              f"Shot: {cfg['hairs']:,} render hairs x {cfg['hair_cvs']} CVs, {cfg['guides']:,} guides x "
              f"{cfg['guide_cvs']} CVs; timings are medians over {cfg['frames']} frames x {cfg['repeat']} repeats. "
              f"Command: `python benchmarks/bench.py {' '.join(_argv(res.get('argv') or []))}`."]
+    if env.get("load_start") is not None:
+        lines += ["", f"The machine's load average was {env['load_start']:.1f} at the start and "
+                  f"{env.get('load_end') or float('nan'):.1f} at the end ({env.get('cpus', '?')} CPUs)."]
     if cfg["hairs"] < STANDARD_HAIRS:
         lines += ["", f"**A reduced run** ({cfg['hairs']:,} hairs, not the standard {STANDARD_HAIRS:,}): the "
                   "DESIGN budgets (the targets below) are for the standard case, so read the PASS/MISS column as "
