@@ -329,7 +329,7 @@ def test_plan_commands_run_in_order_reproduce_the_single_layer(tmp_path, shot, c
     out = tmp_path / "hair.usda"
     assert cli.main(["plan", str(shot_path), "-o", str(out), "--chunk-size", "4"]) == 0
     lines = capsys.readouterr().out.strip().splitlines()
-    assert len(lines) == 3 and all(f"--frames {r}" in line for r, line in zip(["1-4", "5-7"], lines))
+    assert len(lines) == 3 and all(f"--frames={r}" in line for r, line in zip(["1-4", "5-7"], lines))
     assert " stitch " in lines[-1] and str(out) in lines[-1] and str(shot_path) in lines[0]
     for line in lines:  # as a farm would: a shell per task, elsewhere
         done = subprocess.run(line, shell=True, cwd="/", capture_output=True, text=True)
@@ -339,7 +339,7 @@ def test_plan_commands_run_in_order_reproduce_the_single_layer(tmp_path, shot, c
     planned = json.loads(capsys.readouterr().out)
     assert [c["frames"] for c in planned["chunks"]] == [[1, 5], [6, 7]]
     assert planned["folder"] == str(tmp_path / "hair.chunks" / "v002")  # a re-plan never reuses chunk files
-    assert planned["stitch"]["argv"][-2:] == ["--frames", "1-7"]
+    assert planned["stitch"]["argv"][-1] == "--frames=1-7"
 
 
 def test_plan_and_chunked_resolve_refuse_bad_paths_before_any_work(tmp_path, shot, capsys):

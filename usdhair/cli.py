@@ -52,11 +52,11 @@ def _parser():
                      help="also write SHOT_hair.usda beside the output: the output sublayered over the shot, "
                           "with its time metadata, defaultPrim, upAxis and metersPerUnit (open it in usdview)")
     res.add_argument("--quiet", action="store_true", help="no progress bar or summary")
-    res.add_argument("--chunk-size", type=int, metavar="N",
+    res.add_argument("--chunk-size", metavar="N",
                      help="resolve in chunks of N frames as Dask tasks, written under OUT.chunks/ and published "
                           "as one value-clip set at OUT (see docs/farm.md)")
     farm = res.add_mutually_exclusive_group()
-    farm.add_argument("--workers", type=int, metavar="K",
+    farm.add_argument("--workers", metavar="K",
                       help="with --chunk-size: a local cluster of K worker processes (default 2)")
     farm.add_argument("--scheduler", metavar="ADDRESS",
                       help="with --chunk-size: a running Dask scheduler (e.g. tcp://host:8786) instead")
@@ -71,7 +71,7 @@ def _parser():
     pla = sub.add_parser("plan", help="print the farm's command lines: one resolve per frame chunk, then the stitch")
     pla.add_argument("stage", help="shot stage")
     pla.add_argument("-o", "--output", required=True, metavar="OUT.usda", help="the clip set the stitch will write")
-    pla.add_argument("--chunk-size", type=int, required=True, metavar="N", help="frames per chunk")
+    pla.add_argument("--chunk-size", required=True, metavar="N", help="frames per chunk")
     pla.add_argument("--frames", metavar="START-END", help=FRAMES_HELP)
     pla.add_argument("--prim", action="append", default=[], metavar="PATH", help="render prim (repeatable)")
     pla.add_argument("--format", choices=["shell", "json"], default="shell",
@@ -215,7 +215,8 @@ def _stitch(args):
 def _plan(args):
     from .farm import plan, shell_lines
 
-    planned = plan(args.stage, args.output, args.chunk_size, prims=args.prim,
+    planned = plan(args.stage, args.output, _parsed("--chunk-size", args.chunk_size, int, "a whole number of frames"),
+                   prims=args.prim,
                    frames=_parsed("--frames", args.frames, _frames, "a frame range START-END (e.g. 1-48)"))
     print(json.dumps(planned, indent=1) if args.format == "json" else "\n".join(shell_lines(planned)))
     return 0
@@ -238,8 +239,10 @@ def _resolve(args):
     if args.chunk_size is not None:
         from .farm import resolve_chunked
 
-        report = resolve_chunked(stage, output, args.chunk_size, frames=frames, prims=args.prim,
-                                 workers=args.workers, scheduler=args.scheduler, progress=not args.quiet,
+        report = resolve_chunked(stage, output, _parsed("--chunk-size", args.chunk_size, int, "a whole number of frames"),
+                                 frames=frames, prims=args.prim,
+                                 workers=_parsed("--workers", args.workers, int, "a whole number of processes"),
+                                 scheduler=args.scheduler, progress=not args.quiet,
                                  debug_primvars=args.debug_primvars, layer_onto=args.layer_onto, stats=args.stats)
     else:
         report = resolve(stage, output, frames=frames, prims=args.prim, progress=not args.quiet,

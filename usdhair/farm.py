@@ -18,6 +18,7 @@ import os
 import re
 import shlex
 import shutil
+import socket
 import sys
 import time
 from dataclasses import dataclass, field
@@ -28,12 +29,11 @@ from pxr import Sdf, Tf, UsdUtils
 from . import paths
 from . import stage as io
 from .errors import UsdHairError
-from .output import AtomicLayer
+from .output import IDENTITY, usdhair_data
 from .validation import OUTPUT_DOC_PREFIX, STITCH_DOC_PREFIX  # what a chunk is, what stitch writes
 
 TOPOLOGY_DOC = "usdhair stitch: clip topology"
 CHUNK_EXT = ".usdc"
-KEEP_VERSIONS = 2
 
 # AtomicLayer's temporary files: ".{stem}.{pid}.tmp{suffix}" beside the final path.
 _TEMP = re.compile(r"^\.(?P<stem>.+)\.(?P<pid>\d+)\.tmp(?P<suffix>\..+)?$")
@@ -49,52 +49,104 @@ def sidecars(output):
             output.with_name(UsdUtils.GenerateClipManifestName(output.name)))
 
 
-def check_publish_paths(output, chunks=(), chunk_folder=None, stage=None):
+def check_publish_paths(output, chunks=(), chunk_folder=None, inputs=(), extra=None, files=()):
     """Refuse, before any work, every path a stitch (or chunked resolve) would write that is wrong.
 
     output: the clip set to publish (.usda/.usdc/.usd); chunks: the chunk layers it will read;
-    chunk_folder: where chunks will be written (created later), or None; stage: the input stage,
-    whose layers are never written. Returns (output, topology, manifest) as absolute paths.
-    (One place so that it can move to the shared path planner.)
+    chunk_folder: where chunks will be written (created later), or None; inputs: the input stages,
+    whose layers (and the value clips they compose) are never written; extra: more {role: path}
+    of the run (--stats, --layer-onto root), `files` naming the plain-file roles among them.
+    One call of the shared planner, paths.plan_outputs. Returns its {role: absolute Path}:
+    "output layer", "clip topology", "clip manifest" (and the others given).
     """
-    output = Path(output).absolute()
-    written = [output, *sidecars(output)]
-    for path in written:
-        if path.is_dir():
-            raise UsdHairError(f"{path}: is a directory; give stitch an output file (OUT.usda)")
-        if path.exists() and not os.access(path, os.W_OK):
-            raise UsdHairError(f"{path}: exists and is not writable")
-    if Sdf.FileFormat.FindByExtension(output.suffix.lstrip(".") or "none") is None:
-        raise UsdHairError(f"{output}: not a USD file extension; use .usda, .usdc or .usd")
-    folder = output.parent
-    if not folder.is_dir():
-        raise UsdHairError(f"{output}: output folder {folder} does not exist")
-    if not os.access(folder, os.W_OK):
-        raise UsdHairError(f"{output}: output folder {folder} is not writable")
-    targets = {p.resolve(): p for p in written}
+    output = Path(output).expanduser().absolute()
+    if output.is_dir():
+        raise UsdHairError(f"{output}: is a directory; give an output file (OUT.usda)")
+    topology, manifest = sidecars(output)
+    targets = {p.resolve(): p for p in (output, topology, manifest)}
     for chunk in chunks:
         hit = targets.get(Path(chunk).absolute().resolve())
         if hit is not None:
             raise UsdHairError(f"{hit}: is also a chunk to stitch; publish to a new file")
-    if chunk_folder is not None:
-        chunk_folder = Path(chunk_folder).absolute()
-        parent = next(p for p in [chunk_folder, *chunk_folder.parents] if p.exists())
-        if not parent.is_dir() or not os.access(parent, os.W_OK):
-            raise UsdHairError(f"{chunk_folder}: chunk folder cannot be created ({parent} is not a writable folder)")
-    if stage is not None:  # none of them a layer the stage reads, nor one another (the shared planner)
-        paths.plan_outputs([stage], {"output layer": output, "clip topology": written[1], "clip manifest": written[2],
-                                     "chunk folder": chunk_folder}, folders=("chunk folder",))
-    return written[0], written[1], written[2]
+    return paths.plan_outputs([*inputs, *chunks], {"output layer": output, "clip topology": topology,
+                                                 "clip manifest": manifest, "chunk folder": chunk_folder,
+                                                 **(extra or {})},
+                              files=files, folders=("chunk folder",))
 
 
 def chunk_folder_of(output):
-    """The folder beside `output` that holds its chunk versions: OUT.chunks/."""
+    """The folder beside `output` that holds its chunk versions: OUT.chunks/ (OUT without its
+    extension: hair.usda and hair.usdc share hair.chunks/, and pruning keeps what either points to)."""
     output = Path(output).absolute()
     return output.with_name(output.stem + ".chunks")
 
 
-def new_version(output):
-    """Create and return the next version folder OUT.chunks/vNNN/ (never an existing one)."""
+# ---- version folders ----------------------------------------------------------------------------
+#
+# OUT.chunks/vNNN/ holds one run's chunks. A version folder is
+# - published while a clip set beside OUT.chunks (STEM.usda, STEM.usdc or STEM.usd) points into it;
+# - running while VERSION_MARK in it says {"state": "running"} with a live pid on this host
+#   (dead when that pid is gone: a killed run's partial folder, swept by the next prune);
+# - planned while VERSION_MARK says {"state": "planned"} (a `plan` reservation a farm fills in);
+# - finished otherwise (stitch removes the mark when it publishes the folder's chunks).
+# prune_versions deletes finished versions no set points to (but the one OUT pointed to before
+# this publish, which open sessions may still read) and dead ones; never planned or running ones.
+
+VERSION_MARK = ".usdhair-version.json"
+
+
+def published_versions(root):
+    """{version folder name: [the published clip sets pointing into it]} of chunk root OUT.chunks/."""
+    root = Path(root).absolute()
+    stem = root.name[:-len(".chunks")] if root.name.endswith(".chunks") else None
+    found = {}
+    if stem is None:
+        return found
+    for ext in paths.LAYER_EXTENSIONS:
+        published = root.parent / f"{stem}{ext}"
+        if not published.is_file():
+            continue
+        try:
+            layer = Sdf.Layer.OpenAsAnonymous(str(published))  # never the registry's: it may be stale
+        except Tf.ErrorException:
+            continue
+        if layer is None or not layer.documentation.startswith(STITCH_DOC_PREFIX):
+            continue
+        for asset in paths.clip_files(layer, anchor=published):
+            folder = Path(os.path.normpath(asset)).parent
+            if folder.parent == root and _VERSION.match(folder.name):
+                found.setdefault(folder.name, []).append(published)
+    return found
+
+
+def published_chunk(path):
+    """The published clip set whose version folder holds `path` (a would-be output), or None."""
+    folder = Path(path).absolute().parent
+    if not _VERSION.match(folder.name) or not folder.parent.name.endswith(".chunks"):
+        return None
+    sets = published_versions(folder.parent).get(folder.name)
+    return sets[0] if sets else None
+
+
+def version_state(folder):
+    """"planned", "running", "dead" or "finished" (see above)."""
+    try:
+        mark = json.loads((Path(folder) / VERSION_MARK).read_text())
+    except FileNotFoundError:
+        return "finished"
+    except (OSError, ValueError):
+        return "running"  # unreadable: not ours to judge
+    if mark.get("state") == "planned":
+        return "planned"
+    if mark.get("host") != socket.gethostname():
+        return "running"  # another machine's run: it cannot be seen from here
+    pid = int(mark.get("pid", 0))
+    return "running" if pid > 0 and _alive(pid) else "dead"
+
+
+def new_version(output, state="running"):
+    """Create and return the next version folder OUT.chunks/vNNN/ (never an existing one), marked
+    `state` ("running": by this process; "planned": reserved by plan)."""
     root = chunk_folder_of(output)
     root.mkdir(exist_ok=True)
     n = max([int(m.group(1)) for p in root.iterdir() if (m := _VERSION.match(p.name))], default=0)
@@ -103,20 +155,38 @@ def new_version(output):
         folder = root / f"v{n:03d}"
         try:
             folder.mkdir()
-            return folder
+            break
         except FileExistsError:
             continue  # another run took it
+    mark = {"state": state} if state == "planned" else {"state": state, "pid": os.getpid(),
+                                                        "host": socket.gethostname()}
+    paths.write_text(folder / VERSION_MARK, json.dumps(mark) + "\n")
+    return folder
 
 
-def prune_versions(output, keep=KEEP_VERSIONS):
-    """Remove all but the `keep` newest version folders of output's chunks; returns the removed ones."""
+def drop_version(folder):
+    """Remove an unpublished version folder of this run, and OUT.chunks/ when that leaves it empty."""
+    shutil.rmtree(folder, ignore_errors=True)
+    try:
+        Path(folder).parent.rmdir()
+    except OSError:
+        pass  # other versions are there
+
+
+def prune_versions(output, keep=()):
+    """Delete the version folders of output's chunks that nothing needs (see above); keep: version
+    folder names kept too (what OUT pointed to before this publish). Returns the removed folders."""
     root = chunk_folder_of(output)
     if not root.is_dir():
         return []
-    versions = sorted((int(m.group(1)), p) for p in root.iterdir() if (m := _VERSION.match(p.name)) and p.is_dir())
-    removed = [p for _, p in versions[:-keep]] if keep > 0 else [p for _, p in versions]
-    for p in removed:
-        shutil.rmtree(p, ignore_errors=True)
+    published = published_versions(root)
+    removed = []
+    for p in sorted(root.iterdir()):
+        if not (_VERSION.match(p.name) and p.is_dir()) or p.name in published or p.name in keep:
+            continue
+        if version_state(p) in ("finished", "dead"):
+            shutil.rmtree(p, ignore_errors=True)
+            removed.append(p)
     return removed
 
 
@@ -188,11 +258,14 @@ class Chunk:
     prims: tuple  # render prim paths (str) with points
     tcps: float
     fps: float
+    identity: tuple = ()  # output.IDENTITY's values in the chunk's customLayerData["usdhair"]
 
 
 def read_chunk(path):
     """Open a chunk layer (an output of usdhair resolve) and check it is complete. -> Chunk."""
     path = Path(path).absolute()
+    if path.is_dir():
+        raise UsdHairError(f"{path}: is a folder; give the chunk layers in it (e.g. {path}/*.usdc)")
     if not path.is_file():
         raise UsdHairError(f"{path}: chunk missing; resolve its frames again (usdhair resolve --frames A-B -o CHUNK)")
     try:
@@ -221,8 +294,10 @@ def read_chunk(path):
             if missing:
                 raise UsdHairError(f"{path}: {prim}.{name} has no sample at frame {missing[0]:g} of {start:g}-{end:g}; "
                                    "the chunk is incomplete, resolve it again")
+    data = usdhair_data(layer)
     return Chunk(path, int(start), int(end), tuple(sorted(str(p) for p in prims)),
-                 float(layer.timeCodesPerSecond), float(layer.framesPerSecond))
+                 float(layer.timeCodesPerSecond), float(layer.framesPerSecond),
+                 tuple(data.get(k) for k in IDENTITY))
 
 
 def tile(chunks, frames=None):
@@ -237,6 +312,11 @@ def tile(chunks, frames=None):
         if (c.tcps, c.fps) != (first.tcps, first.fps):
             raise UsdHairError(f"{c.path}: timeCodesPerSecond/framesPerSecond {c.tcps:g}/{c.fps:g} but {first.path} "
                                f"has {first.tcps:g}/{first.fps:g}; resolve every chunk against the same shot")
+        for key, mine, theirs in zip(IDENTITY, c.identity, first.identity):
+            if mine != theirs:
+                what = {"shot": "the shot", "points": "the render points", "rest": "the rest pose"}[key]
+                raise UsdHairError(f"{c.path}: {what} it was resolved from ({key} {mine}) differs from {first.path}'s "
+                                   f"({theirs}); stitch chunks of one resolve of one shot")
     for prev, c in zip(chunks, chunks[1:]):
         if c.start <= prev.end:
             raise UsdHairError(f"{c.path}: frames {c.start}-{c.end} overlap {prev.path} ({prev.start}-{prev.end}); "
@@ -292,7 +372,8 @@ def stitch(output, chunk_paths, frames=None):
     """
     if not chunk_paths:
         raise UsdHairError("stitch: no chunks given")
-    output, topology, manifest = check_publish_paths(output, chunk_paths)
+    planned = check_publish_paths(output, chunk_paths)
+    output, topology, manifest = (planned[k] for k in ("output layer", "clip topology", "clip manifest"))
     seen = {}
     for p in chunk_paths:
         key = Path(p).absolute().resolve()
@@ -304,15 +385,16 @@ def stitch(output, chunk_paths, frames=None):
     first, last = chunks[0], chunks[-1]
     clip_prim = _clip_prim(first.prims)
     folder = output.parent
-    written = []
+    temp = paths.temp_beside(output)
+    temp_topology, temp_manifest = sidecars(temp)  # the names StitchClips gives them
+    for t in (temp_topology, temp_manifest):
+        paths.track(t)
     try:
-        with AtomicLayer(output) as out:
-            temp_topology, temp_manifest = sidecars(out.temp)
-            written += [temp_topology, temp_manifest]
-            ok = UsdUtils.StitchClips(out.layer, [str(c.path) for c in chunks], clip_prim, first.start, last.end)
+        with paths.usd_errors(output, "writing the clip set", "output"):
+            layer = Sdf.Layer.CreateNew(str(temp))
+            ok = UsdUtils.StitchClips(layer, [str(c.path) for c in chunks], clip_prim, first.start, last.end)
             if not ok:
                 raise UsdHairError(f"{output}: UsdUtils.StitchClips failed on {len(chunks)} chunks")
-            layer = out.layer
             layer.subLayerPaths[:] = [_relative(topology, folder)]
             spec = layer.GetPrimAtPath(clip_prim)
             clips = dict(spec.GetInfo("clips"))
@@ -327,17 +409,22 @@ def stitch(output, chunk_paths, frames=None):
                                    f"clip set on {clip_prim}")
             topo = Sdf.Layer.FindOrOpen(str(temp_topology))
             topo.documentation = TOPOLOGY_DOC
-            if not topo.Save():
-                raise UsdHairError(f"{topology}: saving the clip topology failed")
+            # All three written in full before any is published: a failed save replaces nothing.
+            for what, written in (("the clip topology", topo), ("the clip set", layer)):
+                if not written.Save():
+                    raise UsdHairError(f"{output}: saving {what} failed (the previous output is untouched)")
+            if not temp_manifest.is_file():
+                raise UsdHairError(f"{output}: UsdUtils.StitchClips wrote no manifest (the previous output is untouched)")
+            del topo, layer
             os.replace(temp_topology, topology)
             os.replace(temp_manifest, manifest)
-        # AtomicLayer renamed the result into place last
-    except Tf.ErrorException as exc:
-        raise UsdHairError(f"{output}: stitching failed ({str(exc).strip().splitlines()[-1]})") from None
+            os.replace(temp, output)  # the result last: readers switch to the new chunks here
     finally:
-        for p in written:
-            if p.exists():
-                p.unlink()
+        for t in (temp, temp_topology, temp_manifest):
+            paths.discard(t)
+    for version in {c.path.parent for c in chunks}:  # published now: an ordinary version from here on
+        if _VERSION.match(version.name):
+            (version / VERSION_MARK).unlink(missing_ok=True)
     return StitchReport(output, topology, manifest, [c.path for c in chunks], (first.start, last.end),
                         str(clip_prim), swept)
 
@@ -353,9 +440,11 @@ def _distributed():
 
 
 def frames_of(stage_path, frames=None, prims=()):
-    """The integer frames a resolve of stage_path would write (cheap: no resolver setup)."""
+    """The integer frames a resolve of stage_path would write (cheap: no resolver setup). Refuses
+    render prims a clip set cannot hold (under two root prims) before any frame."""
     stage = io.open_stage(stage_path)
     render = io.render_prims(stage, prims)
+    _clip_prim([str(r.GetPath()) for r in render])
     frame_list = io.frame_range(stage, io.guides_of(render[0]), frames)
     for r in render[1:]:
         io.frame_range(stage, io.guides_of(r), (frame_list[0], frame_list[-1]))
@@ -430,88 +519,198 @@ class FarmReport:
     swept: list = field(default_factory=list)  # temp files of killed workers that stitch removed
 
 
+def _chunk_task(*args):
+    """resolve_chunk as a Dask task: a UsdHairError (bad input, a full disk: the same on any retry)
+    comes back as {"error": message}, so Dask neither retries nor logs it."""
+    try:
+        return resolve_chunk(*args)
+    except UsdHairError as exc:
+        return {"error": str(exc)}
+
+
+TIMEOUT = float(os.environ.get("USDHAIR_FARM_TIMEOUT", 30))  # seconds: connecting, and waiting for a worker
+_ADDRESS = re.compile(r"^(?:(tcp|tls)://)?(\[[0-9a-fA-F:]+\]|[A-Za-z0-9_.-]+):(\d{1,5})$")
+
+
+def check_scheduler(address):
+    """A Dask scheduler address tcp://HOST:PORT (tls:// or none: tcp) -> itself; UsdHairError otherwise."""
+    found = _ADDRESS.match(address or "")
+    if not found or not 0 < int(found[3]) < 65536:
+        raise UsdHairError(f"--scheduler '{address}': not a scheduler address; give tcp://HOST:PORT "
+                           "(e.g. tcp://farm01:8786)")
+    return address
+
+
+def quiet_dask(distributed):
+    """Dask's loggers (here and in local workers) say nothing: failures reach the user as one line."""
+    import logging
+
+    for name in ["distributed", "tornado", "bokeh", "asyncio",
+                 *(n for n in logging.root.manager.loggerDict if n.startswith(("distributed.", "tornado.")))]:
+        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
+
+
 def local_cluster(workers):
     """A LocalCluster of `workers` spawned single-threaded worker processes (numba's omp layer dies on
-    fork), without dask's MALLOC_TRIM_THRESHOLD_ (it more than doubles the setup's CPU)."""
+    fork), without dask's MALLOC_TRIM_THRESHOLD_ (it more than doubles the setup's CPU), without a
+    dashboard and without log output. The workers ignore SIGINT: Ctrl-C stops this process, which
+    closes them."""
     import logging
+    import signal
 
     import dask
 
     distributed = _distributed()
-    with dask.config.set({"distributed.worker.multiprocessing-method": "spawn",
-                          "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
-        return distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                        dashboard_address=None, silence_logs=logging.ERROR)
+    quiet_dask(distributed)
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)  # inherited by the worker processes spawned now
+    try:
+        with dask.config.set({"distributed.worker.multiprocessing-method": "spawn",
+                              "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+            return distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                            dashboard_address=None, scheduler_kwargs={"dashboard": False},
+                                            silence_logs=logging.CRITICAL + 1)
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _bounded(call, seconds, what):
+    """call() in a daemon thread; UsdHairError `what` if it has not returned within `seconds`."""
+    import threading
+
+    box = {}
+
+    def run():
+        try:
+            box["value"] = call()
+        except BaseException as exc:  # handed to the caller
+            box["error"] = exc
+    thread = threading.Thread(target=run, daemon=True)
+    thread.start()
+    thread.join(seconds)
+    if thread.is_alive():
+        raise UsdHairError(what)
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
+
+
+def connect(distributed, scheduler, timeout=None):
+    """A Client of the scheduler at `scheduler` with a worker, within `timeout` seconds each, or one line."""
+    timeout = TIMEOUT if timeout is None else timeout
+    check_scheduler(scheduler)
+    quiet_dask(distributed)
+    said = (f"--scheduler {scheduler}: no Dask scheduler answered within {timeout:g} s "
+            "(is it a scheduler's address, e.g. tcp://host:8786, not its dashboard?)")
+    try:
+        client = _bounded(lambda: distributed.Client(scheduler, timeout=f"{timeout}s"),
+                          timeout + 5, said)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise UsdHairError(f"--scheduler {scheduler}: cannot connect ({str(exc).splitlines()[0]})") from None
+    try:
+        client.wait_for_workers(1, timeout=timeout)
+    except (TimeoutError, OSError):
+        client.close()
+        raise UsdHairError(f"--scheduler {scheduler}: the scheduler has no worker (waited {timeout:g} s); start one "
+                           f"(dask worker {scheduler} --nthreads 1) and run again") from None
+    return client
+
+
+def _gather(distributed, client, futures, retries, on_chunk):
+    """Wait for every chunk future; each result to on_chunk(result, a, b); one UsdHairError line for the
+    first that failed, or when the scheduler has had no worker for TIMEOUT seconds."""
+    pending, lost = set(futures), None
+    while pending:
+        try:
+            done, pending = distributed.wait(pending, timeout=2, return_when="FIRST_COMPLETED")
+        except TimeoutError:
+            done = set()
+        if not done:
+            if client.nthreads():
+                lost = None
+            elif lost is None:
+                lost = time.monotonic()
+            elif time.monotonic() - lost > TIMEOUT:
+                raise UsdHairError(f"no Dask worker left for {TIMEOUT:g} s with {len(pending)} chunk(s) to do; "
+                                   "start workers and run again")
+            continue
+        for fut in done:
+            a, b = futures[fut]
+            try:
+                result = fut.result()
+            except Exception as exc:  # a worker died twice, or the task failed past its retries
+                text = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+                raise UsdHairError(f"chunk {a}-{b} failed after {retries} retr{'y' if retries == 1 else 'ies'}: "
+                                   f"{type(exc).__name__}{': ' + text if text else ''}") from None
+            if "error" in result:
+                raise UsdHairError(f"chunk {a}-{b}: {result['error']}")
+            on_chunk(result, a, b)
 
 
 def resolve_chunked(stage_path, output, chunk_size, frames=None, prims=(), workers=None, scheduler=None,
                     progress=False, debug_primvars=False, layer_onto=None, stats=None, retries=1):
     """Resolve in frame chunks of `chunk_size` as Dask tasks and stitch them into `output`.
 
-    Chunks go to a new version folder OUT.chunks/vNNN/ (see the module doc); a failed chunk is
-    retried `retries` times; then `output` (a clip set) is published with stitch. workers: the
-    size of a local cluster (default 2); scheduler: the address of a running one instead (its
-    workers must see the same paths). Returns a FarmReport.
+    Chunks go to a new version folder OUT.chunks/vNNN/ (see the module doc); a chunk that failed
+    for another reason than bad input (UsdHairError) is retried `retries` times; then `output` (a
+    clip set) is published with stitch and the versions nothing needs are pruned. workers: the
+    size of a local cluster (default 2, at most one per chunk); scheduler: the address of a
+    running one instead (its workers must see the same paths). Returns a FarmReport.
     """
     from .output import write_layered_root
     from .resolver import Progress, layered_root_path
 
     distributed = _distributed()
     began = time.perf_counter()
-    stage, frame_list = frames_of(stage_path, frames, prims)
-    output = Path(output).absolute()
-    check_publish_paths(output, chunk_folder=chunk_folder_of(output), stage=stage)
-    shot = io.open_stage(layer_onto) if layer_onto is not None else None
-    planned = paths.plan_outputs(
-        [stage, shot], {"output layer": output, "--stats file": stats,
-                        "--layer-onto root": None if shot is None else layered_root_path(output, layer_onto)},
-        files=("--stats file",))
-    stats, layered = planned.get("--stats file"), planned.get("--layer-onto root")
+    if scheduler is not None:
+        check_scheduler(scheduler)
     if workers is not None and workers < 1:
         raise UsdHairError(f"--workers {workers}: must be at least 1")
+    stage, frame_list = frames_of(stage_path, frames, prims)
+    output = Path(output).expanduser().absolute()
+    shot = io.open_stage(layer_onto) if layer_onto is not None else None
+    planned = check_publish_paths(
+        output, chunk_folder=chunk_folder_of(output), inputs=[stage, shot],
+        extra={"--stats file": stats,
+               "--layer-onto root": None if shot is None else layered_root_path(output, layer_onto)},
+        files=("--stats file",))
+    stats, layered = planned.get("--stats file"), planned.get("--layer-onto root")
     ranges = chunk_ranges(frame_list, chunk_size)
-    folder = new_version(output)
+    paths.check_name(chunk_path(output.parent, output, *ranges[-1]), "chunk layer")
     stage_path = str(Path(stage_path).absolute())
+    before = {v for v, sets in published_versions(chunk_folder_of(output)).items() if output in sets}
+    folder = new_version(output)
     bar = Progress(len(frame_list), f"resolving {len(ranges)} chunk(s)", progress)
-    cluster, published = None, False
+    cluster, client, published, results = None, None, False, []
     try:
         if scheduler is None:
-            workers = 2 if workers is None else workers
+            workers = min(2 if workers is None else workers, len(ranges))
             try:
                 cluster = local_cluster(workers)
             except RuntimeError as exc:
                 raise UsdHairError(f"--workers {workers}: the local Dask cluster did not start ({exc})") from None
             client = distributed.Client(cluster)
         else:
-            try:
-                client = distributed.Client(scheduler, timeout="10s")
-            except (OSError, TimeoutError) as exc:
-                raise UsdHairError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
-        with client:
-            futures = {client.submit(resolve_chunk, stage_path, str(chunk_path(folder, output, a, b)), a, b,
-                                     list(prims), debug_primvars, retries=retries, pure=False): (a, b)
-                       for a, b in ranges}
-            results, done = [], 0
-            for fut in distributed.as_completed(futures):
-                a, b = futures[fut]
-                try:
-                    results.append(fut.result())
-                except UsdHairError as exc:
-                    raise UsdHairError(f"chunk {a}-{b}: {exc}") from None
-                except Exception as exc:  # a worker died twice, or the task failed past its retries
-                    raise UsdHairError(f"chunk {a}-{b} failed after {retries} retr{'y' if retries == 1 else 'ies'}: "
-                                       f"{type(exc).__name__}: {exc}") from None
-                done += b - a + 1
-                bar.update(done)
+            client = connect(distributed, scheduler)
+        futures = {client.submit(_chunk_task, stage_path, str(chunk_path(folder, output, a, b)), a, b,
+                                 list(prims), debug_primvars, retries=retries, pure=False): (a, b)
+                   for a, b in ranges}
+
+        def finished(result, a, b):
+            results.append(result)
+            bar.update(sum(r["frames"][1] - r["frames"][0] + 1 for r in results))
+        _gather(distributed, client, futures, retries, finished)
         results.sort(key=lambda r: r["frames"][0])
         stitched = stitch(output, [r["chunk"] for r in results], (frame_list[0], frame_list[-1]))
         published = True
     finally:
+        bar.close()
+        if client is not None:
+            client.close()
         if cluster is not None:
             cluster.close()
         if not published:  # nothing refers to this version: drop it (and the chunks that did finish)
-            shutil.rmtree(folder, ignore_errors=True)
-    prune_versions(output)
+            drop_version(folder)
+    prune_versions(output, keep=before)
     if layer_onto is not None:
         write_layered_root(layered, output, shot)
     collisions = [c for r in results for c in r["collisions"]]
@@ -538,19 +737,20 @@ def plan(stage_path, output, chunk_size, frames=None, prims=()):
     "frames" [a, b], "chunks" [{"frames", "output", "argv"}], "stitch" {"argv"}; argv are lists.
     """
     stage, frame_list = frames_of(stage_path, frames, prims)
-    output = Path(output).absolute()
-    check_publish_paths(output, chunk_folder=chunk_folder_of(output), stage=stage)
+    output = Path(output).expanduser().absolute()
+    check_publish_paths(output, chunk_folder=chunk_folder_of(output), inputs=[stage])
     stage_path = str(Path(stage_path).absolute())
     ranges = chunk_ranges(frame_list, chunk_size)
-    folder = new_version(output)
+    paths.check_name(chunk_path(output.parent, output, *ranges[-1]), "chunk layer")
+    folder = new_version(output, "planned")
     prog, prim_args = _program(), [a for p in prims for a in ("--prim", p)]
     chunks = []
     for a, b in ranges:
         path = str(chunk_path(folder, output, a, b))
         chunks.append({"frames": [a, b], "output": path,
-                       "argv": [*prog, "resolve", stage_path, "--frames", f"{a}-{b}", "-o", path, *prim_args]})
+                       "argv": [*prog, "resolve", stage_path, f"--frames={a}-{b}", "-o", path, *prim_args]})
     stitch_argv = [*prog, "stitch", str(output), *(c["output"] for c in chunks),
-                   "--frames", f"{frame_list[0]}-{frame_list[-1]}"]
+                   f"--frames={frame_list[0]}-{frame_list[-1]}"]
     return {"output": str(output), "folder": str(folder), "frames": [frame_list[0], frame_list[-1]],
             "chunk_size": chunk_size, "chunks": chunks, "stitch": {"argv": stitch_argv}}
 

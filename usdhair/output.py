@@ -45,6 +45,23 @@ def reuse_heap_for(nbytes):
 _heap_bytes = 0  # the largest allocation reuse_heap_for has arranged for
 
 
+USDHAIR_DATA = "usdhair"  # the dictionary in a layer's customLayerData that usdhair writes
+IDENTITY = ("shot", "points", "rest")  # its keys naming the resolve (resolver.identity); others may follow
+
+
+def set_usdhair_data(layer, entries):
+    """Merge `entries` into layer.customLayerData["usdhair"] (other keys there are kept)."""
+    data = dict(layer.customLayerData)
+    data[USDHAIR_DATA] = {**dict(data.get(USDHAIR_DATA, {})), **entries}
+    layer.customLayerData = data
+
+
+def usdhair_data(layer):
+    """layer.customLayerData["usdhair"] as a dict ({} when absent)."""
+    value = layer.customLayerData.get(USDHAIR_DATA)
+    return dict(value) if isinstance(value, dict) else {}
+
+
 class AtomicLayer:
     """Context manager for a new layer at `path`, written into a temporary file beside it.
 
@@ -121,9 +138,10 @@ class OutputLayer(AtomicLayer):
     DEBUG_COLLISION_WEIGHT = "primvars:hair:debug:collisionWeight"
     DISPLAY_COLOR = "primvars:displayColor"
 
-    def __init__(self, path, stage, frames, prim_paths):
+    def __init__(self, path, stage, frames, prim_paths, identity=None):
         super().__init__(path)
         self.stage = stage
+        self.identity = identity  # resolver.identity: written into customLayerData["usdhair"]
         self.frames = frames
         self.prim_paths = list(dict.fromkeys(prim_paths))  # a prim named twice is written once
         self.pending = 0  # bytes of samples set since the last save
@@ -167,6 +185,8 @@ class OutputLayer(AtomicLayer):
         layer.startTimeCode = self.frames[0]
         layer.endTimeCode = self.frames[-1]
         layer.documentation = f"usdhair resolve of {stage.GetRootLayer().identifier}"
+        if self.identity:
+            set_usdhair_data(layer, self.identity)
         self.attrs = {}
         for path in self.prim_paths:
             spec = Sdf.CreatePrimInLayer(layer, path)

@@ -56,6 +56,32 @@ def input_files(inputs):
         for layer in layers:
             if layer.realPath:
                 found.setdefault(_real(layer.realPath), layer.identifier)
+            for clip in clip_files(layer):  # value clips (and their manifest) the stage reads lazily
+                found.setdefault(_real(clip), f"a value clip of {layer.identifier}")
+    return found
+
+
+def clip_files(layer, anchor=None):
+    """The files the value clips authored in `layer` read: every clip asset path and manifest,
+    resolved against the layer (Usd opens clip layers only when a time needs them, so a stage's
+    used layers do not list them), or against the file `anchor` (for an anonymous copy of it)."""
+    if not layer.realPath and anchor is None:
+        return []
+    from pxr import Sdf
+
+    found = []
+
+    def visit(path):
+        if not path.IsPrimPath():
+            return
+        clips = layer.GetPrimAtPath(path).GetInfo("clips") if layer.GetPrimAtPath(path).HasInfo("clips") else None
+        for clip_set in dict(clips or {}).values():
+            assets = list(clip_set.get("assetPaths", [])) + [clip_set.get("manifestAssetPath")]
+            for asset in assets:
+                if asset is not None and asset.path:
+                    found.append(Sdf.ComputeAssetPathRelativeToLayer(layer, asset.path) if anchor is None
+                                 else os.path.join(Path(anchor).absolute().parent, asset.path))
+    layer.Traverse(Sdf.Path.absoluteRootPath, visit)
     return found
 
 
@@ -77,6 +103,17 @@ def _check_folder_writable(folder, path, role):
         raise UsdHairError(f"{path}: the folder of the {role}, {folder}, is not writable")
 
 
+def check_name(path, role):
+    """A name the file system can hold (else the OS says ENAMETOOLONG only when it is written)."""
+    try:
+        limit = os.pathconf(path.parent, "PC_NAME_MAX")
+    except (OSError, ValueError):
+        limit = 255
+    if len(os.fsencode(path.name)) > limit:
+        raise UsdHairError(f"{str(path)[:60]}...: the {role}'s file name is {len(os.fsencode(path.name))} bytes long; "
+                           f"the file system takes at most {limit}")
+
+
 def plan_outputs(inputs, outputs, files=(), folders=()):
     """Check every path a run will write before any work starts; nothing is written here.
 
@@ -88,6 +125,8 @@ def plan_outputs(inputs, outputs, files=(), folders=()):
     Each path must not be an input file (compared by resolved real path and by inode) nor
     another output of this run, must not be a folder (a folder role: must not be a file),
     its folder must exist and be writable, and an existing file must be writable.
+    A file must not lie in a folder role's folder, nor be a published chunk (a file of a version
+    folder that a published clip set points into, farm.published_chunk).
     Returns {role: absolute Path} (None roles left out). Raises UsdHairError on the first bad path.
     """
     read = input_files(inputs)
@@ -95,7 +134,10 @@ def plan_outputs(inputs, outputs, files=(), folders=()):
     for role, given in outputs.items():
         if given is None:
             continue
+        if str(given) == "":
+            raise UsdHairError(f"the {role} is an empty path; give a file name")
         path = Path(given).expanduser().absolute()
+        check_name(path, role)
         real = _real(path)
         if role in folders:
             if path.exists() and not path.is_dir():
@@ -119,9 +161,19 @@ def plan_outputs(inputs, outputs, files=(), folders=()):
             if path.exists() and not os.access(path, os.W_OK):
                 raise UsdHairError(f"{path}: the {role} exists and is not writable; make it writable or "
                                    "write to a new file")
+            if role not in files:
+                from .farm import published_chunk  # pxr: only once a layer is planned
+
+                published = published_chunk(path)
+                if published is not None:
+                    raise UsdHairError(f"{path}: the {role} is a chunk of the published clip set {published}; "
+                                       "write a new version (plan again) instead")
         for other, other_real in reals.items():
             if other_real == real:
                 raise UsdHairError(f"{path}: the {role} is also the {other} of this run; give each its own path")
+            for inner, folder, outer in ((path, planned[other], other), (planned[other], path, role)):
+                if outer in folders and inner != folder and folder in inner.parents:
+                    raise UsdHairError(f"{inner}: lies in the {outer} of this run ({folder}); write it elsewhere")
         planned[role], reals[role] = path, real
     return planned
 
@@ -137,9 +189,14 @@ def temp_beside(path, tag="tmp"):
     same format): removed by `discard`, or at interpreter exit if still there."""
     path = Path(path)
     temp = path.parent / f".{path.stem}.{os.getpid()}.{tag}{path.suffix}"
-    with _LOCK:
-        _LIVE.add(temp)
+    track(temp)
     return temp
+
+
+def track(temp):
+    """Register a temporary file named elsewhere (removed by `discard`, or at exit)."""
+    with _LOCK:
+        _LIVE.add(Path(temp))
 
 
 def discard(temp):

@@ -9,6 +9,7 @@ layer's buffer, and the resolver writes them.
 
 import ctypes
 import functools
+import hashlib
 import json
 import sys
 import time
@@ -110,6 +111,9 @@ class PrimResolver:
         self.guides = io.guides_of(render)
         self.guide_counts = io.read_counts(self.guides)
         guide_rest, rest_time = guides_rest_in(self.guides, render, self.guide_counts)
+        # What the rest precompute starts from: chunks of one resolve agree on it (farm.stitch checks).
+        self.fingerprint = hashlib.sha1(b"".join(np.ascontiguousarray(a).tobytes() for a in (
+            self.counts, rest, self.guide_counts, guide_rest))).hexdigest()[:16]
         guide_roots = guide_rest[curves.offsets(self.guide_counts)[:-1]]
         self.triangles = connectivity_of(self.guides, guide_roots, render, rest_time)
         hair_guides, bary, tri = binding_of(render, self.counts, rest, guide_roots, self.triangles)
@@ -341,6 +345,15 @@ class Progress:
         self.close()
 
 
+def identity(stage, resolvers):
+    """What names the resolve a layer came from (output.IDENTITY's keys): the shot's root layer,
+    the render points and a fingerprint of the rest pose the precompute read."""
+    root = stage.GetRootLayer()
+    return {"shot": str(Path(root.realPath).resolve()) if root.realPath else root.identifier,
+            "points": sum(int(r.counts.sum()) for r in resolvers),
+            "rest": hashlib.sha1(" ".join(f"{r.path}={r.fingerprint}" for r in resolvers).encode()).hexdigest()[:16]}
+
+
 def layered_root_path(output, shot_path):
     """Where --layer-onto writes its root layer: SHOTNAME_hair.usda beside the output."""
     return Path(output).absolute().parent / f"{Path(shot_path).stem}_hair.usda"
@@ -379,7 +392,7 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
         for r in resolvers:
             r.enable_debug()
     collisions = []
-    with OutputLayer(output, stage, frame_list, [r.path for r in resolvers]) as out, \
+    with OutputLayer(output, stage, frame_list, [r.path for r in resolvers], identity(stage, resolvers)) as out, \
             Progress(len(frame_list), f"resolving {len(resolvers)} prim(s)", progress) as bar:
         for i, frame in enumerate(frame_list):
             for r in resolvers:  # the points are computed straight into a new Vt array's storage
