@@ -49,11 +49,11 @@ def sidecars(output):
             output.with_name(UsdUtils.GenerateClipManifestName(output.name)))
 
 
-def check_publish_paths(output, chunks=(), chunk_folder=None, inputs=(), extra=None, files=()):
+def check_publish_paths(output, chunks=(), versions=False, inputs=(), extra=None, files=()):
     """Refuse, before any work, every path a stitch (or chunked resolve) would write that is wrong.
 
     output: the clip set to publish (.usda/.usdc/.usd); chunks: the chunk layers it will read;
-    chunk_folder: where chunks will be written (created later), or None; inputs: the input stages,
+    versions: the run writes a version folder into OUT.chunks/ ("chunk folder"); inputs: the input stages,
     whose layers (and the value clips they compose) are never written; extra: more {role: path}
     of the run (--stats, --layer-onto root), `files` naming the plain-file roles among them.
     One call of the shared planner, paths.plan_outputs. Returns its {role: absolute Path}:
@@ -69,7 +69,8 @@ def check_publish_paths(output, chunks=(), chunk_folder=None, inputs=(), extra=N
         if hit is not None:
             raise UsdHairError(f"{hit}: is also a chunk to stitch; publish to a new file")
     return paths.plan_outputs([*inputs, *chunks], {"output layer": output, "clip topology": topology,
-                                                 "clip manifest": manifest, "chunk folder": chunk_folder,
+                                                 "clip manifest": manifest,
+                                                 "chunk folder": chunk_folder_of(output) if versions else None,
                                                  **(extra or {})},
                               files=files, folders=("chunk folder",))
 
@@ -544,7 +545,9 @@ def check_scheduler(address):
 def quiet_dask(distributed):
     """Dask's loggers (here and in local workers) say nothing: failures reach the user as one line."""
     import logging
+    import warnings
 
+    warnings.filterwarnings("ignore", module=r"distributed(\.|$)")
     for name in ["distributed", "tornado", "bokeh", "asyncio",
                  *(n for n in logging.root.manager.loggerDict if n.startswith(("distributed.", "tornado.")))]:
         logging.getLogger(name).setLevel(logging.CRITICAL + 1)
@@ -567,7 +570,7 @@ def local_cluster(workers):
         with dask.config.set({"distributed.worker.multiprocessing-method": "spawn",
                               "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
             return distributed.LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                            dashboard_address=None, scheduler_kwargs={"dashboard": False},
+                                            dashboard_address=None, scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
                                             silence_logs=logging.CRITICAL + 1)
     finally:
         signal.signal(signal.SIGINT, previous)
@@ -669,7 +672,7 @@ def resolve_chunked(stage_path, output, chunk_size, frames=None, prims=(), worke
     output = Path(output).expanduser().absolute()
     shot = io.open_stage(layer_onto) if layer_onto is not None else None
     planned = check_publish_paths(
-        output, chunk_folder=chunk_folder_of(output), inputs=[stage, shot],
+        output, versions=True, inputs=[stage, shot],
         extra={"--stats file": stats,
                "--layer-onto root": None if shot is None else layered_root_path(output, layer_onto)},
         files=("--stats file",))
@@ -738,7 +741,7 @@ def plan(stage_path, output, chunk_size, frames=None, prims=()):
     """
     stage, frame_list = frames_of(stage_path, frames, prims)
     output = Path(output).expanduser().absolute()
-    check_publish_paths(output, chunk_folder=chunk_folder_of(output), inputs=[stage])
+    check_publish_paths(output, versions=True, inputs=[stage])
     stage_path = str(Path(stage_path).absolute())
     ranges = chunk_ranges(frame_list, chunk_size)
     paths.check_name(chunk_path(output.parent, output, *ranges[-1]), "chunk layer")

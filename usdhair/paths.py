@@ -109,9 +109,10 @@ def check_name(path, role):
         limit = os.pathconf(path.parent, "PC_NAME_MAX")
     except (OSError, ValueError):
         limit = 255
+    limit -= len(f"..{os.getpid()}.compact")  # its temporary name (temp_beside) is longer
     if len(os.fsencode(path.name)) > limit:
         raise UsdHairError(f"{str(path)[:60]}...: the {role}'s file name is {len(os.fsencode(path.name))} bytes long; "
-                           f"the file system takes at most {limit}")
+                           f"give at most {limit} (the file system's limit, less room for a temporary name)")
 
 
 def plan_outputs(inputs, outputs, files=(), folders=()):
@@ -203,7 +204,7 @@ def discard(temp):
     """Remove a temporary file from temp_beside (missing is fine) and forget it."""
     try:
         os.unlink(temp)
-    except FileNotFoundError:
+    except OSError:  # missing (fine), or a name the OS refuses (then it was never created)
         pass
     finally:
         with _LOCK:
