@@ -198,6 +198,24 @@ def _check_float(name, flag, value, low, high):
     return value
 
 
+def _clumps_of(rest, count):
+    """(clump curves, whether every clump gets another guide) of --count `count`."""
+    centers = clump_kernels.farthest_point_sample(rest.roots, count)
+    sizes = np.bincount(clump_kernels.assign_to_nearest(rest.roots, rest.triangles, centers), minlength=count)
+    return centers, bool((sizes >= 2).all())
+
+
+def _most_clumps(rest):
+    """The largest --count whose clumps all get another guide (searched by halving, then checked)."""
+    low, high = 1, max(1, len(rest.counts) // 2)
+    while low < high:
+        mid = (low + high + 1) // 2
+        low, high = (mid, high) if _clumps_of(rest, mid)[1] else (low, mid - 1)
+    while low > 1 and not _clumps_of(rest, low)[1]:
+        low -= 1
+    return low
+
+
 def clump(stage_path, output, count=None, curves=None, value=None, falloff=None, prims=()):
     """Pick clump curves and assign every guide to the nearest one over the scalp, into `output`.
 
@@ -223,9 +241,10 @@ def clump(stage_path, output, count=None, curves=None, value=None, falloff=None,
         rest = _rest(guides)
         n = len(rest.counts)
         if count is not None:
-            if not 1 <= int(count) <= n:
-                raise UsdHairError(f"{where}.{tokens.CLUMP_CURVES}: --count {count} is out of range; "
-                                   f"these guides take 1 to {n} clump curves")
+            if not 1 <= int(count) <= n or not _clumps_of(rest, int(count))[1]:
+                raise UsdHairError(f"{where}.{tokens.CLUMP_CURVES}: --count {count} is out of range; these guides "
+                                   f"take 1 to {_most_clumps(rest)} clump curves (each clump needs a guide "
+                                   "besides its curve)")
             centers = clump_kernels.farthest_point_sample(rest.roots, int(count))
         else:
             centers = np.asarray(list(curves), dtype=np.int64)

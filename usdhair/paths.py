@@ -280,6 +280,15 @@ _TF_MESSAGE = re.compile(r"Error in '[^']*' at line \d+ in file [^:]* : '(.*?)'\
 _FULL = {errno.ENOSPC: ("disk full", "free space"), errno.EDQUOT: ("disk quota exceeded", "free space"),
          errno.EFBIG: ("file size limit reached", "raise the limit (ulimit -f)")}
 _FULL_TEXT = {os.strerror(e): what for e, what in _FULL.items()}
+FULL_DISK, FULL_SIZE_LIMIT = _FULL[errno.ENOSPC], _FULL[errno.EFBIG]
+
+
+def full_in_text(text):
+    """(what, advice) when an error text (USD's, OpenImageIO's) says the disk or a size limit is full."""
+    for known, what in _FULL_TEXT.items():
+        if known in (text or ""):
+            return what
+    return None
 
 
 def tf_messages(exc):
@@ -301,9 +310,8 @@ def describe(exc):
         return _FULL.get(exc.errno), exc.strerror or str(exc)
     messages = tf_messages(exc)
     for m in messages:
-        for text, what in _FULL_TEXT.items():
-            if text in m:
-                return what, m
+        if full_in_text(m) is not None:
+            return full_in_text(m), m
     return None, messages[0] if messages else type(exc).__name__
 
 

@@ -15,10 +15,11 @@ from pathlib import Path
 import numpy as np
 from pxr import Sdf, Usd, UsdGeom
 
-from . import tokens
+from . import paths, tokens
 from .errors import UsdHairError
+from .validation import STITCH_DOC_PREFIX
 from .kernels import render as rk
-from .stage import guides_of, open_stage
+from .stage import guides_of, layer_stack, open_stage
 
 EXTENSIONS = {".png", ".exr", ".jpg", ".jpeg"}
 DEBUG_CLUMP_ID = "primvars:hair:debug:clumpId"
@@ -68,8 +69,10 @@ def check_image_path(path, flag="-o"):
 
 
 def frame_path(pattern, frame):
-    """'frame.####.png', 12 -> 'frame.0012.png' (the run of #s is the zero-padded width)."""
-    return re.sub(r"#+", lambda m: f"{int(frame):0{len(m.group())}d}", str(pattern), count=1)
+    """'frame.####.png', 12 -> 'frame.0012.png' (the run of #s in the file name is the zero-padded
+    width; a # in a folder name is kept)."""
+    pattern = Path(pattern)
+    return str(pattern.with_name(re.sub(r"#+", lambda m: f"{int(frame):0{len(m.group())}d}", pattern.name, count=1)))
 
 
 def _same_file(a, b):
@@ -88,6 +91,7 @@ def composed(stage_path, output_layer=None):
         raise UsdHairError(f"--output-layer {output_layer}: is a directory; pass the layer usdhair resolve wrote")
     if not Path(output_layer).is_file():
         raise UsdHairError(f"--output-layer {output_layer}: does not exist (run usdhair resolve first)")
+    layer_stack(output_layer)  # a USD layer whose sublayers are there (else one line naming it)
     for layer in shot.GetUsedLayers():
         if layer.realPath and _same_file(layer.realPath, output_layer):
             raise UsdHairError(f"--output-layer {output_layer}: is a layer of the shot {stage_path} itself; pass "
@@ -182,10 +186,21 @@ class Source:
             return
         if self.output_layer is not None:
             layer = Sdf.Layer.FindOrOpen(str(Path(self.output_layer).absolute()))
-            for p in self.prims:
+            stitched = layer.documentation.startswith(STITCH_DOC_PREFIX)
+            if stitched:  # a clip set: its samples come through the clips, its range is the layer's
+                lo, hi = layer.startTimeCode, layer.endTimeCode
+                outside = [f for f in frames if not lo <= f <= hi]
+                if outside:
+                    raise UsdHairError(f"--output-layer {self.output_layer}: frame {outside[0]:g} is outside the "
+                                       f"frames {lo:g}-{hi:g} its clip set holds; resolve that frame first")
+                layer = layer_stack(self.output_layer)[1]  # the topology: every attribute of the clips
+            held = [p for p in self.prims if layer.GetAttributeAtPath(p.GetPath().AppendProperty("points"))]
+            if not held:
+                raise UsdHairError(f"--output-layer {self.output_layer}: holds points for none of the shot's render "
+                                   f"prims ({', '.join(str(p.GetPath()) for p in self.prims[:3]) or 'none'}); "
+                                   "pass the output usdhair resolve wrote for this shot")
+            for p in [] if stitched else held:
                 attr = layer.GetAttributeAtPath(p.GetPath().AppendProperty("points"))
-                if attr is None:
-                    continue
                 times = set(layer.ListTimeSamplesForPath(attr.path))
                 if not times:
                     raise UsdHairError(f"--output-layer {self.output_layer}: {p.GetPath()}.points has no time samples")
@@ -334,6 +349,11 @@ def camera_for(stage, camera_path, frame, size, bounds):
     gf = UsdGeom.Camera(prim).GetCamera(Usd.TimeCode(frame))
     if gf.projection != gf.Perspective:
         raise UsdHairError(f"--camera {camera_path}: only perspective cameras are supported")
+    for name, value in (("focalLength", gf.focalLength), ("horizontalAperture", gf.horizontalAperture),
+                        ("verticalAperture", gf.verticalAperture)):
+        if not value > 0 or not np.isfinite(value):
+            raise UsdHairError(f"--camera {camera_path}: {name} is {value:g} at frame {frame:g}; a perspective "
+                               "camera needs a positive one")
     tan_x = 0.5 * gf.horizontalAperture / gf.focalLength
     # Fit the aperture into the image like a renderer does (fill horizontally, keep pixels square).
     tan_y = tan_x * height / width
@@ -409,18 +429,18 @@ def sequence(stage_path, pattern, frames, output_layer=None, camera=None, size=(
 
     frames = [float(f) for f in frames]
     check_image_path(pattern)
-    if len(frames) > 1 and "#" not in str(pattern):
+    if len(frames) > 1 and "#" not in Path(pattern).name:
         raise UsdHairError(f"-o {pattern}: several frames need a frame number in the name, e.g. frame.####.png")
     if contact_sheet is not None:
         check_image_path(contact_sheet, "--contact-sheet")
-    paths = [frame_path(pattern, f) for f in frames]
-    if contact_sheet is not None and any(_same_file(p, contact_sheet) for p in paths):
+    targets = [frame_path(pattern, f) for f in frames]
+    if contact_sheet is not None and any(_same_file(p, contact_sheet) for p in targets):
         raise UsdHairError(f"--contact-sheet {contact_sheet}: is also a frame's image (-o {pattern}); name another file")
-    for p in paths:
+    for p in targets:
         if Path(p).is_dir():
             raise UsdHairError(f"-o {p}: is a directory; name an image file")
     for p in [output_layer, stage_path]:
-        if p is not None and any(_same_file(p, q) for q in paths + [contact_sheet] if q is not None):
+        if p is not None and any(_same_file(p, q) for q in targets + [contact_sheet] if q is not None):
             raise UsdHairError(f"-o {pattern}: would overwrite the input {p}")
     pics = pictures(stage_path, size, output_layer, camera, color_by, compare, supersample, show_guides)
     for p in pics:
@@ -428,7 +448,7 @@ def sequence(stage_path, pattern, frames, output_layer=None, camera=None, size=(
     sheet = Sheet(len(frames), pics, size, columns) if contact_sheet is not None else None
     last = None
     with Progress(len(frames), "rendering", progress and len(frames) > 1) as bar:
-        for i, (frame, path) in enumerate(zip(frames, paths)):
+        for i, (frame, path) in enumerate(zip(frames, targets)):
             last = render_frame(pics, frame)
             write_image(path, last)
             if sheet is not None:
@@ -479,17 +499,61 @@ def write_image(path, pixels):
     else:
         spec = oiio.ImageSpec(w, h, 3, oiio.UINT8)
         data = np.ascontiguousarray(np.clip(pixels * 255.0 + 0.5, 0, 255).astype(np.uint8))
-    temp = path.with_name(f".{path.stem}.{os.getpid()}.tmp{path.suffix}")
+    temp = paths.temp_beside(path)
     out = oiio.ImageOutput.create(str(temp))
     if out is None:
+        paths.discard(temp)
         raise UsdHairError(f"{path}: OpenImageIO cannot write this format ({oiio.geterror()})")
     try:
-        try:
-            if not out.open(str(temp), spec) or not out.write_image(data):
-                raise UsdHairError(f"{path}: cannot write image ({out.geterror()})")
-        finally:
-            out.close()
-        os.replace(temp, path)
-    except BaseException:
-        temp.unlink(missing_ok=True)
-        raise
+        ok = out.open(str(temp), spec) and out.write_image(data)
+        problem = out.geterror()
+        ok = out.close() and ok
+        problem = (problem or out.geterror() or oiio.geterror()).strip()
+        ok = ok and not problem  # OpenImageIO's write_image returns True past a failed write()
+        # Never trust a write that said nothing: the file must read back whole.
+        if ok and not _reads_back(temp, w, h):
+            ok, problem = False, problem or "the file written does not read back whole"
+        if not ok:
+            full = paths.full_in_text(problem) or _full_disk(temp)
+            if full is not None:
+                raise UsdHairError(f"{full[0]}: writing {path} failed; {full[1]} and run again "
+                                   "(the previous image is untouched)")
+            raise UsdHairError(f"{path}: writing the image failed ({problem.strip().splitlines()[0] if problem else 'no reason given'}); "
+                               "the previous image is untouched")
+        with paths.usd_errors(path, "renaming the finished image onto", "image"):
+            os.replace(temp, path)
+        paths.release(temp)
+    finally:
+        paths.discard(temp)
+
+
+def _reads_back(file, width, height):
+    """Whether `file` opens as an image of width x height whose pixels all read."""
+    import OpenImageIO as oiio
+
+    image = oiio.ImageInput.open(str(file))
+    if image is None:
+        oiio.geterror()
+        return False
+    try:
+        spec = image.spec()
+        pixels = image.read_image()
+        image.geterror()
+        return (spec.width, spec.height) == (width, height) and pixels is not None
+    finally:
+        image.close()
+
+
+def _full_disk(file):
+    """paths' (what, advice) when the file system of `file` has no room left (or the file reached
+    the process's file size limit), else None."""
+    import resource
+
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    try:
+        if limit != resource.RLIM_INFINITY and os.path.getsize(file) >= limit - 8192:
+            return paths.FULL_SIZE_LIMIT
+        stat = os.statvfs(Path(file).parent)
+    except OSError:
+        return None
+    return paths.FULL_DISK if stat.f_bavail * stat.f_frsize < (1 << 20) else None

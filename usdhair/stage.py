@@ -135,6 +135,8 @@ def render_prims(stage, paths=()):
         prims = []
         for p in dict.fromkeys(paths):  # a prim named twice is resolved once
             prim = stage.GetPrimAtPath(p) if Sdf.Path.IsValidPathString(p) else None
+            if not p:
+                raise UsdHairError("--prim '': an empty prim path; give one like /World/Groom/Hair")
             if not prim:
                 raise UsdHairError(f"{p}: no such prim on the stage")
             if not prim.HasAPI(tokens.INTERPOLATION_API):
@@ -161,8 +163,11 @@ def read_counts(prim):
     counts = attr.Get(Usd.TimeCode.Default())
     if counts is None and attr.GetNumTimeSamples():
         counts = attr.Get(Usd.TimeCode.EarliestTime())
-    if counts is None or len(counts) == 0:
+    if counts is None:
         raise UsdHairError(f"{_where(prim, 'curveVertexCounts')}: not authored; a curves prim needs its CV counts")
+    if len(counts) == 0:
+        raise UsdHairError(f"{_where(prim, 'curveVertexCounts')}: empty (no curves: zero hairs); give the prim "
+                           "its curves or leave it out (--prim)")
     counts = np.asarray(counts, dtype=np.int64)
     if (counts < 2).any():
         raise UsdHairError(f"{_where(prim, 'curveVertexCounts')}: curve {int(np.argmax(counts < 2))} has fewer than 2 CVs")

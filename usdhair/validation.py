@@ -457,9 +457,7 @@ def open_for_check(path, shot=None):
     if shot is None:
         return io.open_stage(path, sublayers=False)  # a missing sublayer is a finding of its own
     shot_stage = io.open_stage(shot)
-    out = Sdf.Layer.FindOrOpen(str(Path(path).absolute()))
-    if out is None:
-        raise UsdHairError(f"{path}: cannot open layer")
+    out = io.layer_stack(path)[0]  # a file that is no USD layer (or lost a sublayer): one line naming it
     if not out.documentation.startswith((OUTPUT_DOC_PREFIX, STITCH_DOC_PREFIX)):
         raise UsdHairError(f"{path}: not a usdhair resolve output (its documentation does not start with "
                            f"'{OUTPUT_DOC_PREFIX.strip()}'); --shot takes the output of usdhair resolve")
