@@ -302,6 +302,7 @@ def test_a_bad_chunk_is_one_line_not_retried_and_leaves_no_folder(tmp_path, made
     done = run_cli("resolve", shot, "-o", shot.parent / "hair.usda", "--chunk-size", "4", "--workers", "2")
     assert_refused(done, snap, "chunk 5-7: /World/Sim/Guides.points: point 3 is not finite")
     assert len(done.stderr.strip().splitlines()) == 1, done.stderr  # no worker logs, no progress bar left
+    assert not (shot.parent / "hair.chunks").exists()  # not even an empty folder
 
 
 def test_ctrl_c_of_a_chunked_run_is_one_line_and_leaves_no_folder(tmp_path, made):
@@ -326,6 +327,7 @@ def test_ctrl_c_of_a_chunked_run_is_one_line_and_leaves_no_folder(tmp_path, made
     assert proc.returncode == 130 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
     time.sleep(1)  # the workers' own exit
     snap.assert_unchanged()
+    assert not (shot.parent / "l.chunks").exists()  # not even an empty folder
 
 
 def test_a_successful_chunked_run_prints_only_its_summary(tmp_path, made):

@@ -9,8 +9,8 @@ tasks and stitches them; ``plan`` prints the same work as command lines for a fa
 Re-runs never overwrite chunk files: every chunked run (and every plan) writes its chunks into
 a new version folder ``OUT.chunks/vNNN/`` beside OUT, and the stitch that renames OUT into
 place last switches readers from the old version to the new one. An open stage keeps reading
-the old version until it reloads. Versions older than the previous one are pruned after a
-chunked resolve publishes.
+the old version until it reloads. After a chunked resolve publishes, the versions nothing needs
+are pruned (see "version folders" below and docs/farm.md).
 """
 
 import json
