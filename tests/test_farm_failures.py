@@ -341,3 +341,21 @@ def test_a_successful_chunked_run_prints_only_its_summary(tmp_path, made):
     done = run_cli("resolve", shot, "-o", shot.parent / "hair.usda", "--chunk-size", "4", "--quiet")
     busy.close()
     assert done.returncode == 0 and done.stderr == "" and done.stdout == "", done.stderr
+
+
+def test_an_os_error_anywhere_is_one_line(tmp_path, made, monkeypatch, capsys):
+    """The CLI's one place: an OSError no file operation named (here the version folder's disk is
+    full) is one `usdhair: error:` line, not a traceback."""
+    import errno
+
+    from usdhair import cli
+
+    def full(output, state="running"):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(farm.chunk_folder_of(output)))
+    monkeypatch.setattr(farm, "new_version", full)
+    shot = fresh(tmp_path, made)
+    snap = Snapshot(tmp_path)
+    assert cli.main(["plan", str(shot), "-o", str(shot.parent / "hair.usda"), "--chunk-size", "3"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"usdhair: error: disk full: {shot.parent / 'hair.chunks'}: free space and run again"], err
+    snap.assert_unchanged()

@@ -143,6 +143,14 @@ def _parser():
     return parser
 
 
+def _finite(text):
+    """float(text), refusing nan and inf (ValueError)."""
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(text)
+    return value
+
+
 def _parsed(flag, text, parse, what):
     """text of `flag` parsed by `parse`, None when not given; bad text is a UsdHairError."""
     if text is None:
@@ -291,7 +299,7 @@ def _preview(args):
         if not frames:
             raise UsdHairError(f"--frames {start:g}-{end:g}: no whole frame in that range")
     else:
-        frames = [_parsed("--frame", args.frame, float, "a number")]
+        frames = [_parsed("--frame", args.frame, _finite, "a number")]
     images = sequence(args.stage, args.output, frames, output_layer=args.output_layer, camera=args.camera,
                       size=parse_size(args.size), color_by=args.color_by, compare=args.compare,
                       show_guides=args.show_guides, contact_sheet=args.contact_sheet, progress=not args.quiet)
@@ -355,6 +363,12 @@ def main(argv=None):
         return _resolve(args)
     except UsdHairError as exc:
         print(f"usdhair: error: {exc}", file=sys.stderr)
+        return 1
+    except Exception as exc:  # an OS or USD error outside the file operations that name their file
+        said = paths.one_line(exc)
+        if said is None:
+            raise
+        print(f"usdhair: error: {said}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("usdhair: interrupted; the previous output is untouched", file=sys.stderr)

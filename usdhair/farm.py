@@ -37,7 +37,7 @@ CHUNK_EXT = ".usdc"
 
 # AtomicLayer's temporary files: ".{stem}.{pid}.tmp{suffix}" beside the final path.
 _TEMP = re.compile(r"^\.(?P<stem>.+)\.(?P<pid>\d+)\.tmp(?P<suffix>\..+)?$")
-_VERSION = re.compile(r"^v(\d{3,})$")
+_VERSION = paths.VERSION_FOLDER
 
 
 # ---- paths ------------------------------------------------------------------------------------
@@ -316,8 +316,9 @@ def tile(chunks, frames=None):
         for key, mine, theirs in zip(IDENTITY, c.identity, first.identity):
             if mine != theirs:
                 what = {"shot": "the shot", "points": "the render points", "rest": "the rest pose"}[key]
-                raise UsdHairError(f"{c.path}: {what} it was resolved from ({key} {mine}) differs from {first.path}'s "
-                                   f"({theirs}); stitch chunks of one resolve of one shot")
+                said = ["none recorded (an older usdhair)" if v is None else v for v in (mine, theirs)]
+                raise UsdHairError(f"{c.path}: {what} it was resolved from ({key}: {said[0]}) differs from "
+                                   f"{first.path}'s ({said[1]}); stitch chunks of one resolve of one shot")
     for prev, c in zip(chunks, chunks[1:]):
         if c.start <= prev.end:
             raise UsdHairError(f"{c.path}: frames {c.start}-{c.end} overlap {prev.path} ({prev.start}-{prev.end}); "
@@ -680,7 +681,6 @@ def resolve_chunked(stage_path, output, chunk_size, frames=None, prims=(), worke
     ranges = chunk_ranges(frame_list, chunk_size)
     paths.check_name(chunk_path(output.parent, output, *ranges[-1]), "chunk layer")
     stage_path = str(Path(stage_path).absolute())
-    before = {v for v, sets in published_versions(chunk_folder_of(output)).items() if output in sets}
     folder = new_version(output)
     bar = Progress(len(frame_list), f"resolving {len(ranges)} chunk(s)", progress)
     cluster, client, published, results = None, None, False, []
@@ -703,6 +703,7 @@ def resolve_chunked(stage_path, output, chunk_size, frames=None, prims=(), worke
             bar.update(sum(r["frames"][1] - r["frames"][0] + 1 for r in results))
         _gather(distributed, client, futures, retries, finished)
         results.sort(key=lambda r: r["frames"][0])
+        before = {v for v, sets in published_versions(chunk_folder_of(output)).items() if output in sets}
         stitched = stitch(output, [r["chunk"] for r in results], (frame_list[0], frame_list[-1]))
         published = True
     finally:

@@ -24,6 +24,7 @@ from pathlib import Path
 from .errors import UsdHairError
 
 LAYER_EXTENSIONS = (".usdc", ".usda", ".usd")  # the USD formats Sdf writes in place
+VERSION_FOLDER = re.compile(r"^v(\d{3,})$")  # farm's OUT.chunks/vNNN/
 
 
 # --------------------------------------------------------------------------- planning outputs
@@ -162,8 +163,9 @@ def plan_outputs(inputs, outputs, files=(), folders=()):
             if path.exists() and not os.access(path, os.W_OK):
                 raise UsdHairError(f"{path}: the {role} exists and is not writable; make it writable or "
                                    "write to a new file")
-            if role not in files:
-                from .farm import published_chunk  # pxr: only once a layer is planned
+            if role not in files and VERSION_FOLDER.match(path.parent.name) and path.parent.parent.name.endswith(
+                    ".chunks"):
+                from .farm import published_chunk  # pxr and more: only for a path in a version folder
 
                 published = published_chunk(path)
                 if published is not None:
@@ -313,6 +315,16 @@ def describe(exc):
         if full_in_text(m) is not None:
             return full_in_text(m), m
     return None, messages[0] if messages else type(exc).__name__
+
+
+def one_line(exc):
+    """The one line for an OSError or Tf.ErrorException that reached the CLI unnamed, else None."""
+    if not (isinstance(exc, OSError) or _is_tf_error(exc)):
+        return None
+    kind, text = describe(exc)
+    where = getattr(exc, "filename", None)
+    where = f"{where}: " if where else ""
+    return f"{kind[0]}: {where}{kind[1]} and run again" if kind is not None else f"{where}{text}"
 
 
 @contextmanager

@@ -193,6 +193,10 @@ class Source:
                 if outside:
                     raise UsdHairError(f"--output-layer {self.output_layer}: frame {outside[0]:g} is outside the "
                                        f"frames {lo:g}-{hi:g} its clip set holds; resolve that frame first")
+                gone = [c for c in paths.clip_files(layer) if not Path(c).is_file()]
+                if gone:
+                    raise UsdHairError(f"--output-layer {self.output_layer}: its chunk {gone[0]} is missing; resolve "
+                                       "and stitch those frames again")
                 layer = layer_stack(self.output_layer)[1]  # the topology: every attribute of the clips
             held = [p for p in self.prims if layer.GetAttributeAtPath(p.GetPath().AppendProperty("points"))]
             if not held:
