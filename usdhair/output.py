@@ -17,6 +17,7 @@ from . import paths
 from .errors import UsdHairError
 from .kernels import debug
 from .kernels.geometry import bounds
+from .motion import LAYER_KEY
 
 
 M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters
@@ -121,10 +122,11 @@ class OutputLayer(AtomicLayer):
     DEBUG_COLLISION_WEIGHT = "primvars:hair:debug:collisionWeight"
     DISPLAY_COLOR = "primvars:displayColor"
 
-    def __init__(self, path, stage, frames, prim_paths):
+    def __init__(self, path, stage, frames, prim_paths, motion=None):
         super().__init__(path)
         self.stage = stage
         self.frames = frames
+        self.motion = motion  # motion.Motion or None: velocities attributes and the settings in customLayerData
         self.prim_paths = list(dict.fromkeys(prim_paths))  # a prim named twice is written once
         self.pending = 0  # bytes of samples set since the last save
         self.frames_done = 0
@@ -133,7 +135,7 @@ class OutputLayer(AtomicLayer):
         self.saves = 0
 
     def _tables_now(self):
-        return self.TABLE_BYTES * self.frames_done * (2 * len(self.attrs) + 3 * len(self.debug))
+        return self.TABLE_BYTES * self.frames_done * (sum(map(len, self.attrs.values())) + 3 * len(self.debug))
 
     def _flush(self):
         super().save()
@@ -143,7 +145,7 @@ class OutputLayer(AtomicLayer):
         self.saves += 1
 
     def save(self):
-        """Call after each frame: saves when enough is pending (see the class); the exit saves the rest."""
+        """Call after each sample time written: saves when enough is pending (see the class); the exit saves the rest."""
         self.frames_done += 1
         if self.pending >= self.MAX_PENDING or (
                 self.pending >= self.SAVE_BYTES and self.pending >= self.SAVE_RATIO * self._tables_now()):
@@ -167,6 +169,12 @@ class OutputLayer(AtomicLayer):
         layer.startTimeCode = self.frames[0]
         layer.endTimeCode = self.frames[-1]
         layer.documentation = f"usdhair resolve of {stage.GetRootLayer().identifier}"
+        velocities = self.motion is not None and self.motion.velocities
+        if self.motion is not None and self.motion.active:
+            data = dict(layer.customLayerData)
+            motion = {k: Vt.DoubleArray(v) if isinstance(v, list) else v for k, v in self.motion.layer_data().items()}
+            data[LAYER_KEY] = {**dict(data.get(LAYER_KEY, {})), **motion}
+            layer.customLayerData = data
         self.attrs = {}
         for path in self.prim_paths:
             spec = Sdf.CreatePrimInLayer(layer, path)
@@ -174,6 +182,8 @@ class OutputLayer(AtomicLayer):
             points = Sdf.AttributeSpec(spec, "points", Sdf.ValueTypeNames.Point3fArray)
             extent = Sdf.AttributeSpec(spec, "extent", Sdf.ValueTypeNames.Float3Array)
             self.attrs[str(path)] = (points.path, extent.path)
+            if velocities:
+                self.attrs[str(path)] += (Sdf.AttributeSpec(spec, "velocities", Sdf.ValueTypeNames.Vector3fArray).path,)
         self.debug = {}
         self._buffers = {}  # id -> (Vt.Vec3fArray, its numpy view) made by points_buffer, until written
 
@@ -235,10 +245,16 @@ class OutputLayer(AtomicLayer):
             value = Vt.Vec3fArray.FromNumpy(points)
         lo, hi = bounds(points) if extent is None else extent
         lo, hi = lo - pad, hi + pad
-        points_path, extent_path = self.attrs[str(prim_path)]
+        points_path, extent_path = self.attrs[str(prim_path)][:2]
         self.pending += points.nbytes
         self.layer.SetTimeSample(points_path, frame, value)
         self.layer.SetTimeSample(extent_path, frame, Vt.Vec3fArray.FromNumpy(np.stack([lo, hi]).astype(np.float32)))
+
+    def write_velocities(self, prim_path, time, velocities):
+        """velocities (P, 3) float32 at `time`, from points_buffer (stored without a copy)."""
+        value = self._buffers.pop(id(velocities))[0]
+        self.pending += velocities.nbytes
+        self.layer.SetTimeSample(self.attrs[str(prim_path)][2], time, value)
 
 
 def write_layered_root(path, output, shot):

@@ -12,7 +12,8 @@ import functools
 import json
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +27,8 @@ from .errors import UsdHairError
 from . import controls
 from . import maps
 from .colliders import Colliders
-from .kernels import binding, collision, connectivity, curves, debug, engine, interpolation, pull, weights
+from .motion import Motion, code
+from .kernels import binding, collision, connectivity, curves, debug, engine, interpolation, pull, temporal, weights
 from .output import OutputLayer, write_layered_root
 
 
@@ -300,6 +302,8 @@ class Report:
     seconds: float
     collisions: list  # per frame and prim with colliders: {"frame", "prim", "before", "after", "unresolved", ...}
     layered: Path | None = None  # the --layer-onto root layer, when asked for
+    samples: int = 0  # time samples written per prim (the frames, or with a shutter the frames' subframe samples)
+    warnings: list = field(default_factory=list)  # one line each, e.g. shutter times outside the guides' samples
 
 
 class Progress:
@@ -347,7 +351,7 @@ def layered_root_path(output, shot_path):
 
 
 def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_primvars=False, layer_onto=None,
-            stats=None, prepared=None):
+            stats=None, prepared=None, shutter=None, motion_samples=None, velocities=False):
     """Resolve render hairs and write the output layer.
 
     stage_path: the shot; output: the layer to write (.usdc by default); frames: (start, end)
@@ -360,9 +364,13 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
     write the per-frame collision counts as JSON to this file; prepared: (stage,
     [PrimResolver]) of stage_path's prims from an earlier call, to skip the setup (frames
     depend on nothing else; usdhair.farm's workers keep it between chunks).
+    shutter: (open, close) in frames relative to each frame: also write N = motion_samples
+    (default 2) samples evenly spread from f+open to f+close; velocities: also write
+    `velocities` at every written sample (usdhair.motion: the times and the step).
     Every path written is checked (paths.plan_outputs) before any frame is computed.
     Returns a Report. Raises UsdHairError on bad input; the output path is then untouched.
     """
+    motion = Motion.of(shutter, motion_samples, velocities)  # a bad setting is refused before anything is read
     began = time.perf_counter()
     stage = io.open_stage(stage_path) if prepared is None else prepared[0]
     shot = io.open_stage(layer_onto) if layer_onto is not None else None
@@ -378,22 +386,78 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
     if debug_primvars:
         for r in resolvers:
             r.enable_debug()
+    written = set(motion.times(frame_list))
+    evaluations = motion.evaluations(frame_list)
+    warnings = held_beyond(resolvers, evaluations)
+    step = motion.step if motion.velocities else None
+    per_second = motion.per_second(stage.GetTimeCodesPerSecond()) if step is not None else None
+    last_of = [Fraction(f) + motion.offsets[-1] for f in frame_list]  # a frame's latest sample: it is done then
+    kept = {r.path: {} for r in resolvers}  # with velocities: time -> sample, while a velocity needs its points
     collisions = []
-    with OutputLayer(output, stage, frame_list, [r.path for r in resolvers]) as out, \
+    with OutputLayer(output, stage, frame_list, [r.path for r in resolvers], motion) as out, \
             Progress(len(frame_list), f"resolving {len(resolvers)} prim(s)", progress) as bar:
-        for i, frame in enumerate(frame_list):
+        done = 0
+        for t in evaluations:
+            at = code(t)
             for r in resolvers:  # the points are computed straight into a new Vt array's storage
-                out.write(r.path, frame, r.points(frame, out.points_buffer(r.engine.N)), r.pad, r.extent)
-                if r.collisions is not None:
-                    collisions.append(r.collisions)
-                if debug_primvars:
-                    out.write_debug(r.path, frame, r.debug["clump_id"], r.debug["blend"], r.collision_weight)
+                shown = t in written
+                buffer = out.points_buffer(r.engine.N) if shown else np.empty((r.engine.N, 3), np.float32)
+                sample = (at, r.points(at, buffer), None, None, None)
+                if shown:
+                    sample = (at, sample[1], r.extent.copy(), r.debug["blend"] if debug_primvars else None,
+                              r.collision_weight)
+                    if r.collisions is not None:
+                        collisions.append(r.collisions)
+                if step is None:
+                    _write(out, r, sample)
+                    continue
+                keep = kept[r.path]
+                keep[t] = sample
+                if t - step in written:  # its velocity: the points step before it are kept
+                    v = out.points_buffer(r.engine.N)
+                    temporal.central_difference(sample[1], keep[t - 2 * step][1], per_second, v)
+                    out.write_velocities(r.path, code(t - step), v)
+                for x in [x for x in keep if x + 2 * step <= t]:  # no velocity needs it any more
+                    _write(out, r, keep.pop(x))
             out.save()
-            bar.update(i + 1)
+            while done < len(last_of) and last_of[done] <= t:
+                done += 1
+            bar.update(done)
+        for r in resolvers:
+            for x in sorted(kept[r.path]):
+                _write(out, r, kept[r.path].pop(x))
     if shot is not None:
         write_layered_root(layered, out.path, shot)
     if stats is not None:
         paths.write_text(stats, json.dumps({"output": str(out.path), "frames": frame_list, "collisions": collisions},
                                            indent=1) + "\n", "--stats file")
     return Report(out.path, [str(r.path) for r in resolvers], frame_list,
-                  sum(int(r.counts.sum()) for r in resolvers), time.perf_counter() - began, collisions, layered)
+                  sum(int(r.counts.sum()) for r in resolvers), time.perf_counter() - began, collisions, layered,
+                  len(written), warnings)
+
+
+def _write(out, r, sample):
+    """One computed sample (time, points, extent, debug blend, collision weight) into the output; an
+    evaluation only velocities needed (extent None) is not written."""
+    at, points, extent, blend, collision_weight = sample
+    if extent is None:
+        return
+    out.write(r.path, at, points, r.pad, extent)
+    if blend is not None:
+        out.write_debug(r.path, at, r.debug["clump_id"], blend, collision_weight)
+
+
+def held_beyond(resolvers, times):
+    """Warnings for the times (exact) outside a prim's guide animation, where USD holds the guides still."""
+    found = []
+    for r in resolvers:
+        samples = io.points_sample_range(r.guides)
+        if samples is None:
+            continue
+        out = [t for t in (times[0], times[-1]) if not samples[0] <= t <= samples[1]]
+        if out:
+            found.append(f"{r.guides.GetPath()}.points: time(s) {', '.join(f'{float(t):g}' for t in out)} of the "
+                         f"shutter or its velocities lie outside the guides' time samples {samples[0]:g}-"
+                         f"{samples[1]:g}; USD holds the guides still there, so the blur flattens at that end "
+                         "(give the simulation a frame of handles)")
+    return found

@@ -110,3 +110,13 @@ class PopStream:
         own = np.stack(self.own) if self.own and len(self.own) == n else None
         diagonal = float(np.linalg.norm(self.hi - self.lo)) if self.lo is not None else 0.0
         return _report(acc, self.guide_acc, own, diagonal, self.guide_factor, self.atol)
+
+
+def central_difference(later, earlier, per_second, out):
+    """Velocities from the points h after and h before a time: (later - earlier) x per_second into out.
+
+    later, earlier, out: (N, 3) float32; per_second: 1 / (2h) x timeCodesPerSecond (stage units per
+    second from units per 2h time codes). Returns out."""
+    np.subtract(later, earlier, out=out)
+    out *= np.float32(per_second)
+    return out
