@@ -51,6 +51,7 @@ def _parser():
     res.add_argument("--layer-onto", metavar="SHOT.usda",
                      help="also write SHOT_hair.usda beside the output: the output sublayered over the shot, "
                           "with its time metadata, defaultPrim, upAxis and metersPerUnit (open it in usdview)")
+    _motion_options(res)
     res.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     res.add_argument("--chunk-size", type=int, metavar="N",
                      help="resolve in chunks of N frames as Dask tasks, written under OUT.chunks/ and published "
@@ -74,6 +75,7 @@ def _parser():
     pla.add_argument("--chunk-size", type=int, required=True, metavar="N", help="frames per chunk")
     pla.add_argument("--frames", metavar="START-END", help=FRAMES_HELP)
     pla.add_argument("--prim", action="append", default=[], metavar="PATH", help="render prim (repeatable)")
+    _motion_options(pla)
     pla.add_argument("--format", choices=["shell", "json"], default="shell",
                      help="shell: one command per line, in order; json: the chunks and the stitch as argv lists")
 
@@ -141,6 +143,27 @@ def _parser():
     chk.add_argument("--usdhair-only", action="store_true", help="skip the stock USD validators")
     sub.add_parser("plugin-path", help="print the folder to put on PXR_PLUGINPATH_NAME for usdview and DCCs")
     return parser
+
+
+def _motion_options(parser):
+    # Parsed in motion.Motion, not by argparse, so that every bad value is a one-line error.
+    parser.add_argument("--shutter", metavar="OPEN,CLOSE",
+                        help="motion blur: for every frame f also write samples from f+OPEN to f+CLOSE (frames, "
+                             "-1 < OPEN <= 0 <= CLOSE < 1); write it with '=' (--shutter=-0.25,0.25): a value "
+                             "starting with '-' after a space is read as an option (see docs/howto/motion-blur.md)")
+    parser.add_argument("--motion-samples", metavar="N",
+                        help="with --shutter: N samples evenly spaced from f+OPEN to f+CLOSE (default 2)")
+    parser.add_argument("--velocities", action="store_true",
+                        help="also write velocities (stage units per second) at every written sample")
+
+
+def _motion(args):
+    """(shutter, motion_samples, velocities) of resolve/plan's options, checked (motion.Motion.of)."""
+    from . import motion
+
+    settings = motion.Motion.of(motion.parse_shutter(args.shutter), motion.parse_samples(args.motion_samples),
+                                args.velocities)
+    return {"shutter": settings.shutter, "motion_samples": settings.samples, "velocities": settings.velocities}
 
 
 def _parsed(flag, text, parse, what):
@@ -216,7 +239,8 @@ def _plan(args):
     from .farm import plan, shell_lines
 
     planned = plan(args.stage, args.output, args.chunk_size, prims=args.prim,
-                   frames=_parsed("--frames", args.frames, _frames, "a frame range START-END (e.g. 1-48)"))
+                   frames=_parsed("--frames", args.frames, _frames, "a frame range START-END (e.g. 1-48)"),
+                   **_motion(args))
     print(json.dumps(planned, indent=1) if args.format == "json" else "\n".join(shell_lines(planned)))
     return 0
 
@@ -225,6 +249,7 @@ def _resolve(args):
     from .resolver import resolve
 
     frames = _parsed("--frames", args.frames, _frames, "a frame range START-END (e.g. 1-48, or --frames=-5-10)")
+    motion = _motion(args)
     stage = args.stage
     if stage is None:
         from . import sample
@@ -240,10 +265,13 @@ def _resolve(args):
 
         report = resolve_chunked(stage, output, args.chunk_size, frames=frames, prims=args.prim,
                                  workers=args.workers, scheduler=args.scheduler, progress=not args.quiet,
-                                 debug_primvars=args.debug_primvars, layer_onto=args.layer_onto, stats=args.stats)
+                                 debug_primvars=args.debug_primvars, layer_onto=args.layer_onto, stats=args.stats,
+                                 **motion)
     else:
         report = resolve(stage, output, frames=frames, prims=args.prim, progress=not args.quiet,
-                         debug_primvars=args.debug_primvars, layer_onto=args.layer_onto, stats=args.stats)
+                         debug_primvars=args.debug_primvars, layer_onto=args.layer_onto, stats=args.stats, **motion)
+    for line in report.warnings:  # even with --quiet, as the collision warnings
+        print(f"usdhair: warning: {line}", file=sys.stderr)
     unresolved = [c for c in report.collisions if c["after"]]
     for c in unresolved:  # a warning even with --quiet: the result still penetrates there
         why = (f"{c['unresolved']} of them roots inside the collider, which never move"
@@ -257,8 +285,10 @@ def _resolve(args):
             print(f"collisions: {before:,} colliding render CVs before resolution, {after:,} after, summed over "
                   f"{len(report.frames)} frames ({len(unresolved)} frame(s) with unresolved CVs)")
         per_frame = report.seconds / len(report.frames)
+        subframes = (f" in {report.samples} samples" if report.samples != len(report.frames) else "")
         print(f"wrote {report.output}: {len(report.prims)} prim(s), {report.points_per_frame:,} points x "
-              f"{len(report.frames)} frames ({report.frames[0]}-{report.frames[-1]}), {per_frame:.2f} s/frame")
+              f"{len(report.frames)} frames ({report.frames[0]}-{report.frames[-1]}){subframes}, "
+              f"{per_frame:.2f} s/frame")
         if args.chunk_size is not None:
             setup = sorted(c["setup"] for c in report.chunks)[len(report.chunks) // 2]
             print(f"  as a value-clip set of {len(report.chunks)} chunk(s) in {report.folder} "

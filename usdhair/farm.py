@@ -23,11 +23,12 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pxr import Sdf, Tf, UsdUtils
+from pxr import Sdf, Tf, UsdUtils, Vt
 
 from . import paths
 from . import stage as io
 from .errors import UsdHairError
+from .motion import LAYER_KEY, Motion, code
 from .output import AtomicLayer
 from .validation import OUTPUT_DOC_PREFIX, STITCH_DOC_PREFIX  # what a chunk is, what stitch writes
 
@@ -188,6 +189,9 @@ class Chunk:
     prims: tuple  # render prim paths (str) with points
     tcps: float
     fps: float
+    motion: Motion = Motion()  # the motion-blur settings it was resolved with (customLayerData["usdhair"])
+    first: float = 0.0  # its earliest and latest time sample (the frames, or with a shutter its subframes)
+    last: float = 0.0
 
 
 def read_chunk(path):
@@ -213,16 +217,17 @@ def read_chunk(path):
                    lambda p: prims.append(p.GetPrimPath()) if p.IsPrimPropertyPath() and p.name == "points" else None)
     if not prims:
         raise UsdHairError(f"{path}: no points; not a chunk of usdhair resolve")
-    frames = set(range(int(start), int(end) + 1))
+    motion = Motion.from_layer(layer)
+    times = [code(t) for t in motion.times(range(int(start), int(end) + 1))]
     for prim in prims:
-        for name in ("points", "extent"):
+        for name in ("points", "extent", "velocities")[:3 if motion.velocities else 2]:
             have = set(layer.ListTimeSamplesForPath(prim.AppendProperty(name)))
-            missing = sorted(frames - have)
+            missing = [t for t in times if t not in have]
             if missing:
-                raise UsdHairError(f"{path}: {prim}.{name} has no sample at frame {missing[0]:g} of {start:g}-{end:g}; "
+                raise UsdHairError(f"{path}: {prim}.{name} has no sample at time {missing[0]:g} of {start:g}-{end:g}; "
                                    "the chunk is incomplete, resolve it again")
     return Chunk(path, int(start), int(end), tuple(sorted(str(p) for p in prims)),
-                 float(layer.timeCodesPerSecond), float(layer.framesPerSecond))
+                 float(layer.timeCodesPerSecond), float(layer.framesPerSecond), motion, times[0], times[-1])
 
 
 def tile(chunks, frames=None):
@@ -237,6 +242,10 @@ def tile(chunks, frames=None):
         if (c.tcps, c.fps) != (first.tcps, first.fps):
             raise UsdHairError(f"{c.path}: timeCodesPerSecond/framesPerSecond {c.tcps:g}/{c.fps:g} but {first.path} "
                                f"has {first.tcps:g}/{first.fps:g}; resolve every chunk against the same shot")
+        if c.motion != first.motion:
+            raise UsdHairError(f"{c.path}: resolved with {c.motion.describe()} but {first.path} with "
+                               f"{first.motion.describe()}; resolve every chunk with the same --shutter, "
+                               "--motion-samples and --velocities")
     for prev, c in zip(chunks, chunks[1:]):
         if c.start <= prev.end:
             raise UsdHairError(f"{c.path}: frames {c.start}-{c.end} overlap {prev.path} ({prev.start}-{prev.end}); "
@@ -244,6 +253,9 @@ def tile(chunks, frames=None):
         if c.start > prev.end + 1:
             raise UsdHairError(f"frames {prev.end + 1}-{c.start - 1}: no chunk covers them (gap between {prev.path} "
                                f"and {c.path}); resolve them and stitch again")
+        if c.first < prev.last:
+            raise UsdHairError(f"{c.path}: its samples from {c.first:g} interleave with {prev.path}'s up to "
+                               f"{prev.last:g} (a shutter open longer than a frame); resolve the shot as one layer")
     if frames is not None:
         a, b = frames
         if (a, b) != (chunks[0].start, chunks[-1].end):
@@ -317,11 +329,16 @@ def stitch(output, chunk_paths, frames=None):
             spec = layer.GetPrimAtPath(clip_prim)
             clips = dict(spec.GetInfo("clips"))
             default = dict(clips["default"])
+            if first.motion.shutter is not None:  # each clip from its earliest sample on (StitchClips: its frame)
+                default["active"] = Vt.Vec2dArray([(c.first, i) for i, c in enumerate(chunks)])
+                default["times"] = Vt.Vec2dArray([(t, t) for c in chunks for t in (c.first, c.last)])
             default["assetPaths"] = Sdf.AssetPathArray([_relative(c.path, folder) for c in chunks])
             default["manifestAssetPath"] = Sdf.AssetPath(_relative(manifest, folder))
             clips["default"] = default
             spec.SetInfo("clips", clips)
             layer.timeCodesPerSecond, layer.framesPerSecond = first.tcps, first.fps
+            if first.motion.active:  # what check reads of the set: the chunks' settings
+                layer.customLayerData = {LAYER_KEY: Sdf.Layer.OpenAsAnonymous(str(first.path)).customLayerData[LAYER_KEY]}
             layer.startTimeCode, layer.endTimeCode = first.start, last.end
             layer.documentation = (f"{STITCH_DOC_PREFIX}{len(chunks)} chunk(s), frames {first.start}-{last.end}, "
                                    f"clip set on {clip_prim}")
@@ -394,7 +411,7 @@ def _prepared(stage_path, prims, debug_primvars):
     return prepared, False
 
 
-def resolve_chunk(stage_path, chunk, start, end, prims=(), debug_primvars=False):
+def resolve_chunk(stage_path, chunk, start, end, prims=(), debug_primvars=False, motion=None):
     """Resolve frames start-end of stage_path into chunk (a Dask task; runs in a worker process).
 
     The worker keeps the setup (stage open, connectivity, binding, rest precompute) for its next
@@ -406,12 +423,15 @@ def resolve_chunk(stage_path, chunk, start, end, prims=(), debug_primvars=False)
     began, cpu = time.perf_counter(), time.process_time()
     prepared, reused = _prepared(stage_path, prims, debug_primvars)
     setup, setup_cpu = time.perf_counter() - began, time.process_time() - cpu
+    motion = motion or Motion()
     report = resolver.resolve(stage_path, chunk, frames=(start, end), prims=prims, debug_primvars=debug_primvars,
-                              prepared=prepared)
+                              prepared=prepared, shutter=motion.shutter, motion_samples=motion.samples,
+                              velocities=motion.velocities)
     return {"chunk": str(report.output), "frames": [start, end], "seconds": time.perf_counter() - began,
             "setup": 0.0 if reused else setup, "cpu": time.process_time() - cpu,
             "setup_cpu": 0.0 if reused else setup_cpu, "reused": reused, "collisions": report.collisions,
-            "points_per_frame": report.points_per_frame, "prims": report.prims}
+            "points_per_frame": report.points_per_frame, "prims": report.prims, "samples": report.samples,
+            "warnings": report.warnings}
 
 
 @dataclass
@@ -428,6 +448,8 @@ class FarmReport:
     folder: Path
     layered: Path | None = None
     swept: list = field(default_factory=list)  # temp files of killed workers that stitch removed
+    samples: int = 0
+    warnings: list = field(default_factory=list)
 
 
 def local_cluster(workers):
@@ -445,17 +467,21 @@ def local_cluster(workers):
 
 
 def resolve_chunked(stage_path, output, chunk_size, frames=None, prims=(), workers=None, scheduler=None,
-                    progress=False, debug_primvars=False, layer_onto=None, stats=None, retries=1):
+                    progress=False, debug_primvars=False, layer_onto=None, stats=None, retries=1, shutter=None,
+                    motion_samples=None, velocities=False):
     """Resolve in frame chunks of `chunk_size` as Dask tasks and stitch them into `output`.
 
     Chunks go to a new version folder OUT.chunks/vNNN/ (see the module doc); a failed chunk is
     retried `retries` times; then `output` (a clip set) is published with stitch. workers: the
     size of a local cluster (default 2); scheduler: the address of a running one instead (its
-    workers must see the same paths). Returns a FarmReport.
+    workers must see the same paths); shutter, motion_samples, velocities: as resolver.resolve
+    (each chunk computes the points its edge velocities need beyond its frames). Returns a FarmReport.
     """
     from .output import write_layered_root
     from .resolver import Progress, layered_root_path
 
+    motion = Motion.of(shutter, motion_samples, velocities)
+    motion.check_chunkable()
     distributed = _distributed()
     began = time.perf_counter()
     stage, frame_list = frames_of(stage_path, frames, prims)
@@ -489,7 +515,7 @@ def resolve_chunked(stage_path, output, chunk_size, frames=None, prims=(), worke
                 raise UsdHairError(f"--scheduler {scheduler}: cannot connect ({exc})") from None
         with client:
             futures = {client.submit(resolve_chunk, stage_path, str(chunk_path(folder, output, a, b)), a, b,
-                                     list(prims), debug_primvars, retries=retries, pure=False): (a, b)
+                                     list(prims), debug_primvars, motion, retries=retries, pure=False): (a, b)
                        for a, b in ranges}
             results, done = [], 0
             for fut in distributed.as_completed(futures):
@@ -520,7 +546,8 @@ def resolve_chunked(stage_path, output, chunk_size, frames=None, prims=(), worke
                                            indent=1) + "\n", "--stats file")
     return FarmReport(output, results[0]["prims"], frame_list, results[0]["points_per_frame"],
                       time.perf_counter() - began, collisions, results, folder,
-                      layered, stitched.swept)
+                      layered, stitched.swept, sum(r["samples"] for r in results),
+                      list(dict.fromkeys(w for r in results for w in r["warnings"])))
 
 
 # ---- plan -------------------------------------------------------------------------------------
@@ -531,12 +558,15 @@ def _program():
     return [str(script)] if script.exists() else [sys.executable, "-m", "usdhair"]
 
 
-def plan(stage_path, output, chunk_size, frames=None, prims=()):
+def plan(stage_path, output, chunk_size, frames=None, prims=(), shutter=None, motion_samples=None, velocities=False):
     """The farm's work as command lines: one resolve per chunk, then the stitch.
 
-    Reserves (creates) a new version folder for the chunks. Returns a dict: "output", "folder",
+    Reserves (creates) a new version folder for the chunks; shutter, motion_samples, velocities go on
+    every chunk's command line. Returns a dict: "output", "folder",
     "frames" [a, b], "chunks" [{"frames", "output", "argv"}], "stitch" {"argv"}; argv are lists.
     """
+    motion = Motion.of(shutter, motion_samples, velocities)
+    motion.check_chunkable()
     stage, frame_list = frames_of(stage_path, frames, prims)
     output = Path(output).absolute()
     check_publish_paths(output, chunk_folder=chunk_folder_of(output), stage=stage)
@@ -548,7 +578,8 @@ def plan(stage_path, output, chunk_size, frames=None, prims=()):
     for a, b in ranges:
         path = str(chunk_path(folder, output, a, b))
         chunks.append({"frames": [a, b], "output": path,
-                       "argv": [*prog, "resolve", stage_path, "--frames", f"{a}-{b}", "-o", path, *prim_args]})
+                       "argv": [*prog, "resolve", stage_path, "--frames", f"{a}-{b}", "-o", path, *prim_args,
+                                *motion.argv()]})
     stitch_argv = [*prog, "stitch", str(output), *(c["output"] for c in chunks),
                    "--frames", f"{frame_list[0]}-{frame_list[-1]}"]
     return {"output": str(output), "folder": str(folder), "frames": [frame_list[0], frame_list[-1]],

@@ -23,6 +23,7 @@ from . import controls
 from . import stage as io
 from . import tokens
 from .errors import UsdHairError
+from .motion import Motion, code
 
 KEYWORD = tokens.VALIDATION_KEYWORD
 OUTPUT_DOC_PREFIX = "usdhair resolve of "  # output.OutputLayer's layer documentation
@@ -292,7 +293,8 @@ def resolved_output(stage, time_range=None):
         if stage.HasAuthoredTimeCodeRange() and (start < stage.GetStartTimeCode() or end > stage.GetEndTimeCode()):
             err(f"frames {start:g}-{end:g} reach outside the shot's {stage.GetStartTimeCode():g}-"
                 f"{stage.GetEndTimeCode():g}", kind=_Warn)
-        frames = set(range(int(np.ceil(start)), int(np.floor(end)) + 1))
+        motion = Motion.from_layer(layer)
+        frames = {code(t) for t in motion.times(range(int(np.ceil(start)), int(np.floor(end)) + 1))}
         stitched = layer.documentation.startswith(STITCH_DOC_PREFIX)
         specs = Sdf.Layer.FindOrOpenRelativeToLayer(layer, layer.subLayerPaths[0]) if stitched else layer
         overs = []
@@ -311,18 +313,69 @@ def resolved_output(stage, time_range=None):
                 e_times = set(layer.ListTimeSamplesForPath(extent_path))
             missing = sorted(frames - p_times)
             if missing:
-                err(f"{points_path}: no time sample at frame(s) {', '.join(f'{f:g}' for f in missing[:5])}"
+                err(f"{points_path}: no time sample at time(s) {', '.join(f'{f:g}' for f in missing[:5])}"
                     f"{' ...' if len(missing) > 5 else ''} of {start:g}-{end:g}", prim_path)
             no_extent = sorted(p_times - e_times)
             if no_extent:
                 err(f"{extent_path}: no extent at frame(s) {', '.join(f'{f:g}' for f in no_extent[:5])}"
                     f"{' ...' if len(no_extent) > 5 else ''}; every points sample needs its extent", prim_path)
+            velocities_path = prim_path.AppendProperty("velocities")
+            if motion.velocities or specs.GetAttributeAtPath(velocities_path) is not None:
+                _check_velocities(stage, layer, specs, points_path, velocities_path, sorted(p_times), stitched, err)
             prim = stage.GetPrimAtPath(prim_path)
             if layer == stage.GetRootLayer():
                 continue  # checked alone: nothing to compose onto (use --shot or the layered root)
             if not prim or not prim.IsA(UsdGeom.BasisCurves):
                 err(f"{prim_path}: the output's over composes onto no BasisCurves in the shot", prim_path)
+        _check_cameras(stage, motion, err)
     return errors
+
+
+def _check_velocities(stage, layer, specs, points_path, velocities_path, times, stitched, err):
+    """velocities at every points sample, one per point, finite."""
+    def sample(path, t):
+        if stitched:
+            attr = stage.GetAttributeAtPath(path)
+            return attr.Get(t) if attr and t in set(attr.GetTimeSamples()) else None
+        return layer.QueryTimeSample(path, t) if t in set(layer.ListTimeSamplesForPath(path)) else None
+
+    prim_path = points_path.GetPrimPath()
+    for t in times:
+        v = sample(velocities_path, t)
+        if v is None:
+            err(f"{velocities_path}: no sample at time {t:g}; every points sample needs its velocities "
+                "(resolve again with --velocities)", prim_path)
+            return
+        p = sample(points_path, t)
+        if len(v) != len(p):
+            err(f"{velocities_path}: {len(v)} velocities at time {t:g} but {len(p)} points; one velocity per point "
+                "(resolve again)", prim_path)
+            return
+        if not np.isfinite(np.asarray(v)).all():
+            err(f"{velocities_path}: NaN or inf at time {t:g} (resolve again)", prim_path)
+            return
+
+
+def _check_cameras(stage, motion, err):
+    """A camera whose shutter (UsdGeomCamera shutter:open/close, frames) is wider than the samples written:
+    the renderer blurs the hair over times the output has no samples for."""
+    lo, hi = motion.shutter or (0.0, 0.0)
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdGeom.Camera):
+            continue
+        camera = UsdGeom.Camera(prim)
+        opens, closes = camera.GetShutterOpenAttr().Get() or 0.0, camera.GetShutterCloseAttr().Get() or 0.0
+        if opens >= lo and closes <= hi:
+            continue
+        written = f"--shutter={lo:g},{hi:g}" if motion.shutter else "no --shutter (samples at whole frames only)"
+        fix = f"resolve again with --shutter={min(opens, lo):g},{max(closes, hi):g}"
+        if motion.velocities:
+            err(f"{prim.GetPath()}: shutter {opens:g} to {closes:g} is wider than the hair's samples "
+                f"({written}); a renderer that blurs from velocities extrapolates the rest, one that blurs "
+                f"from samples does not ({fix})", prim.GetPath(), kind=UsdValidation.ValidationErrorType.Info)
+        else:
+            err(f"{prim.GetPath()}: shutter {opens:g} to {closes:g} is wider than the hair's samples ({written}): "
+                f"the hair is not blurred over the rest ({fix}, or add --velocities)", prim.GetPath(), kind=_Warn)
 
 
 # ---- registration --------------------------------------------------------------------------------
