@@ -441,6 +441,10 @@ def bench(args):
         res["pops"] = pops_bench(args, folder)
     if args.peer:
         res["peer"] = peer_bench(args, folder)
+    if args.motion_blur:
+        import motion_blur
+        res["motion_blur"] = motion_blur.bench(stage_path, folder, (2, 1 + args.frames), args.repeat, HAIR_PATH)
+        motion_blur.show(res["motion_blur"])
     tmp.cleanup()
     report(res, args)
     if args.json:
@@ -1335,6 +1339,8 @@ def main(argv=None):
     p.add_argument("--peer", action="store_true",
                    help="also time Blender 5.0's Interpolate Curves node on the same counts (needs bpy, here or in "
                         "USDHAIR_BPY_PYTHON) and print every figure as a ratio to its frame")
+    p.add_argument("--motion-blur", action="store_true", help="also time --shutter=-0.25,0.25 --velocities against "
+                   "the plain frame, and their bytes per frame (benchmarks/motion_blur.py)")
     p.add_argument("--tmpdir", help="where to build the shot (default: the system temp folder)")
     p.add_argument("--farm", action="store_true",
                    help="only the farm figures: 1 process vs a local Dask cluster of 2 workers (wall, CPU, "

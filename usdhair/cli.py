@@ -30,8 +30,15 @@ def _frames(text):
     return (start, float(found[2]) if found[2] is not None else start)
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        if "--shutter" in message and "expected one argument" in message:  # --shutter -0.25,0.25
+            message += "; write it with '=' (--shutter=-0.25,0.25): after a space a value starting with '-' is an option"
+        super().error(message)
+
+
 def _parser():
-    parser = argparse.ArgumentParser(prog="usdhair", description="Dynamic hair interpolation for USD.")
+    parser = _Parser(prog="usdhair", description="Dynamic hair interpolation for USD.")
     parser.add_argument("--version", action="version", version=f"usdhair {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 

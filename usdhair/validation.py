@@ -313,7 +313,7 @@ def resolved_output(stage, time_range=None):
                 e_times = set(layer.ListTimeSamplesForPath(extent_path))
             missing = sorted(frames - p_times)
             if missing:
-                err(f"{points_path}: no time sample at time(s) {', '.join(f'{f:g}' for f in missing[:5])}"
+                err(f"{points_path}: no time sample at frame(s) {', '.join(f'{f:g}' for f in missing[:5])}"
                     f"{' ...' if len(missing) > 5 else ''} of {start:g}-{end:g}", prim_path)
             no_extent = sorted(p_times - e_times)
             if no_extent:
