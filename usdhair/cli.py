@@ -37,6 +37,14 @@ class _Parser(argparse.ArgumentParser):
         super().error(message)
 
 
+def _shutter(text):
+    """'OPEN,CLOSE' -> (open, close) floats; ValueError on anything else (nan, inf, one number)."""
+    parts = text.split(",")
+    if len(parts) != 2 or not all(re.match(f"^{_NUMBER}$", p) for p in parts):
+        raise ValueError(text)
+    return float(parts[0]), float(parts[1])
+
+
 def _parser():
     parser = _Parser(prog="usdhair", description="Dynamic hair interpolation for USD.")
     parser.add_argument("--version", action="version", version=f"usdhair {__version__}")
@@ -166,10 +174,11 @@ def _motion_options(parser):
 
 def _motion(args):
     """(shutter, motion_samples, velocities) of resolve/plan's options, checked (motion.Motion.of)."""
-    from . import motion
+    from .motion import SHUTTER_FORM, Motion
 
-    settings = motion.Motion.of(motion.parse_shutter(args.shutter), motion.parse_samples(args.motion_samples),
-                                args.velocities)
+    settings = Motion.of(_parsed("--shutter", args.shutter, _shutter, f"two numbers OPEN,CLOSE; write {SHUTTER_FORM}"),
+                         _parsed("--motion-samples", args.motion_samples, int, "a whole number (e.g. --motion-samples 3)"),
+                         args.velocities)
     return {"shutter": settings.shutter, "motion_samples": settings.samples, "velocities": settings.velocities}
 
 

@@ -18,7 +18,6 @@ the same time codes as the single layer; ``code(t)`` is the time code USD is giv
 """
 
 import math
-import re
 from dataclasses import dataclass
 from fractions import Fraction
 
@@ -26,33 +25,12 @@ from .errors import UsdHairError
 
 LAYER_KEY = "usdhair"  # customLayerData dictionary of an output layer; its motion entries:
 SHUTTER, SAMPLES, VELOCITIES = "shutter", "motionSamples", "velocities"
-_NUMBER = re.compile(r"^\s*[-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?\s*$")
 SHUTTER_FORM = "--shutter=OPEN,CLOSE (with '=': --shutter=-0.25,0.25)"
 
 
 def code(t):
     """The USD time code of exact time t: an int when whole (as frames have always been written), else a float."""
     return int(t) if t.denominator == 1 else float(t)
-
-
-def parse_shutter(text):
-    """'OPEN,CLOSE' -> (open, close) floats; UsdHairError on anything else."""
-    if text is None:
-        return None
-    parts = text.split(",")
-    if len(parts) != 2 or not all(_NUMBER.match(p) for p in parts):
-        raise UsdHairError(f"--shutter '{text}': not two numbers OPEN,CLOSE; write {SHUTTER_FORM}")
-    return float(parts[0]), float(parts[1])
-
-
-def parse_samples(text):
-    """'N' -> int; UsdHairError on anything else."""
-    if text is None:
-        return None
-    try:
-        return int(text)
-    except ValueError:
-        raise UsdHairError(f"--motion-samples '{text}': not a whole number (e.g. --motion-samples 3)") from None
 
 
 @dataclass(frozen=True)
@@ -118,16 +96,38 @@ class Motion:
 
     def times(self, frames):
         """Sorted exact times written for the (integer) frames."""
-        return sorted({Fraction(int(f)) + o for f in frames for o in self.offsets})
+        return [t for t, written in self.schedule(frames) if written]
 
     def evaluations(self, frames):
         """Sorted exact times the resolver computes for the frames: the written ones and, with velocities,
         each written time +- step."""
-        written = self.times(frames)
-        if not self.velocities:
-            return written
-        h = self.step
-        return sorted({x for t in written for x in (t - h, t, t + h)})
+        return [t for t, _ in self.schedule(frames)]
+
+    def _shifts(self):
+        """Sorted offsets from a frame of every time it asks the resolver for."""
+        h = self.step if self.velocities else None
+        return sorted({o + d for o in self.offsets for d in ((-h, 0, h) if h else (0,))})
+
+    def span(self, frames):
+        """(earliest, latest) exact time the resolver computes for the consecutive frames."""
+        shifts = self._shifts()
+        return frames[0] + shifts[0], frames[-1] + shifts[-1]
+
+    def is_written(self, t, frames):
+        """Whether exact time t is a written sample of the consecutive frames."""
+        return any((t - o).denominator == 1 and frames[0] <= t - o <= frames[-1] for o in self.offsets)
+
+    def schedule(self, frames):
+        """(t, written) for every time the resolver computes for the consecutive integer frames, in
+        increasing order, made as they are asked for (a range of millions of frames costs nothing up
+        front): written times and, with velocities, each written time +- step, each once."""
+        shifts, pending = self._shifts(), set()
+        for f in frames:
+            pending.update(f + s for s in shifts)
+            ready = sorted(t for t in pending if t < f + 1 + shifts[0])  # no later frame asks for these
+            pending.difference_update(ready)
+            yield from ((t, self.is_written(t, frames)) for t in ready)
+        yield from ((t, self.is_written(t, frames)) for t in sorted(pending))
 
     def per_second(self, tcps):
         """The factor that turns P(t+h) - P(t-h) into stage units per second."""

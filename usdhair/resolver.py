@@ -10,10 +10,10 @@ layer's buffer, and the resolver writes them.
 import ctypes
 import functools
 import json
+import math
 import sys
 import time
 from dataclasses import dataclass, field
-from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -386,21 +386,17 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
     if debug_primvars:
         for r in resolvers:
             r.enable_debug()
-    written = set(motion.times(frame_list))
-    evaluations = motion.evaluations(frame_list)
-    warnings = held_beyond(resolvers, evaluations)
+    warnings = held_beyond(resolvers, motion.span(frame_list))
     step = motion.step if motion.velocities else None
     per_second = motion.per_second(stage.GetTimeCodesPerSecond()) if step is not None else None
-    last_of = [Fraction(f) + motion.offsets[-1] for f in frame_list]  # a frame's latest sample: it is done then
     kept = {r.path: {} for r in resolvers}  # with velocities: time -> sample, while a velocity needs its points
-    collisions = []
+    collisions, n_written = [], 0
     with OutputLayer(output, stage, frame_list, [r.path for r in resolvers], motion) as out, \
             Progress(len(frame_list), f"resolving {len(resolvers)} prim(s)", progress) as bar:
-        done = 0
-        for t in evaluations:
+        for t, shown in motion.schedule(frame_list):
             at = code(t)
+            n_written += shown
             for r in resolvers:  # the points are computed straight into a new Vt array's storage
-                shown = t in written
                 buffer = out.points_buffer(r.engine.N) if shown else np.empty((r.engine.N, 3), np.float32)
                 sample = (at, r.points(at, buffer), None, None, None)
                 if shown:
@@ -413,16 +409,14 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
                     continue
                 keep = kept[r.path]
                 keep[t] = sample
-                if t - step in written:  # its velocity: the points step before it are kept
+                if motion.is_written(t - step, frame_list):  # its velocity: the points step before it are kept
                     v = out.points_buffer(r.engine.N)
                     temporal.central_difference(sample[1], keep[t - 2 * step][1], per_second, v)
                     out.write_velocities(r.path, code(t - step), v)
                 for x in [x for x in keep if x + 2 * step <= t]:  # no velocity needs it any more
                     _write(out, r, keep.pop(x))
             out.save()
-            while done < len(last_of) and last_of[done] <= t:
-                done += 1
-            bar.update(done)
+            bar.update(min(len(frame_list), max(0, math.floor(t - motion.offsets[-1]) - frame_list[0] + 1)))
         for r in resolvers:
             for x in sorted(kept[r.path]):
                 _write(out, r, kept[r.path].pop(x))
@@ -433,7 +427,7 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
                                            indent=1) + "\n", "--stats file")
     return Report(out.path, [str(r.path) for r in resolvers], frame_list,
                   sum(int(r.counts.sum()) for r in resolvers), time.perf_counter() - began, collisions, layered,
-                  len(written), warnings)
+                  n_written, warnings)
 
 
 def _write(out, r, sample):
@@ -448,7 +442,8 @@ def _write(out, r, sample):
 
 
 def held_beyond(resolvers, times):
-    """Warnings for the times (exact) outside a prim's guide animation, where USD holds the guides still."""
+    """Warnings for the (earliest, latest) exact times computed that lie outside a prim's guide animation,
+    where USD holds the guides still."""
     found = []
     for r in resolvers:
         samples = io.points_sample_range(r.guides)

@@ -321,7 +321,7 @@ def resolved_output(stage, time_range=None):
                     f"{' ...' if len(no_extent) > 5 else ''}; every points sample needs its extent", prim_path)
             velocities_path = prim_path.AppendProperty("velocities")
             if motion.velocities or specs.GetAttributeAtPath(velocities_path) is not None:
-                _check_velocities(stage, layer, specs, points_path, velocities_path, sorted(p_times), stitched, err)
+                _check_velocities(stage, layer, points_path, velocities_path, sorted(p_times), stitched, err)
             prim = stage.GetPrimAtPath(prim_path)
             if layer == stage.GetRootLayer():
                 continue  # checked alone: nothing to compose onto (use --shot or the layered root)
@@ -331,13 +331,16 @@ def resolved_output(stage, time_range=None):
     return errors
 
 
-def _check_velocities(stage, layer, specs, points_path, velocities_path, times, stitched, err):
+def _check_velocities(stage, layer, points_path, velocities_path, times, stitched, err):
     """velocities at every points sample, one per point, finite."""
+    attrs = {p: stage.GetAttributeAtPath(p) for p in (points_path, velocities_path)} if stitched else {}
+    have = {p: set(attrs[p].GetTimeSamples() if attrs.get(p) else []) if stitched else
+            set(layer.ListTimeSamplesForPath(p)) for p in (points_path, velocities_path)}
+
     def sample(path, t):
-        if stitched:
-            attr = stage.GetAttributeAtPath(path)
-            return attr.Get(t) if attr and t in set(attr.GetTimeSamples()) else None
-        return layer.QueryTimeSample(path, t) if t in set(layer.ListTimeSamplesForPath(path)) else None
+        if t not in have[path]:
+            return None
+        return attrs[path].Get(t) if stitched else layer.QueryTimeSample(path, t)
 
     prim_path = points_path.GetPrimPath()
     for t in times:
