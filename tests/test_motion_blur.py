@@ -35,9 +35,9 @@ def shot_of(path, groom, frames, tcps=TCPS):
     return path
 
 
-def swaying_shot(path):
-    """Guides swaying (a smooth non-rigid bend, not linear in time), animated break distances and a
-    collider moving into the hair: every input the resolver reads per time is animated."""
+def swaying_shot(path, collider=False):
+    """Guides swaying (a smooth non-rigid bend, not linear in time), animated break distances and, with
+    collider, a box moving into the hair: every input the resolver reads per time is animated."""
     g = Groom(hairs=16)
     shot_of(path, g, {f: wave(g.guides, amount=sway(f), seed=1).reshape(-1, 3) for f in SIM})
 
@@ -48,6 +48,8 @@ def swaying_shot(path):
         for f in SIM:
             lo.Set(0.3 + 0.05 * f, f)
             hi.Set(0.8 + 0.1 * f, f)
+        if not collider:
+            return
         box = UsdGeom.Mesh.Define(stage, "/World/Body/Box")
         box.CreateFaceVertexCountsAttr([4] * 6)
         box.CreateFaceVertexIndicesAttr([0, 1, 3, 2, 4, 6, 7, 5, 0, 4, 5, 1, 2, 3, 7, 6, 0, 2, 6, 4, 1, 5, 7, 3])
@@ -108,18 +110,18 @@ def test_resolve_writes_points_extent_and_velocities_at_every_sample_time(tmp_pa
     assert all(np.array_equal(samples(out)[f], samples(plain)[f]) for f in (2, 3, 4))  # the frames are unchanged
 
 
-def test_a_subframe_sample_equals_the_resolver_at_that_time_code(swaying):
-    shot, single = swaying
-    written = samples(single)
+def test_a_subframe_sample_equals_the_resolver_at_that_time_code(tmp_path):
+    shot = swaying_shot(tmp_path / "shot.usda", collider=True)
+    report = usdhair.resolve(shot, tmp_path / "hair.usdc", frames=(3, 4), shutter=(-0.3, 0.25), motion_samples=3)
+    written = samples(report.output)
     stage = Usd.Stage.Open(str(shot))
     r = PrimResolver(stage.GetPrimAtPath(HAIR))  # a fresh resolver, asked at each time alone
-    for t in (0.75, 3.25, 4.75, 8.25):
+    for t in (2.7, 3.25, 3.975, 4.25):
         assert np.array_equal(written[t], r.points(t)), t
+    assert {c["frame"] for c in report.collisions} == set(written) and max(c["before"] for c in report.collisions) > 0
     # and it is computed there, not interpolated between the frames
-    lerp = 0.75 * written[3.0].astype(np.float64) + 0.25 * written[4.0]
+    lerp = 0.75 * written[3].astype(np.float64) + 0.25 * written[4]
     assert np.abs(written[3.25] - lerp).max() > 1e-3
-    assert any(c["frame"] == 3.25 for c in usdhair.resolve(shot, single.with_name("again.usdc"), frames=(3, 3),
-                                                           shutter=(-0.25, 0.25)).collisions)
 
 
 # ---- velocities ----------------------------------------------------------------------------------
@@ -211,19 +213,33 @@ def test_plan_carries_the_motion_options(tmp_path, swaying, capsys):
             "shutter": (-0.3, 0.2), "motion_samples": 3, "velocities": True}
 
 
-@pytest.mark.parametrize("other", [["--shutter=-0.2,0.25", "--velocities"], ["--shutter=-0.25,0.25"],
-                                   ["--shutter=-0.25,0.25", "--motion-samples", "3", "--velocities"], []])
-def test_stitch_refuses_chunks_with_other_motion_settings(tmp_path, swaying, other):
+OTHERS = {"another shutter": {"shutter": (-0.2, 0.25), "velocities": True},
+          "no velocities": {"shutter": (-0.25, 0.25)},
+          "other samples": {"shutter": (-0.25, 0.25), "motion_samples": 3, "velocities": True},
+          "no motion blur": {}}
+
+
+@pytest.fixture(scope="module")
+def mixed_chunks(tmp_path_factory, swaying):
+    """Frames 1-4 with --shutter=-0.25,0.25 --velocities, and frames 5-8 with each of OTHERS."""
     shot, _ = swaying
-    (tmp_path / "pub").mkdir()
-    first, second = tmp_path / "c1.usdc", tmp_path / "c5.usdc"
+    folder = tmp_path_factory.mktemp("mixed")
+    first = folder / "c1.usdc"
     usdhair.resolve(shot, first, frames=(1, 4), shutter=(-0.25, 0.25), velocities=True)
-    done = run_cli("resolve", shot, "--frames", "5-8", "-o", second, "--quiet", *other)
-    assert done.returncode == 0, done.stderr
-    out = tmp_path / "pub" / "hair.usda"
+    seconds = {}
+    for name, kw in OTHERS.items():
+        seconds[name] = folder / f"c5 {name}.usdc"
+        usdhair.resolve(shot, seconds[name], frames=(5, 8), **kw)
+    return first, seconds
+
+
+@pytest.mark.parametrize("other", list(OTHERS))
+def test_stitch_refuses_chunks_with_other_motion_settings(tmp_path, mixed_chunks, other):
+    first, seconds = mixed_chunks
+    out = tmp_path / "hair.usda"
     out.write_bytes(b"previous")
-    snap = Snapshot(tmp_path)
-    assert_refused(run_cli("stitch", out, first, second), snap, "c5.usdc", "c1.usdc", "--shutter")
+    snap = Snapshot(tmp_path, first.parent)
+    assert_refused(run_cli("stitch", out, first, seconds[other]), snap, seconds[other], first, "--shutter")
 
 
 # ---- check ---------------------------------------------------------------------------------------
