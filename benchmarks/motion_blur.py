@@ -19,11 +19,12 @@ import time
 from pathlib import Path
 
 SHUTTER = (-0.25, 0.25)
-SETTINGS = {"plain": {}, "blur": {"shutter": SHUTTER, "velocities": True}}
+SETTINGS = {"plain": {}, "blur": {"shutter": SHUTTER, "velocities": True}, "shutter_only": {"shutter": SHUTTER}}
 
 
 def bench(stage_path, folder, frames, repeat=3, hair_path="/Shot/Head/Hair"):
-    """-> dict of figures: per setting the median seconds per frame and bytes per frame, and the ratios.
+    """-> dict of figures: per setting (plain, shutter and velocities, shutter alone) the median seconds per
+    frame and bytes per frame, and the ratios to the plain frame.
 
     frames: (first, last), with a frame of the stage's animation on either side (the shutter's
     velocities read half a frame beyond)."""
@@ -47,13 +48,14 @@ def bench(stage_path, folder, frames, repeat=3, hair_path="/Shot/Head/Hair"):
             seconds[name].append((time.perf_counter() - began) / n)
             size[name] = os.path.getsize(out) / n
             out.unlink()
-    plain, blur = (statistics.median(seconds[k]) for k in ("plain", "blur"))
+    plain, blur, shutter = (statistics.median(seconds[k]) for k in ("plain", "blur", "shutter_only"))
     motion = Motion.of(SHUTTER, velocities=True)
     span = range(frames[0], frames[1] + 1)
     return {"frames": list(frames), "repeat": repeat, "shutter": list(SHUTTER),
             "plain_s_per_frame": plain, "blur_s_per_frame": blur, "time_ratio": blur / plain,
             "plain_bytes_per_frame": size["plain"], "blur_bytes_per_frame": size["blur"],
             "size_ratio": size["blur"] / size["plain"],
+            "shutter_only_s_per_frame": shutter, "shutter_only_bytes_per_frame": size["shutter_only"],
             "samples_per_frame": len(motion.times(span)) / n,
             "evaluations_per_frame": len(motion.evaluations(span)) / n,
             "all_s_per_frame": seconds}
@@ -64,6 +66,8 @@ def rows(res):
     return [("motion blur --shutter=-0.25,0.25 --velocities: s/frame (plain)",
              f"{res['blur_s_per_frame']:.3f} s ({res['plain_s_per_frame']:.3f} s)"),
             ("  time vs the plain frame", f"{res['time_ratio']:.2f}x"),
+            ("  --shutter=-0.25,0.25 alone: s/frame, MiB/frame",
+             f"{res['shutter_only_s_per_frame']:.3f} s, {res['shutter_only_bytes_per_frame'] / 2**20:.1f}"),
             ("  MiB/frame (plain)", f"{res['blur_bytes_per_frame'] / 2**20:.1f} ({res['plain_bytes_per_frame'] / 2**20:.1f})"),
             ("  size vs the plain frame", f"{res['size_ratio']:.2f}x"),
             ("  samples / resolver evaluations a frame",
