@@ -299,7 +299,8 @@ def stitch(output, chunk_paths, frames=None):
 
     frames: (a, b) the chunks must cover exactly, or None. Refuses (UsdHairError, nothing
     written, a previous output untouched) a missing or unreadable chunk, a gap, an overlap,
-    chunks of different prims or time metadata. The three files are written under temporary
+    chunks of different prims, time metadata or motion-blur settings (customLayerData["usdhair"]). With
+    a shutter, each clip is active from its earliest subframe sample. The three files are written under temporary
     names and renamed, the result last. Returns a StitchReport.
     """
     if not chunk_paths:
