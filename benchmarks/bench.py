@@ -25,7 +25,7 @@ if __package__ in (None, ""):  # `python benchmarks/bench.py`: import the packag
     sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
     sys.path.insert(0, str(_HERE.parent))
 
-from benchmarks import collision, controls, e2e, farm, frame, peer, pops, scaling  # noqa: E402
+from benchmarks import collision, controls, e2e, farm, frame, motion_blur, peer, pops, scaling  # noqa: E402
 from benchmarks.common import environment, load_average, print_table, timed  # noqa: E402
 from benchmarks.shot import build_stage  # noqa: E402
 
@@ -33,7 +33,7 @@ from benchmarks.shot import build_stage  # noqa: E402
 # Each module has FLAG (its --flag and its key in the figures), run(args, stage_path, folder) -> dict
 # and rows(figures) -> [(figure, measured, target, PASS/MISS/"")]; a flag's help is HELP with DEFAULT
 # (on: --flag/--no-flag; off: --flag), or the module's own add_argument(parser).
-MEASUREMENTS = [controls, collision, pops, scaling, peer]
+MEASUREMENTS = [controls, collision, pops, scaling, motion_blur, peer]
 
 
 def bench(args, argv):
@@ -72,7 +72,7 @@ def bench(args, argv):
 
 TITLES = {"frame": "Setup and per-frame interpolation", "e2e": "End to end", "controls": "Dynamic controls",
           "collision": "Collision", "pops": "Pops (temporal stability)",
-          "scaling": "Seconds per frame against hair count", "peer": "Against Blender (the peer)"}
+          "scaling": "Seconds per frame against hair count", "motion_blur": "Motion blur", "peer": "Against Blender (the peer)"}
 
 
 def sections(res):

@@ -30,8 +30,23 @@ def _frames(text):
     return (start, float(found[2]) if found[2] is not None else start)
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        if "--shutter" in message and "expected one argument" in message:  # --shutter -0.25,0.25
+            message += "; write it with '=' (--shutter=-0.25,0.25): after a space a value starting with '-' is an option"
+        super().error(message)
+
+
+def _shutter(text):
+    """'OPEN,CLOSE' -> (open, close) floats; ValueError on anything else (nan, inf, one number)."""
+    parts = text.split(",")
+    if len(parts) != 2 or not all(re.match(f"^{_NUMBER}$", p) for p in parts):
+        raise ValueError(text)
+    return float(parts[0]), float(parts[1])
+
+
 def _parser():
-    parser = argparse.ArgumentParser(prog="usdhair", description="Dynamic hair interpolation for USD.")
+    parser = _Parser(prog="usdhair", description="Dynamic hair interpolation for USD.")
     parser.add_argument("--version", action="version", version=f"usdhair {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -51,6 +66,7 @@ def _parser():
     res.add_argument("--layer-onto", metavar="SHOT.usda",
                      help="also write SHOT_hair.usda beside the output: the output sublayered over the shot, "
                           "with its time metadata, defaultPrim, upAxis and metersPerUnit (open it in usdview)")
+    _motion_options(res)
     res.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     res.add_argument("--chunk-size", metavar="N",
                      help="resolve in chunks of N frames as Dask tasks, written under OUT.chunks/ and published "
@@ -74,6 +90,7 @@ def _parser():
     pla.add_argument("--chunk-size", required=True, metavar="N", help="frames per chunk")
     pla.add_argument("--frames", metavar="START-END", help=FRAMES_HELP)
     pla.add_argument("--prim", action="append", default=[], metavar="PATH", help="render prim (repeatable)")
+    _motion_options(pla)
     pla.add_argument("--format", choices=["shell", "json"], default="shell",
                      help="shell: one command per line, in order; json: the chunks and the stitch as argv lists")
 
@@ -153,6 +170,28 @@ def _finite(text):
     return value
 
 
+def _motion_options(parser):
+    # Parsed in motion.Motion, not by argparse, so that every bad value is a one-line error.
+    parser.add_argument("--shutter", metavar="OPEN,CLOSE",
+                        help="motion blur: for every frame f also write samples from f+OPEN to f+CLOSE (frames, "
+                             "-1 < OPEN <= 0 <= CLOSE < 1); write it with '=' (--shutter=-0.25,0.25): a value "
+                             "starting with '-' after a space is read as an option (see docs/howto/motion-blur.md)")
+    parser.add_argument("--motion-samples", metavar="N",
+                        help="with --shutter: N samples evenly spaced from f+OPEN to f+CLOSE (default 2)")
+    parser.add_argument("--velocities", action="store_true",
+                        help="also write velocities (stage units per second) at every written sample")
+
+
+def _motion(args):
+    """(shutter, motion_samples, velocities) of resolve/plan's options, checked (motion.Motion.of)."""
+    from .motion import SHUTTER_FORM, Motion
+
+    settings = Motion.of(_parsed("--shutter", args.shutter, _shutter, f"two numbers OPEN,CLOSE; write {SHUTTER_FORM}"),
+                         _parsed("--motion-samples", args.motion_samples, int, "a whole number (e.g. --motion-samples 3)"),
+                         args.velocities)
+    return {"shutter": settings.shutter, "motion_samples": settings.samples, "velocities": settings.velocities}
+
+
 def _parsed(flag, text, parse, what):
     """text of `flag` parsed by `parse`, None when not given; bad text is a UsdHairError."""
     if text is None:
@@ -227,7 +266,8 @@ def _plan(args):
 
     planned = plan(args.stage, args.output, _parsed("--chunk-size", args.chunk_size, int, "a whole number of frames"),
                    prims=args.prim,
-                   frames=_parsed("--frames", args.frames, _frames, "a frame range START-END (e.g. 1-48)"))
+                   frames=_parsed("--frames", args.frames, _frames, "a frame range START-END (e.g. 1-48)"),
+                   **_motion(args))
     print(json.dumps(planned, indent=1) if args.format == "json" else "\n".join(shell_lines(planned)))
     return 0
 
@@ -249,6 +289,7 @@ def _resolve(args):
     from .resolver import resolve
 
     frames = _parsed("--frames", args.frames, _frames, "a frame range START-END (e.g. 1-48, or --frames=-5-10)")
+    motion = _motion(args)
     stage = args.stage
     if stage is None:
         from . import sample
@@ -266,10 +307,13 @@ def _resolve(args):
                                  frames=frames, prims=args.prim,
                                  workers=_parsed("--workers", args.workers, int, "a whole number of processes"),
                                  scheduler=args.scheduler, progress=not args.quiet,
-                                 debug_primvars=args.debug_primvars, layer_onto=args.layer_onto, stats=args.stats)
+                                 debug_primvars=args.debug_primvars, layer_onto=args.layer_onto, stats=args.stats,
+                                 **motion)
     else:
         report = resolve(stage, output, frames=frames, prims=args.prim, progress=not args.quiet,
-                         debug_primvars=args.debug_primvars, layer_onto=args.layer_onto, stats=args.stats)
+                         debug_primvars=args.debug_primvars, layer_onto=args.layer_onto, stats=args.stats, **motion)
+    for line in report.warnings:  # even with --quiet, as the collision warnings
+        print(f"usdhair: warning: {line}", file=sys.stderr)
     unresolved = [c for c in report.collisions if c["after"]]
     for c in unresolved:  # a warning even with --quiet: the result still penetrates there
         why = (f"{c['unresolved']} of them roots inside the collider, which never move"
@@ -282,8 +326,9 @@ def _resolve(args):
             after = sum(c["after"] for c in report.collisions)
             print(f"collisions: {before:,} colliding render CVs before resolution, {after:,} after, summed over "
                   f"{len(report.frames)} frames ({len(unresolved)} frame(s) with unresolved CVs)")
+        subframes = (f" in {report.samples} samples" if report.samples != len(report.frames) else "")
         print(f"wrote {report.output}: {len(report.prims)} prim(s), {report.points_per_frame:,} points x "
-              f"{len(report.frames)} frames ({report.frames[0]}-{report.frames[-1]})")
+              f"{len(report.frames)} frames ({report.frames[0]}-{report.frames[-1]}){subframes}")
         if args.chunk_size is None:
             print(f"  {_timing(report)}")
         else:

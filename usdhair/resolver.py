@@ -11,9 +11,10 @@ import ctypes
 import functools
 import hashlib
 import json
+import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +28,8 @@ from .errors import UsdHairError
 from . import controls
 from . import maps
 from .colliders import Colliders
-from .kernels import binding, collision, connectivity, curves, debug, engine, interpolation, pull, weights
+from .motion import Motion, code
+from .kernels import binding, collision, connectivity, curves, debug, engine, interpolation, pull, temporal, weights
 from .output import OutputLayer, write_layered_root
 
 
@@ -304,6 +306,8 @@ class Report:
     seconds: float
     collisions: list  # per frame and prim with colliders: {"frame", "prim", "before", "after", "unresolved", ...}
     layered: Path | None = None  # the --layer-onto root layer, when asked for
+    samples: int = 0  # time samples written per prim (the frames, or with a shutter the frames' subframe samples)
+    warnings: list = field(default_factory=list)  # one line each, e.g. shutter times outside the guides' samples
     setup: float = 0.0      # seconds before the first frame (stage open, binding, rest precompute), compiling excluded
     compiling: float = 0.0  # seconds numba spent compiling kernels in this run (0 when all came from its cache)
 
@@ -388,7 +392,7 @@ def layered_root_path(output, shot_path):
 
 
 def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_primvars=False, layer_onto=None,
-            stats=None, prepared=None):
+            stats=None, prepared=None, shutter=None, motion_samples=None, velocities=False):
     """Resolve render hairs and write the output layer.
 
     stage_path: the shot; output: the layer to write (.usdc by default); frames: (start, end)
@@ -401,15 +405,20 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
     write the per-frame collision counts as JSON to this file; prepared: (stage,
     [PrimResolver]) of stage_path's prims from an earlier call, to skip the setup (frames
     depend on nothing else; usdhair.farm's workers keep it between chunks).
+    shutter: (open, close) in frames relative to each frame: also write N = motion_samples
+    (default 2) samples evenly spread from f+open to f+close; velocities: also write
+    `velocities` at every written sample (usdhair.motion: the times and the step).
     Every path written is checked (paths.plan_outputs) before any frame is computed.
     Returns a Report. Raises UsdHairError on bad input; the output path is then untouched.
     """
+    motion = Motion.of(shutter, motion_samples, velocities)  # a bad setting is refused before anything is read
     with CompileTimer() as compiling:
         return _resolve(stage_path, output, frames, prims, progress, debug_primvars, layer_onto, stats, prepared,
-                        compiling)
+                        motion, compiling)
 
 
-def _resolve(stage_path, output, frames, prims, progress, debug_primvars, layer_onto, stats, prepared, compiling):
+def _resolve(stage_path, output, frames, prims, progress, debug_primvars, layer_onto, stats, prepared, motion,
+             compiling):
     began = time.perf_counter()
     stage = io.open_stage(stage_path) if prepared is None else prepared[0]
     shot = io.open_stage(layer_onto) if layer_onto is not None else None
@@ -425,19 +434,42 @@ def _resolve(stage_path, output, frames, prims, progress, debug_primvars, layer_
     if debug_primvars:
         for r in resolvers:
             r.enable_debug()
-    collisions = []
+    warnings = held_beyond(resolvers, motion.span(frame_list))
+    step = motion.step if motion.velocities else None
+    per_second = motion.per_second(stage.GetTimeCodesPerSecond()) if step is not None else None
+    kept = {r.path: {} for r in resolvers}  # with velocities: time -> sample, while a velocity needs its points
+    collisions, n_written = [], 0
     setup, setup_compiling = time.perf_counter() - began, compiling.seconds
-    with OutputLayer(output, stage, frame_list, [r.path for r in resolvers], identity(stage, resolvers)) as out, \
+    with OutputLayer(output, stage, frame_list, [r.path for r in resolvers], identity(stage, resolvers),
+                     motion) as out, \
             Progress(len(frame_list), f"resolving {len(resolvers)} prim(s)", progress) as bar:
-        for i, frame in enumerate(frame_list):
+        for t, shown in motion.schedule(frame_list):
+            at = code(t)
+            n_written += shown
             for r in resolvers:  # the points are computed straight into a new Vt array's storage
-                out.write(r.path, frame, r.points(frame, out.points_buffer(r.engine.N)), r.pad, r.extent)
-                if r.collisions is not None:
-                    collisions.append(r.collisions)
-                if debug_primvars:
-                    out.write_debug(r.path, frame, r.debug["clump_id"], r.debug["blend"], r.collision_weight)
+                buffer = out.points_buffer(r.engine.N) if shown else np.empty((r.engine.N, 3), np.float32)
+                sample = (at, r.points(at, buffer), None, None, None)
+                if shown:
+                    sample = (at, sample[1], r.extent.copy(), r.debug["blend"] if debug_primvars else None,
+                              r.collision_weight)
+                    if r.collisions is not None:
+                        collisions.append(r.collisions)
+                if step is None:
+                    _write(out, r, sample)
+                    continue
+                keep = kept[r.path]
+                keep[t] = sample
+                if motion.is_written(t - step, frame_list):  # its velocity: the points step before it are kept
+                    v = out.points_buffer(r.engine.N)
+                    temporal.central_difference(sample[1], keep[t - 2 * step][1], per_second, v)
+                    out.write_velocities(r.path, code(t - step), v)
+                for x in [x for x in keep if x + 2 * step <= t]:  # no velocity needs it any more
+                    _write(out, r, keep.pop(x))
             out.save()
-            bar.update(i + 1)
+            bar.update(min(len(frame_list), max(0, math.floor(t - motion.offsets[-1]) - frame_list[0] + 1)))
+        for r in resolvers:
+            for x in sorted(kept[r.path]):
+                _write(out, r, kept[r.path].pop(x))
     if shot is not None:
         write_layered_root(layered, out.path, shot)
     if stats is not None:
@@ -445,4 +477,32 @@ def _resolve(stage_path, output, frames, prims, progress, debug_primvars, layer_
                                            indent=1) + "\n", "--stats file")
     return Report(out.path, [str(r.path) for r in resolvers], frame_list,
                   sum(int(r.counts.sum()) for r in resolvers), time.perf_counter() - began, collisions, layered,
-                  setup - setup_compiling, compiling.seconds)
+                  n_written, warnings, setup - setup_compiling, compiling.seconds)
+
+
+def _write(out, r, sample):
+    """One computed sample (time, points, extent, debug blend, collision weight) into the output; an
+    evaluation only velocities needed (extent None) is not written."""
+    at, points, extent, blend, collision_weight = sample
+    if extent is None:
+        return
+    out.write(r.path, at, points, r.pad, extent)
+    if blend is not None:
+        out.write_debug(r.path, at, r.debug["clump_id"], blend, collision_weight)
+
+
+def held_beyond(resolvers, times):
+    """Warnings for the (earliest, latest) exact times computed that lie outside a prim's guide animation,
+    where USD holds the guides still."""
+    found = []
+    for r in resolvers:
+        samples = io.points_sample_range(r.guides)
+        if samples is None:
+            continue
+        out = [t for t in (times[0], times[-1]) if not samples[0] <= t <= samples[1]]
+        if out:
+            found.append(f"{r.guides.GetPath()}.points: time(s) {', '.join(f'{float(t):g}' for t in out)} of the "
+                         f"shutter or its velocities lie outside the guides' time samples {samples[0]:g}-"
+                         f"{samples[1]:g}; USD holds the guides still there, so the blur flattens at that end "
+                         "(give the simulation a frame of handles)")
+    return found
