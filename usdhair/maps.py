@@ -14,7 +14,6 @@ colour conversion). USD's st has t up; image rows go top-down, so row = (1 - t) 
 """
 
 import numpy as np
-import OpenImageIO as oiio
 from pxr import Sdf
 
 from . import stage as io
@@ -50,6 +49,8 @@ def resolved_path(prim, prop):
 
 def read_image(path, where):
     """(height, width) float32: the first channel of the image's top mip level."""
+    import OpenImageIO as oiio  # here: only a shot with painted maps needs it
+
     buf = oiio.ImageBuf(path, 0, 0)
     if buf.has_error or not buf.initialized:
         raise UsdHairError(f"{where}: OpenImageIO cannot read map {path}: {buf.geterror() or 'unknown error'}")

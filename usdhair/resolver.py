@@ -17,7 +17,6 @@ from pathlib import Path
 
 import numpy as np
 from pxr import Usd, UsdGeom
-from tqdm import tqdm
 
 from . import paths
 from . import stage as io
@@ -314,6 +313,8 @@ class Progress:
         self.total, self.label = max(int(total), 1), label
         self.stream = sys.stderr if stream is None else stream
         tty = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
+        if tty:
+            from tqdm import tqdm  # here: a log or a pipe never draws a bar
         self.bar = tqdm(total=total, desc=label, unit="frame", file=self.stream, leave=True,
                         dynamic_ncols=True) if tty else None
         self.plain = enabled and not tty

@@ -2,13 +2,14 @@
 
 import numpy as np
 from numba import njit, prange
-from scipy.spatial import cKDTree
 
 CANDIDATES = 12  # nearest triangles (by centroid) searched per point
 
 
 def centroid_tree(vertices, triangles):
     """A KD-tree of the triangles' centroids, for nearest_triangle's repeated queries."""
+    from scipy.spatial import cKDTree  # here: scipy.spatial takes ~0.3 s to import, and a bound shot never needs it
+
     return cKDTree(np.asarray(vertices, dtype=np.float64)[np.asarray(triangles)].mean(axis=1))
 
 

@@ -1,7 +1,6 @@
 """Connectivity: triangulate the guide roots into the interpolation mesh."""
 
 import numpy as np
-from scipy.spatial import Delaunay, cKDTree
 
 from .geometry import normalize
 
@@ -21,6 +20,8 @@ def triangulate_roots(roots, uv=None):
     Triangles bridging gaps wider than the local guide spacing (partings, separate
     patches) and boundary slivers are dropped.
     """
+    from scipy.spatial import Delaunay  # here: ~0.3 s to import, and a shot with hair:connectivity never needs it
+
     roots = np.asarray(roots, dtype=np.float64)
     if len(roots) < 3:
         return np.zeros((0, 3), dtype=np.int32)
@@ -58,6 +59,8 @@ def unfold(roots):
 
 def drop_bridges(roots, tris):
     """roots (G, 3), tris (T, 3) -> the triangles that bridge no gap (edge lengths vs local spacing)."""
+    from scipy.spatial import cKDTree
+
     k = min(7, len(roots))
     dist, _ = cKDTree(roots).query(roots, k=k)
     spacing = np.median(dist[:, 1:], axis=1)  # median distance to the 6 nearest neighbours

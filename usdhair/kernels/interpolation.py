@@ -43,8 +43,10 @@ def parameter_grid(u, counts):
     counts = np.asarray(counts)
     K = int(counts[0])
     if (counts == K).all():
-        per_hair = u.reshape(-1, K)
-        if np.abs(per_hair - per_hair[0]).max(initial=0.0) <= GRID_TOLERANCE:
+        per_hair = u.reshape(-1, K)  # max |u - u[hair 0]|, by column reductions (no (N,) temporaries; NaN stays NaN)
+        spread = np.maximum(per_hair.max(axis=0, initial=-np.inf) - per_hair[0],
+                            per_hair[0] - per_hair.min(axis=0, initial=np.inf)).max(initial=0.0)
+        if spread <= GRID_TOLERANCE:
             return per_hair[0].copy(), np.tile(np.arange(K, dtype=np.int32), len(counts)), None
     M = max(2 * int(counts.max()), 8)
     f = np.clip(u, 0.0, 1.0) * (M - 1)
@@ -99,6 +101,15 @@ def _at(tab, r, i, f, has_frac):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _at_rows(table, r, i, f, has_frac):
+    """_at on an unpacked (12, R) table: row i, column r, moved fraction f toward column r + 1."""
+    v = table[i, r]
+    if has_frac:
+        v += f * (table[i, r + 1] - v)
+    return v
+
+
+@njit(cache=True, nogil=True, inline="always")
 def carry_cv(tab, rows, frac, offsets, n, w0, w1, w2, has_frac):
     """Render CV n carried by its three guides and summed with weights w0..w2 -> (x, y, z) float32.
 
@@ -138,7 +149,7 @@ def _transfer(tab, rows, frac, offsets, weights, out):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _rest_offsets(tab, rows, frac, rest, out):
+def _rest_offsets(table, rows, frac, rest, out):
     n_cv = rows.shape[0]
     has_frac = frac.shape[0] == n_cv
     chunks = (n_cv + CHUNK - 1) // CHUNK
@@ -151,9 +162,9 @@ def _rest_offsets(tab, rows, frac, rest, out):
             for k in range(3):
                 r = rows[n, k]
                 for i in range(3):
-                    rel[i] = rest[n, i] - _at(tab, r, i, f, has_frac)
+                    rel[i] = rest[n, i] - _at_rows(table, r, i, f, has_frac)
                     for a in range(3):  # m[i, a]: component i of axis a
-                        m[i, a] = _at(tab, r, 3 + 3 * a + i, f, has_frac)
+                        m[i, a] = _at_rows(table, r, 3 + 3 * a + i, f, has_frac)
                 if not has_frac:  # orthonormal frames: the inverse is the transpose
                     for a in range(3):
                         out[k, a, n] = m[0, a] * rel[0] + m[1, a] * rel[1] + m[2, a] * rel[2]
@@ -177,12 +188,11 @@ def rest_offsets(rest_table, lookup, rest_points):
     frame kernel streams). Between grid samples the frame is interpolated, so it is
     inverted rather than transposed: transfer() then reproduces rest exactly.
     """
-    tab = np.zeros((rest_table.shape[1], TABLE_STRIDE))
-    _pack(np.asarray(rest_table, dtype=np.float64), tab)
+    table = np.ascontiguousarray(rest_table, dtype=np.float64)
     rows = np.ascontiguousarray(np.asarray(lookup.rows).T)
     frac = np.zeros(0) if lookup.frac is None else np.asarray(lookup.frac, dtype=np.float64)
     out = np.empty((3, 3, len(rows)), dtype=np.float32)
-    _rest_offsets(tab, rows, frac, np.ascontiguousarray(rest_points), out)  # float32 rest read as float64
+    _rest_offsets(table, rows, frac, np.ascontiguousarray(rest_points), out)  # float32 rest read as float64
     return out
 
 
