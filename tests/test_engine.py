@@ -267,7 +267,7 @@ for curl in (0.0, 0.15):  # on the grid and between grid samples: both passes
     e = make_engine(g, blend=np.full(len(g.rest), 0.5, np.float32))
     e.evaluate(wave(g.guides).reshape(-1, 3), None, (0.1, 0.5), keep_weights=True)
 kernels = {"engine._frame": engine._frame, "engine._frame_grid": engine._frame_grid, "interpolation._rest_offsets": interpolation._rest_offsets,
-           "interpolation._pack": interpolation._pack, "binding._nearest": binding._nearest,
+           "interpolation._lerp": interpolation._lerp, "binding._nearest": binding._nearest,
            "weights._combine": weights._combine, "spread._triangle_spread": spread._triangle_spread}
 print("STATS" + json.dumps({k: [len(f.stats.cache_hits), len(f.stats.cache_misses)] for k, f in kernels.items()}))
 '''

@@ -22,8 +22,8 @@ import llvmlite.binding as llvm
 import numpy as np
 from numba import njit, prange
 
-from . import spread, weights
-from .interpolation import CHUNK, TABLE_STRIDE, carry_cv, pack_table
+from . import curves, spread, weights
+from .interpolation import CHUNK
 
 BREAK_OFF, BREAK_GRID, BREAK_PER_CV = 0, 1, 2  # break amount: none / per (triangle, grid sample) / per CV
 HAIRS = 512  # hairs per block of the on-grid kernel's parallel loop
@@ -62,12 +62,9 @@ class Engine:
         self.triangles = np.ascontiguousarray(triangles, dtype=np.int64)
         self.on_grid = t.grid_frac is None  # every hair's CV j at grid sample j (interpolation.parameter_grid)
         self.N = N = int(t.counts.sum())
-        if bary.shape[1] != N and not self.on_grid:  # per hair (folded): the per-CV pass reads them per CV
-            bary = weights.per_cv(np.asarray(bary).T, t.counts)
         self._tri_hair = np.asarray(tri, dtype=np.int32)[np.cumsum(t.counts) - t.counts]  # (H,) per hair
         self.frac = (np.zeros(0, np.float32) if t.grid_frac is None
                      else np.ascontiguousarray(t.grid_frac, dtype=np.float32))
-        self.rows = np.ascontiguousarray(t.lookup.rows.T)  # (N, 3): no copy for Transfer's own lookup
         self.blend = None if blend is None else np.ascontiguousarray(blend, dtype=np.float32)
         self.manual_grid = manual_grid
         # The steps that do not change per frame, folded once.
@@ -78,15 +75,14 @@ class Engine:
             self.masked = np.ascontiguousarray(bary if mask is None else bary * mask, dtype=np.float32)
         self._constant = None  # the weights, when no control changes them per frame (set_constant), as _base
         self._constant_cv = None  # ... per CV, made when asked for (collision, debug)
-        G_M = t.grid_size * len(t.guide_counts)
+        # Both passes go hair by hair and read the (12, G*M) table as it is.
+        self._hair_rows = np.ascontiguousarray(t.hair_guides, dtype=np.int64) * t.grid_size  # (H, 3)
         if self.on_grid:
-            self._tab = None  # the kernel reads the (12, G*M) table as it is
-            self._hair_rows = np.ascontiguousarray(t.hair_guides, dtype=np.int64) * t.grid_size  # (H, 3)
             self._hair_cells = self._tri_hair.astype(np.int64) * t.grid_size  # (H,) cell of each hair's grid sample 0
-            self._bounds = np.empty(((len(t.counts) + HAIRS - 1) // HAIRS, 6), dtype=np.float32)
         else:
-            self._tab = np.zeros((G_M, TABLE_STRIDE), dtype=np.float32)
-            self._bounds = np.empty(((N + CHUNK - 1) // CHUNK, 6), dtype=np.float32)
+            self._starts = curves.offsets(t.counts)  # (H + 1,) each hair's first CV
+            self._index = np.ascontiguousarray(t.grid_index, dtype=np.int32)  # (N,) each CV's grid sample
+        self._bounds = np.empty(((len(t.counts) + HAIRS - 1) // HAIRS, 6), dtype=np.float32)
         self._grid = np.empty(len(self.triangles) * t.grid_size, dtype=np.float32)
         self._empty = np.zeros(0, np.float32)
         self._empty3 = np.zeros((3, 0), np.float32)
@@ -179,20 +175,21 @@ class Engine:
             w_out = self._empty3
         if out is None:
             out = np.empty((N, 3), f32) if carry else np.zeros((0, 3), f32)
+        # computed: some step changes the weights per CV this frame, or they are asked for (else `base` is
+        # read as it is)
+        computed = mode != BREAK_OFF or masked is not self._empty3 or len(blend) == N or w_out.shape[1] == N
+        flat = out.reshape(-1)  # (N * 3,) a view (out is C-contiguous)
+        table = np.ascontiguousarray(table, dtype=f32)
         if self.on_grid:
-            # computed: some step changes the weights per CV this frame, or they are asked for (else `base` is
-            # read as it is)
-            computed = mode != BREAK_OFF or masked is not self._empty3 or len(blend) == N or w_out.shape[1] == N
-            flat = out.reshape(-1)  # (N * 3,) a view (out is C-contiguous)
-            _frame_grid(np.ascontiguousarray(table, dtype=f32), self._hair_rows, int(self.transfer.counts[0]),
+            _frame_grid(table, self._hair_rows, int(self.transfer.counts[0]),
                         self.transfer.offsets, base, self.dominant, masked, multipliers, self._hair_cells, blend,
                         self._grid,
                         mode, lo, hi, computed, carry, flat, w_out, self._bounds)
         else:
-            pack_table(table, self._tab)
             cells = self.cells if (mode != BREAK_OFF or masked is not self._empty3) else self._no_cells
-            _frame(self._tab, self.rows, self.frac, self.transfer.offsets, base, self.dominant, masked, multipliers,
-                   cells, blend, self._grid, mode, lo, hi, carry, out, w_out, self._bounds)
+            _frame(table, self._hair_rows, self._starts, self._index, self.frac, self.transfer.offsets, base,
+                   self.dominant, masked, multipliers, cells, blend, self._grid, mode, lo, hi, computed, carry, flat,
+                   w_out, self._bounds)
         self._weights = CONSTANT if constant else (w_out if keep_weights else None)
         if carry:
             b = self._bounds
@@ -227,35 +224,145 @@ def _cv_weights(n, nb, base, dominant, masked, multipliers, cells, frac, has_fra
     return w0, w1, w2
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _lerp_at(table, i, r, f):
+    """Row i of a (12, R) table at column r moved fraction f toward column r + 1 (interpolation._at's arithmetic)."""
+    v = table[i, r]
+    v += f * (table[i, r + 1] - v)
+    return v
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _carry_hair_frac(table, p0, p1, p2, index, frac, offsets, s, K, w, ws, out):
+    """Carry the K CVs of one hair between grid samples (CV s+j at table column p_k + index[s+j] of its slot-k
+    guide, moved frac[s+j] toward the next) and sum them with weights w[:, ws + j] into out[3 s : 3 (s + K)].
+
+    carry_cv's arithmetic in its order (float32, no fastmath; x starts at 0 and adds each slot's term, as there):
+    the same bits. Every read but the table's is a unit-stride slice, so LLVM vectorizes the loop over j (the
+    table by gathers)."""
+    zero = np.float32(0.0)
+    ix, fr = index[s:s + K], frac[s:s + K]
+    a0, a1, a2 = offsets[0, 0, s:s + K], offsets[0, 1, s:s + K], offsets[0, 2, s:s + K]
+    b0, b1, b2 = offsets[1, 0, s:s + K], offsets[1, 1, s:s + K], offsets[1, 2, s:s + K]
+    c0, c1, c2 = offsets[2, 0, s:s + K], offsets[2, 1, s:s + K], offsets[2, 2, s:s + K]
+    w0, w1, w2 = w[0, ws:ws + K], w[1, ws:ws + K], w[2, ws:ws + K]
+    o = out[3 * s:3 * (s + K)]
+    for j in range(K):
+        f = fr[j]
+        r = p0 + ix[j]
+        c = _lerp_at(table, 3, r, f) * a0[j]
+        c += _lerp_at(table, 6, r, f) * a1[j]
+        c += _lerp_at(table, 9, r, f) * a2[j]
+        c += _lerp_at(table, 0, r, f)
+        c *= w0[j]
+        x = zero + c
+        c = _lerp_at(table, 4, r, f) * a0[j]
+        c += _lerp_at(table, 7, r, f) * a1[j]
+        c += _lerp_at(table, 10, r, f) * a2[j]
+        c += _lerp_at(table, 1, r, f)
+        c *= w0[j]
+        y = zero + c
+        c = _lerp_at(table, 5, r, f) * a0[j]
+        c += _lerp_at(table, 8, r, f) * a1[j]
+        c += _lerp_at(table, 11, r, f) * a2[j]
+        c += _lerp_at(table, 2, r, f)
+        c *= w0[j]
+        z = zero + c
+        r = p1 + ix[j]
+        c = _lerp_at(table, 3, r, f) * b0[j]
+        c += _lerp_at(table, 6, r, f) * b1[j]
+        c += _lerp_at(table, 9, r, f) * b2[j]
+        c += _lerp_at(table, 0, r, f)
+        c *= w1[j]
+        x += c
+        c = _lerp_at(table, 4, r, f) * b0[j]
+        c += _lerp_at(table, 7, r, f) * b1[j]
+        c += _lerp_at(table, 10, r, f) * b2[j]
+        c += _lerp_at(table, 1, r, f)
+        c *= w1[j]
+        y += c
+        c = _lerp_at(table, 5, r, f) * b0[j]
+        c += _lerp_at(table, 8, r, f) * b1[j]
+        c += _lerp_at(table, 11, r, f) * b2[j]
+        c += _lerp_at(table, 2, r, f)
+        c *= w1[j]
+        z += c
+        r = p2 + ix[j]
+        c = _lerp_at(table, 3, r, f) * c0[j]
+        c += _lerp_at(table, 6, r, f) * c1[j]
+        c += _lerp_at(table, 9, r, f) * c2[j]
+        c += _lerp_at(table, 0, r, f)
+        c *= w2[j]
+        x += c
+        c = _lerp_at(table, 4, r, f) * c0[j]
+        c += _lerp_at(table, 7, r, f) * c1[j]
+        c += _lerp_at(table, 10, r, f) * c2[j]
+        c += _lerp_at(table, 1, r, f)
+        c *= w2[j]
+        y += c
+        c = _lerp_at(table, 5, r, f) * c0[j]
+        c += _lerp_at(table, 8, r, f) * c1[j]
+        c += _lerp_at(table, 11, r, f) * c2[j]
+        c += _lerp_at(table, 2, r, f)
+        c *= w2[j]
+        z += c
+        o[3 * j] = x
+        o[3 * j + 1] = y
+        o[3 * j + 2] = z
+
+
 @njit(cache=True, nogil=True, parallel=True, error_model="numpy")
-def _frame(tab, rows, frac, offsets, base, dominant, masked, multipliers, cells, blend, grid, mode, lo, hi, carry,
-           out, weights_out, bounds):
-    """The fused pass over CV chunks (see Engine): tab (R, 16) packed table, rows (N, 3), frac (N,) or empty,
-    offsets (3, 3, N), out (N, 3). Inputs of steps that are off are zero-length.
+def _frame(table, hair_rows, starts, index, frac, offsets, base, dominant, masked, multipliers, cells, blend, grid,
+           mode, lo, hi, computed, carry, out, weights_out, bounds):
+    """The fused pass between grid samples, over blocks of HAIRS hairs (see Engine): table (12, G*M), hair_rows
+    (H, 3) int64 table column of grid sample 0 of each hair's guide per slot, starts (H + 1,) int64 each hair's
+    first CV, index (N,) int32 each CV's grid sample, frac (N,) float32 its fraction toward the next, offsets
+    (3, 3, N), base (3, N) per CV or (3, H) per hair, cells (N,) (weights.grid_cells; empty unless a step reads
+    a per-(triangle, grid sample) table), out (N * 3,) the points flat. Inputs of steps that are off are
+    zero-length. computed: run the weight pipeline (_cv_weights, per CV, into weights_out when it has N
+    columns, else a block's scratch), else carry by `base` as it is. Per block: each hair's weights, its carry
+    (_carry_hair_frac), then the block's bounds from the points just written.
 
     error_model "numpy" (here and in _frame_grid): no zero-division checks (raising branches in the weight
     pipeline's loop, measurably slower); every division in it is guarded (finish_cv, _cv_weights)."""
-    N = rows.shape[0]
-    has_frac = frac.shape[0] == N
+    H = hair_rows.shape[0]
+    N = index.shape[0]
     manual = masked.shape[1] == N
     has_blend = blend.shape[0] == N
     keep = weights_out.shape[1] == N
-    chunks = (N + CHUNK - 1) // CHUNK
-    for c in prange(chunks):
-        x0 = y0 = z0 = np.float32(np.inf)
-        x1 = y1 = z1 = np.float32(-np.inf)
-        for n in range(c * CHUNK, min(N, (c + 1) * CHUNK)):
-            w0, w1, w2 = _cv_weights(n, n, base, dominant, masked, multipliers, cells, frac, has_frac, manual, blend,
-                                     has_blend, grid, mode, lo, hi)
-            if keep:
-                weights_out[0, n], weights_out[1, n], weights_out[2, n] = w0, w1, w2
+    hair_base = base.shape[1] != N  # per hair
+    longest = 0
+    for h in range(H):
+        longest = max(longest, starts[h + 1] - starts[h])
+    blocks = (H + HAIRS - 1) // HAIRS
+    for b in prange(blocks):
+        scratch = np.empty((3, longest), np.float32)
+        for h in range(b * HAIRS, min(H, (b + 1) * HAIRS)):
+            s, K = starts[h], starts[h + 1] - starts[h]
+            src, at = base, s
+            if computed:
+                dst, off = (weights_out, s) if keep else (scratch, 0)
+                for j in range(K):
+                    w0, w1, w2 = _cv_weights(s + j, h if hair_base else s + j, base, dominant, masked, multipliers,
+                                             cells, frac, True, manual, blend, has_blend, grid, mode, lo, hi)
+                    dst[0, off + j], dst[1, off + j], dst[2, off + j] = w0, w1, w2
+                src, at = dst, off
+            elif hair_base:  # the hair's weights for each of its CVs (in cache: the carry then reads them per CV)
+                for j in range(K):
+                    scratch[0, j], scratch[1, j], scratch[2, j] = base[0, h], base[1, h], base[2, h]
+                src, at = scratch, 0
             if carry:
-                x, y, z = carry_cv(tab, rows, frac, offsets, n, w0, w1, w2, has_frac)
-                out[n, 0], out[n, 1], out[n, 2] = x, y, z
+                _carry_hair_frac(table, hair_rows[h, 0], hair_rows[h, 1], hair_rows[h, 2], index, frac, offsets, s, K,
+                                 src, at, out)
+        if carry:
+            x0 = y0 = z0 = np.float32(np.inf)
+            x1 = y1 = z1 = np.float32(-np.inf)
+            for q in range(3 * starts[b * HAIRS], 3 * starts[min(H, (b + 1) * HAIRS)], 3):
+                x, y, z = out[q], out[q + 1], out[q + 2]
                 x0, y0, z0 = min(x0, x), min(y0, y), min(z0, z)
                 x1, y1, z1 = max(x1, x), max(y1, y), max(z1, z)
-        bounds[c, 0], bounds[c, 1], bounds[c, 2] = x0, y0, z0
-        bounds[c, 3], bounds[c, 4], bounds[c, 5] = x1, y1, z1
+            bounds[b, 0], bounds[b, 1], bounds[b, 2] = x0, y0, z0
+            bounds[b, 3], bounds[b, 4], bounds[b, 5] = x1, y1, z1
 
 
 @njit(cache=True, nogil=True, inline="always")
