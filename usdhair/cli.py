@@ -109,6 +109,10 @@ def _parser():
                      help="guides prim (repeatable; default: every BasisCurves with HairGuidesAPI)")
     clu.add_argument("--quiet", action="store_true", help="no summary")
 
+    war = sub.add_parser("warmup", help="compile every kernel into numba's cache (NUMBA_CACHE_DIR when set), so no "
+                                         "later process compiles: once per installed image or shared cache")
+    war.add_argument("--quiet", action="store_true", help="no progress or summary")
+
     pre = sub.add_parser("preview", help="render frames of the shot (with an output layer on top) to images")
     pre.add_argument("stage", help="shot stage")
     pre.add_argument("--output-layer", metavar="OUT.usdc", help="resolve output to sublayer over the shot (in memory)")
@@ -302,6 +306,19 @@ def _preview(args):
     return 0
 
 
+def _warmup(args):
+    import time
+
+    from .warmup import warm
+
+    began = time.perf_counter()
+    report = warm(None if args.quiet else lambda line: print(f"warmup: {line}", file=sys.stderr))
+    if not args.quiet:
+        print(f"compiled {len(report['compiled'])} kernel(s), {len(report['loaded'])} were cached already, "
+              f"{time.perf_counter() - began:.1f} s; cache: {', '.join(report['cache']) or 'none'}")
+    return 0
+
+
 def _check(args):
     from . import validation
 
@@ -349,6 +366,8 @@ def main(argv=None):
             return _stitch(args)
         if args.command == "plan":
             return _plan(args)
+        if args.command == "warmup":
+            return _warmup(args)
         return _resolve(args)
     except UsdHairError as exc:
         print(f"usdhair: error: {exc}", file=sys.stderr)
