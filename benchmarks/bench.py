@@ -334,6 +334,10 @@ def bench(args):
     stage_path = folder / "shot.usdc"
     t, facts = timed(build_stage, stage_path, args.hairs, args.hair_cvs, args.guides, args.guide_cvs,
                      args.stage_frames)
+    if args.curly:  # the render hairs curled: off the guides' parameter grid (engine_rows.curl_stage)
+        import engine_rows
+        engine_rows.curl_stage(stage_path, folder / "curly.usdc", HAIR_PATH)
+        stage_path = folder / "curly.usdc"
     res["build"] = {"seconds": t, **facts}
     print(f"built {stage_path.name} in {t:.1f} s ({facts['stage_bytes'] / 2**20:.0f} MiB, {facts['clumps']} clumps)")
     sys.stdout.flush()
@@ -1340,6 +1344,10 @@ def main(argv=None):
                    help="only the farm figures: 1 process vs a local Dask cluster of 2 workers (wall, CPU, "
                         "per-chunk setup) over --farm-frames frames in 2 chunks")
     p.add_argument("--farm-frames", type=int, default=12, help="frames for --farm (default 12)")
+    p.add_argument("--curly", action="store_true", help="curl the render hairs (off the guides' parameter grid: "
+                                                        "the engine's between-grid-samples pass)")
+    p.add_argument("--engine", action="store_true", help="only the engine rows (benchmarks/engine_rows.py: first "
+                                                         "frame, off-grid / on-grid points(frame), farm chunks)")
     args = p.parse_args(argv)
     args.stage_frames = max(args.stage_frames, 40, args.frames)
     args.stage_frames_start = 1
@@ -1347,6 +1355,10 @@ def main(argv=None):
         p.error("counts must be positive and CV counts at least 2")
     if args.farm:
         farm_bench(args)
+        return 0
+    if args.engine:
+        import engine_rows
+        engine_rows.main(["--hairs", str(args.hairs), "--repeat", str(args.repeat)] + (["--json", args.json] if args.json else []))
         return 0
     bench(args)
     return 0

@@ -49,25 +49,174 @@ def curl(points, counts, seed=11):
     return (p + offset).reshape(-1, 3)
 
 
-def first_frame(stage, out, repeat=3, env=None, frame=1):
-    """Process start to first frame written: `usdhair resolve STAGE -o OUT --frames FRAME` in a fresh
-    process, `repeat` times -> {"wall": median s, "cpu": median user+sys s, "walls": [...]}.
+CHILD = r"""
+import json, os, sys, time
+began = time.time()
+sys.meta_path[:] = [f for f in sys.meta_path if "__editable__" not in getattr(f, "__module__", "")]
+import usdhair
+from usdhair import cli, resolver
+first = []
+points = resolver.PrimResolver.points
+def timed(self, *a, **k):
+    if not first:
+        first.append(time.time())
+    return points(self, *a, **k)
+resolver.PrimResolver.points = timed
+code = cli.main(sys.argv[2:])
+print("CHILD" + json.dumps({"started": float(sys.argv[1]), "imported": began, "first_frame": first[0],
+                            "done": time.time(), "package": usdhair.__file__}))
+sys.exit(code)
+"""
 
-    CPU time is the figure that compares across a shared machine's load (the wall time waits for the cores)."""
+
+def run_resolve(stage, out, frames, package=None, env=None):
+    """`usdhair resolve STAGE -o OUT --frames A-B --quiet` in a fresh process (package: a folder holding another
+    usdhair to run instead, e.g. main's, put first on PYTHONPATH) -> {"before_first": s from the process start
+    to its first PrimResolver.points call, "total": s to its end, "cpu": user + sys s, "package": its usdhair}."""
+    import json
     import os
     import resource
-    import statistics
     import subprocess
     import sys
+    import tempfile
+    import time
+    from pathlib import Path
+
+    env = {**os.environ, **(env or {})}
+    package = Path(__file__).resolve().parent.parent if package is None else package  # this checkout's by default
+    env["PYTHONPATH"] = os.pathsep.join([str(package), env.get("PYTHONPATH", "")])
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    started = time.time()
+    with tempfile.TemporaryDirectory() as cwd:  # not a checkout: python -c puts the working folder first
+        done = subprocess.run([sys.executable, "-c", CHILD, repr(started), "resolve", str(stage), "-o", str(out),
+                               "--frames", f"{frames[0]}-{frames[1]}", "--quiet"], env=env, cwd=cwd,
+                              capture_output=True, text=True)
+    end = time.time()
+    if done.returncode != 0:
+        raise RuntimeError(f"resolve {frames} failed:\n{done.stderr.strip()}")
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    r = json.loads([ln for ln in done.stdout.splitlines() if ln.startswith("CHILD")][-1][5:])
+    return {"before_first": r["first_frame"] - started, "imports_done": r["imported"] - started, "total": end - started,
+            "cpu": after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime, "package": r["package"]}
+
+
+def first_frame(stage, out, repeat=3, packages=(None,), frame=1):
+    """Process start to first frame written, one frame, fresh processes, the packages alternated ->
+    {package: {"total": median s, "before_first": median s, "cpu": median s, "totals": [...]}}."""
+    import statistics
+
+    runs = {str(p): [] for p in packages}
+    for _ in range(repeat):
+        for p in packages:
+            runs[str(p)].append(run_resolve(stage, out, (frame, frame), p))
+    return {p: {"total": statistics.median(r["total"] for r in rs),
+                "before_first": statistics.median(r["before_first"] for r in rs),
+                "cpu": statistics.median(r["cpu"] for r in rs), "totals": [r["total"] for r in rs]}
+            for p, rs in runs.items()}
+
+
+def farm_chunks(stage, folder, frames=(1, 48), chunk=8, packages=(None,)):
+    """A shot's frames in chunks of `chunk`, each a fresh process (as `usdhair plan` writes them for a farm),
+    the packages alternated chunk by chunk -> {package: {"share": median share of a chunk's time spent before
+    its first frame, "shares": [...], "chunk": median s a chunk, "before_first": median s}}."""
+    import statistics
+
+    starts = range(frames[0], frames[1] + 1, chunk)
+    runs = {str(p): [] for p in packages}
+    for a in starts:
+        for i, p in enumerate(packages):
+            b = min(a + chunk - 1, frames[1])
+            runs[str(p)].append(run_resolve(stage, f"{folder}/chunk{i}_{a}.usdc", (a, b), p))
+    return {p: {"share": statistics.median(r["before_first"] / r["total"] for r in rs),
+                "shares": [round(r["before_first"] / r["total"], 3) for r in rs],
+                "chunk": statistics.median(r["total"] for r in rs),
+                "before_first": statistics.median(r["before_first"] for r in rs)} for p, rs in runs.items()}
+
+
+def points_ratio(grid_stage, curly_stage, frames=(1, 2, 3, 4, 5), repeat=3):
+    """points(frame) of the on-grid and the curly shot in one process, interleaved -> {"grid": median s,
+    "curly": median s, "ratio": curly / grid, "on_grid": [bool, bool]}."""
+    import statistics
     import time
 
-    walls, cpus = [], []
+    from usdhair import resolver
+    from usdhair import stage as io
+
+    stages = [io.open_stage(str(s)) for s in (grid_stage, curly_stage)]  # kept open: the prims live in them
+    prims = [resolver.PrimResolver(next(iter(io.render_prims(s, [])))) for s in stages]
+    out = [None, None]
+    times = [[], []]
     for _ in range(repeat):
-        before = resource.getrusage(resource.RUSAGE_CHILDREN)
-        t = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "usdhair", "resolve", str(stage), "-o", str(out), "--frames",
-                        str(frame), "--quiet"], check=True, env={**os.environ, **(env or {})})
-        walls.append(time.perf_counter() - t)
-        after = resource.getrusage(resource.RUSAGE_CHILDREN)
-        cpus.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
-    return {"wall": statistics.median(walls), "cpu": statistics.median(cpus), "walls": walls}
+        for f in frames:
+            for i, r in enumerate(prims):
+                t = time.perf_counter()
+                out[i] = r.points(float(f), out[i])
+                times[i].append(time.perf_counter() - t)
+    grid, curly = statistics.median(times[0]), statistics.median(times[1])
+    return {"grid": grid, "curly": curly, "ratio": curly / grid, "on_grid": [r.engine.on_grid for r in prims]}
+
+
+def main(argv=None):
+    """Build the standard shot and its curly copy (and `usdhair bind` layers over both), then print the rows."""
+    import argparse
+    import json
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    import bench
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--hairs", type=int, default=100_000)
+    p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--before", metavar="FOLDER", help="a folder holding another usdhair package (e.g. main's, from "
+                                                      "git archive) to time beside this one, alternated")
+    p.add_argument("--tmpdir")
+    p.add_argument("--json", metavar="PATH")
+    p.add_argument("--skip", default="", help="comma-separated rows to skip: first,ratio,farm")
+    args = p.parse_args(argv)
+    skip = set(args.skip.split(","))
+    packages = (None,) if args.before is None else (args.before, None)
+    tmp = tempfile.TemporaryDirectory(prefix="usdhair-engine-", dir=args.tmpdir)
+    folder = Path(tmp.name)
+    grid, curly = folder / "grid.usdc", folder / "curly.usdc"
+    bench.build_stage(grid, args.hairs, 32, 1000, 32, 48)
+    curl_stage(grid, curly, bench.HAIR_PATH)
+    bound = {}
+    for shot in (grid, curly):
+        subprocess.run([sys.executable, "-m", "usdhair", "bind", str(shot), "-o", str(shot.with_suffix(".bind.usdc")),
+                        "--quiet"], check=True)
+        bound[shot] = shot.with_suffix(".bound.usda")
+        bound[shot].write_text(f"#usda 1.0\n(\n    subLayers = [@./{shot.stem}.bind.usdc@, @./{shot.name}@]\n)\n")
+    res = {}
+    for p_ in packages:  # warm each package's cache first: these rows time warm starts
+        run_resolve(grid, folder / "warm.usdc", (1, 1), p_)
+        run_resolve(curly, folder / "warm.usdc", (1, 1), p_)
+    name = {str(p_): ("this" if p_ is None else "before") for p_ in packages}
+    if "first" not in skip:
+        res["first_frame"] = {}
+        for label, shot in (("standard", grid), ("standard, bound", bound[grid]), ("curly, bound", bound[curly])):
+            r = first_frame(shot, folder / "first.usdc", args.repeat, packages)
+            res["first_frame"][label] = {name[k]: v for k, v in r.items()}
+            for k, v in r.items():
+                print(f"first frame, {label:16s} {name[k]:6s}: {v['total']:.2f} s (first points() at "
+                      f"{v['before_first']:.2f} s; CPU {v['cpu']:.2f} s)   target <= 1.5 s")
+    if "ratio" not in skip:
+        r = res["points_ratio"] = points_ratio(grid, curly, repeat=args.repeat)
+        print(f"points(frame): on the grid {r['grid']:.3f} s, curly {r['curly']:.3f} s: {r['ratio']:.2f}x "
+              f"(target <= 1.2x; on_grid {r['on_grid']})")
+    if "farm" not in skip:
+        r = farm_chunks(grid, folder, (1, 48), 8, packages)
+        res["farm"] = {name[k]: v for k, v in r.items()}
+        for k, v in r.items():
+            print(f"48 frames in chunks of 8, a fresh process each, {name[k]:6s}: {v['share']:.0%} of a chunk's "
+                  f"{v['chunk']:.1f} s before its first frame ({v['before_first']:.2f} s); shares {v['shares']}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(res, indent=1) + "\n")
+    return res
+
+
+if __name__ == "__main__":
+    main()
