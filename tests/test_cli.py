@@ -181,3 +181,15 @@ def test_layer_onto_writes_a_root_that_shows_the_hair_over_the_shot(tmp_path, ca
     points = top.GetPrimAtPath("/World/Groom/Hair").GetAttribute("points")
     assert points.GetPropertyStack(2)[0].layer.realPath == str(out)  # the hair layer is the strongest opinion
     np.testing.assert_allclose(np.asarray(points.Get(2)), read_output(out)[2])
+
+
+def test_warmup_compiles_what_a_later_resolve_needs(tmp_path):
+    # After `usdhair warmup`, a resolve of another shot (in a new process, the same cache) compiles nothing.
+    warm = run("warmup", cwd=tmp_path)
+    assert warm.returncode == 0, warm.stderr[-3000:]
+    assert "kernel(s)" in warm.stdout and "cache:" in warm.stdout
+    stage, g = shot(tmp_path)
+    done = run("resolve", str(stage), "-o", str(tmp_path / "hair.usdc"), "--quiet",
+               env=dict(os.environ, NUMBA_DEBUG_CACHE="1"))
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "data loaded" in done.stdout and "data saved" not in done.stdout, done.stdout
