@@ -5,7 +5,7 @@ import usdhair
 import _aot_transfer
 from usdhair import resolver, stage as io
 from usdhair.kernels import interpolation as I
-threads = int(sys.argv[1])
+threads = int(sys.argv[1])  # numba threads (and OMP_NUM_THREADS for the AOT kernel)
 numba.set_num_threads(threads)
 import os
 for name in ("grid", "curly"):
