@@ -153,7 +153,7 @@ class PrimResolver:
             bary_cv = weights.per_cv(bary, self.counts)
             if mask_hair is not None:
                 mask = weights.per_cv(mask_hair, self.counts)
-        self.engine = e = engine.Engine(t, bary_cv, dominant, self.triangles, self.tri_cv, mask, multipliers,
+        self.engine = e = engine.Engine(t, bary_cv, dominant, self.triangles, self._tri, mask, multipliers,
                                         self.blend, manual_grid, folded=folded)
         del bary_cv, dominant, mask, mask_hair, multipliers
         if not self.manual_animated and not self.breaks.authored:

@@ -45,7 +45,7 @@ class Engine:
     per hair is accepted too: on the grid the pass then reads them per hair, 12 bytes a CV less to stream
     and to keep);
     dominant (N,) int dominant slot; triangles (T, 3) connectivity; tri (N,) int each CV's
-    triangle; mask (3, N) bool clump mask or None; multipliers (3, N) float32 static manual
+    triangle (or (H,) each hair's); mask (3, N) bool clump mask or None; multipliers (3, N) float32 static manual
     weights at the CVs or None; blend (N,) float32 clumpBlend or None; manual_grid (rows, t)
     from weights.manual_grid when hair:weights are animated, else None; folded: bary is already
     the folded base (bary x mask x multipliers, renormalized), kept without a copy.
@@ -62,7 +62,8 @@ class Engine:
         self.triangles = np.ascontiguousarray(triangles, dtype=np.int64)
         self.on_grid = t.grid_frac is None  # every hair's CV j at grid sample j (interpolation.parameter_grid)
         self.N = N = int(t.counts.sum())
-        self._tri_hair = np.asarray(tri, dtype=np.int32)[np.cumsum(t.counts) - t.counts]  # (H,) per hair
+        tri = np.asarray(tri, dtype=np.int32)
+        self._tri_hair = tri if len(tri) == len(t.counts) else tri[np.cumsum(t.counts) - t.counts]  # (H,) per hair
         self.frac = (np.zeros(0, np.float32) if t.grid_frac is None
                      else np.ascontiguousarray(t.grid_frac, dtype=np.float32))
         self.blend = None if blend is None else np.ascontiguousarray(blend, dtype=np.float32)
