@@ -1,23 +1,39 @@
-"""Engine rows of the benchmark: the off-grid (curly) groom, the start-up path, the farm's per-chunk setup.
+"""--engine: the engine's rows. Process start to first frame written (fresh processes; the standard shot,
+and with `usdhair bind`'s layer over it and over its curly copy), off-grid against on-grid points(frame) in
+one process, and a 48-frame shot in chunks of 8 as a farm runs them (a fresh process each): the share of
+each chunk's time spent before its first frame.
 
-    python benchmarks/engine_rows.py [--hairs 100000 --frames 10 --tmpdir DIR --json PATH]
+    python benchmarks/bench.py --engine [--no-controls --no-collision --no-pops]
+    python benchmarks/engine_rows.py [--hairs 100000 --repeat 3 --before FOLDER --json PATH]
 
-`curl_stage` turns the benchmark's shot into one whose render hairs are curly: a helix around each
-hair whose radius grows from the root, with a per-hair number of turns and phase, so every hair's
-arc-length parameters differ (interpolation.parameter_grid puts them off the guides' grid and the
-engine runs its between-grid-samples pass). Wired into bench.py by `--engine`.
+The second times another usdhair package beside this one, alternated (FOLDER holds its `usdhair/`, e.g.
+from `git archive main usdhair`). `curl_stage` turns the benchmark's shot into one whose render hairs are
+curly (bench.py --curly): a helix around each hair whose radius grows from the root, with a per-hair number
+of turns and phase, so every hair's arc-length parameters differ (interpolation.parameter_grid puts them off
+the guides' grid and the engine runs its between-grid-samples pass).
 """
 
 import numpy as np
+
+FLAG = "engine"
+DEFAULT = False
+HELP = ("also time the engine's rows: first frame written per fresh process, off-grid / on-grid points(frame), "
+        "a 48-frame shot in fresh-process chunks of 8")
+TARGET_FIRST = 1.5  # s, process start to first frame written, warm cache (DESIGN.md)
+TARGET_OFF_GRID = 1.2  # off-grid points(frame) / on-grid
 
 CURL_TURNS = (3.0, 6.0)    # turns per hair, uniform in this range
 CURL_RADIUS = (0.25, 0.5)  # helix radius at the tip, uniform in this range (hair length 14)
 
 
-def curl_stage(src, dst, hair_path, seed=11):
-    """Copy the shot `src` to `dst` with the render hairs at `hair_path` curled (see the module)."""
+def curl_stage(src, dst, hair_path=None, seed=11):
+    """Copy the shot `src` to `dst` with the render hairs at `hair_path` (default the benchmark's) curled
+    (see the module) -> dst."""
     from pxr import Sdf, Usd, UsdGeom, Vt
 
+    from benchmarks.shot import HAIR_PATH
+
+    hair_path = HAIR_PATH if hair_path is None else hair_path
     layer = Sdf.Layer.FindOrOpen(str(src))
     out = Sdf.Layer.CreateNew(str(dst))
     out.TransferContent(layer)
@@ -27,6 +43,7 @@ def curl_stage(src, dst, hair_path, seed=11):
     points = np.asarray(curves.GetPointsAttr().Get(), dtype=np.float64)
     curves.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(curl(points, counts, seed).astype(np.float32)))
     out.Save()
+    return dst
 
 
 def curl(points, counts, seed=11):
@@ -88,7 +105,8 @@ def run_resolve(stage, out, frames, package=None, env=None):
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     started = time.time()
     with tempfile.TemporaryDirectory() as cwd:  # not a checkout: python -c puts the working folder first
-        done = subprocess.run([sys.executable, "-c", CHILD, repr(started), "resolve", str(stage), "-o", str(out),
+        done = subprocess.run([sys.executable, "-c", CHILD, repr(started), "resolve", str(Path(stage).absolute()),
+                               "-o", str(Path(out).absolute()),
                                "--frames", f"{frames[0]}-{frames[1]}", "--quiet"], env=env, cwd=cwd,
                               capture_output=True, text=True)
     end = time.time()
@@ -156,63 +174,90 @@ def points_ratio(grid_stage, curly_stage, frames=(1, 2, 3, 4, 5), repeat=3):
     return {"grid": grid, "curly": curly, "ratio": curly / grid, "on_grid": [r.engine.on_grid for r in prims]}
 
 
+def bound(shot):
+    """`usdhair bind` SHOT into SHOT.bind.usdc and a root layer over both -> the root's path."""
+    import subprocess
+    import sys
+
+    subprocess.run([sys.executable, "-m", "usdhair", "bind", str(shot), "-o", str(shot.with_suffix(".bind.usdc")),
+                    "--quiet"], check=True)
+    root = shot.with_suffix(".bound.usda")
+    root.write_text(f"#usda 1.0\n(\n    subLayers = [@./{shot.stem}.bind.usdc@, @./{shot.name}@]\n)\n")
+    return root
+
+
+def run(args, stage_path, folder, packages=(None,), skip=()):
+    """The engine's figures on the standard shot `stage_path` (and its curly copy) -> dict; packages: other
+    usdhair packages' folders to time beside this one (None: this one)."""
+    from pathlib import Path
+
+    folder = Path(folder)
+    grid = Path(stage_path)
+    curly = curl_stage(grid, folder / "engine_curly.usdc")
+    name = {str(p): ("this" if p is None else "before") for p in packages}
+    for p in packages:  # warm each package's cache first: these rows time warm starts
+        run_resolve(grid, folder / "warm.usdc", (1, 1), p)
+        run_resolve(curly, folder / "warm.usdc", (1, 1), p)
+    res = {"packages": list(name.values())}
+    if "first" not in skip:
+        res["first_frame"] = {}
+        for label, shot in (("standard", grid), ("standard, bound", bound(grid)), ("curly, bound", bound(curly))):
+            r = first_frame(shot, folder / "first.usdc", args.repeat, packages)
+            res["first_frame"][label] = {name[k]: v for k, v in r.items()}
+    if "ratio" not in skip:
+        res["points_ratio"] = points_ratio(grid, curly, repeat=args.repeat)
+    if "farm" not in skip:
+        res["farm"] = {name[k]: v for k, v in farm_chunks(grid, folder, (1, 48), 8, packages).items()}
+    return res
+
+
+def rows(res):
+    e = res["engine"]
+    out = []
+    for label, by in e.get("first_frame", {}).items():
+        for who, v in by.items():
+            out.append((f"process start to first frame written, {label} ({who}): median / CPU",
+                        f"{v['total']:.2f} / {v['cpu']:.2f} s", f"<= {TARGET_FIRST} s",
+                        "PASS" if v["total"] <= TARGET_FIRST else "MISS"))
+    if "points_ratio" in e:
+        r = e["points_ratio"]
+        out.append(("points(frame) curly (off the grid) / on the grid, one process",
+                    f"{r['curly']:.3f} / {r['grid']:.3f} s = {r['ratio']:.2f}x", f"<= {TARGET_OFF_GRID}x",
+                    "PASS" if r["ratio"] <= TARGET_OFF_GRID else "MISS"))
+    for who, v in e.get("farm", {}).items():
+        out.append((f"48 frames in fresh-process chunks of 8 ({who}): share of a chunk before its first frame",
+                    f"{v['share']:.0%} of {v['chunk']:.1f} s", "", ""))
+    return out
+
+
 def main(argv=None):
-    """Build the standard shot and its curly copy (and `usdhair bind` layers over both), then print the rows."""
+    """Build the standard shot, then print the rows (this package, and --before's beside it)."""
     import argparse
     import json
-    import subprocess
     import sys
     import tempfile
     from pathlib import Path
 
-    sys.path.insert(0, str(Path(__file__).parent))
-    import bench
+    if __package__ in (None, ""):  # `python benchmarks/engine_rows.py`: the package from the repository root
+        sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+    from benchmarks.common import print_table
+    from benchmarks.shot import build_stage
 
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--hairs", type=int, default=100_000)
     p.add_argument("--repeat", type=int, default=3)
-    p.add_argument("--before", metavar="FOLDER", help="a folder holding another usdhair package (e.g. main's, from "
-                                                      "git archive) to time beside this one, alternated")
+    p.add_argument("--before", metavar="FOLDER", help="a folder holding another usdhair package to time beside "
+                                                      "this one, alternated")
     p.add_argument("--tmpdir")
     p.add_argument("--json", metavar="PATH")
     p.add_argument("--skip", default="", help="comma-separated rows to skip: first,ratio,farm")
     args = p.parse_args(argv)
-    skip = set(args.skip.split(","))
-    packages = (None,) if args.before is None else (args.before, None)
     tmp = tempfile.TemporaryDirectory(prefix="usdhair-engine-", dir=args.tmpdir)
     folder = Path(tmp.name)
-    grid, curly = folder / "grid.usdc", folder / "curly.usdc"
-    bench.build_stage(grid, args.hairs, 32, 1000, 32, 48)
-    curl_stage(grid, curly, bench.HAIR_PATH)
-    bound = {}
-    for shot in (grid, curly):
-        subprocess.run([sys.executable, "-m", "usdhair", "bind", str(shot), "-o", str(shot.with_suffix(".bind.usdc")),
-                        "--quiet"], check=True)
-        bound[shot] = shot.with_suffix(".bound.usda")
-        bound[shot].write_text(f"#usda 1.0\n(\n    subLayers = [@./{shot.stem}.bind.usdc@, @./{shot.name}@]\n)\n")
-    res = {}
-    for p_ in packages:  # warm each package's cache first: these rows time warm starts
-        run_resolve(grid, folder / "warm.usdc", (1, 1), p_)
-        run_resolve(curly, folder / "warm.usdc", (1, 1), p_)
-    name = {str(p_): ("this" if p_ is None else "before") for p_ in packages}
-    if "first" not in skip:
-        res["first_frame"] = {}
-        for label, shot in (("standard", grid), ("standard, bound", bound[grid]), ("curly, bound", bound[curly])):
-            r = first_frame(shot, folder / "first.usdc", args.repeat, packages)
-            res["first_frame"][label] = {name[k]: v for k, v in r.items()}
-            for k, v in r.items():
-                print(f"first frame, {label:16s} {name[k]:6s}: {v['total']:.2f} s (first points() at "
-                      f"{v['before_first']:.2f} s; CPU {v['cpu']:.2f} s)   target <= 1.5 s")
-    if "ratio" not in skip:
-        r = res["points_ratio"] = points_ratio(grid, curly, repeat=args.repeat)
-        print(f"points(frame): on the grid {r['grid']:.3f} s, curly {r['curly']:.3f} s: {r['ratio']:.2f}x "
-              f"(target <= 1.2x; on_grid {r['on_grid']})")
-    if "farm" not in skip:
-        r = farm_chunks(grid, folder, (1, 48), 8, packages)
-        res["farm"] = {name[k]: v for k, v in r.items()}
-        for k, v in r.items():
-            print(f"48 frames in chunks of 8, a fresh process each, {name[k]:6s}: {v['share']:.0%} of a chunk's "
-                  f"{v['chunk']:.1f} s before its first frame ({v['before_first']:.2f} s); shares {v['shares']}")
+    build_stage(folder / "shot.usdc", args.hairs, 32, 1000, 32, 48)
+    packages = (None,) if args.before is None else (args.before, None)
+    res = {"engine": run(args, folder / "shot.usdc", folder, packages, set(args.skip.split(",")))}
+    print_table(rows(res))
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1) + "\n")
     return res

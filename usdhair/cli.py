@@ -52,11 +52,11 @@ def _parser():
                      help="also write SHOT_hair.usda beside the output: the output sublayered over the shot, "
                           "with its time metadata, defaultPrim, upAxis and metersPerUnit (open it in usdview)")
     res.add_argument("--quiet", action="store_true", help="no progress bar or summary")
-    res.add_argument("--chunk-size", type=int, metavar="N",
+    res.add_argument("--chunk-size", metavar="N",
                      help="resolve in chunks of N frames as Dask tasks, written under OUT.chunks/ and published "
-                          "as one value-clip set at OUT (see docs/farm.md)")
+                          "as one value-clip set at OUT (see docs/howto/farm.md)")
     farm = res.add_mutually_exclusive_group()
-    farm.add_argument("--workers", type=int, metavar="K",
+    farm.add_argument("--workers", metavar="K",
                       help="with --chunk-size: a local cluster of K worker processes (default 2)")
     farm.add_argument("--scheduler", metavar="ADDRESS",
                       help="with --chunk-size: a running Dask scheduler (e.g. tcp://host:8786) instead")
@@ -71,7 +71,7 @@ def _parser():
     pla = sub.add_parser("plan", help="print the farm's command lines: one resolve per frame chunk, then the stitch")
     pla.add_argument("stage", help="shot stage")
     pla.add_argument("-o", "--output", required=True, metavar="OUT.usda", help="the clip set the stitch will write")
-    pla.add_argument("--chunk-size", type=int, required=True, metavar="N", help="frames per chunk")
+    pla.add_argument("--chunk-size", required=True, metavar="N", help="frames per chunk")
     pla.add_argument("--frames", metavar="START-END", help=FRAMES_HELP)
     pla.add_argument("--prim", action="append", default=[], metavar="PATH", help="render prim (repeatable)")
     pla.add_argument("--format", choices=["shell", "json"], default="shell",
@@ -136,15 +136,25 @@ def _parser():
 
     chk = sub.add_parser("check", help="validate stages with the usdhair UsdValidation validators (keyword "
                                        "'usdhair') and the stock USD ones; one line per finding")
-    chk.add_argument("stages", nargs="+", metavar="STAGE", help="shot stages, or layered roots from resolve --layer-onto")
+    chk.add_argument("stages", nargs="+", metavar="STAGE",
+                     help="shot stages, layered roots from resolve --layer-onto, or resolve outputs (checked over "
+                          "the shot they name)")
     chk.add_argument("--shot", metavar="SHOT.usda",
                      help="each STAGE is a resolve output: check it sublayered over this shot (time metadata, "
-                          "points and extent on every frame)")
+                          "points and extent on every frame); default: the shot a resolve output names")
     chk.add_argument("--strict", action="store_true", help="exit non-zero on warnings too")
     chk.add_argument("--json", action="store_true", help="print the findings as one JSON document")
     chk.add_argument("--usdhair-only", action="store_true", help="skip the stock USD validators")
     sub.add_parser("plugin-path", help="print the folder to put on PXR_PLUGINPATH_NAME for usdview and DCCs")
     return parser
+
+
+def _finite(text):
+    """float(text), refusing nan and inf (ValueError)."""
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(text)
+    return value
 
 
 def _parsed(flag, text, parse, what):
@@ -219,10 +229,24 @@ def _stitch(args):
 def _plan(args):
     from .farm import plan, shell_lines
 
-    planned = plan(args.stage, args.output, args.chunk_size, prims=args.prim,
+    planned = plan(args.stage, args.output, _parsed("--chunk-size", args.chunk_size, int, "a whole number of frames"),
+                   prims=args.prim,
                    frames=_parsed("--frames", args.frames, _frames, "a frame range START-END (e.g. 1-48)"))
     print(json.dumps(planned, indent=1) if args.format == "json" else "\n".join(shell_lines(planned)))
     return 0
+
+
+COMPILED_NOTE = 0.05  # seconds of compiling below which resolve does not mention it
+
+
+def _timing(report):
+    """Where a single-layer resolve's time went: the setup, the frames and, apart, numba's compiling
+    (once after an install; it would otherwise read as a slow frame)."""
+    line = f"time: setup {report.setup:.1f} s, then {report.per_frame:.2f} s/frame"
+    if report.compiling > COMPILED_NOTE:
+        line += (f"; compiling the kernels took {report.compiling:.1f} s more (once after an install: later runs "
+                 "load them from the cache)")
+    return line
 
 
 def _resolve(args):
@@ -242,8 +266,10 @@ def _resolve(args):
     if args.chunk_size is not None:
         from .farm import resolve_chunked
 
-        report = resolve_chunked(stage, output, args.chunk_size, frames=frames, prims=args.prim,
-                                 workers=args.workers, scheduler=args.scheduler, progress=not args.quiet,
+        report = resolve_chunked(stage, output, _parsed("--chunk-size", args.chunk_size, int, "a whole number of frames"),
+                                 frames=frames, prims=args.prim,
+                                 workers=_parsed("--workers", args.workers, int, "a whole number of processes"),
+                                 scheduler=args.scheduler, progress=not args.quiet,
                                  debug_primvars=args.debug_primvars, layer_onto=args.layer_onto, stats=args.stats)
     else:
         report = resolve(stage, output, frames=frames, prims=args.prim, progress=not args.quiet,
@@ -260,13 +286,14 @@ def _resolve(args):
             after = sum(c["after"] for c in report.collisions)
             print(f"collisions: {before:,} colliding render CVs before resolution, {after:,} after, summed over "
                   f"{len(report.frames)} frames ({len(unresolved)} frame(s) with unresolved CVs)")
-        per_frame = report.seconds / len(report.frames)
         print(f"wrote {report.output}: {len(report.prims)} prim(s), {report.points_per_frame:,} points x "
-              f"{len(report.frames)} frames ({report.frames[0]}-{report.frames[-1]}), {per_frame:.2f} s/frame")
-        if args.chunk_size is not None:
+              f"{len(report.frames)} frames ({report.frames[0]}-{report.frames[-1]})")
+        if args.chunk_size is None:
+            print(f"  {_timing(report)}")
+        else:
             setup = sorted(c["setup"] for c in report.chunks)[len(report.chunks) // 2]
-            print(f"  as a value-clip set of {len(report.chunks)} chunk(s) in {report.folder} "
-                  f"(median setup {setup:.1f} s per chunk)"
+            print(f"  {report.seconds:.1f} s in all, as a value-clip set of {len(report.chunks)} chunk(s) in "
+                  f"{report.folder} (median setup {setup:.1f} s per chunk)"
                   + (f"; removed {len(report.swept)} temp file(s) of killed workers" if report.swept else ""))
         if report.layered is not None:
             print(f"wrote {report.layered}: the hair layered onto {args.layer_onto}")
@@ -292,7 +319,7 @@ def _preview(args):
         if not frames:
             raise UsdHairError(f"--frames {start:g}-{end:g}: no whole frame in that range")
     else:
-        frames = [_parsed("--frame", args.frame, float, "a number")]
+        frames = [_parsed("--frame", args.frame, _finite, "a number")]
     images = sequence(args.stage, args.output, frames, output_layer=args.output_layer, camera=args.camera,
                       size=parse_size(args.size), color_by=args.color_by, compare=args.compare,
                       show_guides=args.show_guides, contact_sheet=args.contact_sheet, progress=not args.quiet)
@@ -324,8 +351,17 @@ def _check(args):
 
     findings, failed = [], []
     for path in args.stages:
+        shot = args.shot
+        if shot is None and (named := validation.output_shot(path)) is not None:
+            if not named:  # the layer of overs alone has no stage metadata to check: say what to do instead
+                failed.append({"stage": path, "message": "a usdhair output layer, not a stage: check it over its "
+                               "shot with --shot SHOT.usda (or check the root layer resolve --layer-onto wrote)"})
+                continue
+            print(f"usdhair check: {path} is a usdhair resolve output: checking it over the shot it names, {named} "
+                  "(--shot SHOT.usda picks another)", file=sys.stderr)
+            shot = named
         try:
-            stage = validation.open_for_check(path, args.shot)
+            stage = validation.open_for_check(path, shot)
         except UsdHairError as exc:
             failed.append({"stage": path, "message": str(exc)})
             continue
@@ -371,6 +407,12 @@ def main(argv=None):
         return _resolve(args)
     except UsdHairError as exc:
         print(f"usdhair: error: {exc}", file=sys.stderr)
+        return 1
+    except Exception as exc:  # an OS or USD error outside the file operations that name their file
+        said = paths.one_line(exc)
+        if said is None:
+            raise
+        print(f"usdhair: error: {said}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("usdhair: interrupted; the previous output is untouched", file=sys.stderr)

@@ -9,6 +9,7 @@ layer's buffer, and the resolver writes them.
 
 import ctypes
 import functools
+import hashlib
 import json
 import sys
 import time
@@ -109,6 +110,9 @@ class PrimResolver:
         self.guides = io.guides_of(render)
         self.guide_counts = io.read_counts(self.guides)
         guide_rest, rest_time = guides_rest_in(self.guides, render, self.guide_counts)
+        # What the rest precompute starts from: chunks of one resolve agree on it (farm.stitch checks).
+        self.fingerprint = hashlib.sha1(b"".join(np.ascontiguousarray(a).tobytes() for a in (
+            self.counts, rest, self.guide_counts, guide_rest))).hexdigest()[:16]
         guide_roots = guide_rest[curves.offsets(self.guide_counts)[:-1]]
         self.triangles = connectivity_of(self.guides, guide_roots, render, rest_time)
         hair_guides, bary, tri = binding_of(render, self.counts, rest, guide_roots, self.triangles)
@@ -299,6 +303,34 @@ class Report:
     seconds: float
     collisions: list  # per frame and prim with colliders: {"frame", "prim", "before", "after", "unresolved", ...}
     layered: Path | None = None  # the --layer-onto root layer, when asked for
+    setup: float = 0.0      # seconds before the first frame (stage open, binding, rest precompute), compiling excluded
+    compiling: float = 0.0  # seconds numba spent compiling kernels in this run (0 when all came from its cache)
+
+    @property
+    def per_frame(self):
+        """Seconds a frame, without the setup and the compiling."""
+        return max(self.seconds - self.setup - self.compiling, 0.0) / max(len(self.frames), 1)
+
+
+class CompileTimer:
+    """Seconds numba spends compiling kernels while installed (numba's "numba:compile" event, which
+    fires only when a kernel is compiled, not when it is loaded from the cache)."""
+
+    def __init__(self):
+        from numba.core import event
+
+        self._event, self._listener = event, event.TimingListener()
+
+    @property
+    def seconds(self):
+        return self._listener.duration if self._listener.done else 0.0
+
+    def __enter__(self):
+        self._event.register("numba:compile", self._listener)
+        return self
+
+    def __exit__(self, *exc):
+        self._event.unregister("numba:compile", self._listener)
 
 
 class Progress:
@@ -342,6 +374,15 @@ class Progress:
         self.close()
 
 
+def identity(stage, resolvers):
+    """What names the resolve a layer came from (output.IDENTITY's keys): the shot's root layer,
+    the render points and a fingerprint of the rest pose the precompute read."""
+    root = stage.GetRootLayer()
+    return {"shot": str(Path(root.realPath).resolve()) if root.realPath else root.identifier,
+            "points": sum(int(r.counts.sum()) for r in resolvers),
+            "rest": hashlib.sha1(" ".join(f"{r.path}={r.fingerprint}" for r in resolvers).encode()).hexdigest()[:16]}
+
+
 def layered_root_path(output, shot_path):
     """Where --layer-onto writes its root layer: SHOTNAME_hair.usda beside the output."""
     return Path(output).absolute().parent / f"{Path(shot_path).stem}_hair.usda"
@@ -364,6 +405,12 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
     Every path written is checked (paths.plan_outputs) before any frame is computed.
     Returns a Report. Raises UsdHairError on bad input; the output path is then untouched.
     """
+    with CompileTimer() as compiling:
+        return _resolve(stage_path, output, frames, prims, progress, debug_primvars, layer_onto, stats, prepared,
+                        compiling)
+
+
+def _resolve(stage_path, output, frames, prims, progress, debug_primvars, layer_onto, stats, prepared, compiling):
     began = time.perf_counter()
     stage = io.open_stage(stage_path) if prepared is None else prepared[0]
     shot = io.open_stage(layer_onto) if layer_onto is not None else None
@@ -380,7 +427,8 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
         for r in resolvers:
             r.enable_debug()
     collisions = []
-    with OutputLayer(output, stage, frame_list, [r.path for r in resolvers]) as out, \
+    setup, setup_compiling = time.perf_counter() - began, compiling.seconds
+    with OutputLayer(output, stage, frame_list, [r.path for r in resolvers], identity(stage, resolvers)) as out, \
             Progress(len(frame_list), f"resolving {len(resolvers)} prim(s)", progress) as bar:
         for i, frame in enumerate(frame_list):
             for r in resolvers:  # the points are computed straight into a new Vt array's storage
@@ -397,4 +445,5 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
         paths.write_text(stats, json.dumps({"output": str(out.path), "frames": frame_list, "collisions": collisions},
                                            indent=1) + "\n", "--stats file")
     return Report(out.path, [str(r.path) for r in resolvers], frame_list,
-                  sum(int(r.counts.sum()) for r in resolvers), time.perf_counter() - began, collisions, layered)
+                  sum(int(r.counts.sum()) for r in resolvers), time.perf_counter() - began, collisions, layered,
+                  setup - setup_compiling, compiling.seconds)

@@ -7,7 +7,7 @@ reuses the resolver's own readers (``stage``, ``controls``, ``colliders``), so a
 says what the resolver would fail on, naming the prim and property.
 
 ``check(stage)`` runs them together with the stock USD validators and returns
-``Finding``s; ``usdhair check`` is its front end (see docs/validation.md).
+``Finding``s; ``usdhair check`` is its front end (see docs/reference/validation.md).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from pxr import Sdf, Usd, UsdGeom, UsdValidation
+from pxr import Sdf, Tf, Usd, UsdGeom, UsdValidation
 
 from . import colliders as colliders_
 from . import controls
@@ -452,14 +452,26 @@ def check(stage, label=None, stock=True):
     return sorted(findings, key=lambda f: (order[f.severity], f.path, f.validator))
 
 
+def output_shot(path):
+    """When `path` is a usdhair output layer (a resolve output, a stitched clip set): the shot a resolve
+    output names in its documentation when that file exists, else "" (a clip set names none); None for
+    any other file, or one that does not open as a layer (open_for_check then says why)."""
+    try:
+        layer = Sdf.Layer.FindOrOpen(str(Path(path).absolute()))
+    except Tf.ErrorException:
+        return None
+    if layer is None or not layer.documentation.startswith((OUTPUT_DOC_PREFIX, STITCH_DOC_PREFIX)):
+        return None
+    named = layer.documentation.removeprefix(OUTPUT_DOC_PREFIX)
+    return named if layer.documentation.startswith(OUTPUT_DOC_PREFIX) and Path(named).is_file() else ""
+
+
 def open_for_check(path, shot=None):
     """A stage to check: `path` alone, or with `shot` an in-memory root sublayering the output over the shot."""
     if shot is None:
         return io.open_stage(path, sublayers=False)  # a missing sublayer is a finding of its own
     shot_stage = io.open_stage(shot)
-    out = Sdf.Layer.FindOrOpen(str(Path(path).absolute()))
-    if out is None:
-        raise UsdHairError(f"{path}: cannot open layer")
+    out = io.layer_stack(path)[0]  # a file that is no USD layer (or lost a sublayer): one line naming it
     if not out.documentation.startswith((OUTPUT_DOC_PREFIX, STITCH_DOC_PREFIX)):
         raise UsdHairError(f"{path}: not a usdhair resolve output (its documentation does not start with "
                            f"'{OUTPUT_DOC_PREFIX.strip()}'); --shot takes the output of usdhair resolve")
