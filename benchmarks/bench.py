@@ -25,7 +25,7 @@ if __package__ in (None, ""):  # `python benchmarks/bench.py`: import the packag
     sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
     sys.path.insert(0, str(_HERE.parent))
 
-from benchmarks import collision, controls, e2e, farm, frame, motion_blur, peer, pops, scaling  # noqa: E402
+from benchmarks import collision, controls, e2e, engine_rows, farm, frame, motion_blur, peer, pops, scaling  # noqa: E402
 from benchmarks.common import environment, load_average, print_table, timed  # noqa: E402
 from benchmarks.shot import build_stage  # noqa: E402
 
@@ -33,7 +33,7 @@ from benchmarks.shot import build_stage  # noqa: E402
 # Each module has FLAG (its --flag and its key in the figures), run(args, stage_path, folder) -> dict
 # and rows(figures) -> [(figure, measured, target, PASS/MISS/"")]; a flag's help is HELP with DEFAULT
 # (on: --flag/--no-flag; off: --flag), or the module's own add_argument(parser).
-MEASUREMENTS = [controls, collision, pops, scaling, motion_blur, peer]
+MEASUREMENTS = [controls, collision, pops, scaling, motion_blur, engine_rows, peer]
 
 
 def bench(args, argv):
@@ -54,6 +54,8 @@ def bench(args, argv):
     stage_path = folder / "shot.usdc"
     t, facts = timed(build_stage, stage_path, args.hairs, args.hair_cvs, args.guides, args.guide_cvs,
                      args.stage_frames)
+    if args.curly:  # the render hairs curled: off the guides' parameter grid (engine_rows.curl_stage)
+        stage_path = engine_rows.curl_stage(stage_path, folder / "curly.usdc")
     res["build"] = {"seconds": t, **facts}
     print(f"built {stage_path.name} in {t:.1f} s ({facts['stage_bytes'] / 2**20:.0f} MiB, {facts['clumps']} clumps)")
     sys.stdout.flush()
@@ -108,6 +110,8 @@ def parser():
         else:
             p.add_argument(f"--{m.FLAG}", action="store_true", help=m.HELP)
     p.add_argument("--tmpdir", help="where to build the shot (default: the system temp folder)")
+    p.add_argument("--curly", action="store_true", help="curl the render hairs: off the guides' parameter grid, "
+                                                        "the engine's between-grid-samples pass")
     p.add_argument("--farm", action="store_true",
                    help="only the farm figures: 1 process vs a local Dask cluster of 2 workers (wall, CPU, "
                         "per-chunk setup) over --farm-frames frames in 2 chunks")

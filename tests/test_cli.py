@@ -244,3 +244,15 @@ def test_check_of_an_output_alone_checks_it_over_the_shot_it_names(tmp_path):
     assert done.stdout.splitlines() == [f"{out}: error: a usdhair output layer, not a stage: check it over its shot "
                                         "with --shot SHOT.usda (or check the root layer resolve --layer-onto wrote)"]
     assert run("check", str(out), "--shot", str(tmp_path / "moved.usda")).returncode == 0
+
+
+def test_warmup_compiles_what_a_later_resolve_needs(tmp_path):
+    # After `usdhair warmup`, a resolve of another shot (in a new process, the same cache) compiles nothing.
+    warm = run("warmup", cwd=tmp_path)
+    assert warm.returncode == 0, warm.stderr[-3000:]
+    assert "kernel(s)" in warm.stdout and "cache:" in warm.stdout
+    stage, g = shot(tmp_path)
+    done = run("resolve", str(stage), "-o", str(tmp_path / "hair.usdc"), "--quiet",
+               env=dict(os.environ, NUMBA_DEBUG_CACHE="1"))
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "data loaded" in done.stdout and "data saved" not in done.stdout, done.stdout

@@ -19,7 +19,6 @@ from pathlib import Path
 
 import numpy as np
 from pxr import Usd, UsdGeom
-from tqdm import tqdm
 
 from . import paths
 from . import stage as io
@@ -160,7 +159,7 @@ class PrimResolver:
             bary_cv = weights.per_cv(bary, self.counts)
             if mask_hair is not None:
                 mask = weights.per_cv(mask_hair, self.counts)
-        self.engine = e = engine.Engine(t, bary_cv, dominant, self.triangles, self.tri_cv, mask, multipliers,
+        self.engine = e = engine.Engine(t, bary_cv, dominant, self.triangles, self._tri, mask, multipliers,
                                         self.blend, manual_grid, folded=folded)
         del bary_cv, dominant, mask, mask_hair, multipliers
         if not self.manual_animated and not self.breaks.authored:
@@ -350,6 +349,8 @@ class Progress:
         self.total, self.label = max(int(total), 1), label
         self.stream = sys.stderr if stream is None else stream
         tty = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
+        if tty:
+            from tqdm import tqdm  # here: a log or a pipe never draws a bar
         self.bar = tqdm(total=total, desc=label, unit="frame", file=self.stream, leave=True,
                         dynamic_ncols=True) if tty else None
         self.plain = enabled and not tty
