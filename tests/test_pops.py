@@ -67,8 +67,8 @@ def pulled(g, transfer, seq):
     return out
 
 
-def min_cos(seq):
-    s = np.asarray(seq).reshape(len(seq), -1, CVS, 3)
+def min_cos(seq, cvs=CVS):
+    s = np.asarray(seq).reshape(len(seq), -1, cvs, 3)
     d = np.diff(s, axis=2)
     d /= np.linalg.norm(d, axis=3, keepdims=True)
     return float((d[:, :, 1:] * d[:, :, :-1]).sum(axis=3).min())
@@ -268,3 +268,75 @@ def test_a_segment_turned_exactly_back_on_its_rest_direction_still_gets_a_frame(
     assert np.isfinite(table).all()
     np.testing.assert_allclose(np.einsum("nia,nja->nij", axes, axes), np.broadcast_to(np.eye(3), (4, 3, 3)), atol=1e-12)
     np.testing.assert_allclose(axes[3, 0], [0.0, 0.0, -1.0], atol=1e-12)
+
+
+# --- a clump pull that folds its guides back on themselves -----------------------------------------
+
+def lying(roots, cvs, angle):
+    """(n, cvs, 3) strands 3 long rising from `roots` and lying over, within the first 40 % of their length,
+    toward the horizontal direction at `angle` (n,) (hair lying on a scalp)."""
+    u = np.linspace(0.0, 1.0, cvs)
+    x = np.clip(u / 0.4, 0.0, 1.0)
+    phi = 0.5 * np.pi * x * x * (3.0 - 2.0 * x)
+    d = np.stack([np.cos(angle), np.sin(angle), np.zeros_like(angle)], axis=-1)
+    tangent = np.cos(phi)[None, :, None] * [0.0, 0.0, 1.0] + np.sin(phi)[None, :, None] * d[:, None, :]
+    seg = 3.0 / (cvs - 1) * 0.5 * (tangent[:, 1:] + tangent[:, :-1])
+    return roots[:, None, :] + np.concatenate([np.zeros((len(roots), 1, 3)), np.cumsum(seg, axis=1)], axis=1)
+
+
+def folding_clumps(frames, hairs=120):
+    """A 6 x 6 groom in 9 clumps of 2 x 2 guides lying toward +x; over `frames` frames (sin^2, there and
+    back) the members turn 15 degrees and each clump curve sweeps 155-185 degrees round behind them.
+    -> (groom, clump id per guide, clump curves, {frame: guide points})."""
+    g = Groom(nx=6, ny=6, guide_cvs=12, hair_cvs=12, hairs=hairs, curl=0.0)
+    clump = (g.guide_roots[:, 0] // 2).astype(int) * 3 + (g.guide_roots[:, 1] // 2).astype(int)
+    curves = np.array([int(np.flatnonzero(clump == k)[0]) for k in range(9)])
+    g.guides = lying(g.guide_roots, 12, np.zeros(len(g.guides)))
+    jitter = np.random.default_rng(0).normal(scale=0.05, size=(hairs, 1, 3)) * [1.0, 1.0, 0.0]
+    g.rest = (lying(g.hair_roots, 12, np.zeros(hairs)) + jitter).reshape(-1, 3)
+    sweep = np.radians(155.0 + 30.0 * np.arange(9) / 8)
+    motion = {}
+    for f in range(frames + 1):
+        s = np.sin(np.pi * f / frames) ** 2
+        angle = np.full(len(g.guides), np.radians(15.0) * s)
+        angle[curves] = sweep * s
+        motion[f + 1] = lying(g.guide_roots, 12, angle).reshape(-1, 3)
+    return g, clump, curves, motion
+
+
+def test_a_clump_pull_that_folds_its_guides_back_does_not_pop_the_hairs(tmp_path):
+    """Clump curves swinging round behind their members (value 0.6, falloff 2) fold the pulled guides'
+    tips back: segments turn up to ~180 degrees against the next, and 154-177 degrees between two
+    frames, while the guides themselves turn 15 degrees. The frames' rotations come from the unpulled
+    guides and only the origins from the pulled ones: 0 pop points at 24 and at 96 frames a second
+    (the frames carried along the pulled guides gave hundreds, ratios 11 and 286), and the clumps stay
+    where the pull puts them."""
+    ratios = []
+    for frames in (24, 96):
+        g, clump, curves, motion = folding_clumps(frames)
+        path = write_stage(tmp_path / f"fold_{frames}.usda", g, frames=motion, clump_id=clump)
+
+        def author(stage):
+            set_attr(stage, GUIDES, tokens.CLUMP_CURVES, Sdf.ValueTypeNames.IntArray,
+                     Vt.IntArray([int(c) for c in curves]))
+            set_attr(stage, GUIDES, tokens.CLUMP_VALUE, Sdf.ValueTypeNames.FloatArray, Vt.FloatArray([0.6]))
+            set_attr(stage, GUIDES, tokens.CLUMP_FALLOFF, Sdf.ValueTypeNames.FloatArray, Vt.FloatArray([2.0]))
+
+        edit(path, author)
+        on, off = resolved(path, frames), resolved(path, frames, [(GUIDES, tokens.CLUMP_CURVES)])
+        stage = Usd.Stage.Open(str(path))
+        r = PrimResolver(stage.GetPrimAtPath(HAIR))
+        assert min_cos([r.guide_points(f) for f in range(1, frames + 2)], 12) < -0.9  # the pull does fold them
+        # the hairs' tips stay pulled: they follow the pulled guides' tips, not the unpulled ones
+        K = 12
+        dom = np.take_along_axis(g.hair_guides, np.argmax(g.bary, axis=1)[:, None], axis=1)[:, 0]
+        for f in (1, frames // 2 + 1):
+            tips = on[f - 1].reshape(-1, K, 3)[:, -1]
+            pulled_tips = r.guide_points(f).reshape(-1, K, 3)[dom, -1]
+            raw_tips = motion[f].reshape(-1, K, 3)[dom, -1]
+            assert np.median(np.linalg.norm(tips - pulled_tips, axis=1)) < 0.5 * np.median(
+                np.linalg.norm(tips - raw_tips, axis=1))
+        report = temporal.pop_report(on, np.stack([motion[f] for f in sorted(motion)]), reference_seq=off)
+        assert report["pops"] == 0, report
+        ratios.append(report["ratio"])
+    assert ratios[1] < 1.25 * ratios[0], ratios

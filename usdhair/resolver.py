@@ -230,10 +230,15 @@ class PrimResolver:
 
     def guide_points(self, frame):
         """(Pg, 3) the guides at `frame`, in the render prim's space, pulled toward their clump curves."""
+        return self._guides_at(frame)[0]
+
+    def _guides_at(self, frame):
+        """(pulled (Pg, 3), unpulled (Pg, 3) or None without a pull): the guides at `frame` in the render
+        prim's space; the engine carries the frames along the unpulled ones."""
         t = Usd.TimeCode(frame)
         points = io.read_points(self.guides, t, self.guide_counts)
         points = io.apply_transform(points, io.local_to(self.guides, self.render, t))
-        return pull.pull(points, *self.pull) if self.pull is not None else points
+        return (pull.pull(points, *self.pull), points) if self.pull is not None else (points, None)
 
     def points(self, frame, out=None):
         """(N, 3) float32 render CV positions at `frame` (into out (N, 3) float32 when given); after
@@ -242,7 +247,8 @@ class PrimResolver:
         without colliders) and `collision_weight` (N,) the collision blend."""
         e = self.engine
         keep = self.colliders.active or self.debug is not None
-        points = e.evaluate(self.guide_points(frame), *self._controls(frame), out=out, keep_weights=keep)
+        pulled, unpulled = self._guides_at(frame)
+        points = e.evaluate(pulled, *self._controls(frame), out=out, keep_weights=keep, frame_points=unpulled)
         self.weights, self.extent = (e.weights if keep else None), e.extent
         self.collisions, self.collision_weight = None, None
         if self.colliders.active:

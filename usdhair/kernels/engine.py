@@ -134,12 +134,14 @@ class Engine:
                           else weights.combine(self.base, self.dominant, blend=self.blend))
         self._constant_cv = None
 
-    def evaluate(self, guide_points, manual=None, distances=None, out=None, keep_weights=False):
+    def evaluate(self, guide_points, manual=None, distances=None, out=None, keep_weights=False, frame_points=None,
+                 root_frames=None):
         """guide_points (Pg, 3) this frame (after the clump pull), manual (T*K, 3) this frame's
         hair:weights or None (static ones are folded at rest), distances (lo, hi) break distances
         (scalars, or (N,) per CV) or None -> points (N, 3) float32 (into out when given).
-        keep_weights: also fill `weights` (3, N) with this frame's pipeline weights."""
-        self.table = self.transfer.table(guide_points)
+        keep_weights: also fill `weights` (3, N) with this frame's pipeline weights. frame_points (the
+        unpulled guides) and root_frames (the skin's): as interpolation.Transfer.table."""
+        self.table = self.transfer.table(guide_points, frame_points=frame_points, root_frames=root_frames)
         return self.run(self.table, manual, distances, out, keep_weights, True)
 
     def weights_at(self, table, manual=None, distances=None):

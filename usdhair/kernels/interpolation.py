@@ -250,14 +250,30 @@ class Transfer:
         """(3, N) each render CV's guide per slot (made on demand: only the rest precompute needs it)."""
         return np.repeat(self.hair_guides, self.counts, axis=0).T
 
-    def table(self, guide_points, dtype=np.float32):
-        """guide_points (Pg, 3) this frame -> (12, G*M) guide table."""
+    def samples(self, guide_points):
+        """guide_points (Pg, 3) -> (G, M, 3) float64 the guides at the parameter grid (compiled lerp)."""
         guide_points = np.ascontiguousarray(guide_points, dtype=np.float64)
         samples = np.empty((len(self.sample_i0), 3))
         _lerp(guide_points, self.sample_i0, self.sample_t, samples)  # curves.lerp at the grid, compiled
-        samples = samples.reshape(-1, self.grid_size, 3)
-        root_frames = frames.scalp_frames(guide_points, self.neighbors, self.root_local, self.guide_roots_index)
-        return frames.guide_table(samples, root_frames, self.rest_frames, out_dtype=dtype)
+        return samples.reshape(-1, self.grid_size, 3)
+
+    def table(self, guide_points, dtype=np.float32, frame_points=None, root_frames=None):
+        """guide_points (Pg, 3) this frame -> (12, G*M) guide table.
+
+        frame_points (Pg, 3) or None: the guides the frames are carried along, when they differ from
+        the origins' (the clump pull is a displacement: its guides give the origins, the unpulled ones
+        the rotations, so a pull that folds a guide back on itself turns no frame). root_frames
+        (G, 3, 3) or None: this frame's root frames (the skin's, kernels.skin), else from the scalp
+        neighbours' roots of frame_points (or guide_points)."""
+        guide_points = np.ascontiguousarray(guide_points, dtype=np.float64)
+        carried = guide_points if frame_points is None else np.ascontiguousarray(frame_points, dtype=np.float64)
+        samples = self.samples(carried)
+        if root_frames is None:
+            root_frames = frames.scalp_frames(carried, self.neighbors, self.root_local, self.guide_roots_index)
+        table = frames.guide_table(samples, root_frames, self.rest_frames, out_dtype=dtype)
+        if frame_points is not None:
+            table[0:3] = self.samples(guide_points).reshape(-1, 3).T
+        return table
 
     def points(self, guide_points, weights):
         """guide_points (Pg, 3), weights (3, N) -> render points (N, 3) float32."""
