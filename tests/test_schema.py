@@ -52,6 +52,8 @@ INTERPOLATION_CONTRACT = {
     tokens.COLLISION_MAX_ITERATIONS: ("int", 8, None),
     tokens.BINDING_GUIDES: ("int3[]", None, "uniform"),
     tokens.BINDING_WEIGHTS: ("float3[]", None, "uniform"),
+    tokens.BINDING_SCALP_VERTICES: ("int3[]", None, "uniform"),
+    tokens.BINDING_SCALP_WEIGHTS: ("float3[]", None, "uniform"),
 }
 CONTRACTS = {
     tokens.GUIDES_API: (tokens.GUIDES_API_PROPERTIES, GUIDES_CONTRACT),

@@ -275,10 +275,12 @@ def bind(stage_path, output, prims=(), unreal=False):
     hair:connectivity, the connectivity mesh and relationship as `connect` does, so the
     triangulation stays fixed when guides are edited later. unreal: also
     primvars:groom_closest_guides / primvars:groom_guide_weights (int3[] / float3[],
-    uniform), Unreal Engine's names for imported interpolation. Resolving with the layer
+    uniform), Unreal Engine's names for imported interpolation. When a render prim's hair:scalp is
+    animated, also primvars:hair:binding:scalpVertices / scalpWeights (int3[] / float3[], uniform):
+    each root's point of the skin. Resolving with the layer
     gives the same points as without it. Returns [(render path, hairs bound)].
     """
-    from .resolver import binding_of
+    from .resolver import binding_of, scalp_binding_of
 
     stage = io.open_stage(stage_path)
     output = paths.plan_outputs([stage], {"output layer": output})["output layer"]
@@ -301,7 +303,13 @@ def bind(stage_path, output, prims=(), unreal=False):
         roots = guide_rest[curves.offsets(guide_counts)[:-1]]
         triangles = meshes[key][2].triangles if meshes[key] else connectivity_of(guides, roots, render, rest_time)
         hair_guides, weights, _ = binding_of(render, counts, rest, roots, triangles, use_authored=False)
-        plans.append((render, hair_guides, weights))
+        scalp = io.animated_scalp(render)
+        on_scalp = None
+        if scalp is not None:  # and each root's point of the deforming skin
+            vertices, scalp_triangles, _ = io.read_scalp(render, render, io.guides_rest_time(scalp))
+            on_scalp = scalp_binding_of(render, counts, rest[curves.offsets(counts)[:-1]], vertices, scalp_triangles,
+                                        use_authored=False)
+        plans.append((render, hair_guides, weights, on_scalp))
 
     types = Sdf.ValueTypeNames
     with AtomicLayer(output) as out:
@@ -309,12 +317,16 @@ def bind(stage_path, output, prims=(), unreal=False):
         for mesh in meshes.values():
             if mesh is not None:
                 _write_connectivity(out.layer, *mesh)
-        for render, hair_guides, weights in plans:
+        for render, hair_guides, weights, on_scalp in plans:
             spec = _over(out.layer, render.GetPath())
-            names = [(tokens.BINDING_GUIDES, tokens.BINDING_WEIGHTS)] + ([(UNREAL_GUIDES, UNREAL_WEIGHTS)] if unreal else [])
-            for guides_name, weights_name in names:
-                _primvar(render, spec, guides_name, types.Int3Array, Vt.Vec3iArray.FromNumpy(hair_guides),
+            names = [(tokens.BINDING_GUIDES, tokens.BINDING_WEIGHTS, hair_guides, weights)]
+            if unreal:
+                names.append((UNREAL_GUIDES, UNREAL_WEIGHTS, hair_guides, weights))
+            if on_scalp is not None:
+                names.append((tokens.BINDING_SCALP_VERTICES, tokens.BINDING_SCALP_WEIGHTS, *on_scalp))
+            for index_name, weights_name, index, w in names:
+                _primvar(render, spec, index_name, types.Int3Array, Vt.Vec3iArray.FromNumpy(index),
                          UsdGeom.Tokens.uniform)
-                _primvar(render, spec, weights_name, types.Float3Array, Vt.Vec3fArray.FromNumpy(weights),
+                _primvar(render, spec, weights_name, types.Float3Array, Vt.Vec3fArray.FromNumpy(w),
                          UsdGeom.Tokens.uniform)
-    return [(str(render.GetPath()), len(hair_guides)) for render, hair_guides, _ in plans]
+    return [(str(render.GetPath()), len(hair_guides)) for render, hair_guides, *_ in plans]

@@ -26,7 +26,7 @@ from .errors import UsdHairError
 from . import controls
 from . import maps
 from .colliders import Colliders
-from .kernels import binding, collision, connectivity, curves, debug, engine, interpolation, pull, weights
+from .kernels import binding, collision, connectivity, curves, debug, engine, geometry, interpolation, pull, skin, weights
 from .output import OutputLayer, write_layered_root
 
 
@@ -88,6 +88,40 @@ def binding_of(render, counts, rest, guide_roots, triangles, use_authored=True):
             tri)
 
 
+def scalp_binding_of(render, counts, roots, vertices, triangles, use_authored=True):
+    """Each render root's point of the (animated) scalp: the authored primvars:hair:binding:scalp*
+    (checked, unless use_authored is False), else bound here from the rest roots (kernels.skin.bind).
+
+    roots (H, 3) the rest roots, vertices (V, 3) and triangles (T, 3) the scalp at rest
+    -> (corners (H, 3) int32 scalp vertex indices, bary (H, 3) float32)."""
+    path = render.GetPath()
+    sizes = {UsdGeom.Tokens.uniform: len(counts)}
+    c = io.read_primvar(render, tokens.BINDING_SCALP_VERTICES, sizes, np.int64) if use_authored else None
+    w = io.read_primvar(render, tokens.BINDING_SCALP_WEIGHTS, sizes, np.float64) if use_authored else None
+    if c is None and w is None:
+        return skin.bind(roots, vertices, triangles)
+    if c is None or w is None:
+        missing = tokens.BINDING_SCALP_WEIGHTS if w is None else tokens.BINDING_SCALP_VERTICES
+        raise UsdHairError(f"{path}.{missing}: not authored; author both scalp binding primvars or neither")
+    corners, bary = c[0].reshape(-1, 3), w[0].reshape(-1, 3)
+    if corners.min() < 0 or corners.max() >= len(vertices):
+        raise UsdHairError(f"{path}.{tokens.BINDING_SCALP_VERTICES}: scalp vertex index out of range [0, {len(vertices)})")
+    if (bary < 0).any() or not np.allclose(bary.sum(axis=1), 1.0, atol=1e-4):
+        raise UsdHairError(f"{path}.{tokens.BINDING_SCALP_WEIGHTS}: weights must be non-negative and sum to 1")
+    return corners.astype(np.int32), bary.astype(np.float32)
+
+
+def skin_of(render, counts, roots, guide_roots, transfer, bary):
+    """(the animated hair:scalp prim, its kernels.skin.Skin), or (None, None) when the scalp is not animated."""
+    scalp = io.animated_scalp(render)
+    if scalp is None:
+        return None, None
+    vertices, triangles, _ = io.read_scalp(render, render, io.guides_rest_time(scalp))
+    corners, scalp_bary = scalp_binding_of(render, counts, roots, vertices, triangles)
+    return scalp, skin.Skin(vertices, triangles, corners, scalp_bary, roots, guide_roots,
+                            transfer.rest_frames.frames[:, 0], transfer.hair_guides, bary)
+
+
 def release_freed_memory():
     """Return the heap pages freed by setup's temporaries to the OS (glibc malloc_trim; a no-op elsewhere).
 
@@ -117,6 +151,7 @@ class PrimResolver:
                                                    self.triangles, hair_guides)
         roots = rest[curves.offsets(self.counts)[:-1]].astype(np.float64)
         del rest  # the groom: only its roots from here on
+        self.scalp, self.skin = skin_of(render, self.counts, roots, guide_roots, t, bary)
         self._tri, self._bary_hair = tri.astype(np.int32), bary  # per hair; per CV on demand (tri_cv, bary)
         dominant = np.repeat(weights.dominant_slot(bary), self.counts)
         ids, per_hair = self._clump_ids()
@@ -248,8 +283,18 @@ class PrimResolver:
         e = self.engine
         keep = self.colliders.active or self.debug is not None
         pulled, unpulled = self._guides_at(frame)
-        points = e.evaluate(pulled, *self._controls(frame), out=out, keep_weights=keep, frame_points=unpulled)
+        guide_frames = None
+        if self.skin is not None:  # the skin this frame: the guides' root frames, the render roots
+            scalp = io.scalp_points(self.scalp, self.render, Usd.TimeCode(frame), self.skin.n_vertices)
+            raw = pulled if unpulled is None else unpulled
+            i = self.transfer.guide_roots_index
+            guide_frames, roots, turn = self.skin.at(scalp, geometry.normalize(raw[i + 1] - raw[i]))
+        points = e.evaluate(pulled, *self._controls(frame), out=out, keep_weights=keep, frame_points=unpulled,
+                            root_frames=guide_frames)
         self.weights, self.extent = (e.weights if keep else None), e.extent
+        if self.skin is not None:
+            skin.attach(points, self.counts, self.transfer.render_u, roots, turn)
+            self.extent = engine.bounds(points)
         self.collisions, self.collision_weight = None, None
         if self.colliders.active:
             points = self._collide(frame, e.table, points)

@@ -358,6 +358,30 @@ def read_scalp(render, to_prim, time):
     return vertices, triangles, tri_uv
 
 
+def animated_scalp(render):
+    """render's hair:scalp Mesh prim when its points are time-sampled (more than one sample: a deforming
+    skin the roots stay on), else None."""
+    found = _mesh_target(render, tokens.SCALP)
+    if found is None or found[0].GetPointsAttr().GetNumTimeSamples() < 2:
+        return None
+    return found[0].GetPrim()
+
+
+def scalp_points(scalp, to_prim, time, n_vertices):
+    """The scalp Mesh prim's points at `time` in to_prim's space, (V, 3) float64, checked: the rest
+    count, finite."""
+    value = UsdGeom.Mesh(scalp).GetPointsAttr().Get(time)
+    points = np.asarray(value if value is not None else [], dtype=np.float64).reshape(-1, 3)
+    label = f"frame {time.GetValue():g}"
+    if len(points) != n_vertices:
+        raise UsdHairError(f"{_where(scalp, 'points')}: {len(points)} points at {label} but {n_vertices} at rest; "
+                           "the skin's topology must not change over the shot")
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        raise UsdHairError(f"{_where(scalp, 'points')}: point {int(np.argmax(bad))} is not finite (NaN or inf) at {label}")
+    return apply_transform(points, local_to(scalp, to_prim, time))
+
+
 def frame_range(stage, guides, frames):
     """Integer frames to resolve: `frames` (start, end) checked against the data, or the stage's range."""
     samples = points_sample_range(guides)

@@ -33,6 +33,8 @@ COLLISION_BAND = "hair:collision:band"
 COLLISION_MAX_ITERATIONS = "hair:collision:maxIterations"
 BINDING_GUIDES = "primvars:hair:binding:guides"
 BINDING_WEIGHTS = "primvars:hair:binding:weights"
+BINDING_SCALP_VERTICES = "primvars:hair:binding:scalpVertices"
+BINDING_SCALP_WEIGHTS = "primvars:hair:binding:scalpWeights"
 
 GUIDES_API_PROPERTIES = (
     CLUMP_ID,
@@ -59,6 +61,8 @@ INTERPOLATION_API_PROPERTIES = (
     COLLISION_MAX_ITERATIONS,
     BINDING_GUIDES,
     BINDING_WEIGHTS,
+    BINDING_SCALP_VERTICES,
+    BINDING_SCALP_WEIGHTS,
 )
 
 

@@ -1,0 +1,161 @@
+"""The skinned-limb sample: fur on an arm bending 100 degrees at the elbow (DESIGN.md, "Skin attachment").
+
+`build_limb(folder)` writes, in centimetres, Y up, 24 fps, frames 1-48 (the same three files as
+usdhair.sample.build: shot.usda, shot_geo.usdc, shot_hair.usda):
+- /Shot/Char/Arm/Skin: a cylinder of radius RADIUS along +X (LENGTH long, AROUND vertices round,
+  a ring every RING cm), linear-blend skinned (`skinned`): the forearm (x > ELBOW) turns about the
+  Z axis through the elbow by bend(frame) (0 -> BEND degrees and back, sin^2), the weights blending
+  over ELBOW_BLEND cm. Its points are time-sampled (a deforming skin), default time = rest.
+- /Shot/Sim/Guides: 12 guides round (1.57 cm apart) x 9 along (3.3 cm apart), FUR_LENGTH cm x 8 CVs,
+  leaning down the arm, skinned with it (every CV with the weight at its root), a time sample a frame;
+  their hair:connectivity, /Shot/Sim/Guides_connectivity, is their grid wrapped round the arm.
+- /Shot/Char/Arm/Fur: 20,000 render hairs x 8 CVs rooted on the skin mesh between the guides,
+  hair:scalp -> the skin.
+
+`drift(points, frame)` measures how far the resolved roots are from the skin and how far their first
+segments turn from the skinned rest hair: the figures of docs/howto/skin.md.
+"""
+
+from pathlib import Path
+
+import numpy as np
+from pxr import Sdf, Usd, UsdGeom, Vt
+
+from . import tokens
+from .kernels import skin
+from .sample import FRAMES, _curves, _mesh, _write_layers
+
+RADIUS, LENGTH, ELBOW = 3.0, 30.0, 15.0  # cm
+AROUND, RING = 48, 0.5  # skin vertices round, cm between rings
+ELBOW_BLEND = 12.0  # cm over which the skin weights go from upper arm to forearm (the inside of the elbow
+# compresses to 7 % of its length at 100 degrees, and does not fold)
+BEND = 100.0  # degrees at the elbow, at the middle of the shot
+GUIDES_AROUND, GUIDE_STEP = 12, 3.3  # guides round the arm, cm between guide rings
+FUR_LENGTH, CVS = 1.5, 8
+
+
+def bend(frame):
+    """The elbow's angle (degrees) at a (fractional) frame: 0 at frames 1 and 48, BEND halfway."""
+    return BEND * np.sin(np.pi * (np.asarray(frame, dtype=np.float64) - FRAMES[0]) / (FRAMES[1] - FRAMES[0])) ** 2
+
+
+def weight(x):
+    """The forearm's skin weight at x (cm along the arm): smoothstep over ELBOW_BLEND about the elbow."""
+    t = np.clip((np.asarray(x) - (ELBOW - 0.5 * ELBOW_BLEND)) / ELBOW_BLEND, 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def skinned(points, weights, frame):
+    """Linear-blend skinning: points (..., 3) with forearm weights (...) -> (..., 3) at `frame`."""
+    a = np.radians(bend(frame))
+    R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    e = np.array([ELBOW, 0.0, 0.0])
+    fore = (points - e) @ R.T + e
+    w = np.asarray(weights)[..., None]
+    return (1.0 - w) * points + w * fore
+
+
+def cylinder():
+    """The skin at rest: (points (V, 3), faceVertexCounts, faceVertexIndices) of quads."""
+    rings = int(round(LENGTH / RING)) + 1
+    x = np.linspace(0.0, LENGTH, rings)
+    phi = 2.0 * np.pi * np.arange(AROUND) / AROUND
+    pts = np.stack([np.repeat(x, AROUND), RADIUS * np.tile(np.cos(phi), rings), RADIUS * np.tile(np.sin(phi), rings)],
+                   axis=1)
+    i, j = np.meshgrid(np.arange(rings - 1), np.arange(AROUND), indexing="ij")
+    a, b = i * AROUND + j, i * AROUND + (j + 1) % AROUND
+    quads = np.stack([a, b, b + AROUND, a + AROUND], axis=-1).reshape(-1, 4)
+    return pts, np.full(len(quads), 4), quads.ravel()
+
+
+def on_skin(x, phi):
+    """Points (n, 3) of the polygonal cylinder (exactly on its flat faces) at x and angle phi (n,)."""
+    step = 2.0 * np.pi / AROUND
+    centre = (np.floor(phi / step) + 0.5) * step
+    r = RADIUS * np.cos(0.5 * step) / np.cos(phi - centre)
+    return np.stack([x, r * np.cos(phi), r * np.sin(phi)], axis=1)
+
+
+def fur(roots, length, cvs=CVS):
+    """(n, cvs, 3) strands from roots on the arm: out along the normal, lying over down the arm (+X)."""
+    u = np.linspace(0.0, 1.0, cvs)[None, :, None]
+    normal = roots * [0.0, 1.0, 1.0]
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    length = np.asarray(length, dtype=np.float64).reshape(-1, 1, 1)
+    return roots[:, None, :] + length * (0.55 * u * normal[:, None, :] + 0.75 * u ** 2 * np.array([1.0, 0.0, 0.0]))
+
+
+def build_limb(folder, hairs=20000, seed=5):
+    """Write the skinned-limb shot into `folder`; returns the path of shot.usda."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    rng = np.random.default_rng(seed)
+    spts, sfc, sfvi = cylinder()
+    sw = weight(spts[:, 0])
+    rings = np.arange(GUIDE_STEP / 2, LENGTH, GUIDE_STEP)[:9]
+    gphi = 2.0 * np.pi * (np.arange(GUIDES_AROUND) + 0.5) / GUIDES_AROUND
+    groots = on_skin(np.repeat(rings, GUIDES_AROUND), np.tile(gphi, len(rings)))
+    guides = fur(groots, FUR_LENGTH)
+    gw = weight(groots[:, 0])[:, None]
+    hroots = on_skin(rng.uniform(rings[0], rings[-1], hairs), rng.uniform(0.0, 2.0 * np.pi, hairs))
+    hair_rest = fur(hroots, FUR_LENGTH * rng.uniform(0.85, 1.0, hairs))
+
+    stage = Usd.Stage.Open(Sdf.Layer.CreateNew(str(folder / "shot_geo.usdc")))
+    UsdGeom.Xform.Define(stage, "/Shot")
+    UsdGeom.Xform.Define(stage, "/Shot/Char")
+    UsdGeom.Xform.Define(stage, "/Shot/Char/Arm")
+    mesh = _mesh(stage, "/Shot/Char/Arm/Skin", spts, sfc, sfvi, (0.85, 0.68, 0.6))
+    UsdGeom.Scope.Define(stage, "/Shot/Sim")
+    gcurves = _curves(stage, "/Shot/Sim/Guides", guides, 0.03, (0.9, 0.3, 0.1))
+    gcurves.CreatePurposeAttr(UsdGeom.Tokens.guide)
+    gcurves.GetPrim().ApplyAPI(tokens.GUIDES_API)
+    for f in range(FRAMES[0], FRAMES[1] + 1):
+        mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(skinned(spts, sw, f).astype(np.float32)), f)
+        gcurves.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(
+            skinned(guides, gw, f).reshape(-1, 3).astype(np.float32)), f)
+    # The guides' connectivity: their grid wrapped round the arm (triangulated from the roots as they are,
+    # the resolver would span the arm's inside).
+    i, j = np.meshgrid(np.arange(len(rings) - 1), np.arange(GUIDES_AROUND), indexing="ij")
+    a, b = i * GUIDES_AROUND + j, i * GUIDES_AROUND + (j + 1) % GUIDES_AROUND
+    triangles = np.concatenate([np.stack([a, b, b + GUIDES_AROUND], -1), np.stack([a, b + GUIDES_AROUND,
+                                                                                   a + GUIDES_AROUND], -1)])
+    connectivity = _mesh(stage, "/Shot/Sim/Guides_connectivity", groots, np.full(triangles.size // 3, 3),
+                         triangles.ravel(), (0.2, 0.9, 0.8))
+    connectivity.CreatePurposeAttr(UsdGeom.Tokens.guide)
+    gcurves.GetPrim().CreateRelationship(tokens.CONNECTIVITY).SetTargets([connectivity.GetPath()])
+    hair = _curves(stage, "/Shot/Char/Arm/Fur", hair_rest, 0.01, (0.35, 0.22, 0.12))
+    hprim = hair.GetPrim()
+    hprim.ApplyAPI(tokens.INTERPOLATION_API)
+    hprim.CreateRelationship(tokens.GUIDES).SetTargets([gcurves.GetPath()])
+    hprim.CreateRelationship(tokens.SCALP).SetTargets([mesh.GetPath()])
+    return _write_layers(folder, stage)
+
+
+def drift(stage, points, frame, prim="/Shot/Char/Arm/Fur"):
+    """How well resolved fur follows the skin at `frame`.
+
+    stage: the limb shot (open), points (N, 3) the fur's resolved points at `frame` -> dict:
+    root_max, root_p99 (cm): distance of each root from its rest point of the skin (nearest point
+    at rest, carried by the deformed mesh); angle_max, angle_p99 (degrees): angle between each
+    hair's first segment and the skinned rest hair's (the rest hair skinned with its root's weight).
+    """
+    fur_prim = UsdGeom.BasisCurves(stage.GetPrimAtPath(prim))
+    counts = np.asarray(fur_prim.GetCurveVertexCountsAttr().Get())
+    rest = np.asarray(fur_prim.GetPointsAttr().Get(Usd.TimeCode.Default()), dtype=np.float64)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Shot/Char/Arm/Skin"))
+    spts, _, sfvi = cylinder()
+    quads = np.asarray(sfvi).reshape(-1, 4)
+    triangles = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    corners, bary = skin.bind(rest[starts], spts, triangles)
+    now = np.asarray(mesh.GetPointsAttr().Get(frame), dtype=np.float64)
+    on_skin_now = (now[corners] * bary[:, :, None]).sum(axis=1)
+    points = np.asarray(points, dtype=np.float64)
+    root = np.linalg.norm(points[starts] - on_skin_now, axis=1)
+    w = weight(rest[starts, 0])
+    ref = skinned(rest[starts + 1], w, frame) - skinned(rest[starts], w, frame)
+    got = points[starts + 1] - points[starts]
+    cos = (ref * got).sum(axis=1) / (np.linalg.norm(ref, axis=1) * np.linalg.norm(got, axis=1))
+    angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
+    return {"root_max": float(root.max()), "root_p99": float(np.percentile(root, 99)),
+            "angle_max": float(angle.max()), "angle_p99": float(np.percentile(angle, 99))}
