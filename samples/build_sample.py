@@ -1,11 +1,12 @@
 """Build the sample shots (generated on demand, not checked in).
 
-    python samples/build_sample.py [FOLDER] [--only head_turn,shoulders,character] [--hairs N]
+    python samples/build_sample.py [FOLDER] [--only head_turn,shoulders,character,limb] [--hairs N]
 
 FOLDER (default: samples/) gets head_turn/ (the quick start's head turn), shoulders/ (long hair on
 shrugging shoulders, for collision resolution) and character/ (a head with a face, neck and
 shoulders, long parted hair and a head whip: the gallery's shots, docs/gallery.md; 50,000 render
-hairs, about 20 s to build; --hairs N builds a lighter one, as CI does). Then, for example:
+hairs, about 20 s to build; --hairs N builds a lighter one, as CI does) and limb/ (fur on an arm
+bending 100 degrees at the elbow, its skin an animated hair:scalp: docs/howto/skin.md). Then, for example:
 
     usdhair resolve samples/head_turn/shot.usda -o samples/head_turn/hair.usdc
     usdhair resolve samples/character/shot.usda -o samples/character/hair.usdc --frames 1-24
@@ -17,7 +18,7 @@ import argparse
 import sys
 from pathlib import Path
 
-SHOTS = ("head_turn", "shoulders", "character")
+SHOTS = ("head_turn", "shoulders", "character", "limb")
 
 
 def main(argv=None):
@@ -37,11 +38,12 @@ def main(argv=None):
     if args.hairs is not None and args.hairs < 100:
         parser.error("--hairs: at least 100")
 
-    from usdhair import character, sample
+    from usdhair import character, limb, sample
 
     root = Path(args.folder)
     build = {"head_turn": sample.build, "shoulders": sample.build_shoulders,
-             "character": (lambda f: character.build(f, hairs=args.hairs)) if args.hairs else character.build}
+             "character": (lambda f: character.build(f, hairs=args.hairs)) if args.hairs else character.build,
+             "limb": limb.build_limb}
     for name in names:
         print(build[name](root / name))
     return 0

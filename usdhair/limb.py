@@ -12,8 +12,8 @@ usdhair.sample.build: shot.usda, shot_geo.usdc, shot_hair.usda):
 - /Shot/Char/Arm/Fur: 20,000 render hairs x 8 CVs rooted on the skin mesh between the guides,
   hair:scalp -> the skin.
 
-`drift(points, frame)` measures how far the resolved roots are from the skin and how far their first
-segments turn from the skinned rest hair: the figures of docs/howto/skin.md.
+`drift(stage, points, frame)` measures how far the resolved roots are from the skin and how far their
+first segments turn from the skin's frame and from the skinned rest hair (docs/howto/skin.md).
 """
 
 from pathlib import Path
@@ -134,28 +134,42 @@ def build_limb(folder, hairs=20000, seed=5):
 def drift(stage, points, frame, prim="/Shot/Char/Arm/Fur"):
     """How well resolved fur follows the skin at `frame`.
 
-    stage: the limb shot (open), points (N, 3) the fur's resolved points at `frame` -> dict:
-    root_max, root_p99 (cm): distance of each root from its rest point of the skin (nearest point
-    at rest, carried by the deformed mesh); angle_max, angle_p99 (degrees): angle between each
-    hair's first segment and the skinned rest hair's (the rest hair skinned with its root's weight).
+    stage: the limb shot (open), points (N, 3) the fur's resolved points at `frame` -> dict (max and 99th
+    percentile over the hairs of):
+    root_*: distance (cm) of each root from its rest point of the skin (its nearest point at rest,
+      carried by the deformed mesh);
+    angle_*: angle (degrees) between each hair's first segment and the rest one turned by the skin's
+      rotation at the root (the skin's frame: smooth normal and the bound triangle's first edge);
+    lbs_angle_*: the same against the rest hair linear-blend skinned with its root's weight (as the guides
+      are); skin_lbs_angle_*: the skin frame's own angle from it (what LBS's shear and volume loss at the
+      elbow put between a skinned hair and the skin it grows from).
     """
     fur_prim = UsdGeom.BasisCurves(stage.GetPrimAtPath(prim))
     counts = np.asarray(fur_prim.GetCurveVertexCountsAttr().Get())
     rest = np.asarray(fur_prim.GetPointsAttr().Get(Usd.TimeCode.Default()), dtype=np.float64)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     mesh = UsdGeom.Mesh(stage.GetPrimAtPath("/Shot/Char/Arm/Skin"))
-    spts, _, sfvi = cylinder()
-    quads = np.asarray(sfvi).reshape(-1, 4)
+    spts = np.asarray(mesh.GetPointsAttr().Get(Usd.TimeCode.Default()), dtype=np.float64)
+    quads = np.asarray(mesh.GetFaceVertexIndicesAttr().Get()).reshape(-1, 4)
     triangles = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
     corners, bary = skin.bind(rest[starts], spts, triangles)
     now = np.asarray(mesh.GetPointsAttr().Get(frame), dtype=np.float64)
-    on_skin_now = (now[corners] * bary[:, :, None]).sum(axis=1)
+    at_rest, rest_frames = skin.surface(spts, skin.vertex_normals(spts, triangles), corners, bary)
+    on_skin_now, frames = skin.surface(now, skin.vertex_normals(now, triangles), corners, bary)
     points = np.asarray(points, dtype=np.float64)
-    root = np.linalg.norm(points[starts] - on_skin_now, axis=1)
+    first = points[starts + 1] - points[starts]
+    rest_first = rest[starts + 1] - rest[starts]
+    turned = np.einsum("hij,hkj,hk->hi", frames, rest_frames, rest_first)
     w = weight(rest[starts, 0])
-    ref = skinned(rest[starts + 1], w, frame) - skinned(rest[starts], w, frame)
-    got = points[starts + 1] - points[starts]
-    cos = (ref * got).sum(axis=1) / (np.linalg.norm(ref, axis=1) * np.linalg.norm(got, axis=1))
-    angle = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))
-    return {"root_max": float(root.max()), "root_p99": float(np.percentile(root, 99)),
-            "angle_max": float(angle.max()), "angle_p99": float(np.percentile(angle, 99))}
+    lbs = skinned(rest[starts + 1], w, frame) - skinned(rest[starts], w, frame)
+    out = {}
+    for name, value in (("root", np.linalg.norm(points[starts] - on_skin_now, axis=1)), ("angle", _angle(first, turned)),
+                        ("lbs_angle", _angle(first, lbs)), ("skin_lbs_angle", _angle(turned, lbs))):
+        out[f"{name}_max"], out[f"{name}_p99"] = float(value.max()), float(np.percentile(value, 99))
+    return out
+
+
+def _angle(a, b):
+    """(n,) degrees between rows of a and b (n, 3)."""
+    cos = (a * b).sum(axis=1) / (np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1))
+    return np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))

@@ -63,22 +63,14 @@ def binding_of(render, counts, rest, guide_roots, triangles, use_authored=True):
     -> (guides (H, 3) int32, weights (H, 3) float32, tri (H,) int64), slots in the order of the
     triangle's vertices (which hair:weights components follow).
     """
-    path = render.GetPath()
-    sizes = {UsdGeom.Tokens.uniform: len(counts)}
-    g = io.read_primvar(render, tokens.BINDING_GUIDES, sizes, np.int64) if use_authored else None
-    w = io.read_primvar(render, tokens.BINDING_WEIGHTS, sizes, np.float64) if use_authored else None
-    if g is None and w is None:
+    authored = authored_binding(render, counts, tokens.BINDING_GUIDES, tokens.BINDING_WEIGHTS, len(guide_roots),
+                                "guide") if use_authored else None
+    if authored is None:
         hair_guides, bary = binding.bind(np.asarray(rest[curves.offsets(counts)[:-1]], dtype=np.float64), guide_roots,
                                          triangles)
-    elif g is None or w is None:
-        missing = tokens.BINDING_WEIGHTS if w is None else tokens.BINDING_GUIDES
-        raise UsdHairError(f"{path}.{missing}: not authored; author both binding primvars or neither")
     else:
-        hair_guides, bary = g[0].reshape(-1, 3), w[0].reshape(-1, 3)
-        if hair_guides.min() < 0 or hair_guides.max() >= len(guide_roots):
-            raise UsdHairError(f"{path}.{tokens.BINDING_GUIDES}: guide index out of range [0, {len(guide_roots)})")
-        if (bary < 0).any() or not np.allclose(bary.sum(axis=1), 1.0, atol=1e-4):
-            raise UsdHairError(f"{path}.{tokens.BINDING_WEIGHTS}: weights must be non-negative and sum to 1")
+        hair_guides, bary = authored
+    path = render.GetPath()
     tri, order = binding.triangle_of(hair_guides, triangles)
     if (tri < 0).any():
         raise UsdHairError(f"{path}.{tokens.BINDING_GUIDES}: hair {int(np.argmax(tri < 0))} is bound to guides that "
@@ -88,27 +80,38 @@ def binding_of(render, counts, rest, guide_roots, triangles, use_authored=True):
             tri)
 
 
+def authored_binding(render, counts, index_name, weights_name, targets, what):
+    """A binding authored as a pair of uniform primvars (three indices and three weights per hair), checked:
+    -> (index (H, 3) int64, weights (H, 3) float64), or None when neither is authored. targets: how many
+    there are to index (`what`s)."""
+    path = render.GetPath()
+    sizes = {UsdGeom.Tokens.uniform: len(counts)}
+    i = io.read_primvar(render, index_name, sizes, np.int64)
+    w = io.read_primvar(render, weights_name, sizes, np.float64)
+    if i is None and w is None:
+        return None
+    if i is None or w is None:
+        missing = weights_name if w is None else index_name
+        raise UsdHairError(f"{path}.{missing}: not authored; author both {index_name} and {weights_name} or neither")
+    index, weights = i[0].reshape(-1, 3), w[0].reshape(-1, 3)
+    if index.min() < 0 or index.max() >= targets:
+        raise UsdHairError(f"{path}.{index_name}: {what} index out of range [0, {targets})")
+    if (weights < 0).any() or not np.allclose(weights.sum(axis=1), 1.0, atol=1e-4):
+        raise UsdHairError(f"{path}.{weights_name}: weights must be non-negative and sum to 1")
+    return index, weights
+
+
 def scalp_binding_of(render, counts, roots, vertices, triangles, use_authored=True):
     """Each render root's point of the (animated) scalp: the authored primvars:hair:binding:scalp*
     (checked, unless use_authored is False), else bound here from the rest roots (kernels.skin.bind).
 
     roots (H, 3) the rest roots, vertices (V, 3) and triangles (T, 3) the scalp at rest
     -> (corners (H, 3) int32 scalp vertex indices, bary (H, 3) float32)."""
-    path = render.GetPath()
-    sizes = {UsdGeom.Tokens.uniform: len(counts)}
-    c = io.read_primvar(render, tokens.BINDING_SCALP_VERTICES, sizes, np.int64) if use_authored else None
-    w = io.read_primvar(render, tokens.BINDING_SCALP_WEIGHTS, sizes, np.float64) if use_authored else None
-    if c is None and w is None:
+    authored = authored_binding(render, counts, tokens.BINDING_SCALP_VERTICES, tokens.BINDING_SCALP_WEIGHTS,
+                                len(vertices), "scalp vertex") if use_authored else None
+    if authored is None:
         return skin.bind(roots, vertices, triangles)
-    if c is None or w is None:
-        missing = tokens.BINDING_SCALP_WEIGHTS if w is None else tokens.BINDING_SCALP_VERTICES
-        raise UsdHairError(f"{path}.{missing}: not authored; author both scalp binding primvars or neither")
-    corners, bary = c[0].reshape(-1, 3), w[0].reshape(-1, 3)
-    if corners.min() < 0 or corners.max() >= len(vertices):
-        raise UsdHairError(f"{path}.{tokens.BINDING_SCALP_VERTICES}: scalp vertex index out of range [0, {len(vertices)})")
-    if (bary < 0).any() or not np.allclose(bary.sum(axis=1), 1.0, atol=1e-4):
-        raise UsdHairError(f"{path}.{tokens.BINDING_SCALP_WEIGHTS}: weights must be non-negative and sum to 1")
-    return corners.astype(np.int32), bary.astype(np.float32)
+    return authored[0].astype(np.int32), authored[1].astype(np.float32)
 
 
 def skin_of(render, counts, roots, guide_roots, transfer, bary):

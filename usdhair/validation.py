@@ -130,7 +130,8 @@ def primvar_lengths(prim, time_range=None):
     if _is_render(prim):
         checks += [(tokens.CLUMP_BLEND, sizes, np.float64)]
         uniform = {UsdGeom.Tokens.uniform: len(counts)}
-        checks += [(tokens.BINDING_GUIDES, uniform, np.int64), (tokens.BINDING_WEIGHTS, uniform, np.float64)]
+        checks += [(tokens.BINDING_GUIDES, uniform, np.int64), (tokens.BINDING_WEIGHTS, uniform, np.float64),
+                   (tokens.BINDING_SCALP_VERTICES, uniform, np.int64), (tokens.BINDING_SCALP_WEIGHTS, uniform, np.float64)]
     for name, expected, dtype in checks:
         try:
             found = io.read_primvar(prim, name, expected, dtype)
