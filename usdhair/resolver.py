@@ -289,14 +289,15 @@ class PrimResolver:
         guide_frames = None
         if self.skin is not None:  # the skin this frame: the guides' root frames, the render roots
             scalp = io.scalp_points(self.scalp, self.render, Usd.TimeCode(frame), self.skin.n_vertices)
+            normals = skin.vertex_normals(scalp, self.skin.triangles)
             raw = pulled if unpulled is None else unpulled
             i = self.transfer.guide_roots_index
-            guide_frames, roots, turn = self.skin.at(scalp, geometry.normalize(raw[i + 1] - raw[i]))
+            guide_frames = self.skin.guide_frames(scalp, normals, geometry.normalize(raw[i + 1] - raw[i]))
         points = e.evaluate(pulled, *self._controls(frame), out=out, keep_weights=keep, frame_points=unpulled,
                             root_frames=guide_frames)
         self.weights, self.extent = (e.weights if keep else None), e.extent
         if self.skin is not None:
-            skin.attach(points, self.counts, self.transfer.render_u, roots, turn)
+            self.skin.attach(points, self.counts, self.transfer.render_u, scalp, normals, guide_frames)
             self.extent = engine.bounds(points)
         self.collisions, self.collision_weight = None, None
         if self.colliders.active:

@@ -11,7 +11,7 @@ that moves with the surface gives the same result, and a rigid motion of the ski
 rotation exactly.
 
 Guides' root frames are their rest root frames turned by A at their roots, then turned minimally
-onto the guide's own first segment (`Skin.at`): the skin gives their twist, so a guide whose
+onto the guide's own first segment (`Skin.guide_frames`): the skin gives their twist, so a guide whose
 neighbours bend does not turn with them, and the frames carried up a guide start without a swing. A render hair carried by its guides as
 usual is then corrected near its root (`attach`): the rigid motion taking the guides' carry at the
 root (the guide-carried root point and the rotation, since rest, of the hair's bary-weighted guide
@@ -20,28 +20,40 @@ A) is applied with weight w(u) = 1 - smootherstep(u / BLEND) along the normalize
 the root (w = 1, w' = w'' = 0) the hair sits exactly on the skin and leaves it along the skin's
 frame; from u = BLEND up it is the guides' carry unchanged, C2 in between (no kink). When skin and
 guides move together rigidly the correction is the identity. Arrays in, arrays out; never pxr.
+Per frame: vertex_normals, Skin.guide_frames (before the guide table), Skin.attach (after the carry).
 """
 
 import numpy as np
 from numba import njit, prange
 
 from . import binding
-from .frames import _min_rotate
-from .geometry import normalize
+from .frames import _min_rotate, _unit
 
 BLEND = 1.0  # the fraction of a hair's length over which the skin's frame hands over to the guides'
 
 
 def vertex_normals(vertices, triangles):
     """vertices (V, 3), triangles (T, 3) int -> (V, 3) float64 unit smooth normals (the sum of the
-    incident triangles' area-weighted normals; a vertex in no triangle gets a zero vector)."""
-    v = np.asarray(vertices, dtype=np.float64)
-    tri = np.asarray(triangles, dtype=np.int64)
-    face = np.cross(v[tri[:, 1]] - v[tri[:, 0]], v[tri[:, 2]] - v[tri[:, 0]])
-    out = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(out, tri[:, k], face)
-    return normalize(out)
+    incident triangles' area-weighted normals; a vertex in no triangle gets a zero vector). Compiled."""
+    out = np.zeros((len(vertices), 3))
+    _vertex_normals(np.ascontiguousarray(vertices, dtype=np.float64),
+                    np.ascontiguousarray(triangles, dtype=np.int64), out)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _vertex_normals(v, tri, out):
+    for k in range(tri.shape[0]):
+        a, b, c = tri[k, 0], tri[k, 1], tri[k, 2]
+        e1x, e1y, e1z = v[b, 0] - v[a, 0], v[b, 1] - v[a, 1], v[b, 2] - v[a, 2]
+        e2x, e2y, e2z = v[c, 0] - v[a, 0], v[c, 1] - v[a, 1], v[c, 2] - v[a, 2]
+        nx, ny, nz = e1y * e2z - e1z * e2y, e1z * e2x - e1x * e2z, e1x * e2y - e1y * e2x
+        for i in (a, b, c):
+            out[i, 0] += nx
+            out[i, 1] += ny
+            out[i, 2] += nz
+    for i in range(out.shape[0]):
+        out[i, 0], out[i, 1], out[i, 2] = _unit(out[i, 0], out[i, 1], out[i, 2], 1e-300)
 
 
 def bind(points, vertices, triangles):
@@ -52,25 +64,64 @@ def bind(points, vertices, triangles):
     return np.asarray(triangles, dtype=np.int64)[tri].astype(np.int32), bary.astype(np.float32)
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _frame_at(v, normals, corners, bary, h, S):
+    """The skin at bound point h: its frame into S (3, 3) (columns tangent, normal, binormal) -> its position."""
+    c0, c1, c2 = corners[h, 0], corners[h, 1], corners[h, 2]
+    b0, b1, b2 = bary[h, 0], bary[h, 1], bary[h, 2]
+    px = b0 * v[c0, 0] + b1 * v[c1, 0] + b2 * v[c2, 0]
+    py = b0 * v[c0, 1] + b1 * v[c1, 1] + b2 * v[c2, 1]
+    pz = b0 * v[c0, 2] + b1 * v[c1, 2] + b2 * v[c2, 2]
+    nx, ny, nz = _unit(b0 * normals[c0, 0] + b1 * normals[c1, 0] + b2 * normals[c2, 0],
+                       b0 * normals[c0, 1] + b1 * normals[c1, 1] + b2 * normals[c2, 1],
+                       b0 * normals[c0, 2] + b1 * normals[c1, 2] + b2 * normals[c2, 2], 1e-12)
+    ex, ey, ez = v[c1, 0] - v[c0, 0], v[c1, 1] - v[c0, 1], v[c1, 2] - v[c0, 2]
+    d = ex * nx + ey * ny + ez * nz
+    tx, ty, tz = _unit(ex - d * nx, ey - d * ny, ez - d * nz, 1e-12)
+    S[0, 0], S[1, 0], S[2, 0] = tx, ty, tz
+    S[0, 1], S[1, 1], S[2, 1] = nx, ny, nz
+    S[0, 2], S[1, 2], S[2, 2] = ty * nz - tz * ny, tz * nx - tx * nz, tx * ny - ty * nx
+    return px, py, pz
+
+
+@njit(cache=True, nogil=True)
+def _surface(v, normals, corners, bary, points, frames):
+    for h in range(corners.shape[0]):
+        points[h, 0], points[h, 1], points[h, 2] = _frame_at(v, normals, corners, bary, h, frames[h])
+
+
 def surface(vertices, normals, corners, bary):
     """The skin at bound points: vertices, normals (V, 3), corners (R, 3) int, bary (R, 3) ->
-    (points (R, 3), frames (R, 3, 3) float64, columns tangent, normal, binormal)."""
-    c = np.asarray(corners, dtype=np.int64)
-    w = np.asarray(bary, dtype=np.float64)[:, :, None]
-    v = np.asarray(vertices, dtype=np.float64)
-    points = (v[c] * w).sum(axis=1)
-    n = normalize((np.asarray(normals, dtype=np.float64)[c] * w).sum(axis=1))
-    e = v[c[:, 1]] - v[c[:, 0]]
-    t = normalize(e - (e * n).sum(axis=1, keepdims=True) * n)
-    return points, np.stack([t, n, np.cross(t, n)], axis=2)
+    (points (R, 3), frames (R, 3, 3) float64, columns tangent, normal, binormal). Compiled (serial: per
+    frame it runs on the guides only; the render roots' frames are made inside `Skin.attach`)."""
+    points, frames = np.empty((len(corners), 3)), np.empty((len(corners), 3, 3))
+    _surface(np.ascontiguousarray(vertices, dtype=np.float64), np.ascontiguousarray(normals, dtype=np.float64),
+             np.ascontiguousarray(corners, dtype=np.int64), np.ascontiguousarray(bary, dtype=np.float64), points,
+             frames)
+    return points, frames
 
 
-def orthonormal(m):
-    """(R, 3, 3) -> (R, 3, 3) Gram-Schmidt of the columns (first column kept in direction): rigidly covariant."""
-    t = normalize(m[:, :, 0])
-    n = m[:, :, 1] - (m[:, :, 1] * t).sum(axis=1, keepdims=True) * t
-    n = normalize(n)
-    return np.stack([t, n, np.cross(t, n)], axis=2)
+@njit(cache=True, nogil=True, inline="always")
+def _carried_at(guide_frames, hair_guides, hair_bary, h, C):
+    """Hair h's bary-weighted guide root frames, Gram-Schmidt orthonormalized (first column kept in
+    direction: rigidly covariant), into C (3, 3)."""
+    for i in range(3):
+        for j in range(2):
+            C[i, j] = (hair_bary[h, 0] * guide_frames[hair_guides[h, 0], i, j]
+                       + hair_bary[h, 1] * guide_frames[hair_guides[h, 1], i, j]
+                       + hair_bary[h, 2] * guide_frames[hair_guides[h, 2], i, j])
+    tx, ty, tz = _unit(C[0, 0], C[1, 0], C[2, 0], 1e-12)
+    d = C[0, 1] * tx + C[1, 1] * ty + C[2, 1] * tz
+    nx, ny, nz = _unit(C[0, 1] - d * tx, C[1, 1] - d * ty, C[2, 1] - d * tz, 1e-12)
+    C[0, 0], C[1, 0], C[2, 0] = tx, ty, tz
+    C[0, 1], C[1, 1], C[2, 1] = nx, ny, nz
+    C[0, 2], C[1, 2], C[2, 2] = ty * nz - tz * ny, tz * nx - tx * nz, tx * ny - ty * nx
+
+
+@njit(cache=True, nogil=True)
+def _carried(guide_frames, hair_guides, hair_bary, out):
+    for h in range(hair_guides.shape[0]):
+        _carried_at(guide_frames, hair_guides, hair_bary, h, out[h])
 
 
 class Skin:
@@ -84,71 +135,88 @@ class Skin:
 
     def __init__(self, rest_vertices, triangles, corners, bary, roots, guide_roots, guide_frames, hair_guides,
                  hair_bary):
-        self.triangles = np.asarray(triangles, dtype=np.int64)
+        self.triangles = np.ascontiguousarray(triangles, dtype=np.int64)
         self.n_vertices = len(rest_vertices)
-        self.corners = np.asarray(corners, dtype=np.int64)
+        self.corners = np.ascontiguousarray(corners, dtype=np.int64)
         self.bary = np.asarray(bary, dtype=np.float64)
         self.bary /= self.bary.sum(axis=1, keepdims=True)  # float32 weights sum to 1 only within 1e-7
         self.guide_corners, guide_bary = bind(guide_roots, rest_vertices, triangles)
         self.guide_bary = guide_bary / guide_bary.sum(axis=1, keepdims=True, dtype=np.float64)
-        self.hair_guides = np.asarray(hair_guides, dtype=np.int64)
-        self.hair_bary = np.asarray(hair_bary, dtype=np.float64)[:, :, None, None]
+        self.hair_guides = np.ascontiguousarray(hair_guides, dtype=np.int64)
+        self.hair_bary = np.ascontiguousarray(hair_bary, dtype=np.float64)
         normals = vertex_normals(rest_vertices, self.triangles)
         at, self.rest_frames = surface(rest_vertices, normals, self.corners, self.bary)
         # each root's rest offset from its skin point, in the skin's rest frame (0 for roots on the skin)
         self.local = np.einsum("hai,ha->hi", self.rest_frames, np.asarray(roots, dtype=np.float64) - at)
         _, guide_skin = surface(rest_vertices, normals, self.guide_corners, self.guide_bary)
-        self.guide_local = np.einsum("gai,gaj->gij", guide_skin, np.asarray(guide_frames, dtype=np.float64))
-        self.carry_rest = self._carried(np.asarray(guide_frames, dtype=np.float64))
+        guide_frames = np.ascontiguousarray(guide_frames, dtype=np.float64)
+        self.guide_local = np.einsum("gai,gaj->gij", guide_skin, guide_frames)
+        self.carry_rest = np.empty((len(self.hair_guides), 3, 3))
+        _carried(guide_frames, self.hair_guides, self.hair_bary, self.carry_rest)
 
-    def _carried(self, guide_frames):
-        """(H, 3, 3) the hairs' bary-weighted guide root frames, orthonormalized."""
-        return orthonormal((guide_frames[self.hair_guides] * self.hair_bary).sum(axis=1))
-
-    def at(self, vertices, guide_tangents):
-        """vertices (V, 3) the scalp this frame, guide_tangents (G, 3) unit the guides' first-segment
-        directions this frame -> (guide_frames (G, 3, 3) the guides' root frames, roots (H, 3) where
-        the skin puts the render roots, turn (H, 3, 3) the rotation taking the guides' carry at each
-        root onto the skin's: A (R_g R_g,rest^T)^T, R_g the hair's carried guide root frame)."""
-        normals = vertex_normals(vertices, self.triangles)
+    def guide_frames(self, vertices, normals, guide_tangents):
+        """The guides' root frames this frame (G, 3, 3): their rest root frames turned by the skin at their
+        roots, then minimally onto the guide's own first segment, guide_tangents (G, 3) unit (the skin gives
+        the twist about it, so the frames carried up the guide start without a swing)."""
         _, frames = surface(vertices, normals, self.guide_corners, self.guide_bary)
-        guide_frames = frames @ self.guide_local
-        # turned minimally onto the guide's own first segment: the skin gives the twist about it, so the
-        # frames carried up the guide start without a swing at the first segment
-        t = np.ascontiguousarray(guide_frames[:, :, 0])
-        guide_frames = np.stack([_min_rotate(guide_frames[:, :, c], t, guide_tangents) for c in range(3)], axis=2)
-        points, frames = surface(vertices, normals, self.corners, self.bary)
-        roots = points + np.einsum("hia,ha->hi", frames, self.local)
-        skin_turn = frames @ self.rest_frames.transpose(0, 2, 1)
-        carried = self._carried(guide_frames)
-        return guide_frames, roots, skin_turn @ self.carry_rest @ carried.transpose(0, 2, 1)
+        frames = frames @ self.guide_local
+        t = np.ascontiguousarray(frames[:, :, 0])
+        return np.stack([_min_rotate(frames[:, :, c], t, guide_tangents) for c in range(3)], axis=2)
+
+    def attach(self, points, counts, u, vertices, normals, guide_frames, blend=BLEND):
+        """Move the render hairs' root parts onto the skin this frame, in place (see the module docstring).
+
+        points (N, 3) float32 the guides' carry, counts (H,), u (N,) normalized arc length, vertices and
+        normals (V, 3) the scalp this frame, guide_frames (G, 3, 3) the guides' root frames this frame ->
+        points. CV n of hair h goes to p + w (r_h + T_h (p - p_root) - p), w = 1 - smootherstep(u / blend),
+        r_h the skin's root, T_h = A (R_g R_g,rest^T)^T (A the skin's rotation since rest, R_g the hair's
+        carried guide root frame). Compiled (numba, parallel over hairs, float64 arithmetic)."""
+        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
+        _attach(points, starts, np.asarray(counts, dtype=np.int64), np.ascontiguousarray(u, dtype=np.float32),
+                1.0 / blend, np.ascontiguousarray(vertices, dtype=np.float64), normals, self.corners, self.bary,
+                self.rest_frames, self.local, np.ascontiguousarray(guide_frames, dtype=np.float64), self.hair_guides,
+                self.hair_bary, self.carry_rest)
+        return points
 
 
-def attach(points, counts, u, roots, turn, blend=BLEND):
-    """Move render hairs' root parts onto the skin, in place.
-
-    points (N, 3) float32 the guides' carry this frame, counts (H,), u (N,) float32 normalized arc
-    length, roots (H, 3) the skin's roots, turn (H, 3, 3) (Skin.at) -> points, CV n of hair h at
-    p + w (roots_h + turn_h (p - p_root) - p), w = 1 - smootherstep(u / blend). Compiled (numba,
-    parallel over hairs, float64 arithmetic)."""
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
-    _attach(points, starts, np.asarray(counts, dtype=np.int64), np.ascontiguousarray(u, dtype=np.float32),
-            np.ascontiguousarray(roots, dtype=np.float64), np.ascontiguousarray(turn, dtype=np.float64),
-            1.0 / blend)
-    return points
+HAIRS = 256  # hairs per block of _attach's parallel loop (its scratch matrices are made once a block)
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _attach(points, starts, counts, u, roots, turn, inv_blend):
-    for h in prange(len(starts)):
-        s = starts[h]
-        p0x, p0y, p0z = float(points[s, 0]), float(points[s, 1]), float(points[s, 2])
-        for n in range(s, s + counts[h]):
-            x = u[n] * inv_blend
-            if x >= 1.0:
-                continue
-            w = 1.0 - x * x * x * (x * (6.0 * x - 15.0) + 10.0)
-            dx, dy, dz = points[n, 0] - p0x, points[n, 1] - p0y, points[n, 2] - p0z
+def _attach(points, starts, counts, u, inv_blend, v, normals, corners, bary, rest_frames, local, guide_frames,
+            hair_guides, hair_bary, carry_rest):
+    H = len(starts)
+    for block in prange((H + HAIRS - 1) // HAIRS):
+        S = np.empty((3, 3))
+        C = np.empty((3, 3))
+        T = np.empty((3, 3))
+        root = np.empty(3)
+        for h in range(block * HAIRS, min(H, (block + 1) * HAIRS)):
+            px, py, pz = _frame_at(v, normals, corners, bary, h, S)
+            _carried_at(guide_frames, hair_guides, hair_bary, h, C)
             for i in range(3):
-                q = roots[h, i] + turn[h, i, 0] * dx + turn[h, i, 1] * dy + turn[h, i, 2] * dz
-                points[n, i] = points[n, i] + w * (q - points[n, i])
+                root[i] = S[i, 0] * local[h, 0] + S[i, 1] * local[h, 1] + S[i, 2] * local[h, 2]
+            root[0] += px
+            root[1] += py
+            root[2] += pz
+            # T = S R^T X C^T: the skin's turn since rest after undoing the guides' carry's (R: the rest skin
+            # frame, X: the rest carry)
+            for i in range(3):
+                for j in range(3):
+                    a = 0.0
+                    for k in range(3):
+                        sr = S[i, 0] * rest_frames[h, k, 0] + S[i, 1] * rest_frames[h, k, 1] + S[i, 2] * rest_frames[h, k, 2]
+                        xc = carry_rest[h, k, 0] * C[j, 0] + carry_rest[h, k, 1] * C[j, 1] + carry_rest[h, k, 2] * C[j, 2]
+                        a += sr * xc
+                    T[i, j] = a
+            s = starts[h]
+            p0x, p0y, p0z = float(points[s, 0]), float(points[s, 1]), float(points[s, 2])
+            for n in range(s, s + counts[h]):
+                x = u[n] * inv_blend
+                if x >= 1.0:
+                    continue
+                w = 1.0 - x * x * x * (x * (6.0 * x - 15.0) + 10.0)
+                dx, dy, dz = points[n, 0] - p0x, points[n, 1] - p0y, points[n, 2] - p0z
+                for i in range(3):
+                    q = root[i] + T[i, 0] * dx + T[i, 1] * dy + T[i, 2] * dz
+                    points[n, i] = points[n, i] + w * (q - points[n, i])
