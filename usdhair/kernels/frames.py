@@ -23,6 +23,10 @@ segment is read together with the predicted tangent (scaled by up to SPAN x its 
 smoothly in the length), so it turns the frames only by as much as its length can say.
 Everything is built from differences and dot products of this frame's points, so a rigid
 motion of the groom moves every frame by it, and the rest pose gives the rest frames.
+
+The frames are carried along the guides as simulated; a clump pull moves only their origins
+(interpolation.Transfer.table), so a pull that folds a guide back on itself turns no frame. With an
+animated scalp the root frames come from the skin (kernels.skin) instead of scalp_frames.
 """
 
 import numpy as np
