@@ -282,7 +282,9 @@ class PrimResolver:
         """(N, 3) float32 render CV positions at `frame` (into out (N, 3) float32 when given); after
         it, `extent` holds their bounds (2, 3), `weights` the pipeline's (3, N) weights when collision
         or debug needs them (overwritten next frame), `collisions` this frame's collision stats (None
-        without colliders) and `collision_weight` (N,) the collision blend."""
+        without colliders) and `collision_weight` (N,) the collision blend. With an animated hair:scalp
+        the guides' root frames come from the skin and the render roots are put on it (kernels.skin),
+        before the collision pass."""
         e = self.engine
         keep = self.colliders.active or self.debug is not None
         pulled, unpulled = self._guides_at(frame)
@@ -298,7 +300,8 @@ class PrimResolver:
         self.weights, self.extent = (e.weights if keep else None), e.extent
         if self.skin is not None:
             self.skin.attach(points, self.counts, self.transfer.render_u, scalp, normals, guide_frames)
-            self.extent = engine.bounds(points)
+            if not self.colliders.active:  # (else after the collision pass)
+                self.extent = engine.bounds(points)
         self.collisions, self.collision_weight = None, None
         if self.colliders.active:
             points = self._collide(frame, e.table, points)
