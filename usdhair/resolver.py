@@ -28,7 +28,8 @@ from . import controls
 from . import maps
 from .colliders import Colliders
 from .motion import Motion, code
-from .kernels import binding, collision, connectivity, curves, debug, engine, interpolation, pull, temporal, weights
+from .kernels import (binding, collision, connectivity, curves, debug, engine, geometry, interpolation, pull, skin,
+                      temporal, weights)
 from .output import OutputLayer, write_layered_root
 
 
@@ -65,22 +66,14 @@ def binding_of(render, counts, rest, guide_roots, triangles, use_authored=True):
     -> (guides (H, 3) int32, weights (H, 3) float32, tri (H,) int64), slots in the order of the
     triangle's vertices (which hair:weights components follow).
     """
-    path = render.GetPath()
-    sizes = {UsdGeom.Tokens.uniform: len(counts)}
-    g = io.read_primvar(render, tokens.BINDING_GUIDES, sizes, np.int64) if use_authored else None
-    w = io.read_primvar(render, tokens.BINDING_WEIGHTS, sizes, np.float64) if use_authored else None
-    if g is None and w is None:
+    authored = authored_binding(render, counts, tokens.BINDING_GUIDES, tokens.BINDING_WEIGHTS, len(guide_roots),
+                                "guide") if use_authored else None
+    if authored is None:
         hair_guides, bary = binding.bind(np.asarray(rest[curves.offsets(counts)[:-1]], dtype=np.float64), guide_roots,
                                          triangles)
-    elif g is None or w is None:
-        missing = tokens.BINDING_WEIGHTS if w is None else tokens.BINDING_GUIDES
-        raise UsdHairError(f"{path}.{missing}: not authored; author both binding primvars or neither")
     else:
-        hair_guides, bary = g[0].reshape(-1, 3), w[0].reshape(-1, 3)
-        if hair_guides.min() < 0 or hair_guides.max() >= len(guide_roots):
-            raise UsdHairError(f"{path}.{tokens.BINDING_GUIDES}: guide index out of range [0, {len(guide_roots)})")
-        if (bary < 0).any() or not np.allclose(bary.sum(axis=1), 1.0, atol=1e-4):
-            raise UsdHairError(f"{path}.{tokens.BINDING_WEIGHTS}: weights must be non-negative and sum to 1")
+        hair_guides, bary = authored
+    path = render.GetPath()
     tri, order = binding.triangle_of(hair_guides, triangles)
     if (tri < 0).any():
         raise UsdHairError(f"{path}.{tokens.BINDING_GUIDES}: hair {int(np.argmax(tri < 0))} is bound to guides that "
@@ -88,6 +81,51 @@ def binding_of(render, counts, rest, guide_roots, triangles, use_authored=True):
     rows = np.arange(len(tri))[:, None]
     return (np.asarray(hair_guides)[rows, order].astype(np.int32), np.asarray(bary)[rows, order].astype(np.float32),
             tri)
+
+
+def authored_binding(render, counts, index_name, weights_name, targets, what):
+    """A binding authored as a pair of uniform primvars (three indices and three weights per hair), checked:
+    -> (index (H, 3) int64, weights (H, 3) float64), or None when neither is authored. targets: how many
+    there are to index (`what`s)."""
+    path = render.GetPath()
+    sizes = {UsdGeom.Tokens.uniform: len(counts)}
+    i = io.read_primvar(render, index_name, sizes, np.int64)
+    w = io.read_primvar(render, weights_name, sizes, np.float64)
+    if i is None and w is None:
+        return None
+    if i is None or w is None:
+        missing = weights_name if w is None else index_name
+        raise UsdHairError(f"{path}.{missing}: not authored; author both {index_name} and {weights_name} or neither")
+    index, weights = i[0].reshape(-1, 3), w[0].reshape(-1, 3)
+    if index.min() < 0 or index.max() >= targets:
+        raise UsdHairError(f"{path}.{index_name}: {what} index out of range [0, {targets})")
+    if (weights < 0).any() or not np.allclose(weights.sum(axis=1), 1.0, atol=1e-4):
+        raise UsdHairError(f"{path}.{weights_name}: weights must be non-negative and sum to 1")
+    return index, weights
+
+
+def scalp_binding_of(render, counts, roots, vertices, triangles, use_authored=True):
+    """Each render root's point of the (animated) scalp: the authored primvars:hair:binding:scalp*
+    (checked, unless use_authored is False), else bound here from the rest roots (kernels.skin.bind).
+
+    roots (H, 3) the rest roots, vertices (V, 3) and triangles (T, 3) the scalp at rest
+    -> (corners (H, 3) int32 scalp vertex indices, bary (H, 3) float32)."""
+    authored = authored_binding(render, counts, tokens.BINDING_SCALP_VERTICES, tokens.BINDING_SCALP_WEIGHTS,
+                                len(vertices), "scalp vertex") if use_authored else None
+    if authored is None:
+        return skin.bind(roots, vertices, triangles)
+    return authored[0].astype(np.int32), authored[1].astype(np.float32)
+
+
+def skin_of(render, counts, roots, guide_roots, transfer, bary):
+    """(the animated hair:scalp prim, its kernels.skin.Skin), or (None, None) when the scalp is not animated."""
+    scalp = io.animated_scalp(render)
+    if scalp is None:
+        return None, None
+    vertices, triangles, _ = io.read_scalp(render, render, io.guides_rest_time(scalp))
+    corners, scalp_bary = scalp_binding_of(render, counts, roots, vertices, triangles)
+    return scalp, skin.Skin(vertices, triangles, corners, scalp_bary, roots, guide_roots,
+                            transfer.rest_frames.frames[:, 0], transfer.hair_guides, bary)
 
 
 def release_freed_memory():
@@ -122,6 +160,7 @@ class PrimResolver:
                                                    self.triangles, hair_guides)
         roots = rest[curves.offsets(self.counts)[:-1]].astype(np.float64)
         del rest  # the groom: only its roots from here on
+        self.scalp, self.skin = skin_of(render, self.counts, roots, guide_roots, t, bary)
         self._tri, self._bary_hair = tri.astype(np.int32), bary  # per hair; per CV on demand (tri_cv, bary)
         dominant = np.repeat(weights.dominant_slot(bary), self.counts)
         ids, per_hair = self._clump_ids()
@@ -235,20 +274,40 @@ class PrimResolver:
 
     def guide_points(self, frame):
         """(Pg, 3) the guides at `frame`, in the render prim's space, pulled toward their clump curves."""
+        return self._guides_at(frame)[0]
+
+    def _guides_at(self, frame):
+        """(pulled (Pg, 3), unpulled (Pg, 3) or None without a pull): the guides at `frame` in the render
+        prim's space; the engine carries the frames along the unpulled ones."""
         t = Usd.TimeCode(frame)
         points = io.read_points(self.guides, t, self.guide_counts)
         points = io.apply_transform(points, io.local_to(self.guides, self.render, t))
-        return pull.pull(points, *self.pull) if self.pull is not None else points
+        return (pull.pull(points, *self.pull), points) if self.pull is not None else (points, None)
 
     def points(self, frame, out=None):
         """(N, 3) float32 render CV positions at `frame` (into out (N, 3) float32 when given); after
         it, `extent` holds their bounds (2, 3), `weights` the pipeline's (3, N) weights when collision
         or debug needs them (overwritten next frame), `collisions` this frame's collision stats (None
-        without colliders) and `collision_weight` (N,) the collision blend."""
+        without colliders) and `collision_weight` (N,) the collision blend. With an animated hair:scalp
+        the guides' root frames come from the skin and the render roots are put on it (kernels.skin),
+        before the collision pass."""
         e = self.engine
         keep = self.colliders.active or self.debug is not None
-        points = e.evaluate(self.guide_points(frame), *self._controls(frame), out=out, keep_weights=keep)
+        pulled, unpulled = self._guides_at(frame)
+        guide_frames = None
+        if self.skin is not None:  # the skin this frame: the guides' root frames, the render roots
+            scalp = io.scalp_points(self.scalp, self.render, Usd.TimeCode(frame), self.skin.n_vertices)
+            normals = skin.vertex_normals(scalp, self.skin.triangles)
+            raw = pulled if unpulled is None else unpulled
+            i = self.transfer.guide_roots_index
+            guide_frames = self.skin.guide_frames(scalp, normals, geometry.normalize(raw[i + 1] - raw[i]))
+        points = e.evaluate(pulled, *self._controls(frame), out=out, keep_weights=keep, frame_points=unpulled,
+                            root_frames=guide_frames)
         self.weights, self.extent = (e.weights if keep else None), e.extent
+        if self.skin is not None:
+            self.skin.attach(points, self.counts, self.transfer.render_u, scalp, normals, guide_frames)
+            if not self.colliders.active:  # (else after the collision pass)
+                self.extent = engine.bounds(points)
         self.collisions, self.collision_weight = None, None
         if self.colliders.active:
             points = self._collide(frame, e.table, points)
