@@ -14,8 +14,9 @@ collider and with the collision pass switched off (the same resolver), medians, 
 the pass's own counts (CVs colliding before / after, unresolved, CVs the pass moved); in a fresh
 subprocess each, the peak RSS of setup plus those frames with and without the collider.
 --pops adds the shoulders' pop report over frames 1-48 (kernels/temporal.py, collision on
-against collision off). `run(...)` returns the figures as a dict; bench.py --collision-head calls it.
-A benchmark, never a test: it exits 0 unless its arguments are bad or a run crashes.
+against collision off). `measure_all(...)` returns the figures as a dict; bench.py --collision-head
+runs it (FLAG, run, rows: the benchmark package's protocol). A benchmark, never a test: it exits 0
+unless its arguments are bad or a run crashes.
 """
 
 import argparse
@@ -29,14 +30,28 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import bench  # noqa: E402  (the shot builder, the timers, peak RSS)
-from bench import HAIR_PATH, HAIR_PATH_SAMPLE, RADIUS, Usd, UsdGeom, Vt, tokens  # noqa: E402
+if __package__ in (None, ""):  # `python benchmarks/collision_head.py`: the package from the repository root
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from benchmarks.common import environment, median, timed  # noqa: E402
+from benchmarks.e2e import peak_rss_mb  # noqa: E402
+from benchmarks.engine_rows import curl  # noqa: E402
+from benchmarks.shot import HAIR_PATH, HAIR_PATH_SAMPLE, RADIUS, build_stage, write_variant  # noqa: E402
+from pxr import Usd, UsdGeom, Vt  # noqa: E402
+from usdhair import tokens  # noqa: E402
+
+FLAG = "collision_head"
+HELP = ("also the collision pass on the production case: the head as collider (and the shoulders), the frame with "
+        "and without, ratio, peak RSS (benchmarks/collision_head.py; off by default)")
+DEFAULT = False
+
+
+def add_argument(parser):
+    parser.add_argument("--collision-head", dest=FLAG, action="store_true", help=HELP)
 
 HEAD_PATH = "/Shot/Head/Skull"
 HEAD_RADIUS = RADIUS - 0.1   # just under the roots (radius 10)
 HEAD_AROUND, HEAD_RINGS = 128, 64  # 16,128 triangles
-CURL = 0.35                  # the curl's amplitude at the tip, as usdhair.sample's head turn
 TARGET_RATIO = 2.0           # DESIGN.md: the frame with the head as collider at most 2x the frame without
 TARGET_RSS_MB = 1024.0       # and within 1 GB
 
@@ -58,24 +73,8 @@ def sphere(radius, around, rings):
     return points, counts, np.concatenate(faces).astype(np.int32)
 
 
-def curled(points, cvs, seed=3):
-    """bench.py's arc hairs (H * cvs, 3) given usdhair.sample's curl: three turns about the hair, the
-    amplitude growing from 0 at the root to CURL at the tip."""
-    path = points.reshape(-1, cvs, 3).astype(np.float64)
-    s = np.linspace(0.0, 1.0, cvs)[None, :]
-    dirs = path[:, 0] / np.linalg.norm(path[:, 0], axis=1, keepdims=True)
-    tangent = np.gradient(path, axis=1)
-    side = np.cross(tangent, dirs[:, None, :])
-    side /= np.maximum(np.linalg.norm(side, axis=2, keepdims=True), 1e-9)
-    up = np.cross(side, tangent)
-    up /= np.maximum(np.linalg.norm(up, axis=2, keepdims=True), 1e-9)
-    angle = 2.0 * np.pi * 3.0 * s + np.random.default_rng(seed).uniform(0, 2 * np.pi, len(path))[:, None]
-    amp = CURL * s
-    return (path + amp[..., None] * (np.cos(angle)[..., None] * side + np.sin(angle)[..., None] * up)).reshape(-1, 3)
-
-
 def author_head(stage):
-    """The head sphere as the render hair's only collider, and the render hairs curled."""
+    """The head sphere as the render hair's only collider, and the render hairs curled (engine_rows.curl)."""
     mesh = UsdGeom.Mesh.Define(stage, HEAD_PATH)
     points, counts, indices = sphere(HEAD_RADIUS, HEAD_AROUND, HEAD_RINGS)
     mesh.CreatePointsAttr(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)))
@@ -83,9 +82,9 @@ def author_head(stage):
     mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(indices))
     mesh.CreateOrientationAttr(UsdGeom.Tokens.rightHanded)
     hair = UsdGeom.BasisCurves.Get(stage, HAIR_PATH)
-    cvs = int(hair.GetCurveVertexCountsAttr().Get()[0])
+    counts = np.asarray(hair.GetCurveVertexCountsAttr().Get())
     rest = np.asarray(hair.GetPointsAttr().Get(), dtype=np.float64)
-    hair.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(curled(rest, cvs).astype(np.float32)))
+    hair.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(curl(rest, counts).astype(np.float32)))
     hair.GetPrim().CreateRelationship(tokens.COLLIDERS).SetTargets([HEAD_PATH])
 
 
@@ -93,8 +92,8 @@ def build_head(folder, hairs, stage_frames=48):
     """The head case's stage in folder -> its path."""
     base = Path(folder) / f"head_base_{hairs}.usdc"
     path = Path(folder) / f"head_{hairs}.usdc"
-    bench.build_stage(base, hairs, 32, 1000, 32, stage_frames)
-    bench.write_variant(base, path, author_head)
+    build_stage(base, hairs, 32, 1000, 32, stage_frames)
+    write_variant(base, path, author_head)
     base.unlink()
     return path
 
@@ -117,16 +116,16 @@ def measure(stage_path, prim_path, frames, repeat=2, profile=False):
     for _ in range(repeat):
         for f in frames:
             r.colliders = off
-            without_s.append(bench.timed(r.points, f)[0])
+            without_s.append(timed(r.points, f)[0])
             base = r.points(f).copy() if f not in per_frame else None
             r.colliders = on
-            dt, pts = bench.timed(r.points, f)
+            dt, pts = timed(r.points, f)
             with_s.append(dt)
             if base is not None:
                 moved = np.sqrt(((pts.astype(np.float64) - base) ** 2).sum(axis=1))
                 per_frame[f] = dict(r.collisions, moved_cvs=int((moved > 0).sum()), largest_move=float(moved.max()))
     out = {"frames": list(frames), "cvs": int(r.counts.sum()), "hairs": int(len(r.counts)),
-           "with_median": bench.median(with_s), "without_median": bench.median(without_s),
+           "with_median": median(with_s), "without_median": median(without_s),
            "with_all": with_s, "without_all": without_s}
     out["ratio"] = out["with_median"] / out["without_median"]
     stats = [per_frame[f] for f in frames]
@@ -157,7 +156,7 @@ def child_rss(stage_path, prim_path, frames, collide):
         r.colliders = _Off()
     for f in frames:
         r.points(f)
-    return bench.peak_rss_mb()
+    return peak_rss_mb()
 
 
 def peak_rss(stage_path, prim_path, frames, collide):
@@ -202,8 +201,38 @@ def case(name, stage_path, prim_path, frames, repeat, rss, profile):
     return out
 
 
-def run(hairs=100_000, frames=5, repeat=2, shoulders=True, pops=False, rss=True, profile=False, folder=None,
-        head=True):
+def run(args, stage_path, folder):
+    """The benchmark package's entry (bench.py --collision-head): the head case at args.hairs, the shoulders,
+    their pops when args.pops."""
+    return measure_all(args.hairs, pops=getattr(args, "pops", False), folder=folder)
+
+
+def rows(res):
+    """Rows of the report table: per case, the frame without / with the collider, ratio, peak RSS, counts."""
+    out = []
+    for key in ("head", "shoulders"):
+        c = res[FLAG].get(key)
+        if c is None:
+            continue
+        out += [(f"{c['name']}: points(frame) without / with the collider, median",
+                 f"{c['without_median']:.3f} / {c['with_median']:.3f} s", "", ""),
+                ("  ratio", f"{c['ratio']:.2f}", f"<= {TARGET_RATIO:g}", "PASS" if c["ratio"] <= TARGET_RATIO else "MISS"),
+                ("  CVs colliding before / after; CVs moved, largest move",
+                 f"{c['before']:,} / {c['after']:,}; {c['moved_cvs']:,}, {c['largest_move']:.3f}", "0 after",
+                 "PASS" if c["after"] == 0 else "MISS")]
+        if "peak_rss_with_mb" in c:
+            out.append(("  peak RSS with / without the collider", f"{c['peak_rss_with_mb']:.0f} / "
+                        f"{c['peak_rss_without_mb']:.0f} MB", f"<= {TARGET_RSS_MB:.0f} MB",
+                        "PASS" if c["peak_rss_with_mb"] <= TARGET_RSS_MB else "MISS"))
+    p = res[FLAG].get("shoulders_pops")
+    if p is not None:
+        out.append(("  shoulders pops (collision on vs off): pop points (CVs), ratio", f"{p['pops']} ({p['pop_cvs']}), "
+                    f"{p['ratio']:.2f}", "0 pop points", "PASS" if p["pops"] == 0 else "MISS"))
+    return out
+
+
+def measure_all(hairs=100_000, frames=5, repeat=2, shoulders=True, pops=False, rss=True, profile=False, folder=None,
+                head=True):
     """The collision-cost figures (see the module docstring) -> dict; prints a short table."""
     from usdhair import sample
 
@@ -261,9 +290,9 @@ def main(argv=None):
     args = p.parse_args(argv)
     if min(args.hairs, args.frames, args.repeat) < 1:
         p.error("--hairs, --frames and --repeat must be positive")
-    res = run(args.hairs, args.frames, args.repeat, args.shoulders, args.pops, args.rss, args.profile, args.tmpdir,
-              args.head)
-    res["environment"] = bench.environment()
+    res = measure_all(args.hairs, args.frames, args.repeat, args.shoulders, args.pops, args.rss, args.profile,
+                      args.tmpdir, args.head)
+    res["environment"] = environment()
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1) + "\n")
     return 0

@@ -52,6 +52,8 @@ INTERPOLATION_CONTRACT = {
     tokens.COLLISION_MAX_ITERATIONS: ("int", 8, None),
     tokens.BINDING_GUIDES: ("int3[]", None, "uniform"),
     tokens.BINDING_WEIGHTS: ("float3[]", None, "uniform"),
+    tokens.BINDING_SCALP_VERTICES: ("int3[]", None, "uniform"),
+    tokens.BINDING_SCALP_WEIGHTS: ("float3[]", None, "uniform"),
 }
 CONTRACTS = {
     tokens.GUIDES_API: (tokens.GUIDES_API_PROPERTIES, GUIDES_CONTRACT),
@@ -311,9 +313,10 @@ def test_import_usdhair_registers_in_fresh_process(tmp_path):
 
 
 def test_schema_reference_doc_is_current():
-    """docs/schema.md is generated from schema.usda: regenerate with `python -m usdhair.schema_doc`."""
+    """docs/reference/schema.md is generated from schema.usda: regenerate with `python -m usdhair.schema_doc`."""
     from usdhair import schema_doc
 
     if not schema_gen.SCHEMA_USDA.exists():
         pytest.skip("schema/schema.usda not present (running from an installed wheel)")
-    assert schema_doc.DOC_PATH.read_text() == schema_doc.reference_markdown()
+    assert schema_doc.DOC_PATH.read_text() == schema_doc.reference_markdown(), \
+        "docs/reference/schema.md is stale: regenerate it with `python -m usdhair.schema_doc`"

@@ -30,8 +30,23 @@ def _frames(text):
     return (start, float(found[2]) if found[2] is not None else start)
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        if "--shutter" in message and "expected one argument" in message:  # --shutter -0.25,0.25
+            message += "; write it with '=' (--shutter=-0.25,0.25): after a space a value starting with '-' is an option"
+        super().error(message)
+
+
+def _shutter(text):
+    """'OPEN,CLOSE' -> (open, close) floats; ValueError on anything else (nan, inf, one number)."""
+    parts = text.split(",")
+    if len(parts) != 2 or not all(re.match(f"^{_NUMBER}$", p) for p in parts):
+        raise ValueError(text)
+    return float(parts[0]), float(parts[1])
+
+
 def _parser():
-    parser = argparse.ArgumentParser(prog="usdhair", description="Dynamic hair interpolation for USD.")
+    parser = _Parser(prog="usdhair", description="Dynamic hair interpolation for USD.")
     parser.add_argument("--version", action="version", version=f"usdhair {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
@@ -51,12 +66,13 @@ def _parser():
     res.add_argument("--layer-onto", metavar="SHOT.usda",
                      help="also write SHOT_hair.usda beside the output: the output sublayered over the shot, "
                           "with its time metadata, defaultPrim, upAxis and metersPerUnit (open it in usdview)")
+    _motion_options(res)
     res.add_argument("--quiet", action="store_true", help="no progress bar or summary")
-    res.add_argument("--chunk-size", type=int, metavar="N",
+    res.add_argument("--chunk-size", metavar="N",
                      help="resolve in chunks of N frames as Dask tasks, written under OUT.chunks/ and published "
-                          "as one value-clip set at OUT (see docs/farm.md)")
+                          "as one value-clip set at OUT (see docs/howto/farm.md)")
     farm = res.add_mutually_exclusive_group()
-    farm.add_argument("--workers", type=int, metavar="K",
+    farm.add_argument("--workers", metavar="K",
                       help="with --chunk-size: a local cluster of K worker processes (default 2)")
     farm.add_argument("--scheduler", metavar="ADDRESS",
                       help="with --chunk-size: a running Dask scheduler (e.g. tcp://host:8786) instead")
@@ -71,9 +87,10 @@ def _parser():
     pla = sub.add_parser("plan", help="print the farm's command lines: one resolve per frame chunk, then the stitch")
     pla.add_argument("stage", help="shot stage")
     pla.add_argument("-o", "--output", required=True, metavar="OUT.usda", help="the clip set the stitch will write")
-    pla.add_argument("--chunk-size", type=int, required=True, metavar="N", help="frames per chunk")
+    pla.add_argument("--chunk-size", required=True, metavar="N", help="frames per chunk")
     pla.add_argument("--frames", metavar="START-END", help=FRAMES_HELP)
     pla.add_argument("--prim", action="append", default=[], metavar="PATH", help="render prim (repeatable)")
+    _motion_options(pla)
     pla.add_argument("--format", choices=["shell", "json"], default="shell",
                      help="shell: one command per line, in order; json: the chunks and the stitch as argv lists")
 
@@ -109,6 +126,10 @@ def _parser():
                      help="guides prim (repeatable; default: every BasisCurves with HairGuidesAPI)")
     clu.add_argument("--quiet", action="store_true", help="no summary")
 
+    war = sub.add_parser("warmup", help="compile every kernel into numba's cache (NUMBA_CACHE_DIR when set), so no "
+                                         "later process compiles: once per installed image or shared cache")
+    war.add_argument("--quiet", action="store_true", help="no progress or summary")
+
     pre = sub.add_parser("preview", help="render frames of the shot (with an output layer on top) to images")
     pre.add_argument("stage", help="shot stage")
     pre.add_argument("--output-layer", metavar="OUT.usdc", help="resolve output to sublayer over the shot (in memory)")
@@ -132,15 +153,47 @@ def _parser():
 
     chk = sub.add_parser("check", help="validate stages with the usdhair UsdValidation validators (keyword "
                                        "'usdhair') and the stock USD ones; one line per finding")
-    chk.add_argument("stages", nargs="+", metavar="STAGE", help="shot stages, or layered roots from resolve --layer-onto")
+    chk.add_argument("stages", nargs="+", metavar="STAGE",
+                     help="shot stages, layered roots from resolve --layer-onto, or resolve outputs (checked over "
+                          "the shot they name)")
     chk.add_argument("--shot", metavar="SHOT.usda",
                      help="each STAGE is a resolve output: check it sublayered over this shot (time metadata, "
-                          "points and extent on every frame)")
+                          "points and extent on every frame); default: the shot a resolve output names")
     chk.add_argument("--strict", action="store_true", help="exit non-zero on warnings too")
     chk.add_argument("--json", action="store_true", help="print the findings as one JSON document")
     chk.add_argument("--usdhair-only", action="store_true", help="skip the stock USD validators")
     sub.add_parser("plugin-path", help="print the folder to put on PXR_PLUGINPATH_NAME for usdview and DCCs")
     return parser
+
+
+def _finite(text):
+    """float(text), refusing nan and inf (ValueError)."""
+    value = float(text)
+    if not math.isfinite(value):
+        raise ValueError(text)
+    return value
+
+
+def _motion_options(parser):
+    # Parsed in motion.Motion, not by argparse, so that every bad value is a one-line error.
+    parser.add_argument("--shutter", metavar="OPEN,CLOSE",
+                        help="motion blur: for every frame f also write samples from f+OPEN to f+CLOSE (frames, "
+                             "-1 < OPEN <= 0 <= CLOSE < 1); write it with '=' (--shutter=-0.25,0.25): a value "
+                             "starting with '-' after a space is read as an option (see docs/howto/motion-blur.md)")
+    parser.add_argument("--motion-samples", metavar="N",
+                        help="with --shutter: N samples evenly spaced from f+OPEN to f+CLOSE (default 2)")
+    parser.add_argument("--velocities", action="store_true",
+                        help="also write velocities (stage units per second) at every written sample")
+
+
+def _motion(args):
+    """(shutter, motion_samples, velocities) of resolve/plan's options, checked (motion.Motion.of)."""
+    from .motion import SHUTTER_FORM, Motion
+
+    settings = Motion.of(_parsed("--shutter", args.shutter, _shutter, f"two numbers OPEN,CLOSE; write {SHUTTER_FORM}"),
+                         _parsed("--motion-samples", args.motion_samples, int, "a whole number (e.g. --motion-samples 3)"),
+                         args.velocities)
+    return {"shutter": settings.shutter, "motion_samples": settings.samples, "velocities": settings.velocities}
 
 
 def _parsed(flag, text, parse, what):
@@ -215,16 +268,32 @@ def _stitch(args):
 def _plan(args):
     from .farm import plan, shell_lines
 
-    planned = plan(args.stage, args.output, args.chunk_size, prims=args.prim,
-                   frames=_parsed("--frames", args.frames, _frames, "a frame range START-END (e.g. 1-48)"))
+    planned = plan(args.stage, args.output, _parsed("--chunk-size", args.chunk_size, int, "a whole number of frames"),
+                   prims=args.prim,
+                   frames=_parsed("--frames", args.frames, _frames, "a frame range START-END (e.g. 1-48)"),
+                   **_motion(args))
     print(json.dumps(planned, indent=1) if args.format == "json" else "\n".join(shell_lines(planned)))
     return 0
+
+
+COMPILED_NOTE = 0.05  # seconds of compiling below which resolve does not mention it
+
+
+def _timing(report):
+    """Where a single-layer resolve's time went: the setup, the frames and, apart, numba's compiling
+    (once after an install; it would otherwise read as a slow frame)."""
+    line = f"time: setup {report.setup:.1f} s, then {report.per_frame:.2f} s/frame"
+    if report.compiling > COMPILED_NOTE:
+        line += (f"; compiling the kernels took {report.compiling:.1f} s more (once after an install: later runs "
+                 "load them from the cache)")
+    return line
 
 
 def _resolve(args):
     from .resolver import resolve
 
     frames = _parsed("--frames", args.frames, _frames, "a frame range START-END (e.g. 1-48, or --frames=-5-10)")
+    motion = _motion(args)
     stage = args.stage
     if stage is None:
         from . import sample
@@ -238,12 +307,17 @@ def _resolve(args):
     if args.chunk_size is not None:
         from .farm import resolve_chunked
 
-        report = resolve_chunked(stage, output, args.chunk_size, frames=frames, prims=args.prim,
-                                 workers=args.workers, scheduler=args.scheduler, progress=not args.quiet,
-                                 debug_primvars=args.debug_primvars, layer_onto=args.layer_onto, stats=args.stats)
+        report = resolve_chunked(stage, output, _parsed("--chunk-size", args.chunk_size, int, "a whole number of frames"),
+                                 frames=frames, prims=args.prim,
+                                 workers=_parsed("--workers", args.workers, int, "a whole number of processes"),
+                                 scheduler=args.scheduler, progress=not args.quiet,
+                                 debug_primvars=args.debug_primvars, layer_onto=args.layer_onto, stats=args.stats,
+                                 **motion)
     else:
         report = resolve(stage, output, frames=frames, prims=args.prim, progress=not args.quiet,
-                         debug_primvars=args.debug_primvars, layer_onto=args.layer_onto, stats=args.stats)
+                         debug_primvars=args.debug_primvars, layer_onto=args.layer_onto, stats=args.stats, **motion)
+    for line in report.warnings:  # even with --quiet, as the collision warnings
+        print(f"usdhair: warning: {line}", file=sys.stderr)
     unresolved = [c for c in report.collisions if c["after"]]
     for c in unresolved:  # a warning even with --quiet: the result still penetrates there
         why = (f"{c['unresolved']} of them roots inside the collider, which never move"
@@ -256,13 +330,15 @@ def _resolve(args):
             after = sum(c["after"] for c in report.collisions)
             print(f"collisions: {before:,} colliding render CVs before resolution, {after:,} after, summed over "
                   f"{len(report.frames)} frames ({len(unresolved)} frame(s) with unresolved CVs)")
-        per_frame = report.seconds / len(report.frames)
+        subframes = (f" in {report.samples} samples" if report.samples != len(report.frames) else "")
         print(f"wrote {report.output}: {len(report.prims)} prim(s), {report.points_per_frame:,} points x "
-              f"{len(report.frames)} frames ({report.frames[0]}-{report.frames[-1]}), {per_frame:.2f} s/frame")
-        if args.chunk_size is not None:
+              f"{len(report.frames)} frames ({report.frames[0]}-{report.frames[-1]}){subframes}")
+        if args.chunk_size is None:
+            print(f"  {_timing(report)}")
+        else:
             setup = sorted(c["setup"] for c in report.chunks)[len(report.chunks) // 2]
-            print(f"  as a value-clip set of {len(report.chunks)} chunk(s) in {report.folder} "
-                  f"(median setup {setup:.1f} s per chunk)"
+            print(f"  {report.seconds:.1f} s in all, as a value-clip set of {len(report.chunks)} chunk(s) in "
+                  f"{report.folder} (median setup {setup:.1f} s per chunk)"
                   + (f"; removed {len(report.swept)} temp file(s) of killed workers" if report.swept else ""))
         if report.layered is not None:
             print(f"wrote {report.layered}: the hair layered onto {args.layer_onto}")
@@ -288,7 +364,7 @@ def _preview(args):
         if not frames:
             raise UsdHairError(f"--frames {start:g}-{end:g}: no whole frame in that range")
     else:
-        frames = [_parsed("--frame", args.frame, float, "a number")]
+        frames = [_parsed("--frame", args.frame, _finite, "a number")]
     images = sequence(args.stage, args.output, frames, output_layer=args.output_layer, camera=args.camera,
                       size=parse_size(args.size), color_by=args.color_by, compare=args.compare,
                       show_guides=args.show_guides, contact_sheet=args.contact_sheet, progress=not args.quiet)
@@ -302,13 +378,35 @@ def _preview(args):
     return 0
 
 
+def _warmup(args):
+    import time
+
+    from .warmup import warm
+
+    began = time.perf_counter()
+    report = warm(None if args.quiet else lambda line: print(f"warmup: {line}", file=sys.stderr))
+    if not args.quiet:
+        print(f"compiled {len(report['compiled'])} kernel(s), {len(report['loaded'])} were cached already, "
+              f"{time.perf_counter() - began:.1f} s; cache: {', '.join(report['cache']) or 'none'}")
+    return 0
+
+
 def _check(args):
     from . import validation
 
     findings, failed = [], []
     for path in args.stages:
+        shot = args.shot
+        if shot is None and (named := validation.output_shot(path)) is not None:
+            if not named:  # the layer of overs alone has no stage metadata to check: say what to do instead
+                failed.append({"stage": path, "message": "a usdhair output layer, not a stage: check it over its "
+                               "shot with --shot SHOT.usda (or check the root layer resolve --layer-onto wrote)"})
+                continue
+            print(f"usdhair check: {path} is a usdhair resolve output: checking it over the shot it names, {named} "
+                  "(--shot SHOT.usda picks another)", file=sys.stderr)
+            shot = named
         try:
-            stage = validation.open_for_check(path, args.shot)
+            stage = validation.open_for_check(path, shot)
         except UsdHairError as exc:
             failed.append({"stage": path, "message": str(exc)})
             continue
@@ -349,9 +447,17 @@ def main(argv=None):
             return _stitch(args)
         if args.command == "plan":
             return _plan(args)
+        if args.command == "warmup":
+            return _warmup(args)
         return _resolve(args)
     except UsdHairError as exc:
         print(f"usdhair: error: {exc}", file=sys.stderr)
+        return 1
+    except Exception as exc:  # an OS or USD error outside the file operations that name their file
+        said = paths.one_line(exc)
+        if said is None:
+            raise
+        print(f"usdhair: error: {said}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("usdhair: interrupted; the previous output is untouched", file=sys.stderr)

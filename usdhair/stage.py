@@ -135,6 +135,8 @@ def render_prims(stage, paths=()):
         prims = []
         for p in dict.fromkeys(paths):  # a prim named twice is resolved once
             prim = stage.GetPrimAtPath(p) if Sdf.Path.IsValidPathString(p) else None
+            if not p:
+                raise UsdHairError("--prim '': an empty prim path; give one like /World/Groom/Hair")
             if not prim:
                 raise UsdHairError(f"{p}: no such prim on the stage")
             if not prim.HasAPI(tokens.INTERPOLATION_API):
@@ -161,8 +163,11 @@ def read_counts(prim):
     counts = attr.Get(Usd.TimeCode.Default())
     if counts is None and attr.GetNumTimeSamples():
         counts = attr.Get(Usd.TimeCode.EarliestTime())
-    if counts is None or len(counts) == 0:
+    if counts is None:
         raise UsdHairError(f"{_where(prim, 'curveVertexCounts')}: not authored; a curves prim needs its CV counts")
+    if len(counts) == 0:
+        raise UsdHairError(f"{_where(prim, 'curveVertexCounts')}: empty (no curves: zero hairs); give the prim "
+                           "its curves or leave it out (--prim)")
     counts = np.asarray(counts, dtype=np.int64)
     if (counts < 2).any():
         raise UsdHairError(f"{_where(prim, 'curveVertexCounts')}: curve {int(np.argmax(counts < 2))} has fewer than 2 CVs")
@@ -356,6 +361,30 @@ def read_scalp(render, to_prim, time):
         else:
             raise UsdHairError(f"{where}.primvars:st: {len(uv)} values with {interp} interpolation do not fit the mesh")
     return vertices, triangles, tri_uv
+
+
+def animated_scalp(render):
+    """render's hair:scalp Mesh prim when its points are time-sampled (more than one sample: a deforming
+    skin the roots stay on), else None."""
+    found = _mesh_target(render, tokens.SCALP)
+    if found is None or found[0].GetPointsAttr().GetNumTimeSamples() < 2:
+        return None
+    return found[0].GetPrim()
+
+
+def scalp_points(scalp, to_prim, time, n_vertices):
+    """The scalp Mesh prim's points at `time` in to_prim's space, (V, 3) float64, checked: the rest
+    count, finite."""
+    value = UsdGeom.Mesh(scalp).GetPointsAttr().Get(time)
+    points = np.asarray(value if value is not None else [], dtype=np.float64).reshape(-1, 3)
+    label = f"frame {time.GetValue():g}"
+    if len(points) != n_vertices:
+        raise UsdHairError(f"{_where(scalp, 'points')}: {len(points)} points at {label} but {n_vertices} at rest; "
+                           "the skin's topology must not change over the shot")
+    bad = ~np.isfinite(points).all(axis=1)
+    if bad.any():
+        raise UsdHairError(f"{_where(scalp, 'points')}: point {int(np.argmax(bad))} is not finite (NaN or inf) at {label}")
+    return apply_transform(points, local_to(scalp, to_prim, time))
 
 
 def frame_range(stage, guides, frames):
