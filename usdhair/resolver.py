@@ -11,14 +11,14 @@ import ctypes
 import functools
 import hashlib
 import json
+import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from pxr import Usd, UsdGeom
-from tqdm import tqdm
 
 from . import paths
 from . import stage as io
@@ -27,7 +27,9 @@ from .errors import UsdHairError
 from . import controls
 from . import maps
 from .colliders import Colliders
-from .kernels import binding, collision, connectivity, curves, debug, engine, interpolation, pull, weights
+from .motion import Motion, code
+from .kernels import (binding, collision, connectivity, curves, debug, engine, geometry, interpolation, pull, skin,
+                      temporal, weights)
 from .output import OutputLayer, write_layered_root
 
 
@@ -64,22 +66,14 @@ def binding_of(render, counts, rest, guide_roots, triangles, use_authored=True):
     -> (guides (H, 3) int32, weights (H, 3) float32, tri (H,) int64), slots in the order of the
     triangle's vertices (which hair:weights components follow).
     """
-    path = render.GetPath()
-    sizes = {UsdGeom.Tokens.uniform: len(counts)}
-    g = io.read_primvar(render, tokens.BINDING_GUIDES, sizes, np.int64) if use_authored else None
-    w = io.read_primvar(render, tokens.BINDING_WEIGHTS, sizes, np.float64) if use_authored else None
-    if g is None and w is None:
+    authored = authored_binding(render, counts, tokens.BINDING_GUIDES, tokens.BINDING_WEIGHTS, len(guide_roots),
+                                "guide") if use_authored else None
+    if authored is None:
         hair_guides, bary = binding.bind(np.asarray(rest[curves.offsets(counts)[:-1]], dtype=np.float64), guide_roots,
                                          triangles)
-    elif g is None or w is None:
-        missing = tokens.BINDING_WEIGHTS if w is None else tokens.BINDING_GUIDES
-        raise UsdHairError(f"{path}.{missing}: not authored; author both binding primvars or neither")
     else:
-        hair_guides, bary = g[0].reshape(-1, 3), w[0].reshape(-1, 3)
-        if hair_guides.min() < 0 or hair_guides.max() >= len(guide_roots):
-            raise UsdHairError(f"{path}.{tokens.BINDING_GUIDES}: guide index out of range [0, {len(guide_roots)})")
-        if (bary < 0).any() or not np.allclose(bary.sum(axis=1), 1.0, atol=1e-4):
-            raise UsdHairError(f"{path}.{tokens.BINDING_WEIGHTS}: weights must be non-negative and sum to 1")
+        hair_guides, bary = authored
+    path = render.GetPath()
     tri, order = binding.triangle_of(hair_guides, triangles)
     if (tri < 0).any():
         raise UsdHairError(f"{path}.{tokens.BINDING_GUIDES}: hair {int(np.argmax(tri < 0))} is bound to guides that "
@@ -87,6 +81,51 @@ def binding_of(render, counts, rest, guide_roots, triangles, use_authored=True):
     rows = np.arange(len(tri))[:, None]
     return (np.asarray(hair_guides)[rows, order].astype(np.int32), np.asarray(bary)[rows, order].astype(np.float32),
             tri)
+
+
+def authored_binding(render, counts, index_name, weights_name, targets, what):
+    """A binding authored as a pair of uniform primvars (three indices and three weights per hair), checked:
+    -> (index (H, 3) int64, weights (H, 3) float64), or None when neither is authored. targets: how many
+    there are to index (`what`s)."""
+    path = render.GetPath()
+    sizes = {UsdGeom.Tokens.uniform: len(counts)}
+    i = io.read_primvar(render, index_name, sizes, np.int64)
+    w = io.read_primvar(render, weights_name, sizes, np.float64)
+    if i is None and w is None:
+        return None
+    if i is None or w is None:
+        missing = weights_name if w is None else index_name
+        raise UsdHairError(f"{path}.{missing}: not authored; author both {index_name} and {weights_name} or neither")
+    index, weights = i[0].reshape(-1, 3), w[0].reshape(-1, 3)
+    if index.min() < 0 or index.max() >= targets:
+        raise UsdHairError(f"{path}.{index_name}: {what} index out of range [0, {targets})")
+    if (weights < 0).any() or not np.allclose(weights.sum(axis=1), 1.0, atol=1e-4):
+        raise UsdHairError(f"{path}.{weights_name}: weights must be non-negative and sum to 1")
+    return index, weights
+
+
+def scalp_binding_of(render, counts, roots, vertices, triangles, use_authored=True):
+    """Each render root's point of the (animated) scalp: the authored primvars:hair:binding:scalp*
+    (checked, unless use_authored is False), else bound here from the rest roots (kernels.skin.bind).
+
+    roots (H, 3) the rest roots, vertices (V, 3) and triangles (T, 3) the scalp at rest
+    -> (corners (H, 3) int32 scalp vertex indices, bary (H, 3) float32)."""
+    authored = authored_binding(render, counts, tokens.BINDING_SCALP_VERTICES, tokens.BINDING_SCALP_WEIGHTS,
+                                len(vertices), "scalp vertex") if use_authored else None
+    if authored is None:
+        return skin.bind(roots, vertices, triangles)
+    return authored[0].astype(np.int32), authored[1].astype(np.float32)
+
+
+def skin_of(render, counts, roots, guide_roots, transfer, bary):
+    """(the animated hair:scalp prim, its kernels.skin.Skin), or (None, None) when the scalp is not animated."""
+    scalp = io.animated_scalp(render)
+    if scalp is None:
+        return None, None
+    vertices, triangles, _ = io.read_scalp(render, render, io.guides_rest_time(scalp))
+    corners, scalp_bary = scalp_binding_of(render, counts, roots, vertices, triangles)
+    return scalp, skin.Skin(vertices, triangles, corners, scalp_bary, roots, guide_roots,
+                            transfer.rest_frames.frames[:, 0], transfer.hair_guides, bary)
 
 
 def release_freed_memory():
@@ -121,6 +160,7 @@ class PrimResolver:
                                                    self.triangles, hair_guides)
         roots = rest[curves.offsets(self.counts)[:-1]].astype(np.float64)
         del rest  # the groom: only its roots from here on
+        self.scalp, self.skin = skin_of(render, self.counts, roots, guide_roots, t, bary)
         self._tri, self._bary_hair = tri.astype(np.int32), bary  # per hair; per CV on demand (tri_cv, bary)
         dominant = np.repeat(weights.dominant_slot(bary), self.counts)
         ids, per_hair = self._clump_ids()
@@ -158,7 +198,7 @@ class PrimResolver:
             bary_cv = weights.per_cv(bary, self.counts)
             if mask_hair is not None:
                 mask = weights.per_cv(mask_hair, self.counts)
-        self.engine = e = engine.Engine(t, bary_cv, dominant, self.triangles, self.tri_cv, mask, multipliers,
+        self.engine = e = engine.Engine(t, bary_cv, dominant, self.triangles, self._tri, mask, multipliers,
                                         self.blend, manual_grid, folded=folded)
         del bary_cv, dominant, mask, mask_hair, multipliers
         if not self.manual_animated and not self.breaks.authored:
@@ -234,20 +274,40 @@ class PrimResolver:
 
     def guide_points(self, frame):
         """(Pg, 3) the guides at `frame`, in the render prim's space, pulled toward their clump curves."""
+        return self._guides_at(frame)[0]
+
+    def _guides_at(self, frame):
+        """(pulled (Pg, 3), unpulled (Pg, 3) or None without a pull): the guides at `frame` in the render
+        prim's space; the engine carries the frames along the unpulled ones."""
         t = Usd.TimeCode(frame)
         points = io.read_points(self.guides, t, self.guide_counts)
         points = io.apply_transform(points, io.local_to(self.guides, self.render, t))
-        return pull.pull(points, *self.pull) if self.pull is not None else points
+        return (pull.pull(points, *self.pull), points) if self.pull is not None else (points, None)
 
     def points(self, frame, out=None):
         """(N, 3) float32 render CV positions at `frame` (into out (N, 3) float32 when given); after
         it, `extent` holds their bounds (2, 3), `weights` the pipeline's (3, N) weights when collision
         or debug needs them (overwritten next frame), `collisions` this frame's collision stats (None
-        without colliders) and `collision_weight` (N,) the collision blend."""
+        without colliders) and `collision_weight` (N,) the collision blend. With an animated hair:scalp
+        the guides' root frames come from the skin and the render roots are put on it (kernels.skin),
+        before the collision pass."""
         e = self.engine
         keep = self.colliders.active or self.debug is not None
-        points = e.evaluate(self.guide_points(frame), *self._controls(frame), out=out, keep_weights=keep)
+        pulled, unpulled = self._guides_at(frame)
+        guide_frames = None
+        if self.skin is not None:  # the skin this frame: the guides' root frames, the render roots
+            scalp = io.scalp_points(self.scalp, self.render, Usd.TimeCode(frame), self.skin.n_vertices)
+            normals = skin.vertex_normals(scalp, self.skin.triangles)
+            raw = pulled if unpulled is None else unpulled
+            i = self.transfer.guide_roots_index
+            guide_frames = self.skin.guide_frames(scalp, normals, geometry.normalize(raw[i + 1] - raw[i]))
+        points = e.evaluate(pulled, *self._controls(frame), out=out, keep_weights=keep, frame_points=unpulled,
+                            root_frames=guide_frames)
         self.weights, self.extent = (e.weights if keep else None), e.extent
+        if self.skin is not None:
+            self.skin.attach(points, self.counts, self.transfer.render_u, scalp, normals, guide_frames)
+            if not self.colliders.active:  # (else after the collision pass)
+                self.extent = engine.bounds(points)
         self.collisions, self.collision_weight = None, None
         if self.colliders.active:
             points = self._collide(frame, e.table, points)
@@ -304,6 +364,36 @@ class Report:
     seconds: float
     collisions: list  # per frame and prim with colliders: {"frame", "prim", "before", "after", "unresolved", ...}
     layered: Path | None = None  # the --layer-onto root layer, when asked for
+    samples: int = 0  # time samples written per prim (the frames, or with a shutter the frames' subframe samples)
+    warnings: list = field(default_factory=list)  # one line each, e.g. shutter times outside the guides' samples
+    setup: float = 0.0      # seconds before the first frame (stage open, binding, rest precompute), compiling excluded
+    compiling: float = 0.0  # seconds numba spent compiling kernels in this run (0 when all came from its cache)
+
+    @property
+    def per_frame(self):
+        """Seconds a frame, without the setup and the compiling."""
+        return max(self.seconds - self.setup - self.compiling, 0.0) / max(len(self.frames), 1)
+
+
+class CompileTimer:
+    """Seconds numba spends compiling kernels while installed (numba's "numba:compile" event, which
+    fires only when a kernel is compiled, not when it is loaded from the cache)."""
+
+    def __init__(self):
+        from numba.core import event
+
+        self._event, self._listener = event, event.TimingListener()
+
+    @property
+    def seconds(self):
+        return self._listener.duration if self._listener.done else 0.0
+
+    def __enter__(self):
+        self._event.register("numba:compile", self._listener)
+        return self
+
+    def __exit__(self, *exc):
+        self._event.unregister("numba:compile", self._listener)
 
 
 class Progress:
@@ -318,6 +408,8 @@ class Progress:
         self.total, self.label = max(int(total), 1), label
         self.stream = sys.stderr if stream is None else stream
         tty = enabled and hasattr(self.stream, "isatty") and self.stream.isatty()
+        if tty:
+            from tqdm import tqdm  # here: a log or a pipe never draws a bar
         self.bar = tqdm(total=total, desc=label, unit="frame", file=self.stream, leave=True,
                         dynamic_ncols=True) if tty else None
         self.plain = enabled and not tty
@@ -360,7 +452,7 @@ def layered_root_path(output, shot_path):
 
 
 def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_primvars=False, layer_onto=None,
-            stats=None, prepared=None):
+            stats=None, prepared=None, shutter=None, motion_samples=None, velocities=False):
     """Resolve render hairs and write the output layer.
 
     stage_path: the shot; output: the layer to write (.usdc by default); frames: (start, end)
@@ -373,9 +465,20 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
     write the per-frame collision counts as JSON to this file; prepared: (stage,
     [PrimResolver]) of stage_path's prims from an earlier call, to skip the setup (frames
     depend on nothing else; usdhair.farm's workers keep it between chunks).
+    shutter: (open, close) in frames relative to each frame: also write N = motion_samples
+    (default 2) samples evenly spread from f+open to f+close; velocities: also write
+    `velocities` at every written sample (usdhair.motion: the times and the step).
     Every path written is checked (paths.plan_outputs) before any frame is computed.
     Returns a Report. Raises UsdHairError on bad input; the output path is then untouched.
     """
+    motion = Motion.of(shutter, motion_samples, velocities)  # a bad setting is refused before anything is read
+    with CompileTimer() as compiling:
+        return _resolve(stage_path, output, frames, prims, progress, debug_primvars, layer_onto, stats, prepared,
+                        motion, compiling)
+
+
+def _resolve(stage_path, output, frames, prims, progress, debug_primvars, layer_onto, stats, prepared, motion,
+             compiling):
     began = time.perf_counter()
     stage = io.open_stage(stage_path) if prepared is None else prepared[0]
     shot = io.open_stage(layer_onto) if layer_onto is not None else None
@@ -391,22 +494,75 @@ def resolve(stage_path, output, frames=None, prims=(), progress=False, debug_pri
     if debug_primvars:
         for r in resolvers:
             r.enable_debug()
-    collisions = []
-    with OutputLayer(output, stage, frame_list, [r.path for r in resolvers], identity(stage, resolvers)) as out, \
+    warnings = held_beyond(resolvers, motion.span(frame_list))
+    step = motion.step if motion.velocities else None
+    per_second = motion.per_second(stage.GetTimeCodesPerSecond()) if step is not None else None
+    kept = {r.path: {} for r in resolvers}  # with velocities: time -> sample, while a velocity needs its points
+    collisions, n_written = [], 0
+    setup, setup_compiling = time.perf_counter() - began, compiling.seconds
+    with OutputLayer(output, stage, frame_list, [r.path for r in resolvers], identity(stage, resolvers),
+                     motion) as out, \
             Progress(len(frame_list), f"resolving {len(resolvers)} prim(s)", progress) as bar:
-        for i, frame in enumerate(frame_list):
+        for t, shown in motion.schedule(frame_list):
+            at = code(t)
+            n_written += shown
             for r in resolvers:  # the points are computed straight into a new Vt array's storage
-                out.write(r.path, frame, r.points(frame, out.points_buffer(r.engine.N)), r.pad, r.extent)
-                if r.collisions is not None:
-                    collisions.append(r.collisions)
-                if debug_primvars:
-                    out.write_debug(r.path, frame, r.debug["clump_id"], r.debug["blend"], r.collision_weight)
+                buffer = out.points_buffer(r.engine.N) if shown else np.empty((r.engine.N, 3), np.float32)
+                sample = (at, r.points(at, buffer), None, None, None)
+                if shown:
+                    sample = (at, sample[1], r.extent.copy(), r.debug["blend"] if debug_primvars else None,
+                              r.collision_weight)
+                    if r.collisions is not None:
+                        collisions.append(r.collisions)
+                if step is None:
+                    _write(out, r, sample)
+                    continue
+                keep = kept[r.path]
+                keep[t] = sample
+                if motion.is_written(t - step, frame_list):  # its velocity: the points step before it are kept
+                    v = out.points_buffer(r.engine.N)
+                    temporal.central_difference(sample[1], keep[t - 2 * step][1], per_second, v)
+                    out.write_velocities(r.path, code(t - step), v)
+                for x in [x for x in keep if x + 2 * step <= t]:  # no velocity needs it any more
+                    _write(out, r, keep.pop(x))
             out.save()
-            bar.update(i + 1)
+            bar.update(min(len(frame_list), max(0, math.floor(t - motion.offsets[-1]) - frame_list[0] + 1)))
+        for r in resolvers:
+            for x in sorted(kept[r.path]):
+                _write(out, r, kept[r.path].pop(x))
     if shot is not None:
         write_layered_root(layered, out.path, shot)
     if stats is not None:
         paths.write_text(stats, json.dumps({"output": str(out.path), "frames": frame_list, "collisions": collisions},
                                            indent=1) + "\n", "--stats file")
     return Report(out.path, [str(r.path) for r in resolvers], frame_list,
-                  sum(int(r.counts.sum()) for r in resolvers), time.perf_counter() - began, collisions, layered)
+                  sum(int(r.counts.sum()) for r in resolvers), time.perf_counter() - began, collisions, layered,
+                  n_written, warnings, setup - setup_compiling, compiling.seconds)
+
+
+def _write(out, r, sample):
+    """One computed sample (time, points, extent, debug blend, collision weight) into the output; an
+    evaluation only velocities needed (extent None) is not written."""
+    at, points, extent, blend, collision_weight = sample
+    if extent is None:
+        return
+    out.write(r.path, at, points, r.pad, extent)
+    if blend is not None:
+        out.write_debug(r.path, at, r.debug["clump_id"], blend, collision_weight)
+
+
+def held_beyond(resolvers, times):
+    """Warnings for the (earliest, latest) exact times computed that lie outside a prim's guide animation,
+    where USD holds the guides still."""
+    found = []
+    for r in resolvers:
+        samples = io.points_sample_range(r.guides)
+        if samples is None:
+            continue
+        out = [t for t in (times[0], times[-1]) if not samples[0] <= t <= samples[1]]
+        if out:
+            found.append(f"{r.guides.GetPath()}.points: time(s) {', '.join(f'{float(t):g}' for t in out)} of the "
+                         f"shutter or its velocities lie outside the guides' time samples {samples[0]:g}-"
+                         f"{samples[1]:g}; USD holds the guides still there, so the blur flattens at that end "
+                         "(give the simulation a frame of handles)")
+    return found

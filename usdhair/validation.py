@@ -7,7 +7,7 @@ reuses the resolver's own readers (``stage``, ``controls``, ``colliders``), so a
 says what the resolver would fail on, naming the prim and property.
 
 ``check(stage)`` runs them together with the stock USD validators and returns
-``Finding``s; ``usdhair check`` is its front end (see docs/validation.md).
+``Finding``s; ``usdhair check`` is its front end (see docs/reference/validation.md).
 """
 
 from __future__ import annotations
@@ -16,13 +16,14 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from pxr import Sdf, Usd, UsdGeom, UsdValidation
+from pxr import Sdf, Tf, Usd, UsdGeom, UsdValidation
 
 from . import colliders as colliders_
 from . import controls
 from . import stage as io
 from . import tokens
 from .errors import UsdHairError
+from .motion import Motion, code
 
 KEYWORD = tokens.VALIDATION_KEYWORD
 OUTPUT_DOC_PREFIX = "usdhair resolve of "  # output.OutputLayer's layer documentation
@@ -130,7 +131,8 @@ def primvar_lengths(prim, time_range=None):
     if _is_render(prim):
         checks += [(tokens.CLUMP_BLEND, sizes, np.float64)]
         uniform = {UsdGeom.Tokens.uniform: len(counts)}
-        checks += [(tokens.BINDING_GUIDES, uniform, np.int64), (tokens.BINDING_WEIGHTS, uniform, np.float64)]
+        checks += [(tokens.BINDING_GUIDES, uniform, np.int64), (tokens.BINDING_WEIGHTS, uniform, np.float64),
+                   (tokens.BINDING_SCALP_VERTICES, uniform, np.int64), (tokens.BINDING_SCALP_WEIGHTS, uniform, np.float64)]
     for name, expected, dtype in checks:
         try:
             found = io.read_primvar(prim, name, expected, dtype)
@@ -292,7 +294,8 @@ def resolved_output(stage, time_range=None):
         if stage.HasAuthoredTimeCodeRange() and (start < stage.GetStartTimeCode() or end > stage.GetEndTimeCode()):
             err(f"frames {start:g}-{end:g} reach outside the shot's {stage.GetStartTimeCode():g}-"
                 f"{stage.GetEndTimeCode():g}", kind=_Warn)
-        frames = set(range(int(np.ceil(start)), int(np.floor(end)) + 1))
+        motion = Motion.from_layer(layer)
+        frames = {code(t) for t in motion.times(range(int(np.ceil(start)), int(np.floor(end)) + 1))}
         stitched = layer.documentation.startswith(STITCH_DOC_PREFIX)
         specs = Sdf.Layer.FindOrOpenRelativeToLayer(layer, layer.subLayerPaths[0]) if stitched else layer
         overs = []
@@ -317,12 +320,66 @@ def resolved_output(stage, time_range=None):
             if no_extent:
                 err(f"{extent_path}: no extent at frame(s) {', '.join(f'{f:g}' for f in no_extent[:5])}"
                     f"{' ...' if len(no_extent) > 5 else ''}; every points sample needs its extent", prim_path)
+            velocities_path = prim_path.AppendProperty("velocities")
+            if motion.velocities or specs.GetAttributeAtPath(velocities_path) is not None:
+                _check_velocities(stage, layer, points_path, velocities_path, sorted(p_times), stitched, err)
             prim = stage.GetPrimAtPath(prim_path)
             if layer == stage.GetRootLayer():
                 continue  # checked alone: nothing to compose onto (use --shot or the layered root)
             if not prim or not prim.IsA(UsdGeom.BasisCurves):
                 err(f"{prim_path}: the output's over composes onto no BasisCurves in the shot", prim_path)
+        _check_cameras(stage, motion, err)
     return errors
+
+
+def _check_velocities(stage, layer, points_path, velocities_path, times, stitched, err):
+    """velocities at every points sample, one per point, finite."""
+    attrs = {p: stage.GetAttributeAtPath(p) for p in (points_path, velocities_path)} if stitched else {}
+    have = {p: set(attrs[p].GetTimeSamples() if attrs.get(p) else []) if stitched else
+            set(layer.ListTimeSamplesForPath(p)) for p in (points_path, velocities_path)}
+
+    def sample(path, t):
+        if t not in have[path]:
+            return None
+        return attrs[path].Get(t) if stitched else layer.QueryTimeSample(path, t)
+
+    prim_path = points_path.GetPrimPath()
+    for t in times:
+        v = sample(velocities_path, t)
+        if v is None:
+            err(f"{velocities_path}: no sample at time {t:g}; every points sample needs its velocities "
+                "(resolve again with --velocities)", prim_path)
+            return
+        p = sample(points_path, t)
+        if len(v) != len(p):
+            err(f"{velocities_path}: {len(v)} velocities at time {t:g} but {len(p)} points; one velocity per point "
+                "(resolve again)", prim_path)
+            return
+        if not np.isfinite(np.asarray(v)).all():
+            err(f"{velocities_path}: NaN or inf at time {t:g} (resolve again)", prim_path)
+            return
+
+
+def _check_cameras(stage, motion, err):
+    """A camera whose shutter (UsdGeomCamera shutter:open/close, frames) is wider than the samples written:
+    the renderer blurs the hair over times the output has no samples for."""
+    lo, hi = motion.shutter or (0.0, 0.0)
+    for prim in stage.Traverse():
+        if not prim.IsA(UsdGeom.Camera):
+            continue
+        camera = UsdGeom.Camera(prim)
+        opens, closes = camera.GetShutterOpenAttr().Get() or 0.0, camera.GetShutterCloseAttr().Get() or 0.0
+        if opens >= lo and closes <= hi:
+            continue
+        written = f"--shutter={lo:g},{hi:g}" if motion.shutter else "no --shutter (samples at whole frames only)"
+        fix = f"resolve again with --shutter={min(opens, lo):g},{max(closes, hi):g}"
+        if motion.velocities:
+            err(f"{prim.GetPath()}: shutter {opens:g} to {closes:g} is wider than the hair's samples "
+                f"({written}); a renderer that blurs from velocities extrapolates the rest, one that blurs "
+                f"from samples does not ({fix})", prim.GetPath(), kind=UsdValidation.ValidationErrorType.Info)
+        else:
+            err(f"{prim.GetPath()}: shutter {opens:g} to {closes:g} is wider than the hair's samples ({written}): "
+                f"the hair is not blurred over the rest ({fix}, or add --velocities)", prim.GetPath(), kind=_Warn)
 
 
 # ---- registration --------------------------------------------------------------------------------
@@ -450,6 +507,20 @@ def check(stage, label=None, stock=True):
     findings = [_finding(e, label) for e in context.Validate(stage) if not e.HasNoError()]
     order = {"error": 0, "warning": 1, "info": 2}
     return sorted(findings, key=lambda f: (order[f.severity], f.path, f.validator))
+
+
+def output_shot(path):
+    """When `path` is a usdhair output layer (a resolve output, a stitched clip set): the shot a resolve
+    output names in its documentation when that file exists, else "" (a clip set names none); None for
+    any other file, or one that does not open as a layer (open_for_check then says why)."""
+    try:
+        layer = Sdf.Layer.FindOrOpen(str(Path(path).absolute()))
+    except Tf.ErrorException:
+        return None
+    if layer is None or not layer.documentation.startswith((OUTPUT_DOC_PREFIX, STITCH_DOC_PREFIX)):
+        return None
+    named = layer.documentation.removeprefix(OUTPUT_DOC_PREFIX)
+    return named if layer.documentation.startswith(OUTPUT_DOC_PREFIX) and Path(named).is_file() else ""
 
 
 def open_for_check(path, shot=None):
