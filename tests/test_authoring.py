@@ -244,8 +244,9 @@ def test_clump_blocks_stale_indices_of_an_indexed_clump_id(tmp_path):
 
 BAD_FLAGS = {
     "count zero": (["--count", "0"], "/World/Sim/Guides.hair:clumpCurves: --count 0"),
-    "count above guides": (["--count", "31"], "1 to 30"),
-    "a clump of its curve alone": (["--count", "30"], "gets no other guide"),
+    "count above guides": (["--count", "31"], "take 1 to 6 clump curves"),
+    "count whose clumps leave a curve alone": (["--count", "30"], "take 1 to 6 clump curves"),
+    "a clump of its curve alone": (["--curves", ",".join(map(str, range(30)))], "gets no other guide"),
     "count not a number": (["--count", "four"], "--count 'four'"),
     "curve out of range": (["--curves", "3,30"], "--curves index 30"),
     "negative curve": (["--curves=-1,2"], "--curves index -1"),
