@@ -343,3 +343,11 @@ def test_an_authored_binding_off_the_connectivity_is_a_clear_error(tmp_path):
     with pytest.raises(UsdHairError, match="form no connectivity triangle"):
         resolve(path, tmp_path / "out.usdc")
 
+
+
+def test_clump_count_at_the_stated_maximum_is_accepted(tmp_path, capsys):
+    path, _ = shot(tmp_path)
+    assert cli.main(["clump", str(path), "-o", str(tmp_path / "big.usda"), "--count", "31"]) == 1
+    most = int(capsys.readouterr().err.split("take 1 to ")[1].split()[0])
+    assert cli.main(["clump", str(path), "-o", str(tmp_path / "most.usda"), "--count", str(most)]) == 0
+    assert (tmp_path / "most.usda").exists()
