@@ -33,7 +33,7 @@ def test_prims_counts_and_cameras(built):
     for path in ("/Shot/Char/Body/Head/Face", "/Shot/Char/Body/Head/EarL", "/Shot/Char/Body/Head/EarR",
                  "/Shot/Char/Body/Head/Scalp", "/Shot/Char/Body/Neck", "/Shot/Char/Body/Shoulders"):
         assert stage.GetPrimAtPath(path).IsA(UsdGeom.Mesh), path
-    for cam in ("Front", "Back", "Shoulder", "Section"):
+    for cam in ("Front", "Back", "BackLow", "Shoulder", "Section"):
         assert stage.GetPrimAtPath(f"/Shot/Cams/{cam}").IsA(UsdGeom.Camera)
     hair = stage.GetPrimAtPath("/Shot/Char/Body/Head/Hair")
     counts = UsdGeom.BasisCurves(hair).GetCurveVertexCountsAttr().Get()
@@ -106,3 +106,46 @@ def test_whip_spreads_guides_past_the_break_distances(built):
 
     rest, whip, settled = parted(seq[0]), max(parted(seq[i]) for i in range(10, 20)), parted(seq[-1])
     assert whip > 0.18 and rest < 0.06 and settled < 0.06 and whip > 3 * rest
+
+
+def _angle(a, b):
+    return float(np.degrees(np.arccos(np.clip((a * b).sum(), -1.0, 1.0))))
+
+
+def test_a_parting_on_top_and_no_gap_down_the_back():
+    """The comb steps across x = PART_X on top of the head (the parting) but not at the back, where
+    the hair on either side of that line falls the same way (a step there opens a gap down the back)."""
+    def pair(x, y, z):
+        d = np.array([[x - 0.03, y, z], [x + 0.03, y, z]])
+        return ch.comb(d / np.linalg.norm(d, axis=1, keepdims=True))
+
+    top = np.array([[0.2, 0.9, 0.3], [0.35, 0.9, 0.3]])
+    top /= np.linalg.norm(top, axis=1, keepdims=True)
+    assert (ch.head_surface(top)[:, 0] - ch.PART_X).prod() < 0  # either side of the parting
+    c = ch.comb(top)
+    assert _angle(c[0], c[1]) > 60.0
+    x = ch.PART_X / ch.HEAD_RADII[0]
+    for y, z in ((0.0, -1.0), (-0.4, -0.9), (0.4, -0.9)):
+        c = pair(x, y, z)
+        assert _angle(c[0], c[1]) < 8.0, (y, z)
+
+
+def test_hair_drapes_over_the_shoulders_not_out_along_them():
+    """Hair that reaches the shoulders slides off them forward or backward: almost no hair runs out
+    sideways along their top, beyond the head's sides (the strands that stuck out at the ears)."""
+    d = ch.root_dirs(6000)
+    hair = ch.walk(d, ch.HAIR_LENGTH * (0.8 + 0.2 * ch._smooth_step(-d[:, 2] / 0.4)), 24)
+    low = hair[..., 1] < ch.SHOULDERS[1] + ch.SHOULDERS[0] + 1.0
+    assert (low & (np.abs(hair[..., 0]) > 11.0)).any(axis=1).mean() < 0.002
+    assert np.abs(hair[..., 0]).max() < 16.0
+
+
+def test_strands_are_thin_and_taper(built):
+    """Widths per CV (a constant width is misread by Blender 5.0's USD importer): thin, thinner at
+    the tip than at the root, varying from strand to strand."""
+    _, stage = built
+    hair = UsdGeom.BasisCurves(stage.GetPrimAtPath("/Shot/Char/Body/Head/Hair"))
+    w = np.asarray(hair.GetWidthsAttr().Get()).reshape(-1, ch.HAIR_CVS)
+    assert hair.GetWidthsInterpolation() == UsdGeom.Tokens.vertex and len(w) == 1500
+    assert w.max() < 0.02 and (w[:, -1] < 0.7 * w[:, 0]).all()
+    assert w[:, 0].std() > 0.05 * w[:, 0].mean()

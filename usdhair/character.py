@@ -17,7 +17,8 @@ whip whose follow-through spreads the guides apart, for Figure 1 of the talk (do
   pushed clear of the head, neck and shoulders on every frame by smooth pushes (`animate`);
 - controls: CLUMPS art-directed clumps (clump ids, a clump curve each, clumpValue, falloff),
   break distances BREAK_DISTANCE, hair:colliders -> /Shot/Char/Body/Shoulders;
-- cameras /Shot/Cams/Front, /Shot/Cams/Back, /Shot/Cams/Shoulder (close on the shoulder where
+- cameras /Shot/Cams/Front (three-quarter front), /Shot/Cams/Back, /Shot/Cams/BackLow (the hair's
+  hanging ends from behind), /Shot/Cams/Shoulder (close on the shoulder where
   interpolated hairs cut in), /Shot/Cams/Section (a cross-section: its near clipping plane cuts
   the shoulder at x = SECTION_X);
 - shot_hair.usda: the shot with hair.usdc (the resolve output) layered on top.
@@ -40,9 +41,10 @@ FRAMES = (1, 48)
 HAIRS, HAIR_CVS = 50_000, 24
 GUIDES, GUIDE_CVS = 600, 24
 CLUMPS = 70
-CLUMP_VALUE, CLUMP_FALLOFF = 0.6, 1.2
+CLUMP_VALUE, CLUMP_FALLOFF = 0.85, 0.8
 BREAK_DISTANCE = (2.5, 3.8)      # cm: above the guides' spread at rest, below it in the whip
 HAIR_LENGTH = 34.0               # cm
+HAIR_WIDTH = (0.010, 0.005)      # cm, at the root and at the tip
 HEAD_RADII = np.array([7.6, 10.2, 9.4])   # skull ellipsoid half-axes (x, y, z), centred at the origin
 HEAD_PIVOT = np.array([0.0, -9.0, -1.5])  # the neck: the head turns about the vertical through here
 NECK = (4.6, -1.5, -6.0)         # radius, z of its axis, the height below which it pushes hair
@@ -147,7 +149,7 @@ def hairline(d):
     """(n,) True where hair grows: above a hairline at the forehead, over the ears, down to the nape."""
     phi = np.arctan2(d[:, 0], d[:, 2])  # 0 at the front
     h = 0.3 - 0.8 * ((1.0 - np.cos(phi)) / 2.0) ** 1.5
-    ear = np.exp(-((np.abs(d[:, 0]) - 0.98) ** 2) / 0.004 - (d[:, 1] + 0.05) ** 2 / 0.04)
+    ear = np.exp(-((np.abs(d[:, 0]) - 0.98) ** 2) / 0.01 - (d[:, 1] + 0.05) ** 2 / 0.06)
     return (d[:, 1] > h) & (ear < 0.5)
 
 
@@ -176,12 +178,21 @@ def root_dirs(count, seed=None, jitter=0.0):
     return d[np.sort(np.random.default_rng(0).permutation(len(d))[:count])]
 
 
+def parted(d):
+    """(n,) True where the side parting divides the hair: on top of the head, from the hairline at
+    the front back to the crown."""
+    return (d[:, 1] > 0.55) & (d[:, 2] > -0.25)
+
+
 def comb(d):
     """(n, 3) the direction hair leaves each root in: away from the side parting (x = PART_X) over
     the top and sides, back over the crown, down at the back; smooth except across the parting."""
     p = head_surface(d)
-    side = np.where(p[:, 0] >= PART_X, 1.0, -1.0)
     front = _smooth_step(d[:, 2] / 0.3)
+    # The parting runs from the front to the crown only: there the hair is combed away from it
+    # (a sign step); behind the crown the side push fades smoothly through x = PART_X, so the hair
+    # at the back falls as one sheet (no gap down the back).
+    side = np.where(parted(d), np.where(p[:, 0] >= PART_X, 1.0, -1.0), np.tanh((p[:, 0] - PART_X) / 4.0))
     v = (side[:, None] * np.array([1.0, 0.0, 0.0]) * (0.3 + 0.9 * front)[:, None]
          + np.array([0.0, 0.0, -1.0]) * (0.15 + 0.9 * front)[:, None] + np.array([0.0, -0.6, 0.0]))
     n = normalize(p / HEAD_RADII ** 2)
@@ -243,7 +254,14 @@ def walk(dirs, lengths, cvs, angle=0.0, head_clear=None, body_clear=None, wave=N
     out[:, 0] = root
     p = root
     down = np.array([0.0, -1.0, 0.0])
+    radius, yc, zc = SHOULDERS[0], SHOULDERS[1], SHOULDERS[2]
     for i in range(1, cvs):  # one step per CV along the hair (vectorized over all hairs)
+        # Near the shoulders' top a hair slides off forward or backward (whichever side of their
+        # axis it is on) and loses its sideways run: it drapes over them, not out along them.
+        on = (_smooth_step((yc + radius + 3.0 - p[:, 1]) / 1.5)
+              * np.exp(-(np.maximum(shoulder_distance(p), 0.0) / 3.0) ** 2))[:, None]
+        slide = np.tanh((p[:, 2] - zc) / 1.5)[:, None] * np.array([0.0, 0.0, 1.0])
+        direction = direction * (1.0 - 0.6 * on * np.array([1.0, 0.0, 0.0])) + 0.5 * on * slide
         direction = normalize(direction + (0.25 + 0.02 * i) * down)
         q = p + seg * direction
         q = _push_body(_push_head(q, angle, head_clear), body_clear)
@@ -428,7 +446,14 @@ def build(folder, hairs=HAIRS, hair_cvs=HAIR_CVS, guides=GUIDES, guide_cvs=GUIDE
     pv.CreatePrimvar(tokens.CLUMP_FALLOFF.removeprefix("primvars:"), Sdf.ValueTypeNames.FloatArray,
                      UsdGeom.Tokens.constant).Set(Vt.FloatArray([CLUMP_FALLOFF]))
 
-    hair = _curves(stage, "/Shot/Char/Body/Head/Hair", hair_rest, 0.008, (0.5, 0.32, 0.17))
+    hair = _curves(stage, "/Shot/Char/Body/Head/Hair", hair_rest, HAIR_WIDTH[0], (0.5, 0.32, 0.17))
+    # Thin strands tapering to the tip, each a little thicker or thinner than the next (per CV:
+    # Blender 5.0's USD importer also misreads a constant width, see docs/gallery.md).
+    u = np.linspace(0.0, 1.0, hair_cvs)
+    taper = HAIR_WIDTH[0] + (HAIR_WIDTH[1] - HAIR_WIDTH[0]) * u ** 1.5
+    widths = rng.uniform(0.8, 1.2, len(hair_rest))[:, None] * taper[None, :]
+    hair.GetWidthsAttr().Set(Vt.FloatArray.FromNumpy(widths.reshape(-1).astype(np.float32)))
+    hair.SetWidthsInterpolation(UsdGeom.Tokens.vertex)
     hprim = hair.GetPrim()
     hprim.ApplyAPI(tokens.INTERPOLATION_API)
     hprim.CreateRelationship(tokens.GUIDES).SetTargets([gprim.GetPath()])
@@ -446,8 +471,9 @@ def _cameras(shot_path):
     """Author the cameras in the root layer shot.usda (small, text)."""
     stage = Usd.Stage.Open(str(shot_path))
     UsdGeom.Scope.Define(stage, "/Shot/Cams")
-    _camera(stage, "/Shot/Cams/Front", (40.0, 4.0, 95.0), (0.0, -10.0, 0.0), focal=40.0)
-    _camera(stage, "/Shot/Cams/Back", (-38.0, 8.0, -95.0), (0.0, -10.0, 0.0), focal=40.0)
+    _camera(stage, "/Shot/Cams/Front", (42.0, 2.0, 68.0), (0.0, -8.0, 0.0), focal=50.0)  # three-quarter front
+    _camera(stage, "/Shot/Cams/Back", (-24.0, -6.0, -82.0), (0.0, -14.0, -3.0), focal=50.0)
+    _camera(stage, "/Shot/Cams/BackLow", (-12.0, -30.0, -72.0), (0.0, -30.0, -8.0), focal=60.0)  # the hanging ends
     _camera(stage, "/Shot/Cams/Shoulder", (20.0, 14.0, 34.0), (7.0, -17.0, 0.0), focal=45.0)
     eye = (60.0, -16.0, -1.0)
     _camera(stage, "/Shot/Cams/Section", eye, (0.0, -17.0, -1.0), focal=60.0, near=eye[0] - SECTION_X)

@@ -1,0 +1,265 @@
+"""Render the gallery's Cycles pictures and loops (docs/gallery.md) into docs/images/.
+
+    python samples/render_gallery.py [--quick] [--work DIR] [--only NAMES]
+
+An optional step (usdhair does not depend on it): it needs Blender's `bpy` module in a Python of
+its own (USDHAIR_BPY_PYTHON, default /work/bpyvenv/bin/python, as tests/test_blender.py) and
+Pillow in this one (`pip install pillow`). Each picture is rendered from the USD output: the shot
+is resolved with `usdhair resolve --layer-onto` (the control off on the left: the shot under a
+layer that blocks it, written beside it) and the layered root is imported by Blender's own USD
+importer and rendered by Cycles (samples/cycles_job.py: Principled Hair BSDF, OpenImageDenoise).
+
+Pictures: the character from three-quarter front; Figure 1 (a) clumps off vs on and (b) breaking
+off vs on (clumps off on both sides, so the left is the plain interpolated sheet) from behind,
+each with a coverage pass that measures negative space; (c) collision off vs on on the shoulders
+sample, from the shoulder camera and as the close cross-section. Loops (the quick
+`usdhair preview` renderer, control off | on): (b) over the whip, (c) over the shrug, as animated
+WebP and the frame sequence. Writes docs/images/cycles.json (every figure docs/gallery.md quotes).
+--quick: 256 px panels, a 12,000-hair character, fewer samples (for trying it out).
+"""
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+IMAGES = Path(__file__).resolve().parent.parent / "docs" / "images"
+JOB = Path(__file__).resolve().parent / "cycles_job.py"
+BPY = os.environ.get("USDHAIR_BPY_PYTHON", "/work/bpyvenv/bin/python")
+HAIR = "/Shot/Char/Body/Head/Hair"
+COVERED = 0.25       # a pixel is hair when at least this fraction of it is covered (the coverage pass)
+MIN_GAP = 2          # ... and a gap is a run of at least this many pixels that are not hair
+# name: (sample, blocked on the left, blocked on both sides, camera, frame)
+PAIRS = {
+    "clumps": ("character", ("clumps",), (), "BackLow", 1),
+    "breaking": ("character", ("clumps", "breaking"), ("clumps",), "BackLow", 14),
+    "section": ("shoulders", ("collision",), (), "SectionClose", 24),
+}
+PORTRAIT = ("character", "Front", 1)
+LOOPS = {  # name: (sample, blocked on the left, on both, camera, frames)
+    "breaking": ("character", ("clumps", "breaking"), ("clumps",), "/Shot/Cams/Back", range(2, 33, 2)),
+    "collision": ("shoulders", ("collision",), (), "/Shot/Cams/Section", range(1, 49, 2)),
+}
+
+
+def variant(shot, blocked, folder):
+    """The shot with `blocked` controls off, as a layer file beside the work (none blocked: the shot)."""
+    if not blocked:
+        return Path(shot)
+    from usdhair import preview
+
+    path = Path(folder) / f"{'_'.join(blocked)}_off.usda"
+    if not path.exists():
+        preview.controls_off(str(shot), blocked).GetRootLayer().Export(str(path))
+    return path
+
+
+def resolved(shot, frame, folder):
+    """Resolve `frame` of `shot` with --layer-onto; returns the layered root (what Blender imports)."""
+    import usdhair
+    from usdhair.resolver import layered_root_path
+
+    out = Path(folder) / f"{Path(shot).stem}_f{frame}" / "hair.usdc"
+    root = layered_root_path(out, shot)
+    if not root.exists():
+        out.parent.mkdir(parents=True, exist_ok=True)
+        t = time.perf_counter()
+        usdhair.resolve(str(shot), str(out), frames=(frame, frame), layer_onto=str(shot))
+        print(f"resolved {Path(shot).name} frame {frame}: {time.perf_counter() - t:.1f} s", flush=True)
+    return root
+
+
+def hair_centre(root, frame):
+    """Blender's world position (metres, Z up) of the centre of the hair's bounds at `frame`."""
+    from pxr import Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(root))
+    lo, hi = [], []
+    cache = UsdGeom.BBoxCache(frame, [UsdGeom.Tokens.default_])
+    for prim in stage.Traverse():
+        if prim.IsA(UsdGeom.BasisCurves) and UsdGeom.Imageable(prim).ComputePurpose() == UsdGeom.Tokens.default_:
+            box = cache.ComputeWorldBound(prim).ComputeAlignedRange()
+            lo.append(np.array(box.GetMin()))
+            hi.append(np.array(box.GetMax()))
+    c = (np.min(lo, axis=0) + np.max(hi, axis=0)) / 2 * UsdGeom.GetStageMetersPerUnit(stage)
+    return [float(c[0]), float(-c[2]), float(c[1])]  # Y up -> Blender's Z up
+
+
+def blender(jobs, folder):
+    """Run the jobs in one Blender process; returns its RESULT dicts."""
+    path = Path(folder) / "jobs.json"
+    path.write_text(json.dumps(jobs, indent=1))
+    done = subprocess.run(["nice", "-n", "10", BPY, str(JOB), str(path)], capture_output=True, text=True)
+    results = [json.loads(ln[len("RESULT "):]) for ln in done.stdout.splitlines() if ln.startswith("RESULT ")]
+    if done.returncode != 0 or len(results) != len(jobs):
+        sys.exit(f"Blender failed ({BPY}):\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
+    return results
+
+
+def gaps(mask_png):
+    """Negative space in a coverage pass: along every row of the lower half of the hair (rows
+    between the middle and the bottom of the rows that hold hair), the runs of at least MIN_GAP
+    pixels that are not hair between the row's first and last hair pixel. -> (runs, rows, hair px)."""
+    from PIL import Image
+
+    cover = np.asarray(Image.open(mask_png)).astype(np.float64)
+    cover /= 65535.0 if cover.max() > 255 else 255.0
+    if cover.ndim == 3:
+        cover = cover[..., 0]
+    hair = cover >= COVERED
+    rows = np.flatnonzero(hair.any(axis=1))
+    if not len(rows):
+        return 0, 0, 0
+    lower = range((rows[0] + rows[-1]) // 2, rows[-1] + 1)
+    runs = 0
+    for r in lower:
+        x = np.flatnonzero(hair[r])
+        if len(x) < 2:
+            continue
+        step = np.diff(x) - 1  # background pixels between consecutive hair pixels
+        runs += int((step >= MIN_GAP).sum())
+    return runs, len(lower), int(hair[lower.start:].sum())
+
+
+def side_by_side(left, right, out, quality=86):
+    from PIL import Image
+
+    a, b = Image.open(left).convert("RGB"), Image.open(right).convert("RGB")
+    gap = max(4, a.width // 128)
+    img = Image.new("RGB", (a.width + gap + b.width, a.height), (12, 12, 14))
+    img.paste(a, (0, 0))
+    img.paste(b, (a.width + gap, 0))
+    img.save(out, quality=quality)
+
+
+def loop(name, shot, blocked, both, camera, frames, size, folder, facts):
+    """Preview frames of `shot`, control off | on, as a frame sequence and an animated WebP."""
+    from PIL import Image
+
+    from usdhair import preview
+
+    left = preview.Source(preview.controls_off(str(shot), blocked), compute=True)
+    right = preview.Source(preview.controls_off(str(shot), both) if both else preview.open_stage(str(shot)),
+                           compute=True)
+    pics = [preview.Picture(s, (size, size), camera) for s in (left, right)]
+    seq = IMAGES / "loops" / name
+    seq.mkdir(parents=True, exist_ok=True)
+    for old in seq.glob("*.jpg"):
+        old.unlink()
+    images = []
+    t = time.perf_counter()
+    for f in frames:
+        pixels = preview.render_frame(pics, float(f))
+        img = Image.fromarray(np.clip(pixels * 255 + 0.5, 0, 255).astype(np.uint8))
+        img.save(seq / f"{name}.{f:04d}.jpg", quality=80)
+        images.append(img)
+    seconds = time.perf_counter() - t
+    out = IMAGES / f"loop_{name}.webp"
+    images[0].save(out, save_all=True, append_images=images[1:] + images[::-1][1:-1], duration=83, loop=0,
+                   quality=70, method=4)
+    facts["loops"][name] = {"frames": [int(frames[0]), int(frames[-1]), int(frames.step)], "size": size,
+                            "seconds": round(seconds, 1), "camera": camera}
+    print(f"loop {name}: {len(images)} frames, {seconds:.1f} s", flush=True)
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--quick", action="store_true", help="256 px panels, 12,000 hairs, fewer samples")
+    parser.add_argument("--work", help="keep the built samples and resolved layers here (default: a temp folder)")
+    parser.add_argument("--only", default="portrait,pairs,loops", help="any of portrait,pairs,loops")
+    parser.add_argument("--samples", type=int, default=None, help="Cycles samples a pixel (default 32, quick 12)")
+    args = parser.parse_args(argv)
+    import make_pictures  # beside this script
+    from usdhair import character, sample
+
+    size = 256 if args.quick else 1024
+    samples = args.samples or (12 if args.quick else 32)
+    hairs = 12_000 if args.quick else character.HAIRS
+    only = set(args.only.split(","))
+    began = time.perf_counter()
+    out_dir = IMAGES / "quick" if args.quick else IMAGES
+    out_dir.mkdir(parents=True, exist_ok=True)
+    facts_path = out_dir / "cycles.json"
+    facts = json.loads(facts_path.read_text()) if facts_path.exists() else {}
+    facts.update({"size": size, "samples": samples, "hairs": hairs, "covered": COVERED, "min_gap": MIN_GAP})
+    facts.setdefault("renders", {})
+    facts.setdefault("loops", {})
+    with tempfile.TemporaryDirectory(prefix="usdhair_gallery_") as tmp:
+        work = Path(args.work or tmp)
+        work.mkdir(parents=True, exist_ok=True)
+        t = time.perf_counter()
+        shots = {}
+        for name, build in (("character", lambda f: character.build(f, hairs=hairs)),
+                            ("shoulders", sample.build_shoulders)):
+            shot = work / name / "shot.usda"
+            if not shot.exists():
+                build(work / name)
+                if name == "shoulders":
+                    make_pictures.add_cameras(shot)  # its close-up and cross-section cameras
+            shots[name] = shot
+        facts["build_seconds"] = round(time.perf_counter() - t, 1)
+        frames_dir = work / "frames"
+        frames_dir.mkdir(exist_ok=True)
+        jobs, names = [], []
+
+        def job(name, root, camera, frame, mask):
+            jobs.append({"usd": str(root), "camera": camera, "frame": frame, "size": size, "samples": samples,
+                         "target": hair_centre(root, frame), "beauty": str(frames_dir / f"{name}.png"),
+                         "mask": str(frames_dir / f"{name}_mask.png") if mask else None,
+                         "cutaway": camera.startswith("Section")})
+            names.append(name)
+
+        t = time.perf_counter()
+        if "portrait" in only:
+            s, cam, f = PORTRAIT
+            job("portrait", resolved(shots[s], f, work / s), cam, f, False)
+        if "pairs" in only:
+            for name, (s, blocked, both, cam, f) in PAIRS.items():
+                for side, b in (("off", blocked), ("on", both)):
+                    shot = variant(shots[s], b, work / s)
+                    job(f"{name}_{side}", resolved(shot, f, work / s), cam, f, name in ("clumps", "breaking"))
+        facts["resolve_seconds"] = round(time.perf_counter() - t, 1)
+        if jobs:
+            t = time.perf_counter()
+            results = blender(jobs, work)
+            facts["blender_seconds"] = round(time.perf_counter() - t, 1)
+            for name, j, r in zip(names, jobs, results):
+                entry = {"camera": j["camera"], "frame": j["frame"], "render_seconds": r["render_seconds"],
+                         "import_seconds": r["import_seconds"], "curves": r["curves"],
+                         "constant_width_fix": r["width_fix"]}
+                if j["mask"]:
+                    runs, rows, px = gaps(j["mask"])
+                    entry.update(mask_seconds=r["mask_seconds"], gaps=runs, rows=rows, hair_pixels=px)
+                facts["renders"][name] = entry
+                print(f"{name}: {entry}", flush=True)
+            from PIL import Image
+
+            if "portrait" in names:
+                Image.open(frames_dir / "portrait.png").convert("RGB").save(out_dir / "cycles_portrait.jpg",
+                                                                            quality=88)
+            for name in PAIRS:
+                if f"{name}_on" in names:
+                    side_by_side(frames_dir / f"{name}_off.png", frames_dir / f"{name}_on.png",
+                                 out_dir / f"cycles_{name}.jpg")
+                    if name in ("clumps", "breaking"):
+                        off, on = facts["renders"][f"{name}_off"]["gaps"], facts["renders"][f"{name}_on"]["gaps"]
+                        facts["renders"][f"{name}_ratio"] = round(on / max(off, 1), 2)
+                        side_by_side(frames_dir / f"{name}_off_mask.png", frames_dir / f"{name}_on_mask.png",
+                                     out_dir / f"cycles_{name}_mask.jpg", quality=70)
+        if "loops" in only:
+            for name, (s, blocked, both, cam, frames) in LOOPS.items():
+                loop(name, shots[s], blocked, both, cam, frames, 256 if args.quick else 320, work, facts)
+    facts["total_seconds"] = round(time.perf_counter() - began, 1)
+    facts_path.write_text(json.dumps(facts, indent=1) + "\n")
+    print(f"wrote {facts_path}; {facts['total_seconds']} s in all")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
