@@ -3,8 +3,8 @@
     python cycles_job.py JOBS.json
 
 JOBS.json is a list of jobs, each {"usd": the layered root (shot + resolve output), "camera": the
-camera prim's name, "frame", "size", "samples", "beauty": PNG path, "mask": PNG path or null,
-"motion_blur": shutter length in frames or 0}. For each job: a fresh scene, the stage imported by
+camera prim's name, "frame", "size", "samples", "target": where the lights aim (Blender's world
+space), "beauty": PNG path, "mask": PNG path or null, "cutaway": true for a cross-section camera}. For each job: a fresh scene, the stage imported by
 Blender's own USD importer (hair as a Curves object, cameras, meshes), the hair shaded with the
 Principled Hair BSDF (melanin, with per-strand random colour and roughness), skin and cloth on the
 meshes, three lights placed about the camera, rendered with Cycles (denoised with OpenImageDenoise);
@@ -212,10 +212,7 @@ def beauty(scene, hair, meshes, target, job):
     for o in hair:
         assign(o, mat)
     lights_about(scene.camera, target)
-    blur = float(job.get("motion_blur") or 0.0)
-    scene.render.use_motion_blur = blur > 0
-    if blur > 0:
-        scene.render.motion_blur_shutter = blur
+    scene.render.use_motion_blur = False
     scene.render.filepath = job["beauty"]
     t = time.perf_counter()
     bpy.ops.render.render(write_still=True)
@@ -225,7 +222,6 @@ def beauty(scene, hair, meshes, target, job):
 def mask(scene, hair, meshes, job):
     """The coverage pass: hair emits 1, every mesh is a holdout, the world is black."""
     render_settings(scene, job, max(8, job["samples"] // 2), 0)
-    scene.render.use_motion_blur = False
     scene.view_settings.view_transform = "Standard"
     scene.view_settings.look = "None"
     scene.world.node_tree.nodes["Background"].inputs["Color"].default_value = (0.0, 0.0, 0.0, 1.0)

@@ -2,10 +2,10 @@
 
     python samples/make_pictures.py [--hairs N] [--size PX]
 
-Builds the samples into a temp folder and renders with usdhair's preview: Figure 1 of the talk
-as three isolated off/on pairs, each blocking one control with every other control on: (a)
-clumps and (b) breaking on the character sample, (c) collision on the shoulders sample (close-up
-and cross-section), and a contact sheet of the breaking sequence. Every figure
+Builds the samples into a temp folder and renders with usdhair's preview: Figure 1 (c) of the
+talk, collision off vs on on the shoulders sample (close-up and cross-sections), and measures the
+pops of each control ((a) clumps and (b) breaking on the character sample, (c) collision) over
+frames 1-48. The Cycles pictures and the loops are samples/render_gallery.py's. Every figure
 quoted in docs/gallery.md comes from this run: it writes docs/images/gallery.json, and
 docs/gallery.md's figures are copied from it. --hairs / --size make a quicker, smaller run
 (for trying it out; the checked-in gallery uses the defaults).
@@ -28,12 +28,11 @@ SIZE = "480x360"
 HAIR = "/Shot/Char/Body/Head/Hair"
 SHOULDERS_HAIR = "/Shot/Char/Head/Hair"
 CHANGED = 0.05  # a pixel has changed when a channel moves by more than 5% of full scale
-SHOTS = {  # Figure 1: control, camera, frame (None: chosen by the run), colour
-    "clumps": ("clumps", "/Shot/Cams/Back", 1, "none"),
-    "breaking": ("breaking", "/Shot/Cams/Back", 14, "none"),
+SHOTS = {  # Figure 1 (c) in preview: control, camera, frame (None: chosen by the run), colour. (a) and
+    # (b) are rendered by Cycles and shown as loops: samples/render_gallery.py.
     "collision": ("collision", "/Shot/Cams/Shoulder", None, "collision"),
 }
-SEQUENCE = list(range(4, 45, 4))  # the breaking sequence's frames (contact sheet)
+POPS = ("clumps", "breaking", "collision")  # pops are measured for each of these controls
 POP_STRIDE = 10                   # pops are counted on every 10th render hair (memory)
 
 
@@ -146,12 +145,10 @@ def main(argv=None):
                 facts[name]["moved_cvs"] = int((d_on["collision"] > 0).sum())
                 facts[name]["cvs"] = int(len(d_on["collision"]))
 
-        # The breaking sequence: off/on pairs in a contact sheet, and pops over every frame 1-48 on a
-        # subset of hairs, for each control on against the same control off.
+        # Pops over every frame 1-48 on a subset of hairs, for each control on against the same
+        # control off.
         counts = on.resolvers[0].counts
         pick = np.flatnonzero(np.repeat(np.arange(len(counts)) % POP_STRIDE == 0, counts))
-        pics = [preview.Picture(s, (args.size // 2, args.size // 2), "/Shot/Cams/Back") for s in (off["breaking"], on)]
-        sheet = preview.Sheet(len(SEQUENCE), pics, (args.size // 2, args.size // 2), columns=4)
         seqs = {"on": [], "clumps": [], "breaking": [], "s_on": [], "collision": []}
         guides, s_guides = [], []
         from pxr import UsdGeom
@@ -162,8 +159,6 @@ def main(argv=None):
         s_pick = np.flatnonzero(np.repeat(np.arange(len(s_counts)) % POP_STRIDE == 0, s_counts))
         t = time.perf_counter()
         for f in range(character.FRAMES[0], character.FRAMES[1] + 1):
-            if f in SEQUENCE:
-                sheet.add(SEQUENCE.index(f), preview.render_frame(pics, float(f)))
             seqs["on"].append(on.computed(float(f))[HAIR][0][pick])
             for c in ("clumps", "breaking"):
                 seqs[c].append(off[c].computed(float(f))[HAIR][0][pick])
@@ -172,9 +167,8 @@ def main(argv=None):
             guides.append(np.asarray(gattr.Get(f)))
             s_guides.append(np.asarray(sattr.Get(f)))
         facts["sequence_seconds"] = round(time.perf_counter() - t, 1)
-        preview.write_image(IMAGES / "fig1_breaking_sequence.png", sheet.pixels)
         facts["pops"] = {}
-        for c in SHOTS:
+        for c in POPS:
             mine, g = ("s_on", s_guides) if c == "collision" else ("on", guides)
             r = temporal.pop_report(np.asarray(seqs[mine]), np.asarray(g), np.asarray(seqs[c]))
             facts["pops"][c] = {k: r[k] for k in ("pops", "pop_cvs", "pop_frames", "ratio")}
@@ -195,7 +189,7 @@ def main(argv=None):
             "--color-by", "clump", "--compare", "--quiet")
         run("preview", shoulders, "--frame", 24, "-o", IMAGES / "shoulders_24_compare.png", "--size", "360x320",
             "--compare", "collision", "--quiet")
-        for stale in ("shoulders_24.png",):
+        for stale in ("shoulders_24.png", "fig1_clumps.png", "fig1_breaking.png", "fig1_breaking_sequence.png"):
             (IMAGES / stale).unlink(missing_ok=True)
     facts["total_seconds"] = round(time.perf_counter() - began, 1)
     (IMAGES / "gallery.json").write_text(json.dumps(facts, indent=1) + "\n")

@@ -1,6 +1,6 @@
 """Render the gallery's Cycles pictures and loops (docs/gallery.md) into docs/images/.
 
-    python samples/render_gallery.py [--quick] [--work DIR] [--only NAMES]
+    python samples/render_gallery.py [--quick] [--work DIR] [--only NAMES] [--samples N]
 
 An optional step (usdhair does not depend on it): it needs Blender's `bpy` module in a Python of
 its own (USDHAIR_BPY_PYTHON, default /work/bpyvenv/bin/python, as tests/test_blender.py) and
@@ -14,8 +14,10 @@ off vs on (clumps off on both sides, so the left is the plain interpolated sheet
 each with a coverage pass that measures negative space; (c) collision off vs on on the shoulders
 sample, from the shoulder camera and as the close cross-section. Loops (the quick
 `usdhair preview` renderer, control off | on): (b) over the whip, (c) over the shrug, as animated
-WebP and the frame sequence. Writes docs/images/cycles.json (every figure docs/gallery.md quotes).
---quick: 256 px panels, a 12,000-hair character, fewer samples (for trying it out).
+WebP and the frame sequence. Then samples/make_pictures.py (the preview figures). Writes
+docs/images/cycles.json and docs/images/loops/loops.json (the figures docs/gallery.md quotes).
+--quick: 256 px panels, a 12,000-hair character, fewer samples, into docs/images/quick/ (for trying
+it out; not checked in).
 """
 
 import argparse
@@ -33,8 +35,12 @@ IMAGES = Path(__file__).resolve().parent.parent / "docs" / "images"
 JOB = Path(__file__).resolve().parent / "cycles_job.py"
 BPY = os.environ.get("USDHAIR_BPY_PYTHON", "/work/bpyvenv/bin/python")
 HAIR = "/Shot/Char/Body/Head/Hair"
-COVERED = 0.25       # a pixel is hair when at least this fraction of it is covered (the coverage pass)
-MIN_GAP = 2          # ... and a gap is a run of at least this many pixels that are not hair
+# Negative space in the coverage pass: a pixel is hair when the coverage averaged over a BOX x BOX
+# window about it is at least COVERED (at 8 samples a pixel one pixel's coverage is noise: the
+# window averages 392 samples); a gap is a run of at least MIN_GAP pixels that are not hair.
+# RAW is the same count on single pixels (no window, a quarter covered, 2-pixel gaps).
+BOX, COVERED, MIN_GAP = 7, 0.5, 4
+RAW = (1, 0.25, 2)
 # name: (sample, blocked on the left, blocked on both sides, camera, frame)
 PAIRS = {
     "clumps": ("character", ("clumps",), (), "BackLow", 1),
@@ -95,24 +101,26 @@ def blender(jobs, folder):
     """Run the jobs in one Blender process; returns its RESULT dicts."""
     path = Path(folder) / "jobs.json"
     path.write_text(json.dumps(jobs, indent=1))
-    done = subprocess.run(["nice", "-n", "10", BPY, str(JOB), str(path)], capture_output=True, text=True)
+    nice = ["nice", "-n", str(10 - os.nice(0))] if os.nice(0) < 10 else []  # at niceness 10, not more
+    done = subprocess.run(nice + [BPY, str(JOB), str(path)], capture_output=True, text=True)
     results = [json.loads(ln[len("RESULT "):]) for ln in done.stdout.splitlines() if ln.startswith("RESULT ")]
     if done.returncode != 0 or len(results) != len(jobs):
         sys.exit(f"Blender failed ({BPY}):\n{done.stdout[-3000:]}\n{done.stderr[-3000:]}")
     return results
 
 
-def gaps(mask_png):
+def gaps(mask_png, box=BOX, covered=COVERED, min_gap=MIN_GAP):
     """Negative space in a coverage pass: along every row of the lower half of the hair (rows
-    between the middle and the bottom of the rows that hold hair), the runs of at least MIN_GAP
+    between the middle and the bottom of the rows that hold hair), the runs of at least min_gap
     pixels that are not hair between the row's first and last hair pixel. -> (runs, rows, hair px)."""
     from PIL import Image
+    from scipy import ndimage
 
     cover = np.asarray(Image.open(mask_png)).astype(np.float64)
     cover /= 65535.0 if cover.max() > 255 else 255.0
     if cover.ndim == 3:
         cover = cover[..., 0]
-    hair = cover >= COVERED
+    hair = (ndimage.uniform_filter(cover, box) if box > 1 else cover) >= covered
     rows = np.flatnonzero(hair.any(axis=1))
     if not len(rows):
         return 0, 0, 0
@@ -123,7 +131,7 @@ def gaps(mask_png):
         if len(x) < 2:
             continue
         step = np.diff(x) - 1  # background pixels between consecutive hair pixels
-        runs += int((step >= MIN_GAP).sum())
+        runs += int((step >= min_gap).sum())
     return runs, len(lower), int(hair[lower.start:].sum())
 
 
@@ -138,8 +146,9 @@ def side_by_side(left, right, out, quality=86):
     img.save(out, quality=quality)
 
 
-def loop(name, shot, blocked, both, camera, frames, size, folder, facts):
-    """Preview frames of `shot`, control off | on, as a frame sequence and an animated WebP."""
+def loop(name, shot, blocked, both, camera, frames, size, out_dir):
+    """Preview frames of `shot`, control off | on, as a frame sequence (out_dir/loops/NAME/) and an
+    animated WebP (out_dir/loop_NAME.webp, played forward and back); returns its facts."""
     from PIL import Image
 
     from usdhair import preview
@@ -148,7 +157,7 @@ def loop(name, shot, blocked, both, camera, frames, size, folder, facts):
     right = preview.Source(preview.controls_off(str(shot), both) if both else preview.open_stage(str(shot)),
                            compute=True)
     pics = [preview.Picture(s, (size, size), camera) for s in (left, right)]
-    seq = IMAGES / "loops" / name
+    seq = out_dir / "loops" / name
     seq.mkdir(parents=True, exist_ok=True)
     for old in seq.glob("*.jpg"):
         old.unlink()
@@ -160,26 +169,28 @@ def loop(name, shot, blocked, both, camera, frames, size, folder, facts):
         img.save(seq / f"{name}.{f:04d}.jpg", quality=80)
         images.append(img)
     seconds = time.perf_counter() - t
-    out = IMAGES / f"loop_{name}.webp"
+    out = out_dir / f"loop_{name}.webp"
     images[0].save(out, save_all=True, append_images=images[1:] + images[::-1][1:-1], duration=83, loop=0,
                    quality=70, method=4)
-    facts["loops"][name] = {"frames": [int(frames[0]), int(frames[-1]), int(frames.step)], "size": size,
-                            "seconds": round(seconds, 1), "camera": camera}
     print(f"loop {name}: {len(images)} frames, {seconds:.1f} s", flush=True)
+    return {"frames": [frames[0], frames[-1], frames.step], "size": size, "seconds": round(seconds, 1),
+            "camera": camera, "bytes": out.stat().st_size}
 
 
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="256 px panels, 12,000 hairs, fewer samples")
     parser.add_argument("--work", help="keep the built samples and resolved layers here (default: a temp folder)")
-    parser.add_argument("--only", default="portrait,pairs,loops", help="any of portrait,pairs,loops")
-    parser.add_argument("--samples", type=int, default=None, help="Cycles samples a pixel (default 32, quick 12)")
+    parser.add_argument("--only", default="portrait,pairs,loops,figures",
+                        help="any of portrait,pairs,loops,figures (figures: samples/make_pictures.py, the "
+                             "preview figures and their measurements; not with --quick)")
+    parser.add_argument("--samples", type=int, default=None, help="Cycles samples a pixel (default 8, quick 8)")
     args = parser.parse_args(argv)
     import make_pictures  # beside this script
     from usdhair import character, sample
 
     size = 256 if args.quick else 1024
-    samples = args.samples or (12 if args.quick else 32)
+    samples = args.samples or 8
     hairs = 12_000 if args.quick else character.HAIRS
     only = set(args.only.split(","))
     began = time.perf_counter()
@@ -187,9 +198,9 @@ def main(argv=None):
     out_dir.mkdir(parents=True, exist_ok=True)
     facts_path = out_dir / "cycles.json"
     facts = json.loads(facts_path.read_text()) if facts_path.exists() else {}
-    facts.update({"size": size, "samples": samples, "hairs": hairs, "covered": COVERED, "min_gap": MIN_GAP})
+    facts.update({"size": size, "samples": samples, "hairs": hairs, "box": BOX, "covered": COVERED,
+                  "min_gap": MIN_GAP, "raw": RAW})
     facts.setdefault("renders", {})
-    facts.setdefault("loops", {})
     with tempfile.TemporaryDirectory(prefix="usdhair_gallery_") as tmp:
         work = Path(args.work or tmp)
         work.mkdir(parents=True, exist_ok=True)
@@ -216,14 +227,14 @@ def main(argv=None):
             names.append(name)
 
         t = time.perf_counter()
-        if "portrait" in only:
-            s, cam, f = PORTRAIT
-            job("portrait", resolved(shots[s], f, work / s), cam, f, False)
         if "pairs" in only:
             for name, (s, blocked, both, cam, f) in PAIRS.items():
                 for side, b in (("off", blocked), ("on", both)):
                     shot = variant(shots[s], b, work / s)
                     job(f"{name}_{side}", resolved(shot, f, work / s), cam, f, name in ("clumps", "breaking"))
+        if "portrait" in only:
+            s, cam, f = PORTRAIT
+            job("portrait", resolved(shots[s], f, work / s), cam, f, False)
         facts["resolve_seconds"] = round(time.perf_counter() - t, 1)
         if jobs:
             t = time.perf_counter()
@@ -235,7 +246,8 @@ def main(argv=None):
                          "constant_width_fix": r["width_fix"]}
                 if j["mask"]:
                     runs, rows, px = gaps(j["mask"])
-                    entry.update(mask_seconds=r["mask_seconds"], gaps=runs, rows=rows, hair_pixels=px)
+                    entry.update(mask_seconds=r["mask_seconds"], gaps=runs, rows=rows, hair_pixels=px,
+                                 gaps_raw=gaps(j["mask"], *RAW)[0])
                 facts["renders"][name] = entry
                 print(f"{name}: {entry}", flush=True)
             from PIL import Image
@@ -250,14 +262,22 @@ def main(argv=None):
                     if name in ("clumps", "breaking"):
                         off, on = facts["renders"][f"{name}_off"]["gaps"], facts["renders"][f"{name}_on"]["gaps"]
                         facts["renders"][f"{name}_ratio"] = round(on / max(off, 1), 2)
+                        raw = [facts["renders"][f"{name}_{k}"]["gaps_raw"] for k in ("off", "on")]
+                        facts["renders"][f"{name}_ratio_raw"] = round(raw[1] / max(raw[0], 1), 2)
                         side_by_side(frames_dir / f"{name}_off_mask.png", frames_dir / f"{name}_on_mask.png",
                                      out_dir / f"cycles_{name}_mask.jpg", quality=70)
         if "loops" in only:
+            loops = {}
             for name, (s, blocked, both, cam, frames) in LOOPS.items():
-                loop(name, shots[s], blocked, both, cam, frames, 256 if args.quick else 320, work, facts)
-    facts["total_seconds"] = round(time.perf_counter() - began, 1)
-    facts_path.write_text(json.dumps(facts, indent=1) + "\n")
-    print(f"wrote {facts_path}; {facts['total_seconds']} s in all")
+                loops[name] = loop(name, shots[s], blocked, both, cam, frames, 256 if args.quick else 320, out_dir)
+            (out_dir / "loops" / "loops.json").write_text(json.dumps(loops, indent=1) + "\n")
+    if "figures" in only and not args.quick:
+        make_pictures.main([])
+    if jobs:
+        facts["total_seconds"] = round(time.perf_counter() - began, 1)
+        facts_path.write_text(json.dumps(facts, indent=1) + "\n")
+        print(f"wrote {facts_path}")
+    print(f"{time.perf_counter() - began:.1f} s in all")
     return 0
 
 
