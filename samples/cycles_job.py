@@ -8,8 +8,8 @@ space), "beauty": PNG path, "mask": PNG path or null, "cutaway": true for a cros
 For each job: a fresh scene, the stage imported by Blender's own USD importer (hair as a Curves
 object, cameras, meshes), the hair shaded with the Principled Hair BSDF (melanin, with per-strand
 random colour and roughness), skin and cloth on the meshes, three lights placed about the camera,
-rendered with Cycles (denoised with OpenImageDenoise); then, when asked, a coverage pass of the same camera: hair emitting white, everything else a
-holdout, no bounces, so a pixel's value is the fraction of it covered by hair. Prints one
+rendered with Cycles (denoised with OpenImageDenoise); then, when asked, a coverage pass of the
+same camera: hair emitting white, everything else a holdout, no bounces, so a pixel's value is the fraction of it covered by hair. Prints one
 "RESULT {json}" line per job with the seconds each render took.
 """
 
