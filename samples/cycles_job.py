@@ -9,8 +9,9 @@ For each job: a fresh scene, the stage imported by Blender's own USD importer (h
 object, cameras, meshes), the hair shaded with the Principled Hair BSDF (melanin, with per-strand
 random colour and roughness), skin and cloth on the meshes, three lights placed about the camera,
 rendered with Cycles (denoised with OpenImageDenoise); then, when asked, a coverage pass of the
-same camera: hair emitting white, everything else a holdout, no bounces, so a pixel's value is the fraction of it covered by hair. Prints one
-"RESULT {json}" line per job with the seconds each render took.
+same camera: hair emitting white, everything else a holdout, no bounces, so a pixel's value is the
+fraction of it covered by hair. Prints one "RESULT {json}" line per job with the seconds each
+render took.
 """
 
 import json
