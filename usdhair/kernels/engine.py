@@ -236,6 +236,18 @@ def _lerp_at(table, i, r, f):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _slot_axis(table, axis, r, f, o0, o1, o2, w):
+    """One guide slot's weighted carry along one axis: (rest offset in the slot's frame + origin) x weight,
+    with table rows axis (origin), 3 + axis, 6 + axis, 9 + axis (the frame's axes) at column r moved f."""
+    c = _lerp_at(table, 3 + axis, r, f) * o0
+    c += _lerp_at(table, 6 + axis, r, f) * o1
+    c += _lerp_at(table, 9 + axis, r, f) * o2
+    c += _lerp_at(table, axis, r, f)
+    c *= w
+    return c
+
+
+@njit(cache=True, nogil=True, inline="always")
 def _carry_hair_frac(table, p0, p1, p2, index, frac, offsets, s, K, w, ws, out):
     """Carry the K CVs of one hair between grid samples (CV s+j at table column p_k + index[s+j] of its slot-k
     guide, moved frac[s+j] toward the next) and sum them with weights w[:, ws + j] into out[3 s : 3 (s + K)].
@@ -252,63 +264,16 @@ def _carry_hair_frac(table, p0, p1, p2, index, frac, offsets, s, K, w, ws, out):
     o = out[3 * s:3 * (s + K)]
     for j in range(K):
         f = fr[j]
-        r = p0 + ix[j]
-        c = _lerp_at(table, 3, r, f) * a0[j]
-        c += _lerp_at(table, 6, r, f) * a1[j]
-        c += _lerp_at(table, 9, r, f) * a2[j]
-        c += _lerp_at(table, 0, r, f)
-        c *= w0[j]
-        x = zero + c
-        c = _lerp_at(table, 4, r, f) * a0[j]
-        c += _lerp_at(table, 7, r, f) * a1[j]
-        c += _lerp_at(table, 10, r, f) * a2[j]
-        c += _lerp_at(table, 1, r, f)
-        c *= w0[j]
-        y = zero + c
-        c = _lerp_at(table, 5, r, f) * a0[j]
-        c += _lerp_at(table, 8, r, f) * a1[j]
-        c += _lerp_at(table, 11, r, f) * a2[j]
-        c += _lerp_at(table, 2, r, f)
-        c *= w0[j]
-        z = zero + c
-        r = p1 + ix[j]
-        c = _lerp_at(table, 3, r, f) * b0[j]
-        c += _lerp_at(table, 6, r, f) * b1[j]
-        c += _lerp_at(table, 9, r, f) * b2[j]
-        c += _lerp_at(table, 0, r, f)
-        c *= w1[j]
-        x += c
-        c = _lerp_at(table, 4, r, f) * b0[j]
-        c += _lerp_at(table, 7, r, f) * b1[j]
-        c += _lerp_at(table, 10, r, f) * b2[j]
-        c += _lerp_at(table, 1, r, f)
-        c *= w1[j]
-        y += c
-        c = _lerp_at(table, 5, r, f) * b0[j]
-        c += _lerp_at(table, 8, r, f) * b1[j]
-        c += _lerp_at(table, 11, r, f) * b2[j]
-        c += _lerp_at(table, 2, r, f)
-        c *= w1[j]
-        z += c
-        r = p2 + ix[j]
-        c = _lerp_at(table, 3, r, f) * c0[j]
-        c += _lerp_at(table, 6, r, f) * c1[j]
-        c += _lerp_at(table, 9, r, f) * c2[j]
-        c += _lerp_at(table, 0, r, f)
-        c *= w2[j]
-        x += c
-        c = _lerp_at(table, 4, r, f) * c0[j]
-        c += _lerp_at(table, 7, r, f) * c1[j]
-        c += _lerp_at(table, 10, r, f) * c2[j]
-        c += _lerp_at(table, 1, r, f)
-        c *= w2[j]
-        y += c
-        c = _lerp_at(table, 5, r, f) * c0[j]
-        c += _lerp_at(table, 8, r, f) * c1[j]
-        c += _lerp_at(table, 11, r, f) * c2[j]
-        c += _lerp_at(table, 2, r, f)
-        c *= w2[j]
-        z += c
+        r0, r1, r2 = p0 + ix[j], p1 + ix[j], p2 + ix[j]
+        x = zero + _slot_axis(table, 0, r0, f, a0[j], a1[j], a2[j], w0[j])
+        y = zero + _slot_axis(table, 1, r0, f, a0[j], a1[j], a2[j], w0[j])
+        z = zero + _slot_axis(table, 2, r0, f, a0[j], a1[j], a2[j], w0[j])
+        x += _slot_axis(table, 0, r1, f, b0[j], b1[j], b2[j], w1[j])
+        y += _slot_axis(table, 1, r1, f, b0[j], b1[j], b2[j], w1[j])
+        z += _slot_axis(table, 2, r1, f, b0[j], b1[j], b2[j], w1[j])
+        x += _slot_axis(table, 0, r2, f, c0[j], c1[j], c2[j], w2[j])
+        y += _slot_axis(table, 1, r2, f, c0[j], c1[j], c2[j], w2[j])
+        z += _slot_axis(table, 2, r2, f, c0[j], c1[j], c2[j], w2[j])
         o[3 * j] = x
         o[3 * j + 1] = y
         o[3 * j + 2] = z
