@@ -261,3 +261,59 @@ def test_skin_frames_are_rigidly_covariant():
     p1, f1 = skin.surface(moved, skin.vertex_normals(moved, triangles), corners, bary)
     np.testing.assert_allclose(p1, p0 @ R.T + shift, atol=1e-9)
     np.testing.assert_allclose(f1, R @ f0, atol=1e-9)
+
+
+def leaning(roots, cvs, lean=np.radians(60.0), length=2.0):
+    """(n, cvs, 3) straight strands from roots on z = 0, leaning `lean` from the normal toward +x."""
+    u = np.linspace(0.0, 1.0, cvs)[None, :, None]
+    return roots[:, None, :] + length * u * np.array([np.sin(lean), 0.0, np.cos(lean)])
+
+
+def stretched(amount):
+    """(3, 3) an in-plane stretch and shear of the sheet z = 0, its normal kept: the thin-shell deformation
+    gradient of the skin map x -> stretched(amount) @ x."""
+    return np.eye(3) + amount * np.array([[0.3, 0.5, 0.0], [0.2, -0.2, 0.0], [0.0, 0.0, 0.0]])
+
+
+def test_the_hair_leaves_a_stretching_and_shearing_skin_along_its_deformation(tmp_path):
+    """The skin stretches and shears in its plane (L = stretched(amount)), the guides follow the same map,
+    fur leaning 60 degrees: each hair leaves the skin along L d, d its rest first segment (the skinned rest
+    hair), within 1 degree (turned by the skin's rotation alone, the smooth normal and a carried tangent,
+    they were up to 22 degrees off)."""
+    g = Groom(nx=5, ny=4, guide_cvs=10, hair_cvs=8, hairs=150)
+    g.guides = leaning(g.guide_roots, 10)
+    g.rest = leaning(g.hair_roots, 8).reshape(-1, 3)
+    motion = (lambda pts, f: np.asarray(pts) @ stretched(AMOUNTS[f]).T)
+    path = skinned_stage(tmp_path / "shot.usda", g, AMOUNTS, scalp_motion=motion, guide_motion=motion)
+    r, out = resolve(path)
+    assert r.skin is not None
+    starts = np.concatenate([[0], np.cumsum(g.counts)[:-1]])
+    rest_first = g.rest[starts + 1] - g.rest[starts]
+    worst = 0.0
+    for f, a in enumerate(AMOUNTS):
+        np.testing.assert_allclose(out[f][starts], motion(g.hair_roots, f), atol=2e-6)
+        want = rest_first @ stretched(a).T
+        got = out[f][starts + 1] - out[f][starts]
+        cos = (want * got).sum(1) / np.linalg.norm(want, axis=1) / np.linalg.norm(got, axis=1)
+        worst = max(worst, np.degrees(np.arccos(np.clip(cos, -1, 1))).max())
+    assert worst < 1.0, worst
+
+
+def test_the_skins_deformation_gradient_is_exact_for_affine_and_rigid_motion():
+    """kernels.skin.deformation on its own: a flat sheet mapped by an in-plane affine map gives that map on
+    its plane and its normal to the unit normal, at every vertex; a rigid motion of a bent sheet gives its
+    rotation; the rest pose gives the identity."""
+    spts, _, fvi, _ = scalp_grid()
+    quads = fvi.reshape(-1, 4)
+    triangles = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    basis = skin.rest_basis(spts, triangles)
+    L = stretched(0.8)
+    np.testing.assert_allclose(skin.deformation(spts @ L.T + [0.3, -1.0, 2.0], triangles, *basis),
+                               np.broadcast_to(L, (len(spts), 3, 3)), atol=1e-12)
+    np.testing.assert_allclose(skin.deformation(spts, triangles, *basis), np.broadcast_to(np.eye(3), (len(spts), 3, 3)),
+                               atol=1e-12)
+    bent = roll(spts, 0.8)
+    R, shift = random_rigid()
+    bent_basis = skin.rest_basis(bent, triangles)
+    np.testing.assert_allclose(skin.deformation(bent @ R.T + shift, triangles, *bent_basis),
+                               np.broadcast_to(R, (len(spts), 3, 3)), atol=1e-9)

@@ -13,7 +13,8 @@ usdhair.sample.build: shot.usda, shot_geo.usdc, shot_hair.usda):
   hair:scalp -> the skin.
 
 `drift(stage, points, frame)` measures how far the resolved roots are from the skin and how far their
-first segments turn from the skin's frame and from the skinned rest hair (docs/howto/skin.md).
+first segments turn from the rest hair deformed by the skin, from the skin's frame and from the rest hair
+linear-blend skinned two ways (docs/howto/skin.md, docs/explanation/skin.md).
 """
 
 from pathlib import Path
@@ -85,8 +86,9 @@ def fur(roots, length, cvs=CVS):
     return roots[:, None, :] + length * (0.55 * u * normal[:, None, :] + 0.75 * u ** 2 * np.array([1.0, 0.0, 0.0]))
 
 
-def build_limb(folder, hairs=20000, seed=5):
-    """Write the skinned-limb shot into `folder`; returns the path of shot.usda."""
+def build_limb(folder, hairs=20000, seed=5, subframes=1):
+    """Write the skinned-limb shot into `folder`; returns the path of shot.usda. subframes: time samples
+    per frame (k > 1 adds samples at every 1/k frame: the same motion seen at k x 24 fps)."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
@@ -109,7 +111,8 @@ def build_limb(folder, hairs=20000, seed=5):
     gcurves = _curves(stage, "/Shot/Sim/Guides", guides, 0.03, (0.9, 0.3, 0.1))
     gcurves.CreatePurposeAttr(UsdGeom.Tokens.guide)
     gcurves.GetPrim().ApplyAPI(tokens.GUIDES_API)
-    for f in range(FRAMES[0], FRAMES[1] + 1):
+    for f in FRAMES[0] + np.arange((FRAMES[1] - FRAMES[0]) * subframes + 1) / subframes:
+        f = float(f)
         mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(skinned(spts, sw, f).astype(np.float32)), f)
         gcurves.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(
             skinned(guides, gw, f).reshape(-1, 3).astype(np.float32)), f)
@@ -138,11 +141,17 @@ def drift(stage, points, frame, prim="/Shot/Char/Arm/Fur"):
     percentile over the hairs of):
     root_*: distance (cm) of each root from its rest point of the skin (its nearest point at rest,
       carried by the deformed mesh);
-    angle_*: angle (degrees) between each hair's first segment and the rest one turned by the skin's
-      rotation at the root (the skin's frame: smooth normal and the bound triangle's first edge);
-    lbs_angle_*: the same against the rest hair linear-blend skinned with its root's weight (as the guides
-      are); skin_lbs_angle_*: the skin frame's own angle from it (what LBS's shear and volume loss at the
-      elbow put between a skinned hair and the skin it grows from).
+    shell_angle_*: angle (degrees) between each hair's first segment and the rest one deformed by the skin
+      at the root, F d (F: kernels.skin.deformation, the skin's stretch and shear with its normal kept
+      normal): the skinned rest hair of DESIGN.md's contract (docs/explanation/skin.md);
+    angle_*: the same against the rest one turned by the skin's rotation at the root only (the skin's
+      frame: smooth normal and the bound triangle's first edge);
+    lbs_angle_*: against the rest hair linear-blend skinned with its root's weight (as the guides are);
+    lbs_cv_angle_*: against the rest hair linear-blend skinned CV by CV, each with the weight at its own
+      rest position (what skinning the fur with the body gives);
+    skin_lbs_angle_*, shell_lbs_cv_angle_*: the skin frame's own angle from the first, F d's from the
+      second (what linear-blend skinning's shear and volume loss at the elbow put between a skinned hair
+      and the skin it grows from: a floor no frame made from the skin can go below).
     """
     fur_prim = UsdGeom.BasisCurves(stage.GetPrimAtPath(prim))
     counts = np.asarray(fur_prim.GetCurveVertexCountsAttr().Get())
@@ -160,11 +169,16 @@ def drift(stage, points, frame, prim="/Shot/Char/Arm/Fur"):
     first = points[starts + 1] - points[starts]
     rest_first = rest[starts + 1] - rest[starts]
     turned = np.einsum("hij,hkj,hk->hi", frames, rest_frames, rest_first)
+    gradient = skin.deformation(now, triangles, *skin.rest_basis(spts, triangles))
+    shell = np.einsum("hk,hkij,hj->hi", bary.astype(np.float64), gradient[corners], rest_first)
     w = weight(rest[starts, 0])
     lbs = skinned(rest[starts + 1], w, frame) - skinned(rest[starts], w, frame)
+    lbs_cv = skinned(rest[starts + 1], weight(rest[starts + 1, 0]), frame) - skinned(rest[starts], w, frame)
     out = {}
-    for name, value in (("root", np.linalg.norm(points[starts] - on_skin_now, axis=1)), ("angle", _angle(first, turned)),
-                        ("lbs_angle", _angle(first, lbs)), ("skin_lbs_angle", _angle(turned, lbs))):
+    for name, value in (("root", np.linalg.norm(points[starts] - on_skin_now, axis=1)),
+                        ("shell_angle", _angle(first, shell)), ("angle", _angle(first, turned)),
+                        ("lbs_angle", _angle(first, lbs)), ("lbs_cv_angle", _angle(first, lbs_cv)),
+                        ("skin_lbs_angle", _angle(turned, lbs)), ("shell_lbs_cv_angle", _angle(shell, lbs_cv))):
         out[f"{name}_max"], out[f"{name}_p99"] = float(value.max()), float(np.percentile(value, 99))
     return out
 

@@ -117,14 +117,15 @@ def scalp_binding_of(render, counts, roots, vertices, triangles, use_authored=Tr
     return authored[0].astype(np.int32), authored[1].astype(np.float32)
 
 
-def skin_of(render, counts, roots, guide_roots, transfer, bary):
-    """(the animated hair:scalp prim, its kernels.skin.Skin), or (None, None) when the scalp is not animated."""
+def skin_of(render, counts, roots, first, guide_roots, transfer, bary):
+    """(the animated hair:scalp prim, its kernels.skin.Skin), or (None, None) when the scalp is not animated.
+    roots, first (H, 3): the rest roots and first segments."""
     scalp = io.animated_scalp(render)
     if scalp is None:
         return None, None
     vertices, triangles, _ = io.read_scalp(render, render, io.guides_rest_time(scalp))
     corners, scalp_bary = scalp_binding_of(render, counts, roots, vertices, triangles)
-    return scalp, skin.Skin(vertices, triangles, corners, scalp_bary, roots, guide_roots,
+    return scalp, skin.Skin(vertices, triangles, corners, scalp_bary, roots, first, guide_roots,
                             transfer.rest_frames.frames[:, 0], transfer.hair_guides, bary)
 
 
@@ -158,9 +159,12 @@ class PrimResolver:
         hair_guides, bary, tri = binding_of(render, self.counts, rest, guide_roots, self.triangles)
         self.transfer = t = interpolation.Transfer(guide_rest, self.guide_counts, rest, self.counts,
                                                    self.triangles, hair_guides)
-        roots = rest[curves.offsets(self.counts)[:-1]].astype(np.float64)
-        del rest  # the groom: only its roots from here on
-        self.scalp, self.skin = skin_of(render, self.counts, roots, guide_roots, t, bary)
+        starts = curves.offsets(self.counts)[:-1]
+        roots = rest[starts].astype(np.float64)
+        first = rest[starts + (self.counts > 1)] - roots  # (0 for a one-CV hair)
+        del rest  # the groom: only its roots and first segments from here on
+        self.scalp, self.skin = skin_of(render, self.counts, roots, first, guide_roots, t, bary)
+        del first
         self._tri, self._bary_hair = tri.astype(np.int32), bary  # per hair; per CV on demand (tri_cv, bary)
         dominant = np.repeat(weights.dominant_slot(bary), self.counts)
         ids, per_hair = self._clump_ids()
@@ -306,7 +310,8 @@ class PrimResolver:
                             root_frames=guide_frames)
         self.weights, self.extent = (e.weights if keep else None), e.extent
         if self.skin is not None:
-            self.skin.attach(points, self.counts, self.transfer.render_u, scalp, normals, guide_frames)
+            self.skin.attach(points, self.counts, self.transfer.render_u, scalp, normals,
+                             self.skin.deformation(scalp), guide_frames)
             if not self.colliders.active:  # (else after the collision pass)
                 self.extent = engine.bounds(points)
         self.collisions, self.collision_weight = None, None

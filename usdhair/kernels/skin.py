@@ -16,11 +16,15 @@ neighbours bend does not turn with them, and the frames carried up a guide start
 usual is then corrected near its root (`attach`): the rigid motion taking the guides' carry at the
 root (the guide-carried root point and the rotation, since rest, of the hair's bary-weighted guide
 root frames) onto the skin's (the skin point, plus the root's rest offset from it turned by A, and
-A) is applied with weight w(u) = 1 - smootherstep(u / BLEND) along the normalized arc length u: at
-the root (w = 1, w' = w'' = 0) the hair sits exactly on the skin and leaves it along the skin's
-frame; from u = BLEND up it is the guides' carry unchanged, C2 in between (no kink). When skin and
-guides move together rigidly the correction is the identity. Arrays in, arrays out; never pxr.
-Per frame: vertex_normals, Skin.guide_frames (before the guide table), Skin.attach (after the carry).
+A), then turned minimally so that the carry's first segment points along F d (`deformation`: F the
+skin's deformation gradient at the root, its stretch and shear in its plane with its normal kept
+normal, as a thin shell's; d the rest first segment: the skinned rest hair, docs/explanation/skin.md),
+is applied with weight w(u) = 1 - smootherstep(u / BLEND) along the normalized arc length u: at
+the root (w = 1, w' = w'' = 0) the hair sits exactly on the skin and leaves it along F d; from
+u = BLEND up it is the guides' carry unchanged, C2 in between (no kink). When skin and guides move
+together rigidly the correction is the identity. Arrays in, arrays out; never pxr.
+Per frame: vertex_normals, Skin.guide_frames (before the guide table), Skin.deformation, Skin.attach
+(after the carry).
 """
 
 import numpy as np
@@ -124,18 +128,77 @@ def _carried(guide_frames, hair_guides, hair_bary, out):
         _carried_at(guide_frames, hair_guides, hair_bary, h, out[h])
 
 
+def rest_basis(vertices, triangles):
+    """What `deformation` needs of the scalp at rest: vertices (V, 3), triangles (T, 3) ->
+    (inverse (T, 3, 3) float64 of each triangle's rest basis [edge 1, edge 2, unit normal] (columns),
+    area (T,) its rest area, the weight of its F in its corners' average; a degenerate triangle gets 0
+    and the identity)."""
+    v = np.asarray(vertices, dtype=np.float64)
+    tri = np.asarray(triangles, dtype=np.int64)
+    e1, e2 = v[tri[:, 1]] - v[tri[:, 0]], v[tri[:, 2]] - v[tri[:, 0]]
+    n = np.cross(e1, e2)
+    twice = np.linalg.norm(n, axis=1)
+    ok = twice > 1e-12 * np.maximum((e1 * e1).sum(axis=1) + (e2 * e2).sum(axis=1), 1e-300)
+    basis = np.tile(np.eye(3), (len(tri), 1, 1))
+    basis[ok] = np.stack([e1[ok], e2[ok], n[ok] / twice[ok, None]], axis=2)
+    return np.ascontiguousarray(np.linalg.inv(basis)), np.where(ok, 0.5 * twice, 0.0)
+
+
+def deformation(vertices, triangles, inverse, area):
+    """The skin's deformation gradient at its vertices: vertices (V, 3) the scalp now, triangles (T, 3),
+    inverse and area from `rest_basis` -> (V, 3, 3) float64.
+
+    Per triangle F = [e1' e2' n'] [e1 e2 n]^-1 (rest edges and unit normal to deformed edges and unit
+    normal: the skin's stretch and shear in its plane, its normal fibres kept normal and unstretched, as a
+    thin shell's), averaged at each vertex over its triangles weighted by their rest area (so F, mixed
+    barycentrically at a root, is continuous across triangle edges). A rigid motion gives its rotation.
+    Compiled (serial: it scatters into the vertices)."""
+    out = np.zeros((len(vertices), 3, 3))
+    total = np.zeros(len(vertices))
+    _deformation(np.ascontiguousarray(vertices, dtype=np.float64), np.ascontiguousarray(triangles, dtype=np.int64),
+                 inverse, area, out, total)
+    return out
+
+
+@njit(cache=True, nogil=True)
+def _deformation(v, tri, inverse, area, out, total):
+    D = np.empty((3, 3))
+    for k in range(tri.shape[0]):
+        if area[k] == 0.0:
+            continue
+        a, b, c = tri[k, 0], tri[k, 1], tri[k, 2]
+        for i in range(3):
+            D[i, 0] = v[b, i] - v[a, i]
+            D[i, 1] = v[c, i] - v[a, i]
+        D[0, 2], D[1, 2], D[2, 2] = _unit(D[1, 0] * D[2, 1] - D[2, 0] * D[1, 1], D[2, 0] * D[0, 1] - D[0, 0] * D[2, 1],
+                                          D[0, 0] * D[1, 1] - D[1, 0] * D[0, 1], 1e-300)
+        for corner in (a, b, c):
+            total[corner] += area[k]
+            for i in range(3):
+                for j in range(3):
+                    out[corner, i, j] += area[k] * (D[i, 0] * inverse[k, 0, j] + D[i, 1] * inverse[k, 1, j]
+                                                    + D[i, 2] * inverse[k, 2, j])
+    for corner in range(out.shape[0]):
+        if total[corner] > 0.0:
+            for i in range(3):
+                for j in range(3):
+                    out[corner, i, j] /= total[corner]
+
+
 class Skin:
     """The skin binding of one render prim, at rest; then this frame's skin.
 
     rest_vertices (V, 3), triangles (T, 3): the scalp at rest (in the render prim's space);
-    corners, bary (H, 3): the render roots' binding (`bind`); roots (H, 3) the rest roots;
-    guide_roots (G, 3) and guide_frames (G, 3, 3) the guides' rest roots and root frames;
-    hair_guides (H, 3) int, hair_bary (H, 3): each hair's guides and barycentric weights.
+    corners, bary (H, 3): the render roots' binding (`bind`); roots (H, 3) the rest roots, first (H, 3)
+    the rest hairs' first segments; guide_roots (G, 3) and guide_frames (G, 3, 3) the guides' rest roots
+    and root frames; hair_guides (H, 3) int, hair_bary (H, 3): each hair's guides and barycentric weights.
     """
 
-    def __init__(self, rest_vertices, triangles, corners, bary, roots, guide_roots, guide_frames, hair_guides,
-                 hair_bary):
+    def __init__(self, rest_vertices, triangles, corners, bary, roots, first, guide_roots, guide_frames,
+                 hair_guides, hair_bary):
         self.triangles = np.ascontiguousarray(triangles, dtype=np.int64)
+        self.rest_inverse, self.rest_area = rest_basis(rest_vertices, self.triangles)
+        self.first = np.ascontiguousarray(first, dtype=np.float64)
         self.n_vertices = len(rest_vertices)
         self.corners = np.ascontiguousarray(corners, dtype=np.int64)
         self.bary = np.asarray(bary, dtype=np.float64)
@@ -163,20 +226,46 @@ class Skin:
         t = np.ascontiguousarray(frames[:, :, 0])
         return np.stack([_min_rotate(frames[:, :, c], t, guide_tangents) for c in range(3)], axis=2)
 
-    def attach(self, points, counts, u, vertices, normals, guide_frames, blend=BLEND):
+    def deformation(self, vertices):
+        """The skin's deformation gradient at its vertices this frame, (V, 3, 3) (`deformation`)."""
+        return deformation(vertices, self.triangles, self.rest_inverse, self.rest_area)
+
+    def attach(self, points, counts, u, vertices, normals, gradient, guide_frames, blend=BLEND):
         """Move the render hairs' root parts onto the skin this frame, in place (see the module docstring).
 
         points (N, 3) float32 the guides' carry, counts (H,), u (N,) normalized arc length, vertices and
-        normals (V, 3) the scalp this frame, guide_frames (G, 3, 3) the guides' root frames this frame ->
-        points. CV n of hair h goes to p + w (r_h + T_h (p - p_root) - p), w = 1 - smootherstep(u / blend),
-        r_h the skin's root, T_h = A (R_g R_g,rest^T)^T (A the skin's rotation since rest, R_g the hair's
-        carried guide root frame). Compiled (numba, parallel over hairs, float64 arithmetic)."""
+        normals (V, 3) the scalp this frame, gradient (V, 3, 3) its deformation gradient (`deformation`),
+        guide_frames (G, 3, 3) the guides' root frames this frame -> points. CV n of hair h goes to
+        p + w (r_h + T_h (p - p_root) - p), w = 1 - smootherstep(u / blend), r_h the skin's root,
+        T_h = Q_h A (R_g R_g,rest^T)^T (A the skin's rotation since rest, R_g the hair's carried guide root
+        frame, Q_h the minimal rotation taking where the rest of T_h puts the carry's first segment to F_h d_h).
+        Compiled (numba, parallel over hairs, float64 arithmetic)."""
         starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
         _attach(points, starts, np.asarray(counts, dtype=np.int64), np.ascontiguousarray(u, dtype=np.float32),
                 1.0 / blend, np.ascontiguousarray(vertices, dtype=np.float64), normals, self.corners, self.bary,
                 self.rest_frames, self.local, np.ascontiguousarray(guide_frames, dtype=np.float64), self.hair_guides,
-                self.hair_bary, self.carry_rest)
+                self.hair_bary, self.carry_rest, gradient, self.first)
         return points
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _turn(T, a, b):
+    """T (3, 3) <- Q T, Q the minimal rotation taking direction a (3,) to direction b (3,); unchanged when
+    either is (nearly) zero."""
+    ax, ay, az = _unit(a[0], a[1], a[2], 1e-30)
+    bx, by, bz = _unit(b[0], b[1], b[2], 1e-30)
+    if ax * ax + ay * ay + az * az < 0.5 or bx * bx + by * by + bz * bz < 0.5:
+        return
+    c = ax * bx + ay * by + az * bz
+    sx, sy, sz = ax + bx, ay + by, az + bz
+    k = 1.0 / max(1.0 + c, 1e-12)
+    for j in range(3):
+        vx, vy, vz = T[0, j], T[1, j], T[2, j]
+        sv = (sx * vx + sy * vy + sz * vz) * k
+        av = 2.0 * (ax * vx + ay * vy + az * vz)
+        T[0, j] = vx - sx * sv + bx * av
+        T[1, j] = vy - sy * sv + by * av
+        T[2, j] = vz - sz * sv + bz * av
 
 
 HAIRS = 256  # hairs per block of _attach's parallel loop (its scratch matrices are made once a block)
@@ -184,13 +273,15 @@ HAIRS = 256  # hairs per block of _attach's parallel loop (its scratch matrices 
 
 @njit(cache=True, nogil=True, parallel=True)
 def _attach(points, starts, counts, u, inv_blend, v, normals, corners, bary, rest_frames, local, guide_frames,
-            hair_guides, hair_bary, carry_rest):
+            hair_guides, hair_bary, carry_rest, gradient, first):
     H = len(starts)
     for block in prange((H + HAIRS - 1) // HAIRS):
         S = np.empty((3, 3))
         C = np.empty((3, 3))
         T = np.empty((3, 3))
         root = np.empty(3)
+        target = np.empty(3)
+        now = np.empty(3)
         for h in range(block * HAIRS, min(H, (block + 1) * HAIRS)):
             px, py, pz = _frame_at(v, normals, corners, bary, h, S)
             _carried_at(guide_frames, hair_guides, hair_bary, h, C)
@@ -211,6 +302,17 @@ def _attach(points, starts, counts, u, inv_blend, v, normals, corners, bary, res
                     T[i, j] = a
             s = starts[h]
             p0x, p0y, p0z = float(points[s, 0]), float(points[s, 1]), float(points[s, 2])
+            if counts[h] > 1:  # turn T so that the carry's first segment leaves the skin along F d
+                c0, c1, c2 = corners[h, 0], corners[h, 1], corners[h, 2]
+                dx, dy, dz = points[s + 1, 0] - p0x, points[s + 1, 1] - p0y, points[s + 1, 2] - p0z
+                for i in range(3):
+                    a = 0.0
+                    for j in range(3):
+                        a += (bary[h, 0] * gradient[c0, i, j] + bary[h, 1] * gradient[c1, i, j]
+                              + bary[h, 2] * gradient[c2, i, j]) * first[h, j]
+                    target[i] = a
+                    now[i] = T[i, 0] * dx + T[i, 1] * dy + T[i, 2] * dz
+                _turn(T, now, target)
             for n in range(s, s + counts[h]):
                 x = u[n] * inv_blend
                 if x >= 1.0:
