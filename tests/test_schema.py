@@ -36,6 +36,8 @@ GUIDES_CONTRACT = {
     tokens.MAP_CLUMP_VALUE: ("asset", None, None),
     tokens.WEIGHTS: ("float3[]", None, None),
     tokens.CONNECTIVITY: ("rel", None, None),
+    tokens.BINDING_SCALP_VERTICES: ("int3[]", None, "uniform"),
+    tokens.BINDING_SCALP_WEIGHTS: ("float3[]", None, "uniform"),
 }
 INTERPOLATION_CONTRACT = {
     tokens.GUIDES: ("rel", None, None),

@@ -16,6 +16,7 @@ from usdhair.kernels import skin
 from usdhair.resolver import PrimResolver
 
 HAIR = "/World/Groom/Hair"
+GUIDES = "/World/Sim/Guides"
 SCALP = "/World/Groom/Scalp"
 STEP = 0.25  # scalp grid spacing
 BEND_FROM, RADIUS = 1.5, 2.0  # the skin rolls round the y axis from x = BEND_FROM, radius RADIUS at full bend
@@ -226,6 +227,42 @@ def test_bind_persists_the_skin_binding_and_resolves_the_same(tmp_path, groom):
     R = rotation(AMOUNTS[-1], groom.hair_roots[0, 0])  # (the mesh's smooth normals turn within ~1e-3 of it)
     np.testing.assert_allclose(moved[starts], skin_point + offset @ R.T, atol=5e-3)
     assert np.abs(moved[starts] - after[-1][starts]).max() > 0.5  # not where their own binding puts them
+
+
+def test_bind_persists_the_guides_skin_binding_and_resolves_the_same(tmp_path, groom):
+    """`usdhair bind` writes the guide roots' scalp vertices and weights on the guides prim too; resolving
+    with the layer gives the same points bit for bit, and a guides' skin binding authored by hand (every
+    guide on the first guide's skin point) is the one the resolve uses."""
+    path = skinned_stage(tmp_path / "shot.usda", groom, AMOUNTS)
+    _, before = resolve(path)
+    layer = tmp_path / "bind.usda"
+    authoring.bind(path, layer)
+    bound = Sdf.Layer.FindOrOpen(str(layer))
+    prim = bound.GetPrimAtPath(GUIDES)
+    corners = np.asarray(prim.properties[tokens.BINDING_SCALP_VERTICES].default)
+    weights = np.asarray(prim.properties[tokens.BINDING_SCALP_WEIGHTS].default)
+    assert prim.properties[tokens.BINDING_SCALP_VERTICES].GetInfo(UsdGeom.Tokens.interpolation) == UsdGeom.Tokens.uniform
+    assert corners.shape == (len(groom.guide_counts), 3) and np.allclose(weights.sum(axis=1), 1.0, atol=1e-6)
+    spts = scalp_grid()[0]
+    np.testing.assert_allclose((spts[corners] * weights[:, :, None]).sum(axis=1), groom.guide_roots, atol=1e-6)
+    top = tmp_path / "top.usda"
+    root = Sdf.Layer.CreateNew(str(top))
+    root.subLayerPaths.append(str(layer))
+    root.subLayerPaths.append(str(path))
+    root.Save()
+    _, after = resolve(top)
+    assert np.array_equal(after, before)
+    stage = Usd.Stage.Open(str(top))
+    stage.SetEditTarget(stage.GetSessionLayer())
+    guides = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(GUIDES))
+    n = len(groom.guide_counts)
+    guides.GetPrimvar(tokens.BINDING_SCALP_VERTICES.removeprefix("primvars:")).Set(
+        Vt.Vec3iArray.FromNumpy(np.repeat(corners[:1], n, axis=0).astype(np.int32)))
+    guides.GetPrimvar(tokens.BINDING_SCALP_WEIGHTS.removeprefix("primvars:")).Set(
+        Vt.Vec3fArray.FromNumpy(np.repeat(weights[:1], n, axis=0).astype(np.float32)))
+    r = PrimResolver(stage.GetPrimAtPath(HAIR))
+    assert np.array_equal(r.skin.guide_corners, np.repeat(corners[:1], n, axis=0))
+    assert np.abs(r.points(FRAMES) - after[-1]).max() > 1e-3
 
 
 def test_a_bad_skin_binding_is_refused_naming_prim_and_property(tmp_path, groom):

@@ -296,14 +296,16 @@ def bind(stage_path, output, prims=(), unreal=False):
     primvars:groom_closest_guides / primvars:groom_guide_weights (int3[] / float3[],
     uniform), Unreal Engine's names for imported interpolation. When a render prim's hair:scalp is
     animated, also primvars:hair:binding:scalpVertices / scalpWeights (int3[] / float3[], uniform):
-    each root's point of the skin. Resolving with the layer
-    gives the same points as without it. Returns [(render path, hairs bound)].
+    each root's point of the skin, on the render prim and on its guides prim (for the guides' roots;
+    not when render prims sharing those guides name different animated scalps: the resolve then binds
+    the guides to each one). Resolving with the layer gives the same points as without it.
+    Returns [(render path, hairs bound)].
     """
     from .resolver import binding_of, scalp_binding_of
 
     stage = io.open_stage(stage_path)
     output = paths.plan_outputs([stage], {"output layer": output})["output layer"]
-    meshes, plans = {}, []
+    meshes, plans, guides_on_scalp = {}, [], {}  # guides_on_scalp: guides path -> (scalp path, guides, binding)
     for render in io.render_prims(stage, prims):
         guides = io.guides_of(render)
         key = str(guides.GetPath())
@@ -328,6 +330,12 @@ def bind(stage_path, output, prims=(), unreal=False):
             vertices, scalp_triangles, _ = io.read_scalp(render, render, io.guides_rest_time(scalp))
             on_scalp = scalp_binding_of(render, counts, rest[curves.offsets(counts)[:-1]], vertices, scalp_triangles,
                                         use_authored=False)
+            if key not in guides_on_scalp:
+                io.refuse_instance_proxy(guides)
+                guides_on_scalp[key] = (scalp.GetPath(), guides, scalp_binding_of(
+                    guides, guide_counts, roots, vertices, scalp_triangles, use_authored=False))
+            elif guides_on_scalp[key] is not None and guides_on_scalp[key][0] != scalp.GetPath():
+                guides_on_scalp[key] = None  # shared by render prims on different skins: bound at each resolve
         plans.append((render, hair_guides, weights, on_scalp))
 
     types = Sdf.ValueTypeNames
@@ -336,6 +344,14 @@ def bind(stage_path, output, prims=(), unreal=False):
         for mesh in meshes.values():
             if mesh is not None:
                 _write_connectivity(out.layer, *mesh)
+        for found in guides_on_scalp.values():
+            if found is not None:
+                _, guides, (index, w) = found
+                spec = _over(out.layer, guides.GetPath())
+                _primvar(guides, spec, tokens.BINDING_SCALP_VERTICES, types.Int3Array, Vt.Vec3iArray.FromNumpy(index),
+                         UsdGeom.Tokens.uniform)
+                _primvar(guides, spec, tokens.BINDING_SCALP_WEIGHTS, types.Float3Array, Vt.Vec3fArray.FromNumpy(w),
+                         UsdGeom.Tokens.uniform)
         for render, hair_guides, weights, on_scalp in plans:
             spec = _over(out.layer, render.GetPath())
             names = [(tokens.BINDING_GUIDES, tokens.BINDING_WEIGHTS, hair_guides, weights)]

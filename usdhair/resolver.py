@@ -104,28 +104,30 @@ def authored_binding(render, counts, index_name, weights_name, targets, what):
     return index, weights
 
 
-def scalp_binding_of(render, counts, roots, vertices, triangles, use_authored=True):
-    """Each render root's point of the (animated) scalp: the authored primvars:hair:binding:scalp*
-    (checked, unless use_authored is False), else bound here from the rest roots (kernels.skin.bind).
+def scalp_binding_of(prim, counts, roots, vertices, triangles, use_authored=True):
+    """Each root's point of the (animated) scalp, for a render prim's or a guides prim's curves: the
+    authored primvars:hair:binding:scalp* (checked, unless use_authored is False), else bound here from
+    the rest roots (kernels.skin.bind).
 
     roots (H, 3) the rest roots, vertices (V, 3) and triangles (T, 3) the scalp at rest
     -> (corners (H, 3) int32 scalp vertex indices, bary (H, 3) float32)."""
-    authored = authored_binding(render, counts, tokens.BINDING_SCALP_VERTICES, tokens.BINDING_SCALP_WEIGHTS,
+    authored = authored_binding(prim, counts, tokens.BINDING_SCALP_VERTICES, tokens.BINDING_SCALP_WEIGHTS,
                                 len(vertices), "scalp vertex") if use_authored else None
     if authored is None:
         return skin.bind(roots, vertices, triangles)
     return authored[0].astype(np.int32), authored[1].astype(np.float32)
 
 
-def skin_of(render, counts, roots, first, guide_roots, transfer, bary):
+def skin_of(render, counts, roots, first, guides, guide_counts, guide_roots, transfer, bary):
     """(the animated hair:scalp prim, its kernels.skin.Skin), or (None, None) when the scalp is not animated.
-    roots, first (H, 3): the rest roots and first segments."""
+    roots, first (H, 3): the rest roots and first segments; the guides prim, its counts and rest roots."""
     scalp = io.animated_scalp(render)
     if scalp is None:
         return None, None
     vertices, triangles, _ = io.read_scalp(render, render, io.guides_rest_time(scalp))
     corners, scalp_bary = scalp_binding_of(render, counts, roots, vertices, triangles)
-    return scalp, skin.Skin(vertices, triangles, corners, scalp_bary, roots, first, guide_roots,
+    guide_corners, guide_bary = scalp_binding_of(guides, guide_counts, guide_roots, vertices, triangles)
+    return scalp, skin.Skin(vertices, triangles, corners, scalp_bary, roots, first, guide_corners, guide_bary,
                             transfer.rest_frames.frames[:, 0], transfer.hair_guides, bary)
 
 
@@ -163,7 +165,8 @@ class PrimResolver:
         roots = rest[starts].astype(np.float64)
         first = rest[starts + (self.counts > 1)] - roots  # (0 for a one-CV hair)
         del rest  # the groom: only its roots and first segments from here on
-        self.scalp, self.skin = skin_of(render, self.counts, roots, first, guide_roots, t, bary)
+        self.scalp, self.skin = skin_of(render, self.counts, roots, first, self.guides, self.guide_counts,
+                                        guide_roots, t, bary)
         del first
         self._tri, self._bary_hair = tri.astype(np.int32), bary  # per hair; per CV on demand (tri_cv, bary)
         dominant = np.repeat(weights.dominant_slot(bary), self.counts)

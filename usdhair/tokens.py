@@ -44,6 +44,8 @@ GUIDES_API_PROPERTIES = (
     MAP_CLUMP_VALUE,
     WEIGHTS,
     CONNECTIVITY,
+    BINDING_SCALP_VERTICES,
+    BINDING_SCALP_WEIGHTS,
 )
 
 INTERPOLATION_API_PROPERTIES = (
@@ -74,8 +76,8 @@ VALIDATORS = {
     "CurveVertexCounts": "Guides and render curves: curveVertexCounts authored, at least 2 CVs a curve, the same on "
                          "every frame (no changing time samples).",
     "InstanceProxy": "A render prim is not inside an instance, where the output layer's overs cannot reach.",
-    "PrimvarLengths": "clumpId, clumpValue, clumpFalloff (guides), clumpBlend and the binding (render): length fits "
-                      "interpolation.",
+    "PrimvarLengths": "clumpId, clumpValue, clumpFalloff (guides), clumpBlend and the binding (render), the skin "
+                      "binding (both): length fits interpolation.",
     "ClumpCurves": "hair:clumpCurves: indices in range, no duplicates, each clump curve's id shared by some other guide.",
     "BreakDistances": "hair:breakDistance:min/max: >= 0 and min <= max, at default time and at every time sample.",
     "Weights": "hair:weights: one triple per (connectivity triangle, guide CV), finite and >= 0, at every time sample.",

@@ -114,7 +114,8 @@ def instance_proxy(prim, time_range=None):
 
 
 def primvar_lengths(prim, time_range=None):
-    """clumpId, clumpValue, clumpFalloff (guides), clumpBlend and the binding (render): length fits interpolation."""
+    """clumpId, clumpValue, clumpFalloff (guides), clumpBlend and the binding (render), the skin binding (both):
+    length fits interpolation."""
     errors = []
     if not prim.IsA(UsdGeom.BasisCurves) or not (_is_render(prim) or _is_guides(prim)):
         return errors
@@ -125,14 +126,15 @@ def primvar_lengths(prim, time_range=None):
     sizes = io.curve_sizes(counts)
     no_vertex = {k: v for k, v in sizes.items() if k != UsdGeom.Tokens.vertex}
     checks = []
+    uniform = {UsdGeom.Tokens.uniform: len(counts)}
+    skin_binding = [(tokens.BINDING_SCALP_VERTICES, uniform, np.int64), (tokens.BINDING_SCALP_WEIGHTS, uniform, np.float64)]
     if _is_guides(prim):
         checks += [(tokens.CLUMP_ID, sizes, np.int64), (tokens.CLUMP_VALUE, sizes, np.float64),
-                   (tokens.CLUMP_FALLOFF, no_vertex, np.float64)]
+                   (tokens.CLUMP_FALLOFF, no_vertex, np.float64)] + skin_binding
     if _is_render(prim):
         checks += [(tokens.CLUMP_BLEND, sizes, np.float64)]
-        uniform = {UsdGeom.Tokens.uniform: len(counts)}
-        checks += [(tokens.BINDING_GUIDES, uniform, np.int64), (tokens.BINDING_WEIGHTS, uniform, np.float64),
-                   (tokens.BINDING_SCALP_VERTICES, uniform, np.int64), (tokens.BINDING_SCALP_WEIGHTS, uniform, np.float64)]
+        checks += [(tokens.BINDING_GUIDES, uniform, np.int64), (tokens.BINDING_WEIGHTS, uniform, np.float64)]
+        checks += [] if _is_guides(prim) else skin_binding
     for name, expected, dtype in checks:
         try:
             found = io.read_primvar(prim, name, expected, dtype)

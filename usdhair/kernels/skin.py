@@ -190,12 +190,13 @@ class Skin:
 
     rest_vertices (V, 3), triangles (T, 3): the scalp at rest (in the render prim's space);
     corners, bary (H, 3): the render roots' binding (`bind`); roots (H, 3) the rest roots, first (H, 3)
-    the rest hairs' first segments; guide_roots (G, 3) and guide_frames (G, 3, 3) the guides' rest roots
-    and root frames; hair_guides (H, 3) int, hair_bary (H, 3): each hair's guides and barycentric weights.
+    the rest hairs' first segments; guide_corners, guide_bary (G, 3) the guide roots' binding, guide_frames
+    (G, 3, 3) their rest root frames; hair_guides (H, 3) int, hair_bary (H, 3): each hair's guides and
+    barycentric weights.
     """
 
-    def __init__(self, rest_vertices, triangles, corners, bary, roots, first, guide_roots, guide_frames,
-                 hair_guides, hair_bary):
+    def __init__(self, rest_vertices, triangles, corners, bary, roots, first, guide_corners, guide_bary,
+                 guide_frames, hair_guides, hair_bary):
         self.triangles = np.ascontiguousarray(triangles, dtype=np.int64)
         self.rest_inverse, self.rest_area = rest_basis(rest_vertices, self.triangles)
         self.first = np.ascontiguousarray(first, dtype=np.float64)
@@ -203,7 +204,7 @@ class Skin:
         self.corners = np.ascontiguousarray(corners, dtype=np.int64)
         self.bary = np.asarray(bary, dtype=np.float64)
         self.bary /= self.bary.sum(axis=1, keepdims=True)  # float32 weights sum to 1 only within 1e-7
-        self.guide_corners, guide_bary = bind(guide_roots, rest_vertices, triangles)
+        self.guide_corners = np.ascontiguousarray(guide_corners, dtype=np.int64)
         self.guide_bary = guide_bary / guide_bary.sum(axis=1, keepdims=True, dtype=np.float64)
         self.hair_guides = np.ascontiguousarray(hair_guides, dtype=np.int64)
         self.hair_bary = np.ascontiguousarray(hair_bary, dtype=np.float64)
