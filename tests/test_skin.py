@@ -264,22 +264,36 @@ def test_bind_persists_the_guides_skin_binding_and_resolves_the_same(tmp_path, g
     assert np.array_equal(r.skin.guide_corners, np.repeat(corners[:1], n, axis=0))
     assert np.abs(r.points(FRAMES) - after[-1]).max() > 1e-3
 
+    def second_skin(stage):  # a second render prim on the same guides, on a skin of its own
+        layer = stage.GetRootLayer()
+        for src in (HAIR, SCALP):
+            Sdf.CopySpec(layer, src, layer, src + "2")
+        stage.GetPrimAtPath(HAIR + "2").GetRelationship(tokens.SCALP).SetTargets([SCALP + "2"])
 
-def test_a_bad_skin_binding_is_refused_naming_prim_and_property(tmp_path, groom):
+    edit(path, second_skin)
+    authoring.bind(path, layer)
+    bound = Sdf.Layer.FindOrOpen(str(layer))
+    bound.Reload()
+    assert tokens.BINDING_SCALP_VERTICES not in bound.GetPrimAtPath(GUIDES).properties  # bound at each resolve
+    assert tokens.BINDING_SCALP_VERTICES in bound.GetPrimAtPath(HAIR + "2").properties
+
+
+@pytest.mark.parametrize("prim", [HAIR, GUIDES], ids=["render roots", "guide roots"])
+def test_a_bad_skin_binding_is_refused_naming_prim_and_property(tmp_path, groom, prim):
     from usdhair.errors import UsdHairError
 
     path = skinned_stage(tmp_path / "shot.usda", groom, AMOUNTS)
-    n = len(groom.counts)
+    n = len(groom.counts) if prim == HAIR else len(groom.guide_counts)
 
     def bad(stage):
-        hair = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(HAIR))
+        hair = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(prim))
         hair.CreatePrimvar(tokens.BINDING_SCALP_VERTICES.removeprefix("primvars:"), Sdf.ValueTypeNames.Int3Array,
                            UsdGeom.Tokens.uniform).Set(Vt.Vec3iArray.FromNumpy(np.full((n, 3), 10 ** 6, np.int32)))
         hair.CreatePrimvar(tokens.BINDING_SCALP_WEIGHTS.removeprefix("primvars:"), Sdf.ValueTypeNames.Float3Array,
                            UsdGeom.Tokens.uniform).Set(Vt.Vec3fArray.FromNumpy(np.full((n, 3), 1 / 3, np.float32)))
 
     edit(path, bad)
-    with pytest.raises(UsdHairError, match=f"{HAIR}.{tokens.BINDING_SCALP_VERTICES}"):
+    with pytest.raises(UsdHairError, match=f"{prim}.{tokens.BINDING_SCALP_VERTICES}"):
         resolve(path, 1)
 
 

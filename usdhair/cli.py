@@ -102,8 +102,9 @@ def _parser():
                      help="guides prim (repeatable; default: every BasisCurves with HairGuidesAPI)")
     con.add_argument("--quiet", action="store_true", help="no summary")
 
-    bnd = sub.add_parser("bind", help="persist each render prim's binding (and the guides' connectivity) into a "
-                                      "layer of its own, so farm workers never recompute it")
+    bnd = sub.add_parser("bind", help="persist each render prim's binding (and the guides' connectivity; with an "
+                                      "animated hair:scalp, the roots' and guides' skin binding) into a layer of "
+                                      "its own, so farm workers never recompute it")
     bnd.add_argument("stage", help="shot stage")
     bnd.add_argument("-o", "--output", required=True, help="layer to write (.usda, .usdc); layer it over the shot")
     bnd.add_argument("--prim", action="append", default=[], metavar="PATH",
@@ -230,7 +231,8 @@ def _bind(args):
         for path, n in done:
             print(f"{path}: {n:,} hairs bound")
         print(f"wrote {Path(args.output).absolute()}: overs on {len(done)} render prim(s) (and their guides' "
-              "connectivity where it was not authored); layer it over the shot to use it")
+              "connectivity where it was not authored, their skin binding where hair:scalp is animated); layer it "
+              "over the shot to use it")
     return 0
 
 
