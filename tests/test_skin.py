@@ -190,79 +190,72 @@ def test_without_an_animated_scalp_nothing_changes(tmp_path, groom):
     assert np.abs(out - skinned).max() > 1e-3
 
 
+def bind_over(tmp_path, path):
+    """`usdhair bind` the shot at path -> (the bind layer, kept open; top.usda: that layer over the shot)."""
+    layer = tmp_path / "bind.usda"
+    authoring.bind(path, layer)
+    bound = Sdf.Layer.FindOrOpen(str(layer))
+    bound.Reload()
+    top = tmp_path / "top.usda"
+    if not top.exists():
+        root = Sdf.Layer.CreateNew(str(top))
+        root.subLayerPaths.append(str(layer))
+        root.subLayerPaths.append(str(path))
+        root.Save()
+    return bound, top
+
+
+def skin_binding(layer, prim):
+    """The skin binding `bind` wrote on prim: (vertices (n, 3), weights (n, 3)), checked to be uniform."""
+    spec = layer.GetPrimAtPath(prim)
+    vertices = spec.properties[tokens.BINDING_SCALP_VERTICES]
+    assert vertices.GetInfo(UsdGeom.Tokens.interpolation) == UsdGeom.Tokens.uniform
+    return np.asarray(vertices.default), np.asarray(spec.properties[tokens.BINDING_SCALP_WEIGHTS].default)
+
+
+def set_skin_binding(stage, prim, vertices, weights):
+    """Author prim's skin binding on the stage's current edit target."""
+    api = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(prim))
+    api.GetPrimvar(tokens.BINDING_SCALP_VERTICES.removeprefix("primvars:")).Set(
+        Vt.Vec3iArray.FromNumpy(np.asarray(vertices, dtype=np.int32)))
+    api.GetPrimvar(tokens.BINDING_SCALP_WEIGHTS.removeprefix("primvars:")).Set(
+        Vt.Vec3fArray.FromNumpy(np.asarray(weights, dtype=np.float32)))
+
+
 def test_bind_persists_the_skin_binding_and_resolves_the_same(tmp_path, groom):
-    """`usdhair bind` writes each root's scalp vertices and weights; the resolve with them layered on
-    gives the same points bit for bit, and a binding authored by hand is what the resolve uses."""
+    """`usdhair bind` writes each render root's and each guide root's scalp vertices and weights (on the
+    render and the guides prim); the resolve with them layered on gives the same points bit for bit, and
+    a binding authored by hand is what the resolve uses. Render prims sharing the guides on different
+    skins get no guides' binding: each resolve binds the guides to its own skin."""
     path = skinned_stage(tmp_path / "shot.usda", groom, AMOUNTS)
     _, before = resolve(path)
-    layer = tmp_path / "bind.usda"
-    authoring.bind(path, layer)
-    bound = Sdf.Layer.FindOrOpen(str(layer))
-    prim = bound.GetPrimAtPath(HAIR)
-    corners = np.asarray(prim.properties[tokens.BINDING_SCALP_VERTICES].default)
-    weights = np.asarray(prim.properties[tokens.BINDING_SCALP_WEIGHTS].default)
-    assert corners.shape == (len(groom.counts), 3) and np.allclose(weights.sum(axis=1), 1.0, atol=1e-6)
-    spts, fc, fvi, _ = scalp_grid()
-    np.testing.assert_allclose((spts[corners] * weights[:, :, None]).sum(axis=1), groom.hair_roots, atol=1e-6)
-    top = tmp_path / "top.usda"
-    root = Sdf.Layer.CreateNew(str(top))
-    root.subLayerPaths.append(str(layer))
-    root.subLayerPaths.append(str(path))
-    root.Save()
-    r, after = resolve(top)
-    assert np.array_equal(after, before)
-    # a hand-authored binding (every root moved to the first hair's skin point) is the one used
-    stage = Usd.Stage.Open(str(top))
-    stage.SetEditTarget(stage.GetSessionLayer())
-    hair = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(HAIR))
-    n = len(groom.counts)
-    hair.GetPrimvar(tokens.BINDING_SCALP_VERTICES.removeprefix("primvars:")).Set(
-        Vt.Vec3iArray.FromNumpy(np.repeat(corners[:1], n, axis=0).astype(np.int32)))
-    hair.GetPrimvar(tokens.BINDING_SCALP_WEIGHTS.removeprefix("primvars:")).Set(
-        Vt.Vec3fArray.FromNumpy(np.repeat(weights[:1], n, axis=0).astype(np.float32)))
-    moved = PrimResolver(stage.GetPrimAtPath(HAIR)).points(FRAMES)
-    starts = np.concatenate([[0], np.cumsum(groom.counts)[:-1]])
-    skin_point = on_grid_skin(groom.hair_roots[:1], roll(spts, AMOUNTS[-1]))[0]
-    offset = groom.rest[starts] - groom.rest[0]  # each root's rest offset from that point, turned by the skin
-    R = rotation(AMOUNTS[-1], groom.hair_roots[0, 0])  # (the mesh's smooth normals turn within ~1e-3 of it)
-    np.testing.assert_allclose(moved[starts], skin_point + offset @ R.T, atol=5e-3)
-    assert np.abs(moved[starts] - after[-1][starts]).max() > 0.5  # not where their own binding puts them
-
-
-def test_bind_persists_the_guides_skin_binding_and_resolves_the_same(tmp_path, groom):
-    """`usdhair bind` writes the guide roots' scalp vertices and weights on the guides prim too; resolving
-    with the layer gives the same points bit for bit, and a guides' skin binding authored by hand (every
-    guide on the first guide's skin point) is the one the resolve uses."""
-    path = skinned_stage(tmp_path / "shot.usda", groom, AMOUNTS)
-    _, before = resolve(path)
-    layer = tmp_path / "bind.usda"
-    authoring.bind(path, layer)
-    bound = Sdf.Layer.FindOrOpen(str(layer))
-    prim = bound.GetPrimAtPath(GUIDES)
-    corners = np.asarray(prim.properties[tokens.BINDING_SCALP_VERTICES].default)
-    weights = np.asarray(prim.properties[tokens.BINDING_SCALP_WEIGHTS].default)
-    assert prim.properties[tokens.BINDING_SCALP_VERTICES].GetInfo(UsdGeom.Tokens.interpolation) == UsdGeom.Tokens.uniform
-    assert corners.shape == (len(groom.guide_counts), 3) and np.allclose(weights.sum(axis=1), 1.0, atol=1e-6)
+    bound, top = bind_over(tmp_path, path)
     spts = scalp_grid()[0]
-    np.testing.assert_allclose((spts[corners] * weights[:, :, None]).sum(axis=1), groom.guide_roots, atol=1e-6)
-    top = tmp_path / "top.usda"
-    root = Sdf.Layer.CreateNew(str(top))
-    root.subLayerPaths.append(str(layer))
-    root.subLayerPaths.append(str(path))
-    root.Save()
+    persisted = {}
+    for prim, roots in ((HAIR, groom.hair_roots), (GUIDES, groom.guide_roots)):
+        corners, weights = persisted[prim] = skin_binding(bound, prim)
+        assert corners.shape == (len(roots), 3) and np.allclose(weights.sum(axis=1), 1.0, atol=1e-6)
+        np.testing.assert_allclose((spts[corners] * weights[:, :, None]).sum(axis=1), roots, atol=1e-6)
     _, after = resolve(top)
     assert np.array_equal(after, before)
-    stage = Usd.Stage.Open(str(top))
-    stage.SetEditTarget(stage.GetSessionLayer())
-    guides = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(GUIDES))
-    n = len(groom.guide_counts)
-    guides.GetPrimvar(tokens.BINDING_SCALP_VERTICES.removeprefix("primvars:")).Set(
-        Vt.Vec3iArray.FromNumpy(np.repeat(corners[:1], n, axis=0).astype(np.int32)))
-    guides.GetPrimvar(tokens.BINDING_SCALP_WEIGHTS.removeprefix("primvars:")).Set(
-        Vt.Vec3fArray.FromNumpy(np.repeat(weights[:1], n, axis=0).astype(np.float32)))
-    r = PrimResolver(stage.GetPrimAtPath(HAIR))
-    assert np.array_equal(r.skin.guide_corners, np.repeat(corners[:1], n, axis=0))
-    assert np.abs(r.points(FRAMES) - after[-1]).max() > 1e-3
+    # a hand-authored binding (every root moved to the first root's skin point) is the one used
+    for prim, (corners, weights) in persisted.items():
+        stage = Usd.Stage.Open(str(top))
+        stage.SetEditTarget(stage.GetSessionLayer())
+        n = len(corners)
+        set_skin_binding(stage, prim, np.repeat(corners[:1], n, axis=0), np.repeat(weights[:1], n, axis=0))
+        r = PrimResolver(stage.GetPrimAtPath(HAIR))
+        assert np.array_equal(r.skin.corners if prim == HAIR else r.skin.guide_corners,
+                              np.repeat(corners[:1], n, axis=0))
+        moved = r.points(FRAMES)
+        assert np.abs(moved - after[-1]).max() > 1e-3
+        if prim == HAIR:  # the roots went to that point of the skin
+            starts = np.concatenate([[0], np.cumsum(groom.counts)[:-1]])
+            skin_point = on_grid_skin(groom.hair_roots[:1], roll(spts, AMOUNTS[-1]))[0]
+            offset = groom.rest[starts] - groom.rest[0]  # each root's rest offset from it, turned by the skin
+            R = rotation(AMOUNTS[-1], groom.hair_roots[0, 0])  # (the smooth normals turn within ~1e-3 of it)
+            np.testing.assert_allclose(moved[starts], skin_point + offset @ R.T, atol=5e-3)
+            assert np.abs(moved[starts] - after[-1][starts]).max() > 0.5  # not where their own binding puts them
 
     def second_skin(stage):  # a second render prim on the same guides, on a skin of its own
         layer = stage.GetRootLayer()
@@ -271,10 +264,8 @@ def test_bind_persists_the_guides_skin_binding_and_resolves_the_same(tmp_path, g
         stage.GetPrimAtPath(HAIR + "2").GetRelationship(tokens.SCALP).SetTargets([SCALP + "2"])
 
     edit(path, second_skin)
-    authoring.bind(path, layer)
-    bound = Sdf.Layer.FindOrOpen(str(layer))
-    bound.Reload()
-    assert tokens.BINDING_SCALP_VERTICES not in bound.GetPrimAtPath(GUIDES).properties  # bound at each resolve
+    bound, _ = bind_over(tmp_path, path)
+    assert tokens.BINDING_SCALP_VERTICES not in bound.GetPrimAtPath(GUIDES).properties
     assert tokens.BINDING_SCALP_VERTICES in bound.GetPrimAtPath(HAIR + "2").properties
 
 
