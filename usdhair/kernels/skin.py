@@ -252,14 +252,17 @@ class Skin:
 @njit(cache=True, nogil=True, inline="always")
 def _turn(T, a, b):
     """T (3, 3) <- Q T, Q the minimal rotation taking direction a (3,) to direction b (3,); unchanged when
-    either is (nearly) zero."""
+    either is zero, or when they are opposite (no minimal rotation exists; a carry pointing straight back
+    into the skin is left as it is)."""
     ax, ay, az = _unit(a[0], a[1], a[2], 1e-30)
     bx, by, bz = _unit(b[0], b[1], b[2], 1e-30)
     if ax * ax + ay * ay + az * az < 0.5 or bx * bx + by * by + bz * bz < 0.5:
         return
     c = ax * bx + ay * by + az * bz
+    if c < -1.0 + 1e-9:
+        return
     sx, sy, sz = ax + bx, ay + by, az + bz
-    k = 1.0 / max(1.0 + c, 1e-12)
+    k = 1.0 / (1.0 + c)
     for j in range(3):
         vx, vy, vz = T[0, j], T[1, j], T[2, j]
         sv = (sx * vx + sy * vy + sz * vz) * k
