@@ -16,6 +16,7 @@ from usdhair.kernels import skin
 from usdhair.resolver import PrimResolver
 
 HAIR = "/World/Groom/Hair"
+GUIDES = "/World/Sim/Guides"
 SCALP = "/World/Groom/Scalp"
 STEP = 0.25  # scalp grid spacing
 BEND_FROM, RADIUS = 1.5, 2.0  # the skin rolls round the y axis from x = BEND_FROM, radius RADIUS at full bend
@@ -189,60 +190,101 @@ def test_without_an_animated_scalp_nothing_changes(tmp_path, groom):
     assert np.abs(out - skinned).max() > 1e-3
 
 
-def test_bind_persists_the_skin_binding_and_resolves_the_same(tmp_path, groom):
-    """`usdhair bind` writes each root's scalp vertices and weights; the resolve with them layered on
-    gives the same points bit for bit, and a binding authored by hand is what the resolve uses."""
-    path = skinned_stage(tmp_path / "shot.usda", groom, AMOUNTS)
-    _, before = resolve(path)
+def bind_over(tmp_path, path):
+    """`usdhair bind` the shot at path -> (the bind layer, kept open; top.usda: that layer over the shot)."""
     layer = tmp_path / "bind.usda"
     authoring.bind(path, layer)
     bound = Sdf.Layer.FindOrOpen(str(layer))
-    prim = bound.GetPrimAtPath(HAIR)
-    corners = np.asarray(prim.properties[tokens.BINDING_SCALP_VERTICES].default)
-    weights = np.asarray(prim.properties[tokens.BINDING_SCALP_WEIGHTS].default)
-    assert corners.shape == (len(groom.counts), 3) and np.allclose(weights.sum(axis=1), 1.0, atol=1e-6)
-    spts, fc, fvi, _ = scalp_grid()
-    np.testing.assert_allclose((spts[corners] * weights[:, :, None]).sum(axis=1), groom.hair_roots, atol=1e-6)
+    bound.Reload()
     top = tmp_path / "top.usda"
-    root = Sdf.Layer.CreateNew(str(top))
-    root.subLayerPaths.append(str(layer))
-    root.subLayerPaths.append(str(path))
-    root.Save()
-    r, after = resolve(top)
+    if not top.exists():
+        root = Sdf.Layer.CreateNew(str(top))
+        root.subLayerPaths.append(str(layer))
+        root.subLayerPaths.append(str(path))
+        root.Save()
+    return bound, top
+
+
+def skin_binding(layer, prim):
+    """The skin binding `bind` wrote on prim: (vertices (n, 3), weights (n, 3)), checked to be uniform."""
+    spec = layer.GetPrimAtPath(prim)
+    vertices = spec.properties[tokens.BINDING_SCALP_VERTICES]
+    assert vertices.GetInfo(UsdGeom.Tokens.interpolation) == UsdGeom.Tokens.uniform
+    return np.asarray(vertices.default), np.asarray(spec.properties[tokens.BINDING_SCALP_WEIGHTS].default)
+
+
+def set_skin_binding(stage, prim, vertices, weights):
+    """Author prim's skin binding on the stage's current edit target."""
+    api = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(prim))
+    api.GetPrimvar(tokens.BINDING_SCALP_VERTICES.removeprefix("primvars:")).Set(
+        Vt.Vec3iArray.FromNumpy(np.asarray(vertices, dtype=np.int32)))
+    api.GetPrimvar(tokens.BINDING_SCALP_WEIGHTS.removeprefix("primvars:")).Set(
+        Vt.Vec3fArray.FromNumpy(np.asarray(weights, dtype=np.float32)))
+
+
+def test_bind_persists_the_skin_binding_and_resolves_the_same(tmp_path, groom):
+    """`usdhair bind` writes each render root's and each guide root's scalp vertices and weights (on the
+    render and the guides prim); the resolve with them layered on gives the same points bit for bit, and
+    a binding authored by hand is what the resolve uses. Render prims sharing the guides on different
+    skins get no guides' binding: each resolve binds the guides to its own skin."""
+    path = skinned_stage(tmp_path / "shot.usda", groom, AMOUNTS)
+    _, before = resolve(path)
+    bound, top = bind_over(tmp_path, path)
+    spts = scalp_grid()[0]
+    persisted = {}
+    for prim, roots in ((HAIR, groom.hair_roots), (GUIDES, groom.guide_roots)):
+        corners, weights = persisted[prim] = skin_binding(bound, prim)
+        assert corners.shape == (len(roots), 3) and np.allclose(weights.sum(axis=1), 1.0, atol=1e-6)
+        np.testing.assert_allclose((spts[corners] * weights[:, :, None]).sum(axis=1), roots, atol=1e-6)
+    _, after = resolve(top)
     assert np.array_equal(after, before)
-    # a hand-authored binding (every root moved to the first hair's skin point) is the one used
-    stage = Usd.Stage.Open(str(top))
-    stage.SetEditTarget(stage.GetSessionLayer())
-    hair = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(HAIR))
-    n = len(groom.counts)
-    hair.GetPrimvar(tokens.BINDING_SCALP_VERTICES.removeprefix("primvars:")).Set(
-        Vt.Vec3iArray.FromNumpy(np.repeat(corners[:1], n, axis=0).astype(np.int32)))
-    hair.GetPrimvar(tokens.BINDING_SCALP_WEIGHTS.removeprefix("primvars:")).Set(
-        Vt.Vec3fArray.FromNumpy(np.repeat(weights[:1], n, axis=0).astype(np.float32)))
-    moved = PrimResolver(stage.GetPrimAtPath(HAIR)).points(FRAMES)
-    starts = np.concatenate([[0], np.cumsum(groom.counts)[:-1]])
-    skin_point = on_grid_skin(groom.hair_roots[:1], roll(spts, AMOUNTS[-1]))[0]
-    offset = groom.rest[starts] - groom.rest[0]  # each root's rest offset from that point, turned by the skin
-    R = rotation(AMOUNTS[-1], groom.hair_roots[0, 0])  # (the mesh's smooth normals turn within ~1e-3 of it)
-    np.testing.assert_allclose(moved[starts], skin_point + offset @ R.T, atol=5e-3)
-    assert np.abs(moved[starts] - after[-1][starts]).max() > 0.5  # not where their own binding puts them
+    # a hand-authored binding (every root moved to the first root's skin point) is the one used
+    for prim, (corners, weights) in persisted.items():
+        stage = Usd.Stage.Open(str(top))
+        stage.SetEditTarget(stage.GetSessionLayer())
+        n = len(corners)
+        set_skin_binding(stage, prim, np.repeat(corners[:1], n, axis=0), np.repeat(weights[:1], n, axis=0))
+        r = PrimResolver(stage.GetPrimAtPath(HAIR))
+        assert np.array_equal(r.skin.corners if prim == HAIR else r.skin.guide_corners,
+                              np.repeat(corners[:1], n, axis=0))
+        moved = r.points(FRAMES)
+        assert np.abs(moved - after[-1]).max() > 1e-3
+        if prim == HAIR:  # the roots went to that point of the skin
+            starts = np.concatenate([[0], np.cumsum(groom.counts)[:-1]])
+            skin_point = on_grid_skin(groom.hair_roots[:1], roll(spts, AMOUNTS[-1]))[0]
+            offset = groom.rest[starts] - groom.rest[0]  # each root's rest offset from it, turned by the skin
+            R = rotation(AMOUNTS[-1], groom.hair_roots[0, 0])  # (the smooth normals turn within ~1e-3 of it)
+            np.testing.assert_allclose(moved[starts], skin_point + offset @ R.T, atol=5e-3)
+            assert np.abs(moved[starts] - after[-1][starts]).max() > 0.5  # not where their own binding puts them
+
+    def second_skin(stage):  # a second render prim on the same guides, on a skin of its own
+        layer = stage.GetRootLayer()
+        for src in (HAIR, SCALP):
+            Sdf.CopySpec(layer, src, layer, src + "2")
+        stage.GetPrimAtPath(HAIR + "2").GetRelationship(tokens.SCALP).SetTargets([SCALP + "2"])
+
+    edit(path, second_skin)
+    bound, _ = bind_over(tmp_path, path)
+    assert tokens.BINDING_SCALP_VERTICES not in bound.GetPrimAtPath(GUIDES).properties
+    assert tokens.BINDING_SCALP_VERTICES in bound.GetPrimAtPath(HAIR + "2").properties
 
 
-def test_a_bad_skin_binding_is_refused_naming_prim_and_property(tmp_path, groom):
+@pytest.mark.parametrize("prim", [HAIR, GUIDES], ids=["render roots", "guide roots"])
+def test_a_bad_skin_binding_is_refused_naming_prim_and_property(tmp_path, groom, prim):
     from usdhair.errors import UsdHairError
 
     path = skinned_stage(tmp_path / "shot.usda", groom, AMOUNTS)
-    n = len(groom.counts)
+    n = len(groom.counts) if prim == HAIR else len(groom.guide_counts)
 
     def bad(stage):
-        hair = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(HAIR))
+        hair = UsdGeom.PrimvarsAPI(stage.GetPrimAtPath(prim))
         hair.CreatePrimvar(tokens.BINDING_SCALP_VERTICES.removeprefix("primvars:"), Sdf.ValueTypeNames.Int3Array,
                            UsdGeom.Tokens.uniform).Set(Vt.Vec3iArray.FromNumpy(np.full((n, 3), 10 ** 6, np.int32)))
         hair.CreatePrimvar(tokens.BINDING_SCALP_WEIGHTS.removeprefix("primvars:"), Sdf.ValueTypeNames.Float3Array,
                            UsdGeom.Tokens.uniform).Set(Vt.Vec3fArray.FromNumpy(np.full((n, 3), 1 / 3, np.float32)))
 
     edit(path, bad)
-    with pytest.raises(UsdHairError, match=f"{HAIR}.{tokens.BINDING_SCALP_VERTICES}"):
+    with pytest.raises(UsdHairError, match=f"{prim}.{tokens.BINDING_SCALP_VERTICES}"):
         resolve(path, 1)
 
 
@@ -261,3 +303,59 @@ def test_skin_frames_are_rigidly_covariant():
     p1, f1 = skin.surface(moved, skin.vertex_normals(moved, triangles), corners, bary)
     np.testing.assert_allclose(p1, p0 @ R.T + shift, atol=1e-9)
     np.testing.assert_allclose(f1, R @ f0, atol=1e-9)
+
+
+def leaning(roots, cvs, lean=np.radians(60.0), length=2.0):
+    """(n, cvs, 3) straight strands from roots on z = 0, leaning `lean` from the normal toward +x."""
+    u = np.linspace(0.0, 1.0, cvs)[None, :, None]
+    return roots[:, None, :] + length * u * np.array([np.sin(lean), 0.0, np.cos(lean)])
+
+
+def stretched(amount):
+    """(3, 3) an in-plane stretch and shear of the sheet z = 0, its normal kept: the thin-shell deformation
+    gradient of the skin map x -> stretched(amount) @ x."""
+    return np.eye(3) + amount * np.array([[0.3, 0.5, 0.0], [0.2, -0.2, 0.0], [0.0, 0.0, 0.0]])
+
+
+def test_the_hair_leaves_a_stretching_and_shearing_skin_along_its_deformation(tmp_path):
+    """The skin stretches and shears in its plane (L = stretched(amount)), the guides follow the same map,
+    fur leaning 60 degrees: each hair leaves the skin along L d, d its rest first segment (the skinned rest
+    hair), within 1 degree (turned by the skin's rotation alone, the smooth normal and a carried tangent,
+    they were up to 22 degrees off)."""
+    g = Groom(nx=5, ny=4, guide_cvs=10, hair_cvs=8, hairs=150)
+    g.guides = leaning(g.guide_roots, 10)
+    g.rest = leaning(g.hair_roots, 8).reshape(-1, 3)
+    motion = (lambda pts, f: np.asarray(pts) @ stretched(AMOUNTS[f]).T)
+    path = skinned_stage(tmp_path / "shot.usda", g, AMOUNTS, scalp_motion=motion, guide_motion=motion)
+    r, out = resolve(path)
+    assert r.skin is not None
+    starts = np.concatenate([[0], np.cumsum(g.counts)[:-1]])
+    rest_first = g.rest[starts + 1] - g.rest[starts]
+    worst = 0.0
+    for f, a in enumerate(AMOUNTS):
+        np.testing.assert_allclose(out[f][starts], motion(g.hair_roots, f), atol=2e-6)
+        want = rest_first @ stretched(a).T
+        got = out[f][starts + 1] - out[f][starts]
+        cos = (want * got).sum(1) / np.linalg.norm(want, axis=1) / np.linalg.norm(got, axis=1)
+        worst = max(worst, np.degrees(np.arccos(np.clip(cos, -1, 1))).max())
+    assert worst < 1.0, worst
+
+
+def test_the_skins_deformation_gradient_is_exact_for_affine_and_rigid_motion():
+    """kernels.skin.deformation on its own: a flat sheet mapped by an in-plane affine map gives that map on
+    its plane and its normal to the unit normal, at every vertex; a rigid motion of a bent sheet gives its
+    rotation; the rest pose gives the identity."""
+    spts, _, fvi, _ = scalp_grid()
+    quads = fvi.reshape(-1, 4)
+    triangles = np.concatenate([quads[:, [0, 1, 2]], quads[:, [0, 2, 3]]])
+    basis = skin.rest_basis(spts, triangles)
+    L = stretched(0.8)
+    np.testing.assert_allclose(skin.deformation(spts @ L.T + [0.3, -1.0, 2.0], triangles, *basis),
+                               np.broadcast_to(L, (len(spts), 3, 3)), atol=1e-12)
+    np.testing.assert_allclose(skin.deformation(spts, triangles, *basis), np.broadcast_to(np.eye(3), (len(spts), 3, 3)),
+                               atol=1e-12)
+    bent = roll(spts, 0.8)
+    R, shift = random_rigid()
+    bent_basis = skin.rest_basis(bent, triangles)
+    np.testing.assert_allclose(skin.deformation(bent @ R.T + shift, triangles, *bent_basis),
+                               np.broadcast_to(R, (len(spts), 3, 3)), atol=1e-9)
