@@ -660,9 +660,13 @@ def test_the_first_test_keeps_every_hair_the_exact_pass_would_fix(sphere, monkey
     counts, u = np.concatenate([counts, rcounts]), np.concatenate([u, ru])
     pts, w, stats = run(interp, clumped, counts, u, col, offset=0.0, band=0.1)
     assert stats["before"] > 0 and stats["after"] == 0
-    whole = Collider(*sphere)
-    monkeypatch.setattr(whole, "band", lambda reach: None)
-    ref, wref, sref = run(interp, clumped, counts, u, whole, offset=0.0, band=0.1)
+
+    def whole(points, counts, u, collider, offset, band, falloff):  # every hair near the sphere, whole
+        hairs = np.flatnonzero(near(points, counts, collider, offset + band))
+        return hairs, np.zeros(len(hairs), dtype=np.int64), np.asarray(counts)[hairs]
+
+    monkeypatch.setattr(collision, "candidates", whole)
+    ref, wref, sref = run(interp, clumped, counts, u, Collider(*sphere), offset=0.0, band=0.1)
     assert sref["hairs_near"] > stats["hairs_near"]
     for key in ("before", "after", "unresolved", "hairs_colliding"):
         assert stats[key] == sref[key]

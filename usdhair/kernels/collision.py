@@ -595,6 +595,90 @@ def _estimate(grid, lo, h, px, py, pz, far, clamp, quick):
     return _trilinear(grid, lo, h, px, py, pz, far)
 
 
+_POLE = np.sqrt(3.0) - 2.0  # the cubic B-spline's interpolating filter has this one pole
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _prefilter_kernel(grid, axis, coef):
+    """The interpolating cubic B-spline's coefficients along one axis (0, 1, 2) of grid (nx, ny, nz) -> coef
+    (same shape; may be grid itself): the causal and anticausal recursions (Unser 1999), mirrored ends."""
+    dims = grid.shape
+    n = dims[axis]
+    a, b = (1, 2) if axis == 0 else (0, 2) if axis == 1 else (0, 1)
+    z = _POLE
+    horizon = min(n, 32)  # z^32 < 1e-18
+    for q in prange(dims[a] * dims[b]):
+        ia, ib = q // dims[b], q % dims[b]
+        line = np.empty(n)
+        for k in range(n):
+            idx = (k, ia, ib) if axis == 0 else (ia, k, ib) if axis == 1 else (ia, ib, k)
+            line[k] = 6.0 * grid[idx]
+        if n > 1:
+            s, zk = line[0], z
+            for k in range(1, horizon):
+                s += zk * line[k]
+                zk *= z
+            line[0] = s
+            for k in range(1, n):
+                line[k] += z * line[k - 1]
+            line[n - 1] = z / (z * z - 1.0) * (line[n - 1] + z * line[n - 2])
+            for k in range(n - 2, -1, -1):
+                line[k] = z * (line[k + 1] - line[k])
+        else:
+            line[0] /= 6.0
+        for k in range(n):
+            idx = (k, ia, ib) if axis == 0 else (ia, k, ib) if axis == 1 else (ia, ib, k)
+            coef[idx] = line[k]
+
+
+@njit(cache=True, nogil=True)
+def _cubic(t):
+    """The cubic B-spline's four weights at fraction t in [0, 1) and their derivatives in t."""
+    s = 1.0 - t
+    return ((s * s * s / 6.0, (3.0 * t * t * t - 6.0 * t * t + 4.0) / 6.0,
+             (-3.0 * t * t * t + 3.0 * t * t + 3.0 * t + 1.0) / 6.0, t * t * t / 6.0),
+            (-0.5 * s * s, 0.5 * (3.0 * t * t - 4.0 * t), 0.5 * (-3.0 * t * t + 2.0 * t + 1.0), 0.5 * t * t))
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _field_kernel(points, coef, lo, h, limit, deep, sd, outward, exact):
+    """The band's smooth signed distance (its interpolating cubic B-spline: C2) at points (n, 3) -> sd (n,) and
+    outward (n, 3) its unit gradient; sd inf and zeros where it is limit or more (or off the lattice); exact (n,)
+    True where it is below deep (farther inside than the band measures) or has no gradient: those need a query."""
+    n = points.shape[0]
+    nx, ny, nz = coef.shape
+    for block in prange((n + _BLOCK - 1) // _BLOCK):
+        for i in range(block * _BLOCK, min(n, (block + 1) * _BLOCK)):
+            fx, fy, fz = (points[i, 0] - lo[0]) / h, (points[i, 1] - lo[1]) / h, (points[i, 2] - lo[2]) / h
+            exact[i] = False
+            sd[i] = np.inf
+            outward[i, 0] = outward[i, 1] = outward[i, 2] = 0.0
+            if not (1.0 <= fx < nx - 2 and 1.0 <= fy < ny - 2 and 1.0 <= fz < nz - 2):
+                continue
+            ix, iy, iz = int(fx), int(fy), int(fz)
+            wx, dx = _cubic(fx - ix)
+            wy, dy = _cubic(fy - iy)
+            wz, dz = _cubic(fz - iz)
+            v = gx = gy = gz = 0.0
+            for a in range(4):
+                for b in range(4):
+                    vz = gzz = 0.0
+                    for c in range(4):
+                        k = coef[ix - 1 + a, iy - 1 + b, iz - 1 + c]
+                        vz += wz[c] * k
+                        gzz += dz[c] * k
+                    v += wx[a] * wy[b] * vz
+                    gx += dx[a] * wy[b] * vz
+                    gy += wx[a] * dy[b] * vz
+                    gz += wx[a] * wy[b] * gzz
+            m = np.sqrt(gx * gx + gy * gy + gz * gz)
+            if v < deep or m == 0.0:
+                exact[i] = True
+            elif v < limit:
+                sd[i] = v
+                outward[i, 0], outward[i, 1], outward[i, 2] = gx / m, gy / m, gz / m
+
+
 @njit(cache=True, nogil=True)
 def _target(sd, offset, band):
     """clearance_target for one finite sd (band > 0)."""
@@ -744,6 +828,7 @@ class Collider:
         self._lock = threading.Lock()  # the memo is shared by the calls
         self._closed = None  # closed() on first use
         self._bands = {}  # reach -> band(reach), built on first use
+        self._coefs = {}  # reach -> the band's cubic B-spline coefficients (field), built on first use
 
     def _to_local(self, points):
         return np.ascontiguousarray((np.asarray(points, dtype=np.float64) - self._centre) / self._scale,
@@ -833,6 +918,7 @@ class Collider:
             boxes, right, first, count, corners, order = self._bvh_tree
             new._bvh_tree = (boxes + np.concatenate([delta, delta]), right, first, count, corners + delta, order)
         new._bands = {k: None if b is None else (b[0], b[1] + delta, b[2], b[3]) for k, b in self._bands.items()}
+        new._coefs = dict(self._coefs)
         new._memos, new._lock = {}, threading.Lock()
         return new
 
@@ -880,6 +966,34 @@ class Collider:
         far = dist >= nb
         dist[far & ~outside] = -nb
         return dist, lo, h, nb
+
+    def field(self, points, reach, limit):
+        """The smooth signed distance the collision pass works with, and its way out: points (n, 3), the band's
+        reach, limit -> (sd (n,), outward (n, 3) unit), sd inf and zeros where the distance is limit or more.
+
+        From the narrow band (band(reach)) through its interpolating cubic B-spline: C2 in the point, with its
+        gradient as the way out; points farther inside than the band measures (deeper than reach) get the exact
+        signed_distance. A collider with no band (not closed) answers signed_distance's."""
+        points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        reach = float(reach)
+        band = self.band(reach)
+        if band is None:
+            sd, _, outward = self.signed_distance(points, limit)
+            return sd, outward
+        grid, lo, h, nb = band
+        if reach not in self._coefs:
+            coef = np.empty(grid.shape, dtype=np.float32)
+            for axis in range(3):
+                _prefilter_kernel(grid if axis == 0 else coef, axis, coef)
+            self._coefs[reach] = coef
+        n = len(points)
+        sd, outward, exact = np.empty(n), np.empty((n, 3)), np.empty(n, dtype=np.bool_)
+        if n:
+            _field_kernel(points, self._coefs[reach], lo, h, float(limit), -float(reach), sd, outward, exact)
+        rows = np.flatnonzero(exact)
+        if len(rows):
+            sd[rows], _, outward[rows] = self.signed_distance(points[rows], limit)
+        return sd, outward
 
     def _bvh(self):
         """(boxes, right, first, count, corners in leaf order, order): the BVH over the triangles
@@ -1064,6 +1178,23 @@ def _ranges(starts, counts):
     return np.repeat(np.asarray(starts, dtype=np.int64) - first, counts) + np.arange(counts.sum())
 
 
+def _colliding_cvs(collider, x, is_root, offset, sd, limit, slack):
+    """x (n, 3) CVs of whole hairs or windows (is_root (n,): a window's first CV), sd (n,) their clearances from
+    Collider.field (inf: limit or more) -> (n,) bool, exactly as colliding: the CV is inside, within offset, or the segment arriving at
+    it crosses the surface. Only the CVs and segments the field puts within slack of that are asked."""
+    bad = np.zeros(len(x), dtype=bool)
+    close = np.flatnonzero(sd < offset + slack)
+    if len(close):
+        bad[close] = _point_bad(x[close], collider, offset)
+    if len(x) > 1:
+        length = np.sqrt(((x[1:] - x[:-1]) ** 2).sum(axis=1))
+        e = np.minimum(sd, limit)
+        seg = np.flatnonzero((0.5 * (e[1:] + e[:-1] - length) < slack) & ~is_root[1:])
+        if len(seg):
+            bad[seg + 1] |= collider.crossing(x[seg], x[seg + 1])
+    return bad
+
+
 def _point_bad(points, collider, offset):
     """points (n, 3) -> (n,) bool: inside or within offset (distances only for the points outside)."""
     bad = collider.inside(points)
@@ -1162,10 +1293,11 @@ def _saturate(x):
     return _softmin(x, 1.0, SATURATE)
 
 
-def _approach(collider, a, g, s, sd_a, sg, limit, knee, eased, steps=APPROACH_STEPS):
+def _approach(distance, a, g, s, sd_a, sg, limit, knee, eased, steps=APPROACH_STEPS):
     """How far to blend each point toward its carry to reach clearance s.
 
-    a, g (m, 3) the points and their carries, s (m,) targets, sd_a, sg (m,) their clearances
+    distance: points (m, 3) -> (m,) their clearance (inf from limit on); a, g (m, 3) the points and their
+    carries, s (m,) targets, sd_a, sg (m,) their clearances
     (capped by _capped(., limit, knee)), eased: s - sd_a is already C1 where it reaches 0 (else
     every step's shortfall is rounded off over the knee) -> (m,) float64 blend c in [0, 1] of
     a + c (g - a). Forward steps from c = 0, each taking the straight-line estimate from where the
@@ -1178,7 +1310,7 @@ def _approach(collider, a, g, s, sd_a, sg, limit, knee, eased, steps=APPROACH_ST
     d = g - a
     for step in range(steps):
         if step:
-            now = _capped(collider.signed_distance(a + c[:, None] * d, limit)[0], limit, knee)
+            now = _capped(distance(a + c[:, None] * d), limit, knee)
         need = np.maximum(s - now, 0.0) if eased and not step else _ramp(s - now, knee)
         c += (1.0 - c) * _saturate(need / np.maximum(sg - now, 1e-300))
     return np.minimum(c, 1.0)
@@ -1365,9 +1497,14 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     n, H = hs.n, len(hairs)
     at_root = np.repeat(win0 == 0, hc)  # CVs of windows that start at the hair's root
 
-    sd, _, _ = collider.signed_distance(hs.points(a), limit)
-    cross = _arriving_crossings(a, hs.is_root, collider)
-    hard = (sd[:n] < offset) | cross
+    field = collider.band(reach)
+    slack = 0.0 if field is None else BAND_PAD * field[2]  # how far the field's distances are trusted
+
+    def distance(p):
+        return collider.field(p, offset + band, limit)
+
+    sd, _ = distance(hs.points(a))
+    hard = _colliding_cvs(collider, a, hs.is_root, offset, sd[:n], limit, slack)
     stats["before"] += int(hard.sum())
     stats["hairs_colliding"] = int(len(np.unique(hs.hair_of[hard])))
     measured = np.isfinite(sd)
@@ -1406,7 +1543,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
         e0, e1 = hs.ends[:, rows]
         t = hs.t[rows, None]
         g = (1.0 - t) * carries(rank, e0) + t * carries(rank, e1)
-        sg = _capped(collider.signed_distance(g, limit)[0], limit, knee)  # unmeasured: at least limit clear
+        sg = _capped(distance(g)[0], limit, knee)  # unmeasured: at least limit clear
         short = target[rows] - now[rows]
         relevance = _smoothstep(short / ease)
         start = hs.points(x, rows)
@@ -1427,8 +1564,8 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
         go = np.flatnonzero((gain > 0) & (omega[hs.hair[rows]] > 0))
         if len(go):
             k = rows[go]
-            c[go] = gain[go] * _approach(collider, start[go], g[go], target[k], now[k], sg[go], limit, knee,
-                                           eased=rank == 0)
+            c[go] = gain[go] * _approach(lambda p: distance(p)[0], start[go], g[go], target[k], now[k], sg[go],
+                                         limit, knee, eased=rank == 0)
         # Per CV its own and its segments' blends, each no farther than the sample itself moves.
         both = np.concatenate([e0, e1])
         ways = np.sqrt(((carries(rank, both) - x[both]) ** 2).sum(axis=1)).reshape(2, -1)
@@ -1450,7 +1587,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
             w[sel] = w[sel] + b * (1.0 - w[sel])
             stats["dominant" if rank == 0 else "other_guides"] += int(len(sel))
             now = now.copy()
-            now[wanted] = _capped(collider.signed_distance(hs.points(x, wanted), limit)[0], limit, knee)
+            now[wanted] = _capped(distance(hs.points(x, wanted))[0], limit, knee)
 
     # The surface push: whatever the guides left within the band goes out along the surface, by
     # the eased fix of where it now is; further rounds only finish that aim.
@@ -1467,7 +1604,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
                 # times over (two CVs pushed apart around a curved surface) past its samples. Each aims at the eased
                 # fix of where it was when the push started; samples then beyond limit aim at nothing.
                 sub = _Hairs(hc[touched], xs, band)
-                sd0, _, outward = collider.signed_distance(sub.points(start), limit)
+                sd0, outward = distance(sub.points(start))
                 live = np.flatnonzero(np.isfinite(sd0) & ~sub.root)
                 sdx, outward = sd0[live], outward[live]
                 roots = np.where((win0[touched] == 0)[sub.hair[live]], sd0[sub.first[sub.hair[live]]], np.inf)
@@ -1476,7 +1613,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
                 e0, e1 = sub.ends[:, live]
                 two = e0 != e1
             if it:
-                sdx, _, outward = collider.signed_distance(sub.points(xs, live), limit)
+                sdx, outward = distance(sub.points(xs, live))
             # The first round's is the eased fix itself; later rounds' round off where the aim is met, over
             # a quarter of the target's floor above offset (a wider rounding leaves samples short of their
             # aim, within offset).
@@ -1507,8 +1644,8 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     bad = hard.copy()
     if len(touched):
         rows = _ranges(hs.first[touched], hc[touched])
-        sdx, _, _ = collider.signed_distance(x[rows], limit)
-        bad[rows] = (sdx < offset) | _arriving_crossings(x[rows], hs.is_root[rows], collider)
+        bad[rows] = _colliding_cvs(collider, x[rows], hs.is_root[rows], offset, distance(x[rows])[0], limit,
+                                    slack)
     stats["after"] += int(bad.sum())
     stats["unresolved"] += int((bad & hs.is_root & at_root).sum())
     stats["rays"] = collider.rays - rays0
