@@ -296,8 +296,8 @@ def test_signed_distance_non_positive_limit_measures_only_inside(sphere):
         assert np.isfinite(sd[ins]).all() and (sd[ins] < 0).all() and np.isinf(sd[~ins]).all()
 
 
-def unmemoized(col, p, limit):
-    """signed_distance as one query over all points, with no box cull and no memo: (sd, closest, outward)."""
+def unculled(col, p, limit):
+    """signed_distance as one query over all points, with no box cull: (sd, closest, outward)."""
     boxes, right, first, count, corners, order = col._bvh()
     n = len(p)
     sd, cp, out = np.empty(n), np.empty((n, 3)), np.empty((n, 3))
@@ -311,41 +311,24 @@ def bits(arrays):
     return [np.ascontiguousarray(a).view(np.uint64) for a in arrays]
 
 
-def test_signed_distance_answers_each_point_alone_bit_for_bit(mesh_case, monkeypatch):
-    # However the points come (culled far from the boxes, asked again, in other batches, twice in one
-    # call, under other limits, through a memo that grows and starts over), each answer is the one
-    # query gives that point alone.
+def test_signed_distance_answers_each_point_alone_bit_for_bit(mesh_case):
+    # However the points come (culled far from the boxes, in other batches, twice in one call, under
+    # other limits), each answer is the one query gives that point alone.
     v, col, corners, lo, hi, tol = mesh_case
-    monkeypatch.setattr(collision, "MEMO_SLOTS", 1 << 13)  # small: the memo grows, fills and starts over
     rng = np.random.default_rng(9)
     size = (hi - lo).max()
     on = corners[rng.integers(0, len(corners), 600)].mean(axis=1) + 1e-2 * size * rng.normal(size=(600, 3))
     p = np.concatenate([rng.uniform(lo - 0.5 * size, hi + 0.5 * size, (3000, 3)), on, v[:20]])
     limits = (0.05 * size, 0.3 * size, np.inf, 0.0, -1.0)
-    ref = {limit: unmemoized(col, p, limit) for limit in limits}
+    ref = {limit: unculled(col, p, limit) for limit in limits}
     for limit in limits:
         assert np.isfinite(ref[limit][0]).any() or limit <= 0
-    rays = col.rays
-    for limit in limits + limits[:2]:
-        for step in range(6):
+    for limit in limits:
+        for step in range(3):
             rows = rng.choice(len(p), int(rng.integers(1, 6000)))  # repeats within a call too
             got = col.signed_distance(p[rows], limit)
             for a, b in zip(bits(got), bits(r[rows] for r in ref[limit])):
                 np.testing.assert_array_equal(a, b)
-    assert col.rays > rays
-    # Asking again for what was just answered costs no ray.
-    rows = rng.choice(len(p), 500, replace=False)
-    first = col.signed_distance(p[rows], limits[1])
-    rays = col.rays
-    again = col.signed_distance(p[rows[::-1]], limits[1])
-    assert col.rays == rays
-    for a, b in zip(bits(again), bits(r[::-1] for r in first)):
-        np.testing.assert_array_equal(a, b)
-    # A call with more points than the memo keeps still answers them all.
-    big = np.repeat(p, 3, axis=0)[: 1 << 13]
-    for a, b in zip(bits(col.signed_distance(big + 1e-9 * size, limits[1])), bits(unmemoized(col, big + 1e-9 * size,
-                                                                                             limits[1]))):
-        np.testing.assert_array_equal(a, b)
 
 
 def test_signed_distance_far_points_cost_no_ray_or_query(sphere, monkeypatch):
@@ -685,7 +668,13 @@ def test_the_narrow_band_reads_the_signed_distance(sphere):
     np.testing.assert_allclose(est[inner], exact[inner], atol=collision.BAND_PAD * h)
     assert (est[~inner & (exact > 0)] > 0.1).all() and (est[~inner & (exact < 0)] < -0.1).all()
     v, f = box([0, 0, 0], [1, 1, 1])
-    assert Collider(v, f).band(0.1) is not None and Collider(v, f[2:]).band(0.1) is None  # open: no band
+    open_box = Collider(v, f[2:])  # an open mesh has a band too: inside is what its inside rays say
+    g, lo, h, nb = open_box.band(0.1)
+    ijk = np.argwhere(np.ones(g.shape, dtype=bool))[::7]
+    ijk = ijk[g[tuple(ijk.T)] != 0]
+    inside = open_box.inside(lo + h * ijk)
+    assert inside.any() and not inside.all()
+    np.testing.assert_array_equal(g[tuple(ijk.T)] < 0, inside)
 
 
 def test_a_translated_collider_answers_as_one_built_there(sphere):

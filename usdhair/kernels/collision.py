@@ -27,13 +27,10 @@ a fix go to the exact queries and the steps above.
 Ray casting is embree (through embreex), in float32: each ``Collider`` maps its mesh and every
 query into a unit box around the mesh first, so float32 keeps its precision however far from
 the origin the mesh sits. Closest points (exact, through a bounding-volume hierarchy over the
-triangles) and bound checks are compiled (numba); a collider answers a signed-distance query it
-has answered before (the same point, bit for bit, and limit) from a memo, without a ray or a
-BVH walk. Curves are flat, as USD stores them: ``points (N, 3)`` with ``counts (H,)`` CVs per hair.
+triangles) and bound checks are compiled (numba). Curves are flat, as USD stores them: ``points (N, 3)`` with ``counts (H,)`` CVs per hair.
 """
 
 import copy
-import threading
 
 import numpy as np
 from embreex import mesh_construction, rtcore_scene
@@ -56,8 +53,6 @@ KNEE = 1.0  # x the guide ease: where a quantity is capped or clipped at zero, i
 SUBDIVISIONS = 6  # most levels of samples on a long segment (64ths, from 16 bands long on)
 BVH_LEAF = 4  # most triangles in a leaf of a collider's bounding-volume hierarchy
 _FAR = 1e30  # "no tfar" in the collider's unit frame, finite in float32
-MEMO_SLOTS = 1 << 19  # most slots of a collider's signed-distance memo per limit (~40 MB); cleared when full
-MEMO_LIMITS = 2  # limits a collider keeps a memo for (the least recently used goes first)
 BAND_POINTS = 1 << 23  # most lattice points of a collider's narrow band (32 MB of float32)
 BAND_PAD = 1.0 / 8.0  # x the band's lattice step: how far its trilinear distances are trusted (a smooth surface's error is far less)
 ROOT_RISE = 0.5  # the fix asks no hair to rise from its root more steeply than this (sin 30 degrees) above the surface
@@ -287,10 +282,8 @@ def _bvh_query(points, s, e, inside, cap_in, cap_out, boxes, right, first, count
         near[i, 0], near[i, 1], near[i, 2] = bx, by, bz
 
 
-_NO_BAND = np.zeros((1, 1, 1), dtype=np.float32)
 _BLOCK = 256  # points per parallel task of the BVH queries
 _PARALLEL = 8 * _BLOCK  # points: a query on fewer runs on the calling thread alone (waking the others costs more)
-_PARALLEL_LOOKUP = 1 << 18  # points: the same for the memo's lookup (~1/50 of a query's work a point)
 
 
 class _Threads:
@@ -401,106 +394,6 @@ def _signed_kernel(points, inside, limit, boxes, right, first, count, corners, o
                 nx, ny, nz = (nx / m, ny / m, nz / m) if m > 0.0 else (wx, wy, wz)
             sd[i] = -max(dist, floor) if inner else dist
             outward[i, 0], outward[i, 1], outward[i, 2] = nx, ny, nz
-
-
-@njit(cache=True, nogil=True)
-def _memo_slot(keys, used, k0, k1, k2):
-    """The slot of the key (k0, k1, k2) (uint64: a point's coordinates, bit for bit) in an open-addressing
-    table keys (C, 3) uint64, used (C,) bool, C a power of two -> int: where it is, or the free slot
-    where it goes (used[slot] False). The table is never full (callers keep it at most half full)."""
-    mask = used.shape[0] - 1
-    h = k0 * np.uint64(0x9E3779B97F4A7C15) ^ k1 * np.uint64(0xC2B2AE3D27D4EB4F) ^ k2 * np.uint64(0x165667B19E3779F9)
-    h ^= h >> np.uint64(31)
-    j = np.int64(h & np.uint64(mask))
-    while used[j] and not (keys[j, 0] == k0 and keys[j, 1] == k1 and keys[j, 2] == k2):
-        j = (j + 1) & mask
-    return j
-
-
-@njit(cache=True, nogil=True, parallel=True)
-def _memo_lookup(points, bits, limit, root, lo, hi, grid, glo, h, far, trust, keys, used, msd, mclosest, moutward, sd,
-                 closest, outward, todo):
-    """signed_distance's answers that need no query, and the points that do: points (n, 3) float64, bits
-    (n, 3) uint64 the same bit for bit, limit, root (6,) the BVH's root box, lo/hi (P, 3) part boxes,
-    the narrow band (grid, glo, h, far; far -inf: none) and how far it is trusted, the memo (keys, used,
-    msd (C,), mclosest, moutward (C, 3)) -> sd (n,), closest, outward (n, 3) (zeros on entry) for the
-    points answered, todo (n,) bool for the others.
-
-    A point outside every part's box (never inside) with the root box no closer than limit, or whose band
-    distance is at least limit + trust, gets what the query would give it (sd inf, zeros) without one; a
-    point the memo holds gets what it holds."""
-    n = points.shape[0]
-    b = limit * limit if limit > 0.0 else 0.0  # as _bvh_query's cap for points outside
-    for block in prange((n + _BLOCK - 1) // _BLOCK):
-        for i in range(block * _BLOCK, min(n, (block + 1) * _BLOCK)):
-            px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-            hit = _box_d2(px, py, pz, root[0], root[1], root[2], root[3], root[4], root[5]) < b
-            for p in range(lo.shape[0]):
-                if hit:
-                    break
-                hit = (lo[p, 0] <= px <= hi[p, 0] and lo[p, 1] <= py <= hi[p, 1] and lo[p, 2] <= pz <= hi[p, 2])
-            if hit and _estimate(grid, glo, h, px, py, pz, far, far, far - 0.5 * np.sqrt(3.0) * h - trust) >= limit + trust:
-                hit = False
-            todo[i] = False
-            if not hit:
-                sd[i] = np.inf
-                continue
-            j = _memo_slot(keys, used, bits[i, 0], bits[i, 1], bits[i, 2])
-            if not used[j]:
-                todo[i] = True
-                continue
-            sd[i] = msd[j]
-            if msd[j] != np.inf:  # else zeros, as closest and outward are
-                for c in range(3):
-                    closest[i, c], outward[i, c] = mclosest[j, c], moutward[j, c]
-
-
-@njit(cache=True, nogil=True, parallel=True)
-def _scatter(rows, qsd, qclosest, qoutward, sd, closest, outward):
-    """Answers queried for points[rows] (qsd (r,), qclosest, qoutward (r, 3)) -> written to sd (n,),
-    closest, outward (n, 3) at rows; the closest and outward rows of unmeasured points (qsd inf) are
-    left as they are (zeros on entry)."""
-    r = rows.shape[0]
-    for block in prange((r + _BLOCK - 1) // _BLOCK):
-        for k in range(block * _BLOCK, min(r, (block + 1) * _BLOCK)):
-            i = rows[k]
-            sd[i] = qsd[k]
-            if qsd[k] != np.inf:
-                for c in range(3):
-                    closest[i, c], outward[i, c] = qclosest[k, c], qoutward[k, c]
-
-
-@njit(cache=True, nogil=True)
-def _memo_store(bits, rows, qsd, qclosest, qoutward, keys, used, msd, mclosest, moutward):
-    """Answers queried for points[rows] (qsd (r,), qclosest, qoutward (r, 3)) kept in the memo (see
-    _memo_lookup) under bits (n, 3) uint64 -> int: the number of keys added (a point twice in rows is
-    kept once)."""
-    added = 0
-    for k in range(rows.shape[0]):
-        i = rows[k]
-        j = _memo_slot(keys, used, bits[i, 0], bits[i, 1], bits[i, 2])
-        if not used[j]:
-            used[j] = True
-            added += 1
-            msd[j] = qsd[k]
-            for c in range(3):
-                keys[j, c] = bits[i, c]
-            if qsd[k] != np.inf:  # else zeros, as the table is
-                for c in range(3):
-                    mclosest[j, c], moutward[j, c] = qclosest[k, c], qoutward[k, c]
-    return added
-
-
-@njit(cache=True, nogil=True)
-def _memo_rehash(keys, used, msd, mclosest, moutward, nkeys, nused, nsd, nclosest, noutward):
-    """Every entry of one memo table (see _memo_lookup) moved into another, larger one (empty on entry)."""
-    for j in range(used.shape[0]):
-        if used[j]:
-            s = _memo_slot(nkeys, nused, keys[j, 0], keys[j, 1], keys[j, 2])
-            nused[s] = True
-            nsd[s] = msd[j]
-            for c in range(3):
-                nkeys[s, c], nclosest[s, c], noutward[s, c] = keys[j, c], mclosest[j, c], moutward[j, c]
 
 
 # --------------------------------------------------------------------------- the narrow band
@@ -640,43 +533,65 @@ def _cubic(t):
             (-0.5 * s * s, 0.5 * (3.0 * t * t - 4.0 * t), 0.5 * (-3.0 * t * t + 2.0 * t + 1.0), 0.5 * t * t))
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _field_kernel(points, coef, lo, h, limit, deep, sd, outward, exact):
-    """The band's smooth signed distance (its interpolating cubic B-spline: C2) at points (n, 3) -> sd (n,) and
-    outward (n, 3) its unit gradient; sd inf and zeros where it is limit or more (or off the lattice); exact (n,)
-    True where it is below deep (farther inside than the band measures) or has no gradient: those need a query."""
-    n = points.shape[0]
+@njit(cache=True, nogil=True)
+def _field_at(px, py, pz, coef, lo, h, limit, deep, boxes, right, first, count, corners):
+    """The collider's smooth signed distance at (px, py, pz) and its unit gradient, the way out -> (sd, x, y, z);
+    (inf, 0, 0, 0) from limit on or off the lattice. The band's interpolating cubic B-spline (coef, lo, h: C2 in
+    the point); below deep (farther inside than the band measures) it turns, over one lattice step, into the exact
+    depth (the BVH's closest point: boxes .. corners as _bvh_query takes them) and the way to that point."""
     nx, ny, nz = coef.shape
+    fx, fy, fz = (px - lo[0]) / h, (py - lo[1]) / h, (pz - lo[2]) / h
+    if not (1.0 <= fx < nx - 2 and 1.0 <= fy < ny - 2 and 1.0 <= fz < nz - 2):
+        return np.inf, 0.0, 0.0, 0.0
+    ix, iy, iz = int(fx), int(fy), int(fz)
+    wx, dx = _cubic(fx - ix)
+    wy, dy = _cubic(fy - iy)
+    wz, dz = _cubic(fz - iz)
+    v = gx = gy = gz = 0.0
+    for a in range(4):
+        for b in range(4):
+            vz = gzz = 0.0
+            for c in range(4):
+                k = coef[ix - 1 + a, iy - 1 + b, iz - 1 + c]
+                vz += wz[c] * k
+                gzz += dz[c] * k
+            v += wx[a] * wy[b] * vz
+            gx += dx[a] * wy[b] * vz
+            gy += wx[a] * dy[b] * vz
+            gz += wx[a] * wy[b] * gzz
+    if v >= limit:
+        return np.inf, 0.0, 0.0, 0.0
+    if v < deep:
+        one = np.empty((1, 3))
+        one[0, 0], one[0, 1], one[0, 2] = px, py, pz
+        best, tri, near = np.empty(1), np.empty(1, dtype=np.int64), np.empty((1, 3))
+        _bvh_query(one, 0, 1, np.zeros(0, dtype=np.bool_), np.inf, np.inf, boxes, right, first, count, corners, best,
+                   tri, near)
+        d = np.sqrt(best[0])
+        w = min((deep - v) / h, 1.0)
+        w = w * w * (3.0 - 2.0 * w)
+        v = (1.0 - w) * v - w * d
+        m = np.sqrt(gx * gx + gy * gy + gz * gz)
+        if m > 0.0:
+            gx, gy, gz = gx / m, gy / m, gz / m
+        if d > 0.0:
+            gx = (1.0 - w) * gx + w * (near[0, 0] - px) / d
+            gy = (1.0 - w) * gy + w * (near[0, 1] - py) / d
+            gz = (1.0 - w) * gz + w * (near[0, 2] - pz) / d
+    m = np.sqrt(gx * gx + gy * gy + gz * gz)
+    if m == 0.0:
+        return v, 0.0, 0.0, 0.0
+    return v, gx / m, gy / m, gz / m
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _field_kernel(points, coef, lo, h, limit, deep, boxes, right, first, count, corners, sd, outward):
+    """_field_at at points (n, 3) -> sd (n,), outward (n, 3)."""
+    n = points.shape[0]
     for block in prange((n + _BLOCK - 1) // _BLOCK):
         for i in range(block * _BLOCK, min(n, (block + 1) * _BLOCK)):
-            fx, fy, fz = (points[i, 0] - lo[0]) / h, (points[i, 1] - lo[1]) / h, (points[i, 2] - lo[2]) / h
-            exact[i] = False
-            sd[i] = np.inf
-            outward[i, 0] = outward[i, 1] = outward[i, 2] = 0.0
-            if not (1.0 <= fx < nx - 2 and 1.0 <= fy < ny - 2 and 1.0 <= fz < nz - 2):
-                continue
-            ix, iy, iz = int(fx), int(fy), int(fz)
-            wx, dx = _cubic(fx - ix)
-            wy, dy = _cubic(fy - iy)
-            wz, dz = _cubic(fz - iz)
-            v = gx = gy = gz = 0.0
-            for a in range(4):
-                for b in range(4):
-                    vz = gzz = 0.0
-                    for c in range(4):
-                        k = coef[ix - 1 + a, iy - 1 + b, iz - 1 + c]
-                        vz += wz[c] * k
-                        gzz += dz[c] * k
-                    v += wx[a] * wy[b] * vz
-                    gx += dx[a] * wy[b] * vz
-                    gy += wx[a] * dy[b] * vz
-                    gz += wx[a] * wy[b] * gzz
-            m = np.sqrt(gx * gx + gy * gy + gz * gz)
-            if v < deep or m == 0.0:
-                exact[i] = True
-            elif v < limit:
-                sd[i] = v
-                outward[i, 0], outward[i, 1], outward[i, 2] = gx / m, gy / m, gz / m
+            sd[i], outward[i, 0], outward[i, 1], outward[i, 2] = _field_at(
+                points[i, 0], points[i, 1], points[i, 2], coef, lo, h, limit, deep, boxes, right, first, count, corners)
 
 
 @njit(cache=True, nogil=True)
@@ -763,22 +678,6 @@ def _candidates_kernel(points, starts, counts, u, falloff, grid, lo, h, far, off
 
 # --------------------------------------------------------------------------- the collider
 
-class _Memo:
-    """Signed-distance answers already given, per point (bit for bit), for one limit: an open-addressing
-    table of capacity C (a power of two), at most half full."""
-
-    def __init__(self, capacity):
-        self.keys = np.zeros((capacity, 3), dtype=np.uint64)
-        self.used = np.zeros(capacity, dtype=np.bool_)
-        self.sd = np.zeros(capacity)
-        self.closest = np.zeros((capacity, 3))
-        self.outward = np.zeros((capacity, 3))
-        self.count = 0
-
-    def arrays(self):
-        return self.keys, self.used, self.sd, self.closest, self.outward
-
-
 class Collider:
     """A triangle mesh for ray casts and distance queries, in world units.
 
@@ -824,8 +723,6 @@ class Collider:
         self._edge = float(np.sqrt((edges ** 2).sum(axis=2)).max(initial=0.0))  # the longest edge
         self._bvh_tree = None  # built on the first distance query
         self._corner_normals = None  # (T, 3, 3) in the BVH's leaf order, built with it
-        self._memos = {}  # limit -> _Memo: signed_distance's answers so far (the mesh never changes)
-        self._lock = threading.Lock()  # the memo is shared by the calls
         self._closed = None  # closed() on first use
         self._bands = {}  # reach -> band(reach), built on first use
         self._coefs = {}  # reach -> the band's cubic B-spline coefficients (field), built on first use
@@ -919,7 +816,6 @@ class Collider:
             new._bvh_tree = (boxes + np.concatenate([delta, delta]), right, first, count, corners + delta, order)
         new._bands = {k: None if b is None else (b[0], b[1] + delta, b[2], b[3]) for k, b in self._bands.items()}
         new._coefs = dict(self._coefs)
-        new._memos, new._lock = {}, threading.Lock()
         return new
 
     def closed(self):
@@ -934,15 +830,16 @@ class Collider:
         return self._closed
 
     def band(self, reach):
-        """The narrow band around the surface for the first test of the collision pass, or None for a mesh
-        that is not closed: (grid (nx, ny, nz) float32 signed distances at lo + h (i, j, k), clamped to
-        +-nb; lo (3,); h; nb). h = reach / 2 (coarser if the lattice would pass BAND_POINTS points); the
+        """The narrow band around the surface, what the collision pass reads distances from: (grid (nx, ny, nz)
+        float32 signed distances at lo + h (i, j, k), clamped to +-nb; lo (3,); h; nb). Inside is what
+        ``inside`` says: a closed mesh's far lattice points take their side from a fill from the lattice's
+        boundary, an open mesh's from their inside rays. h = reach / 2 (coarser if the lattice would pass BAND_POINTS points); the
         lattice covers the bounds grown by nb + h, nb = reach + 3 h, so every point within reach + h of the
         surface reads a trilinear distance from exact values, and one whose nearest lattice point is clamped
         is farther than reach + 2 h. Built on first use per reach."""
         reach = float(reach)
         if reach not in self._bands:
-            self._bands[reach] = self._build_band(reach) if self.closed() else None
+            self._bands[reach] = self._build_band(reach)
         return self._bands[reach]
 
     def _build_band(self, reach):
@@ -955,45 +852,42 @@ class Collider:
         dims = tuple(int(d) for d in np.floor((size + 2.0 * (nb + h)) / h) + 2)
         dist = np.full(dims, nb, dtype=np.float32)
         _band_kernel(self._corners, lo, h, nb, dist)
-        outside = np.zeros(dims, dtype=np.bool_)
-        _flood_outside(dist, np.float32(nb), outside)
-        near = np.flatnonzero(dist < nb)
-        ijk = np.stack(np.unravel_index(near, dims), axis=1)
         flat = dist.reshape(-1)
         rays = self.rays  # the band is the collider's own setup, not a query's cost
-        flat[near] = np.where(self.inside(lo + h * ijk), -flat[near], flat[near])
+        closed = self.closed()
+        ask = np.flatnonzero(flat < nb) if closed else np.arange(len(flat))
+        inside = self.inside(lo + h * np.stack(np.unravel_index(ask, dims), axis=1))
+        if closed:
+            outside = np.zeros(dims, dtype=np.bool_)
+            _flood_outside(dist, np.float32(nb), outside)
+            dist[(dist >= nb) & ~outside] = -nb
+        flat[ask[inside]] = -flat[ask[inside]]
         self.rays = rays
-        far = dist >= nb
-        dist[far & ~outside] = -nb
         return dist, lo, h, nb
 
     def field(self, points, reach, limit):
         """The smooth signed distance the collision pass works with, and its way out: points (n, 3), the band's
-        reach, limit -> (sd (n,), outward (n, 3) unit), sd inf and zeros where the distance is limit or more.
-
-        From the narrow band (band(reach)) through its interpolating cubic B-spline: C2 in the point, with its
-        gradient as the way out; points farther inside than the band measures (deeper than reach) get the exact
-        signed_distance. A collider with no band (not closed) answers signed_distance's."""
+        reach, limit -> (sd (n,), outward (n, 3) unit), sd inf and zeros where the distance is limit or more
+        (_field_at: the band's interpolating cubic B-spline, C2 in the point, its gradient the way out; the exact
+        depth farther inside than reach)."""
         points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        n = len(points)
+        sd, outward = np.empty(n), np.empty((n, 3))
+        if n:
+            _field_kernel(points, *self.field_args(reach, limit), sd, outward)
+        return sd, outward
+
+    def field_args(self, reach, limit):
+        """What _field_at takes after the point: (coef, lo, h, limit, deep, boxes, right, first, count, corners)."""
         reach = float(reach)
-        band = self.band(reach)
-        if band is None:
-            sd, _, outward = self.signed_distance(points, limit)
-            return sd, outward
-        grid, lo, h, nb = band
+        grid, lo, h, nb = self.band(reach)
         if reach not in self._coefs:
             coef = np.empty(grid.shape, dtype=np.float32)
             for axis in range(3):
                 _prefilter_kernel(grid if axis == 0 else coef, axis, coef)
             self._coefs[reach] = coef
-        n = len(points)
-        sd, outward, exact = np.empty(n), np.empty((n, 3)), np.empty(n, dtype=np.bool_)
-        if n:
-            _field_kernel(points, self._coefs[reach], lo, h, float(limit), -float(reach), sd, outward, exact)
-        rows = np.flatnonzero(exact)
-        if len(rows):
-            sd[rows], _, outward[rows] = self.signed_distance(points[rows], limit)
-        return sd, outward
+        boxes, right, first, count, corners, _ = self._bvh()
+        return self._coefs[reach], lo, h, float(limit), -reach, boxes, right, first, count, corners
 
     def _bvh(self):
         """(boxes, right, first, count, corners in leaf order, order): the BVH over the triangles
@@ -1037,69 +931,30 @@ class Collider:
         unmeasured (the BVH query stops there). A point the inside ray takes for inside whose
         closest point lies inside a facet, on that facet's outer side, is outside (a graze).
 
-        Each answer is a function of the point alone (bit for bit) and the limit: points outside
-        every part's box whose distance to the mesh's box is at least limit get sd = inf without a
-        ray or a query, and answers already given for the same point and limit come from a memo
-        (the collision pass asks again for the many samples a step leaves where they were).
+        Points outside every part's box whose distance to the mesh's box is at least limit get sd = inf
+        without a ray or a query.
         """
         points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         n = len(points)
-        sd, closest, outward = np.empty(n), np.zeros((n, 3)), np.zeros((n, 3))
-        if n == 0:
-            return sd, closest, outward
+        sd, closest, outward = np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3))
         limit = float(limit)
         boxes, right, first, count, corners, order = self._bvh()
-        bits = points.view(np.uint64)
-        todo = np.empty(n, dtype=np.bool_)
-        with self._lock:
-            memo = self._memos.pop(limit, None) or _Memo(1 << 12)
-            self._memos[limit] = memo  # the most recently used last
-            while len(self._memos) > MEMO_LIMITS:
-                del self._memos[next(iter(self._memos))]
-            band = next((b for b in self._bands.values() if b is not None), None)
-            grid, glo, h, far = band if band is not None else (_NO_BAND, self._lo, 1.0, -np.inf)
-            with _Threads(n, _PARALLEL_LOOKUP):
-                _memo_lookup(points, bits, limit, boxes[0], self.part_lo, self.part_hi, grid, glo, h, far,
-                             BAND_PAD * h, *memo.arrays(), sd, closest, outward, todo)
-            rows = np.flatnonzero(todo)
-            if len(rows) == 0:
-                return sd, closest, outward
-            sub = points[rows]
-            m = len(rows)
-            qsd, qclosest, qoutward = np.empty(m), np.empty((m, 3)), np.empty((m, 3))
-            with _Threads(m, _PARALLEL):
-                _signed_kernel(sub, self.inside(sub), limit, boxes, right, first, count, corners, order,
-                               self._normals, self._corner_normals, max(self._edge, 1e-12 * self._scale),
-                               1e-9 * self._scale, 1e-12 * self._scale, qsd, qclosest, qoutward)
-            with _Threads(m, _PARALLEL):
-                _scatter(rows, qsd, qclosest, qoutward, sd, closest, outward)
-            memo = self._room(limit, memo, m)
-            if memo is not None:
-                memo.count += _memo_store(bits, rows, qsd, qclosest, qoutward, *memo.arrays())
+        gap = np.maximum(np.maximum(boxes[0, :3] - points, points - boxes[0, 3:]), 0.0)
+        near = self._in_box(points, 0.0)
+        if limit > 0:
+            near |= (gap ** 2).sum(axis=1) < limit ** 2
+        rows = np.flatnonzero(near)
+        if len(rows) == 0:
+            return sd, closest, outward
+        sub = points[rows]
+        m = len(rows)
+        qsd, qclosest, qoutward = np.empty(m), np.empty((m, 3)), np.empty((m, 3))
+        with _Threads(m, _PARALLEL):
+            _signed_kernel(sub, self.inside(sub), limit, boxes, right, first, count, corners, order, self._normals,
+                           self._corner_normals, max(self._edge, 1e-12 * self._scale), 1e-9 * self._scale,
+                           1e-12 * self._scale, qsd, qclosest, qoutward)
+        sd[rows], closest[rows], outward[rows] = qsd, qclosest, qoutward
         return sd, closest, outward
-
-    def _room(self, limit, memo, m):
-        """The memo for limit with room for m more answers (at most half full after them): grown to a
-        quarter full, within MEMO_SLOTS, else a new one for the m alone; None when m alone is too many."""
-        need = memo.count + m
-        if 2 * need <= len(memo.used):
-            return memo
-        if 2 * m > MEMO_SLOTS:
-            return None
-        size = len(memo.used)
-        while 4 * need > size and size < MEMO_SLOTS:  # a quarter full: a frame's calls rarely grow it twice
-            size *= 2
-        if 2 * need > size:  # full: start again (old answers are the least likely to be asked for again)
-            size = len(memo.used)
-            while 4 * m > size and size < MEMO_SLOTS:
-                size *= 2
-            grown = _Memo(size)
-        else:
-            grown = _Memo(size)
-            _memo_rehash(*memo.arrays(), *grown.arrays())
-            grown.count = memo.count
-        self._memos[limit] = grown
-        return grown
 
     def within(self, points, offset):
         """points (n, 3), offset float -> (n,) bool: distance to the surface < offset (either side)."""
@@ -1153,16 +1008,10 @@ def candidates(points, counts, u, collider, offset, band, falloff):
     hold those samples and falloff beyond them, the only ones the fix can move).
 
     One compiled pass over the CVs reading the collider's narrow band (Collider.band: trilinear distances,
-    trusted within BAND_PAD lattice steps); the windows go to the exact queries. A collider that is not closed
-    has no band: every hair whose box comes within offset + band of its bounds is a candidate, whole."""
+    trusted within BAND_PAD lattice steps); the windows go on to the fix."""
     points = np.ascontiguousarray(points)
     counts = np.asarray(counts, dtype=np.int64)
-    reach = offset + band
-    grid = collider.band(reach)
-    if grid is None:
-        hairs = np.flatnonzero(near(points, counts, collider, reach))
-        return hairs, np.zeros(len(hairs), dtype=np.int64), counts[hairs]
-    g, lo, h, nb = grid
+    g, lo, h, nb = collider.band(offset + band)
     first, last = np.empty(len(counts), dtype=np.int64), np.empty(len(counts), dtype=np.int64)
     if len(counts):
         _candidates_kernel(points, offsets(counts)[:-1], counts, np.ascontiguousarray(u), float(falloff), g, lo, h,
@@ -1178,18 +1027,22 @@ def _ranges(starts, counts):
     return np.repeat(np.asarray(starts, dtype=np.int64) - first, counts) + np.arange(counts.sum())
 
 
-def _colliding_cvs(collider, x, is_root, offset, sd, limit, slack):
-    """x (n, 3) CVs of whole hairs or windows (is_root (n,): a window's first CV), sd (n,) their clearances from
-    Collider.field (inf: limit or more) -> (n,) bool, exactly as colliding: the CV is inside, within offset, or the segment arriving at
-    it crosses the surface. Only the CVs and segments the field puts within slack of that are asked."""
+def _colliding_cvs(collider, x, is_root, offset, distance, limit, slack):
+    """x (n, 3) CVs of whole hairs or windows (is_root (n,): a window's first CV), distance: points -> their
+    clearances (Collider.field; inf: limit or more) -> (n,) bool, exactly as colliding: the CV is inside, within
+    offset, or the segment arriving at it crosses the surface. Only the CVs and segments the field puts within
+    slack of that are asked (a segment's half from a point at clearance e0 to one at e1, length l, comes no
+    closer than (e0 + e1 - l) / 2)."""
     bad = np.zeros(len(x), dtype=bool)
-    close = np.flatnonzero(sd < offset + slack)
+    e = np.minimum(distance(x), limit)
+    close = np.flatnonzero(e < offset + slack)
     if len(close):
         bad[close] = _point_bad(x[close], collider, offset)
     if len(x) > 1:
-        length = np.sqrt(((x[1:] - x[:-1]) ** 2).sum(axis=1))
-        e = np.minimum(sd, limit)
-        seg = np.flatnonzero((0.5 * (e[1:] + e[:-1] - length) < slack) & ~is_root[1:])
+        half = 0.5 * np.sqrt(((x[1:] - x[:-1]) ** 2).sum(axis=1))
+        mid = np.minimum(distance(0.5 * (x[1:] + x[:-1])), limit)
+        near = np.minimum(e[1:], e[:-1]) + mid - half < 2.0 * slack
+        seg = np.flatnonzero(near & ~is_root[1:])
         if len(seg):
             bad[seg + 1] |= collider.crossing(x[seg], x[seg + 1])
     return bad
@@ -1366,6 +1219,122 @@ def _spread(sources, u, starts, counts, falloff, travel=None):
     return out
 
 
+@njit(cache=True, nogil=True)
+def _samples(x, s, k, long, cv, t, fade):
+    """One hair's samples (as _Hairs makes them) on its CVs x[s:s + k] -> their count m; cv[:m] the CV each lies
+    after (offset in the hair), t[:m] how far toward the next, fade[:m] how much its fix counts."""
+    m = 0
+    for j in range(k):
+        cv[m], t[m], fade[m] = j, 0.0, 1.0
+        m += 1
+    for j in range(k - 1):
+        cv[m], t[m], fade[m] = j, 0.5, 1.0
+        m += 1
+    for j in range(k - 1):
+        length = np.sqrt((x[s + j + 1, 0] - x[s + j, 0]) ** 2 + (x[s + j + 1, 1] - x[s + j, 1]) ** 2
+                         + (x[s + j + 1, 2] - x[s + j, 2]) ** 2)
+        for level in range(2, SUBDIVISIONS + 1):
+            f = length / (long * 2.0 ** (level - 2)) - 1.0
+            if f <= 0.0:
+                break
+            f = min(f, 1.0)
+            k2 = 2 ** (level - 1)
+            for i in range(k2):
+                cv[m], t[m], fade[m] = j, (2.0 * i + 1.0) / (2.0 * k2), f * f * (3.0 - 2.0 * f)
+                m += 1
+    return m
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, settled, coef, lo, h, limit, deep,
+                 boxes, right, first, count, corners, pushed, iterations):
+    """The surface push on windows xs[starts[i]:starts[i] + counts[i]] (float64, moved in place; a window's
+    first CV stays), at_root (h,) windows that start at their hair's root -> pushed (r, 3) each CV's move,
+    iterations (h,) the rounds each window took.
+
+    Every sample (_samples, re-made in the first three rounds: a push can stretch a segment past its samples)
+    aims at the eased target (_target, capped by its root as _root_capped does) of the field's distance where it
+    was when the push started, faded as its fix counts. Each round moves each CV along the field's way out by
+    its samples' shortfalls (its own, the segments either side), averaged with weights shortfall^4 (near their
+    max); the first round's shortfall is the fix itself, later rounds' are rounded off over `late` where the aim
+    is met and count as none below `settled`; a window stops when nothing is left."""
+    for hh in prange(len(counts)):
+        s, k = starts[hh], counts[hh]
+        cap = k + (k - 1) * (2 ** SUBDIVISIONS - 1)
+        cv, t, fade = np.empty(cap, dtype=np.int64), np.empty(cap), np.empty(cap)
+        aim, sd, out = np.empty(cap), np.empty(cap), np.empty((cap, 3))
+        start = xs[s:s + k].copy()
+        along = np.zeros(k)
+        for j in range(1, k):
+            along[j] = along[j - 1] + np.sqrt((start[j, 0] - start[j - 1, 0]) ** 2 + (start[j, 1] - start[j - 1, 1]) ** 2
+                                              + (start[j, 2] - start[j - 1, 2]) ** 2)
+        root = np.inf
+        if at_root[hh]:
+            root = _field_at(start[0, 0], start[0, 1], start[0, 2], coef, lo, h, limit, deep, boxes, right, first,
+                             count, corners)[0]
+        num, den = np.zeros((k, 3)), np.zeros(k)
+        m = 0
+        done = 0
+        for it in range(rounds):
+            if it < 3:
+                m = _samples(xs, s, k, band, cv, t, fade)
+                for q in range(m):
+                    j, tt = cv[q], t[q]
+                    j1 = j + 1 if tt > 0.0 else j
+                    v, ox, oy, oz = _field_at((1.0 - tt) * start[j, 0] + tt * start[j1, 0],
+                                              (1.0 - tt) * start[j, 1] + tt * start[j1, 1],
+                                              (1.0 - tt) * start[j, 2] + tt * start[j1, 2],
+                                              coef, lo, h, limit, deep, boxes, right, first, count, corners)
+                    if v == np.inf or (j == 0 and tt == 0.0):
+                        aim[q] = -np.inf  # aims at nothing
+                        continue
+                    goal = _target(v, offset, band)
+                    if root != np.inf:
+                        c = root + ROOT_RISE * ((1.0 - tt) * along[j] + tt * along[j1])
+                        g = max(knee - abs(goal - c), 0.0) / knee
+                        goal = min(goal, c) - g * g * knee / 4.0
+                    aim[q] = v + (goal - v) * fade[q]
+                    sd[q], out[q, 0], out[q, 1], out[q, 2] = v, ox, oy, oz
+            num[:] = 0.0
+            den[:] = 0.0
+            moved = False
+            for q in range(m):
+                if aim[q] == -np.inf:
+                    continue
+                j, tt = cv[q], t[q]
+                j1 = j + 1 if tt > 0.0 else j
+                v, ox, oy, oz = sd[q], out[q, 0], out[q, 1], out[q, 2]
+                if it:
+                    v, ox, oy, oz = _field_at((1.0 - tt) * xs[s + j, 0] + tt * xs[s + j1, 0],
+                                              (1.0 - tt) * xs[s + j, 1] + tt * xs[s + j1, 1],
+                                              (1.0 - tt) * xs[s + j, 2] + tt * xs[s + j1, 2],
+                                              coef, lo, h, limit, deep, boxes, right, first, count, corners)
+                short = aim[q] - v
+                if not short > 0.0:
+                    continue
+                if it:
+                    short = short * short / (4.0 * late) if short < 2.0 * late else short - late
+                    if short < settled:
+                        continue
+                moved = True
+                w = short ** 4
+                for jj in range(j, j1 + 1):
+                    num[jj, 0] += w * short * ox
+                    num[jj, 1] += w * short * oy
+                    num[jj, 2] += w * short * oz
+                    den[jj] += w
+            if not moved:
+                break
+            done += 1
+            for j in range(1, k):
+                if den[j] > 0.0:
+                    for c in range(3):
+                        step = num[j, c] / den[j]
+                        xs[s + j, c] += step
+                        pushed[s + j, c] += step
+        iterations[hh] = done
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def _lerp_kernel(x, ends, t, rows, out):
     """x (n, 3), ends (2, m), t (m,), rows (r,) -> out (r, 3): (1 - t) x[ends[0]] + t x[ends[1]] at rows."""
@@ -1497,14 +1466,14 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     n, H = hs.n, len(hairs)
     at_root = np.repeat(win0 == 0, hc)  # CVs of windows that start at the hair's root
 
-    field = collider.band(reach)
-    slack = 0.0 if field is None else BAND_PAD * field[2]  # how far the field's distances are trusted
+    slack = BAND_PAD * collider.band(reach)[2]  # how far the field's distances are trusted
 
     def distance(p):
         return collider.field(p, offset + band, limit)
 
     sd, _ = distance(hs.points(a))
-    hard = _colliding_cvs(collider, a, hs.is_root, offset, sd[:n], limit, slack)
+    hard = _colliding_cvs(collider, a, hs.is_root, offset, lambda p: distance(p)[0], limit,
+                          slack)
     stats["before"] += int(hard.sum())
     stats["hairs_colliding"] = int(len(np.unique(hs.hair_of[hard])))
     measured = np.isfinite(sd)
@@ -1595,48 +1564,13 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     pushed = np.zeros((n, 3))
     if len(touched):
         rows = _ranges(hs.first[touched], hc[touched])
-        xs = x[rows]
-        start = xs.copy()
-
-        for it in range(max(int(max_iterations), 1)):
-            if it < 3:
-                # The samples, again after the first and the second round, which can stretch a segment many
-                # times over (two CVs pushed apart around a curved surface) past its samples. Each aims at the eased
-                # fix of where it was when the push started; samples then beyond limit aim at nothing.
-                sub = _Hairs(hc[touched], xs, band)
-                sd0, outward = distance(sub.points(start))
-                live = np.flatnonzero(np.isfinite(sd0) & ~sub.root)
-                sdx, outward = sd0[live], outward[live]
-                roots = np.where((win0[touched] == 0)[sub.hair[live]], sd0[sub.first[sub.hair[live]]], np.inf)
-                capped = _root_capped(clearance_target(sdx, offset, band), roots, sub.arc(start)[live], knee)
-                aim = sdx + (capped - sdx) * sub.weight[live]
-                e0, e1 = sub.ends[:, live]
-                two = e0 != e1
-            if it:
-                sdx, outward = distance(sub.points(xs, live))
-            # The first round's is the eased fix itself; later rounds' round off where the aim is met, over
-            # a quarter of the target's floor above offset (a wider rounding leaves samples short of their
-            # aim, within offset).
-            push = _ramp(aim - sdx, late) if it else np.maximum(aim - sdx, 0.0)  # sdx inf: nothing
-            if it:
-                push[push < SETTLED * ease] = 0.0  # a step, but too small to see: rounds stop when nothing is left
-            if not (push > 0).any():
-                break
-            stats["iterations"] += 1
-            # Per CV its samples' pushes (its own, the segments either side), averaged with weights
-            # push^4 (near their max).
-            wgt = push ** 4
-            vec = (wgt * push)[:, None] * outward
-            num = np.stack([np.bincount(e0, weights=vec[:, k], minlength=sub.n)
-                            + np.bincount(e1, weights=np.where(two, vec[:, k], 0.0), minlength=sub.n)
-                            for k in range(3)], axis=1)
-            den = np.bincount(e0, weights=wgt, minlength=sub.n) + np.bincount(e1, weights=np.where(two, wgt, 0.0),
-                                                                             minlength=sub.n)
-            step = num / np.where(den > 0, den, 1.0)[:, None]
-            step[sub.is_root] = 0.0
-            xs += step
-            pushed[rows] += step
-        x[rows] = xs
+        xs, moved = np.ascontiguousarray(x[rows]), np.zeros((len(rows), 3))
+        rounds = np.zeros(len(touched), dtype=np.int64)
+        _push_kernel(xs, np.cumsum(hc[touched]) - hc[touched], hc[touched], win0[touched] == 0,
+                     max(int(max_iterations), 1), offset, band, knee, late, SETTLED * ease,
+                     *collider.field_args(offset + band, limit), moved, rounds)
+        x[rows], pushed[rows] = xs, moved
+        stats["iterations"] = int(rounds.max())
         stats["surface"] = int((np.abs(pushed).sum(axis=1) > 0).sum())
     w = np.minimum(w + np.minimum(np.sqrt((pushed ** 2).sum(axis=1)) / max(band, ease), 1.0), 1.0)
 
@@ -1644,8 +1578,8 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     bad = hard.copy()
     if len(touched):
         rows = _ranges(hs.first[touched], hc[touched])
-        bad[rows] = _colliding_cvs(collider, x[rows], hs.is_root[rows], offset, distance(x[rows])[0], limit,
-                                    slack)
+        bad[rows] = _colliding_cvs(collider, x[rows], hs.is_root[rows], offset,
+                                    lambda p: distance(p)[0], limit, slack)
     stats["after"] += int(bad.sum())
     stats["unresolved"] += int((bad & hs.is_root & at_root).sum())
     stats["rays"] = collider.rays - rays0
