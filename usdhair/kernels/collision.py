@@ -534,14 +534,17 @@ def _cubic(t):
 
 
 @njit(cache=True, nogil=True)
-def _field_at(px, py, pz, coef, lo, h, limit, deep, boxes, right, first, count, corners):
+def _field_at(px, py, pz, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners):
     """The collider's smooth signed distance at (px, py, pz) and its unit gradient, the way out -> (sd, x, y, z);
     (inf, 0, 0, 0) from limit on or off the lattice. The band's interpolating cubic B-spline (coef, lo, h: C2 in
-    the point); below deep (farther inside than the band measures) it turns, over one lattice step, into the exact
+    the point; a point whose nearest lattice point of grid reads limit + h or more is farther than limit, from that
+    one read); below deep (farther inside than the band measures) it turns, over one lattice step, into the exact
     depth (the BVH's closest point: boxes .. corners as _bvh_query takes them) and the way to that point."""
     nx, ny, nz = coef.shape
     fx, fy, fz = (px - lo[0]) / h, (py - lo[1]) / h, (pz - lo[2]) / h
     if not (1.0 <= fx < nx - 2 and 1.0 <= fy < ny - 2 and 1.0 <= fz < nz - 2):
+        return np.inf, 0.0, 0.0, 0.0
+    if grid[int(fx + 0.5), int(fy + 0.5), int(fz + 0.5)] >= limit + h:  # sqrt(3) / 2 h away, at most
         return np.inf, 0.0, 0.0, 0.0
     ix, iy, iz = int(fx), int(fy), int(fz)
     wx, dx = _cubic(fx - ix)
@@ -585,13 +588,13 @@ def _field_at(px, py, pz, coef, lo, h, limit, deep, boxes, right, first, count, 
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _field_kernel(points, coef, lo, h, limit, deep, boxes, right, first, count, corners, sd, outward):
+def _field_kernel(points, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, sd, outward):
     """_field_at at points (n, 3) -> sd (n,), outward (n, 3)."""
     n = points.shape[0]
     for block in prange((n + _BLOCK - 1) // _BLOCK):
         for i in range(block * _BLOCK, min(n, (block + 1) * _BLOCK)):
             sd[i], outward[i, 0], outward[i, 1], outward[i, 2] = _field_at(
-                points[i, 0], points[i, 1], points[i, 2], coef, lo, h, limit, deep, boxes, right, first, count, corners)
+                points[i, 0], points[i, 1], points[i, 2], grid, coef, lo, h, limit, deep, boxes, right, first, count, corners)
 
 
 @njit(cache=True, nogil=True)
@@ -878,7 +881,8 @@ class Collider:
         return sd, outward
 
     def field_args(self, reach, limit):
-        """What _field_at takes after the point: (coef, lo, h, limit, deep, boxes, right, first, count, corners)."""
+        """What _field_at takes after the point: (grid, coef, lo, h, limit, deep, boxes, right, first, count,
+        corners)."""
         reach = float(reach)
         grid, lo, h, nb = self.band(reach)
         if reach not in self._coefs:
@@ -887,7 +891,7 @@ class Collider:
                 _prefilter_kernel(grid if axis == 0 else coef, axis, coef)
             self._coefs[reach] = coef
         boxes, right, first, count, corners, _ = self._bvh()
-        return self._coefs[reach], lo, h, float(limit), -reach, boxes, right, first, count, corners
+        return grid, self._coefs[reach], lo, h, float(limit), -reach, boxes, right, first, count, corners
 
     def _bvh(self):
         """(boxes, right, first, count, corners in leaf order, order): the BVH over the triangles
@@ -1246,8 +1250,8 @@ def _samples(x, s, k, long, cv, t, fade):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, settled, coef, lo, h, limit, deep,
-                 boxes, right, first, count, corners, pushed, iterations):
+def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, settled, grid, coef, lo, h, limit,
+                 deep, boxes, right, first, count, corners, pushed, iterations):
     """The surface push on windows xs[starts[i]:starts[i] + counts[i]] (float64, moved in place; a window's
     first CV stays), at_root (h,) windows that start at their hair's root -> pushed (r, 3) each CV's move,
     iterations (h,) the rounds each window took.
@@ -1270,7 +1274,7 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
                                               + (start[j, 2] - start[j - 1, 2]) ** 2)
         root = np.inf
         if at_root[hh]:
-            root = _field_at(start[0, 0], start[0, 1], start[0, 2], coef, lo, h, limit, deep, boxes, right, first,
+            root = _field_at(start[0, 0], start[0, 1], start[0, 2], grid, coef, lo, h, limit, deep, boxes, right, first,
                              count, corners)[0]
         num, den = np.zeros((k, 3)), np.zeros(k)
         m = 0
@@ -1284,7 +1288,7 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
                     v, ox, oy, oz = _field_at((1.0 - tt) * start[j, 0] + tt * start[j1, 0],
                                               (1.0 - tt) * start[j, 1] + tt * start[j1, 1],
                                               (1.0 - tt) * start[j, 2] + tt * start[j1, 2],
-                                              coef, lo, h, limit, deep, boxes, right, first, count, corners)
+                                              grid, coef, lo, h, limit, deep, boxes, right, first, count, corners)
                     if v == np.inf or (j == 0 and tt == 0.0):
                         aim[q] = -np.inf  # aims at nothing
                         continue
@@ -1308,7 +1312,7 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
                     v, ox, oy, oz = _field_at((1.0 - tt) * xs[s + j, 0] + tt * xs[s + j1, 0],
                                               (1.0 - tt) * xs[s + j, 1] + tt * xs[s + j1, 1],
                                               (1.0 - tt) * xs[s + j, 2] + tt * xs[s + j1, 2],
-                                              coef, lo, h, limit, deep, boxes, right, first, count, corners)
+                                              grid, coef, lo, h, limit, deep, boxes, right, first, count, corners)
                 short = aim[q] - v
                 if not short > 0.0:
                     continue
