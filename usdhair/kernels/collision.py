@@ -598,6 +598,20 @@ def _field_kernel(points, grid, coef, lo, h, limit, deep, boxes, right, first, c
 
 
 @njit(cache=True, nogil=True)
+def _soft(a, b, k):
+    """min(a, b) rounded off over k > 0 (C1; never above the min): how every cap and clip here is rounded."""
+    g = max(k - abs(a - b), 0.0) / k
+    return min(a, b) - g * g * k / 4.0
+
+
+@njit(cache=True, nogil=True)
+def _smooth(x):
+    """smoothstep on [0, 1]."""
+    x = min(max(x, 0.0), 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+@njit(cache=True, nogil=True)
 def _target(sd, offset, band):
     """clearance_target for one finite sd (band > 0)."""
     t = (sd - offset) / band
@@ -1031,20 +1045,20 @@ def _ranges(starts, counts):
     return np.repeat(np.asarray(starts, dtype=np.int64) - first, counts) + np.arange(counts.sum())
 
 
-def _colliding_cvs(collider, x, is_root, offset, distance, limit, slack):
-    """x (n, 3) CVs of whole hairs or windows (is_root (n,): a window's first CV), distance: points -> their
-    clearances (Collider.field; inf: limit or more) -> (n,) bool, exactly as colliding: the CV is inside, within
+def _colliding_cvs(collider, x, is_root, offset, e, mid, limit, slack):
+    """x (n, 3) CVs of whole hairs or windows (is_root (n,): a window's first CV), e (n,) their clearances and
+    mid (n - 1,) those of the segments' midpoints (Collider.field; inf: limit or more) -> (n,) bool, exactly as colliding: the CV is inside, within
     offset, or the segment arriving at it crosses the surface. Only the CVs and segments the field puts within
     slack of that are asked (a segment's half from a point at clearance e0 to one at e1, length l, comes no
     closer than (e0 + e1 - l) / 2)."""
     bad = np.zeros(len(x), dtype=bool)
-    e = np.minimum(distance(x), limit)
+    e = np.minimum(e, limit)
     close = np.flatnonzero(e < offset + slack)
     if len(close):
         bad[close] = _point_bad(x[close], collider, offset)
     if len(x) > 1:
         half = 0.5 * np.sqrt(((x[1:] - x[:-1]) ** 2).sum(axis=1))
-        mid = np.minimum(distance(0.5 * (x[1:] + x[:-1])), limit)
+        mid = np.minimum(mid, limit)
         near = np.minimum(e[1:], e[:-1]) + mid - half < 2.0 * slack
         seg = np.flatnonzero(near & ~is_root[1:])
         if len(seg):
@@ -1173,32 +1187,33 @@ def _approach(distance, a, g, s, sd_a, sg, limit, knee, eased, steps=APPROACH_ST
     return np.minimum(c, 1.0)
 
 
+@njit(cache=True, nogil=True)
+def _spread_at(sources, u, travel, s, k, j, falloff, p):
+    """_spread's value at CV j of the hair sources[s:s + k] (travel empty: no limit)."""
+    total = sources[s + j] ** p
+    if falloff > 0.0:
+        for step in (-1, 1):  # rootward, then tipward sources
+            i = j + step
+            while 0 <= i < k:
+                x = abs(u[s + i] - u[s + j]) / falloff
+                if x >= 1.0:
+                    break  # u grows along a hair: the rest is farther
+                t = sources[s + i]
+                if t > 0.0:
+                    r = 1.0  # no farther than the source itself moves: min(1, ratio), rounded off (_saturate)
+                    if len(travel):
+                        r = _soft(travel[s + i] / travel[s + j] if travel[s + j] > 0.0 else 2.0, 1.0, SATURATE)
+                    total += (t * r * (1.0 - x * x * (3.0 - 2.0 * x))) ** p
+                i += step
+    return total ** (1.0 / p)
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def _spread_kernel(sources, u, travel, starts, counts, falloff, p, out):
     """Smooth spread along hairs; see _spread. sources, u, travel (n,) float64, starts/counts (h,) -> out (n,)."""
     for h in prange(len(counts)):
-        s, k = starts[h], counts[h]
-        for j in range(k):
-            total = sources[s + j] ** p
-            if falloff > 0.0:
-                for step in (-1, 1):  # rootward, then tipward sources
-                    i = j + step
-                    while 0 <= i < k:
-                        x = abs(u[s + i] - u[s + j]) / falloff
-                        if x >= 1.0:
-                            break  # u grows along a hair: the rest is farther
-                        t = sources[s + i]
-                        if t > 0.0:
-                            # No farther than the source itself moves: min(1, ratio), rounded off over
-                            # +-SATURATE (C1) as _saturate does.
-                            r = 1.0
-                            if len(travel):
-                                r = travel[s + i] / travel[s + j] if travel[s + j] > 0.0 else 2.0
-                                g = max(SATURATE - abs(r - 1.0), 0.0) / SATURATE
-                                r = min(r, 1.0) - g * g * SATURATE / 4.0
-                            total += (t * r * (1.0 - x * x * (3.0 - 2.0 * x))) ** p
-                        i += step
-            out[s + j] = total ** (1.0 / p)
+        for j in range(counts[h]):
+            out[starts[h] + j] = _spread_at(sources, u, travel, starts[h], counts[h], j, falloff, p)
 
 
 def _spread(sources, u, starts, counts, falloff, travel=None):
@@ -1339,6 +1354,167 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
         iterations[hh] = done
 
 
+@njit(cache=True, nogil=True)
+def _aims(x, s, k, at_root, offset, band, knee, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners,
+          cv, t, fade, along, sd, aim):
+    """One window's samples (_samples) on its CVs x[s:s + k] and what each aims at -> their count m; sd[:m] the
+    field's distance at each, aim[:m] its eased target (_target, capped at the root's clearance plus ROOT_RISE times
+    the arc length when the window starts at the root, faded as the sample's fix counts), -inf where the sample
+    wants no fix (beyond limit, the window's first CV, or the target not above sd)."""
+    m = _samples(x, s, k, band, cv, t, fade)
+    along[0] = 0.0
+    for j in range(1, k):
+        along[j] = along[j - 1] + np.sqrt((x[s + j, 0] - x[s + j - 1, 0]) ** 2 + (x[s + j, 1] - x[s + j - 1, 1]) ** 2
+                                          + (x[s + j, 2] - x[s + j - 1, 2]) ** 2)
+    for q in range(m):
+        j, tt = cv[q], t[q]
+        j1 = j + 1 if tt > 0.0 else j
+        sd[q] = _field_at((1.0 - tt) * x[s + j, 0] + tt * x[s + j1, 0], (1.0 - tt) * x[s + j, 1] + tt * x[s + j1, 1],
+                          (1.0 - tt) * x[s + j, 2] + tt * x[s + j1, 2], grid, coef, lo, h, limit, deep, boxes, right,
+                          first, count, corners)[0]
+    root = sd[0] if at_root else np.inf  # sample 0 is the first CV
+    for q in range(m):
+        aim[q] = -np.inf
+        v = sd[q]
+        if q == 0 or v == np.inf:
+            continue
+        goal = _target(v, offset, band)
+        if root != np.inf:
+            j, tt = cv[q], t[q]
+            goal = _soft(goal, root + ROOT_RISE * ((1.0 - tt) * along[j] + tt * along[min(j + 1, k - 1)]), knee)
+        d = (goal - v) * fade[q]
+        if d > 0.0:
+            aim[q] = v + d
+    return m
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _guide_kernel(a, x, w, carry, u, starts, counts, at_root, go, rest, rank, offset, band, falloff, knee, ease, tiny,
+                  grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, eased, moved, short):
+    """One guide's blend on the windows a[starts[i]:starts[i] + counts[i]] (the CVs as interpolated) of the hairs
+    with go[i]: x (n, 3) where the guides before left them and w (n,) their blend so far (both updated in place),
+    carry (n, 3) this guide's carry of each CV, rest (h,) the part of each hair's fix the guides before left
+    (updated) -> eased (h,) the samples that want a fix (rank 0), moved (h,) CVs blended, short (h,) whether some
+    sample is still short of its aim (the next guide's go).
+
+    Per sample short of its aim (the field's distance now, capped at limit and rounded off over knee): the carry's
+    clearance sg. The hair's share: rest times a product over those samples of 1 - relevance (1 - helps), where
+    relevance grows with the shortfall over ease and helps with the carry's clearance above offset (clear from
+    15/16 band inside to the target's floor outside). Per sample a blend c toward the carry: two forward
+    straight-line steps toward the aim, each the shortfall over the way's clearance gain, saturated (rank 0's first
+    step not rounded off: its aim is already eased), times the way's efficiency (clearance gained per EFFICIENCY
+    of travel). Per CV its samples' blends (a p-norm; a segment's counts at each end no farther than the sample
+    itself moves), spread along the hair over falloff (_spread_at), saturated, times the share."""
+    p = float(SMOOTH_MAX_P)
+    for hh in prange(len(counts)):
+        moved[hh] = 0
+        short[hh] = False
+        if not go[hh]:
+            continue
+        s, k = starts[hh], counts[hh]
+        cap = k + (k - 1) * (2 ** SUBDIVISIONS - 1)
+        cv, t, fade = np.empty(cap, dtype=np.int64), np.empty(cap), np.empty(cap)
+        along, sd, aim, now, sg = np.empty(k), np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap)
+        act = np.zeros(cap, dtype=np.bool_)  # short of its aim as this guide starts
+        m = _aims(a, s, k, at_root[hh], offset, band, knee, grid, coef, lo, h, limit, deep, boxes, right, first, count,
+                  corners, cv, t, fade, along, sd, aim)
+        if rank == 0:
+            wanted = 0
+            for q in range(m):
+                wanted += aim[q] > -np.inf
+            eased[hh] = wanted
+        log_q, any_short = 0.0, False
+        for q in range(m):
+            if aim[q] == -np.inf:
+                continue
+            j, tt = cv[q], t[q]
+            j1 = j + 1 if tt > 0.0 else j
+            now[q] = sd[q]
+            if rank:
+                now[q] = _soft(_field_at((1.0 - tt) * x[s + j, 0] + tt * x[s + j1, 0],
+                                         (1.0 - tt) * x[s + j, 1] + tt * x[s + j1, 1],
+                                         (1.0 - tt) * x[s + j, 2] + tt * x[s + j1, 2], grid, coef, lo, h, limit, deep,
+                                         boxes, right, first, count, corners)[0], limit - knee, knee)
+            if not now[q] < aim[q]:
+                continue
+            act[q] = any_short = True
+            sg[q] = _soft(_field_at((1.0 - tt) * carry[s + j, 0] + tt * carry[s + j1, 0],
+                                    (1.0 - tt) * carry[s + j, 1] + tt * carry[s + j1, 1],
+                                    (1.0 - tt) * carry[s + j, 2] + tt * carry[s + j1, 2], grid, coef, lo, h, limit,
+                                    deep, boxes, right, first, count, corners)[0], limit - knee, knee)
+            relevance = _smooth((aim[q] - now[q]) / ease)
+            helps = _smooth((sg[q] - offset) / max(band, ease) + (1.0 - EASE_FLOOR) / 2.0)
+            log_q += np.log(max(1.0 - relevance * (1.0 - helps), 1e-300))
+        if not any_short:
+            continue
+        share = np.exp(log_q)
+        omega = rest[hh] * share
+        rest[hh] *= 1.0 - share
+        if omega > 0.0:
+            way = np.empty(k)
+            for j in range(k):
+                way[j] = np.sqrt((carry[s + j, 0] - x[s + j, 0]) ** 2 + (carry[s + j, 1] - x[s + j, 1]) ** 2
+                                 + (carry[s + j, 2] - x[s + j, 2]) ** 2)
+            source = np.zeros(k)
+            for q in range(m):
+                if not act[q]:
+                    continue
+                j, tt = cv[q], t[q]
+                j1 = j + 1 if tt > 0.0 else j
+                ax = (1.0 - tt) * x[s + j, 0] + tt * x[s + j1, 0]
+                ay = (1.0 - tt) * x[s + j, 1] + tt * x[s + j1, 1]
+                az = (1.0 - tt) * x[s + j, 2] + tt * x[s + j1, 2]
+                dx = (1.0 - tt) * carry[s + j, 0] + tt * carry[s + j1, 0] - ax
+                dy = (1.0 - tt) * carry[s + j, 1] + tt * carry[s + j1, 1] - ay
+                dz = (1.0 - tt) * carry[s + j, 2] + tt * carry[s + j1, 2] - az
+                travel = np.sqrt(dx * dx + dy * dy + dz * dz)
+                gain = _smooth((sg[q] - now[q]) / max(EFFICIENCY * travel, tiny))
+                if not gain > 0.0:
+                    continue
+                c, v = 0.0, now[q]
+                for step in range(APPROACH_STEPS):
+                    if step:
+                        v = _soft(_field_at(ax + c * dx, ay + c * dy, az + c * dz, grid, coef, lo, h, limit, deep,
+                                            boxes, right, first, count, corners)[0], limit - knee, knee)
+                    need = aim[q] - v
+                    if rank or step:  # rounded off where it reaches 0
+                        need = 0.0 if need <= 0.0 else need * need / (4.0 * knee) if need < 2.0 * knee else need - knee
+                    need = max(need, 0.0)
+                    c += (1.0 - c) * _soft(need / max(sg[q] - v, 1e-300), 1.0, SATURATE)
+                c = gain * min(c, 1.0)
+                if j1 == j:
+                    source[j] += c ** p
+                else:
+                    source[j] += (c * _soft(travel / max(way[j], 1e-300), 1.0, SATURATE)) ** p
+                    source[j1] += (c * _soft(travel / max(way[j1], 1e-300), 1.0, SATURATE)) ** p
+            for j in range(k):
+                source[j] = source[j] ** (1.0 / p)
+            blend = np.empty(k)
+            blend[0] = 0.0  # a window's first CV stays (a root, or falloff from every fix)
+            for j in range(1, k):
+                blend[j] = omega * _soft(_spread_at(source, u[s:s + k], way, 0, k, j, falloff, p), 1.0, SATURATE)
+            for j in range(1, k):
+                b = blend[j]
+                if b > 0.0:
+                    moved[hh] += 1
+                    for c3 in range(3):
+                        x[s + j, c3] += b * (carry[s + j, c3] - x[s + j, c3])
+                    w[s + j] += b * (1.0 - w[s + j])
+        if rest[hh] > 1e-9:  # is some sample still short, for the next guide?
+            for q in range(m):
+                if aim[q] == -np.inf:
+                    continue
+                j, tt = cv[q], t[q]
+                j1 = j + 1 if tt > 0.0 else j
+                v = _soft(_field_at((1.0 - tt) * x[s + j, 0] + tt * x[s + j1, 0],
+                                    (1.0 - tt) * x[s + j, 1] + tt * x[s + j1, 1],
+                                    (1.0 - tt) * x[s + j, 2] + tt * x[s + j1, 2], grid, coef, lo, h, limit, deep,
+                                    boxes, right, first, count, corners)[0], limit - knee, knee)
+                if v < aim[q]:
+                    short[hh] = True
+                    break
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def _lerp_kernel(x, ends, t, rows, out):
     """x (n, 3), ends (2, m), t (m,), rows (r,) -> out (r, 3): (1 - t) x[ends[0]] + t x[ends[1]] at rows."""
@@ -1466,129 +1642,62 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     cv = _ranges(offsets(counts)[:-1][hairs] + win0, hc)  # the candidates' windows' CVs, hair by hair
     a = points[cv].astype(np.float64)
     uc = np.asarray(u)[cv].astype(np.float64)
-    hs = _Hairs(hc, a, band)  # a window's first CV stays where it is (a root, or falloff from every fix)
-    n, H = hs.n, len(hairs)
-    at_root = np.repeat(win0 == 0, hc)  # CVs of windows that start at the hair's root
-
-    slack = BAND_PAD * collider.band(reach)[2]  # how far the field's distances are trusted
+    n, H = len(cv), len(hairs)
+    starts = np.cumsum(hc) - hc
+    is_root = np.zeros(n, dtype=bool)
+    is_root[starts] = True  # a window's first CV stays where it is (a root, or falloff from every fix)
+    from_root = win0 == 0  # windows that start at the hair's root
+    field = collider.field_args(reach, limit)
+    slack = BAND_PAD * field[3]  # how far the field's distances are trusted
 
     def distance(p):
-        return collider.field(p, offset + band, limit)
+        return collider.field(p, reach, limit)[0]
 
-    sd, _ = distance(hs.points(a))
-    hard = _colliding_cvs(collider, a, hs.is_root, offset, lambda p: distance(p)[0], limit,
-                          slack)
-    stats["before"] += int(hard.sum())
-    stats["hairs_colliding"] = int(len(np.unique(hs.hair_of[hard])))
-    measured = np.isfinite(sd)
-    root_sd = np.where((win0 == 0)[hs.hair], sd[hs.first[hs.hair]], np.inf)  # caps the target (_root_capped)
-    arc = hs.arc(a)
-    target = np.where(measured, _root_capped(clearance_target(np.where(measured, sd, 0.0), offset, band), root_sd,
-                                             arc, knee), np.inf)
-    deficit = np.where(measured, target - np.where(measured, sd, 0.0), 0.0) * hs.weight
-    target = np.where(measured, sd + deficit, target)
-    wanted = np.flatnonzero((deficit > 0) & ~hs.root)
-    stats["eased"] = int(len(wanted))
+    hard = _colliding_cvs(collider, a, is_root, offset, distance(a), distance(0.5 * (a[1:] + a[:-1])), limit, slack)
+    stats["before"] = int(hard.sum())
+    stats["hairs_colliding"] = int(np.count_nonzero(np.add.reduceat(hard, starts))) if n else 0
 
-    # The guides, dominant first: each takes the part of a hair's fix the ones before left, as
-    # much as its carry clears the hair's targets (a smooth product over the samples to fix).
-    carried = {}
-
-    def carries(rank, rows):
-        g = carried.setdefault(rank, np.full((n, 3), np.nan))
-        missing = rows[np.isnan(g[rows, 0])]
-        if len(missing):
-            g[missing] = carry(rank, cv[missing])
-        return g[rows]
-
-    # The guides, dominant first, each from where the ones before left the hair: a guide takes the
-    # hair's part its predecessors left (`rest`) times how clear its carry is over the samples to
-    # fix (a smooth product), and moves each sample toward its carry until the sample reaches its
-    # target or the carry's own clearance, whichever is less.
-    x = a.copy()
-    w = np.zeros(n)
+    # The guides, dominant first, each from where the ones before left the hair (_guide_kernel).
+    x, w = a.copy(), np.zeros(n)
     rest = np.ones(H)
-    now = sd  # the samples' clearance where the hair is now
+    go = np.ones(H, dtype=bool)
+    eased, moved, short = np.zeros(H, dtype=np.int64), np.zeros(H, dtype=np.int64), np.zeros(H, dtype=bool)
     for rank in range(3):
-        rows = wanted[(rest[hs.hair[wanted]] > 1e-9) & (now[wanted] < target[wanted])]
+        rows = _ranges(starts[go], hc[go])
         if len(rows) == 0:
             break
-        e0, e1 = hs.ends[:, rows]
-        t = hs.t[rows, None]
-        g = (1.0 - t) * carries(rank, e0) + t * carries(rank, e1)
-        sg = _capped(distance(g)[0], limit, knee)  # unmeasured: at least limit clear
-        short = target[rows] - now[rows]
-        relevance = _smoothstep(short / ease)
-        start = hs.points(x, rows)
-        # The carry is clear: from 15/16 band inside to the target's floor (offset + band / 16) outside. A
-        # narrower window makes the hair's choice of guide swing with small changes in the carry; one
-        # centred on offset took the share from carries that were still clear enough (shoulders: 12
-        # pop points on 6 CVs, 4 on 2 with this one).
-        helps = _smoothstep((sg - offset) / max(band, ease) + (1.0 - EASE_FLOOR) / 2.0)
-        q = np.exp(np.bincount(hs.hair[rows], weights=np.log(np.maximum(1.0 - relevance * (1.0 - helps), 1e-300)),
-                               minlength=H))
-        omega = rest * q
-        rest = rest * (1.0 - q)
-        # Per sample the share its way to the carry is worth: clearance gained per unit of travel (a
-        # carry on the far side of the collider moves the sample far, across it, for little).
-        travel = np.sqrt(((g - start) ** 2).sum(axis=1))
-        gain = _smoothstep((sg - now[rows]) / np.maximum(EFFICIENCY * travel, 1e-12 * collider._scale))
-        c = np.zeros(len(rows))
-        go = np.flatnonzero((gain > 0) & (omega[hs.hair[rows]] > 0))
-        if len(go):
-            k = rows[go]
-            c[go] = gain[go] * _approach(lambda p: distance(p)[0], start[go], g[go], target[k], now[k], sg[go],
-                                         limit, knee, eased=rank == 0)
-        # Per CV its own and its segments' blends, each no farther than the sample itself moves.
-        both = np.concatenate([e0, e1])
-        ways = np.sqrt(((carries(rank, both) - x[both]) ** 2).sum(axis=1)).reshape(2, -1)
-        reach = np.where(e0 == e1, 1.0, _saturate(travel / np.maximum(ways, 1e-300)))
-        source = hs.to_cvs(c, rows, SMOOTH_MAX_P, reach)
-        moving = np.flatnonzero(omega > 0)
-        if len(moving) == 0:
-            continue
-        sel = _ranges(hs.first[moving], hc[moving])
-        starts = np.cumsum(hc[moving]) - hc[moving]
-        toward = carries(rank, sel) - x[sel]
-        way = np.sqrt((toward ** 2).sum(axis=1))
-        b = omega[hs.hair_of[sel]] * _saturate(_spread(source[sel], uc[sel], starts, hc[moving], falloff, way))
-        b[hs.is_root[sel]] = 0.0  # roots stay on the scalp
-        keep = b > 0
-        sel, b, toward = sel[keep], b[keep], toward[keep]
-        if len(sel):
-            x[sel] += b[:, None] * toward
-            w[sel] = w[sel] + b * (1.0 - w[sel])
-            stats["dominant" if rank == 0 else "other_guides"] += int(len(sel))
-            now = now.copy()
-            now[wanted] = _capped(distance(hs.points(x, wanted))[0], limit, knee)
+        g = np.zeros((n, 3))
+        g[rows] = carry(rank, cv[rows])
+        _guide_kernel(a, x, w, g, uc, starts, hc, from_root, go, rest, rank, offset, band, falloff, knee, ease,
+                      1e-12 * collider._scale, *field, eased if rank == 0 else np.zeros(H, dtype=np.int64), moved, short)
+        stats["dominant" if rank == 0 else "other_guides"] += int(moved.sum())
+        go = short.copy()
+    stats["eased"] = int(eased.sum())
 
-    # The surface push: whatever the guides left within the band goes out along the surface, by
-    # the eased fix of where it now is; further rounds only finish that aim.
-    touched = np.unique(hs.hair[wanted])
+    # The surface push: whatever the guides left within the band goes out along the surface (_push_kernel).
+    touched = np.flatnonzero(eased > 0)
     pushed = np.zeros((n, 3))
     if len(touched):
-        rows = _ranges(hs.first[touched], hc[touched])
-        xs, moved = np.ascontiguousarray(x[rows]), np.zeros((len(rows), 3))
+        rows = _ranges(starts[touched], hc[touched])
+        xs, shift = np.ascontiguousarray(x[rows]), np.zeros((len(rows), 3))
         rounds = np.zeros(len(touched), dtype=np.int64)
-        _push_kernel(xs, np.cumsum(hc[touched]) - hc[touched], hc[touched], win0[touched] == 0,
-                     max(int(max_iterations), 1), offset, band, knee, late, SETTLED * ease,
-                     *collider.field_args(offset + band, limit), moved, rounds)
-        x[rows], pushed[rows] = xs, moved
+        _push_kernel(xs, np.cumsum(hc[touched]) - hc[touched], hc[touched], from_root[touched],
+                     max(int(max_iterations), 1), offset, band, knee, late, SETTLED * ease, *field, shift, rounds)
+        x[rows], pushed[rows] = xs, shift
         stats["iterations"] = int(rounds.max())
         stats["surface"] = int((np.abs(pushed).sum(axis=1) > 0).sum())
     w = np.minimum(w + np.minimum(np.sqrt((pushed ** 2).sum(axis=1)) / max(band, ease), 1.0), 1.0)
 
     # What still collides, on the hairs the fix changed (the others are as they were).
+    changed = np.flatnonzero(np.add.reduceat(w, starts) > 0)
+    rows = _ranges(starts[changed], hc[changed])
     bad = hard.copy()
-    if len(touched):
-        rows = _ranges(hs.first[touched], hc[touched])
-        bad[rows] = _colliding_cvs(collider, x[rows], hs.is_root[rows], offset,
-                                    lambda p: distance(p)[0], limit, slack)
-    stats["after"] += int(bad.sum())
-    stats["unresolved"] += int((bad & hs.is_root & at_root).sum())
+    if len(rows):
+        bad[rows] = _colliding_cvs(collider, x[rows], is_root[rows], offset, distance(x[rows]),
+                                   distance(0.5 * (x[rows][1:] + x[rows][:-1])), limit, slack)
+    stats["after"] = int(bad.sum())
+    stats["unresolved"] = int((bad & is_root & np.repeat(from_root, hc)).sum())
     stats["rays"] = collider.rays - rays0
-    changed = np.flatnonzero(np.bincount(hs.hair_of, weights=w, minlength=H) > 0)
-    rows = _ranges(hs.first[changed], hc[changed])
     points[cv[rows]] = x[rows].astype(np.float32)
     weight[cv[rows]] = w[rows].astype(np.float32)
     return stats
