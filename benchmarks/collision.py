@@ -114,7 +114,7 @@ class CollisionSplit:
         detect_rays = collider.rays - rays
         out.append(("  detection alone: collision.colliding on the near hairs (not part of the pass)", dt))
         dt, _ = timed(r._collide, frame, table, points.copy())
-        out.append(("the pass: _collide (bound check, signed distances, carries on demand, fixes, safety push)", dt))
+        out.append(("the pass: _collide (first test, guide and push passes over the windows, exact counts)", dt))
         return out, dict(r.collisions), detect_rays
 
 

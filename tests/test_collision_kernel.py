@@ -103,22 +103,6 @@ def test_inside_open_mesh_counts_behind_the_surface_within_reach():
     np.testing.assert_array_equal(Collider(v, f[~bottom]).inside(pts), [True, True, False])
 
 
-def test_first_hits_world_units_and_normals(sphere):
-    v, f = sphere
-    col = Collider(v, f)
-    o = CENTRE + np.array([[0.013, 0.031, 5], [0, 0.017, 0.023], [0, 0, 5]])  # off the facet edges
-    d = np.array([[0, 0, -1.0], [1, 0, 0], [0, 0, 1.0]])
-    hit, t, n = col.first_hits(o, d, np.array([10.0, np.inf, 10.0]))
-    np.testing.assert_array_equal(hit, [True, True, False])
-    np.testing.assert_allclose(t[:2], [4.0, 1.0], atol=2e-3)
-    np.testing.assert_allclose(n[:2], [[0, 0, 1], [1, 0, 0]], atol=0.05)
-    hit, _, _ = col.first_hits(o[:1], d[:1], np.array([3.9]))
-    assert not hit[0]
-    # An inward-wound mesh read with flip=True reports the same outward normals.
-    _, _, n_flip = Collider(v, f[:, ::-1], flip=True).first_hits(o, d, np.array([10.0, np.inf, 10.0]))
-    np.testing.assert_allclose(n_flip, n)
-
-
 def test_crossing_thin_box():
     v, f = box([10, 10, 5], [12, 12, 5.02])
     col = Collider(v, f)
@@ -128,16 +112,16 @@ def test_crossing_thin_box():
     np.testing.assert_array_equal(col.crossing(a, b), [True, False, False, True, False])
 
 
-def test_outward_inside_a_coarse_sphere_turns_smoothly_across_facet_edges():
-    # Just inside a coarse sphere the closest point jumps from facet to facet; the push direction
-    # must not: along a path under the surface it turns by small steps, not by the facet angle.
+def test_the_fields_way_out_inside_a_coarse_sphere_turns_smoothly_across_facet_edges():
+    # Just inside a coarse sphere the closest point jumps from facet to facet; the push direction (the
+    # field's gradient) must not: along a path under the surface it turns by small steps, not by the facet angle.
     v, f = icosphere(level=1)
     col = Collider(v, f)
     t = np.linspace(0.0, np.pi / 2, 2001)
     ring = np.stack([np.cos(t), np.sin(t), 0.2 * np.ones_like(t)], axis=1)
     path = CENTRE + (inradius(v, f) - 0.02) * ring / np.linalg.norm(ring, axis=1, keepdims=True)
-    sd, _, out = col.signed_distance(path)
-    assert (sd < 0).all()
+    sd, out = col.field(path, 0.1, 0.2)
+    assert (sd < 0).all() and (col.signed_distance(path)[0] < 0).all()
     turn = np.degrees(np.arccos(np.clip((out[1:] * out[:-1]).sum(axis=1), -1, 1)))
     tri = col.closest(path)[2]
     facet = np.cross(v[f[tri, 1]] - v[f[tri, 0]], v[f[tri, 2]] - v[f[tri, 0]])
@@ -259,32 +243,40 @@ def test_signed_distance_measures_within_the_limit_exactly(mesh_case):
         np.testing.assert_allclose(np.linalg.norm(p - cp, axis=1)[measured], ref[measured], rtol=1e-9, atol=tol)
         np.testing.assert_allclose(np.linalg.norm(out[measured], axis=1), 1.0, rtol=1e-9)
         assert not cp[~measured].any() and not out[~measured].any()  # unmeasured: zeros
-        # outward never points against the way out (from the surface to the outside point, into the
-        # inside point's way out), and is that way from a longest edge outside on
+        # outward is the way out: from the surface to the outside point, from the inside point to the surface
         away = (p - cp)[measured] * np.where(ins[measured], -1.0, 1.0)[:, None]
         way = away / np.maximum(np.linalg.norm(away, axis=1), 1e-300)[:, None]
         off = ref[measured] > 1e-6
-        assert ((out[measured] * way).sum(axis=1)[off] > 0).all()
-        far = ~ins[measured] & (ref[measured] >= col._edge)
-        np.testing.assert_allclose(out[measured][far], way[far], atol=1e-9)
+        np.testing.assert_allclose(out[measured][off], way[off], atol=1e-9)
         if limit == np.inf:
             assert measured.all()
         else:
             assert (~measured).any() and (measured & ~ins).any()
 
 
-def test_signed_distance_on_the_surface_takes_the_smooth_normal(sphere):
-    # On the surface there is no way out to take: outward is the interpolated vertex normal, which
-    # on a sphere is the radial direction to within the tessellation (not the facet's normal).
-    col = Collider(*sphere)
-    p, _ = random_points(300, 0.5, 1.5, seed=8)
-    _, on, tri = col.closest(p)
-    sd, cp, out = col.signed_distance(on, 0.5)
-    np.testing.assert_allclose(np.abs(sd), 0.0, atol=1e-11)
-    np.testing.assert_allclose(cp, on, atol=1e-11)
-    radial = (on - CENTRE) / np.linalg.norm(on - CENTRE, axis=1, keepdims=True)
-    assert ((out * radial).sum(axis=1) > np.cos(np.radians(0.5))).all()
-    assert ((col._normals[tri] * radial).sum(axis=1) < np.cos(np.radians(1.0))).any()  # facets differ more
+def test_the_field_is_the_signed_distance_and_its_gradient_the_way_out(sphere):
+    # Within the band the field reads the exact signed distance to within the band's trust and its way out is
+    # radial on a sphere to within 1.5 degrees, on the surface too, where facets differ more; beyond the limit it
+    # reads nothing; deeper than the band it reads the exact depth.
+    v, f = sphere
+    col = Collider(v, f)
+    reach, limit = 0.1, 0.125
+    h = col.band(reach)[2]
+    p, r = random_points(3000, 0.5, 1.5, seed=8)
+    _, on, tri = col.closest(p[:300])
+    p = np.concatenate([p, on])
+    sd, out = col.field(p, reach, limit)
+    exact = col.signed_distance(p)[0]
+    band = np.abs(exact) < reach
+    assert band.sum() > 500
+    np.testing.assert_allclose(sd[band], exact[band], atol=collision.BAND_PAD * h)
+    radial = (p - CENTRE) / np.linalg.norm(p - CENTRE, axis=1, keepdims=True)
+    assert ((out[band] * radial[band]).sum(axis=1) > np.cos(np.radians(1.5))).all()
+    assert ((col._normals[tri] * radial[-300:]).sum(axis=1) < np.cos(np.radians(2.5))).any()  # facets differ more
+    assert np.isinf(sd[exact > limit + h]).all() and not out[exact > limit + h].any()
+    deep = exact < -reach - h
+    assert deep.sum() > 100
+    np.testing.assert_allclose(sd[deep], exact[deep], atol=1e-9)
 
 
 def test_signed_distance_non_positive_limit_measures_only_inside(sphere):
@@ -302,8 +294,7 @@ def unculled(col, p, limit):
     n = len(p)
     sd, cp, out = np.empty(n), np.empty((n, 3)), np.empty((n, 3))
     collision._signed_kernel(p, col.inside(p), float(limit), boxes, right, first, count, corners, order, col._normals,
-                             col._corner_normals, max(col._edge, 1e-12 * col._scale), 1e-9 * col._scale,
-                             1e-12 * col._scale, sd, cp, out)
+                             1e-9 * col._scale, 1e-12 * col._scale, sd, cp, out)
     return sd, cp, out
 
 

@@ -1,33 +1,36 @@
 """Collision resolution: move render CVs out of colliders, easing in and out over a band of clearance.
 
-Each render CV near a collider, each segment midpoint and (on long segments) more points between,
-gets a **target clearance** from its signed distance ``d`` to the surface (negative inside):
-``d`` itself from ``offset + band`` on, eased below it (``clearance_target``: C1 in ``d``, never
-below ``offset + band / 16``). What falls short is moved, in order:
+The distance is a field: each collider gets a narrow band (``Collider.band``: a lattice of exact
+signed distances around its surface, once per shape) and reads it through its interpolating cubic
+B-spline (``_field_at``: C2 in the point, its gradient the way out; the exact depth, from a BVH over
+the triangles, only farther inside than the band measures). Each render CV near a collider, each
+segment midpoint and, on long segments, more points between (``_samples``) gets a **target
+clearance** from its field distance ``d``: ``d`` itself from ``offset + band`` on, eased below it
+(``_target``: C1 in ``d``, never below ``offset + band / 16``), and no higher than its root's
+clearance plus ROOT_RISE times the arc length from it. What falls short is moved, in order:
 
 1. toward the hair's **guides**, dominant first, then the other two by barycentric weight, each
-   from where the last left the hair: per sample the blend two straight-line steps give
-   (``_approach``), scaled by the way's efficiency (clearance gained per unit of travel); per
-   hair the share its predecessors left times a smooth product of how clear its carries are;
-   spread along the hair by a smooth max faded both ways over ``falloff``, never moving a CV
-   farther than the sample it spreads from moves itself;
-2. out along the **surface** (its smooth, vertex-interpolated normal) by the eased fix of where
-   the blended hair now is, in a few rounds.
+   from where the last left the hair (``_guide_kernel``): per sample the blend two straight-line
+   steps give, scaled by the way's efficiency (clearance gained per unit of travel); per hair the
+   share its predecessors left times a smooth product of how clear its carries are; spread along
+   the hair by a smooth max faded both ways over ``falloff``, never moving a CV farther than the
+   sample it spreads from moves itself;
+2. out along the field's gradient by the eased fix of where the blended hair now is, in a few
+   rounds (``_push_kernel``).
 
 No step is a choice or a loop until something holds, and every cap or clip at zero is rounded
-off, so the fix is a smooth function of this frame's geometry (C1 where the distance to the
-surface is); roots never move, and no target asks more than the root's clearance plus ROOT_RISE
-times the arc length from it.
+off, so the fix is a smooth function of this frame's geometry; roots never move.
 
 The cost follows the hairs near the surface: a first test (``candidates``, one compiled pass over
-the CVs) reads each sample's distance from the collider's narrow band (``Collider.band``: a lattice
-of signed distances around the surface, trilinear), and only the windows of the hairs that may want
-a fix go to the exact queries and the steps above.
+the CVs, trilinear reads of the band) picks the windows of the hairs that may want a fix; the two
+steps above are each one compiled pass over those windows, hair by hair. Exact queries (embree rays
+for inside and crossing, the BVH for closest points) count what collides before and after, and only
+for the CVs and segments the field puts near contact.
 
 Ray casting is embree (through embreex), in float32: each ``Collider`` maps its mesh and every
 query into a unit box around the mesh first, so float32 keeps its precision however far from
-the origin the mesh sits. Closest points (exact, through a bounding-volume hierarchy over the
-triangles) and bound checks are compiled (numba). Curves are flat, as USD stores them: ``points (N, 3)`` with ``counts (H,)`` CVs per hair.
+the origin the mesh sits. Curves are flat, as USD stores them: ``points (N, 3)`` with ``counts (H,)``
+CVs per hair.
 """
 
 import copy
@@ -49,7 +52,6 @@ APPROACH_STEPS = 2  # forward straight-line steps of a guide blend toward its ta
 SATURATE = 0.2  # blends reach 1 over this much beyond it, smoothly
 MIN_BAND = 1e-3  # x the collider's size: the band used when none is given
 SETTLED = 1e-2  # x the guide ease: a later round's push this small counts as none
-KNEE = 1.0  # x the guide ease: where a quantity is capped or clipped at zero, it is rounded off over this
 SUBDIVISIONS = 6  # most levels of samples on a long segment (64ths, from 16 bands long on)
 BVH_LEAF = 4  # most triangles in a leaf of a collider's bounding-volume hierarchy
 _FAR = 1e30  # "no tfar" in the collider's unit frame, finite in float32
@@ -319,46 +321,16 @@ def _closest_kernel(points, cap, boxes, right, first, count, corners, order, dis
                 dist[i], tri[i] = np.sqrt(dist[i]), order[tri[i]]
 
 
-@njit(cache=True, nogil=True)
-def _smooth_normal(px, py, pz, corners, corner_normals, t):
-    """The vertex normals corner_normals[t] (3, 3) interpolated at (px, py, pz) on triangle corners[t]
-    by its barycentric coordinates -> unit (x, y, z); (0, 0, 0) where they cancel."""
-    ax, ay, az = corners[t, 0, 0], corners[t, 0, 1], corners[t, 0, 2]
-    e1x, e1y, e1z = corners[t, 1, 0] - ax, corners[t, 1, 1] - ay, corners[t, 1, 2] - az
-    e2x, e2y, e2z = corners[t, 2, 0] - ax, corners[t, 2, 1] - ay, corners[t, 2, 2] - az
-    dx, dy, dz = px - ax, py - ay, pz - az
-    d11 = e1x * e1x + e1y * e1y + e1z * e1z
-    d12 = e1x * e2x + e1y * e2y + e1z * e2z
-    d22 = e2x * e2x + e2y * e2y + e2z * e2z
-    p1, p2 = dx * e1x + dy * e1y + dz * e1z, dx * e2x + dy * e2y + dz * e2z
-    det = max(d11 * d22 - d12 * d12, 1e-300)
-    v = min(max((d22 * p1 - d12 * p2) / det, 0.0), 1.0)
-    w = min(max((d11 * p2 - d12 * p1) / det, 0.0), 1.0 - v)
-    u = 1.0 - v - w
-    nx = u * corner_normals[t, 0, 0] + v * corner_normals[t, 1, 0] + w * corner_normals[t, 2, 0]
-    ny = u * corner_normals[t, 0, 1] + v * corner_normals[t, 1, 1] + w * corner_normals[t, 2, 1]
-    nz = u * corner_normals[t, 0, 2] + v * corner_normals[t, 1, 2] + w * corner_normals[t, 2, 2]
-    length = np.sqrt(nx * nx + ny * ny + nz * nz)
-    if length == 0.0:
-        return 0.0, 0.0, 0.0
-    return nx / length, ny / length, nz / length
-
-
 @njit(cache=True, nogil=True, parallel=True)
-def _signed_kernel(points, inside, limit, boxes, right, first, count, corners, order, normals, corner_normals, edge,
-                   tiny, floor, sd, closest, outward):
+def _signed_kernel(points, inside, limit, boxes, right, first, count, corners, order, normals, tiny, floor, sd,
+                   closest, outward):
     """Collider.signed_distance's answers through the BVH: points (n, 3), inside (n,) bool from the ray
-    test, limit float (inf: none), normals (T, 3) outward face normals, corner_normals (T, 3, 3) vertex
-    normals at the corners in leaf order, edge the longest edge, tiny (no direction away from the
+    test, limit float (inf: none), normals (T, 3) outward face normals, tiny (no direction away from the
     closest point is taken where the point is this close to it), floor (least |sd| inside) -> sd (n,),
-    closest (n, 3), outward (n, 3); outside points no closer than limit get sd inf and zeros.
-
+    closest (n, 3), outward (n, 3): the way out (away from the closest point outside, toward it inside;
+    the facet's normal on the surface); outside points no closer than limit get sd inf and zeros.
     A point the ray takes for inside whose closest point lies inside a facet, on its outer side, is
-    outside (the ray grazed an edge). Outward is the smooth (vertex-interpolated) normal at the closest
-    point on and inside the surface, turning to the way out (away from the closest point outside,
-    toward it inside) over the first longest edge outside, and wherever the smooth normal turns from
-    the way out by 60 degrees or more (fully at 90): inside a faceted surface the closest point jumps
-    between facets, which would kink a push along facet normals."""
+    outside (the ray grazed an edge)."""
     n = points.shape[0]
     tri = np.empty(n, dtype=np.int64)
     for block in prange((n + _BLOCK - 1) // _BLOCK):
@@ -380,20 +352,12 @@ def _signed_kernel(points, inside, limit, boxes, right, first, count, corners, o
                 closest[i, 0] = closest[i, 1] = closest[i, 2] = 0.0
                 outward[i, 0] = outward[i, 1] = outward[i, 2] = 0.0
                 continue
-            nx, ny, nz = _smooth_normal(closest[i, 0], closest[i, 1], closest[i, 2], corners, corner_normals, t)
-            if nx == 0.0 and ny == 0.0 and nz == 0.0:
-                nx, ny, nz = normals[k, 0], normals[k, 1], normals[k, 2]
-            if length > tiny:  # the way out: away from the closest point outside, toward it inside
-                sign = -1.0 if inner else 1.0
-                wx, wy, wz = sign * ax / length, sign * ay / length, sign * az / length
-                x = 0.0 if inner else min(length / edge, 1.0)
-                y = min(max((0.5 - (nx * wx + ny * wy + nz * wz)) / 0.5, 0.0), 1.0)  # smooth normal against it
-                turn = 1.0 - (1.0 - x * x * (3.0 - 2.0 * x)) * (1.0 - y * y * (3.0 - 2.0 * y))
-                nx, ny, nz = (1.0 - turn) * nx + turn * wx, (1.0 - turn) * ny + turn * wy, (1.0 - turn) * nz + turn * wz
-                m = np.sqrt(nx * nx + ny * ny + nz * nz)
-                nx, ny, nz = (nx / m, ny / m, nz / m) if m > 0.0 else (wx, wy, wz)
             sd[i] = -max(dist, floor) if inner else dist
-            outward[i, 0], outward[i, 1], outward[i, 2] = nx, ny, nz
+            if length > tiny:
+                sign = -1.0 if inner else 1.0
+                outward[i, 0], outward[i, 1], outward[i, 2] = sign * ax / length, sign * ay / length, sign * az / length
+            else:
+                outward[i, 0], outward[i, 1], outward[i, 2] = normals[k, 0], normals[k, 1], normals[k, 2]
 
 
 # --------------------------------------------------------------------------- the narrow band
@@ -624,7 +588,7 @@ def _target(sd, offset, band):
 @njit(cache=True, nogil=True)
 def _wants(e, root, s, offset, band, knee, pad):
     """A sample at estimated clearance e, arc length s from a root at estimated clearance root: may its target
-    (clearance_target, capped as _root_capped does) lie above e, within pad?"""
+    (_target, capped at the root as _aims does) lie above e, within pad?"""
     if e >= offset + band + pad:
         return False
     a, b = _target(e, offset, band), root + ROOT_RISE * s
@@ -635,7 +599,7 @@ def _wants(e, root, s, offset, band, knee, pad):
 @njit(cache=True, nogil=True, parallel=True)
 def _candidates_kernel(points, starts, counts, u, falloff, grid, lo, h, far, offset, band, knee, pad, first, last):
     """The first test per hair, on the narrow band's trilinear distances (grid, lo, h; far beyond it), of the samples
-    _Hairs makes (every CV, every segment's midpoint and, on long segments, the points between; long = band): ->
+    _samples makes (every CV, every segment's midpoint and, on long segments, the points between; long = band): ->
     first[h], last[h] the CVs (offsets within the hair) of the window the exact pass must see: from falloff (in u)
     and one CV before the first CV or segment with a sample that may want a fix (_wants; a root that may collide
     counts) to as far after the last; -1 when none does. A segment whose ends read clearances e0, e1 (each trusted
@@ -736,10 +700,7 @@ class Collider:
         self._corners = np.ascontiguousarray(corners)
         face = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
         self._normals = np.ascontiguousarray(normalize(face) * (-1.0 if self.flip else 1.0))  # outward
-        edges = corners - np.roll(corners, 1, axis=1)
-        self._edge = float(np.sqrt((edges ** 2).sum(axis=2)).max(initial=0.0))  # the longest edge
         self._bvh_tree = None  # built on the first distance query
-        self._corner_normals = None  # (T, 3, 3) in the BVH's leaf order, built with it
         self._closed = None  # closed() on first use
         self._bands = {}  # reach -> band(reach), built on first use
         self._coefs = {}  # reach -> the band's cubic B-spline coefficients (field), built on first use
@@ -774,26 +735,6 @@ class Collider:
         if query == "OCCLUDED":
             return cast, self._scene.run(self._to_local(origins), dirs, dists=dists, query="OCCLUDED")
         return cast, self._scene.run(self._to_local(origins), dirs, dists=dists, output=1)
-
-    def first_hits(self, origins, dirs, tfar):
-        """First surface hit along each ray within tfar.
-
-        origins (n, 3), dirs (n, 3) unit, tfar (n,) or scalar world units (inf: unbounded)
-        -> (hit (n,) bool, t (n,) float64 world distance (inf where no hit),
-            normal (n, 3) float64 unit geometric normal, outward for the winding convention).
-        """
-        origins = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
-        n = len(origins)
-        hit = np.zeros(n, dtype=bool)
-        t = np.full(n, np.inf)
-        normal = np.zeros((n, 3))
-        cast, out = self._cast(origins, dirs, tfar, "INTERSECT")
-        h = out["geomID"] >= 0
-        rows = np.flatnonzero(cast)[h]
-        hit[rows] = True
-        t[rows] = out["tfar"][h].astype(np.float64) * self._scale
-        normal[rows] = normalize(out["Ng"][h].astype(np.float64)) * (-1.0 if self.flip else 1.0)
-        return hit, t, normal
 
     def inside(self, points):
         """points (n, 3) -> (n,) bool: inside the mesh.
@@ -913,13 +854,6 @@ class Collider:
         if self._bvh_tree is None:
             order, boxes, right, first, count = _bvh_build(self._corners, BVH_LEAF)
             self._bvh_tree = (boxes, right, first, count, np.ascontiguousarray(self._corners[order]), order)
-            # Vertex normals: the area-weighted outward normals of the faces around each vertex.
-            face = np.cross(self._corners[:, 1] - self._corners[:, 0], self._corners[:, 2] - self._corners[:, 0])
-            face *= -1.0 if self.flip else 1.0
-            idx = self.triangles.ravel()
-            vertex = normalize(np.stack([np.bincount(idx, weights=np.repeat(face[:, k], 3),
-                                                     minlength=len(self.vertices)) for k in range(3)], axis=1))
-            self._corner_normals = np.ascontiguousarray(vertex[self.triangles[order]])
         return self._bvh_tree
 
     def closest(self, points):
@@ -938,14 +872,11 @@ class Collider:
         return self.closest(points)[0]
 
     def signed_distance(self, points, limit=np.inf):
-        """Signed distance to the surface, with the closest point and the outward direction there.
+        """The exact signed distance to the surface, with the closest point and the way out.
 
         points (n, 3), limit float -> (sd (n,) float64, negative inside; closest (n, 3) float64;
-        outward (n, 3) float64 unit, never against the way out (away from the closest point outside,
-        toward it inside): the surface's smooth normal (its vertex normals interpolated) at the
-        closest point for points on or inside the surface, turning to the way out over the first
-        longest edge outside and where the two differ by 60 degrees or more).
-        Points outside that are no closer than limit to the surface get sd = inf and zeros,
+        outward (n, 3) float64 unit: away from the closest point outside, toward it inside, the
+        facet's normal on the surface). Points outside that are no closer than limit to the surface get sd = inf and zeros,
         unmeasured (the BVH query stops there). A point the inside ray takes for inside whose
         closest point lies inside a facet, on that facet's outer side, is outside (a graze).
 
@@ -969,8 +900,7 @@ class Collider:
         qsd, qclosest, qoutward = np.empty(m), np.empty((m, 3)), np.empty((m, 3))
         with _Threads(m, _PARALLEL):
             _signed_kernel(sub, self.inside(sub), limit, boxes, right, first, count, corners, order, self._normals,
-                           self._corner_normals, max(self._edge, 1e-12 * self._scale), 1e-9 * self._scale,
-                           1e-12 * self._scale, qsd, qclosest, qoutward)
+                           1e-9 * self._scale, 1e-12 * self._scale, qsd, qclosest, qoutward)
         sd[rows], closest[rows], outward[rows] = qsd, qclosest, qoutward
         return sd, closest, outward
 
@@ -1020,8 +950,8 @@ def near(points, counts, collider, offset):
 
 def candidates(points, counts, u, collider, offset, band, falloff):
     """The first test of the collision pass, per hair: points (N, 3), counts (H,), u (N,) normalized arc length,
-    offset, band > 0, falloff -> (hairs (h,) int64 whose samples (see _Hairs) may want a fix: within
-    offset + band of the surface past what their root allows (_root_capped), or a root that may collide;
+    offset, band > 0, falloff -> (hairs (h,) int64 whose samples (see _samples) may want a fix: within
+    offset + band of the surface past what their root allows (_aims), or a root that may collide;
     first, count (h,) int64 each one's window: the CVs first .. first + count - 1 (offsets within the hair) that
     hold those samples and falloff beyond them, the only ones the fix can move).
 
@@ -1033,7 +963,7 @@ def candidates(points, counts, u, collider, offset, band, falloff):
     first, last = np.empty(len(counts), dtype=np.int64), np.empty(len(counts), dtype=np.int64)
     if len(counts):
         _candidates_kernel(points, offsets(counts)[:-1], counts, np.ascontiguousarray(u), float(falloff), g, lo, h,
-                           nb, float(offset), float(band), KNEE * GUIDE_EASE * band, BAND_PAD * h, first, last)
+                           nb, float(offset), float(band), GUIDE_EASE * band, BAND_PAD * h, first, last)
     hairs = np.flatnonzero(first >= 0)
     return hairs, first[hairs], last[hairs] - first[hairs] + 1
 
@@ -1122,69 +1052,7 @@ def clearance_target(sd, offset, band):
     sd = np.asarray(sd, dtype=np.float64)
     if not band > 0:
         return np.maximum(sd, offset)
-    t = (sd - offset) / band
-    tc = np.clip(t, EASE_FLOOR, 1.0)
-    return np.where(t >= 1.0, sd, offset + band * (tc + (1.0 - tc) ** 2 / (2.0 * (1.0 - EASE_FLOOR))))
-
-
-def _root_capped(target, root_sd, arc, knee):
-    """target (m,) clearances wanted at samples arc (m,) along their hairs from roots at clearance root_sd (m,;
-    inf: unmeasured) -> (m,) target no higher than root_sd + ROOT_RISE * arc, rounded off over knee (C1): a hair
-    leaving a scalp inside the band is not pushed off it, nor made to rise from it more steeply than ROOT_RISE."""
-    cap = root_sd + ROOT_RISE * arc
-    return np.where(np.isfinite(cap), _softmin(target, np.where(np.isfinite(cap), cap, 0.0), knee), target)
-
-
-def _smoothstep(x):
-    x = np.clip(x, 0.0, 1.0)
-    return x * x * (3.0 - 2.0 * x)
-
-
-def _softmin(a, b, k):
-    """a, b (n,), k >= 0 -> (n,) min(a, b) rounded off over k (C1; never above the min)."""
-    if not k > 0:
-        return np.minimum(a, b)
-    h = np.maximum(k - np.abs(a - b), 0.0) / k
-    return np.minimum(a, b) - h * h * k / 4.0
-
-
-def _ramp(x, k):
-    """x (n,), k > 0 -> (n,) max(x, 0) rounded off over [0, 2k] (C1): 0 up to 0, x^2 / 4k, then x - k."""
-    return np.where(x <= 0.0, 0.0, np.where(x < 2.0 * k, x * x / (4.0 * k), x - k))
-
-
-def _capped(sd, limit, k):
-    """sd (n,) signed distances measured up to limit (inf beyond) -> (n,) min(sd, limit - k) rounded
-    off over +-k (C1): the same value for every point at or beyond limit."""
-    return _softmin(sd, limit - k, k)
-
-
-def _saturate(x):
-    """x (n,) >= 0 -> (n,) min(x, 1) rounded off over +-SATURATE (C1, 0 at 0, 1 from 1 + SATURATE on)."""
-    return _softmin(x, 1.0, SATURATE)
-
-
-def _approach(distance, a, g, s, sd_a, sg, limit, knee, eased, steps=APPROACH_STEPS):
-    """How far to blend each point toward its carry to reach clearance s.
-
-    distance: points (m, 3) -> (m,) their clearance (inf from limit on); a, g (m, 3) the points and their
-    carries, s (m,) targets, sd_a, sg (m,) their clearances
-    (capped by _capped(., limit, knee)), eased: s - sd_a is already C1 where it reaches 0 (else
-    every step's shortfall is rounded off over the knee) -> (m,) float64 blend c in [0, 1] of
-    a + c (g - a). Forward steps from c = 0, each taking the straight-line estimate from where the
-    last one left (the first is the straight-line estimate from a), never stepping back: the blend
-    grows from zero with the fix and is continuous in every input, where a root solve would jump
-    across a dip in the way.
-    """
-    c = np.zeros(len(s))
-    now = np.asarray(sd_a, dtype=np.float64)
-    d = g - a
-    for step in range(steps):
-        if step:
-            now = _capped(distance(a + c[:, None] * d), limit, knee)
-        need = np.maximum(s - now, 0.0) if eased and not step else _ramp(s - now, knee)
-        c += (1.0 - c) * _saturate(need / np.maximum(sg - now, 1e-300))
-    return np.minimum(c, 1.0)
+    return np.array([_target(v, offset, band) if np.isfinite(v) else v for v in sd.ravel()]).reshape(sd.shape)
 
 
 @njit(cache=True, nogil=True)
@@ -1200,7 +1068,7 @@ def _spread_at(sources, u, travel, s, k, j, falloff, p):
                     break  # u grows along a hair: the rest is farther
                 t = sources[s + i]
                 if t > 0.0:
-                    r = 1.0  # no farther than the source itself moves: min(1, ratio), rounded off (_saturate)
+                    r = 1.0  # no farther than the source itself moves: min(1, ratio), rounded off
                     if len(travel):
                         r = _soft(travel[s + i] / travel[s + j] if travel[s + j] > 0.0 else 2.0, 1.0, SATURATE)
                     total += (t * r * (1.0 - x * x * (3.0 - 2.0 * x))) ** p
@@ -1240,8 +1108,12 @@ def _spread(sources, u, starts, counts, falloff, travel=None):
 
 @njit(cache=True, nogil=True)
 def _samples(x, s, k, long, cv, t, fade):
-    """One hair's samples (as _Hairs makes them) on its CVs x[s:s + k] -> their count m; cv[:m] the CV each lies
-    after (offset in the hair), t[:m] how far toward the next, fade[:m] how much its fix counts."""
+    """One hair's samples on its CVs x[s:s + k]: every CV, the midpoint of every segment, and on a segment of
+    length L more points between, so that none lies farther from the next than about `long` / 2: level 2, 3, ...
+    adds the points at odd multiples of 1 / 2^level, fading in (smoothstep) as L grows from 2^(level-2) to
+    2^(level-1) times `long` (so that none appears with a fix), up to SUBDIVISIONS levels -> their count m;
+    cv[:m] the CV each lies after (offset in the hair), t[:m] how far toward the next, fade[:m] how much its fix
+    counts."""
     m = 0
     for j in range(k):
         cv[m], t[m], fade[m] = j, 0.0, 1.0
@@ -1272,7 +1144,7 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
     iterations (h,) the rounds each window took.
 
     Every sample (_samples, re-made in the first three rounds: a push can stretch a segment past its samples)
-    aims at the eased target (_target, capped by its root as _root_capped does) of the field's distance where it
+    aims at the eased target (_target, capped by its root as _aims does) of the field's distance where it
     was when the push started, faded as its fix counts. Each round moves each CV along the field's way out by
     its samples' shortfalls (its own, the segments either side), averaged with weights shortfall^4 (near their
     max); the first round's shortfall is the fix itself, later rounds' are rounded off over `late` where the aim
@@ -1515,84 +1387,6 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, at_root, go, rest, rank, of
                     break
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _lerp_kernel(x, ends, t, rows, out):
-    """x (n, 3), ends (2, m), t (m,), rows (r,) -> out (r, 3): (1 - t) x[ends[0]] + t x[ends[1]] at rows."""
-    for j in prange(len(rows)):
-        k = rows[j]
-        a, b, w = ends[0, k], ends[1, k], t[k]
-        for c in range(3):
-            out[j, c] = (1.0 - w) * x[a, c] + w * x[b, c]
-
-
-class _Hairs:
-    """The near hairs' CVs and their samples: every CV, the midpoint of every segment, and on long
-    segments more points between, so that samples lie no farther apart than about `long` / 2.
-
-    counts (h,), x (n, 3) the CVs -> first (h,), is_root (n,), and per sample (m,): `ends` (2, m)
-    the CVs it lies between (the same CV twice for a CV sample), `t` (m,) how far from the first,
-    `weight` (m,) in [0, 1] how much its fix counts, `hair` (m,), `root` (m,) a root CV.
-    Level k = 2, 3, ... adds the points at odd multiples of 1 / 2^k, fading in as the segment grows
-    from 2^(k-2) to 2^(k-1) times `long` (so that none appears with a fix), up to SUBDIVISIONS levels.
-    """
-
-    def __init__(self, counts, x, long):
-        self.counts = counts
-        self.n = n = int(counts.sum())
-        self.first = np.cumsum(counts) - counts
-        self.hair_of = np.repeat(np.arange(len(counts)), counts)
-        self.is_root = np.zeros(n, dtype=bool)
-        self.is_root[self.first] = True
-        last = np.zeros(n, dtype=bool)
-        last[self.first + counts - 1] = True
-        mids = np.flatnonzero(~last)
-        length = np.sqrt(((x[mids + 1] - x[mids]) ** 2).sum(axis=1))
-        cvs = np.arange(n)
-        first, t, weight = [cvs, mids], [np.zeros(n), np.full(len(mids), 0.5)], [np.ones(n + len(mids))]
-        for level in range(2, SUBDIVISIONS + 1) if long > 0 else ():
-            fade = _smoothstep(length / (long * 2.0 ** (level - 2)) - 1.0)
-            on = fade > 0
-            if not on.any():
-                break  # longer segments have faded in every level before this one
-            k = 2 ** (level - 1)  # the new points: (2i + 1) / 2^level, i < k
-            first.append(np.repeat(mids[on], k))
-            t.append(np.tile((2.0 * np.arange(k) + 1.0) / 2.0 ** level, int(on.sum())))
-            weight.append(np.repeat(fade[on], k))
-        first = np.concatenate(first)
-        self.ends = np.stack([first, np.where(np.arange(len(first)) < n, first, first + 1)])
-        self.t = np.concatenate(t)
-        self.weight = np.concatenate(weight)
-        self.hair = self.hair_of[self.ends[0]]
-        self.root = np.concatenate([self.is_root, np.zeros(len(self.t) - n, dtype=bool)])
-
-    def arc(self, x):
-        """x (n, 3) the CVs -> (m,) each sample's arc length from its hair's root along x."""
-        seg = np.zeros(self.n)
-        seg[1:] = np.sqrt(((x[1:] - x[:-1]) ** 2).sum(axis=1))
-        seg[self.is_root] = 0.0
-        along = np.cumsum(seg)
-        along -= np.repeat(along[self.first], self.counts)
-        return (1.0 - self.t) * along[self.ends[0]] + self.t * along[self.ends[1]]
-
-    def points(self, x, rows=None):
-        """x (n, 3) values at the CVs -> (m, 3) at the samples (those of `rows` only when given)."""
-        rows = np.arange(len(self.t)) if rows is None else np.asarray(rows, dtype=np.int64)
-        out = np.empty((len(rows), 3))
-        _lerp_kernel(np.ascontiguousarray(x, dtype=np.float64), self.ends, self.t, rows, out)
-        return out
-
-    def to_cvs(self, values, rows, power, reach=None):
-        """values (r,) >= 0 at samples `rows` -> (n,) per CV the p-norm over its samples (a CV's own,
-        those on the segments either side) of values ** power summed, then the 1/power root.
-        reach (2, r): per sample the factor its value counts with at its first and second CV
-        (default 1)."""
-        e = self.ends[:, rows]
-        v0, v1 = (values, values) if reach is None else (values * reach[0], values * reach[1])
-        total = (np.bincount(e[0], weights=v0 ** power, minlength=self.n)
-                 + np.bincount(e[1], weights=np.where(e[0] != e[1], v1 ** power, 0.0), minlength=self.n))
-        return total ** (1.0 / power)
-
-
 def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.25, max_iterations=8):
     """Move render CVs out of the collider, easing in over a band of clearance.
 
@@ -1633,7 +1427,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     reach = offset + band
     ease = GUIDE_EASE * band
     limit = reach + ease  # every distance query measures this far
-    knee = KNEE * ease
+    knee = ease  # where a quantity is capped or clipped at zero, it is rounded off over this
     late = (1.0 + EASE_FLOOR) / 8.0 * band  # a quarter of the eased target's floor above offset
     hairs, win0, hc = candidates(points, counts, u, collider, offset, band, falloff)
     stats["hairs_near"] = int(len(hairs))
