@@ -968,6 +968,14 @@ def candidates(points, counts, u, collider, offset, band, falloff):
     return hairs, first[hairs], last[hairs] - first[hairs] + 1
 
 
+@njit(cache=True, nogil=True, parallel=True)
+def _estimate_kernel(points, grid, lo, h, far, out):
+    """_estimate at points (n, 3) -> out (n,): the band's trilinear distance (a lower bound where it is clamped)."""
+    quick = far - 0.5 * np.sqrt(3.0) * h
+    for i in prange(points.shape[0]):
+        out[i] = _estimate(grid, lo, h, points[i, 0], points[i, 1], points[i, 2], far, far, quick)
+
+
 def _ranges(starts, counts):
     """starts (h,), counts (h,) -> flat indices of all CVs of those hairs, hair by hair."""
     counts = np.asarray(counts, dtype=np.int64)
@@ -977,7 +985,7 @@ def _ranges(starts, counts):
 
 def _colliding_cvs(collider, x, is_root, offset, e, mid, limit, slack):
     """x (n, 3) CVs of whole hairs or windows (is_root (n,): a window's first CV), e (n,) their clearances and
-    mid (n - 1,) those of the segments' midpoints (Collider.field; inf: limit or more) -> (n,) bool, exactly as colliding: the CV is inside, within
+    mid (n - 1,) those of the segments' midpoints (each within slack; at least limit where more) -> (n,) bool, exactly as colliding: the CV is inside, within
     offset, or the segment arriving at it crosses the surface. Only the CVs and segments the field puts within
     slack of that are asked (a segment's half from a point at clearance e0 to one at e1, length l, comes no
     closer than (e0 + e1 - l) / 2)."""
@@ -1164,6 +1172,9 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
             root = _field_at(start[0, 0], start[0, 1], start[0, 2], grid, coef, lo, h, limit, deep, boxes, right, first,
                              count, corners)[0]
         num, den = np.zeros((k, 3)), np.zeros(k)
+        per = 2 ** SUBDIVISIONS  # samples a segment can have, its CV's included
+        known = np.zeros(per * k, dtype=np.bool_)  # the field at start, per sample: at per (j + t) (t dyadic)
+        at_start = np.empty((per * k, 4))
         m = 0
         done = 0
         for it in range(rounds):
@@ -1172,10 +1183,14 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
                 for q in range(m):
                     j, tt = cv[q], t[q]
                     j1 = j + 1 if tt > 0.0 else j
-                    v, ox, oy, oz = _field_at((1.0 - tt) * start[j, 0] + tt * start[j1, 0],
-                                              (1.0 - tt) * start[j, 1] + tt * start[j1, 1],
-                                              (1.0 - tt) * start[j, 2] + tt * start[j1, 2],
-                                              grid, coef, lo, h, limit, deep, boxes, right, first, count, corners)
+                    slot = per * j + int(per * tt)
+                    if not known[slot]:
+                        known[slot] = True
+                        at_start[slot, 0], at_start[slot, 1], at_start[slot, 2], at_start[slot, 3] = _field_at(
+                            (1.0 - tt) * start[j, 0] + tt * start[j1, 0], (1.0 - tt) * start[j, 1] + tt * start[j1, 1],
+                            (1.0 - tt) * start[j, 2] + tt * start[j1, 2], grid, coef, lo, h, limit, deep, boxes, right,
+                            first, count, corners)
+                    v, ox, oy, oz = at_start[slot, 0], at_start[slot, 1], at_start[slot, 2], at_start[slot, 3]
                     if v == np.inf or (j == 0 and tt == 0.0):
                         aim[q] = -np.inf  # aims at nothing
                         continue
@@ -1442,12 +1457,14 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     is_root[starts] = True  # a window's first CV stays where it is (a root, or falloff from every fix)
     from_root = win0 == 0  # windows that start at the hair's root
     field = collider.field_args(reach, limit)
-    slack = BAND_PAD * field[3]  # how far the field's distances are trusted
+    slack = BAND_PAD * field[3]  # how far the band's distances are trusted
 
-    def distance(p):
-        return collider.field(p, reach, limit)[0]
+    def estimate(p):  # the band's trilinear distances: what the exact counts are asked for
+        out = np.empty(len(p))
+        _estimate_kernel(np.ascontiguousarray(p), field[0], field[2], field[3], float(collider.band(reach)[3]), out)
+        return out
 
-    hard = _colliding_cvs(collider, a, is_root, offset, distance(a), distance(0.5 * (a[1:] + a[:-1])), limit, slack)
+    hard = _colliding_cvs(collider, a, is_root, offset, estimate(a), estimate(0.5 * (a[1:] + a[:-1])), limit, slack)
     stats["before"] = int(hard.sum())
     stats["hairs_colliding"] = int(np.count_nonzero(np.add.reduceat(hard, starts))) if n else 0
 
@@ -1487,8 +1504,8 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     rows = _ranges(starts[changed], hc[changed])
     bad = hard.copy()
     if len(rows):
-        bad[rows] = _colliding_cvs(collider, x[rows], is_root[rows], offset, distance(x[rows]),
-                                   distance(0.5 * (x[rows][1:] + x[rows][:-1])), limit, slack)
+        bad[rows] = _colliding_cvs(collider, x[rows], is_root[rows], offset, estimate(x[rows]),
+                                   estimate(0.5 * (x[rows][1:] + x[rows][:-1])), limit, slack)
     stats["after"] = int(bad.sum())
     stats["unresolved"] = int((bad & is_root & np.repeat(from_root, hc)).sum())
     stats["rays"] = collider.rays - rays0
