@@ -558,7 +558,8 @@ def _field_kernel(points, grid, coef, lo, h, limit, deep, boxes, right, first, c
     for block in prange((n + _BLOCK - 1) // _BLOCK):
         for i in range(block * _BLOCK, min(n, (block + 1) * _BLOCK)):
             sd[i], outward[i, 0], outward[i, 1], outward[i, 2] = _field_at(
-                points[i, 0], points[i, 1], points[i, 2], grid, coef, lo, h, limit, deep, boxes, right, first, count, corners)
+                points[i, 0], points[i, 1], points[i, 2], grid, coef, lo, h, limit, deep, boxes, right, first, count,
+                corners)
 
 
 @njit(cache=True, nogil=True)
@@ -791,10 +792,10 @@ class Collider:
         """The narrow band around the surface, what the collision pass reads distances from: (grid (nx, ny, nz)
         float32 signed distances at lo + h (i, j, k), clamped to +-nb; lo (3,); h; nb). Inside is what
         ``inside`` says: a closed mesh's far lattice points take their side from a fill from the lattice's
-        boundary, an open mesh's from their inside rays. h = reach / 2 (coarser if the lattice would pass BAND_POINTS points); the
-        lattice covers the bounds grown by nb + h, nb = reach + 3 h, so every point within reach + h of the
-        surface reads a trilinear distance from exact values, and one whose nearest lattice point is clamped
-        is farther than reach + 2 h. Built on first use per reach."""
+        boundary, an open mesh's from their inside rays. h = reach / 2 (coarser if the lattice would pass
+        BAND_POINTS points); the lattice covers the bounds grown by nb + h, nb = reach + 3 h, so every point
+        within reach + h of the surface reads a trilinear distance from exact values, and one whose nearest
+        lattice point is clamped is farther than reach + 2 h. Built on first use per reach."""
         reach = float(reach)
         if reach not in self._bands:
             self._bands[reach] = self._build_band(reach)
@@ -876,8 +877,8 @@ class Collider:
 
         points (n, 3), limit float -> (sd (n,) float64, negative inside; closest (n, 3) float64;
         outward (n, 3) float64 unit: away from the closest point outside, toward it inside, the
-        facet's normal on the surface). Points outside that are no closer than limit to the surface get sd = inf and zeros,
-        unmeasured (the BVH query stops there). A point the inside ray takes for inside whose
+        facet's normal on the surface). Points outside that are no closer than limit to the surface get
+        sd = inf and zeros, unmeasured (the BVH query stops there). A point the inside ray takes for inside whose
         closest point lies inside a facet, on that facet's outer side, is outside (a graze).
 
         Points outside every part's box whose distance to the mesh's box is at least limit get sd = inf
@@ -985,7 +986,8 @@ def _ranges(starts, counts):
 
 def _colliding_cvs(collider, x, is_root, offset, e, mid, limit, slack):
     """x (n, 3) CVs of whole hairs or windows (is_root (n,): a window's first CV), e (n,) their clearances and
-    mid (n - 1,) those of the segments' midpoints (each within slack; at least limit where more) -> (n,) bool, exactly as colliding: the CV is inside, within
+    mid (n - 1,) those of the segments' midpoints (each within slack; at least limit where more)
+    -> (n,) bool, exactly as colliding: the CV is inside, within
     offset, or the segment arriving at it crosses the surface. Only the CVs and segments the field puts within
     slack of that are asked (a segment's half from a point at clearance e0 to one at e1, length l, comes no
     closer than (e0 + e1 - l) / 2)."""
@@ -1165,7 +1167,8 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
         start = xs[s:s + k].copy()
         along = np.zeros(k)
         for j in range(1, k):
-            along[j] = along[j - 1] + np.sqrt((start[j, 0] - start[j - 1, 0]) ** 2 + (start[j, 1] - start[j - 1, 1]) ** 2
+            along[j] = along[j - 1] + np.sqrt((start[j, 0] - start[j - 1, 0]) ** 2
+                                              + (start[j, 1] - start[j - 1, 1]) ** 2
                                               + (start[j, 2] - start[j - 1, 2]) ** 2)
         root = np.inf
         if at_root[hh]:
@@ -1480,7 +1483,8 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
         g = np.zeros((n, 3))
         g[rows] = carry(rank, cv[rows])
         _guide_kernel(a, x, w, g, uc, starts, hc, from_root, go, rest, rank, offset, band, falloff, knee, ease,
-                      1e-12 * collider._scale, *field, eased if rank == 0 else np.zeros(H, dtype=np.int64), moved, short)
+                      1e-12 * collider._scale, *field, eased if rank == 0 else np.zeros(H, dtype=np.int64), moved,
+                      short)
         stats["dominant" if rank == 0 else "other_guides"] += int(moved.sum())
         go = short.copy()
     stats["eased"] = int(eased.sum())
