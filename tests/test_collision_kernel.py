@@ -637,7 +637,8 @@ def test_the_first_test_keeps_every_hair_the_exact_pass_would_fix(sphere, monkey
 
     def whole(points, counts, u, collider, offset, band, falloff):  # every hair near the sphere, whole
         hairs = np.flatnonzero(near(points, counts, collider, offset + band))
-        return hairs, np.zeros(len(hairs), dtype=np.int64), np.asarray(counts)[hairs]
+        n = np.asarray(counts)[hairs]
+        return hairs, np.zeros(len(hairs), dtype=np.int64), n, np.stack([np.zeros_like(n), n - 1], axis=1)
 
     monkeypatch.setattr(collision, "candidates", whole)
     ref, wref, sref = run(interp, clumped, counts, u, Collider(*sphere), offset=0.0, band=0.1)

@@ -598,12 +598,14 @@ def _wants(e, root, s, offset, band, knee, pad):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _candidates_kernel(points, starts, counts, u, falloff, grid, lo, h, far, offset, band, knee, pad, first, last):
+def _candidates_kernel(points, starts, counts, u, falloff, grid, lo, h, far, offset, band, knee, pad, first, last,
+                       inner):
     """The first test per hair, on the narrow band's trilinear distances (grid, lo, h; far beyond it), of the samples
     _samples makes (every CV, every segment's midpoint and, on long segments, the points between; long = band): ->
     first[h], last[h] the CVs (offsets within the hair) of the window the exact pass must see: from falloff (in u)
     and one CV before the first CV or segment with a sample that may want a fix (_wants; a root that may collide
-    counts) to as far after the last; -1 when none does. A segment whose ends read clearances e0, e1 (each trusted
+    counts) to as far after the last; -1 when none does; inner[h] the CVs of the first and last of
+    those before the falloff is added. A segment whose ends read clearances e0, e1 (each trusted
     within pad; _estimate's lower bound where the band is clamped) is skipped when (e0 + e1 - length) / 2 - 2 pad,
     the least clearance along it, leaves no room for a fix."""
     quick = far - 0.5 * np.sqrt(3.0) * h - pad  # a point whose nearest lattice point is clamped is at least this far
@@ -648,6 +650,7 @@ def _candidates_kernel(points, starts, counts, u, falloff, grid, lo, h, far, off
                         hi_cv = j + 1
                 arc += length
                 e0 = e1
+            inner[hh, 0], inner[hh, 1] = lo_cv, hi_cv
             if lo_cv >= 0:
                 a, b = u[s0 + lo_cv] - falloff, u[s0 + hi_cv] + falloff
                 while lo_cv > 0 and u[s0 + lo_cv] > a:
@@ -954,7 +957,9 @@ def candidates(points, counts, u, collider, offset, band, falloff):
     offset, band > 0, falloff -> (hairs (h,) int64 whose samples (see _samples) may want a fix: within
     offset + band of the surface past what their root allows (_aims), or a root that may collide;
     first, count (h,) int64 each one's window: the CVs first .. first + count - 1 (offsets within the hair) that
-    hold those samples and falloff beyond them, the only ones the fix can move).
+    hold those samples and falloff beyond them, the only ones the fix can move; inner (h, 2) int64 the first and
+    last CV (offsets within the window) of the CVs and segments that hold those samples: the only ones whose
+    samples the fix reads).
 
     One compiled pass over the CVs reading the collider's narrow band (Collider.band: trilinear distances,
     trusted within BAND_PAD lattice steps); the windows go on to the fix."""
@@ -962,11 +967,12 @@ def candidates(points, counts, u, collider, offset, band, falloff):
     counts = np.asarray(counts, dtype=np.int64)
     g, lo, h, nb = collider.band(offset + band)
     first, last = np.empty(len(counts), dtype=np.int64), np.empty(len(counts), dtype=np.int64)
+    inner = np.empty((len(counts), 2), dtype=np.int64)
     if len(counts):
         _candidates_kernel(points, offsets(counts)[:-1], counts, np.ascontiguousarray(u), float(falloff), g, lo, h,
-                           nb, float(offset), float(band), GUIDE_EASE * band, BAND_PAD * h, first, last)
+                           nb, float(offset), float(band), GUIDE_EASE * band, BAND_PAD * h, first, last, inner)
     hairs = np.flatnonzero(first >= 0)
-    return hairs, first[hairs], last[hairs] - first[hairs] + 1
+    return hairs, first[hairs], last[hairs] - first[hairs] + 1, inner[hairs] - first[hairs, None]
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -1117,21 +1123,21 @@ def _spread(sources, u, starts, counts, falloff, travel=None):
 
 
 @njit(cache=True, nogil=True)
-def _samples(x, s, k, long, cv, t, fade):
+def _samples(x, s, k, j0, j1, long, cv, t, fade):
     """One hair's samples on its CVs x[s:s + k]: every CV, the midpoint of every segment, and on a segment of
     length L more points between, so that none lies farther from the next than about `long` / 2: level 2, 3, ...
     adds the points at odd multiples of 1 / 2^level, fading in (smoothstep) as L grows from 2^(level-2) to
     2^(level-1) times `long` (so that none appears with a fix), up to SUBDIVISIONS levels -> their count m;
     cv[:m] the CV each lies after (offset in the hair), t[:m] how far toward the next, fade[:m] how much its fix
-    counts."""
+    counts. Only those of CVs j0 .. j1 and the segments between them."""
     m = 0
-    for j in range(k):
+    for j in range(j0, j1 + 1):
         cv[m], t[m], fade[m] = j, 0.0, 1.0
         m += 1
-    for j in range(k - 1):
+    for j in range(j0, j1):
         cv[m], t[m], fade[m] = j, 0.5, 1.0
         m += 1
-    for j in range(k - 1):
+    for j in range(j0, j1):
         length = np.sqrt((x[s + j + 1, 0] - x[s + j, 0]) ** 2 + (x[s + j + 1, 1] - x[s + j, 1]) ** 2
                          + (x[s + j + 1, 2] - x[s + j, 2]) ** 2)
         for level in range(2, SUBDIVISIONS + 1):
@@ -1147,8 +1153,8 @@ def _samples(x, s, k, long, cv, t, fade):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, settled, grid, coef, lo, h, limit,
-                 deep, boxes, right, first, count, corners, pushed, iterations):
+def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, settled, grid, coef, lo, h,
+                 limit, deep, boxes, right, first, count, corners, pushed, iterations):
     """The surface push on windows xs[starts[i]:starts[i] + counts[i]] (float64, moved in place; a window's
     first CV stays), at_root (h,) windows that start at their hair's root -> pushed (r, 3) each CV's move,
     iterations (h,) the rounds each window took.
@@ -1182,7 +1188,7 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
         done = 0
         for it in range(rounds):
             if it < 3:
-                m = _samples(xs, s, k, band, cv, t, fade)
+                m = _samples(xs, s, k, 0, k - 1, band, cv, t, fade)
                 for q in range(m):
                     j, tt = cv[q], t[q]
                     j1 = j + 1 if tt > 0.0 else j
@@ -1245,13 +1251,13 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
 
 
 @njit(cache=True, nogil=True)
-def _aims(x, s, k, at_root, offset, band, knee, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners,
-          cv, t, fade, along, sd, aim):
-    """One window's samples (_samples) on its CVs x[s:s + k] and what each aims at -> their count m; sd[:m] the
-    field's distance at each, aim[:m] its eased target (_target, capped at the root's clearance plus ROOT_RISE times
-    the arc length when the window starts at the root, faded as the sample's fix counts), -inf where the sample
-    wants no fix (beyond limit, the window's first CV, or the target not above sd)."""
-    m = _samples(x, s, k, band, cv, t, fade)
+def _aims(x, s, k, j0, j1, at_root, offset, band, knee, grid, coef, lo, h, limit, deep, boxes, right, first, count,
+          corners, cv, t, fade, along, sd, aim):
+    """One window's samples (_samples, on CVs j0 .. j1 of its CVs x[s:s + k]) and what each aims at -> their count
+    m; sd[:m] the field's distance at each, aim[:m] its eased target (_target, capped at the root's clearance plus
+    ROOT_RISE times the arc length when the window starts at the root, faded as the sample's fix counts), -inf where
+    the sample wants no fix (beyond limit, the window's first CV, or the target not above sd)."""
+    m = _samples(x, s, k, j0, j1, band, cv, t, fade)
     along[0] = 0.0
     for j in range(1, k):
         along[j] = along[j - 1] + np.sqrt((x[s + j, 0] - x[s + j - 1, 0]) ** 2 + (x[s + j, 1] - x[s + j - 1, 1]) ** 2
@@ -1262,11 +1268,14 @@ def _aims(x, s, k, at_root, offset, band, knee, grid, coef, lo, h, limit, deep, 
         sd[q] = _field_at((1.0 - tt) * x[s + j, 0] + tt * x[s + j1, 0], (1.0 - tt) * x[s + j, 1] + tt * x[s + j1, 1],
                           (1.0 - tt) * x[s + j, 2] + tt * x[s + j1, 2], grid, coef, lo, h, limit, deep, boxes, right,
                           first, count, corners)[0]
-    root = sd[0] if at_root else np.inf  # sample 0 is the first CV
+    root = np.inf
+    if at_root:
+        root = _field_at(x[s, 0], x[s, 1], x[s, 2], grid, coef, lo, h, limit, deep, boxes, right, first, count,
+                         corners)[0]
     for q in range(m):
         aim[q] = -np.inf
         v = sd[q]
-        if q == 0 or v == np.inf:
+        if (cv[q] == 0 and t[q] == 0.0) or v == np.inf:
             continue
         goal = _target(v, offset, band)
         if root != np.inf:
@@ -1279,8 +1288,8 @@ def _aims(x, s, k, at_root, offset, band, knee, grid, coef, lo, h, limit, deep, 
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _guide_kernel(a, x, w, carry, u, starts, counts, at_root, go, rest, rank, offset, band, falloff, knee, ease, tiny,
-                  grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, eased, moved, short):
+def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, rank, offset, band, falloff, knee, ease,
+                  tiny, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, eased, moved, short):
     """One guide's blend on the windows a[starts[i]:starts[i] + counts[i]] (the CVs as interpolated) of the hairs
     with go[i]: x (n, 3) where the guides before left them and w (n,) their blend so far (both updated in place),
     carry (n, 3) this guide's carry of each CV, rest (h,) the part of each hair's fix the guides before left
@@ -1306,8 +1315,8 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, at_root, go, rest, rank, of
         cv, t, fade = np.empty(cap, dtype=np.int64), np.empty(cap), np.empty(cap)
         along, sd, aim, now, sg = np.empty(k), np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap)
         act = np.zeros(cap, dtype=np.bool_)  # short of its aim as this guide starts
-        m = _aims(a, s, k, at_root[hh], offset, band, knee, grid, coef, lo, h, limit, deep, boxes, right, first, count,
-                  corners, cv, t, fade, along, sd, aim)
+        m = _aims(a, s, k, inner[hh, 0], inner[hh, 1], at_root[hh], offset, band, knee, grid, coef, lo, h, limit, deep,
+                  boxes, right, first, count, corners, cv, t, fade, along, sd, aim)
         if rank == 0:
             wanted = 0
             for q in range(m):
@@ -1447,7 +1456,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     limit = reach + ease  # every distance query measures this far
     knee = ease  # where a quantity is capped or clipped at zero, it is rounded off over this
     late = (1.0 + EASE_FLOOR) / 8.0 * band  # a quarter of the eased target's floor above offset
-    hairs, win0, hc = candidates(points, counts, u, collider, offset, band, falloff)
+    hairs, win0, hc, inner = candidates(points, counts, u, collider, offset, band, falloff)
     stats["hairs_near"] = int(len(hairs))
     if len(hairs) == 0:
         return stats
@@ -1482,7 +1491,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
             break
         g = np.zeros((n, 3))
         g[rows] = carry(rank, cv[rows])
-        _guide_kernel(a, x, w, g, uc, starts, hc, from_root, go, rest, rank, offset, band, falloff, knee, ease,
+        _guide_kernel(a, x, w, g, uc, starts, hc, inner, from_root, go, rest, rank, offset, band, falloff, knee, ease,
                       1e-12 * collider._scale, *field, eased if rank == 0 else np.zeros(H, dtype=np.int64), moved,
                       short)
         stats["dominant" if rank == 0 else "other_guides"] += int(moved.sum())
