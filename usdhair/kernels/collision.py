@@ -1473,7 +1473,8 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
 
     def estimate(p):  # the band's trilinear distances: what the exact counts are asked for
         out = np.empty(len(p))
-        _estimate_kernel(np.ascontiguousarray(p), field[0], field[2], field[3], float(collider.band(reach)[3]), out)
+        with _Threads(len(p), _PARALLEL):
+            _estimate_kernel(np.ascontiguousarray(p), field[0], field[2], field[3], float(collider.band(reach)[3]), out)
         return out
 
     hard = _colliding_cvs(collider, a, is_root, offset, estimate(a), estimate(0.5 * (a[1:] + a[:-1])), limit, slack)
@@ -1491,9 +1492,10 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
             break
         g = np.zeros((n, 3))
         g[rows] = carry(rank, cv[rows])
-        _guide_kernel(a, x, w, g, uc, starts, hc, inner, from_root, go, rest, rank, offset, band, falloff, knee, ease,
-                      1e-12 * collider._scale, *field, eased if rank == 0 else np.zeros(H, dtype=np.int64), moved,
-                      short)
+        with _Threads(len(rows), _PARALLEL // 8):  # a CV's samples cost about what 8 points' queries do
+            _guide_kernel(a, x, w, g, uc, starts, hc, inner, from_root, go, rest, rank, offset, band, falloff, knee,
+                          ease, 1e-12 * collider._scale, *field, eased if rank == 0 else np.zeros(H, dtype=np.int64),
+                          moved, short)
         stats["dominant" if rank == 0 else "other_guides"] += int(moved.sum())
         go = short.copy()
     stats["eased"] = int(eased.sum())
@@ -1505,8 +1507,9 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
         rows = _ranges(starts[touched], hc[touched])
         xs, shift = np.ascontiguousarray(x[rows]), np.zeros((len(rows), 3))
         rounds = np.zeros(len(touched), dtype=np.int64)
-        _push_kernel(xs, np.cumsum(hc[touched]) - hc[touched], hc[touched], from_root[touched],
-                     max(int(max_iterations), 1), offset, band, knee, late, SETTLED * ease, *field, shift, rounds)
+        with _Threads(len(rows), _PARALLEL // 8):
+            _push_kernel(xs, np.cumsum(hc[touched]) - hc[touched], hc[touched], from_root[touched],
+                         max(int(max_iterations), 1), offset, band, knee, late, SETTLED * ease, *field, shift, rounds)
         x[rows], pushed[rows] = xs, shift
         stats["iterations"] = int(rounds.max())
         stats["surface"] = int((np.abs(pushed).sum(axis=1) > 0).sum())
