@@ -55,7 +55,7 @@ SETTLED = 1e-2  # x the guide ease: a later round's push this small counts as no
 SUBDIVISIONS = 6  # most levels of samples on a long segment (64ths, from 16 bands long on)
 BVH_LEAF = 4  # most triangles in a leaf of a collider's bounding-volume hierarchy
 _FAR = 1e30  # "no tfar" in the collider's unit frame, finite in float32
-BAND_POINTS = 1 << 23  # most lattice points of a collider's narrow band (32 MB of float32)
+BAND_POINTS = 1 << 23  # most lattice points of a collider's narrow band (32 MB of float32, as much again for its spline)
 BAND_PAD = 1.0 / 8.0  # x the band's lattice step: how far its trilinear distances are trusted (a smooth surface's error is far less)
 ROOT_RISE = 0.5  # the fix asks no hair to rise from its root more steeply than this (sin 30 degrees) above the surface
 
