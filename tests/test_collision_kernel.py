@@ -103,22 +103,6 @@ def test_inside_open_mesh_counts_behind_the_surface_within_reach():
     np.testing.assert_array_equal(Collider(v, f[~bottom]).inside(pts), [True, True, False])
 
 
-def test_first_hits_world_units_and_normals(sphere):
-    v, f = sphere
-    col = Collider(v, f)
-    o = CENTRE + np.array([[0.013, 0.031, 5], [0, 0.017, 0.023], [0, 0, 5]])  # off the facet edges
-    d = np.array([[0, 0, -1.0], [1, 0, 0], [0, 0, 1.0]])
-    hit, t, n = col.first_hits(o, d, np.array([10.0, np.inf, 10.0]))
-    np.testing.assert_array_equal(hit, [True, True, False])
-    np.testing.assert_allclose(t[:2], [4.0, 1.0], atol=2e-3)
-    np.testing.assert_allclose(n[:2], [[0, 0, 1], [1, 0, 0]], atol=0.05)
-    hit, _, _ = col.first_hits(o[:1], d[:1], np.array([3.9]))
-    assert not hit[0]
-    # An inward-wound mesh read with flip=True reports the same outward normals.
-    _, _, n_flip = Collider(v, f[:, ::-1], flip=True).first_hits(o, d, np.array([10.0, np.inf, 10.0]))
-    np.testing.assert_allclose(n_flip, n)
-
-
 def test_crossing_thin_box():
     v, f = box([10, 10, 5], [12, 12, 5.02])
     col = Collider(v, f)
@@ -128,16 +112,16 @@ def test_crossing_thin_box():
     np.testing.assert_array_equal(col.crossing(a, b), [True, False, False, True, False])
 
 
-def test_outward_inside_a_coarse_sphere_turns_smoothly_across_facet_edges():
-    # Just inside a coarse sphere the closest point jumps from facet to facet; the push direction
-    # must not: along a path under the surface it turns by small steps, not by the facet angle.
+def test_the_fields_way_out_inside_a_coarse_sphere_turns_smoothly_across_facet_edges():
+    # Just inside a coarse sphere the closest point jumps from facet to facet; the push direction (the
+    # field's gradient) must not: along a path under the surface it turns by small steps, not by the facet angle.
     v, f = icosphere(level=1)
     col = Collider(v, f)
     t = np.linspace(0.0, np.pi / 2, 2001)
     ring = np.stack([np.cos(t), np.sin(t), 0.2 * np.ones_like(t)], axis=1)
     path = CENTRE + (inradius(v, f) - 0.02) * ring / np.linalg.norm(ring, axis=1, keepdims=True)
-    sd, _, out = col.signed_distance(path)
-    assert (sd < 0).all()
+    sd, out = col.field(path, 0.1, 0.2)
+    assert (sd < 0).all() and (col.signed_distance(path)[0] < 0).all()
     turn = np.degrees(np.arccos(np.clip((out[1:] * out[:-1]).sum(axis=1), -1, 1)))
     tri = col.closest(path)[2]
     facet = np.cross(v[f[tri, 1]] - v[f[tri, 0]], v[f[tri, 2]] - v[f[tri, 0]])
@@ -259,32 +243,40 @@ def test_signed_distance_measures_within_the_limit_exactly(mesh_case):
         np.testing.assert_allclose(np.linalg.norm(p - cp, axis=1)[measured], ref[measured], rtol=1e-9, atol=tol)
         np.testing.assert_allclose(np.linalg.norm(out[measured], axis=1), 1.0, rtol=1e-9)
         assert not cp[~measured].any() and not out[~measured].any()  # unmeasured: zeros
-        # outward never points against the way out (from the surface to the outside point, into the
-        # inside point's way out), and is that way from a longest edge outside on
+        # outward is the way out: from the surface to the outside point, from the inside point to the surface
         away = (p - cp)[measured] * np.where(ins[measured], -1.0, 1.0)[:, None]
         way = away / np.maximum(np.linalg.norm(away, axis=1), 1e-300)[:, None]
         off = ref[measured] > 1e-6
-        assert ((out[measured] * way).sum(axis=1)[off] > 0).all()
-        far = ~ins[measured] & (ref[measured] >= col._edge)
-        np.testing.assert_allclose(out[measured][far], way[far], atol=1e-9)
+        np.testing.assert_allclose(out[measured][off], way[off], atol=1e-9)
         if limit == np.inf:
             assert measured.all()
         else:
             assert (~measured).any() and (measured & ~ins).any()
 
 
-def test_signed_distance_on_the_surface_takes_the_smooth_normal(sphere):
-    # On the surface there is no way out to take: outward is the interpolated vertex normal, which
-    # on a sphere is the radial direction to within the tessellation (not the facet's normal).
-    col = Collider(*sphere)
-    p, _ = random_points(300, 0.5, 1.5, seed=8)
-    _, on, tri = col.closest(p)
-    sd, cp, out = col.signed_distance(on, 0.5)
-    np.testing.assert_allclose(np.abs(sd), 0.0, atol=1e-11)
-    np.testing.assert_allclose(cp, on, atol=1e-11)
-    radial = (on - CENTRE) / np.linalg.norm(on - CENTRE, axis=1, keepdims=True)
-    assert ((out * radial).sum(axis=1) > np.cos(np.radians(0.5))).all()
-    assert ((col._normals[tri] * radial).sum(axis=1) < np.cos(np.radians(1.0))).any()  # facets differ more
+def test_the_field_is_the_signed_distance_and_its_gradient_the_way_out(sphere):
+    # Within the band the field reads the exact signed distance to within the band's trust and its way out is
+    # radial on a sphere to within 1.5 degrees, on the surface too, where facets differ more; beyond the limit it
+    # reads nothing; deeper than the band it reads the exact depth.
+    v, f = sphere
+    col = Collider(v, f)
+    reach, limit = 0.1, 0.125
+    h = col.band(reach)[2]
+    p, r = random_points(3000, 0.5, 1.5, seed=8)
+    _, on, tri = col.closest(p[:300])
+    p = np.concatenate([p, on])
+    sd, out = col.field(p, reach, limit)
+    exact = col.signed_distance(p)[0]
+    band = np.abs(exact) < reach
+    assert band.sum() > 500
+    np.testing.assert_allclose(sd[band], exact[band], atol=collision.BAND_PAD * h)
+    radial = (p - CENTRE) / np.linalg.norm(p - CENTRE, axis=1, keepdims=True)
+    assert ((out[band] * radial[band]).sum(axis=1) > np.cos(np.radians(1.5))).all()
+    assert ((col._normals[tri] * radial[-300:]).sum(axis=1) < np.cos(np.radians(2.5))).any()  # facets differ more
+    assert np.isinf(sd[exact > limit + h]).all() and not out[exact > limit + h].any()
+    deep = exact < -reach - h
+    assert deep.sum() > 100
+    np.testing.assert_allclose(sd[deep], exact[deep], atol=1e-9)
 
 
 def test_signed_distance_non_positive_limit_measures_only_inside(sphere):
@@ -296,14 +288,13 @@ def test_signed_distance_non_positive_limit_measures_only_inside(sphere):
         assert np.isfinite(sd[ins]).all() and (sd[ins] < 0).all() and np.isinf(sd[~ins]).all()
 
 
-def unmemoized(col, p, limit):
-    """signed_distance as one query over all points, with no box cull and no memo: (sd, closest, outward)."""
+def unculled(col, p, limit):
+    """signed_distance as one query over all points, with no box cull: (sd, closest, outward)."""
     boxes, right, first, count, corners, order = col._bvh()
     n = len(p)
     sd, cp, out = np.empty(n), np.empty((n, 3)), np.empty((n, 3))
     collision._signed_kernel(p, col.inside(p), float(limit), boxes, right, first, count, corners, order, col._normals,
-                             col._corner_normals, max(col._edge, 1e-12 * col._scale), 1e-9 * col._scale,
-                             1e-12 * col._scale, sd, cp, out)
+                             1e-9 * col._scale, 1e-12 * col._scale, sd, cp, out)
     return sd, cp, out
 
 
@@ -311,41 +302,24 @@ def bits(arrays):
     return [np.ascontiguousarray(a).view(np.uint64) for a in arrays]
 
 
-def test_signed_distance_answers_each_point_alone_bit_for_bit(mesh_case, monkeypatch):
-    # However the points come (culled far from the boxes, asked again, in other batches, twice in one
-    # call, under other limits, through a memo that grows and starts over), each answer is the one
-    # query gives that point alone.
+def test_signed_distance_answers_each_point_alone_bit_for_bit(mesh_case):
+    # However the points come (culled far from the boxes, in other batches, twice in one call, under
+    # other limits), each answer is the one query gives that point alone.
     v, col, corners, lo, hi, tol = mesh_case
-    monkeypatch.setattr(collision, "MEMO_SLOTS", 1 << 13)  # small: the memo grows, fills and starts over
     rng = np.random.default_rng(9)
     size = (hi - lo).max()
     on = corners[rng.integers(0, len(corners), 600)].mean(axis=1) + 1e-2 * size * rng.normal(size=(600, 3))
     p = np.concatenate([rng.uniform(lo - 0.5 * size, hi + 0.5 * size, (3000, 3)), on, v[:20]])
     limits = (0.05 * size, 0.3 * size, np.inf, 0.0, -1.0)
-    ref = {limit: unmemoized(col, p, limit) for limit in limits}
+    ref = {limit: unculled(col, p, limit) for limit in limits}
     for limit in limits:
         assert np.isfinite(ref[limit][0]).any() or limit <= 0
-    rays = col.rays
-    for limit in limits + limits[:2]:
-        for step in range(6):
+    for limit in limits:
+        for step in range(3):
             rows = rng.choice(len(p), int(rng.integers(1, 6000)))  # repeats within a call too
             got = col.signed_distance(p[rows], limit)
             for a, b in zip(bits(got), bits(r[rows] for r in ref[limit])):
                 np.testing.assert_array_equal(a, b)
-    assert col.rays > rays
-    # Asking again for what was just answered costs no ray.
-    rows = rng.choice(len(p), 500, replace=False)
-    first = col.signed_distance(p[rows], limits[1])
-    rays = col.rays
-    again = col.signed_distance(p[rows[::-1]], limits[1])
-    assert col.rays == rays
-    for a, b in zip(bits(again), bits(r[::-1] for r in first)):
-        np.testing.assert_array_equal(a, b)
-    # A call with more points than the memo keeps still answers them all.
-    big = np.repeat(p, 3, axis=0)[: 1 << 13]
-    for a, b in zip(bits(col.signed_distance(big + 1e-9 * size, limits[1])), bits(unmemoized(col, big + 1e-9 * size,
-                                                                                             limits[1]))):
-        np.testing.assert_array_equal(a, b)
 
 
 def test_signed_distance_far_points_cost_no_ray_or_query(sphere, monkeypatch):
@@ -660,9 +634,14 @@ def test_the_first_test_keeps_every_hair_the_exact_pass_would_fix(sphere, monkey
     counts, u = np.concatenate([counts, rcounts]), np.concatenate([u, ru])
     pts, w, stats = run(interp, clumped, counts, u, col, offset=0.0, band=0.1)
     assert stats["before"] > 0 and stats["after"] == 0
-    whole = Collider(*sphere)
-    monkeypatch.setattr(whole, "band", lambda reach: None)
-    ref, wref, sref = run(interp, clumped, counts, u, whole, offset=0.0, band=0.1)
+
+    def whole(points, counts, u, collider, offset, band, falloff):  # every hair near the sphere, whole
+        hairs = np.flatnonzero(near(points, counts, collider, offset + band))
+        n = np.asarray(counts)[hairs]
+        return hairs, np.zeros(len(hairs), dtype=np.int64), n, np.stack([np.zeros_like(n), n - 1], axis=1)
+
+    monkeypatch.setattr(collision, "candidates", whole)
+    ref, wref, sref = run(interp, clumped, counts, u, Collider(*sphere), offset=0.0, band=0.1)
     assert sref["hairs_near"] > stats["hairs_near"]
     for key in ("before", "after", "unresolved", "hairs_colliding"):
         assert stats[key] == sref[key]
@@ -681,7 +660,13 @@ def test_the_narrow_band_reads_the_signed_distance(sphere):
     np.testing.assert_allclose(est[inner], exact[inner], atol=collision.BAND_PAD * h)
     assert (est[~inner & (exact > 0)] > 0.1).all() and (est[~inner & (exact < 0)] < -0.1).all()
     v, f = box([0, 0, 0], [1, 1, 1])
-    assert Collider(v, f).band(0.1) is not None and Collider(v, f[2:]).band(0.1) is None  # open: no band
+    open_box = Collider(v, f[2:])  # an open mesh has a band too: inside is what its inside rays say
+    g, lo, h, nb = open_box.band(0.1)
+    ijk = np.argwhere(np.ones(g.shape, dtype=bool))[::7]
+    ijk = ijk[g[tuple(ijk.T)] != 0]
+    inside = open_box.inside(lo + h * ijk)
+    assert inside.any() and not inside.all()
+    np.testing.assert_array_equal(g[tuple(ijk.T)] < 0, inside)
 
 
 def test_a_translated_collider_answers_as_one_built_there(sphere):

@@ -1,39 +1,39 @@
 """Collision resolution: move render CVs out of colliders, easing in and out over a band of clearance.
 
-Each render CV near a collider, each segment midpoint and (on long segments) more points between,
-gets a **target clearance** from its signed distance ``d`` to the surface (negative inside):
-``d`` itself from ``offset + band`` on, eased below it (``clearance_target``: C1 in ``d``, never
-below ``offset + band / 16``). What falls short is moved, in order:
+The distance is a field: each collider gets a narrow band (``Collider.band``: a lattice of exact
+signed distances around its surface, once per shape) and reads it through its interpolating cubic
+B-spline (``_field_at``: C2 in the point, its gradient the way out; the exact depth, from a BVH over
+the triangles, only farther inside than the band measures). Each render CV near a collider, each
+segment midpoint and, on long segments, more points between (``_samples``) gets a **target
+clearance** from its field distance ``d``: ``d`` itself from ``offset + band`` on, eased below it
+(``_target``: C1 in ``d``, never below ``offset + band / 16``), and no higher than its root's
+clearance plus ROOT_RISE times the arc length from it. What falls short is moved, in order:
 
 1. toward the hair's **guides**, dominant first, then the other two by barycentric weight, each
-   from where the last left the hair: per sample the blend two straight-line steps give
-   (``_approach``), scaled by the way's efficiency (clearance gained per unit of travel); per
-   hair the share its predecessors left times a smooth product of how clear its carries are;
-   spread along the hair by a smooth max faded both ways over ``falloff``, never moving a CV
-   farther than the sample it spreads from moves itself;
-2. out along the **surface** (its smooth, vertex-interpolated normal) by the eased fix of where
-   the blended hair now is, in a few rounds.
+   from where the last left the hair (``_guide_kernel``): per sample the blend two straight-line
+   steps give, scaled by the way's efficiency (clearance gained per unit of travel); per hair the
+   share its predecessors left times a smooth product of how clear its carries are; spread along
+   the hair by a smooth max faded both ways over ``falloff``, never moving a CV farther than the
+   sample it spreads from moves itself;
+2. out along the field's gradient by the eased fix of where the blended hair now is, in a few
+   rounds (``_push_kernel``).
 
 No step is a choice or a loop until something holds, and every cap or clip at zero is rounded
-off, so the fix is a smooth function of this frame's geometry (C1 where the distance to the
-surface is); roots never move, and no target asks more than the root's clearance plus ROOT_RISE
-times the arc length from it.
+off, so the fix is a smooth function of this frame's geometry; roots never move.
 
 The cost follows the hairs near the surface: a first test (``candidates``, one compiled pass over
-the CVs) reads each sample's distance from the collider's narrow band (``Collider.band``: a lattice
-of signed distances around the surface, trilinear), and only the windows of the hairs that may want
-a fix go to the exact queries and the steps above.
+the CVs, trilinear reads of the band) picks the windows of the hairs that may want a fix; the two
+steps above are each one compiled pass over those windows, hair by hair. Exact queries (embree rays
+for inside and crossing, the BVH for closest points) count what collides before and after, and only
+for the CVs and segments the field puts near contact.
 
 Ray casting is embree (through embreex), in float32: each ``Collider`` maps its mesh and every
 query into a unit box around the mesh first, so float32 keeps its precision however far from
-the origin the mesh sits. Closest points (exact, through a bounding-volume hierarchy over the
-triangles) and bound checks are compiled (numba); a collider answers a signed-distance query it
-has answered before (the same point, bit for bit, and limit) from a memo, without a ray or a
-BVH walk. Curves are flat, as USD stores them: ``points (N, 3)`` with ``counts (H,)`` CVs per hair.
+the origin the mesh sits. Curves are flat, as USD stores them: ``points (N, 3)`` with ``counts (H,)``
+CVs per hair.
 """
 
 import copy
-import threading
 
 import numpy as np
 from embreex import mesh_construction, rtcore_scene
@@ -52,13 +52,10 @@ APPROACH_STEPS = 2  # forward straight-line steps of a guide blend toward its ta
 SATURATE = 0.2  # blends reach 1 over this much beyond it, smoothly
 MIN_BAND = 1e-3  # x the collider's size: the band used when none is given
 SETTLED = 1e-2  # x the guide ease: a later round's push this small counts as none
-KNEE = 1.0  # x the guide ease: where a quantity is capped or clipped at zero, it is rounded off over this
 SUBDIVISIONS = 6  # most levels of samples on a long segment (64ths, from 16 bands long on)
 BVH_LEAF = 4  # most triangles in a leaf of a collider's bounding-volume hierarchy
 _FAR = 1e30  # "no tfar" in the collider's unit frame, finite in float32
-MEMO_SLOTS = 1 << 19  # most slots of a collider's signed-distance memo per limit (~40 MB); cleared when full
-MEMO_LIMITS = 2  # limits a collider keeps a memo for (the least recently used goes first)
-BAND_POINTS = 1 << 23  # most lattice points of a collider's narrow band (32 MB of float32)
+BAND_POINTS = 1 << 23  # most lattice points of a collider's narrow band (32 MB of float32, as much again for its spline)
 BAND_PAD = 1.0 / 8.0  # x the band's lattice step: how far its trilinear distances are trusted (a smooth surface's error is far less)
 ROOT_RISE = 0.5  # the fix asks no hair to rise from its root more steeply than this (sin 30 degrees) above the surface
 
@@ -287,10 +284,8 @@ def _bvh_query(points, s, e, inside, cap_in, cap_out, boxes, right, first, count
         near[i, 0], near[i, 1], near[i, 2] = bx, by, bz
 
 
-_NO_BAND = np.zeros((1, 1, 1), dtype=np.float32)
 _BLOCK = 256  # points per parallel task of the BVH queries
 _PARALLEL = 8 * _BLOCK  # points: a query on fewer runs on the calling thread alone (waking the others costs more)
-_PARALLEL_LOOKUP = 1 << 18  # points: the same for the memo's lookup (~1/50 of a query's work a point)
 
 
 class _Threads:
@@ -326,46 +321,16 @@ def _closest_kernel(points, cap, boxes, right, first, count, corners, order, dis
                 dist[i], tri[i] = np.sqrt(dist[i]), order[tri[i]]
 
 
-@njit(cache=True, nogil=True)
-def _smooth_normal(px, py, pz, corners, corner_normals, t):
-    """The vertex normals corner_normals[t] (3, 3) interpolated at (px, py, pz) on triangle corners[t]
-    by its barycentric coordinates -> unit (x, y, z); (0, 0, 0) where they cancel."""
-    ax, ay, az = corners[t, 0, 0], corners[t, 0, 1], corners[t, 0, 2]
-    e1x, e1y, e1z = corners[t, 1, 0] - ax, corners[t, 1, 1] - ay, corners[t, 1, 2] - az
-    e2x, e2y, e2z = corners[t, 2, 0] - ax, corners[t, 2, 1] - ay, corners[t, 2, 2] - az
-    dx, dy, dz = px - ax, py - ay, pz - az
-    d11 = e1x * e1x + e1y * e1y + e1z * e1z
-    d12 = e1x * e2x + e1y * e2y + e1z * e2z
-    d22 = e2x * e2x + e2y * e2y + e2z * e2z
-    p1, p2 = dx * e1x + dy * e1y + dz * e1z, dx * e2x + dy * e2y + dz * e2z
-    det = max(d11 * d22 - d12 * d12, 1e-300)
-    v = min(max((d22 * p1 - d12 * p2) / det, 0.0), 1.0)
-    w = min(max((d11 * p2 - d12 * p1) / det, 0.0), 1.0 - v)
-    u = 1.0 - v - w
-    nx = u * corner_normals[t, 0, 0] + v * corner_normals[t, 1, 0] + w * corner_normals[t, 2, 0]
-    ny = u * corner_normals[t, 0, 1] + v * corner_normals[t, 1, 1] + w * corner_normals[t, 2, 1]
-    nz = u * corner_normals[t, 0, 2] + v * corner_normals[t, 1, 2] + w * corner_normals[t, 2, 2]
-    length = np.sqrt(nx * nx + ny * ny + nz * nz)
-    if length == 0.0:
-        return 0.0, 0.0, 0.0
-    return nx / length, ny / length, nz / length
-
-
 @njit(cache=True, nogil=True, parallel=True)
-def _signed_kernel(points, inside, limit, boxes, right, first, count, corners, order, normals, corner_normals, edge,
-                   tiny, floor, sd, closest, outward):
+def _signed_kernel(points, inside, limit, boxes, right, first, count, corners, order, normals, tiny, floor, sd,
+                   closest, outward):
     """Collider.signed_distance's answers through the BVH: points (n, 3), inside (n,) bool from the ray
-    test, limit float (inf: none), normals (T, 3) outward face normals, corner_normals (T, 3, 3) vertex
-    normals at the corners in leaf order, edge the longest edge, tiny (no direction away from the
+    test, limit float (inf: none), normals (T, 3) outward face normals, tiny (no direction away from the
     closest point is taken where the point is this close to it), floor (least |sd| inside) -> sd (n,),
-    closest (n, 3), outward (n, 3); outside points no closer than limit get sd inf and zeros.
-
+    closest (n, 3), outward (n, 3): the way out (away from the closest point outside, toward it inside;
+    the facet's normal on the surface); outside points no closer than limit get sd inf and zeros.
     A point the ray takes for inside whose closest point lies inside a facet, on its outer side, is
-    outside (the ray grazed an edge). Outward is the smooth (vertex-interpolated) normal at the closest
-    point on and inside the surface, turning to the way out (away from the closest point outside,
-    toward it inside) over the first longest edge outside, and wherever the smooth normal turns from
-    the way out by 60 degrees or more (fully at 90): inside a faceted surface the closest point jumps
-    between facets, which would kink a push along facet normals."""
+    outside (the ray grazed an edge)."""
     n = points.shape[0]
     tri = np.empty(n, dtype=np.int64)
     for block in prange((n + _BLOCK - 1) // _BLOCK):
@@ -387,120 +352,12 @@ def _signed_kernel(points, inside, limit, boxes, right, first, count, corners, o
                 closest[i, 0] = closest[i, 1] = closest[i, 2] = 0.0
                 outward[i, 0] = outward[i, 1] = outward[i, 2] = 0.0
                 continue
-            nx, ny, nz = _smooth_normal(closest[i, 0], closest[i, 1], closest[i, 2], corners, corner_normals, t)
-            if nx == 0.0 and ny == 0.0 and nz == 0.0:
-                nx, ny, nz = normals[k, 0], normals[k, 1], normals[k, 2]
-            if length > tiny:  # the way out: away from the closest point outside, toward it inside
-                sign = -1.0 if inner else 1.0
-                wx, wy, wz = sign * ax / length, sign * ay / length, sign * az / length
-                x = 0.0 if inner else min(length / edge, 1.0)
-                y = min(max((0.5 - (nx * wx + ny * wy + nz * wz)) / 0.5, 0.0), 1.0)  # smooth normal against it
-                turn = 1.0 - (1.0 - x * x * (3.0 - 2.0 * x)) * (1.0 - y * y * (3.0 - 2.0 * y))
-                nx, ny, nz = (1.0 - turn) * nx + turn * wx, (1.0 - turn) * ny + turn * wy, (1.0 - turn) * nz + turn * wz
-                m = np.sqrt(nx * nx + ny * ny + nz * nz)
-                nx, ny, nz = (nx / m, ny / m, nz / m) if m > 0.0 else (wx, wy, wz)
             sd[i] = -max(dist, floor) if inner else dist
-            outward[i, 0], outward[i, 1], outward[i, 2] = nx, ny, nz
-
-
-@njit(cache=True, nogil=True)
-def _memo_slot(keys, used, k0, k1, k2):
-    """The slot of the key (k0, k1, k2) (uint64: a point's coordinates, bit for bit) in an open-addressing
-    table keys (C, 3) uint64, used (C,) bool, C a power of two -> int: where it is, or the free slot
-    where it goes (used[slot] False). The table is never full (callers keep it at most half full)."""
-    mask = used.shape[0] - 1
-    h = k0 * np.uint64(0x9E3779B97F4A7C15) ^ k1 * np.uint64(0xC2B2AE3D27D4EB4F) ^ k2 * np.uint64(0x165667B19E3779F9)
-    h ^= h >> np.uint64(31)
-    j = np.int64(h & np.uint64(mask))
-    while used[j] and not (keys[j, 0] == k0 and keys[j, 1] == k1 and keys[j, 2] == k2):
-        j = (j + 1) & mask
-    return j
-
-
-@njit(cache=True, nogil=True, parallel=True)
-def _memo_lookup(points, bits, limit, root, lo, hi, grid, glo, h, far, trust, keys, used, msd, mclosest, moutward, sd,
-                 closest, outward, todo):
-    """signed_distance's answers that need no query, and the points that do: points (n, 3) float64, bits
-    (n, 3) uint64 the same bit for bit, limit, root (6,) the BVH's root box, lo/hi (P, 3) part boxes,
-    the narrow band (grid, glo, h, far; far -inf: none) and how far it is trusted, the memo (keys, used,
-    msd (C,), mclosest, moutward (C, 3)) -> sd (n,), closest, outward (n, 3) (zeros on entry) for the
-    points answered, todo (n,) bool for the others.
-
-    A point outside every part's box (never inside) with the root box no closer than limit, or whose band
-    distance is at least limit + trust, gets what the query would give it (sd inf, zeros) without one; a
-    point the memo holds gets what it holds."""
-    n = points.shape[0]
-    b = limit * limit if limit > 0.0 else 0.0  # as _bvh_query's cap for points outside
-    for block in prange((n + _BLOCK - 1) // _BLOCK):
-        for i in range(block * _BLOCK, min(n, (block + 1) * _BLOCK)):
-            px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-            hit = _box_d2(px, py, pz, root[0], root[1], root[2], root[3], root[4], root[5]) < b
-            for p in range(lo.shape[0]):
-                if hit:
-                    break
-                hit = (lo[p, 0] <= px <= hi[p, 0] and lo[p, 1] <= py <= hi[p, 1] and lo[p, 2] <= pz <= hi[p, 2])
-            if hit and _estimate(grid, glo, h, px, py, pz, far, far, far - 0.5 * np.sqrt(3.0) * h - trust) >= limit + trust:
-                hit = False
-            todo[i] = False
-            if not hit:
-                sd[i] = np.inf
-                continue
-            j = _memo_slot(keys, used, bits[i, 0], bits[i, 1], bits[i, 2])
-            if not used[j]:
-                todo[i] = True
-                continue
-            sd[i] = msd[j]
-            if msd[j] != np.inf:  # else zeros, as closest and outward are
-                for c in range(3):
-                    closest[i, c], outward[i, c] = mclosest[j, c], moutward[j, c]
-
-
-@njit(cache=True, nogil=True, parallel=True)
-def _scatter(rows, qsd, qclosest, qoutward, sd, closest, outward):
-    """Answers queried for points[rows] (qsd (r,), qclosest, qoutward (r, 3)) -> written to sd (n,),
-    closest, outward (n, 3) at rows; the closest and outward rows of unmeasured points (qsd inf) are
-    left as they are (zeros on entry)."""
-    r = rows.shape[0]
-    for block in prange((r + _BLOCK - 1) // _BLOCK):
-        for k in range(block * _BLOCK, min(r, (block + 1) * _BLOCK)):
-            i = rows[k]
-            sd[i] = qsd[k]
-            if qsd[k] != np.inf:
-                for c in range(3):
-                    closest[i, c], outward[i, c] = qclosest[k, c], qoutward[k, c]
-
-
-@njit(cache=True, nogil=True)
-def _memo_store(bits, rows, qsd, qclosest, qoutward, keys, used, msd, mclosest, moutward):
-    """Answers queried for points[rows] (qsd (r,), qclosest, qoutward (r, 3)) kept in the memo (see
-    _memo_lookup) under bits (n, 3) uint64 -> int: the number of keys added (a point twice in rows is
-    kept once)."""
-    added = 0
-    for k in range(rows.shape[0]):
-        i = rows[k]
-        j = _memo_slot(keys, used, bits[i, 0], bits[i, 1], bits[i, 2])
-        if not used[j]:
-            used[j] = True
-            added += 1
-            msd[j] = qsd[k]
-            for c in range(3):
-                keys[j, c] = bits[i, c]
-            if qsd[k] != np.inf:  # else zeros, as the table is
-                for c in range(3):
-                    mclosest[j, c], moutward[j, c] = qclosest[k, c], qoutward[k, c]
-    return added
-
-
-@njit(cache=True, nogil=True)
-def _memo_rehash(keys, used, msd, mclosest, moutward, nkeys, nused, nsd, nclosest, noutward):
-    """Every entry of one memo table (see _memo_lookup) moved into another, larger one (empty on entry)."""
-    for j in range(used.shape[0]):
-        if used[j]:
-            s = _memo_slot(nkeys, nused, keys[j, 0], keys[j, 1], keys[j, 2])
-            nused[s] = True
-            nsd[s] = msd[j]
-            for c in range(3):
-                nkeys[s, c], nclosest[s, c], noutward[s, c] = keys[j, c], mclosest[j, c], moutward[j, c]
+            if length > tiny:
+                sign = -1.0 if inner else 1.0
+                outward[i, 0], outward[i, 1], outward[i, 2] = sign * ax / length, sign * ay / length, sign * az / length
+            else:
+                outward[i, 0], outward[i, 1], outward[i, 2] = normals[k, 0], normals[k, 1], normals[k, 2]
 
 
 # --------------------------------------------------------------------------- the narrow band
@@ -595,6 +452,130 @@ def _estimate(grid, lo, h, px, py, pz, far, clamp, quick):
     return _trilinear(grid, lo, h, px, py, pz, far)
 
 
+_POLE = np.sqrt(3.0) - 2.0  # the cubic B-spline's interpolating filter has this one pole
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _prefilter_kernel(grid, axis, coef):
+    """The interpolating cubic B-spline's coefficients along one axis (0, 1, 2) of grid (nx, ny, nz) -> coef
+    (same shape; may be grid itself): the causal and anticausal recursions (Unser 1999), mirrored ends."""
+    dims = grid.shape
+    n = dims[axis]
+    a, b = (1, 2) if axis == 0 else (0, 2) if axis == 1 else (0, 1)
+    z = _POLE
+    horizon = min(n, 32)  # z^32 < 1e-18
+    for q in prange(dims[a] * dims[b]):
+        ia, ib = q // dims[b], q % dims[b]
+        line = np.empty(n)
+        for k in range(n):
+            idx = (k, ia, ib) if axis == 0 else (ia, k, ib) if axis == 1 else (ia, ib, k)
+            line[k] = 6.0 * grid[idx]
+        if n > 1:
+            s, zk = line[0], z
+            for k in range(1, horizon):
+                s += zk * line[k]
+                zk *= z
+            line[0] = s
+            for k in range(1, n):
+                line[k] += z * line[k - 1]
+            line[n - 1] = z / (z * z - 1.0) * (line[n - 1] + z * line[n - 2])
+            for k in range(n - 2, -1, -1):
+                line[k] = z * (line[k + 1] - line[k])
+        else:
+            line[0] /= 6.0
+        for k in range(n):
+            idx = (k, ia, ib) if axis == 0 else (ia, k, ib) if axis == 1 else (ia, ib, k)
+            coef[idx] = line[k]
+
+
+@njit(cache=True, nogil=True)
+def _cubic(t):
+    """The cubic B-spline's four weights at fraction t in [0, 1) and their derivatives in t."""
+    s = 1.0 - t
+    return ((s * s * s / 6.0, (3.0 * t * t * t - 6.0 * t * t + 4.0) / 6.0,
+             (-3.0 * t * t * t + 3.0 * t * t + 3.0 * t + 1.0) / 6.0, t * t * t / 6.0),
+            (-0.5 * s * s, 0.5 * (3.0 * t * t - 4.0 * t), 0.5 * (-3.0 * t * t + 2.0 * t + 1.0), 0.5 * t * t))
+
+
+@njit(cache=True, nogil=True)
+def _field_at(px, py, pz, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners):
+    """The collider's smooth signed distance at (px, py, pz) and its unit gradient, the way out -> (sd, x, y, z);
+    (inf, 0, 0, 0) from limit on or off the lattice. The band's interpolating cubic B-spline (coef, lo, h: C2 in
+    the point; a point whose nearest lattice point of grid reads limit + h or more is farther than limit, from that
+    one read); below deep (farther inside than the band measures) it turns, over one lattice step, into the exact
+    depth (the BVH's closest point: boxes .. corners as _bvh_query takes them) and the way to that point."""
+    nx, ny, nz = coef.shape
+    fx, fy, fz = (px - lo[0]) / h, (py - lo[1]) / h, (pz - lo[2]) / h
+    if not (1.0 <= fx < nx - 2 and 1.0 <= fy < ny - 2 and 1.0 <= fz < nz - 2):
+        return np.inf, 0.0, 0.0, 0.0
+    if grid[int(fx + 0.5), int(fy + 0.5), int(fz + 0.5)] >= limit + h:  # sqrt(3) / 2 h away, at most
+        return np.inf, 0.0, 0.0, 0.0
+    ix, iy, iz = int(fx), int(fy), int(fz)
+    wx, dx = _cubic(fx - ix)
+    wy, dy = _cubic(fy - iy)
+    wz, dz = _cubic(fz - iz)
+    v = gx = gy = gz = 0.0
+    for a in range(4):
+        for b in range(4):
+            vz = gzz = 0.0
+            for c in range(4):
+                k = coef[ix - 1 + a, iy - 1 + b, iz - 1 + c]
+                vz += wz[c] * k
+                gzz += dz[c] * k
+            v += wx[a] * wy[b] * vz
+            gx += dx[a] * wy[b] * vz
+            gy += wx[a] * dy[b] * vz
+            gz += wx[a] * wy[b] * gzz
+    if v >= limit:
+        return np.inf, 0.0, 0.0, 0.0
+    if v < deep:
+        one = np.empty((1, 3))
+        one[0, 0], one[0, 1], one[0, 2] = px, py, pz
+        best, tri, near = np.empty(1), np.empty(1, dtype=np.int64), np.empty((1, 3))
+        _bvh_query(one, 0, 1, np.zeros(0, dtype=np.bool_), np.inf, np.inf, boxes, right, first, count, corners, best,
+                   tri, near)
+        d = np.sqrt(best[0])
+        w = min((deep - v) / h, 1.0)
+        w = w * w * (3.0 - 2.0 * w)
+        v = (1.0 - w) * v - w * d
+        m = np.sqrt(gx * gx + gy * gy + gz * gz)
+        if m > 0.0:
+            gx, gy, gz = gx / m, gy / m, gz / m
+        if d > 0.0:
+            gx = (1.0 - w) * gx + w * (near[0, 0] - px) / d
+            gy = (1.0 - w) * gy + w * (near[0, 1] - py) / d
+            gz = (1.0 - w) * gz + w * (near[0, 2] - pz) / d
+    m = np.sqrt(gx * gx + gy * gy + gz * gz)
+    if m == 0.0:
+        return v, 0.0, 0.0, 0.0
+    return v, gx / m, gy / m, gz / m
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _field_kernel(points, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, sd, outward):
+    """_field_at at points (n, 3) -> sd (n,), outward (n, 3)."""
+    n = points.shape[0]
+    for block in prange((n + _BLOCK - 1) // _BLOCK):
+        for i in range(block * _BLOCK, min(n, (block + 1) * _BLOCK)):
+            sd[i], outward[i, 0], outward[i, 1], outward[i, 2] = _field_at(
+                points[i, 0], points[i, 1], points[i, 2], grid, coef, lo, h, limit, deep, boxes, right, first, count,
+                corners)
+
+
+@njit(cache=True, nogil=True)
+def _soft(a, b, k):
+    """min(a, b) rounded off over k > 0 (C1; never above the min): how every cap and clip here is rounded."""
+    g = max(k - abs(a - b), 0.0) / k
+    return min(a, b) - g * g * k / 4.0
+
+
+@njit(cache=True, nogil=True)
+def _smooth(x):
+    """smoothstep on [0, 1]."""
+    x = min(max(x, 0.0), 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
 @njit(cache=True, nogil=True)
 def _target(sd, offset, band):
     """clearance_target for one finite sd (band > 0)."""
@@ -608,7 +589,7 @@ def _target(sd, offset, band):
 @njit(cache=True, nogil=True)
 def _wants(e, root, s, offset, band, knee, pad):
     """A sample at estimated clearance e, arc length s from a root at estimated clearance root: may its target
-    (clearance_target, capped as _root_capped does) lie above e, within pad?"""
+    (_target, capped at the root as _aims does) lie above e, within pad?"""
     if e >= offset + band + pad:
         return False
     a, b = _target(e, offset, band), root + ROOT_RISE * s
@@ -617,12 +598,14 @@ def _wants(e, root, s, offset, band, knee, pad):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _candidates_kernel(points, starts, counts, u, falloff, grid, lo, h, far, offset, band, knee, pad, first, last):
+def _candidates_kernel(points, starts, counts, u, falloff, grid, lo, h, far, offset, band, knee, pad, first, last,
+                       inner):
     """The first test per hair, on the narrow band's trilinear distances (grid, lo, h; far beyond it), of the samples
-    _Hairs makes (every CV, every segment's midpoint and, on long segments, the points between; long = band): ->
+    _samples makes (every CV, every segment's midpoint and, on long segments, the points between; long = band): ->
     first[h], last[h] the CVs (offsets within the hair) of the window the exact pass must see: from falloff (in u)
     and one CV before the first CV or segment with a sample that may want a fix (_wants; a root that may collide
-    counts) to as far after the last; -1 when none does. A segment whose ends read clearances e0, e1 (each trusted
+    counts) to as far after the last; -1 when none does; inner[h] the CVs of the first and last of
+    those before the falloff is added. A segment whose ends read clearances e0, e1 (each trusted
     within pad; _estimate's lower bound where the band is clamped) is skipped when (e0 + e1 - length) / 2 - 2 pad,
     the least clearance along it, leaves no room for a fix."""
     quick = far - 0.5 * np.sqrt(3.0) * h - pad  # a point whose nearest lattice point is clamped is at least this far
@@ -667,6 +650,7 @@ def _candidates_kernel(points, starts, counts, u, falloff, grid, lo, h, far, off
                         hi_cv = j + 1
                 arc += length
                 e0 = e1
+            inner[hh, 0], inner[hh, 1] = lo_cv, hi_cv
             if lo_cv >= 0:
                 a, b = u[s0 + lo_cv] - falloff, u[s0 + hi_cv] + falloff
                 while lo_cv > 0 and u[s0 + lo_cv] > a:
@@ -678,22 +662,6 @@ def _candidates_kernel(points, starts, counts, u, falloff, grid, lo, h, far, off
 
 
 # --------------------------------------------------------------------------- the collider
-
-class _Memo:
-    """Signed-distance answers already given, per point (bit for bit), for one limit: an open-addressing
-    table of capacity C (a power of two), at most half full."""
-
-    def __init__(self, capacity):
-        self.keys = np.zeros((capacity, 3), dtype=np.uint64)
-        self.used = np.zeros(capacity, dtype=np.bool_)
-        self.sd = np.zeros(capacity)
-        self.closest = np.zeros((capacity, 3))
-        self.outward = np.zeros((capacity, 3))
-        self.count = 0
-
-    def arrays(self):
-        return self.keys, self.used, self.sd, self.closest, self.outward
-
 
 class Collider:
     """A triangle mesh for ray casts and distance queries, in world units.
@@ -736,14 +704,10 @@ class Collider:
         self._corners = np.ascontiguousarray(corners)
         face = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
         self._normals = np.ascontiguousarray(normalize(face) * (-1.0 if self.flip else 1.0))  # outward
-        edges = corners - np.roll(corners, 1, axis=1)
-        self._edge = float(np.sqrt((edges ** 2).sum(axis=2)).max(initial=0.0))  # the longest edge
         self._bvh_tree = None  # built on the first distance query
-        self._corner_normals = None  # (T, 3, 3) in the BVH's leaf order, built with it
-        self._memos = {}  # limit -> _Memo: signed_distance's answers so far (the mesh never changes)
-        self._lock = threading.Lock()  # the memo is shared by the calls
         self._closed = None  # closed() on first use
         self._bands = {}  # reach -> band(reach), built on first use
+        self._coefs = {}  # reach -> the band's cubic B-spline coefficients (field), built on first use
 
     def _to_local(self, points):
         return np.ascontiguousarray((np.asarray(points, dtype=np.float64) - self._centre) / self._scale,
@@ -775,26 +739,6 @@ class Collider:
         if query == "OCCLUDED":
             return cast, self._scene.run(self._to_local(origins), dirs, dists=dists, query="OCCLUDED")
         return cast, self._scene.run(self._to_local(origins), dirs, dists=dists, output=1)
-
-    def first_hits(self, origins, dirs, tfar):
-        """First surface hit along each ray within tfar.
-
-        origins (n, 3), dirs (n, 3) unit, tfar (n,) or scalar world units (inf: unbounded)
-        -> (hit (n,) bool, t (n,) float64 world distance (inf where no hit),
-            normal (n, 3) float64 unit geometric normal, outward for the winding convention).
-        """
-        origins = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
-        n = len(origins)
-        hit = np.zeros(n, dtype=bool)
-        t = np.full(n, np.inf)
-        normal = np.zeros((n, 3))
-        cast, out = self._cast(origins, dirs, tfar, "INTERSECT")
-        h = out["geomID"] >= 0
-        rows = np.flatnonzero(cast)[h]
-        hit[rows] = True
-        t[rows] = out["tfar"][h].astype(np.float64) * self._scale
-        normal[rows] = normalize(out["Ng"][h].astype(np.float64)) * (-1.0 if self.flip else 1.0)
-        return hit, t, normal
 
     def inside(self, points):
         """points (n, 3) -> (n,) bool: inside the mesh.
@@ -833,7 +777,7 @@ class Collider:
             boxes, right, first, count, corners, order = self._bvh_tree
             new._bvh_tree = (boxes + np.concatenate([delta, delta]), right, first, count, corners + delta, order)
         new._bands = {k: None if b is None else (b[0], b[1] + delta, b[2], b[3]) for k, b in self._bands.items()}
-        new._memos, new._lock = {}, threading.Lock()
+        new._coefs = dict(self._coefs)
         return new
 
     def closed(self):
@@ -848,15 +792,16 @@ class Collider:
         return self._closed
 
     def band(self, reach):
-        """The narrow band around the surface for the first test of the collision pass, or None for a mesh
-        that is not closed: (grid (nx, ny, nz) float32 signed distances at lo + h (i, j, k), clamped to
-        +-nb; lo (3,); h; nb). h = reach / 2 (coarser if the lattice would pass BAND_POINTS points); the
-        lattice covers the bounds grown by nb + h, nb = reach + 3 h, so every point within reach + h of the
-        surface reads a trilinear distance from exact values, and one whose nearest lattice point is clamped
-        is farther than reach + 2 h. Built on first use per reach."""
+        """The narrow band around the surface, what the collision pass reads distances from: (grid (nx, ny, nz)
+        float32 signed distances at lo + h (i, j, k), clamped to +-nb; lo (3,); h; nb). Inside is what
+        ``inside`` says: a closed mesh's far lattice points take their side from a fill from the lattice's
+        boundary, an open mesh's from their inside rays. h = reach / 2 (coarser if the lattice would pass
+        BAND_POINTS points); the lattice covers the bounds grown by nb + h, nb = reach + 3 h, so every point
+        within reach + h of the surface reads a trilinear distance from exact values, and one whose nearest
+        lattice point is clamped is farther than reach + 2 h. Built on first use per reach."""
         reach = float(reach)
         if reach not in self._bands:
-            self._bands[reach] = self._build_band(reach) if self.closed() else None
+            self._bands[reach] = self._build_band(reach)
         return self._bands[reach]
 
     def _build_band(self, reach):
@@ -869,17 +814,43 @@ class Collider:
         dims = tuple(int(d) for d in np.floor((size + 2.0 * (nb + h)) / h) + 2)
         dist = np.full(dims, nb, dtype=np.float32)
         _band_kernel(self._corners, lo, h, nb, dist)
-        outside = np.zeros(dims, dtype=np.bool_)
-        _flood_outside(dist, np.float32(nb), outside)
-        near = np.flatnonzero(dist < nb)
-        ijk = np.stack(np.unravel_index(near, dims), axis=1)
         flat = dist.reshape(-1)
         rays = self.rays  # the band is the collider's own setup, not a query's cost
-        flat[near] = np.where(self.inside(lo + h * ijk), -flat[near], flat[near])
+        closed = self.closed()
+        ask = np.flatnonzero(flat < nb) if closed else np.arange(len(flat))
+        inside = self.inside(lo + h * np.stack(np.unravel_index(ask, dims), axis=1))
+        if closed:
+            outside = np.zeros(dims, dtype=np.bool_)
+            _flood_outside(dist, np.float32(nb), outside)
+            dist[(dist >= nb) & ~outside] = -nb
+        flat[ask[inside]] = -flat[ask[inside]]
         self.rays = rays
-        far = dist >= nb
-        dist[far & ~outside] = -nb
         return dist, lo, h, nb
+
+    def field(self, points, reach, limit):
+        """The smooth signed distance the collision pass works with, and its way out: points (n, 3), the band's
+        reach, limit -> (sd (n,), outward (n, 3) unit), sd inf and zeros where the distance is limit or more
+        (_field_at: the band's interpolating cubic B-spline, C2 in the point, its gradient the way out; the exact
+        depth farther inside than reach)."""
+        points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        n = len(points)
+        sd, outward = np.empty(n), np.empty((n, 3))
+        if n:
+            _field_kernel(points, *self.field_args(reach, limit), sd, outward)
+        return sd, outward
+
+    def field_args(self, reach, limit):
+        """What _field_at takes after the point: (grid, coef, lo, h, limit, deep, boxes, right, first, count,
+        corners)."""
+        reach = float(reach)
+        grid, lo, h, nb = self.band(reach)
+        if reach not in self._coefs:
+            coef = np.empty(grid.shape, dtype=np.float32)
+            for axis in range(3):
+                _prefilter_kernel(grid if axis == 0 else coef, axis, coef)
+            self._coefs[reach] = coef
+        boxes, right, first, count, corners, _ = self._bvh()
+        return grid, self._coefs[reach], lo, h, float(limit), -reach, boxes, right, first, count, corners
 
     def _bvh(self):
         """(boxes, right, first, count, corners in leaf order, order): the BVH over the triangles
@@ -887,13 +858,6 @@ class Collider:
         if self._bvh_tree is None:
             order, boxes, right, first, count = _bvh_build(self._corners, BVH_LEAF)
             self._bvh_tree = (boxes, right, first, count, np.ascontiguousarray(self._corners[order]), order)
-            # Vertex normals: the area-weighted outward normals of the faces around each vertex.
-            face = np.cross(self._corners[:, 1] - self._corners[:, 0], self._corners[:, 2] - self._corners[:, 0])
-            face *= -1.0 if self.flip else 1.0
-            idx = self.triangles.ravel()
-            vertex = normalize(np.stack([np.bincount(idx, weights=np.repeat(face[:, k], 3),
-                                                     minlength=len(self.vertices)) for k in range(3)], axis=1))
-            self._corner_normals = np.ascontiguousarray(vertex[self.triangles[order]])
         return self._bvh_tree
 
     def closest(self, points):
@@ -912,80 +876,37 @@ class Collider:
         return self.closest(points)[0]
 
     def signed_distance(self, points, limit=np.inf):
-        """Signed distance to the surface, with the closest point and the outward direction there.
+        """The exact signed distance to the surface, with the closest point and the way out.
 
         points (n, 3), limit float -> (sd (n,) float64, negative inside; closest (n, 3) float64;
-        outward (n, 3) float64 unit, never against the way out (away from the closest point outside,
-        toward it inside): the surface's smooth normal (its vertex normals interpolated) at the
-        closest point for points on or inside the surface, turning to the way out over the first
-        longest edge outside and where the two differ by 60 degrees or more).
-        Points outside that are no closer than limit to the surface get sd = inf and zeros,
-        unmeasured (the BVH query stops there). A point the inside ray takes for inside whose
+        outward (n, 3) float64 unit: away from the closest point outside, toward it inside, the
+        facet's normal on the surface). Points outside that are no closer than limit to the surface get
+        sd = inf and zeros, unmeasured (the BVH query stops there). A point the inside ray takes for inside whose
         closest point lies inside a facet, on that facet's outer side, is outside (a graze).
 
-        Each answer is a function of the point alone (bit for bit) and the limit: points outside
-        every part's box whose distance to the mesh's box is at least limit get sd = inf without a
-        ray or a query, and answers already given for the same point and limit come from a memo
-        (the collision pass asks again for the many samples a step leaves where they were).
+        Points outside every part's box whose distance to the mesh's box is at least limit get sd = inf
+        without a ray or a query.
         """
         points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         n = len(points)
-        sd, closest, outward = np.empty(n), np.zeros((n, 3)), np.zeros((n, 3))
-        if n == 0:
-            return sd, closest, outward
+        sd, closest, outward = np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3))
         limit = float(limit)
         boxes, right, first, count, corners, order = self._bvh()
-        bits = points.view(np.uint64)
-        todo = np.empty(n, dtype=np.bool_)
-        with self._lock:
-            memo = self._memos.pop(limit, None) or _Memo(1 << 12)
-            self._memos[limit] = memo  # the most recently used last
-            while len(self._memos) > MEMO_LIMITS:
-                del self._memos[next(iter(self._memos))]
-            band = next((b for b in self._bands.values() if b is not None), None)
-            grid, glo, h, far = band if band is not None else (_NO_BAND, self._lo, 1.0, -np.inf)
-            with _Threads(n, _PARALLEL_LOOKUP):
-                _memo_lookup(points, bits, limit, boxes[0], self.part_lo, self.part_hi, grid, glo, h, far,
-                             BAND_PAD * h, *memo.arrays(), sd, closest, outward, todo)
-            rows = np.flatnonzero(todo)
-            if len(rows) == 0:
-                return sd, closest, outward
-            sub = points[rows]
-            m = len(rows)
-            qsd, qclosest, qoutward = np.empty(m), np.empty((m, 3)), np.empty((m, 3))
-            with _Threads(m, _PARALLEL):
-                _signed_kernel(sub, self.inside(sub), limit, boxes, right, first, count, corners, order,
-                               self._normals, self._corner_normals, max(self._edge, 1e-12 * self._scale),
-                               1e-9 * self._scale, 1e-12 * self._scale, qsd, qclosest, qoutward)
-            with _Threads(m, _PARALLEL):
-                _scatter(rows, qsd, qclosest, qoutward, sd, closest, outward)
-            memo = self._room(limit, memo, m)
-            if memo is not None:
-                memo.count += _memo_store(bits, rows, qsd, qclosest, qoutward, *memo.arrays())
+        gap = np.maximum(np.maximum(boxes[0, :3] - points, points - boxes[0, 3:]), 0.0)
+        near = self._in_box(points, 0.0)
+        if limit > 0:
+            near |= (gap ** 2).sum(axis=1) < limit ** 2
+        rows = np.flatnonzero(near)
+        if len(rows) == 0:
+            return sd, closest, outward
+        sub = points[rows]
+        m = len(rows)
+        qsd, qclosest, qoutward = np.empty(m), np.empty((m, 3)), np.empty((m, 3))
+        with _Threads(m, _PARALLEL):
+            _signed_kernel(sub, self.inside(sub), limit, boxes, right, first, count, corners, order, self._normals,
+                           1e-9 * self._scale, 1e-12 * self._scale, qsd, qclosest, qoutward)
+        sd[rows], closest[rows], outward[rows] = qsd, qclosest, qoutward
         return sd, closest, outward
-
-    def _room(self, limit, memo, m):
-        """The memo for limit with room for m more answers (at most half full after them): grown to a
-        quarter full, within MEMO_SLOTS, else a new one for the m alone; None when m alone is too many."""
-        need = memo.count + m
-        if 2 * need <= len(memo.used):
-            return memo
-        if 2 * m > MEMO_SLOTS:
-            return None
-        size = len(memo.used)
-        while 4 * need > size and size < MEMO_SLOTS:  # a quarter full: a frame's calls rarely grow it twice
-            size *= 2
-        if 2 * need > size:  # full: start again (old answers are the least likely to be asked for again)
-            size = len(memo.used)
-            while 4 * m > size and size < MEMO_SLOTS:
-                size *= 2
-            grown = _Memo(size)
-        else:
-            grown = _Memo(size)
-            _memo_rehash(*memo.arrays(), *grown.arrays())
-            grown.count = memo.count
-        self._memos[limit] = grown
-        return grown
 
     def within(self, points, offset):
         """points (n, 3), offset float -> (n,) bool: distance to the surface < offset (either side)."""
@@ -1033,28 +954,33 @@ def near(points, counts, collider, offset):
 
 def candidates(points, counts, u, collider, offset, band, falloff):
     """The first test of the collision pass, per hair: points (N, 3), counts (H,), u (N,) normalized arc length,
-    offset, band > 0, falloff -> (hairs (h,) int64 whose samples (see _Hairs) may want a fix: within
-    offset + band of the surface past what their root allows (_root_capped), or a root that may collide;
+    offset, band > 0, falloff -> (hairs (h,) int64 whose samples (see _samples) may want a fix: within
+    offset + band of the surface past what their root allows (_aims), or a root that may collide;
     first, count (h,) int64 each one's window: the CVs first .. first + count - 1 (offsets within the hair) that
-    hold those samples and falloff beyond them, the only ones the fix can move).
+    hold those samples and falloff beyond them, the only ones the fix can move; inner (h, 2) int64 the first and
+    last CV (offsets within the window) of the CVs and segments that hold those samples: the only ones whose
+    samples the fix reads).
 
     One compiled pass over the CVs reading the collider's narrow band (Collider.band: trilinear distances,
-    trusted within BAND_PAD lattice steps); the windows go to the exact queries. A collider that is not closed
-    has no band: every hair whose box comes within offset + band of its bounds is a candidate, whole."""
+    trusted within BAND_PAD lattice steps); the windows go on to the fix."""
     points = np.ascontiguousarray(points)
     counts = np.asarray(counts, dtype=np.int64)
-    reach = offset + band
-    grid = collider.band(reach)
-    if grid is None:
-        hairs = np.flatnonzero(near(points, counts, collider, reach))
-        return hairs, np.zeros(len(hairs), dtype=np.int64), counts[hairs]
-    g, lo, h, nb = grid
+    g, lo, h, nb = collider.band(offset + band)
     first, last = np.empty(len(counts), dtype=np.int64), np.empty(len(counts), dtype=np.int64)
+    inner = np.empty((len(counts), 2), dtype=np.int64)
     if len(counts):
         _candidates_kernel(points, offsets(counts)[:-1], counts, np.ascontiguousarray(u), float(falloff), g, lo, h,
-                           nb, float(offset), float(band), KNEE * GUIDE_EASE * band, BAND_PAD * h, first, last)
+                           nb, float(offset), float(band), GUIDE_EASE * band, BAND_PAD * h, first, last, inner)
     hairs = np.flatnonzero(first >= 0)
-    return hairs, first[hairs], last[hairs] - first[hairs] + 1
+    return hairs, first[hairs], last[hairs] - first[hairs] + 1, inner[hairs] - first[hairs, None]
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _estimate_kernel(points, grid, lo, h, far, out):
+    """_estimate at points (n, 3) -> out (n,): the band's trilinear distance (a lower bound where it is clamped)."""
+    quick = far - 0.5 * np.sqrt(3.0) * h
+    for i in prange(points.shape[0]):
+        out[i] = _estimate(grid, lo, h, points[i, 0], points[i, 1], points[i, 2], far, far, quick)
 
 
 def _ranges(starts, counts):
@@ -1062,6 +988,28 @@ def _ranges(starts, counts):
     counts = np.asarray(counts, dtype=np.int64)
     first = np.cumsum(counts) - counts
     return np.repeat(np.asarray(starts, dtype=np.int64) - first, counts) + np.arange(counts.sum())
+
+
+def _colliding_cvs(collider, x, is_root, offset, e, mid, limit, slack):
+    """x (n, 3) CVs of whole hairs or windows (is_root (n,): a window's first CV), e (n,) their clearances and
+    mid (n - 1,) those of the segments' midpoints (each within slack; at least limit where more)
+    -> (n,) bool, exactly as colliding: the CV is inside, within
+    offset, or the segment arriving at it crosses the surface. Only the CVs and segments the field puts within
+    slack of that are asked (a segment's half from a point at clearance e0 to one at e1, length l, comes no
+    closer than (e0 + e1 - l) / 2)."""
+    bad = np.zeros(len(x), dtype=bool)
+    e = np.minimum(e, limit)
+    close = np.flatnonzero(e < offset + slack)
+    if len(close):
+        bad[close] = _point_bad(x[close], collider, offset)
+    if len(x) > 1:
+        half = 0.5 * np.sqrt(((x[1:] - x[:-1]) ** 2).sum(axis=1))
+        mid = np.minimum(mid, limit)
+        near = np.minimum(e[1:], e[:-1]) + mid - half < 2.0 * slack
+        seg = np.flatnonzero(near & ~is_root[1:])
+        if len(seg):
+            bad[seg + 1] |= collider.crossing(x[seg], x[seg + 1])
+    return bad
 
 
 def _point_bad(points, collider, offset):
@@ -1120,96 +1068,36 @@ def clearance_target(sd, offset, band):
     sd = np.asarray(sd, dtype=np.float64)
     if not band > 0:
         return np.maximum(sd, offset)
-    t = (sd - offset) / band
-    tc = np.clip(t, EASE_FLOOR, 1.0)
-    return np.where(t >= 1.0, sd, offset + band * (tc + (1.0 - tc) ** 2 / (2.0 * (1.0 - EASE_FLOOR))))
+    return np.array([_target(v, offset, band) if np.isfinite(v) else v for v in sd.ravel()]).reshape(sd.shape)
 
 
-def _root_capped(target, root_sd, arc, knee):
-    """target (m,) clearances wanted at samples arc (m,) along their hairs from roots at clearance root_sd (m,;
-    inf: unmeasured) -> (m,) target no higher than root_sd + ROOT_RISE * arc, rounded off over knee (C1): a hair
-    leaving a scalp inside the band is not pushed off it, nor made to rise from it more steeply than ROOT_RISE."""
-    cap = root_sd + ROOT_RISE * arc
-    return np.where(np.isfinite(cap), _softmin(target, np.where(np.isfinite(cap), cap, 0.0), knee), target)
-
-
-def _smoothstep(x):
-    x = np.clip(x, 0.0, 1.0)
-    return x * x * (3.0 - 2.0 * x)
-
-
-def _softmin(a, b, k):
-    """a, b (n,), k >= 0 -> (n,) min(a, b) rounded off over k (C1; never above the min)."""
-    if not k > 0:
-        return np.minimum(a, b)
-    h = np.maximum(k - np.abs(a - b), 0.0) / k
-    return np.minimum(a, b) - h * h * k / 4.0
-
-
-def _ramp(x, k):
-    """x (n,), k > 0 -> (n,) max(x, 0) rounded off over [0, 2k] (C1): 0 up to 0, x^2 / 4k, then x - k."""
-    return np.where(x <= 0.0, 0.0, np.where(x < 2.0 * k, x * x / (4.0 * k), x - k))
-
-
-def _capped(sd, limit, k):
-    """sd (n,) signed distances measured up to limit (inf beyond) -> (n,) min(sd, limit - k) rounded
-    off over +-k (C1): the same value for every point at or beyond limit."""
-    return _softmin(sd, limit - k, k)
-
-
-def _saturate(x):
-    """x (n,) >= 0 -> (n,) min(x, 1) rounded off over +-SATURATE (C1, 0 at 0, 1 from 1 + SATURATE on)."""
-    return _softmin(x, 1.0, SATURATE)
-
-
-def _approach(collider, a, g, s, sd_a, sg, limit, knee, eased, steps=APPROACH_STEPS):
-    """How far to blend each point toward its carry to reach clearance s.
-
-    a, g (m, 3) the points and their carries, s (m,) targets, sd_a, sg (m,) their clearances
-    (capped by _capped(., limit, knee)), eased: s - sd_a is already C1 where it reaches 0 (else
-    every step's shortfall is rounded off over the knee) -> (m,) float64 blend c in [0, 1] of
-    a + c (g - a). Forward steps from c = 0, each taking the straight-line estimate from where the
-    last one left (the first is the straight-line estimate from a), never stepping back: the blend
-    grows from zero with the fix and is continuous in every input, where a root solve would jump
-    across a dip in the way.
-    """
-    c = np.zeros(len(s))
-    now = np.asarray(sd_a, dtype=np.float64)
-    d = g - a
-    for step in range(steps):
-        if step:
-            now = _capped(collider.signed_distance(a + c[:, None] * d, limit)[0], limit, knee)
-        need = np.maximum(s - now, 0.0) if eased and not step else _ramp(s - now, knee)
-        c += (1.0 - c) * _saturate(need / np.maximum(sg - now, 1e-300))
-    return np.minimum(c, 1.0)
+@njit(cache=True, nogil=True)
+def _spread_at(sources, u, travel, s, k, j, falloff, p):
+    """_spread's value at CV j of the hair sources[s:s + k] (travel empty: no limit)."""
+    total = sources[s + j] ** p
+    if falloff > 0.0:
+        for step in (-1, 1):  # rootward, then tipward sources
+            i = j + step
+            while 0 <= i < k:
+                x = abs(u[s + i] - u[s + j]) / falloff
+                if x >= 1.0:
+                    break  # u grows along a hair: the rest is farther
+                t = sources[s + i]
+                if t > 0.0:
+                    r = 1.0  # no farther than the source itself moves: min(1, ratio), rounded off
+                    if len(travel):
+                        r = _soft(travel[s + i] / travel[s + j] if travel[s + j] > 0.0 else 2.0, 1.0, SATURATE)
+                    total += (t * r * (1.0 - x * x * (3.0 - 2.0 * x))) ** p
+                i += step
+    return total ** (1.0 / p)
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def _spread_kernel(sources, u, travel, starts, counts, falloff, p, out):
     """Smooth spread along hairs; see _spread. sources, u, travel (n,) float64, starts/counts (h,) -> out (n,)."""
     for h in prange(len(counts)):
-        s, k = starts[h], counts[h]
-        for j in range(k):
-            total = sources[s + j] ** p
-            if falloff > 0.0:
-                for step in (-1, 1):  # rootward, then tipward sources
-                    i = j + step
-                    while 0 <= i < k:
-                        x = abs(u[s + i] - u[s + j]) / falloff
-                        if x >= 1.0:
-                            break  # u grows along a hair: the rest is farther
-                        t = sources[s + i]
-                        if t > 0.0:
-                            # No farther than the source itself moves: min(1, ratio), rounded off over
-                            # +-SATURATE (C1) as _saturate does.
-                            r = 1.0
-                            if len(travel):
-                                r = travel[s + i] / travel[s + j] if travel[s + j] > 0.0 else 2.0
-                                g = max(SATURATE - abs(r - 1.0), 0.0) / SATURATE
-                                r = min(r, 1.0) - g * g * SATURATE / 4.0
-                            total += (t * r * (1.0 - x * x * (3.0 - 2.0 * x))) ** p
-                        i += step
-            out[s + j] = total ** (1.0 / p)
+        for j in range(counts[h]):
+            out[starts[h] + j] = _spread_at(sources, u, travel, starts[h], counts[h], j, falloff, p)
 
 
 def _spread(sources, u, starts, counts, falloff, travel=None):
@@ -1234,82 +1122,296 @@ def _spread(sources, u, starts, counts, falloff, travel=None):
     return out
 
 
+@njit(cache=True, nogil=True)
+def _samples(x, s, k, j0, j1, long, cv, t, fade):
+    """One hair's samples on its CVs x[s:s + k]: every CV, the midpoint of every segment, and on a segment of
+    length L more points between, so that none lies farther from the next than about `long` / 2: level 2, 3, ...
+    adds the points at odd multiples of 1 / 2^level, fading in (smoothstep) as L grows from 2^(level-2) to
+    2^(level-1) times `long` (so that none appears with a fix), up to SUBDIVISIONS levels -> their count m;
+    cv[:m] the CV each lies after (offset in the hair), t[:m] how far toward the next, fade[:m] how much its fix
+    counts. Only those of CVs j0 .. j1 and the segments between them."""
+    m = 0
+    for j in range(j0, j1 + 1):
+        cv[m], t[m], fade[m] = j, 0.0, 1.0
+        m += 1
+    for j in range(j0, j1):
+        cv[m], t[m], fade[m] = j, 0.5, 1.0
+        m += 1
+    for j in range(j0, j1):
+        length = np.sqrt((x[s + j + 1, 0] - x[s + j, 0]) ** 2 + (x[s + j + 1, 1] - x[s + j, 1]) ** 2
+                         + (x[s + j + 1, 2] - x[s + j, 2]) ** 2)
+        for level in range(2, SUBDIVISIONS + 1):
+            f = length / (long * 2.0 ** (level - 2)) - 1.0
+            if f <= 0.0:
+                break
+            f = min(f, 1.0)
+            k2 = 2 ** (level - 1)
+            for i in range(k2):
+                cv[m], t[m], fade[m] = j, (2.0 * i + 1.0) / (2.0 * k2), f * f * (3.0 - 2.0 * f)
+                m += 1
+    return m
+
+
 @njit(cache=True, nogil=True, parallel=True)
-def _lerp_kernel(x, ends, t, rows, out):
-    """x (n, 3), ends (2, m), t (m,), rows (r,) -> out (r, 3): (1 - t) x[ends[0]] + t x[ends[1]] at rows."""
-    for j in prange(len(rows)):
-        k = rows[j]
-        a, b, w = ends[0, k], ends[1, k], t[k]
-        for c in range(3):
-            out[j, c] = (1.0 - w) * x[a, c] + w * x[b, c]
+def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, settled, grid, coef, lo, h,
+                 limit, deep, boxes, right, first, count, corners, pushed, iterations):
+    """The surface push on windows xs[starts[i]:starts[i] + counts[i]] (float64, moved in place; a window's
+    first CV stays), at_root (h,) windows that start at their hair's root -> pushed (r, 3) each CV's move,
+    iterations (h,) the rounds each window took.
+
+    Every sample (_samples, re-made in the first three rounds: a push can stretch a segment past its samples)
+    aims at the eased target (_target, capped by its root as _aims does) of the field's distance where it
+    was when the push started, faded as its fix counts. Each round moves each CV along the field's way out by
+    its samples' shortfalls (its own, the segments either side), averaged with weights shortfall^4 (near their
+    max); the first round's shortfall is the fix itself, later rounds' are rounded off over `late` where the aim
+    is met and count as none below `settled`; a window stops when nothing is left."""
+    for hh in prange(len(counts)):
+        s, k = starts[hh], counts[hh]
+        cap = k + (k - 1) * (2 ** SUBDIVISIONS - 1)
+        cv, t, fade = np.empty(cap, dtype=np.int64), np.empty(cap), np.empty(cap)
+        aim, sd, out = np.empty(cap), np.empty(cap), np.empty((cap, 3))
+        start = xs[s:s + k].copy()
+        along = np.zeros(k)
+        for j in range(1, k):
+            along[j] = along[j - 1] + np.sqrt((start[j, 0] - start[j - 1, 0]) ** 2
+                                              + (start[j, 1] - start[j - 1, 1]) ** 2
+                                              + (start[j, 2] - start[j - 1, 2]) ** 2)
+        root = np.inf
+        if at_root[hh]:
+            root = _field_at(start[0, 0], start[0, 1], start[0, 2], grid, coef, lo, h, limit, deep, boxes, right, first,
+                             count, corners)[0]
+        num, den = np.zeros((k, 3)), np.zeros(k)
+        per = 2 ** SUBDIVISIONS  # samples a segment can have, its CV's included
+        known = np.zeros(per * k, dtype=np.bool_)  # the field at start, per sample: at per (j + t) (t dyadic)
+        at_start = np.empty((per * k, 4))
+        m = 0
+        done = 0
+        for it in range(rounds):
+            if it < 3:
+                m = _samples(xs, s, k, 0, k - 1, band, cv, t, fade)
+                for q in range(m):
+                    j, tt = cv[q], t[q]
+                    j1 = j + 1 if tt > 0.0 else j
+                    slot = per * j + int(per * tt)
+                    if not known[slot]:
+                        known[slot] = True
+                        at_start[slot, 0], at_start[slot, 1], at_start[slot, 2], at_start[slot, 3] = _field_at(
+                            (1.0 - tt) * start[j, 0] + tt * start[j1, 0], (1.0 - tt) * start[j, 1] + tt * start[j1, 1],
+                            (1.0 - tt) * start[j, 2] + tt * start[j1, 2], grid, coef, lo, h, limit, deep, boxes, right,
+                            first, count, corners)
+                    v, ox, oy, oz = at_start[slot, 0], at_start[slot, 1], at_start[slot, 2], at_start[slot, 3]
+                    if v == np.inf or (j == 0 and tt == 0.0):
+                        aim[q] = -np.inf  # aims at nothing
+                        continue
+                    goal = _target(v, offset, band)
+                    if root != np.inf:
+                        c = root + ROOT_RISE * ((1.0 - tt) * along[j] + tt * along[j1])
+                        g = max(knee - abs(goal - c), 0.0) / knee
+                        goal = min(goal, c) - g * g * knee / 4.0
+                    aim[q] = v + (goal - v) * fade[q]
+                    sd[q], out[q, 0], out[q, 1], out[q, 2] = v, ox, oy, oz
+            num[:] = 0.0
+            den[:] = 0.0
+            moved = False
+            for q in range(m):
+                if aim[q] == -np.inf:
+                    continue
+                j, tt = cv[q], t[q]
+                j1 = j + 1 if tt > 0.0 else j
+                v, ox, oy, oz = sd[q], out[q, 0], out[q, 1], out[q, 2]
+                if it:
+                    v, ox, oy, oz = _field_at((1.0 - tt) * xs[s + j, 0] + tt * xs[s + j1, 0],
+                                              (1.0 - tt) * xs[s + j, 1] + tt * xs[s + j1, 1],
+                                              (1.0 - tt) * xs[s + j, 2] + tt * xs[s + j1, 2],
+                                              grid, coef, lo, h, limit, deep, boxes, right, first, count, corners)
+                short = aim[q] - v
+                if not short > 0.0:
+                    continue
+                if it:
+                    short = short * short / (4.0 * late) if short < 2.0 * late else short - late
+                    if short < settled:
+                        continue
+                moved = True
+                w = short ** 4
+                for jj in range(j, j1 + 1):
+                    num[jj, 0] += w * short * ox
+                    num[jj, 1] += w * short * oy
+                    num[jj, 2] += w * short * oz
+                    den[jj] += w
+            if not moved:
+                break
+            done += 1
+            for j in range(1, k):
+                if den[j] > 0.0:
+                    for c in range(3):
+                        step = num[j, c] / den[j]
+                        xs[s + j, c] += step
+                        pushed[s + j, c] += step
+        iterations[hh] = done
 
 
-class _Hairs:
-    """The near hairs' CVs and their samples: every CV, the midpoint of every segment, and on long
-    segments more points between, so that samples lie no farther apart than about `long` / 2.
+@njit(cache=True, nogil=True)
+def _aims(x, s, k, j0, j1, at_root, offset, band, knee, grid, coef, lo, h, limit, deep, boxes, right, first, count,
+          corners, cv, t, fade, along, sd, aim):
+    """One window's samples (_samples, on CVs j0 .. j1 of its CVs x[s:s + k]) and what each aims at -> their count
+    m; sd[:m] the field's distance at each, aim[:m] its eased target (_target, capped at the root's clearance plus
+    ROOT_RISE times the arc length when the window starts at the root, faded as the sample's fix counts), -inf where
+    the sample wants no fix (beyond limit, the window's first CV, or the target not above sd)."""
+    m = _samples(x, s, k, j0, j1, band, cv, t, fade)
+    along[0] = 0.0
+    for j in range(1, k):
+        along[j] = along[j - 1] + np.sqrt((x[s + j, 0] - x[s + j - 1, 0]) ** 2 + (x[s + j, 1] - x[s + j - 1, 1]) ** 2
+                                          + (x[s + j, 2] - x[s + j - 1, 2]) ** 2)
+    for q in range(m):
+        j, tt = cv[q], t[q]
+        j1 = j + 1 if tt > 0.0 else j
+        sd[q] = _field_at((1.0 - tt) * x[s + j, 0] + tt * x[s + j1, 0], (1.0 - tt) * x[s + j, 1] + tt * x[s + j1, 1],
+                          (1.0 - tt) * x[s + j, 2] + tt * x[s + j1, 2], grid, coef, lo, h, limit, deep, boxes, right,
+                          first, count, corners)[0]
+    root = np.inf
+    if at_root:
+        root = _field_at(x[s, 0], x[s, 1], x[s, 2], grid, coef, lo, h, limit, deep, boxes, right, first, count,
+                         corners)[0]
+    for q in range(m):
+        aim[q] = -np.inf
+        v = sd[q]
+        if (cv[q] == 0 and t[q] == 0.0) or v == np.inf:
+            continue
+        goal = _target(v, offset, band)
+        if root != np.inf:
+            j, tt = cv[q], t[q]
+            goal = _soft(goal, root + ROOT_RISE * ((1.0 - tt) * along[j] + tt * along[min(j + 1, k - 1)]), knee)
+        d = (goal - v) * fade[q]
+        if d > 0.0:
+            aim[q] = v + d
+    return m
 
-    counts (h,), x (n, 3) the CVs -> first (h,), is_root (n,), and per sample (m,): `ends` (2, m)
-    the CVs it lies between (the same CV twice for a CV sample), `t` (m,) how far from the first,
-    `weight` (m,) in [0, 1] how much its fix counts, `hair` (m,), `root` (m,) a root CV.
-    Level k = 2, 3, ... adds the points at odd multiples of 1 / 2^k, fading in as the segment grows
-    from 2^(k-2) to 2^(k-1) times `long` (so that none appears with a fix), up to SUBDIVISIONS levels.
-    """
 
-    def __init__(self, counts, x, long):
-        self.counts = counts
-        self.n = n = int(counts.sum())
-        self.first = np.cumsum(counts) - counts
-        self.hair_of = np.repeat(np.arange(len(counts)), counts)
-        self.is_root = np.zeros(n, dtype=bool)
-        self.is_root[self.first] = True
-        last = np.zeros(n, dtype=bool)
-        last[self.first + counts - 1] = True
-        mids = np.flatnonzero(~last)
-        length = np.sqrt(((x[mids + 1] - x[mids]) ** 2).sum(axis=1))
-        cvs = np.arange(n)
-        first, t, weight = [cvs, mids], [np.zeros(n), np.full(len(mids), 0.5)], [np.ones(n + len(mids))]
-        for level in range(2, SUBDIVISIONS + 1) if long > 0 else ():
-            fade = _smoothstep(length / (long * 2.0 ** (level - 2)) - 1.0)
-            on = fade > 0
-            if not on.any():
-                break  # longer segments have faded in every level before this one
-            k = 2 ** (level - 1)  # the new points: (2i + 1) / 2^level, i < k
-            first.append(np.repeat(mids[on], k))
-            t.append(np.tile((2.0 * np.arange(k) + 1.0) / 2.0 ** level, int(on.sum())))
-            weight.append(np.repeat(fade[on], k))
-        first = np.concatenate(first)
-        self.ends = np.stack([first, np.where(np.arange(len(first)) < n, first, first + 1)])
-        self.t = np.concatenate(t)
-        self.weight = np.concatenate(weight)
-        self.hair = self.hair_of[self.ends[0]]
-        self.root = np.concatenate([self.is_root, np.zeros(len(self.t) - n, dtype=bool)])
+@njit(cache=True, nogil=True, parallel=True)
+def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, rank, offset, band, falloff, knee, ease,
+                  tiny, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, eased, moved, short):
+    """One guide's blend on the windows a[starts[i]:starts[i] + counts[i]] (the CVs as interpolated) of the hairs
+    with go[i]: x (n, 3) where the guides before left them and w (n,) their blend so far (both updated in place),
+    carry (n, 3) this guide's carry of each CV, rest (h,) the part of each hair's fix the guides before left
+    (updated) -> eased (h,) the samples that want a fix (rank 0), moved (h,) CVs blended, short (h,) whether some
+    sample is still short of its aim (the next guide's go).
 
-    def arc(self, x):
-        """x (n, 3) the CVs -> (m,) each sample's arc length from its hair's root along x."""
-        seg = np.zeros(self.n)
-        seg[1:] = np.sqrt(((x[1:] - x[:-1]) ** 2).sum(axis=1))
-        seg[self.is_root] = 0.0
-        along = np.cumsum(seg)
-        along -= np.repeat(along[self.first], self.counts)
-        return (1.0 - self.t) * along[self.ends[0]] + self.t * along[self.ends[1]]
-
-    def points(self, x, rows=None):
-        """x (n, 3) values at the CVs -> (m, 3) at the samples (those of `rows` only when given)."""
-        rows = np.arange(len(self.t)) if rows is None else np.asarray(rows, dtype=np.int64)
-        out = np.empty((len(rows), 3))
-        _lerp_kernel(np.ascontiguousarray(x, dtype=np.float64), self.ends, self.t, rows, out)
-        return out
-
-    def to_cvs(self, values, rows, power, reach=None):
-        """values (r,) >= 0 at samples `rows` -> (n,) per CV the p-norm over its samples (a CV's own,
-        those on the segments either side) of values ** power summed, then the 1/power root.
-        reach (2, r): per sample the factor its value counts with at its first and second CV
-        (default 1)."""
-        e = self.ends[:, rows]
-        v0, v1 = (values, values) if reach is None else (values * reach[0], values * reach[1])
-        total = (np.bincount(e[0], weights=v0 ** power, minlength=self.n)
-                 + np.bincount(e[1], weights=np.where(e[0] != e[1], v1 ** power, 0.0), minlength=self.n))
-        return total ** (1.0 / power)
+    Per sample short of its aim (the field's distance now, capped at limit and rounded off over knee): the carry's
+    clearance sg. The hair's share: rest times a product over those samples of 1 - relevance (1 - helps), where
+    relevance grows with the shortfall over ease and helps with the carry's clearance above offset (clear from
+    15/16 band inside to the target's floor outside). Per sample a blend c toward the carry: two forward
+    straight-line steps toward the aim, each the shortfall over the way's clearance gain, saturated (rank 0's first
+    step not rounded off: its aim is already eased), times the way's efficiency (clearance gained per EFFICIENCY
+    of travel). Per CV its samples' blends (a p-norm; a segment's counts at each end no farther than the sample
+    itself moves), spread along the hair over falloff (_spread_at), saturated, times the share."""
+    p = float(SMOOTH_MAX_P)
+    for hh in prange(len(counts)):
+        moved[hh] = 0
+        short[hh] = False
+        if not go[hh]:
+            continue
+        s, k = starts[hh], counts[hh]
+        cap = k + (k - 1) * (2 ** SUBDIVISIONS - 1)
+        cv, t, fade = np.empty(cap, dtype=np.int64), np.empty(cap), np.empty(cap)
+        along, sd, aim, now, sg = np.empty(k), np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap)
+        act = np.zeros(cap, dtype=np.bool_)  # short of its aim as this guide starts
+        m = _aims(a, s, k, inner[hh, 0], inner[hh, 1], at_root[hh], offset, band, knee, grid, coef, lo, h, limit, deep,
+                  boxes, right, first, count, corners, cv, t, fade, along, sd, aim)
+        if rank == 0:
+            wanted = 0
+            for q in range(m):
+                wanted += aim[q] > -np.inf
+            eased[hh] = wanted
+        log_q, any_short = 0.0, False
+        for q in range(m):
+            if aim[q] == -np.inf:
+                continue
+            j, tt = cv[q], t[q]
+            j1 = j + 1 if tt > 0.0 else j
+            now[q] = sd[q]
+            if rank:
+                now[q] = _soft(_field_at((1.0 - tt) * x[s + j, 0] + tt * x[s + j1, 0],
+                                         (1.0 - tt) * x[s + j, 1] + tt * x[s + j1, 1],
+                                         (1.0 - tt) * x[s + j, 2] + tt * x[s + j1, 2], grid, coef, lo, h, limit, deep,
+                                         boxes, right, first, count, corners)[0], limit - knee, knee)
+            if not now[q] < aim[q]:
+                continue
+            act[q] = any_short = True
+            sg[q] = _soft(_field_at((1.0 - tt) * carry[s + j, 0] + tt * carry[s + j1, 0],
+                                    (1.0 - tt) * carry[s + j, 1] + tt * carry[s + j1, 1],
+                                    (1.0 - tt) * carry[s + j, 2] + tt * carry[s + j1, 2], grid, coef, lo, h, limit,
+                                    deep, boxes, right, first, count, corners)[0], limit - knee, knee)
+            relevance = _smooth((aim[q] - now[q]) / ease)
+            helps = _smooth((sg[q] - offset) / max(band, ease) + (1.0 - EASE_FLOOR) / 2.0)
+            log_q += np.log(max(1.0 - relevance * (1.0 - helps), 1e-300))
+        if not any_short:
+            continue
+        share = np.exp(log_q)
+        omega = rest[hh] * share
+        rest[hh] *= 1.0 - share
+        if omega > 0.0:
+            way = np.empty(k)
+            for j in range(k):
+                way[j] = np.sqrt((carry[s + j, 0] - x[s + j, 0]) ** 2 + (carry[s + j, 1] - x[s + j, 1]) ** 2
+                                 + (carry[s + j, 2] - x[s + j, 2]) ** 2)
+            source = np.zeros(k)
+            for q in range(m):
+                if not act[q]:
+                    continue
+                j, tt = cv[q], t[q]
+                j1 = j + 1 if tt > 0.0 else j
+                ax = (1.0 - tt) * x[s + j, 0] + tt * x[s + j1, 0]
+                ay = (1.0 - tt) * x[s + j, 1] + tt * x[s + j1, 1]
+                az = (1.0 - tt) * x[s + j, 2] + tt * x[s + j1, 2]
+                dx = (1.0 - tt) * carry[s + j, 0] + tt * carry[s + j1, 0] - ax
+                dy = (1.0 - tt) * carry[s + j, 1] + tt * carry[s + j1, 1] - ay
+                dz = (1.0 - tt) * carry[s + j, 2] + tt * carry[s + j1, 2] - az
+                travel = np.sqrt(dx * dx + dy * dy + dz * dz)
+                gain = _smooth((sg[q] - now[q]) / max(EFFICIENCY * travel, tiny))
+                if not gain > 0.0:
+                    continue
+                c, v = 0.0, now[q]
+                for step in range(APPROACH_STEPS):
+                    if step:
+                        v = _soft(_field_at(ax + c * dx, ay + c * dy, az + c * dz, grid, coef, lo, h, limit, deep,
+                                            boxes, right, first, count, corners)[0], limit - knee, knee)
+                    need = aim[q] - v
+                    if rank or step:  # rounded off where it reaches 0
+                        need = 0.0 if need <= 0.0 else need * need / (4.0 * knee) if need < 2.0 * knee else need - knee
+                    need = max(need, 0.0)
+                    c += (1.0 - c) * _soft(need / max(sg[q] - v, 1e-300), 1.0, SATURATE)
+                c = gain * min(c, 1.0)
+                if j1 == j:
+                    source[j] += c ** p
+                else:
+                    source[j] += (c * _soft(travel / max(way[j], 1e-300), 1.0, SATURATE)) ** p
+                    source[j1] += (c * _soft(travel / max(way[j1], 1e-300), 1.0, SATURATE)) ** p
+            for j in range(k):
+                source[j] = source[j] ** (1.0 / p)
+            blend = np.empty(k)
+            blend[0] = 0.0  # a window's first CV stays (a root, or falloff from every fix)
+            for j in range(1, k):
+                blend[j] = omega * _soft(_spread_at(source, u[s:s + k], way, 0, k, j, falloff, p), 1.0, SATURATE)
+            for j in range(1, k):
+                b = blend[j]
+                if b > 0.0:
+                    moved[hh] += 1
+                    for c3 in range(3):
+                        x[s + j, c3] += b * (carry[s + j, c3] - x[s + j, c3])
+                    w[s + j] += b * (1.0 - w[s + j])
+        if rest[hh] > 1e-9:  # is some sample still short, for the next guide?
+            for q in range(m):
+                if aim[q] == -np.inf:
+                    continue
+                j, tt = cv[q], t[q]
+                j1 = j + 1 if tt > 0.0 else j
+                v = _soft(_field_at((1.0 - tt) * x[s + j, 0] + tt * x[s + j1, 0],
+                                    (1.0 - tt) * x[s + j, 1] + tt * x[s + j1, 1],
+                                    (1.0 - tt) * x[s + j, 2] + tt * x[s + j1, 2], grid, coef, lo, h, limit, deep,
+                                    boxes, right, first, count, corners)[0], limit - knee, knee)
+                if v < aim[q]:
+                    short[hh] = True
+                    break
 
 
 def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.25, max_iterations=8):
@@ -1352,168 +1454,77 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     reach = offset + band
     ease = GUIDE_EASE * band
     limit = reach + ease  # every distance query measures this far
-    knee = KNEE * ease
+    knee = ease  # where a quantity is capped or clipped at zero, it is rounded off over this
     late = (1.0 + EASE_FLOOR) / 8.0 * band  # a quarter of the eased target's floor above offset
-    hairs, win0, hc = candidates(points, counts, u, collider, offset, band, falloff)
+    hairs, win0, hc, inner = candidates(points, counts, u, collider, offset, band, falloff)
     stats["hairs_near"] = int(len(hairs))
     if len(hairs) == 0:
         return stats
     cv = _ranges(offsets(counts)[:-1][hairs] + win0, hc)  # the candidates' windows' CVs, hair by hair
     a = points[cv].astype(np.float64)
     uc = np.asarray(u)[cv].astype(np.float64)
-    hs = _Hairs(hc, a, band)  # a window's first CV stays where it is (a root, or falloff from every fix)
-    n, H = hs.n, len(hairs)
-    at_root = np.repeat(win0 == 0, hc)  # CVs of windows that start at the hair's root
+    n, H = len(cv), len(hairs)
+    starts = np.cumsum(hc) - hc
+    is_root = np.zeros(n, dtype=bool)
+    is_root[starts] = True  # a window's first CV stays where it is (a root, or falloff from every fix)
+    from_root = win0 == 0  # windows that start at the hair's root
+    field = collider.field_args(reach, limit)
+    slack = BAND_PAD * field[3]  # how far the band's distances are trusted
 
-    sd, _, _ = collider.signed_distance(hs.points(a), limit)
-    cross = _arriving_crossings(a, hs.is_root, collider)
-    hard = (sd[:n] < offset) | cross
-    stats["before"] += int(hard.sum())
-    stats["hairs_colliding"] = int(len(np.unique(hs.hair_of[hard])))
-    measured = np.isfinite(sd)
-    root_sd = np.where((win0 == 0)[hs.hair], sd[hs.first[hs.hair]], np.inf)  # caps the target (_root_capped)
-    arc = hs.arc(a)
-    target = np.where(measured, _root_capped(clearance_target(np.where(measured, sd, 0.0), offset, band), root_sd,
-                                             arc, knee), np.inf)
-    deficit = np.where(measured, target - np.where(measured, sd, 0.0), 0.0) * hs.weight
-    target = np.where(measured, sd + deficit, target)
-    wanted = np.flatnonzero((deficit > 0) & ~hs.root)
-    stats["eased"] = int(len(wanted))
+    def estimate(p):  # the band's trilinear distances: what the exact counts are asked for
+        out = np.empty(len(p))
+        with _Threads(len(p), _PARALLEL):
+            _estimate_kernel(np.ascontiguousarray(p), field[0], field[2], field[3], float(collider.band(reach)[3]), out)
+        return out
 
-    # The guides, dominant first: each takes the part of a hair's fix the ones before left, as
-    # much as its carry clears the hair's targets (a smooth product over the samples to fix).
-    carried = {}
+    hard = _colliding_cvs(collider, a, is_root, offset, estimate(a), estimate(0.5 * (a[1:] + a[:-1])), limit, slack)
+    stats["before"] = int(hard.sum())
+    stats["hairs_colliding"] = int(np.count_nonzero(np.add.reduceat(hard, starts))) if n else 0
 
-    def carries(rank, rows):
-        g = carried.setdefault(rank, np.full((n, 3), np.nan))
-        missing = rows[np.isnan(g[rows, 0])]
-        if len(missing):
-            g[missing] = carry(rank, cv[missing])
-        return g[rows]
-
-    # The guides, dominant first, each from where the ones before left the hair: a guide takes the
-    # hair's part its predecessors left (`rest`) times how clear its carry is over the samples to
-    # fix (a smooth product), and moves each sample toward its carry until the sample reaches its
-    # target or the carry's own clearance, whichever is less.
-    x = a.copy()
-    w = np.zeros(n)
+    # The guides, dominant first, each from where the ones before left the hair (_guide_kernel).
+    x, w = a.copy(), np.zeros(n)
     rest = np.ones(H)
-    now = sd  # the samples' clearance where the hair is now
+    go = np.ones(H, dtype=bool)
+    eased, moved, short = np.zeros(H, dtype=np.int64), np.zeros(H, dtype=np.int64), np.zeros(H, dtype=bool)
     for rank in range(3):
-        rows = wanted[(rest[hs.hair[wanted]] > 1e-9) & (now[wanted] < target[wanted])]
+        rows = _ranges(starts[go], hc[go])
         if len(rows) == 0:
             break
-        e0, e1 = hs.ends[:, rows]
-        t = hs.t[rows, None]
-        g = (1.0 - t) * carries(rank, e0) + t * carries(rank, e1)
-        sg = _capped(collider.signed_distance(g, limit)[0], limit, knee)  # unmeasured: at least limit clear
-        short = target[rows] - now[rows]
-        relevance = _smoothstep(short / ease)
-        start = hs.points(x, rows)
-        # The carry is clear: from 15/16 band inside to the target's floor (offset + band / 16) outside. A
-        # narrower window makes the hair's choice of guide swing with small changes in the carry; one
-        # centred on offset took the share from carries that were still clear enough (shoulders: 12
-        # pop points on 6 CVs, 4 on 2 with this one).
-        helps = _smoothstep((sg - offset) / max(band, ease) + (1.0 - EASE_FLOOR) / 2.0)
-        q = np.exp(np.bincount(hs.hair[rows], weights=np.log(np.maximum(1.0 - relevance * (1.0 - helps), 1e-300)),
-                               minlength=H))
-        omega = rest * q
-        rest = rest * (1.0 - q)
-        # Per sample the share its way to the carry is worth: clearance gained per unit of travel (a
-        # carry on the far side of the collider moves the sample far, across it, for little).
-        travel = np.sqrt(((g - start) ** 2).sum(axis=1))
-        gain = _smoothstep((sg - now[rows]) / np.maximum(EFFICIENCY * travel, 1e-12 * collider._scale))
-        c = np.zeros(len(rows))
-        go = np.flatnonzero((gain > 0) & (omega[hs.hair[rows]] > 0))
-        if len(go):
-            k = rows[go]
-            c[go] = gain[go] * _approach(collider, start[go], g[go], target[k], now[k], sg[go], limit, knee,
-                                           eased=rank == 0)
-        # Per CV its own and its segments' blends, each no farther than the sample itself moves.
-        both = np.concatenate([e0, e1])
-        ways = np.sqrt(((carries(rank, both) - x[both]) ** 2).sum(axis=1)).reshape(2, -1)
-        reach = np.where(e0 == e1, 1.0, _saturate(travel / np.maximum(ways, 1e-300)))
-        source = hs.to_cvs(c, rows, SMOOTH_MAX_P, reach)
-        moving = np.flatnonzero(omega > 0)
-        if len(moving) == 0:
-            continue
-        sel = _ranges(hs.first[moving], hc[moving])
-        starts = np.cumsum(hc[moving]) - hc[moving]
-        toward = carries(rank, sel) - x[sel]
-        way = np.sqrt((toward ** 2).sum(axis=1))
-        b = omega[hs.hair_of[sel]] * _saturate(_spread(source[sel], uc[sel], starts, hc[moving], falloff, way))
-        b[hs.is_root[sel]] = 0.0  # roots stay on the scalp
-        keep = b > 0
-        sel, b, toward = sel[keep], b[keep], toward[keep]
-        if len(sel):
-            x[sel] += b[:, None] * toward
-            w[sel] = w[sel] + b * (1.0 - w[sel])
-            stats["dominant" if rank == 0 else "other_guides"] += int(len(sel))
-            now = now.copy()
-            now[wanted] = _capped(collider.signed_distance(hs.points(x, wanted), limit)[0], limit, knee)
+        g = np.zeros((n, 3))
+        g[rows] = carry(rank, cv[rows])
+        with _Threads(len(rows), _PARALLEL // 8):  # a CV's samples cost about what 8 points' queries do
+            _guide_kernel(a, x, w, g, uc, starts, hc, inner, from_root, go, rest, rank, offset, band, falloff, knee,
+                          ease, 1e-12 * collider._scale, *field, eased if rank == 0 else np.zeros(H, dtype=np.int64),
+                          moved, short)
+        stats["dominant" if rank == 0 else "other_guides"] += int(moved.sum())
+        go = short.copy()
+    stats["eased"] = int(eased.sum())
 
-    # The surface push: whatever the guides left within the band goes out along the surface, by
-    # the eased fix of where it now is; further rounds only finish that aim.
-    touched = np.unique(hs.hair[wanted])
+    # The surface push: whatever the guides left within the band goes out along the surface (_push_kernel).
+    touched = np.flatnonzero(eased > 0)
     pushed = np.zeros((n, 3))
     if len(touched):
-        rows = _ranges(hs.first[touched], hc[touched])
-        xs = x[rows]
-        start = xs.copy()
-
-        for it in range(max(int(max_iterations), 1)):
-            if it < 3:
-                # The samples, again after the first and the second round, which can stretch a segment many
-                # times over (two CVs pushed apart around a curved surface) past its samples. Each aims at the eased
-                # fix of where it was when the push started; samples then beyond limit aim at nothing.
-                sub = _Hairs(hc[touched], xs, band)
-                sd0, _, outward = collider.signed_distance(sub.points(start), limit)
-                live = np.flatnonzero(np.isfinite(sd0) & ~sub.root)
-                sdx, outward = sd0[live], outward[live]
-                roots = np.where((win0[touched] == 0)[sub.hair[live]], sd0[sub.first[sub.hair[live]]], np.inf)
-                capped = _root_capped(clearance_target(sdx, offset, band), roots, sub.arc(start)[live], knee)
-                aim = sdx + (capped - sdx) * sub.weight[live]
-                e0, e1 = sub.ends[:, live]
-                two = e0 != e1
-            if it:
-                sdx, _, outward = collider.signed_distance(sub.points(xs, live), limit)
-            # The first round's is the eased fix itself; later rounds' round off where the aim is met, over
-            # a quarter of the target's floor above offset (a wider rounding leaves samples short of their
-            # aim, within offset).
-            push = _ramp(aim - sdx, late) if it else np.maximum(aim - sdx, 0.0)  # sdx inf: nothing
-            if it:
-                push[push < SETTLED * ease] = 0.0  # a step, but too small to see: rounds stop when nothing is left
-            if not (push > 0).any():
-                break
-            stats["iterations"] += 1
-            # Per CV its samples' pushes (its own, the segments either side), averaged with weights
-            # push^4 (near their max).
-            wgt = push ** 4
-            vec = (wgt * push)[:, None] * outward
-            num = np.stack([np.bincount(e0, weights=vec[:, k], minlength=sub.n)
-                            + np.bincount(e1, weights=np.where(two, vec[:, k], 0.0), minlength=sub.n)
-                            for k in range(3)], axis=1)
-            den = np.bincount(e0, weights=wgt, minlength=sub.n) + np.bincount(e1, weights=np.where(two, wgt, 0.0),
-                                                                             minlength=sub.n)
-            step = num / np.where(den > 0, den, 1.0)[:, None]
-            step[sub.is_root] = 0.0
-            xs += step
-            pushed[rows] += step
-        x[rows] = xs
+        rows = _ranges(starts[touched], hc[touched])
+        xs, shift = np.ascontiguousarray(x[rows]), np.zeros((len(rows), 3))
+        rounds = np.zeros(len(touched), dtype=np.int64)
+        with _Threads(len(rows), _PARALLEL // 8):
+            _push_kernel(xs, np.cumsum(hc[touched]) - hc[touched], hc[touched], from_root[touched],
+                         max(int(max_iterations), 1), offset, band, knee, late, SETTLED * ease, *field, shift, rounds)
+        x[rows], pushed[rows] = xs, shift
+        stats["iterations"] = int(rounds.max())
         stats["surface"] = int((np.abs(pushed).sum(axis=1) > 0).sum())
     w = np.minimum(w + np.minimum(np.sqrt((pushed ** 2).sum(axis=1)) / max(band, ease), 1.0), 1.0)
 
     # What still collides, on the hairs the fix changed (the others are as they were).
+    changed = np.flatnonzero(np.add.reduceat(w, starts) > 0)
+    rows = _ranges(starts[changed], hc[changed])
     bad = hard.copy()
-    if len(touched):
-        rows = _ranges(hs.first[touched], hc[touched])
-        sdx, _, _ = collider.signed_distance(x[rows], limit)
-        bad[rows] = (sdx < offset) | _arriving_crossings(x[rows], hs.is_root[rows], collider)
-    stats["after"] += int(bad.sum())
-    stats["unresolved"] += int((bad & hs.is_root & at_root).sum())
+    if len(rows):
+        bad[rows] = _colliding_cvs(collider, x[rows], is_root[rows], offset, estimate(x[rows]),
+                                   estimate(0.5 * (x[rows][1:] + x[rows][:-1])), limit, slack)
+    stats["after"] = int(bad.sum())
+    stats["unresolved"] = int((bad & is_root & np.repeat(from_root, hc)).sum())
     stats["rays"] = collider.rays - rays0
-    changed = np.flatnonzero(np.bincount(hs.hair_of, weights=w, minlength=H) > 0)
-    rows = _ranges(hs.first[changed], hc[changed])
     points[cv[rows]] = x[rows].astype(np.float32)
     weight[cv[rows]] = w[rows].astype(np.float32)
     return stats
