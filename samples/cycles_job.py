@@ -4,7 +4,9 @@
 
 JOBS.json is a list of jobs, each {"usd": the layered root (shot + resolve output), "camera": the
 camera prim's name, "frame", "size", "samples", "target": where the lights aim (Blender's world
-space), "beauty": PNG path, "mask": PNG path or null, "cutaway": true for a cross-section camera}.
+space), "beauty": PNG path (or null: the coverage pass only), "mask": PNG path or null, "cutaway":
+true for a cross-section camera, and optionally "threads" (default 1), "samples", "bounces"
+(default 4), "denoise" (default true), "motion_blur" and "shutter" (frames, centred on the frame)}.
 For each job: a fresh scene, the stage imported by Blender's own USD importer (hair as a Curves
 object, cameras, meshes), the hair shaded with the Principled Hair BSDF (melanin, with per-strand
 random colour and roughness), skin and cloth on the meshes, three lights placed about the camera,
@@ -181,7 +183,7 @@ def render_settings(scene, job, samples, bounces):
     cy.use_denoising = False
     scene.cycles_curves.shape = "RIBBONS"   # flat ribbons facing the camera: cheaper than 3D tubes
     scene.render.threads_mode = "FIXED"
-    scene.render.threads = 2
+    scene.render.threads = job.get("threads", 1)
     scene.render.resolution_x = scene.render.resolution_y = job["size"]
     scene.render.resolution_percentage = 100
     scene.render.image_settings.file_format = "PNG"
@@ -190,8 +192,8 @@ def render_settings(scene, job, samples, bounces):
 
 
 def beauty(scene, hair, meshes, target, job):
-    render_settings(scene, job, job["samples"], 4)
-    scene.cycles.use_denoising = True
+    render_settings(scene, job, job["samples"], job.get("bounces", 4))
+    scene.cycles.use_denoising = job.get("denoise", True)
     scene.cycles.denoiser = "OPENIMAGEDENOISE"
     scene.view_settings.view_transform = "AgX"
     scene.view_settings.look = "AgX - Base Contrast"
@@ -213,7 +215,12 @@ def beauty(scene, hair, meshes, target, job):
     for o in hair:
         assign(o, mat)
     lights_about(scene.camera, target)
-    scene.render.use_motion_blur = False
+    # Motion blur (job "motion_blur"): Cycles evaluates the scene across the shutter, centred on the
+    # frame; the hair's Mesh Sequence Cache modifier (the importer's, for an animated prim) reads
+    # the resolve output's subframe samples there (USD interpolates between them).
+    scene.render.use_motion_blur = bool(job.get("motion_blur"))
+    scene.render.motion_blur_shutter = job.get("shutter", 0.5)
+    scene.render.motion_blur_position = "CENTER"
     scene.render.filepath = job["beauty"]
     t = time.perf_counter()
     bpy.ops.render.render(write_still=True)
@@ -248,7 +255,11 @@ def main():
         scene, hair, meshes, target, fixed = setup(job)
         result = {"beauty": job["beauty"], "import_seconds": round(time.perf_counter() - t, 2), "width_fix": fixed,
                   "curves": sum(len(o.data.curves) for o in hair)}
-        result["render_seconds"] = round(beauty(scene, hair, meshes, target, job), 1)
+        if job.get("beauty"):
+            result["render_seconds"] = round(beauty(scene, hair, meshes, target, job), 1)
+        else:  # the coverage pass alone (its world and settings made here)
+            scene.world = bpy.data.worlds.new("world")
+            scene.world.use_nodes = True
         if job.get("mask"):
             result["mask_seconds"] = round(mask(scene, hair, meshes, job), 1)
         print("RESULT " + json.dumps(result), flush=True)

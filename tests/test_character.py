@@ -33,7 +33,7 @@ def test_prims_counts_and_cameras(built):
     for path in ("/Shot/Char/Body/Head/Face", "/Shot/Char/Body/Head/EarL", "/Shot/Char/Body/Head/EarR",
                  "/Shot/Char/Body/Head/Scalp", "/Shot/Char/Body/Neck", "/Shot/Char/Body/Shoulders"):
         assert stage.GetPrimAtPath(path).IsA(UsdGeom.Mesh), path
-    for cam in ("Front", "Back", "BackLow", "Shoulder", "Section"):
+    for cam in ("Front", "Back", "BackLow", "BackMid", "Shoulder", "Section"):
         assert stage.GetPrimAtPath(f"/Shot/Cams/{cam}").IsA(UsdGeom.Camera)
     hair = stage.GetPrimAtPath("/Shot/Char/Body/Head/Hair")
     counts = UsdGeom.BasisCurves(hair).GetCurveVertexCountsAttr().Get()
@@ -104,8 +104,10 @@ def test_whip_spreads_guides_past_the_break_distances(built):
                                np.linalg.norm(a - c, axis=2)])
         return (s > ch.BREAK_DISTANCE[1]).mean()
 
+    # At rest the few long triangles (across the parting, along the hairline) are past the max
+    # already: there breaking keeps the two sides apart.
     rest, whip, settled = parted(seq[0]), max(parted(seq[i]) for i in range(10, 20)), parted(seq[-1])
-    assert whip > 0.18 and rest < 0.06 and settled < 0.06 and whip > 3 * rest
+    assert whip > 0.3 and rest < 0.1 and settled < 0.1 and whip > 4 * rest
 
 
 def _angle(a, b):
@@ -149,3 +151,39 @@ def test_strands_are_thin_and_taper(built):
     assert hair.GetWidthsInterpolation() == UsdGeom.Tokens.vertex and len(w) == 1500
     assert w.max() < 0.02 and (w[:, -1] < 0.7 * w[:, 0]).all()
     assert w[:, 0].std() > 0.05 * w[:, 0].mean()
+
+
+def test_the_face_is_clear_of_hair():
+    """The front hairline is combed back over the head: no hair runs down in front of the face (below
+    the brow, within the face's width), over the cheek on the three-quarter camera's side, or out
+    at the ears (the veil and the strands sticking out of the earlier groom)."""
+    d = ch.root_dirs(6000)
+    hair = ch.walk(d, ch.HAIR_LENGTH * (0.8 + 0.2 * ch._smooth_step(-d[:, 2] / 0.4)), 24)
+    x, y, z = hair[..., 0], hair[..., 1], hair[..., 2]
+    face = ((z > 4.0) & (y < 2.0) & (y > -14.0) & (np.abs(x) < 6.5)).any(axis=1)
+    cheek = ((x > 4.0) & (z > 0.0) & (y < 1.0) & (y > -12.0)).any(axis=1)
+    ears = ((np.abs(x) > 8.8) & (y > -6.0) & (y < 3.0) & (z > -3.0) & (z < 2.0)).any(axis=1)
+    assert face.mean() < 0.002 and cheek.mean() < 0.01 and ears.mean() < 0.002
+
+
+def test_the_hanging_hair_parts_along_the_strips():
+    """Guides of one scalp strip share a follow-through spring, so in the whip the hanging hair parts
+    where strips meet: triangles whose guides span two strips part past the max break distance far
+    more often than triangles inside one strip, and both close again once the hair has settled."""
+    d = ch.root_dirs(ch.GUIDES)
+    rest = ch.walk(d, ch.HAIR_LENGTH * (0.8 + 0.2 * ch._smooth_step(-d[:, 2] / 0.4)), ch.GUIDE_CVS)
+    groups = ch.spring_groups(d)
+    tri = connectivity.triangulate_roots(rest[:, 0], ch.scalp_uv(d))
+    across = groups[tri].min(axis=1) != groups[tri].max(axis=1)
+    lower = (rest[tri[:, 0]][:, :, 1] < ch.SHOULDERS[1] + ch.SHOULDERS[0]) & (rest[tri[:, 0]][:, :, 2] < -8.0)
+
+    def parted(p):
+        a, b, c = p[tri[:, 0]], p[tri[:, 1]], p[tri[:, 2]]
+        s = np.maximum.reduce([np.linalg.norm(a - b, axis=2), np.linalg.norm(b - c, axis=2),
+                               np.linalg.norm(a - c, axis=2)])
+        return s > ch.BREAK_DISTANCE[1]
+
+    whip, settled = (parted(p) for p in ch.guides_at(rest, groups, [14.0, 48.0]))
+    assert across.any() and (~across).any()
+    assert whip[across[:, None] & lower].mean() > 0.4 > 0.1 > whip[~across[:, None] & lower].mean()
+    assert settled[lower].mean() < 0.05

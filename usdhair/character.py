@@ -6,18 +6,22 @@ whip whose follow-through spreads the guides apart, for Figure 1 of the talk (do
 - /Shot/Char/Body/Head (an Xform turning about the neck, HEAD_PIVOT): the head mesh (skull,
   brow, eye sockets, nose, lips, jaw and chin, from a shaped sphere), the ears, the Scalp (the
   head's faces inside the hairline, with st) and the groom /Shot/Char/Body/Head/Hair (HAIRS render
-  hairs x HAIR_CVS, in head space, combed away from a side parting and falling onto the shoulders);
+  hairs x HAIR_CVS, in head space, combed away from a side parting, the front hairline back off
+  the face until behind the ears, and falling onto the shoulders);
 - /Shot/Char/Body/Neck and /Shot/Char/Body/Shoulders (the hair's collider; it shrugs,
   `shoulder_lift`, once the whip has settled: the drape changes, the guides stay clear of it and
   hairs interpolated between guides either side of the shoulder line cut in);
 - /Shot/Sim/Guides (GUIDES x GUIDE_CVS, world space): the rest groom (`walk`) turned with the
-  head (`head_angle`, a C-infinity whip: out, hold, back) plus a per-guide damped-spring
-  follow-through (`follow_through`: the lengths lag, overshoot and settle, at different rates, so
-  neighbouring guides part by more than the break distances during the whip and close again),
-  pushed clear of the head, neck and shoulders on every frame by smooth pushes (`animate`);
+  head (`head_angle`, a C-infinity whip: out, hold, back) plus a damped-spring follow-through
+  (`follow_through`: the lengths lag, overshoot and settle; the guides of one strip of the scalp
+  share a spring, neighbouring strips differ, `spring_groups`, so where two strips meet the guides
+  part by more than the break distances during the whip and close again; the hair hanging behind
+  the shoulders swings sideways), pushed clear of the head, neck and shoulders on every frame by
+  smooth pushes (`animate`);
 - controls: CLUMPS art-directed clumps (clump ids, a clump curve each, clumpValue, falloff),
   break distances BREAK_DISTANCE, hair:colliders -> /Shot/Char/Body/Shoulders;
-- cameras /Shot/Cams/Front (three-quarter front), /Shot/Cams/Back, /Shot/Cams/BackLow (the hair's
+- cameras /Shot/Cams/Front (three-quarter front), /Shot/Cams/Back, /Shot/Cams/BackMid (the hair's
+  lengths from behind, the tips below the frame), /Shot/Cams/BackLow (the hair's
   hanging ends from behind), /Shot/Cams/Shoulder (close on the shoulder where
   interpolated hairs cut in), /Shot/Cams/Section (a cross-section: its near clipping plane cuts
   the shoulder at x = SECTION_X);
@@ -42,7 +46,7 @@ HAIRS, HAIR_CVS = 50_000, 24
 GUIDES, GUIDE_CVS = 600, 24
 CLUMPS = 70
 CLUMP_VALUE, CLUMP_FALLOFF = 0.85, 0.8
-BREAK_DISTANCE = (2.5, 3.8)      # cm: above the guides' spread at rest, below it in the whip
+BREAK_DISTANCE = (2.0, 2.6)      # cm: above the guides' spread at rest inside a strip, below it across strips in the whip
 HAIR_LENGTH = 34.0               # cm
 HAIR_WIDTH = (0.010, 0.005)      # cm, at the root and at the tip
 HEAD_RADII = np.array([7.6, 10.2, 9.4])   # skull ellipsoid half-axes (x, y, z), centred at the origin
@@ -54,9 +58,13 @@ WHIP = 45.0                      # degrees the head turns
 PART_X = 2.2                     # the side parting, cm right of the middle, front to crown
 OMEGA = np.linspace(0.25, 0.9, 8)  # radians per frame: the guides' follow-through springs (8 kinds)
 REACH = 2.6                      # how much of the spring's lag the tips take
+STRIPS = 36                      # strips of the scalp whose guides share a spring (spring_groups)
+SWING = 0.3                      # how far the hair hanging behind the shoulders swings with the turn
 SECTION_X = 8.0                  # where the Section camera's near plane cuts the shoulder
 HEAD_CLEARANCE = (0.35, 0.15)    # guides, render hairs (+ jitter) lie this far out of the head
 BODY_CLEARANCE = (0.8, 1.0)      # ... and of the neck and shoulders (hairs outside their guides)
+SWEEP = (0.4, 1.3, 0.6, 0.25)    # the front hair's comb: aside, back, less down, less lift (off the face)
+FACE_CLEAR = -2.5                # cm: hair in front of this (z) lies back on the head, behind the ears
 _SOFT = 4.0                      # 1/cm: sharpness of the smooth pushes (softplus)
 
 
@@ -193,11 +201,12 @@ def comb(d):
     # (a sign step); behind the crown the side push fades smoothly through x = PART_X, so the hair
     # at the back falls as one sheet (no gap down the back).
     side = np.where(parted(d), np.where(p[:, 0] >= PART_X, 1.0, -1.0), np.tanh((p[:, 0] - PART_X) / 4.0))
-    v = (side[:, None] * np.array([1.0, 0.0, 0.0]) * (0.3 + 0.9 * front)[:, None]
-         + np.array([0.0, 0.0, -1.0]) * (0.15 + 0.9 * front)[:, None] + np.array([0.0, -0.6, 0.0]))
+    v = (side[:, None] * np.array([1.0, 0.0, 0.0]) * (0.3 + SWEEP[0] * front)[:, None]
+         + np.array([0.0, 0.0, -1.0]) * (0.15 + SWEEP[1] * front)[:, None]
+         + np.array([0.0, -0.6, 0.0]) * (1.0 - SWEEP[2] * front)[:, None])
     n = normalize(p / HEAD_RADII ** 2)
     v = v - (v * n).sum(axis=1, keepdims=True) * n
-    return normalize(v + 0.35 * n)
+    return normalize(v + (0.35 - SWEEP[3] * front)[:, None] * n)
 
 
 def _push_head(p, angle, clearance):
@@ -262,7 +271,13 @@ def walk(dirs, lengths, cvs, angle=0.0, head_clear=None, body_clear=None, wave=N
               * np.exp(-(np.maximum(shoulder_distance(p), 0.0) / 3.0) ** 2))[:, None]
         slide = np.tanh((p[:, 2] - zc) / 1.5)[:, None] * np.array([0.0, 0.0, 1.0])
         direction = direction * (1.0 - 0.6 * on * np.array([1.0, 0.0, 0.0])) + 0.5 * on * slide
-        direction = normalize(direction + (0.25 + 0.02 * i) * down)
+        # Combed back off the face: over the forehead and temples (in front of the ears, above the
+        # jaw) the hair lies on the head and runs back; it falls once it is behind the ears.
+        near = np.sqrt((((p - HEAD_PIVOT * [1, 0, 0]) / HEAD_RADII) ** 2).sum(axis=1))
+        lie = (_smooth_step((p[:, 2] - FACE_CLEAR) / 1.5) * _smooth_step((p[:, 1] + 4.0) / 1.5)
+               * _smooth_step((1.2 - near) / 0.05))
+        direction = normalize(direction + ((0.25 + 0.02 * i) * (1.0 - 0.9 * lie))[:, None] * down
+                              - (0.3 * lie)[:, None] * normalize(p))
         q = p + seg * direction
         q = _push_body(_push_head(q, angle, head_clear), body_clear)
         q = p + seg * normalize(q - p)  # keep the segment's length ...
@@ -285,15 +300,32 @@ def animate(rest, angle, lag, lift=0.0):
     shoulders risen by lift cm).
     Smooth in angle and lag: C-infinity in the frame."""
     n, cvs, _ = rest.shape
-    radius, yc = SHOULDERS[0], SHOULDERS[1]
-    # Hair lying at the shoulders' height turns less (it rests on them): a turned point must never
-    # cross the shoulders' axis, where the push out of them would flip sides.
+    radius, yc, zc, zs, _ = SHOULDERS
+    # Hair lying at the shoulders' height does not turn (it rests on them): a turned point must
+    # never cross the shoulders' axis, where the push out of them would flip sides. Behind the
+    # shoulders it swings sideways instead, by the arc the turn would give it: a move along the
+    # shoulders' axis never crosses it, and the hanging ends part as their guides' springs differ.
     held = 1.0 - np.exp(-((rest[..., 1] - yc) / (radius + 2.0)) ** 4)
-    R = _rot_y(held * (angle + lag)).reshape(-1, 3, 3)
+    behind = _smooth_step((zc - radius * zs - 1.0 - rest[..., 2]) / 1.5) * (1.0 - held)
+    turn = angle + lag
+    R = _rot_y(held * turn).reshape(-1, 3, 3)
     p = np.einsum("nij,nj->ni", R, rest.reshape(-1, 3) - HEAD_PIVOT) + HEAD_PIVOT
+    arm = np.hypot(rest[..., 0] - HEAD_PIVOT[0], rest[..., 2] - HEAD_PIVOT[2])
+    p[:, 0] -= (behind * SWING * np.radians(turn) * arm).reshape(-1)
     p = _push_head(p, angle, np.full(len(p), HEAD_CLEARANCE[0]))
     p = _push_body(p, np.full(len(p), BODY_CLEARANCE[0]), lift)
     return p.reshape(n, cvs, 3)
+
+
+def spring_groups(dirs):
+    """(n,) each guide's follow-through spring (an index into OMEGA): the same for every guide in a
+    strip of the scalp from the crown down (STRIPS strips around the head), neighbouring strips far
+    apart in frequency. The hair of a strip swings as one lock, so in the whip the sheet parts along
+    the strips' borders (and interpolation, unbroken, stretches across the gaps)."""
+    phi = np.arctan2(dirs[:, 0], dirs[:, 2]) + np.pi
+    strip = np.minimum((phi / (2 * np.pi) * STRIPS).astype(np.int64), STRIPS - 1)
+    order = np.array([0, 4, 1, 6, 2, 7, 3, 5])
+    return order[strip % len(order)]
 
 
 def guides_at(rest, groups, frames):
@@ -427,7 +459,7 @@ def build(folder, hairs=HAIRS, hair_cvs=HAIR_CVS, guides=GUIDES, guide_cvs=GUIDE
     gcurves = _curves(stage, "/Shot/Sim/Guides", guide_rest, 0.08, (0.9, 0.3, 0.1))
     gcurves.CreatePurposeAttr(UsdGeom.Tokens.guide)
     gpts = gcurves.GetPointsAttr()
-    groups = rng.integers(0, len(OMEGA), n_guides)
+    groups = spring_groups(guide_dirs)
     for f, moved in zip(frames, guides_at(guide_rest, groups, frames)):
         gpts.Set(Vt.Vec3fArray.FromNumpy(moved.reshape(-1, 3).astype(np.float32)), float(f))
     gprim = gcurves.GetPrim()
@@ -474,6 +506,7 @@ def _cameras(shot_path):
     _camera(stage, "/Shot/Cams/Front", (42.0, 2.0, 68.0), (0.0, -8.0, 0.0), focal=50.0)  # three-quarter front
     _camera(stage, "/Shot/Cams/Back", (-24.0, -6.0, -82.0), (0.0, -14.0, -3.0), focal=50.0)
     _camera(stage, "/Shot/Cams/BackLow", (-12.0, -30.0, -72.0), (0.0, -30.0, -8.0), focal=60.0)  # the hanging ends
+    _camera(stage, "/Shot/Cams/BackMid", (-12.0, -15.5, -72.0), (0.0, -15.5, -8.0), focal=60.0)  # the lengths, tips cut
     _camera(stage, "/Shot/Cams/Shoulder", (20.0, 14.0, 34.0), (7.0, -17.0, 0.0), focal=45.0)
     eye = (60.0, -16.0, -1.0)
     _camera(stage, "/Shot/Cams/Section", eye, (0.0, -17.0, -1.0), focal=60.0, near=eye[0] - SECTION_X)
