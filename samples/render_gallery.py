@@ -45,7 +45,7 @@ BOX, COVERED, MIN_GAP = 7, 0.5, 4
 RAW = (1, 0.25, 2)
 # name: (sample, blocked on the left, blocked on both sides, camera, frame)
 PAIRS = {
-    "clumps": ("character", ("clumps",), (), "BackLow", 1),
+    "clumps": ("character", ("clumps",), (), "BackMid", 1),
     "breaking": ("character", ("clumps", "breaking"), ("clumps",), "BackMid", 13),
     "section": ("shoulders", ("collision",), (), "SectionClose", 24),
 }
@@ -217,7 +217,8 @@ BEGIN, END = "<!-- figures: written by samples/render_gallery.py -->", "<!-- end
 def figures_markdown(facts, loops, pictures):
     """docs/gallery.md's figures (negative space, motion blur, timings) from this run's JSON."""
     r = facts["renders"]
-    rows = ["| 1024 px, lower half of the hair | rows off / on | gaps, control off | gaps, control on | on / off |",
+    rows = [f"| {facts['size']} px, lower half of the hair | rows off / on | gaps, control off | gaps, control on "
+            "| on / off |",
             "|---|---|---|---|---|"]
     for name, label in (("clumps", "(a) clumps"), ("breaking", "(b) breaking")):
         off, on = r[f"{name}_off"], r[f"{name}_on"]
@@ -240,8 +241,8 @@ def figures_markdown(facts, loops, pictures):
     times = [f"Cycles on {facts['threads']} thread{'s' if facts['threads'] > 1 else ''} at niceness 10, "
              f"{facts['size']} x {facts['size']} a panel, {facts['samples']} samples a pixel"
              f"{', denoised by OpenImageDenoise' if facts['denoise'] else ', not denoised'}, hair as flat ribbons "
-             f"facing the camera, {facts['bounces']} bounces; the coverage passes at 8 samples, no bounces. Wall times of the run "
-             f"that made the pictures above, on a 2-core machine shared with other work:", "",
+             f"facing the camera, {facts['bounces']} bounces; the coverage passes at 8 samples, no bounces. "
+             "Wall times of the run that made the pictures above, on a 2-core machine shared with other work:", "",
              "| picture | hairs | import (s) | render (s) | coverage pass (s) |", "|---|---|---|---|---|"]
     for name, label in what.items():
         if name in r:
