@@ -55,8 +55,8 @@ PORTRAIT = ("character", "Front", 1)
 # Blender's USD importer reads through the hair's Mesh Sequence Cache modifier.
 SHUTTER, MOTION_SAMPLES = (-0.25, 0.25), 2
 THREADS = 1  # Cycles' threads (the gallery is rendered on a shared machine)
-# 16 samples and 2 bounces cost what 8 and 4 did, and the denoiser keeps more of the strands.
-SAMPLES, BOUNCES, DENOISE = 16, 2, True
+# 8 samples a pixel, denoised, 2 bounces: a 1024 px panel of 50,000 hairs in minutes on one thread.
+SAMPLES, BOUNCES, DENOISE = 8, 2, True
 LOOPS = {  # name: (sample, blocked on the left, on both, camera, frames)
     "breaking": ("character", ("clumps", "breaking"), ("clumps",), "/Shot/Cams/Back", range(2, 33, 2)),
     "collision": ("shoulders", ("collision",), (), "/Shot/Cams/Section", range(1, 49, 2)),
