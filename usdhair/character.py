@@ -46,6 +46,7 @@ HAIRS, HAIR_CVS = 50_000, 24
 GUIDES, GUIDE_CVS = 600, 24
 CLUMPS = 70
 CLUMP_VALUE, CLUMP_FALLOFF = 0.85, 0.8
+CLUMP_APART = 6.0                # cm: the pull fades out on guide CVs farther than this from their clump curve
 BREAK_DISTANCE = (2.0, 2.6)      # cm: above most guides' spread at rest, below it across strips in the whip
 HAIR_LENGTH = 34.0               # cm
 HAIR_WIDTH = (0.010, 0.005)      # cm, at the root and at the tip
@@ -272,10 +273,12 @@ def walk(dirs, lengths, cvs, angle=0.0, head_clear=None, body_clear=None, wave=N
         slide = np.tanh((p[:, 2] - zc) / 1.5)[:, None] * np.array([0.0, 0.0, 1.0])
         direction = direction * (1.0 - 0.6 * on * np.array([1.0, 0.0, 0.0])) + 0.5 * on * slide
         # Combed back off the face: over the forehead and temples (in front of the ears, above the
-        # jaw) the hair lies on the head and runs back; it falls once it is behind the ears.
+        # jaw) the hair lies on the head and runs back; it falls once it is behind the ears. Render
+        # hairs lie further out than their guides (clearance, wave): up to 1.3 x the skull's radii
+        # they lie back too (not down in front of the ear, onto the shoulders' end, 8 cm from them).
         near = np.sqrt((((p - HEAD_PIVOT * [1, 0, 0]) / HEAD_RADII) ** 2).sum(axis=1))
         lie = (_smooth_step((p[:, 2] - FACE_CLEAR) / 1.5) * _smooth_step((p[:, 1] + 4.0) / 1.5)
-               * _smooth_step((1.2 - near) / 0.05))
+               * _smooth_step((1.3 - near) / 0.05))
         direction = normalize(direction + ((0.25 + 0.02 * i) * (1.0 - 0.9 * lie))[:, None] * down
                               - (0.3 * lie)[:, None] * normalize(p))
         q = p + seg * direction
@@ -341,6 +344,18 @@ def guides_at(rest, groups, frames):
         angle = float(head_angle(f))
         out[j] = animate(rest, angle, (spring[groups, j] - angle)[:, None] * reach[None, :], float(shoulder_lift(f)))
     return out
+
+
+def clump_values(rest, clump_id, centres):
+    """(n, cvs) each guide CV's clumpValue: CLUMP_VALUE, faded out smoothly (by the rest pose)
+    - where the guide lies on the shoulders, so that no clump pulls a guide through them (hair
+      above and below them clumps fully);
+    - where the guide lies more than CLUMP_APART from its clump curve's CV: at the front, either
+      side of the middle, the hair of one clump runs back over both sides of the head, and a pull
+      16 cm across the crown lifts a wisp out of the sheet."""
+    shoulders = 1.0 - np.exp(-(shoulder_distance(rest.reshape(-1, 3)).reshape(rest.shape[:2]) / 3.0) ** 2)
+    apart = np.linalg.norm(rest - rest[np.asarray(centres)[clump_id]], axis=2)
+    return CLUMP_VALUE * shoulders * (1.0 - _smooth_step((apart - CLUMP_APART) / 1.0))
 
 
 def _head_mesh(n_lat=96, n_lon=128):
@@ -469,12 +484,9 @@ def build(folder, hairs=HAIRS, hair_cvs=HAIR_CVS, guides=GUIDES, guide_cvs=GUIDE
                      UsdGeom.Tokens.uniform).Set(Vt.IntArray.FromNumpy(clump_id.astype(np.int32)))
     gprim.CreateAttribute(tokens.CLUMP_CURVES, Sdf.ValueTypeNames.IntArray).Set(
         Vt.IntArray.FromNumpy(centres.astype(np.int32)))
-    # The pull fades out where the guides lie on the shoulders (per CV), so that no clump pulls a
-    # guide through them; hair above and below them clumps fully.
     pv.CreatePrimvar(tokens.CLUMP_VALUE.removeprefix("primvars:"), Sdf.ValueTypeNames.FloatArray,
                      UsdGeom.Tokens.vertex).Set(Vt.FloatArray.FromNumpy(
-                         (CLUMP_VALUE * (1.0 - np.exp(-(shoulder_distance(guide_rest.reshape(-1, 3)) / 3.0) ** 2)))
-                         .astype(np.float32)))
+                         clump_values(guide_rest, clump_id, centres).reshape(-1).astype(np.float32)))
     pv.CreatePrimvar(tokens.CLUMP_FALLOFF.removeprefix("primvars:"), Sdf.ValueTypeNames.FloatArray,
                      UsdGeom.Tokens.constant).Set(Vt.FloatArray([CLUMP_FALLOFF]))
 
