@@ -187,3 +187,24 @@ def test_the_hanging_hair_parts_along_the_strips():
     assert across.any() and (~across).any()
     assert whip[across[:, None] & lower].mean() > 0.4 > 0.1 > whip[~across[:, None] & lower].mean()
     assert settled[lower].mean() < 0.05
+
+
+def test_the_clump_pull_does_not_pop_in_the_shrug(tmp_path):
+    """Clumps on against clumps off, every render CV of a lighter build over the shrug (frames
+    30-46, the shoulders rising into the hair and back): no pop. The pops came from the groom:
+    render hairs lying further out than their guides fell in front of the ear onto the shoulders'
+    end, 8 cm from their guides, where the shrug put their tips on the shoulders' axis and the
+    small change the pull makes flipped the collision's way out (27 pops on 10 CVs here before)."""
+    from usdhair import preview
+
+    shot = str(ch.build(tmp_path, hairs=3000))
+    hair = "/Shot/Char/Body/Head/Hair"
+    on = preview.Source(preview.open_stage(shot), compute=True)
+    off = preview.Source(preview.controls_off(shot, "clumps"), compute=True)
+    guides = UsdGeom.PointBased(on.stage.GetPrimAtPath("/Shot/Sim/Guides")).GetPointsAttr()
+    frames = range(30, 47)
+    seq = np.array([on.computed(float(f))[hair][0] for f in frames])
+    ref = np.array([off.computed(float(f))[hair][0] for f in frames])
+    assert not np.allclose(seq, ref)  # the clumps pull
+    report = temporal.pop_report(seq, np.array([guides.Get(f) for f in frames]), ref)
+    assert report["pops"] == 0, report
