@@ -208,3 +208,20 @@ def test_the_clump_pull_does_not_pop_in_the_shrug(tmp_path):
     assert not np.allclose(seq, ref)  # the clumps pull
     report = temporal.pop_report(seq, np.array([guides.Get(f) for f in frames]), ref)
     assert report["pops"] == 0, report
+
+
+def test_no_clump_pulls_a_guide_across_the_head(built):
+    """At the front, either side of the middle, the hair of one clump runs back over both sides of
+    the head: the pull fades on guide CVs far from their clump curve, so no clump drags a guide
+    (and the render hairs around it) across the crown (the wisp arching out of the sheet)."""
+    _, stage = built
+    guides = stage.GetPrimAtPath("/Shot/Sim/Guides")
+    rest = _guides(stage)[0]
+    ids = np.asarray(guides.GetAttribute(tokens.CLUMP_ID).Get())
+    curves = np.asarray(guides.GetAttribute(tokens.CLUMP_CURVES).Get())
+    value = np.asarray(guides.GetAttribute(tokens.CLUMP_VALUE).Get()).reshape(rest.shape[:2])
+    u = np.linspace(0.0, 1.0, rest.shape[1])
+    apart = np.linalg.norm(rest - rest[curves[ids]], axis=2)
+    assert apart.max() > 12.0  # such clumps exist
+    moved = value * u ** ch.CLUMP_FALLOFF * apart
+    assert moved.max() < 4.0 and (moved > 1.0).any()
