@@ -223,7 +223,8 @@ def figures_markdown(facts, loops, pictures):
     for name, label in (("clumps", "(a) clumps"), ("breaking", "(b) breaking")):
         off, on = r[f"{name}_off"], r[f"{name}_on"]
         rows.append(f"| {label}, camera `{off['camera']}`, frame {off['frame']} | {off['rows']} / {on['rows']} | "
-                    f"{off['gaps']:,} | {on['gaps']:,} | **{r[f'{name}_ratio']}** |")
+                    f"{off['gaps']:,} | {on['gaps']:,} | "
+                    + (f"**{r[f'{name}_ratio']}** |" if off["gaps"] else "**none off** |"))
     raw = (f"Counted on single pixels instead (no window, a quarter covered is hair, gaps of 2 pixels), the "
            f"sampling noise inside the sheet counts as gaps too: (a) {r['clumps_off']['gaps_raw']:,} off, "
            f"{r['clumps_on']['gaps_raw']:,} on ({r['clumps_ratio_raw']} times); (b) "
