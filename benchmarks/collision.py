@@ -122,6 +122,7 @@ def run(args, base_path, folder):
     """The standard case with a 20k-triangle collider near ~10% of the hairs: per-frame points(frame)
     with and without the collision pass, rays per frame, the detection / resolution split."""
     from usdhair.kernels import collision, curves
+    from usdhair.kernels.collider import Collider
     from usdhair.resolver import PrimResolver
 
     frames = list(range(args.stage_frames_start, args.stage_frames_start + args.frames))
@@ -136,7 +137,7 @@ def run(args, base_path, folder):
         out["bind_seconds"], r = timed(PrimResolver, prim)
         vertices, triangles = r.colliders.geometry(frames[0])
         out["triangles"], out["vertices"] = int(len(triangles)), int(len(vertices))
-        build = [timed(collision.Collider, vertices, triangles)[0] for _ in range(args.repeat)]
+        build = [timed(Collider, vertices, triangles)[0] for _ in range(args.repeat)]
         out["scene_build_median"], out["scene_build_all"] = median(build), build
         print(f"collision: {len(triangles):,}-triangle capsule at {COLLIDER_CENTRE} (radius {COLLIDER_RADIUS}, "
               f"straight part {2 * COLLIDER_HALF}), guides pushed around it {COLLIDER_CLEARANCE} clear every frame; "
@@ -221,7 +222,7 @@ def rows(res):
          f"{c['rays_median']:,.0f}; {c['detect_rays_median']:,.0f}", "", ""),
         ("  safety-push rounds per frame, median", f"{c['iterations_median']:.0f}", "", ""),
         *[(f"  {name}, median", f"{x:.3f} s/frame", "", "") for name, x in c["split_median"].items()],
-        (f"  embree scene build (collision.Collider), median of {rep}; per frame only if the collider moves",
+        (f"  embree scene build (collider.Collider), median of {rep}; per frame only if the collider moves",
          f"{c['scene_build_median']:.3f} s", "", ""),
         ("  per frame, before / after / unresolved render CVs",
          " ".join(f"{p['frame']}:{p['before']}/{p['after']}/{p['unresolved']}" for p in c["per_frame"]), "", ""),

@@ -3,8 +3,9 @@
 import numpy as np
 import pytest
 
-from usdhair.kernels import collision
-from usdhair.kernels.collision import Collider, colliding, near, resolve
+from usdhair.kernels import collider, collision
+from usdhair.kernels.collider import Collider
+from usdhair.kernels.collision import colliding, near, resolve
 
 CENTRE = np.array([100.0, 50.0, -30.0])  # away from the origin: exercises the collider's shift and scale
 
@@ -97,7 +98,7 @@ def test_inside_open_mesh_counts_behind_the_surface_within_reach():
     col = Collider(v, f[~bottom], reach=0.5)
     pts = np.array([[0.5, 0.5, 0.9], [0.5, 0.5, 0.1], [0.5, 0.5, 1.5]])
     # The inside ray of the point near the top reaches a back face within 0.5; the other's doesn't.
-    first_face = ((1 - pts) / collision.INSIDE_DIRECTION).min(axis=1)
+    first_face = ((1 - pts) / collider.INSIDE_DIRECTION).min(axis=1)
     assert first_face[0] < 0.5 < first_face[1]
     np.testing.assert_array_equal(col.inside(pts), [True, False, False])
     np.testing.assert_array_equal(Collider(v, f[~bottom]).inside(pts), [True, True, False])
@@ -135,8 +136,8 @@ def test_points_outside_over_a_vertex_are_never_inside(sphere):
     # must not make the point inside (a one-frame sign flip would push it by twice its distance).
     v, f = icosphere(level=2)
     col = Collider(v, f)
-    entering = (v - CENTRE) @ collision.INSIDE_DIRECTION < 0
-    points = v[entering] - 0.05 * collision.INSIDE_DIRECTION
+    entering = (v - CENTRE) @ collider.INSIDE_DIRECTION < 0
+    points = v[entering] - 0.05 * collider.INSIDE_DIRECTION
     exact = np.linalg.norm(points - CENTRE, axis=1) > 1.0  # outside the sphere through the vertices
     sd, _, _ = col.signed_distance(points)
     assert exact.sum() > 10 and (sd[exact] > 0).all()
@@ -158,8 +159,8 @@ def test_within_matches_distance_to_the_sphere(sphere, monkeypatch):
     def no_query(*args, **kwargs):
         raise AssertionError("offset 0 must not query")
 
-    monkeypatch.setattr(collision, "_closest_kernel", no_query)
-    monkeypatch.setattr(collision, "_signed_kernel", no_query)
+    monkeypatch.setattr(collider, "_closest_kernel", no_query)
+    monkeypatch.setattr(collider, "_signed_kernel", no_query)
     rays = col.rays
     assert not col.within(p, 0.0).any()
     assert col.rays == rays
@@ -269,7 +270,7 @@ def test_the_field_is_the_signed_distance_and_its_gradient_the_way_out(sphere):
     exact = col.signed_distance(p)[0]
     band = np.abs(exact) < reach
     assert band.sum() > 500
-    np.testing.assert_allclose(sd[band], exact[band], atol=collision.BAND_PAD * h)
+    np.testing.assert_allclose(sd[band], exact[band], atol=collider.BAND_PAD * h)
     radial = (p - CENTRE) / np.linalg.norm(p - CENTRE, axis=1, keepdims=True)
     assert ((out[band] * radial[band]).sum(axis=1) > np.cos(np.radians(1.5))).all()
     assert ((col._normals[tri] * radial[-300:]).sum(axis=1) < np.cos(np.radians(2.5))).any()  # facets differ more
@@ -293,7 +294,7 @@ def unculled(col, p, limit):
     boxes, right, first, count, corners, order = col._bvh()
     n = len(p)
     sd, cp, out = np.empty(n), np.empty((n, 3)), np.empty((n, 3))
-    collision._signed_kernel(p, col.inside(p), float(limit), boxes, right, first, count, corners, order, col._normals,
+    collider._signed_kernel(p, col.inside(p), float(limit), boxes, right, first, count, corners, order, col._normals,
                              1e-9 * col._scale, 1e-12 * col._scale, sd, cp, out)
     return sd, cp, out
 
@@ -331,7 +332,7 @@ def test_signed_distance_far_points_cost_no_ray_or_query(sphere, monkeypatch):
     def no_query(*args, **kwargs):
         raise AssertionError("points this far must not be queried")
 
-    monkeypatch.setattr(collision, "_signed_kernel", no_query)
+    monkeypatch.setattr(collider, "_signed_kernel", no_query)
     rays = col.rays
     sd, cp, out = col.signed_distance(far, 0.5)
     assert np.isinf(sd).all() and not cp.any() and not out.any() and col.rays == rays
@@ -654,10 +655,10 @@ def test_the_narrow_band_reads_the_signed_distance(sphere):
     grid, lo, h, nb = col.band(0.1)
     p, r = random_points(2000, 0.5, 1.5)
     exact = col.signed_distance(p)[0]
-    est = np.array([collision._trilinear(grid, lo, h, *q, nb) for q in p])
+    est = np.array([collider._trilinear(grid, lo, h, *q, nb) for q in p])
     inner = np.abs(exact) < 0.1 + h
     assert inner.sum() > 100
-    np.testing.assert_allclose(est[inner], exact[inner], atol=collision.BAND_PAD * h)
+    np.testing.assert_allclose(est[inner], exact[inner], atol=collider.BAND_PAD * h)
     assert (est[~inner & (exact > 0)] > 0.1).all() and (est[~inner & (exact < 0)] < -0.1).all()
     v, f = box([0, 0, 0], [1, 1, 1])
     open_box = Collider(v, f[2:])  # an open mesh has a band too: inside is what its inside rays say

@@ -13,7 +13,7 @@ from pxr import Usd, UsdGeom
 from . import stage as io
 from . import tokens
 from .errors import UsdHairError
-from .kernels import collision
+from .kernels.collider import Collider
 from .kernels.geometry import fan_triangulate
 
 
@@ -106,5 +106,5 @@ class Colliders:
         key = (vertices.tobytes(), triangles.shape)
         if key != self._key:  # a collider that only translated keeps its scene, hierarchy and narrow band
             moved = self._collider.translated(vertices) if self._collider is not None else None
-            self._key, self._collider = key, moved or collision.Collider(vertices, triangles, parts=self.parts)
+            self._key, self._collider = key, moved or Collider(vertices, triangles, parts=self.parts)
         return self._collider

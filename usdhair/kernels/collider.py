@@ -1,0 +1,803 @@
+"""Colliders as the collision pass reads them: a triangle mesh for rays, exact distances and a smooth field.
+
+``Collider`` maps its mesh and every query into a unit box around the mesh first, so float32 (embree, through
+embreex) keeps its precision however far from the origin the mesh sits. It answers:
+- inside / crossing: embree rays (one along INSIDE_DIRECTION: inside when the first hit is a back face);
+- the exact signed distance and closest point: a bounding-volume hierarchy over the triangles (``_bvh_query``);
+- the **field** (``Collider.band``, ``_field_at``): a lattice of exact signed distances in a narrow band around the
+  surface, once per shape, read through its interpolating cubic B-spline: C2 in the point, its gradient the way
+  out, the exact depth from the hierarchy only farther inside than the band measures.
+"""
+
+import copy
+
+import numpy as np
+from embreex import mesh_construction, rtcore_scene
+from numba import get_num_threads, njit, prange, set_num_threads
+
+from .curves import offsets
+from .geometry import bounds, normalize
+
+# Fixed, not axis-aligned: rays along it rarely graze the edges of axis-aligned (box) meshes.
+INSIDE_DIRECTION = normalize(np.array([0.5377, 0.6229, 0.5681]))
+BVH_LEAF = 4  # most triangles in a leaf of a collider's bounding-volume hierarchy
+_FAR = 1e30  # "no tfar" in the collider's unit frame, finite in float32
+BAND_POINTS = 1 << 23  # most lattice points of a collider's narrow band (32 MB of float32, as much again for its spline)
+BAND_PAD = 1.0 / 8.0  # x the band's lattice step: how far its trilinear distances are trusted (a smooth surface's error is far less)
+
+
+# --------------------------------------------------------------------------- compiled kernels
+
+@njit(cache=True, nogil=True, parallel=True)
+def _near_kernel(points, starts, counts, lo, hi, pad, out):
+    """points (N, 3), starts/counts (H,), lo/hi (P, 3) part boxes, pad -> out (H,) bool: hair box meets a box."""
+    for h in prange(len(counts)):
+        n = counts[h]
+        hit = False
+        if n > 0:
+            s = starts[h]
+            x0 = x1 = points[s, 0]
+            y0 = y1 = points[s, 1]
+            z0 = z1 = points[s, 2]
+            for i in range(s + 1, s + n):
+                x, y, z = points[i, 0], points[i, 1], points[i, 2]
+                x0, x1 = min(x0, x), max(x1, x)
+                y0, y1 = min(y0, y), max(y1, y)
+                z0, z1 = min(z0, z), max(z1, z)
+            for p in range(lo.shape[0]):
+                if (x0 <= hi[p, 0] + pad and x1 >= lo[p, 0] - pad and y0 <= hi[p, 1] + pad and y1 >= lo[p, 1] - pad
+                        and z0 <= hi[p, 2] + pad and z1 >= lo[p, 2] - pad):
+                    hit = True
+                    break
+        out[h] = hit
+
+
+@njit(cache=True, nogil=True)
+def _in_boxes_kernel(points, lo, hi, pad, out):
+    """points (n, 3), lo/hi (P, 3), pad -> out (n,) bool: the point lies in some part box grown by pad."""
+    for i in range(points.shape[0]):
+        hit = False
+        for p in range(lo.shape[0]):
+            if (lo[p, 0] - pad <= points[i, 0] <= hi[p, 0] + pad and lo[p, 1] - pad <= points[i, 1] <= hi[p, 1] + pad
+                    and lo[p, 2] - pad <= points[i, 2] <= hi[p, 2] + pad):
+                hit = True
+                break
+        out[i] = hit
+
+
+@njit(cache=True, nogil=True)
+def _closest_on_triangle(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
+    """Closest point to (px, py, pz) on the triangle with corners a, b, c -> (x, y, z), scalars only
+    (Ericson, Real-Time Collision Detection 5.1.5)."""
+    abx, aby, abz = bx - ax, by - ay, bz - az
+    acx, acy, acz = cx - ax, cy - ay, cz - az
+    apx, apy, apz = px - ax, py - ay, pz - az
+    d1 = abx * apx + aby * apy + abz * apz
+    d2 = acx * apx + acy * apy + acz * apz
+    if d1 <= 0.0 and d2 <= 0.0:
+        return ax, ay, az
+    bpx, bpy, bpz = px - bx, py - by, pz - bz
+    d3 = abx * bpx + aby * bpy + abz * bpz
+    d4 = acx * bpx + acy * bpy + acz * bpz
+    if d3 >= 0.0 and d4 <= d3:
+        return bx, by, bz
+    vc = d1 * d4 - d3 * d2
+    if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
+        v = d1 / (d1 - d3)
+        return ax + v * abx, ay + v * aby, az + v * abz
+    cpx, cpy, cpz = px - cx, py - cy, pz - cz
+    d5 = abx * cpx + aby * cpy + abz * cpz
+    d6 = acx * cpx + acy * cpy + acz * cpz
+    if d6 >= 0.0 and d5 <= d6:
+        return cx, cy, cz
+    vb = d5 * d2 - d1 * d6
+    if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
+        w = d2 / (d2 - d6)
+        return ax + w * acx, ay + w * acy, az + w * acz
+    va = d3 * d6 - d5 * d4
+    if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:
+        w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        return bx + w * (cx - bx), by + w * (cy - by), bz + w * (cz - bz)
+    total = va + vb + vc
+    if total == 0.0:  # degenerate: a point
+        return ax, ay, az
+    v, w = vb / total, vc / total
+    return ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w
+
+
+@njit(cache=True, nogil=True)
+def _select(order, keys, s, e, k):
+    """Reorder order[s:e] so that keys[order[k]] is the k-th smallest, none before it larger and
+    none after it smaller (Wirth's selection: linear on average, in place)."""
+    lo, hi = s, e - 1
+    while lo < hi:
+        pivot = keys[order[k]]
+        i, j = lo, hi
+        while i <= j:
+            while keys[order[i]] < pivot:
+                i += 1
+            while pivot < keys[order[j]]:
+                j -= 1
+            if i <= j:
+                order[i], order[j] = order[j], order[i]
+                i += 1
+                j -= 1
+        if j < k:
+            lo = i
+        if k < i:
+            hi = j
+
+
+@njit(cache=True, nogil=True)
+def _bvh_build(corners, leaf):
+    """A bounding-volume hierarchy over triangles: corners (T, 3, 3), leaf int (most triangles a leaf holds)
+    -> (order (T,) int64: the triangles in leaf order; boxes (M, 6) float64: each node's (lo, hi);
+    right (M,) int64: an inner node's second child (its first is the next node), -1 at leaves;
+    first, count (M,) int64: a leaf's triangles are order[first:first + count], count 0 at inner nodes).
+
+    Depth first; each inner node splits its triangles at the median centroid along the centroids'
+    longest extent (a linear-time selection, so the build is O(T log T))."""
+    T = corners.shape[0]
+    tlo = np.empty((T, 3))
+    thi = np.empty((T, 3))
+    cen = np.empty((3, T))
+    for t in range(T):
+        for a in range(3):
+            x0 = min(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a])
+            x1 = max(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a])
+            tlo[t, a], thi[t, a] = x0, x1
+            cen[a, t] = 0.5 * (x0 + x1)
+    order = np.arange(T)
+    size = 2 * T  # a binary tree with at most T leaves has fewer than 2T nodes
+    boxes = np.empty((size, 6))
+    right = np.full(size, -1, dtype=np.int64)
+    first = np.zeros(size, dtype=np.int64)
+    count = np.zeros(size, dtype=np.int64)
+    stack = np.empty((128, 3), dtype=np.int64)  # (start, end, parent waiting for its second child)
+    stack[0, 0], stack[0, 1], stack[0, 2] = 0, T, -1
+    sp, n = 1, 0
+    while sp > 0:
+        sp -= 1
+        s, e, parent = stack[sp, 0], stack[sp, 1], stack[sp, 2]
+        node = n
+        n += 1
+        if parent >= 0:
+            right[parent] = node
+        lo = np.full(3, np.inf)
+        hi = np.full(3, -np.inf)
+        clo = np.full(3, np.inf)
+        chi = np.full(3, -np.inf)
+        for i in range(s, e):
+            t = order[i]
+            for a in range(3):
+                lo[a] = min(lo[a], tlo[t, a])
+                hi[a] = max(hi[a], thi[t, a])
+                clo[a] = min(clo[a], cen[a, t])
+                chi[a] = max(chi[a], cen[a, t])
+        for a in range(3):
+            boxes[node, a], boxes[node, 3 + a] = lo[a], hi[a]
+        if e - s <= leaf:
+            first[node], count[node] = s, e - s
+            continue
+        axis = 0
+        for a in range(1, 3):
+            if chi[a] - clo[a] > chi[axis] - clo[axis]:
+                axis = a
+        m = (s + e) // 2
+        _select(order, cen[axis], s, e, m)
+        stack[sp, 0], stack[sp, 1], stack[sp, 2] = m, e, node  # second child: numbered after the first's subtree
+        stack[sp + 1, 0], stack[sp + 1, 1], stack[sp + 1, 2] = s, m, -1  # first child: the next node
+        sp += 2
+    return order, boxes[:n].copy(), right[:n].copy(), first[:n].copy(), count[:n].copy()
+
+
+@njit(cache=True, nogil=True)
+def _box_d2(px, py, pz, x0, y0, z0, x1, y1, z1):
+    """Squared distance from (px, py, pz) to the box (x0, y0, z0)-(x1, y1, z1) (0 inside it)."""
+    dx = max(x0 - px, 0.0, px - x1)
+    dy = max(y0 - py, 0.0, py - y1)
+    dz = max(z0 - pz, 0.0, pz - z1)
+    return dx * dx + dy * dy + dz * dz
+
+
+@njit(cache=True, nogil=True)
+def _bvh_query(points, s, e, inside, cap_in, cap_out, boxes, right, first, count, corners, best, tri, near):
+    """The closest points to points[s:e] (points (n, 3)) on the BVH's triangles (from _bvh_build; corners
+    (T, 3, 3) in its leaf order) closer than the cap: cap_in for points with inside[i] (inside (n,) bool,
+    or empty: none), else cap_out (inf: none) -> best[i] squared distance (cap² if none is closer),
+    tri[i] triangle in leaf order (-1 if none), near[i] (3,) the closest point (zeros if none).
+
+    Nearest box first; boxes no nearer than the best so far are skipped. One call per block of
+    points: the scalar work per point passes no arrays."""
+    stack = np.empty(128, dtype=np.int64)  # deeper than any tree _bvh_build makes (its depth is log2(T))
+    stack_d = np.empty(128)
+    for i in range(s, e):
+        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+        cap = cap_in if inside.shape[0] > 0 and inside[i] else cap_out
+        b = cap * cap if cap > 0.0 else 0.0  # nothing is closer than 0
+        bt = -1
+        bx = by = bz = 0.0
+        node = 0 if _box_d2(px, py, pz, boxes[0, 0], boxes[0, 1], boxes[0, 2], boxes[0, 3], boxes[0, 4],
+                            boxes[0, 5]) < b else -1
+        sp = 0
+        while node >= 0:
+            if count[node] > 0:
+                for t in range(first[node], first[node] + count[node]):
+                    qx, qy, qz = _closest_on_triangle(px, py, pz, corners[t, 0, 0], corners[t, 0, 1], corners[t, 0, 2],
+                                                      corners[t, 1, 0], corners[t, 1, 1], corners[t, 1, 2],
+                                                      corners[t, 2, 0], corners[t, 2, 1], corners[t, 2, 2])
+                    d = (qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2
+                    if d < b:
+                        b, bt, bx, by, bz = d, t, qx, qy, qz
+                node = -1
+            else:
+                l, r = node + 1, right[node]
+                dl = _box_d2(px, py, pz, boxes[l, 0], boxes[l, 1], boxes[l, 2], boxes[l, 3], boxes[l, 4], boxes[l, 5])
+                dr = _box_d2(px, py, pz, boxes[r, 0], boxes[r, 1], boxes[r, 2], boxes[r, 3], boxes[r, 4], boxes[r, 5])
+                if dr < dl:
+                    l, r, dl, dr = r, l, dr, dl
+                node = -1
+                if dl < b:
+                    node = l
+                    if dr < b:
+                        stack[sp], stack_d[sp] = r, dr
+                        sp += 1
+            while node < 0 and sp > 0:
+                sp -= 1
+                if stack_d[sp] < b:
+                    node = stack[sp]
+        best[i], tri[i] = b, bt
+        near[i, 0], near[i, 1], near[i, 2] = bx, by, bz
+
+
+_BLOCK = 256  # points per parallel task of the BVH queries
+_PARALLEL = 8 * _BLOCK  # points: a query on fewer runs on the calling thread alone (waking the others costs more)
+
+
+class _Threads:
+    """with _Threads(n, least): numba kernels run on the calling thread alone when n < least."""
+
+    def __init__(self, n, least):
+        self.serial = n < least
+
+    def __enter__(self):
+        if self.serial:
+            self.threads = get_num_threads()
+            set_num_threads(1)
+
+    def __exit__(self, *exc):
+        if self.serial:
+            set_num_threads(self.threads)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _closest_kernel(points, cap, boxes, right, first, count, corners, order, dist, closest, tri):
+    """Closest points through the BVH (from _bvh_build; corners (T, 3, 3) in its leaf order, order (T,)):
+    points (n, 3), cap float (inf: none) -> dist (n,), closest (n, 3), tri (n,) triangle index; points
+    no closer than cap to every triangle get dist inf, zeros and tri -1."""
+    n = points.shape[0]
+    none = np.zeros(0, dtype=np.bool_)
+    for block in prange((n + _BLOCK - 1) // _BLOCK):
+        s, e = block * _BLOCK, min(n, (block + 1) * _BLOCK)
+        _bvh_query(points, s, e, none, cap, cap, boxes, right, first, count, corners, dist, tri, closest)
+        for i in range(s, e):
+            if tri[i] < 0:
+                dist[i] = np.inf
+            else:
+                dist[i], tri[i] = np.sqrt(dist[i]), order[tri[i]]
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _signed_kernel(points, inside, limit, boxes, right, first, count, corners, order, normals, tiny, floor, sd,
+                   closest, outward):
+    """Collider.signed_distance's answers through the BVH: points (n, 3), inside (n,) bool from the ray
+    test, limit float (inf: none), normals (T, 3) outward face normals, tiny (no direction away from the
+    closest point is taken where the point is this close to it), floor (least |sd| inside) -> sd (n,),
+    closest (n, 3), outward (n, 3): the way out (away from the closest point outside, toward it inside;
+    the facet's normal on the surface); outside points no closer than limit get sd inf and zeros.
+    A point the ray takes for inside whose closest point lies inside a facet, on its outer side, is
+    outside (the ray grazed an edge)."""
+    n = points.shape[0]
+    tri = np.empty(n, dtype=np.int64)
+    for block in prange((n + _BLOCK - 1) // _BLOCK):
+        s, e = block * _BLOCK, min(n, (block + 1) * _BLOCK)
+        _bvh_query(points, s, e, inside, np.inf, limit, boxes, right, first, count, corners, sd, tri, closest)
+        for i in range(s, e):
+            dist = np.sqrt(sd[i])
+            t = tri[i]
+            inner = inside[i]
+            k, ax, ay, az, length = 0, 0.0, 0.0, 0.0, 0.0
+            if t >= 0:
+                k = order[t]
+                ax, ay, az = points[i, 0] - closest[i, 0], points[i, 1] - closest[i, 1], points[i, 2] - closest[i, 2]
+                length = np.sqrt(ax * ax + ay * ay + az * az)
+                if inner and ax * normals[k, 0] + ay * normals[k, 1] + az * normals[k, 2] > 0.999 * length:
+                    inner = False
+            if t < 0 or (not inner and dist >= limit):
+                sd[i] = np.inf
+                closest[i, 0] = closest[i, 1] = closest[i, 2] = 0.0
+                outward[i, 0] = outward[i, 1] = outward[i, 2] = 0.0
+                continue
+            sd[i] = -max(dist, floor) if inner else dist
+            if length > tiny:
+                sign = -1.0 if inner else 1.0
+                outward[i, 0], outward[i, 1], outward[i, 2] = sign * ax / length, sign * ay / length, sign * az / length
+            else:
+                outward[i, 0], outward[i, 1], outward[i, 2] = normals[k, 0], normals[k, 1], normals[k, 2]
+
+
+# --------------------------------------------------------------------------- the narrow band
+
+@njit(cache=True, nogil=True, parallel=True)
+def _band_kernel(corners, lo, h, nb, dist):
+    """Unsigned distances from the lattice lo + h (i, j, k) to the triangles corners (T, 3, 3), for the
+    lattice points within nb of some triangle -> dist (nx, ny, nz) float32 (nb on entry; left nb elsewhere)."""
+    T = corners.shape[0]
+    nx, ny, nz = dist.shape
+    dims = (nx, ny, nz)
+    tlo = np.empty((T, 3), dtype=np.int64)
+    thi = np.empty((T, 3), dtype=np.int64)
+    for t in range(T):
+        for a in range(3):
+            mn = min(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a]) - nb
+            mx = max(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a]) + nb
+            tlo[t, a] = max(int(np.ceil((mn - lo[a]) / h)), 0)
+            thi[t, a] = min(int(np.floor((mx - lo[a]) / h)), dims[a] - 1)
+    for k in prange(nz):  # one z-slice per task: no two tasks write the same lattice point
+        pz = lo[2] + k * h
+        for t in range(T):
+            if k < tlo[t, 2] or k > thi[t, 2]:
+                continue
+            for i in range(tlo[t, 0], thi[t, 0] + 1):
+                px = lo[0] + i * h
+                for j in range(tlo[t, 1], thi[t, 1] + 1):
+                    py = lo[1] + j * h
+                    qx, qy, qz = _closest_on_triangle(px, py, pz, corners[t, 0, 0], corners[t, 0, 1], corners[t, 0, 2],
+                                                      corners[t, 1, 0], corners[t, 1, 1], corners[t, 1, 2],
+                                                      corners[t, 2, 0], corners[t, 2, 1], corners[t, 2, 2])
+                    d = np.sqrt((qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2)
+                    if d < dist[i, j, k]:
+                        dist[i, j, k] = d
+
+
+@njit(cache=True, nogil=True)
+def _flood_outside(dist, nb, outside):
+    """outside (nx, ny, nz) bool (False on entry) -> True at the lattice points with dist >= nb reached from the
+    lattice's boundary through such points: two neighbours no closer than nb (> h / 2) to the surface have no
+    surface between them, so these are all outside a closed mesh whose bounds the lattice contains."""
+    nx, ny, nz = dist.shape
+    queue = np.empty(nx * ny * nz, dtype=np.int32)
+    tail = 0
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                if (i == 0 or j == 0 or k == 0 or i == nx - 1 or j == ny - 1 or k == nz - 1) and dist[i, j, k] >= nb:
+                    outside[i, j, k] = True
+                    queue[tail] = (i * ny + j) * nz + k
+                    tail += 1
+    head = 0
+    while head < tail:
+        q = queue[head]
+        head += 1
+        i, r = q // (ny * nz), q % (ny * nz)
+        j, k = r // nz, r % nz
+        for di, dj, dk in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)):
+            a, b, c = i + di, j + dj, k + dk
+            if 0 <= a < nx and 0 <= b < ny and 0 <= c < nz and not outside[a, b, c] and dist[a, b, c] >= nb:
+                outside[a, b, c] = True
+                queue[tail] = (a * ny + b) * nz + c
+                tail += 1
+
+
+@njit(cache=True, nogil=True)
+def _trilinear(grid, lo, h, px, py, pz, far):
+    """grid (nx, ny, nz) values at lo + h (i, j, k), trilinear at (px, py, pz); far outside the lattice."""
+    nx, ny, nz = grid.shape
+    fx, fy, fz = (px - lo[0]) / h, (py - lo[1]) / h, (pz - lo[2]) / h
+    if not (0.0 <= fx < nx - 1 and 0.0 <= fy < ny - 1 and 0.0 <= fz < nz - 1):
+        return far
+    i, j, k = int(fx), int(fy), int(fz)
+    x, y, z = fx - i, fy - j, fz - k
+    c00 = grid[i, j, k] * (1.0 - x) + grid[i + 1, j, k] * x
+    c10 = grid[i, j + 1, k] * (1.0 - x) + grid[i + 1, j + 1, k] * x
+    c01 = grid[i, j, k + 1] * (1.0 - x) + grid[i + 1, j, k + 1] * x
+    c11 = grid[i, j + 1, k + 1] * (1.0 - x) + grid[i + 1, j + 1, k + 1] * x
+    return (c00 * (1.0 - y) + c10 * y) * (1.0 - z) + (c01 * (1.0 - y) + c11 * y) * z
+
+
+@njit(cache=True, nogil=True)
+def _estimate(grid, lo, h, px, py, pz, far, clamp, quick):
+    """_trilinear, except that a point whose nearest lattice point reads clamp (as far out as the band measures)
+    gets quick, a lower bound of its distance, from that one read."""
+    nx, ny, nz = grid.shape
+    fx, fy, fz = (px - lo[0]) / h, (py - lo[1]) / h, (pz - lo[2]) / h
+    if not (0.0 <= fx < nx - 1 and 0.0 <= fy < ny - 1 and 0.0 <= fz < nz - 1):
+        return far
+    if grid[int(fx + 0.5), int(fy + 0.5), int(fz + 0.5)] >= clamp:
+        return quick
+    return _trilinear(grid, lo, h, px, py, pz, far)
+
+
+_POLE = np.sqrt(3.0) - 2.0  # the cubic B-spline's interpolating filter has this one pole
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _prefilter_kernel(grid, axis, coef):
+    """The interpolating cubic B-spline's coefficients along one axis (0, 1, 2) of grid (nx, ny, nz) -> coef
+    (same shape; may be grid itself): the causal and anticausal recursions (Unser 1999), mirrored ends."""
+    dims = grid.shape
+    n = dims[axis]
+    a, b = (1, 2) if axis == 0 else (0, 2) if axis == 1 else (0, 1)
+    z = _POLE
+    horizon = min(n, 32)  # z^32 < 1e-18
+    for q in prange(dims[a] * dims[b]):
+        ia, ib = q // dims[b], q % dims[b]
+        line = np.empty(n)
+        for k in range(n):
+            idx = (k, ia, ib) if axis == 0 else (ia, k, ib) if axis == 1 else (ia, ib, k)
+            line[k] = 6.0 * grid[idx]
+        if n > 1:
+            s, zk = line[0], z
+            for k in range(1, horizon):
+                s += zk * line[k]
+                zk *= z
+            line[0] = s
+            for k in range(1, n):
+                line[k] += z * line[k - 1]
+            line[n - 1] = z / (z * z - 1.0) * (line[n - 1] + z * line[n - 2])
+            for k in range(n - 2, -1, -1):
+                line[k] = z * (line[k + 1] - line[k])
+        else:
+            line[0] /= 6.0
+        for k in range(n):
+            idx = (k, ia, ib) if axis == 0 else (ia, k, ib) if axis == 1 else (ia, ib, k)
+            coef[idx] = line[k]
+
+
+@njit(cache=True, nogil=True)
+def _cubic(t):
+    """The cubic B-spline's four weights at fraction t in [0, 1) and their derivatives in t."""
+    s = 1.0 - t
+    return ((s * s * s / 6.0, (3.0 * t * t * t - 6.0 * t * t + 4.0) / 6.0,
+             (-3.0 * t * t * t + 3.0 * t * t + 3.0 * t + 1.0) / 6.0, t * t * t / 6.0),
+            (-0.5 * s * s, 0.5 * (3.0 * t * t - 4.0 * t), 0.5 * (-3.0 * t * t + 2.0 * t + 1.0), 0.5 * t * t))
+
+
+@njit(cache=True, nogil=True)
+def _field_at(px, py, pz, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners):
+    """The collider's smooth signed distance at (px, py, pz) and its unit gradient, the way out -> (sd, x, y, z);
+    (inf, 0, 0, 0) from limit on or off the lattice. The band's interpolating cubic B-spline (coef, lo, h: C2 in
+    the point; a point whose nearest lattice point of grid reads limit + h or more is farther than limit, from that
+    one read); below deep (farther inside than the band measures) it turns, over one lattice step, into the exact
+    depth (the BVH's closest point: boxes .. corners as _bvh_query takes them) and the way to that point."""
+    nx, ny, nz = coef.shape
+    fx, fy, fz = (px - lo[0]) / h, (py - lo[1]) / h, (pz - lo[2]) / h
+    if not (1.0 <= fx < nx - 2 and 1.0 <= fy < ny - 2 and 1.0 <= fz < nz - 2):
+        return np.inf, 0.0, 0.0, 0.0
+    if grid[int(fx + 0.5), int(fy + 0.5), int(fz + 0.5)] >= limit + h:  # sqrt(3) / 2 h away, at most
+        return np.inf, 0.0, 0.0, 0.0
+    ix, iy, iz = int(fx), int(fy), int(fz)
+    wx, dx = _cubic(fx - ix)
+    wy, dy = _cubic(fy - iy)
+    wz, dz = _cubic(fz - iz)
+    v = gx = gy = gz = 0.0
+    for a in range(4):
+        for b in range(4):
+            vz = gzz = 0.0
+            for c in range(4):
+                k = coef[ix - 1 + a, iy - 1 + b, iz - 1 + c]
+                vz += wz[c] * k
+                gzz += dz[c] * k
+            v += wx[a] * wy[b] * vz
+            gx += dx[a] * wy[b] * vz
+            gy += wx[a] * dy[b] * vz
+            gz += wx[a] * wy[b] * gzz
+    if v >= limit:
+        return np.inf, 0.0, 0.0, 0.0
+    if v < deep:
+        one = np.empty((1, 3))
+        one[0, 0], one[0, 1], one[0, 2] = px, py, pz
+        best, tri, near = np.empty(1), np.empty(1, dtype=np.int64), np.empty((1, 3))
+        _bvh_query(one, 0, 1, np.zeros(0, dtype=np.bool_), np.inf, np.inf, boxes, right, first, count, corners, best,
+                   tri, near)
+        d = np.sqrt(best[0])
+        w = min((deep - v) / h, 1.0)
+        w = w * w * (3.0 - 2.0 * w)
+        v = (1.0 - w) * v - w * d
+        m = np.sqrt(gx * gx + gy * gy + gz * gz)
+        if m > 0.0:
+            gx, gy, gz = gx / m, gy / m, gz / m
+        if d > 0.0:
+            gx = (1.0 - w) * gx + w * (near[0, 0] - px) / d
+            gy = (1.0 - w) * gy + w * (near[0, 1] - py) / d
+            gz = (1.0 - w) * gz + w * (near[0, 2] - pz) / d
+    m = np.sqrt(gx * gx + gy * gy + gz * gz)
+    if m == 0.0:
+        return v, 0.0, 0.0, 0.0
+    return v, gx / m, gy / m, gz / m
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _field_kernel(points, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, sd, outward):
+    """_field_at at points (n, 3) -> sd (n,), outward (n, 3)."""
+    n = points.shape[0]
+    for block in prange((n + _BLOCK - 1) // _BLOCK):
+        for i in range(block * _BLOCK, min(n, (block + 1) * _BLOCK)):
+            sd[i], outward[i, 0], outward[i, 1], outward[i, 2] = _field_at(
+                points[i, 0], points[i, 1], points[i, 2], grid, coef, lo, h, limit, deep, boxes, right, first, count,
+                corners)
+
+
+# --------------------------------------------------------------------------- the collider
+
+class Collider:
+    """A triangle mesh for ray casts and distance queries, in world units.
+
+    vertices (V, 3) float64, triangles (T, 3) int.
+    flip: False for meshes wound counter-clockwise seen from outside (USD ``rightHanded``
+        with outward normals); True for the opposite winding (USD ``leftHanded``).
+    reach: a point counts as inside only if the surface it is behind lies within this
+        distance along the inside ray; default the diagonal of the mesh's bounds.
+    parts: (P,) triangle counts of the meshes concatenated into this one, in order (default one
+        part): each part gets its own bounds, so far-apart meshes do not make the space between
+        them "near". Reverse the triangles (``triangles[:, ::-1]``) of meshes wound the other way.
+    """
+
+    def __init__(self, vertices, triangles, flip=False, reach=None, parts=None):
+        self.vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+        self.triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
+        if len(self.triangles) == 0:
+            raise ValueError("a Collider needs at least one triangle")
+        self.flip = bool(flip)
+        parts = np.array([len(self.triangles)] if parts is None else parts, dtype=np.int64)
+        if parts.sum() != len(self.triangles) or (parts <= 0).any():
+            raise ValueError("parts must be positive triangle counts summing to the number of triangles")
+        corners = self.vertices[self.triangles]  # (T, 3, 3)
+        ends = offsets(parts)
+        self.part_lo = np.stack([corners[s:e].reshape(-1, 3).min(axis=0) for s, e in zip(ends[:-1], ends[1:])])
+        self.part_hi = np.stack([corners[s:e].reshape(-1, 3).max(axis=0) for s, e in zip(ends[:-1], ends[1:])])
+        self._lo, self._hi = (np.asarray(b, dtype=np.float64) for b in bounds(self.vertices))
+        self._centre = 0.5 * (self._lo + self._hi)
+        extent = float((self._hi - self._lo).max())
+        self._scale = extent if extent > 0 else 1.0
+        diagonal = float(np.sqrt(((self._hi - self._lo) ** 2).sum()))
+        self.reach = diagonal if reach is None else float(reach)
+        self.rays = 0  # rays cast so far: a cost counter for callers and stats
+        self._scene = rtcore_scene.EmbreeScene(robust=True)
+        # Kept as attributes: the scene refers to the mesh's buffers.
+        self._local_vertices = self._to_local(self.vertices)
+        self._mesh = mesh_construction.TriangleMesh(
+            self._scene, self._local_vertices, np.ascontiguousarray(self.triangles, dtype=np.int32))
+        self._corners = np.ascontiguousarray(corners)
+        face = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        self._normals = np.ascontiguousarray(normalize(face) * (-1.0 if self.flip else 1.0))  # outward
+        self._bvh_tree = None  # built on the first distance query
+        self._closed = None  # closed() on first use
+        self._bands = {}  # reach -> band(reach), built on first use
+        self._coefs = {}  # reach -> the band's cubic B-spline coefficients (field), built on first use
+
+    def _to_local(self, points):
+        return np.ascontiguousarray((np.asarray(points, dtype=np.float64) - self._centre) / self._scale,
+                                    dtype=np.float32)
+
+    @property
+    def bounds(self):
+        """(lo (3,), hi (3,)) float64 world-space bounds of the mesh (all parts)."""
+        return self._lo.copy(), self._hi.copy()
+
+    def _in_box(self, points, pad):
+        """points (n, 3) -> (n,) bool: inside some part's bounds grown by pad."""
+        out = np.empty(len(points), dtype=bool)
+        if len(points):
+            _in_boxes_kernel(np.ascontiguousarray(points, dtype=np.float64), self.part_lo, self.part_hi, float(pad),
+                             out)
+        return out
+
+    def _cast(self, origins, dirs, tfar, query):
+        """Cast rays with tfar > 0 (others miss) -> (cast (n,) bool, embree's answer for those)."""
+        n = len(origins)
+        tfar = np.broadcast_to(np.asarray(tfar, dtype=np.float64), (n,))
+        cast = tfar > 0
+        if not cast.all():
+            origins, dirs, tfar = origins[cast], np.asarray(dirs)[cast], tfar[cast]
+        self.rays += len(origins)
+        dists = np.minimum(tfar / self._scale, _FAR).astype(np.float32)
+        dirs = np.ascontiguousarray(np.broadcast_to(dirs, origins.shape), dtype=np.float32)
+        if query == "OCCLUDED":
+            return cast, self._scene.run(self._to_local(origins), dirs, dists=dists, query="OCCLUDED")
+        return cast, self._scene.run(self._to_local(origins), dirs, dists=dists, output=1)
+
+    def inside(self, points):
+        """points (n, 3) -> (n,) bool: inside the mesh.
+
+        One ray per point along INSIDE_DIRECTION: inside when the first hit, within
+        ``reach``, is a back face (its outward normal faces along the ray). Exact for
+        closed, consistently wound meshes. For an open mesh a point behind a one-sided
+        surface (within reach of it along the ray) counts as inside, which is what a
+        shoulder surface open at the bottom wants; points outside every part's bounds are
+        never inside, and those farther than ``reach`` from the surface behind them aren't.
+        """
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        out = np.zeros(len(points), dtype=bool)
+        box = np.flatnonzero(self._in_box(points, 0.0))
+        if len(box):
+            cast, hits = self._cast(points[box], INSIDE_DIRECTION, self.reach, "INTERSECT")
+            facing = hits["Ng"] @ INSIDE_DIRECTION.astype(np.float32)
+            out[box[cast]] = (hits["geomID"] >= 0) & ((facing < 0) if self.flip else (facing > 0))
+        return out
+
+    def translated(self, vertices):
+        """This collider moved to `vertices` (V, 3), when that is a translation of its own (to 1e-9 of its size),
+        sharing its ray-tracing scene, hierarchy and narrow band (moved along); else None."""
+        vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+        if vertices.shape != self.vertices.shape:
+            return None
+        delta = vertices[0] - self.vertices[0]
+        if np.abs(vertices - self.vertices - delta).max(initial=0.0) > 1e-9 * self._scale:
+            return None
+        new = copy.copy(self)
+        new.vertices = vertices
+        new.part_lo, new.part_hi = self.part_lo + delta, self.part_hi + delta
+        new._lo, new._hi, new._centre = self._lo + delta, self._hi + delta, self._centre + delta
+        new._corners = self._corners + delta
+        if self._bvh_tree is not None:
+            boxes, right, first, count, corners, order = self._bvh_tree
+            new._bvh_tree = (boxes + np.concatenate([delta, delta]), right, first, count, corners + delta, order)
+        new._bands = {k: None if b is None else (b[0], b[1] + delta, b[2], b[3]) for k, b in self._bands.items()}
+        new._coefs = dict(self._coefs)
+        return new
+
+    def closed(self):
+        """True when every edge is shared by exactly two triangles, once each way (a closed, consistently
+        wound surface: what the narrow band's inside-outside fill needs)."""
+        if self._closed is None:
+            t = self.triangles
+            edges = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+            key = edges[:, 0] * (len(self.vertices) + 1) + edges[:, 1]
+            back = edges[:, 1] * (len(self.vertices) + 1) + edges[:, 0]
+            self._closed = bool(len(np.unique(key)) == len(key) and np.isin(back, key).all())
+        return self._closed
+
+    def band(self, reach):
+        """The narrow band around the surface, what the collision pass reads distances from: (grid (nx, ny, nz)
+        float32 signed distances at lo + h (i, j, k), clamped to +-nb; lo (3,); h; nb). Inside is what
+        ``inside`` says: a closed mesh's far lattice points take their side from a fill from the lattice's
+        boundary, an open mesh's from their inside rays. h = reach / 2 (coarser if the lattice would pass
+        BAND_POINTS points); the lattice covers the bounds grown by nb + h, nb = reach + 3 h, so every point
+        within reach + h of the surface reads a trilinear distance from exact values, and one whose nearest
+        lattice point is clamped is farther than reach + 2 h. Built on first use per reach."""
+        reach = float(reach)
+        if reach not in self._bands:
+            self._bands[reach] = self._build_band(reach)
+        return self._bands[reach]
+
+    def _build_band(self, reach):
+        size = self._hi - self._lo
+        h = max(reach, 1e-6 * self._scale) / 2.0
+        while np.prod(np.floor((size + 2.0 * (reach + 4.0 * h)) / h) + 2.0) > BAND_POINTS:
+            h *= 1.25
+        nb = float(np.float32(reach + 3.0 * h))  # as the lattice stores it: a clamped value reads == nb
+        lo = self._lo - (nb + h)
+        dims = tuple(int(d) for d in np.floor((size + 2.0 * (nb + h)) / h) + 2)
+        dist = np.full(dims, nb, dtype=np.float32)
+        _band_kernel(self._corners, lo, h, nb, dist)
+        flat = dist.reshape(-1)
+        rays = self.rays  # the band is the collider's own setup, not a query's cost
+        closed = self.closed()
+        ask = np.flatnonzero(flat < nb) if closed else np.arange(len(flat))
+        inside = self.inside(lo + h * np.stack(np.unravel_index(ask, dims), axis=1))
+        if closed:
+            outside = np.zeros(dims, dtype=np.bool_)
+            _flood_outside(dist, np.float32(nb), outside)
+            dist[(dist >= nb) & ~outside] = -nb
+        flat[ask[inside]] = -flat[ask[inside]]
+        self.rays = rays
+        return dist, lo, h, nb
+
+    def field(self, points, reach, limit):
+        """The smooth signed distance the collision pass works with, and its way out: points (n, 3), the band's
+        reach, limit -> (sd (n,), outward (n, 3) unit), sd inf and zeros where the distance is limit or more
+        (_field_at: the band's interpolating cubic B-spline, C2 in the point, its gradient the way out; the exact
+        depth farther inside than reach)."""
+        points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        n = len(points)
+        sd, outward = np.empty(n), np.empty((n, 3))
+        if n:
+            _field_kernel(points, *self.field_args(reach, limit), sd, outward)
+        return sd, outward
+
+    def field_args(self, reach, limit):
+        """What _field_at takes after the point: (grid, coef, lo, h, limit, deep, boxes, right, first, count,
+        corners)."""
+        reach = float(reach)
+        grid, lo, h, nb = self.band(reach)
+        if reach not in self._coefs:
+            coef = np.empty(grid.shape, dtype=np.float32)
+            for axis in range(3):
+                _prefilter_kernel(grid if axis == 0 else coef, axis, coef)
+            self._coefs[reach] = coef
+        boxes, right, first, count, corners, _ = self._bvh()
+        return grid, self._coefs[reach], lo, h, float(limit), -reach, boxes, right, first, count, corners
+
+    def _bvh(self):
+        """(boxes, right, first, count, corners in leaf order, order): the BVH over the triangles
+        (``_bvh_build``), built on first use."""
+        if self._bvh_tree is None:
+            order, boxes, right, first, count = _bvh_build(self._corners, BVH_LEAF)
+            self._bvh_tree = (boxes, right, first, count, np.ascontiguousarray(self._corners[order]), order)
+        return self._bvh_tree
+
+    def closest(self, points):
+        """points (n, 3) -> (distance (n,) float64, closest point (n, 3) float64, triangle (n,) int64).
+
+        The exact closest point on the mesh (compiled, through a bounding-volume hierarchy)."""
+        points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        n = len(points)
+        dist, closest, tri = np.empty(n), np.empty((n, 3)), np.empty(n, dtype=np.int64)
+        if n:
+            _closest_kernel(points, np.inf, *self._bvh(), dist, closest, tri)
+        return dist, closest, tri
+
+    def distance(self, points):
+        """points (n, 3) -> (n,) float64 distance to the surface (closest point on the mesh)."""
+        return self.closest(points)[0]
+
+    def signed_distance(self, points, limit=np.inf):
+        """The exact signed distance to the surface, with the closest point and the way out.
+
+        points (n, 3), limit float -> (sd (n,) float64, negative inside; closest (n, 3) float64;
+        outward (n, 3) float64 unit: away from the closest point outside, toward it inside, the
+        facet's normal on the surface). Points outside that are no closer than limit to the surface get
+        sd = inf and zeros, unmeasured (the BVH query stops there). A point the inside ray takes for inside whose
+        closest point lies inside a facet, on that facet's outer side, is outside (a graze).
+
+        Points outside every part's box whose distance to the mesh's box is at least limit get sd = inf
+        without a ray or a query.
+        """
+        points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        n = len(points)
+        sd, closest, outward = np.full(n, np.inf), np.zeros((n, 3)), np.zeros((n, 3))
+        limit = float(limit)
+        boxes, right, first, count, corners, order = self._bvh()
+        gap = np.maximum(np.maximum(boxes[0, :3] - points, points - boxes[0, 3:]), 0.0)
+        near = self._in_box(points, 0.0)
+        if limit > 0:
+            near |= (gap ** 2).sum(axis=1) < limit ** 2
+        rows = np.flatnonzero(near)
+        if len(rows) == 0:
+            return sd, closest, outward
+        sub = points[rows]
+        m = len(rows)
+        qsd, qclosest, qoutward = np.empty(m), np.empty((m, 3)), np.empty((m, 3))
+        with _Threads(m, _PARALLEL):
+            _signed_kernel(sub, self.inside(sub), limit, boxes, right, first, count, corners, order, self._normals,
+                           1e-9 * self._scale, 1e-12 * self._scale, qsd, qclosest, qoutward)
+        sd[rows], closest[rows], outward[rows] = qsd, qclosest, qoutward
+        return sd, closest, outward
+
+    def within(self, points, offset):
+        """points (n, 3), offset float -> (n,) bool: distance to the surface < offset (either side)."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if not offset > 0:
+            return np.zeros(len(points), dtype=bool)
+        sd, _, _ = self.signed_distance(points, offset)
+        return np.abs(sd) < offset
+
+    def crossing(self, a, b):
+        """a (n, 3), b (n, 3) -> (n,) bool: the segment a -> b crosses the surface.
+
+        Zero-length segments and segments whose box misses the mesh's bounds don't cross.
+        """
+        a = np.asarray(a, dtype=np.float64).reshape(-1, 3)
+        b = np.asarray(b, dtype=np.float64).reshape(-1, 3)
+        out = np.zeros(len(a), dtype=bool)
+        d = b - a
+        length = np.sqrt((d * d).sum(axis=1))
+        lo, hi = np.minimum(a, b), np.maximum(a, b)
+        box = ((lo[:, None, :] <= self.part_hi[None]) & (hi[:, None, :] >= self.part_lo[None])).all(axis=2).any(axis=1)
+        cast = (length > 0) & box
+        if cast.any():
+            rows = np.flatnonzero(cast)
+            sent, occluded = self._cast(a[rows], d[rows] / length[rows, None], length[rows], "OCCLUDED")
+            out[rows[sent]] = occluded >= 0
+        return out
