@@ -24,6 +24,8 @@ BVH_LEAF = 4  # most triangles in a leaf of a collider's bounding-volume hierarc
 _FAR = 1e30  # "no tfar" in the collider's unit frame, finite in float32
 BAND_POINTS = 1 << 23  # most lattice points of a collider's narrow band (32 MB of float32, as much again for its spline)
 BAND_PAD = 1.0 / 8.0  # x the band's lattice step: how far its trilinear distances are trusted (a smooth surface's error is far less)
+BOUND_BLOCK = 4  # lattice cells a side of a block of the band's coarse lower bounds (Collider.bound)
+BOUND_REACH = 4  # blocks: how far the coarse bounds look for the surface (farther reads as this far)
 
 
 # --------------------------------------------------------------------------- compiled kernels
@@ -418,6 +420,86 @@ def _estimate(grid, lo, h, px, py, pz, far, clamp, quick):
     return _trilinear(grid, lo, h, px, py, pz, far)
 
 
+@njit(cache=True, nogil=True)
+def _bound_kernel(grid, h, block, reach, pad, out):
+    """The band's coarse lower bounds: grid (nx, ny, nz) the band, block lattice cells a side, reach (in lattice
+    blocks) how far the bound looks for the surface, pad -> out (bx, by, bz) float32, per block of block^3 cells (its
+    (block + 1)^3 lattice points) the larger of two lower bounds of the distance at its every point: the least of its
+    lattice values (no trilinear read in the block is lower) and, where all of them are outside, the distance from
+    the block to the nearest block holding a lattice point within sqrt(3) / 2 h of the surface (every surface point
+    has one), less that and pad (the band is trusted within pad): so a point far from the surface reads about its
+    distance (up to reach blocks), not the band's clamp."""
+    nx, ny, nz = grid.shape
+    bx, by, bz = out.shape
+    near = 0.5 * np.sqrt(3.0) * h
+    gap = np.empty((bx, by, bz))  # squared distance (in blocks) to the nearest block holding a surface point's lattice point
+    for i in range(bx):
+        for j in range(by):
+            for k in range(bz):
+                m = np.float32(np.inf)
+                seed = False
+                for a in range(i * block, min((i + 1) * block, nx - 1) + 1):
+                    for b in range(j * block, min((j + 1) * block, ny - 1) + 1):
+                        for c in range(k * block, min((k + 1) * block, nz - 1) + 1):
+                            v = grid[a, b, c]
+                            m = min(m, v)
+                            seed = seed or abs(v) <= near
+                out[i, j, k] = m
+                gap[i, j, k] = 0.0 if seed else np.inf
+    # Separable: the gap between blocks i and i' along an axis is max(|i - i'| - 1, 0) blocks; squared, summed.
+    cap = float(reach * reach)  # farther than reach blocks along an axis: at least that far
+    for axis in range(3):
+        n = gap.shape[axis]
+        line, res = np.empty(n), np.empty(n)
+        na, nb_ = (by, bz) if axis == 0 else (bx, bz) if axis == 1 else (bx, by)
+        for p in range(na):
+            for q in range(nb_):
+                for t in range(n):
+                    line[t] = gap[t, p, q] if axis == 0 else gap[p, t, q] if axis == 1 else gap[p, q, t]
+                for t in range(n):
+                    best = cap
+                    for d in range(-reach, reach + 1):
+                        if 0 <= t + d < n:
+                            g = max(abs(d) - 1, 0)
+                            best = min(best, g * g + line[t + d])
+                    res[t] = best
+                for t in range(n):
+                    if axis == 0:
+                        gap[t, p, q] = res[t]
+                    elif axis == 1:
+                        gap[p, t, q] = res[t]
+                    else:
+                        gap[p, q, t] = res[t]
+    size = block * h
+    for i in range(bx):
+        for j in range(by):
+            for k in range(bz):
+                if out[i, j, k] > 0.0:
+                    out[i, j, k] = max(out[i, j, k], np.sqrt(gap[i, j, k]) * size - near - pad)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _bound_at(bound, block, lo, ih, off, px, py, pz):
+    """A lower bound of the band's trilinear distance at (px, py, pz) and of the exact one there less BAND_PAD h,
+    from one read of the coarse bounds (_bound_kernel; bound, block, the band's lo and 1 / h); off beyond them (the
+    lattice holds the collider's box grown by off: _box_gap is the better bound there)."""
+    fx, fy, fz = (px - lo[0]) * ih, (py - lo[1]) * ih, (pz - lo[2]) * ih
+    if fx >= 0.0 and fy >= 0.0 and fz >= 0.0:
+        i, j, k = int(fx) // block, int(fy) // block, int(fz) // block
+        if i < bound.shape[0] and j < bound.shape[1] and k < bound.shape[2]:
+            return bound[i, j, k]
+    return off
+
+
+@njit(cache=True, nogil=True)
+def _box_gap(box_lo, box_hi, px, py, pz):
+    """The distance from (px, py, pz) to the box box_lo .. box_hi (0 inside)."""
+    dx = max(box_lo[0] - px, 0.0, px - box_hi[0])
+    dy = max(box_lo[1] - py, 0.0, py - box_hi[1])
+    dz = max(box_lo[2] - pz, 0.0, pz - box_hi[2])
+    return np.sqrt(dx * dx + dy * dy + dz * dz)
+
+
 _POLE = np.sqrt(3.0) - 2.0  # the cubic B-spline's interpolating filter has this one pole
 
 
@@ -575,6 +657,7 @@ class Collider:
         self._closed = None  # closed() on first use
         self._bands = {}  # reach -> band(reach), built on first use
         self._coefs = {}  # reach -> the band's cubic B-spline coefficients (field), built on first use
+        self._bounds = {}  # reach -> the band's coarse lower bounds (bound), built on first use
 
     def _to_local(self, points):
         return np.ascontiguousarray((np.asarray(points, dtype=np.float64) - self._centre) / self._scale,
@@ -645,6 +728,7 @@ class Collider:
             new._bvh_tree = (boxes + np.concatenate([delta, delta]), right, first, count, corners + delta, order)
         new._bands = {k: None if b is None else (b[0], b[1] + delta, b[2], b[3]) for k, b in self._bands.items()}
         new._coefs = dict(self._coefs)
+        new._bounds = dict(self._bounds)
         return new
 
     def closed(self):
@@ -693,6 +777,22 @@ class Collider:
         flat[ask[inside]] = -flat[ask[inside]]
         self.rays = rays
         return dist, lo, h, nb
+
+    def bound(self, reach):
+        """The band's coarse lower bounds, what the collision pass's first test reads before the band itself:
+        (bound (bx, by, bz) float32, block, lo, h, off; box_lo, box_hi) for _bound_at and _box_gap. One value per
+        block of BOUND_BLOCK^3 lattice cells, a lower bound of the band's trilinear distance and of the exact distance
+        less BAND_PAD h at every point of the block (far from the surface, about the distance to the nearest block the
+        band measures); off the lattice at least off = nb + h, and the distance to the collider's box (which holds the
+        whole surface). Small (1/64 of the band) so its reads stay in cache; built on first use per reach."""
+        reach = float(reach)
+        grid, lo, h, nb = self.band(reach)
+        if reach not in self._bounds:
+            dims = tuple(-(-(n - 1) // BOUND_BLOCK) for n in grid.shape)
+            out = np.empty(dims, dtype=np.float32)
+            _bound_kernel(grid, h, BOUND_BLOCK, BOUND_REACH, BAND_PAD * h, out)
+            self._bounds[reach] = out
+        return self._bounds[reach], BOUND_BLOCK, lo, h, nb + h, self._lo, self._hi
 
     def field(self, points, reach, limit):
         """The smooth signed distance the collision pass works with, and its way out: points (n, 3), the band's

@@ -34,7 +34,7 @@ stores them: ``points (N, 3)`` with ``counts (H,)`` CVs per hair.
 import numpy as np
 from numba import njit, prange
 
-from .collider import BAND_PAD, _PARALLEL, _Threads, _estimate, _field_at, _near_kernel
+from .collider import BAND_PAD, _PARALLEL, _Threads, _bound_at, _box_gap, _estimate, _field_at, _near_kernel
 from .curves import offsets
 
 EASE_FLOOR = -0.875  # the eased target is constant below offset + EASE_FLOOR * band, at offset + (1 + EASE_FLOOR) / 2 * band
@@ -84,69 +84,113 @@ def _wants(e, root, s, offset, band, knee, pad):
     return min(a, b) - g * g * knee / 4.0 - e > -pad
 
 
+@njit(cache=True, nogil=True)
+def _clearance(bound, block, lo, h, ih, off, box_lo, box_hi, grid, far, quick, thr, px, py, pz):
+    """A lower bound of the clearance at (px, py, pz): the band's coarse bound (_bound_at, from cache; off the
+    lattice the distance to the collider's box) where that is thr or more, else the band's trilinear distance
+    (_estimate; quick where its nearest lattice point is clamped, far beyond it), never below the coarse bound."""
+    e = _bound_at(bound, block, lo, ih, off, px, py, pz)
+    if e == off:
+        e = max(e, _box_gap(box_lo, box_hi, px, py, pz))
+    if e >= thr:
+        return e
+    return max(e, _estimate(grid, lo, h, px, py, pz, far, far, quick))
+
+
 @njit(cache=True, nogil=True, parallel=True)
-def _candidates_kernel(points, starts, counts, u, falloff, grid, lo, h, far, offset, band, knee, pad, first, last,
-                       inner):
-    """The first test per hair, on the narrow band's trilinear distances (grid, lo, h; far beyond it), of the samples
-    _samples makes (every CV, every segment's midpoint and, on long segments, the points between; long = band): ->
-    first[h], last[h] the CVs (offsets within the hair) of the window the exact pass must see: from falloff (in u)
-    and one CV before the first CV or segment with a sample that may want a fix (_wants; a root that may collide
-    counts) to as far after the last; -1 when none does; inner[h] the CVs of the first and last of
-    those before the falloff is added. A segment whose ends read clearances e0, e1 (each trusted
-    within pad; _estimate's lower bound where the band is clamped) is skipped when (e0 + e1 - length) / 2 - 2 pad,
-    the least clearance along it, leaves no room for a fix."""
+def _candidates_kernel(points, starts, counts, u, falloff, bound, block, lo, h, off, box_lo, box_hi, grid, far,
+                       offset, band, knee, pad, first, last, inner):
+    """The first test per hair, of the samples _samples makes (every CV, every segment's midpoint and, on long
+    segments, the points between; long = band) -> first[h], last[h] the CVs (offsets within the hair) of the window
+    the exact pass must see: from falloff (in u) and one CV before the first CV or segment with a sample that may
+    want a fix (_wants; a root that may collide counts) to as far after the last; -1 when none does; inner[h] the
+    CVs of the first and last of those before the falloff is added.
+
+    Each point reads the band's coarse lower bound first (_bound_at: bound, block, lo, h, off; in cache) and the
+    band itself (grid, trilinear, each value trusted within pad; far beyond it) only where that bound leaves room
+    for a fix (_clearance; box_lo, box_hi the collider's box, whose distance bounds points off the lattice). A
+    segment, or a piece of one between two of its samples, whose ends are bounded by e0, e1 is skipped with all its
+    samples when (e0 + e1 - length) / 2 - 2 pad, the least clearance along it, leaves no room for a fix: a piece's
+    midpoint is read only when it does not."""
+    reach = offset + band
+    thr = reach + pad  # a sample may want a fix only below this
+    ih = 1.0 / h
     quick = far - 0.5 * np.sqrt(3.0) * h - pad  # a point whose nearest lattice point is clamped is at least this far
-    for hh in prange(len(counts)):
-        s0, n = starts[hh], counts[hh]
-        lo_cv, hi_cv = -1, -1
-        if n > 0:
-            root = _estimate(grid, lo, h, points[s0, 0], points[s0, 1], points[s0, 2], far, far, quick)
-            if root < offset + pad:
-                lo_cv, hi_cv = 0, 0
-            arc = 0.0
-            e0 = root
-            for j in range(n):
-                i = s0 + j
-                if j > 0 and _wants(e0, root, arc, offset, band, knee, pad):
-                    if lo_cv < 0:
-                        lo_cv = j
-                    hi_cv = j
-                if j == n - 1:
-                    break
-                dx, dy, dz = points[i + 1, 0] - points[i, 0], points[i + 1, 1] - points[i, 1], points[i + 1, 2] - points[i, 2]
-                length = np.sqrt(dx * dx + dy * dy + dz * dz)
-                e1 = _estimate(grid, lo, h, points[i + 1, 0], points[i + 1, 1], points[i + 1, 2], far, far, quick)
-                if 0.5 * (e0 + e1 - length) - 2.0 * pad < offset + band + pad:
-                    hit = False
-                    level, k = 1, 1  # level 1: the midpoint; level L >= 2: 2^(L-1) points at odd multiples of 1 / 2^L
-                    while level <= SUBDIVISIONS and not hit:
-                        if level >= 2 and length <= band * 2.0 ** (level - 2):
-                            break  # this level has not faded in yet
-                        for m in range(k):
-                            t = (2.0 * m + 1.0) / (2.0 * k)
-                            e = _estimate(grid, lo, h, points[i, 0] + t * dx, points[i, 1] + t * dy,
-                                          points[i, 2] + t * dz, far, far, quick)
-                            if _wants(e, root, arc + t * length, offset, band, knee, pad):
+    chunks = min(len(counts), 64)
+    for chunk in prange(chunks):
+        stack = np.empty((SUBDIVISIONS + 1, 4))  # pieces of a segment left to look at: t0, t1, e0, e1
+        for hh in range(chunk * len(counts) // chunks, (chunk + 1) * len(counts) // chunks):
+            s0, n = starts[hh], counts[hh]
+            lo_cv, hi_cv = -1, -1
+            if n > 0:
+                # The root caps what its hair's samples may want; a lower bound of it caps nothing when it is
+                # thr + knee or more (no sample that may want a fix aims that high), else its value is read.
+                root = _clearance(bound, block, lo, h, ih, off, box_lo, box_hi, grid, far, quick, thr + knee,
+                                  points[s0, 0], points[s0, 1], points[s0, 2])
+                if root < offset + pad:
+                    lo_cv, hi_cv = 0, 0
+                capped = root < thr + knee  # else arc lengths do not matter
+                arc = 0.0
+                e0 = root
+                for j in range(n - 1):
+                    i = s0 + j
+                    px, py, pz = points[i + 1, 0], points[i + 1, 1], points[i + 1, 2]
+                    dx, dy, dz = px - points[i, 0], py - points[i, 1], pz - points[i, 2]
+                    sq = dx * dx + dy * dy + dz * dz
+                    e1 = _bound_at(bound, block, lo, ih, off, px, py, pz)  # the fast path: one read from cache
+                    if e1 < thr:
+                        e1 = max(e1, _estimate(grid, lo, h, px, py, pz, far, far, quick))
+                    room = e0 + e1 - 2.0 * (thr + 2.0 * pad)  # the segment is skipped when its length is at most this
+                    if room > 0.0 and sq <= room * room:
+                        if capped:
+                            arc += np.sqrt(sq)
+                        e0 = e1
+                        continue
+                    if e1 == off:
+                        e1 = max(e1, _box_gap(box_lo, box_hi, px, py, pz))
+                    if e0 == off:
+                        e0 = max(e0, _box_gap(box_lo, box_hi, points[i, 0], points[i, 1], points[i, 2]))
+                    length = np.sqrt(sq)
+                    at_cv = e1 < thr and _wants(e1, root, arc + length, offset, band, knee, pad)  # the CV itself
+                    hit = False  # a sample inside the segment (looked for only when it could widen the window)
+                    if (lo_cv < 0 or not at_cv) and 0.5 * (e0 + e1 - length) - 2.0 * pad < thr:
+                        sp = 1
+                        stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3] = 0.0, 1.0, e0, e1
+                        while sp > 0 and not hit:
+                            sp -= 1
+                            t0, t1, a0, a1 = stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3]
+                            piece = (t1 - t0) * length
+                            if t1 - t0 < 1.0 and (piece <= 0.5 * band or t1 - t0 < 0.99 / 2 ** (SUBDIVISIONS - 1)):
+                                continue  # no sample inside (a level's points fade in as its pieces pass band / 2)
+                            least = 0.5 * (a0 + a1 - piece) - 2.0 * pad
+                            if least >= thr or (capped and least >= root + ROOT_RISE * (arc + t1 * length) + pad):
+                                continue  # too far for a fix, or above what the root lets its samples aim at
+                            tm = 0.5 * (t0 + t1)
+                            em = _clearance(bound, block, lo, h, ih, off, box_lo, box_hi, grid, far, quick, thr,
+                                            points[i, 0] + tm * dx, points[i, 1] + tm * dy, points[i, 2] + tm * dz)
+                            if em < thr and _wants(em, root, arc + tm * length, offset, band, knee, pad):
                                 hit = True
                                 break
-                        level += 1
-                        k *= 2
-                    if hit:
-                        if lo_cv < 0:
-                            lo_cv = j
+                            stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3] = tm, t1, em, a1
+                            stack[sp + 1, 0], stack[sp + 1, 1], stack[sp + 1, 2], stack[sp + 1, 3] = t0, tm, a0, em
+                            sp += 2
+                    if hit and lo_cv < 0:
+                        lo_cv = j
+                    if at_cv and lo_cv < 0:
+                        lo_cv = j + 1
+                    if hit or at_cv:
                         hi_cv = j + 1
-                arc += length
-                e0 = e1
-            inner[hh, 0], inner[hh, 1] = lo_cv, hi_cv
-            if lo_cv >= 0:
-                a, b = u[s0 + lo_cv] - falloff, u[s0 + hi_cv] + falloff
-                while lo_cv > 0 and u[s0 + lo_cv] > a:
-                    lo_cv -= 1
-                while hi_cv < n - 1 and u[s0 + hi_cv] < b:
-                    hi_cv += 1
-                lo_cv, hi_cv = max(lo_cv - 1, 0), min(hi_cv + 1, n - 1)
-        first[hh], last[hh] = lo_cv, hi_cv
-
+                    arc += length
+                    e0 = e1
+                inner[hh, 0], inner[hh, 1] = lo_cv, hi_cv
+                if lo_cv >= 0:
+                    a, b = u[s0 + lo_cv] - falloff, u[s0 + hi_cv] + falloff
+                    while lo_cv > 0 and u[s0 + lo_cv] > a:
+                        lo_cv -= 1
+                    while hi_cv < n - 1 and u[s0 + hi_cv] < b:
+                        hi_cv += 1
+                    lo_cv, hi_cv = max(lo_cv - 1, 0), min(hi_cv + 1, n - 1)
+            first[hh], last[hh] = lo_cv, hi_cv
 
 
 # --------------------------------------------------------------------------- detection
@@ -182,8 +226,9 @@ def candidates(points, counts, u, collider, offset, band, falloff):
     first, last = np.empty(len(counts), dtype=np.int64), np.empty(len(counts), dtype=np.int64)
     inner = np.empty((len(counts), 2), dtype=np.int64)
     if len(counts):
-        _candidates_kernel(points, offsets(counts)[:-1], counts, np.ascontiguousarray(u), float(falloff), g, lo, h,
-                           nb, float(offset), float(band), GUIDE_EASE * band, BAND_PAD * h, first, last, inner)
+        _candidates_kernel(points, offsets(counts)[:-1], counts, np.ascontiguousarray(u), float(falloff),
+                           *collider.bound(offset + band), g, nb, float(offset), float(band), GUIDE_EASE * band,
+                           BAND_PAD * h, first, last, inner)
     hairs = np.flatnonzero(first >= 0)
     return hairs, first[hairs], last[hairs] - first[hairs] + 1, inner[hairs] - first[hairs, None]
 
