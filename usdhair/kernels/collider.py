@@ -479,15 +479,13 @@ def _bound_kernel(grid, h, block, reach, pad, out):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _bound_at(bound, block, lo, ih, off, px, py, pz):
+def _bound_at(bound, lo, scale, off, px, py, pz):
     """A lower bound of the band's trilinear distance at (px, py, pz) and of the exact one there less BAND_PAD h,
-    from one read of the coarse bounds (_bound_kernel; bound, block, the band's lo and 1 / h); off beyond them (the
-    lattice holds the collider's box grown by off: _box_gap is the better bound there)."""
-    fx, fy, fz = (px - lo[0]) * ih, (py - lo[1]) * ih, (pz - lo[2]) * ih
-    if fx >= 0.0 and fy >= 0.0 and fz >= 0.0:
-        i, j, k = int(fx) // block, int(fy) // block, int(fz) // block
-        if i < bound.shape[0] and j < bound.shape[1] and k < bound.shape[2]:
-            return bound[i, j, k]
+    from one read of the coarse bounds (_bound_kernel; bound, the band's lo, scale = 1 / (block h)); off beyond them
+    (the lattice holds the collider's box grown by off: _box_gap is the better bound there)."""
+    fx, fy, fz = (px - lo[0]) * scale, (py - lo[1]) * scale, (pz - lo[2]) * scale
+    if 0.0 <= fx < bound.shape[0] and 0.0 <= fy < bound.shape[1] and 0.0 <= fz < bound.shape[2]:
+        return bound[int(fx), int(fy), int(fz)]
     return off
 
 
@@ -780,7 +778,7 @@ class Collider:
 
     def bound(self, reach):
         """The band's coarse lower bounds, what the collision pass's first test reads before the band itself:
-        (bound (bx, by, bz) float32, block, lo, h, off; box_lo, box_hi) for _bound_at and _box_gap. One value per
+        (bound (bx, by, bz) float32, lo, scale, off; box_lo, box_hi) for _bound_at and _box_gap. One value per
         block of BOUND_BLOCK^3 lattice cells, a lower bound of the band's trilinear distance and of the exact distance
         less BAND_PAD h at every point of the block (far from the surface, about the distance to the nearest block the
         band measures); off the lattice at least off = nb + h, and the distance to the collider's box (which holds the
@@ -792,7 +790,7 @@ class Collider:
             out = np.empty(dims, dtype=np.float32)
             _bound_kernel(grid, h, BOUND_BLOCK, BOUND_REACH, BAND_PAD * h, out)
             self._bounds[reach] = out
-        return self._bounds[reach], BOUND_BLOCK, lo, h, nb + h, self._lo, self._hi
+        return self._bounds[reach], lo, 1.0 / (BOUND_BLOCK * h), nb + h, self._lo, self._hi
 
     def field(self, points, reach, limit):
         """The smooth signed distance the collision pass works with, and its way out: points (n, 3), the band's

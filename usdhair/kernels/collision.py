@@ -85,11 +85,11 @@ def _wants(e, root, s, offset, band, knee, pad):
 
 
 @njit(cache=True, nogil=True)
-def _clearance(bound, block, lo, h, ih, off, box_lo, box_hi, grid, far, quick, thr, px, py, pz):
+def _clearance(bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr, px, py, pz):
     """A lower bound of the clearance at (px, py, pz): the band's coarse bound (_bound_at, from cache; off the
     lattice the distance to the collider's box) where that is thr or more, else the band's trilinear distance
     (_estimate; quick where its nearest lattice point is clamped, far beyond it), never below the coarse bound."""
-    e = _bound_at(bound, block, lo, ih, off, px, py, pz)
+    e = _bound_at(bound, lo, scale, off, px, py, pz)
     if e == off:
         e = max(e, _box_gap(box_lo, box_hi, px, py, pz))
     if e >= thr:
@@ -97,91 +97,158 @@ def _clearance(bound, block, lo, h, ih, off, box_lo, box_hi, grid, far, quick, t
     return max(e, _estimate(grid, lo, h, px, py, pz, far, far, quick))
 
 
+@njit(cache=True, nogil=True)
+def _least(e0, e1, length, pad):
+    """A lower bound of the band's distance along a segment (length) whose ends read e0, e1 (each trusted within
+    pad of the exact distance): the surface lies outside the balls of radius e0 - pad and e1 - pad about the ends,
+    so along the segment it is no nearer than the radius of the circle where their spheres meet (or, where one ball
+    holds the other, than the larger's radius less the length) -> that, less pad; the Lipschitz bound
+    (e0 + e1 - length) / 2 - 2 pad where it is larger (always, when the balls leave a gap)."""
+    least = 0.5 * (e0 + e1 - length) - 2.0 * pad
+    a, b = e0 - pad, e1 - pad
+    if a <= 0.0 or b <= 0.0 or a + b <= length or length <= 0.0:
+        return least
+    if b >= a + length:
+        return max(least, b - length - pad)
+    if a >= b + length:
+        return max(least, a - length - pad)
+    f = (a * a - b * b + length * length) / (2.0 * length)  # from the first end to the circle's plane
+    return max(least, np.sqrt(max(a * a - f * f, 0.0)) - pad)
+
+
+@njit(cache=True, nogil=True)
+def _piece_wants(points, i, length, e0, e1, arc, root, capped, bound, scale, lo, h, off, box_lo, box_hi, grid,
+                 far, quick, thr, offset, band, knee, pad, stack):
+    """Does a sample inside the segment points[i] -> points[i + 1] (length; its ends' clearances bounded by e0, e1;
+    arc from the root to points[i]) want a fix (_wants)? Its samples are the midpoints of its pieces: the segment,
+    its halves, their halves..., down to SUBDIVISIONS levels, of those pieces longer than band / 2 (as _samples
+    fades them in). A piece whose ends leave no room for a fix (its least clearance: _least), or none below what the
+    root lets its samples aim at when capped, is skipped with its samples; else its midpoint is read (_clearance).
+    stack (SUBDIVISIONS + 1, 4) scratch."""
+    dx, dy, dz = points[i + 1, 0] - points[i, 0], points[i + 1, 1] - points[i, 1], points[i + 1, 2] - points[i, 2]
+    sp = 1
+    stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3] = 0.0, 1.0, e0, e1
+    while sp > 0:
+        sp -= 1
+        t0, t1, a0, a1 = stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3]
+        piece = (t1 - t0) * length
+        if t1 - t0 < 1.0 and (piece <= 0.5 * band or t1 - t0 < 0.99 / 2 ** (SUBDIVISIONS - 1)):
+            continue  # no sample inside
+        least = _least(a0, a1, piece, pad)
+        if least >= thr or (capped and least >= root + ROOT_RISE * (arc + t1 * length) + pad):
+            continue  # too far for a fix, or above what the root lets its samples aim at
+        tm = 0.5 * (t0 + t1)
+        em = _clearance(bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr, points[i, 0] + tm * dx,
+                        points[i, 1] + tm * dy, points[i, 2] + tm * dz)
+        if em < thr and _wants(em, root, arc + tm * length, offset, band, knee, pad):
+            return True
+        stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3] = tm, t1, em, a1
+        stack[sp + 1, 0], stack[sp + 1, 1], stack[sp + 1, 2], stack[sp + 1, 3] = t0, tm, a0, em
+        sp += 2
+    return False
+
+
 @njit(cache=True, nogil=True, parallel=True)
-def _candidates_kernel(points, starts, counts, u, falloff, bound, block, lo, h, off, box_lo, box_hi, grid, far,
+def _candidates_kernel(points, starts, counts, u, falloff, bound, lo, scale, off, box_lo, box_hi, grid, h, far,
                        offset, band, knee, pad, first, last, inner):
     """The first test per hair, of the samples _samples makes (every CV, every segment's midpoint and, on long
-    segments, the points between; long = band) -> first[h], last[h] the CVs (offsets within the hair) of the window
-    the exact pass must see: from falloff (in u) and one CV before the first CV or segment with a sample that may
-    want a fix (_wants; a root that may collide counts) to as far after the last; -1 when none does; inner[h] the
-    CVs of the first and last of those before the falloff is added.
+    segments, the points between: _piece_wants) -> first[h], last[h] the CVs (offsets within the hair) of the
+    window the exact pass must see: from falloff (in u) and one CV before the first CV or segment with a sample
+    that may want a fix (_wants; a root that may collide counts) to as far after the last; -1 when none does;
+    inner[h] the CVs of the first and last of those before the falloff is added.
 
-    Each point reads the band's coarse lower bound first (_bound_at: bound, block, lo, h, off; in cache) and the
-    band itself (grid, trilinear, each value trusted within pad; far beyond it) only where that bound leaves room
-    for a fix (_clearance; box_lo, box_hi the collider's box, whose distance bounds points off the lattice). A
-    segment, or a piece of one between two of its samples, whose ends are bounded by e0, e1 is skipped with all its
-    samples when (e0 + e1 - length) / 2 - 2 pad, the least clearance along it, leaves no room for a fix: a piece's
-    midpoint is read only when it does not."""
+    Each CV reads the band's coarse lower bound first (_bound_at: bound, lo, scale, off; in cache) and the band
+    itself (grid, trilinear, each value trusted within pad; far beyond it) only where that bound leaves room for a
+    fix (box_lo, box_hi: the collider's box, whose distance bounds points off the lattice). A segment whose ends
+    are bounded by e0, e1 is skipped when (e0 + e1 - length) / 2 - 2 pad, the least clearance along it, leaves no
+    room for a fix. The hair is looked at from its root to the first sample that may want a fix, then from its tip
+    back to the last: the CVs between are never read."""
     reach = offset + band
     thr = reach + pad  # a sample may want a fix only below this
-    ih = 1.0 / h
     quick = far - 0.5 * np.sqrt(3.0) * h - pad  # a point whose nearest lattice point is clamped is at least this far
+    most = 1
+    for hh in range(len(counts)):
+        most = max(most, counts[hh])
     chunks = min(len(counts), 64)
     for chunk in prange(chunks):
         stack = np.empty((SUBDIVISIONS + 1, 4))  # pieces of a segment left to look at: t0, t1, e0, e1
+        arcs = np.empty(most)  # arc length from the root to each CV
         for hh in range(chunk * len(counts) // chunks, (chunk + 1) * len(counts) // chunks):
             s0, n = starts[hh], counts[hh]
             lo_cv, hi_cv = -1, -1
             if n > 0:
                 # The root caps what its hair's samples may want; a lower bound of it caps nothing when it is
                 # thr + knee or more (no sample that may want a fix aims that high), else its value is read.
-                root = _clearance(bound, block, lo, h, ih, off, box_lo, box_hi, grid, far, quick, thr + knee,
+                root = _clearance(bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr + knee,
                                   points[s0, 0], points[s0, 1], points[s0, 2])
+                capped = root < thr + knee  # else arc lengths do not matter
+                if capped:
+                    arcs[0] = 0.0
+                    for j in range(n - 1):
+                        i = s0 + j
+                        dx, dy, dz = (points[i + 1, 0] - points[i, 0], points[i + 1, 1] - points[i, 1],
+                                      points[i + 1, 2] - points[i, 2])
+                        arcs[j + 1] = arcs[j] + np.sqrt(dx * dx + dy * dy + dz * dz)
                 if root < offset + pad:
                     lo_cv, hi_cv = 0, 0
-                capped = root < thr + knee  # else arc lengths do not matter
-                arc = 0.0
+                # From the root: the first sample that may want a fix (segment j's inside, then CV j + 1).
                 e0 = root
-                for j in range(n - 1):
+                j = 0
+                while lo_cv < 0 and j < n - 1:
                     i = s0 + j
                     px, py, pz = points[i + 1, 0], points[i + 1, 1], points[i + 1, 2]
                     dx, dy, dz = px - points[i, 0], py - points[i, 1], pz - points[i, 2]
                     sq = dx * dx + dy * dy + dz * dz
-                    e1 = _bound_at(bound, block, lo, ih, off, px, py, pz)  # the fast path: one read from cache
+                    e1 = _bound_at(bound, lo, scale, off, px, py, pz)  # the fast path: one read from cache
                     if e1 < thr:
                         e1 = max(e1, _estimate(grid, lo, h, px, py, pz, far, far, quick))
                     room = e0 + e1 - 2.0 * (thr + 2.0 * pad)  # the segment is skipped when its length is at most this
-                    if room > 0.0 and sq <= room * room:
-                        if capped:
-                            arc += np.sqrt(sq)
-                        e0 = e1
-                        continue
-                    if e1 == off:
-                        e1 = max(e1, _box_gap(box_lo, box_hi, px, py, pz))
-                    if e0 == off:
-                        e0 = max(e0, _box_gap(box_lo, box_hi, points[i, 0], points[i, 1], points[i, 2]))
-                    length = np.sqrt(sq)
-                    at_cv = e1 < thr and _wants(e1, root, arc + length, offset, band, knee, pad)  # the CV itself
-                    hit = False  # a sample inside the segment (looked for only when it could widen the window)
-                    if (lo_cv < 0 or not at_cv) and 0.5 * (e0 + e1 - length) - 2.0 * pad < thr:
-                        sp = 1
-                        stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3] = 0.0, 1.0, e0, e1
-                        while sp > 0 and not hit:
-                            sp -= 1
-                            t0, t1, a0, a1 = stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3]
-                            piece = (t1 - t0) * length
-                            if t1 - t0 < 1.0 and (piece <= 0.5 * band or t1 - t0 < 0.99 / 2 ** (SUBDIVISIONS - 1)):
-                                continue  # no sample inside (a level's points fade in as its pieces pass band / 2)
-                            least = 0.5 * (a0 + a1 - piece) - 2.0 * pad
-                            if least >= thr or (capped and least >= root + ROOT_RISE * (arc + t1 * length) + pad):
-                                continue  # too far for a fix, or above what the root lets its samples aim at
-                            tm = 0.5 * (t0 + t1)
-                            em = _clearance(bound, block, lo, h, ih, off, box_lo, box_hi, grid, far, quick, thr,
-                                            points[i, 0] + tm * dx, points[i, 1] + tm * dy, points[i, 2] + tm * dz)
-                            if em < thr and _wants(em, root, arc + tm * length, offset, band, knee, pad):
-                                hit = True
-                                break
-                            stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3] = tm, t1, em, a1
-                            stack[sp + 1, 0], stack[sp + 1, 1], stack[sp + 1, 2], stack[sp + 1, 3] = t0, tm, a0, em
-                            sp += 2
-                    if hit and lo_cv < 0:
-                        lo_cv = j
-                    if at_cv and lo_cv < 0:
-                        lo_cv = j + 1
-                    if hit or at_cv:
-                        hi_cv = j + 1
-                    arc += length
+                    if not (room > 0.0 and sq <= room * room):
+                        if e1 == off:
+                            e1 = max(e1, _box_gap(box_lo, box_hi, px, py, pz))
+                        if e0 == off:
+                            e0 = max(e0, _box_gap(box_lo, box_hi, points[i, 0], points[i, 1], points[i, 2]))
+                        length = np.sqrt(sq)
+                        arc = arcs[j] if capped else 0.0
+                        if _least(e0, e1, length, pad) < thr and _piece_wants(
+                                points, i, length, e0, e1, arc, root, capped, bound, scale, lo, h, off, box_lo,
+                                box_hi, grid, far, quick, thr, offset, band, knee, pad, stack):
+                            lo_cv, hi_cv = j, j + 1
+                        elif e1 < thr and _wants(e1, root, arc + length, offset, band, knee, pad):
+                            lo_cv, hi_cv = j + 1, j + 1
                     e0 = e1
+                    j += 1
+                # From the tip back: the last (CV j + 1, then segment j's inside), no farther than the first.
+                if lo_cv >= 0:
+                    i = s0 + n - 1
+                    e1 = _clearance(bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr,
+                                    points[i, 0], points[i, 1], points[i, 2])
+                    j = n - 2
+                    while j >= hi_cv:
+                        i = s0 + j
+                        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+                        dx, dy, dz = points[i + 1, 0] - px, points[i + 1, 1] - py, points[i + 1, 2] - pz
+                        sq = dx * dx + dy * dy + dz * dz
+                        e0 = root if j == 0 else _bound_at(bound, lo, scale, off, px, py, pz)
+                        if j > 0 and e0 < thr:
+                            e0 = max(e0, _estimate(grid, lo, h, px, py, pz, far, far, quick))
+                        room = e0 + e1 - 2.0 * (thr + 2.0 * pad)
+                        if not (room > 0.0 and sq <= room * room):
+                            if e1 == off:
+                                e1 = max(e1, _box_gap(box_lo, box_hi, points[i + 1, 0], points[i + 1, 1],
+                                                      points[i + 1, 2]))
+                            if e0 == off:
+                                e0 = max(e0, _box_gap(box_lo, box_hi, px, py, pz))
+                            length = np.sqrt(sq)
+                            arc = arcs[j] if capped else 0.0
+                            if (e1 < thr and _wants(e1, root, arc + length, offset, band, knee, pad)) or (
+                                    _least(e0, e1, length, pad) < thr and _piece_wants(
+                                        points, i, length, e0, e1, arc, root, capped, bound, scale, lo, h, off,
+                                        box_lo, box_hi, grid, far, quick, thr, offset, band, knee, pad, stack)):
+                                hi_cv = j + 1
+                                break
+                        e1 = e0
+                        j -= 1
                 inner[hh, 0], inner[hh, 1] = lo_cv, hi_cv
                 if lo_cv >= 0:
                     a, b = u[s0 + lo_cv] - falloff, u[s0 + hi_cv] + falloff
@@ -227,7 +294,7 @@ def candidates(points, counts, u, collider, offset, band, falloff):
     inner = np.empty((len(counts), 2), dtype=np.int64)
     if len(counts):
         _candidates_kernel(points, offsets(counts)[:-1], counts, np.ascontiguousarray(u), float(falloff),
-                           *collider.bound(offset + band), g, nb, float(offset), float(band), GUIDE_EASE * band,
+                           *collider.bound(offset + band), g, h, nb, float(offset), float(band), GUIDE_EASE * band,
                            BAND_PAD * h, first, last, inner)
     hairs = np.flatnonzero(first >= 0)
     return hairs, first[hairs], last[hairs] - first[hairs] + 1, inner[hairs] - first[hairs, None]
