@@ -300,12 +300,106 @@ def candidates(points, counts, u, collider, offset, band, falloff):
     return hairs, first[hairs], last[hairs] - first[hairs] + 1, inner[hairs] - first[hairs, None]
 
 
+@njit(cache=True, nogil=True)
+def _gap(x, i, e0, e1, bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr, slack):
+    """A lower bound of the exact distance along the segment x[i - 1] -> x[i] whose ends' clearances are bounded by
+    e0, e1 (_clearance with thr): _least from those, then from the band's own values at the ends, then from its
+    halves (one read at the midpoint), each only while the last is not above 0 (no crossing)."""
+    dx, dy, dz = x[i, 0] - x[i - 1, 0], x[i, 1] - x[i - 1, 1], x[i, 2] - x[i - 1, 2]
+    length = np.sqrt(dx * dx + dy * dy + dz * dz)
+    gap = _least(e0, e1, length, slack) + slack
+    if gap > 0.0:
+        return gap
+    if e0 >= thr:
+        e0 = max(e0, _estimate(grid, lo, h, x[i - 1, 0], x[i - 1, 1], x[i - 1, 2], far, far, quick))
+    if e1 >= thr:
+        e1 = max(e1, _estimate(grid, lo, h, x[i, 0], x[i, 1], x[i, 2], far, far, quick))
+    gap = max(gap, _least(e0, e1, length, slack) + slack)
+    if gap > 0.0:
+        return gap
+    em = _clearance(bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, np.inf, x[i - 1, 0] + 0.5 * dx,
+                    x[i - 1, 1] + 0.5 * dy, x[i - 1, 2] + 0.5 * dz)
+    return max(gap, min(_least(e0, em, 0.5 * length, slack), _least(em, e1, 0.5 * length, slack)) + slack)
+
+
 @njit(cache=True, nogil=True, parallel=True)
-def _estimate_kernel(points, grid, lo, h, far, out):
-    """_estimate at points (n, 3) -> out (n,): the band's trilinear distance (a lower bound where it is clamped)."""
-    quick = far - 0.5 * np.sqrt(3.0) * h
-    for i in prange(points.shape[0]):
-        out[i] = _estimate(grid, lo, h, points[i, 0], points[i, 1], points[i, 2], far, far, quick)
+def _contacts_kernel(x, starts, counts, move, bound, lo, scale, off, box_lo, box_hi, grid, h, far, offset, slack,
+                     clear, gap, point, segment):
+    """Which CVs and segments of the windows x[starts[i]:starts[i] + counts[i]] (x (n, 3)) the exact counts must
+    ask: point[j], the CV may lie inside or within offset (clear[j], a lower bound of its exact distance, is below
+    offset + slack); segment[j], the segment arriving at CV j (not a window's first) may cross the surface (gap[j],
+    a lower bound of the exact distance along it (_gap), is not above 0).
+
+    move (n,) empty: every CV and segment, clear and gap written. Else how far each CV moved since clear and gap
+    were written (the CVs then): only the CVs that moved and the segments that end at one, and only where the old
+    bound less that move leaves room for contact (the distance is 1-Lipschitz); the rest come out False."""
+    thr = offset + slack
+    quick = far - 0.5 * np.sqrt(3.0) * h - slack
+    fresh = move.shape[0] == 0
+    for hh in prange(len(counts)):
+        s, k = starts[hh], counts[hh]
+        e0 = 0.0
+        for j in range(k):
+            i = s + j
+            point[i] = segment[i] = False
+            if fresh:
+                e1 = _clearance(bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0], x[i, 1],
+                                x[i, 2])
+                clear[i] = e1
+                point[i] = e1 < thr
+                gap[i] = -np.inf
+                if j > 0:
+                    gap[i] = _gap(x, i, e0, e1, bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr, slack)
+                    segment[i] = not gap[i] > 0.0
+                e0 = e1
+                continue
+            if move[i] > 0.0 and clear[i] - move[i] < thr:
+                point[i] = _clearance(bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0],
+                                      x[i, 1], x[i, 2]) < thr
+            if j > 0:
+                shift = max(move[i - 1], move[i])
+                if shift > 0.0 and not gap[i] - shift > 0.0:
+                    a0 = _clearance(bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr, x[i - 1, 0],
+                                    x[i - 1, 1], x[i - 1, 2])
+                    a1 = _clearance(bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0], x[i, 1],
+                                    x[i, 2])
+                    segment[i] = not _gap(x, i, a0, a1, bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick,
+                                          thr, slack) > 0.0
+
+
+def _contacts(collider, x, starts, counts, offset, reach, since=None):
+    """x (n, 3) float64 the CVs of windows starts, counts (a window's first CV: a root, or one the fix never moves)
+    -> (point (n,) bool: inside or within offset; segment (n,) bool: the segment arriving at the CV crosses the
+    surface; bounds for a later call), exactly as colliding() says, asked only of the CVs and segments the band
+    puts near contact (_contacts_kernel, reach the band's). since: the CVs and bounds of an earlier call on the same
+    windows -> only the CVs that moved since and the segments that end at one are asked again, where their move
+    could have brought them into contact; the others keep what that call said."""
+    n = len(x)
+    point, segment = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    if n == 0:
+        return point, segment, None
+    g, lo, h, nb = collider.band(reach)
+    if since is None:
+        move, clear, gap = np.zeros(0), np.empty(n), np.empty(n)
+    else:
+        before, (clear, gap), (was_point, was_segment) = since
+        move = np.sqrt(((x - before) ** 2).sum(axis=1))
+    with _Threads(n, _PARALLEL):
+        _contacts_kernel(x, starts, counts, move, *collider.bound(reach), g, h, nb, float(offset), BAND_PAD * h, clear,
+                         gap, point, segment)
+    ask = np.flatnonzero(point)
+    if len(ask):
+        point[ask] = _point_bad(x[ask], collider, offset)
+    ask = np.flatnonzero(segment)
+    if len(ask):
+        segment[ask] = collider.crossing(x[ask - 1], x[ask])
+    if since is not None:  # what did not move keeps its answer
+        point = np.where(move > 0, point, was_point)
+        moved_end = move > 0
+        moved_end[1:] |= move[:-1] > 0
+        segment = np.where(moved_end, segment, was_segment)
+        segment[starts] = False
+    return point, segment, (x, (clear, gap), (point, segment))
 
 
 def _ranges(starts, counts):
@@ -313,28 +407,6 @@ def _ranges(starts, counts):
     counts = np.asarray(counts, dtype=np.int64)
     first = np.cumsum(counts) - counts
     return np.repeat(np.asarray(starts, dtype=np.int64) - first, counts) + np.arange(counts.sum())
-
-
-def _colliding_cvs(collider, x, is_root, offset, e, mid, limit, slack):
-    """x (n, 3) CVs of whole hairs or windows (is_root (n,): a window's first CV), e (n,) their clearances and
-    mid (n - 1,) those of the segments' midpoints (each within slack; at least limit where more)
-    -> (n,) bool, exactly as colliding: the CV is inside, within
-    offset, or the segment arriving at it crosses the surface. Only the CVs and segments the field puts within
-    slack of that are asked (a segment's half from a point at clearance e0 to one at e1, length l, comes no
-    closer than (e0 + e1 - l) / 2)."""
-    bad = np.zeros(len(x), dtype=bool)
-    e = np.minimum(e, limit)
-    close = np.flatnonzero(e < offset + slack)
-    if len(close):
-        bad[close] = _point_bad(x[close], collider, offset)
-    if len(x) > 1:
-        half = 0.5 * np.sqrt(((x[1:] - x[:-1]) ** 2).sum(axis=1))
-        mid = np.minimum(mid, limit)
-        near = np.minimum(e[1:], e[:-1]) + mid - half < 2.0 * slack
-        seg = np.flatnonzero(near & ~is_root[1:])
-        if len(seg):
-            bad[seg + 1] |= collider.crossing(x[seg], x[seg + 1])
-    return bad
 
 
 def _point_bad(points, collider, offset):
@@ -794,15 +866,9 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     is_root[starts] = True  # a window's first CV stays where it is (a root, or falloff from every fix)
     from_root = win0 == 0  # windows that start at the hair's root
     field = collider.field_args(reach, limit)
-    slack = BAND_PAD * field[3]  # how far the band's distances are trusted
 
-    def estimate(p):  # the band's trilinear distances: what the exact counts are asked for
-        out = np.empty(len(p))
-        with _Threads(len(p), _PARALLEL):
-            _estimate_kernel(np.ascontiguousarray(p), field[0], field[2], field[3], float(collider.band(reach)[3]), out)
-        return out
-
-    hard = _colliding_cvs(collider, a, is_root, offset, estimate(a), estimate(0.5 * (a[1:] + a[:-1])), limit, slack)
+    on_cv, on_seg, then = _contacts(collider, a, starts, hc, offset, reach)  # what collides as interpolated
+    hard = on_cv | on_seg
     stats["before"] = int(hard.sum())
     stats["hairs_colliding"] = int(np.count_nonzero(np.add.reduceat(hard, starts))) if n else 0
 
@@ -840,13 +906,12 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
         stats["surface"] = int((np.abs(pushed).sum(axis=1) > 0).sum())
     w = np.minimum(w + np.minimum(np.sqrt((pushed ** 2).sum(axis=1)) / max(band, ease), 1.0), 1.0)
 
-    # What still collides, on the hairs the fix changed (the others are as they were).
+    # What still collides: asked again only where the fix moved a CV far enough to matter.
     changed = np.flatnonzero(np.add.reduceat(w, starts) > 0)
     rows = _ranges(starts[changed], hc[changed])
-    bad = hard.copy()
+    bad = hard
     if len(rows):
-        bad[rows] = _colliding_cvs(collider, x[rows], is_root[rows], offset, estimate(x[rows]),
-                                   estimate(0.5 * (x[rows][1:] + x[rows][:-1])), limit, slack)
+        bad = np.logical_or(*_contacts(collider, x, starts, hc, offset, reach, then)[:2])
     stats["after"] = int(bad.sum())
     stats["unresolved"] = int((bad & is_root & np.repeat(from_root, hc)).sum())
     stats["rays"] = collider.rays - rays0
