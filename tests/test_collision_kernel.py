@@ -655,7 +655,7 @@ def test_the_narrow_band_reads_the_signed_distance(sphere):
     grid, lo, h, nb = col.band(0.1)
     p, r = random_points(2000, 0.5, 1.5)
     exact = col.signed_distance(p)[0]
-    est = np.array([collider._trilinear(grid, lo, h, *q, nb) for q in p])
+    est = np.array([collider._trilinear(grid, lo, 1.0 / h, *q, nb) for q in p])
     inner = np.abs(exact) < 0.1 + h
     assert inner.sum() > 100
     np.testing.assert_allclose(est[inner], exact[inner], atol=collider.BAND_PAD * h)

@@ -391,11 +391,12 @@ def _flood_outside(dist, nb, outside):
                 tail += 1
 
 
-@njit(cache=True, nogil=True)
-def _trilinear(grid, lo, h, px, py, pz, far):
-    """grid (nx, ny, nz) values at lo + h (i, j, k), trilinear at (px, py, pz); far outside the lattice."""
+@njit(cache=True, nogil=True, inline="always")
+def _trilinear(grid, lo, ih, px, py, pz, far):
+    """grid (nx, ny, nz) values at lo + h (i, j, k), ih = 1 / h, trilinear at (px, py, pz); far outside the
+    lattice."""
     nx, ny, nz = grid.shape
-    fx, fy, fz = (px - lo[0]) / h, (py - lo[1]) / h, (pz - lo[2]) / h
+    fx, fy, fz = (px - lo[0]) * ih, (py - lo[1]) * ih, (pz - lo[2]) * ih
     if not (0.0 <= fx < nx - 1 and 0.0 <= fy < ny - 1 and 0.0 <= fz < nz - 1):
         return far
     i, j, k = int(fx), int(fy), int(fz)
@@ -407,17 +408,23 @@ def _trilinear(grid, lo, h, px, py, pz, far):
     return (c00 * (1.0 - y) + c10 * y) * (1.0 - z) + (c01 * (1.0 - y) + c11 * y) * z
 
 
-@njit(cache=True, nogil=True)
-def _estimate(grid, lo, h, px, py, pz, far, clamp, quick):
-    """_trilinear, except that a point whose nearest lattice point reads clamp (as far out as the band measures)
-    gets quick, a lower bound of its distance, from that one read."""
+@njit(cache=True, nogil=True, inline="always")
+def _estimate(grid, lo, ih, px, py, pz, far, clamp, quick):
+    """_trilinear (ih = 1 / h), except that a point whose nearest lattice point reads clamp (as far out as the band
+    measures) gets quick, a lower bound of its distance, from that one read."""
     nx, ny, nz = grid.shape
-    fx, fy, fz = (px - lo[0]) / h, (py - lo[1]) / h, (pz - lo[2]) / h
+    fx, fy, fz = (px - lo[0]) * ih, (py - lo[1]) * ih, (pz - lo[2]) * ih
     if not (0.0 <= fx < nx - 1 and 0.0 <= fy < ny - 1 and 0.0 <= fz < nz - 1):
         return far
-    if grid[int(fx + 0.5), int(fy + 0.5), int(fz + 0.5)] >= clamp:
+    i, j, k = int(fx), int(fy), int(fz)
+    x, y, z = fx - i, fy - j, fz - k
+    if grid[i + (x >= 0.5), j + (y >= 0.5), k + (z >= 0.5)] >= clamp:
         return quick
-    return _trilinear(grid, lo, h, px, py, pz, far)
+    c00 = grid[i, j, k] * (1.0 - x) + grid[i + 1, j, k] * x
+    c10 = grid[i, j + 1, k] * (1.0 - x) + grid[i + 1, j + 1, k] * x
+    c01 = grid[i, j, k + 1] * (1.0 - x) + grid[i + 1, j, k + 1] * x
+    c11 = grid[i, j + 1, k + 1] * (1.0 - x) + grid[i + 1, j + 1, k + 1] * x
+    return (c00 * (1.0 - y) + c10 * y) * (1.0 - z) + (c01 * (1.0 - y) + c11 * y) * z
 
 
 @njit(cache=True, nogil=True)

@@ -85,7 +85,7 @@ def _wants(e, root, s, offset, band, knee, pad):
 
 
 @njit(cache=True, nogil=True)
-def _clearance(bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr, px, py, pz):
+def _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, px, py, pz):
     """A lower bound of the clearance at (px, py, pz): the band's coarse bound (_bound_at, from cache; off the
     lattice the distance to the collider's box) where that is thr or more, else the band's trilinear distance
     (_estimate; quick where its nearest lattice point is clamped, far beyond it), never below the coarse bound."""
@@ -94,7 +94,7 @@ def _clearance(bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr, 
         e = max(e, _box_gap(box_lo, box_hi, px, py, pz))
     if e >= thr:
         return e
-    return max(e, _estimate(grid, lo, h, px, py, pz, far, far, quick))
+    return max(e, _estimate(grid, lo, ih, px, py, pz, far, far, quick))
 
 
 @njit(cache=True, nogil=True)
@@ -117,7 +117,7 @@ def _least(e0, e1, length, pad):
 
 
 @njit(cache=True, nogil=True)
-def _piece_wants(points, i, length, e0, e1, arc, root, capped, bound, scale, lo, h, off, box_lo, box_hi, grid,
+def _piece_wants(points, i, length, e0, e1, arc, root, capped, bound, scale, lo, ih, off, box_lo, box_hi, grid,
                  far, quick, thr, offset, band, knee, pad, stack):
     """Does a sample inside the segment points[i] -> points[i + 1] (length; its ends' clearances bounded by e0, e1;
     arc from the root to points[i]) want a fix (_wants)? Its samples are the midpoints of its pieces: the segment,
@@ -138,7 +138,7 @@ def _piece_wants(points, i, length, e0, e1, arc, root, capped, bound, scale, lo,
         if least >= thr or (capped and least >= root + ROOT_RISE * (arc + t1 * length) + pad):
             continue  # too far for a fix, or above what the root lets its samples aim at
         tm = 0.5 * (t0 + t1)
-        em = _clearance(bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr, points[i, 0] + tm * dx,
+        em = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, points[i, 0] + tm * dx,
                         points[i, 1] + tm * dy, points[i, 2] + tm * dz)
         if em < thr and _wants(em, root, arc + tm * length, offset, band, knee, pad):
             return True
@@ -146,6 +146,18 @@ def _piece_wants(points, i, length, e0, e1, arc, root, capped, bound, scale, lo,
         stack[sp + 1, 0], stack[sp + 1, 1], stack[sp + 1, 2], stack[sp + 1, 3] = t0, tm, a0, em
         sp += 2
     return False
+
+
+@njit(cache=True, nogil=True)
+def _arcs_to(points, s0, arcs, known, j):
+    """arcs[m] the arc length from the hair's root points[s0] to its CV m, summed for m up to j (from known on)
+    -> the last summed."""
+    while known < j:
+        i = s0 + known
+        dx, dy, dz = points[i + 1, 0] - points[i, 0], points[i + 1, 1] - points[i, 1], points[i + 1, 2] - points[i, 2]
+        arcs[known + 1] = arcs[known] + np.sqrt(dx * dx + dy * dy + dz * dz)
+        known += 1
+    return max(known, j)
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -166,6 +178,7 @@ def _candidates_kernel(points, starts, counts, u, falloff, bound, lo, scale, off
     reach = offset + band
     thr = reach + pad  # a sample may want a fix only below this
     quick = far - 0.5 * np.sqrt(3.0) * h - pad  # a point whose nearest lattice point is clamped is at least this far
+    ih = 1.0 / h
     most = 1
     for hh in range(len(counts)):
         most = max(most, counts[hh])
@@ -179,16 +192,11 @@ def _candidates_kernel(points, starts, counts, u, falloff, bound, lo, scale, off
             if n > 0:
                 # The root caps what its hair's samples may want; a lower bound of it caps nothing when it is
                 # thr + knee or more (no sample that may want a fix aims that high), else its value is read.
-                root = _clearance(bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr + knee,
+                root = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr + knee,
                                   points[s0, 0], points[s0, 1], points[s0, 2])
                 capped = root < thr + knee  # else arc lengths do not matter
-                if capped:
-                    arcs[0] = 0.0
-                    for j in range(n - 1):
-                        i = s0 + j
-                        dx, dy, dz = (points[i + 1, 0] - points[i, 0], points[i + 1, 1] - points[i, 1],
-                                      points[i + 1, 2] - points[i, 2])
-                        arcs[j + 1] = arcs[j] + np.sqrt(dx * dx + dy * dy + dz * dz)
+                arcs[0] = 0.0
+                known = 0  # arcs[:known + 1] are summed (only where a sample is looked at)
                 if root < offset + pad:
                     lo_cv, hi_cv = 0, 0
                 # From the root: the first sample that may want a fix (segment j's inside, then CV j + 1).
@@ -201,7 +209,7 @@ def _candidates_kernel(points, starts, counts, u, falloff, bound, lo, scale, off
                     sq = dx * dx + dy * dy + dz * dz
                     e1 = _bound_at(bound, lo, scale, off, px, py, pz)  # the fast path: one read from cache
                     if e1 < thr:
-                        e1 = max(e1, _estimate(grid, lo, h, px, py, pz, far, far, quick))
+                        e1 = max(e1, _estimate(grid, lo, ih, px, py, pz, far, far, quick))
                     room = e0 + e1 - 2.0 * (thr + 2.0 * pad)  # the segment is skipped when its length is at most this
                     if not (room > 0.0 and sq <= room * room):
                         if e1 == off:
@@ -209,9 +217,10 @@ def _candidates_kernel(points, starts, counts, u, falloff, bound, lo, scale, off
                         if e0 == off:
                             e0 = max(e0, _box_gap(box_lo, box_hi, points[i, 0], points[i, 1], points[i, 2]))
                         length = np.sqrt(sq)
+                        known = _arcs_to(points, s0, arcs, known, j if capped else 0)
                         arc = arcs[j] if capped else 0.0
                         if _least(e0, e1, length, pad) < thr and _piece_wants(
-                                points, i, length, e0, e1, arc, root, capped, bound, scale, lo, h, off, box_lo,
+                                points, i, length, e0, e1, arc, root, capped, bound, scale, lo, ih, off, box_lo,
                                 box_hi, grid, far, quick, thr, offset, band, knee, pad, stack):
                             lo_cv, hi_cv = j, j + 1
                         elif e1 < thr and _wants(e1, root, arc + length, offset, band, knee, pad):
@@ -221,7 +230,7 @@ def _candidates_kernel(points, starts, counts, u, falloff, bound, lo, scale, off
                 # From the tip back: the last (CV j + 1, then segment j's inside), no farther than the first.
                 if lo_cv >= 0:
                     i = s0 + n - 1
-                    e1 = _clearance(bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr,
+                    e1 = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr,
                                     points[i, 0], points[i, 1], points[i, 2])
                     j = n - 2
                     while j >= hi_cv:
@@ -231,7 +240,7 @@ def _candidates_kernel(points, starts, counts, u, falloff, bound, lo, scale, off
                         sq = dx * dx + dy * dy + dz * dz
                         e0 = root if j == 0 else _bound_at(bound, lo, scale, off, px, py, pz)
                         if j > 0 and e0 < thr:
-                            e0 = max(e0, _estimate(grid, lo, h, px, py, pz, far, far, quick))
+                            e0 = max(e0, _estimate(grid, lo, ih, px, py, pz, far, far, quick))
                         room = e0 + e1 - 2.0 * (thr + 2.0 * pad)
                         if not (room > 0.0 and sq <= room * room):
                             if e1 == off:
@@ -240,10 +249,11 @@ def _candidates_kernel(points, starts, counts, u, falloff, bound, lo, scale, off
                             if e0 == off:
                                 e0 = max(e0, _box_gap(box_lo, box_hi, px, py, pz))
                             length = np.sqrt(sq)
+                            known = _arcs_to(points, s0, arcs, known, j if capped else 0)
                             arc = arcs[j] if capped else 0.0
                             if (e1 < thr and _wants(e1, root, arc + length, offset, band, knee, pad)) or (
                                     _least(e0, e1, length, pad) < thr and _piece_wants(
-                                        points, i, length, e0, e1, arc, root, capped, bound, scale, lo, h, off,
+                                        points, i, length, e0, e1, arc, root, capped, bound, scale, lo, ih, off,
                                         box_lo, box_hi, grid, far, quick, thr, offset, band, knee, pad, stack)):
                                 hi_cv = j + 1
                                 break
@@ -301,25 +311,26 @@ def candidates(points, counts, u, collider, offset, band, falloff):
 
 
 @njit(cache=True, nogil=True)
-def _gap(x, i, e0, e1, bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr, slack):
+def _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, slack):
     """A lower bound of the exact distance along the segment x[i - 1] -> x[i] whose ends' clearances are bounded by
-    e0, e1 (_clearance with thr): _least from those, then from the band's own values at the ends, then from its
-    halves (one read at the midpoint), each only while the last is not above 0 (no crossing)."""
+    e0, e1 (read0, read1: the band's own values, else a coarse bound): _least from those, then from the band's
+    values at the ends, then from its halves (one read at the midpoint), each only while the last is not above 0
+    (no crossing) -> (that bound, e1 and whether it is now the band's value)."""
     dx, dy, dz = x[i, 0] - x[i - 1, 0], x[i, 1] - x[i - 1, 1], x[i, 2] - x[i - 1, 2]
     length = np.sqrt(dx * dx + dy * dy + dz * dz)
     gap = _least(e0, e1, length, slack) + slack
     if gap > 0.0:
-        return gap
-    if e0 >= thr:
-        e0 = max(e0, _estimate(grid, lo, h, x[i - 1, 0], x[i - 1, 1], x[i - 1, 2], far, far, quick))
-    if e1 >= thr:
-        e1 = max(e1, _estimate(grid, lo, h, x[i, 0], x[i, 1], x[i, 2], far, far, quick))
+        return gap, e1, read1
+    if not read0:
+        e0 = max(e0, _estimate(grid, lo, ih, x[i - 1, 0], x[i - 1, 1], x[i - 1, 2], far, far, quick))
+    if not read1:
+        e1 = max(e1, _estimate(grid, lo, ih, x[i, 0], x[i, 1], x[i, 2], far, far, quick))
     gap = max(gap, _least(e0, e1, length, slack) + slack)
     if gap > 0.0:
-        return gap
-    em = _clearance(bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, np.inf, x[i - 1, 0] + 0.5 * dx,
+        return gap, e1, True
+    em = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, np.inf, x[i - 1, 0] + 0.5 * dx,
                     x[i - 1, 1] + 0.5 * dy, x[i - 1, 2] + 0.5 * dz)
-    return max(gap, min(_least(e0, em, 0.5 * length, slack), _least(em, e1, 0.5 * length, slack)) + slack)
+    return max(gap, min(_least(e0, em, 0.5 * length, slack), _least(em, e1, 0.5 * length, slack)) + slack), e1, True
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -335,36 +346,46 @@ def _contacts_kernel(x, starts, counts, move, bound, lo, scale, off, box_lo, box
     bound less that move leaves room for contact (the distance is 1-Lipschitz); the rest come out False."""
     thr = offset + slack
     quick = far - 0.5 * np.sqrt(3.0) * h - slack
+    ih = 1.0 / h
     fresh = move.shape[0] == 0
     for hh in prange(len(counts)):
         s, k = starts[hh], counts[hh]
-        e0 = 0.0
+        e0, read0 = 0.0, False
         for j in range(k):
             i = s + j
             point[i] = segment[i] = False
             if fresh:
-                e1 = _clearance(bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0], x[i, 1],
+                e1 = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0], x[i, 1],
                                 x[i, 2])
-                clear[i] = e1
-                point[i] = e1 < thr
+                read1 = e1 < thr
+                point[i] = read1
                 gap[i] = -np.inf
                 if j > 0:
-                    gap[i] = _gap(x, i, e0, e1, bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr, slack)
+                    gap[i], e1, read1 = _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi,
+                                             grid, far, quick, slack)
                     segment[i] = not gap[i] > 0.0
-                e0 = e1
+                clear[i] = e1
+                e0, read0 = e1, read1
                 continue
-            if move[i] > 0.0 and clear[i] - move[i] < thr:
-                point[i] = _clearance(bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0],
-                                      x[i, 1], x[i, 2]) < thr
-            if j > 0:
-                shift = max(move[i - 1], move[i])
-                if shift > 0.0 and not gap[i] - shift > 0.0:
-                    a0 = _clearance(bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr, x[i - 1, 0],
-                                    x[i - 1, 1], x[i - 1, 2])
-                    a1 = _clearance(bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0], x[i, 1],
-                                    x[i, 2])
-                    segment[i] = not _gap(x, i, a0, a1, bound, scale, lo, h, off, box_lo, box_hi, grid, far, quick,
-                                          thr, slack) > 0.0
+            ask_cv = move[i] > 0.0 and clear[i] - move[i] < thr
+            ask_in = j > 0 and _moved_near(move, gap, i)
+            if ask_cv or ask_in or (j + 1 < k and _moved_near(move, gap, i + 1)):
+                e1 = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0], x[i, 1],
+                                x[i, 2])
+                read1 = e1 < thr
+                point[i] = ask_cv and read1
+                if ask_in:
+                    g, e1, read1 = _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, grid,
+                                        far, quick, slack)
+                    segment[i] = not g > 0.0
+                e0, read0 = e1, read1
+
+
+@njit(cache=True, nogil=True)
+def _moved_near(move, gap, i):
+    """Did the segment arriving at CV i move (either end, by move) by as much as its bound gap left it clear?"""
+    shift = max(move[i - 1], move[i])
+    return shift > 0.0 and not gap[i] - shift > 0.0
 
 
 def _contacts(collider, x, starts, counts, offset, reach, since=None):
