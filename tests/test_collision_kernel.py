@@ -687,3 +687,199 @@ def test_a_translated_collider_answers_as_one_built_there(sphere):
     bent = v.copy()
     bent[0] += 0.01
     assert col.translated(bent) is None
+
+
+def bound_meshes():
+    v, f = box([0, 0, 0], [1, 1, 1])
+    return {"sphere": icosphere(3), "box": box([0, 0, 0], [2, 1, 0.5]), "open box": (v, f[2:]),
+            "soup": soup(120, CENTRE, seed=8)}
+
+
+@pytest.mark.parametrize("name", list(bound_meshes()))
+@pytest.mark.parametrize("reach", [0.1, 0.3])
+def test_the_coarse_bounds_are_lower_bounds_and_read_far_points_far(name, reach):
+    # Collider.bound: one value per block of lattice cells, read before the band itself. It is never above the
+    # band's trilinear distance where the band measures, nor above the exact distance less the band's trust (the
+    # clamp at -nb deep inside); off the lattice the box's distance bounds it; and far from the surface it reads
+    # far, so that a CV or a segment there costs one read.
+    v, f = bound_meshes()[name]
+    col = Collider(v, f)
+    grid, lo, h, nb = col.band(reach)
+    bound, blo, scale, off, box_lo, box_hi = col.bound(reach)
+    assert (blo == lo).all() and bound.nbytes * 32 <= grid.nbytes + 64
+    rng = np.random.default_rng(11)
+    b_lo, b_hi = col.bounds
+    corners = v[f]
+    on = corners[rng.integers(0, len(f), 1500)].mean(axis=1) + 0.3 * reach * rng.normal(size=(1500, 3))
+    p = np.concatenate([rng.uniform(b_lo - 3.0, b_hi + 3.0, (6000, 3)), on])
+    lb = np.array([collider._bound_at(bound, lo, scale, off, *q) for q in p])
+    gap = np.array([collider._box_gap(box_lo, box_hi, *q) for q in p])
+    lb = np.where(lb == off, np.maximum(lb, gap), lb)
+    sd = np.maximum(col.signed_distance(p)[0], -nb)
+    pad = collider.BAND_PAD * h
+    e = np.array([collider._trilinear(grid, lo, 1.0 / h, *q, np.inf) for q in p])
+    measured = np.abs(e) < nb - 1e-6  # not clamped
+    assert measured.sum() > 500
+    assert (lb[measured] <= e[measured] + 1e-6).all()
+    # As far as the band is trusted (a soup's slivers, thinner than a lattice step, are blurred), and always where
+    # it is clamped.
+    trusted = ~measured | (np.abs(e - sd) <= pad)
+    assert trusted.mean() > 0.8 and (lb[trusted] - pad <= sd[trusted] + 1e-9).all()
+    far = sd > nb + 2 * collider.BOUND_BLOCK * h
+    assert far.sum() > 1000 and (lb[far] > nb).mean() > 0.9  # the band's clamp alone would read nb - h there
+
+
+def test_a_segment_is_no_closer_than_its_least(sphere):
+    # _least: where the balls the ends clear meet bounds the distance along a segment, tighter than Lipschitz
+    # ((e0 + e1 - length) / 2) for one that runs along the surface.
+    col = Collider(*sphere)
+    grid, lo, h, nb = col.band(0.3)
+    pad = collider.BAND_PAD * h
+    rng = np.random.default_rng(12)
+    a, _ = random_points(400, 1.05, 1.6, seed=13)
+    b = a + rng.normal(size=(400, 3)) * rng.uniform(0.05, 1.2, (400, 1))
+    t = np.linspace(0.0, 1.0, 65)
+    along = a[:, None, :] + t[None, :, None] * (b - a)[:, None, :]
+    e = np.array([[collider._trilinear(grid, lo, 1.0 / h, *q, nb) for q in seg] for seg in along])
+    exact = col.signed_distance(along.reshape(-1, 3))[0].reshape(e.shape)
+    inband = (np.abs(e) < nb - h).all(axis=1)
+    assert inband.sum() > 100
+    length = np.linalg.norm(b - a, axis=1)
+    least = np.array([collision._least(x[0], x[-1], l, pad) for x, l in zip(e, length)])
+    assert (least[inband] <= e[inband].min(axis=1) + 1e-9).all()
+    assert (least[inband] + pad <= exact[inband].min(axis=1) + 1e-9).all()
+    # Along the surface, 0.25 above it: the ends' balls meet well above the surface.
+    p0, p1 = (CENTRE + 1.25 * np.array([0.0, s * np.sin(0.15), np.cos(0.15)]) for s in (1.0, -1.0))
+    e0, e1 = (collider._trilinear(grid, lo, 1.0 / h, *q, nb) for q in (p0, p1))
+    length = np.linalg.norm(p1 - p0)
+    assert 0.5 * (e0 + e1 - length) - 2 * pad < 0.1 < collision._least(e0, e1, length, pad)
+
+
+def reference_windows(points, counts, u, col, offset, band, falloff):
+    """The first test by its definition, sample by sample: every CV, every segment's midpoint, and the levels of
+    points _samples fades in on long segments (level L >= 2 once the segment is longer than band 2^(L - 2)), each
+    read from the band (_estimate) and asked _wants -> (first, last, inner) per hair as candidates names them."""
+    reach = offset + band
+    grid, lo, h, nb = col.band(reach)
+    pad, knee = collider.BAND_PAD * h, collision.GUIDE_EASE * band
+    quick = nb - 0.5 * np.sqrt(3.0) * h - pad
+    est = lambda q: collider._estimate(grid, lo, 1.0 / h, *q, nb, nb, quick)  # noqa: E731
+    starts = np.cumsum(counts) - counts
+    out = {}
+    for hh, (s0, n) in enumerate(zip(starts, counts)):
+        x = points[s0:s0 + n].astype(np.float64)
+        root = est(x[0])
+        hits = [0] if root < offset + pad else []
+        arc = 0.0
+        for j in range(1, n):
+            length = float(np.linalg.norm(x[j] - x[j - 1]))
+            level, k = 1, 1
+            while level <= collision.SUBDIVISIONS:
+                if level >= 2 and length <= band * 2.0 ** (level - 2):
+                    break
+                for m in range(k):
+                    t = (2.0 * m + 1.0) / (2.0 * k)
+                    if collision._wants(est(x[j - 1] + t * (x[j] - x[j - 1])), root, arc + t * length, offset, band,
+                                        knee, pad):
+                        hits += [j - 1, j]
+                level, k = level + 1, 2 * k
+            arc += length
+            if collision._wants(est(x[j]), root, arc, offset, band, knee, pad):
+                hits.append(j)
+        if hits:
+            a, b = min(hits), max(hits)
+            f, l = a, b
+            while f > 0 and u[s0 + f] > u[s0 + a] - falloff:
+                f -= 1
+            while l < n - 1 and u[s0 + l] < u[s0 + b] + falloff:
+                l += 1
+            out[hh] = (max(f - 1, 0), min(l + 1, n - 1), a, b)
+    return out
+
+
+@pytest.mark.parametrize("case", ["sphere", "box"])
+def test_the_first_test_names_every_hair_and_window_its_samples_ask_for(sphere, case):
+    # Hairs of long segments (up to 6 levels of samples between CVs) over and through the collider, some with
+    # their only contact between two CVs (even a quarter of the way), some rising from roots in the band: the
+    # first test, pruned by its bounds, names exactly the hairs and windows that asking every sample names.
+    v, f = sphere if case == "sphere" else box(CENTRE - [1.0, 1.0, 0.6], CENTRE + [1.0, 1.0, 0.6])
+    col = Collider(v, f)
+    rng = np.random.default_rng(14)
+    hairs, counts = [], []
+    for _ in range(150):
+        n = rng.integers(2, 9)
+        start = CENTRE + rng.normal(size=3) * 1.4
+        steps = rng.normal(size=(n - 1, 3)) * rng.choice([0.05, 0.3, 1.0, 3.0])
+        hairs.append(np.concatenate([[start], start + np.cumsum(steps, axis=0)]))
+        counts.append(n)
+    # Segments whose only contact is inside them: the chord passes 0.05 into the collider at t = 1/2 and t = 1/4.
+    top = 0.95 if case == "sphere" else 0.55
+    for t in (0.5, 0.25):
+        a, b = CENTRE + [-2.0, 0.0, top], CENTRE + [2.0, 0.0, top]
+        shift = (b - a) * (0.5 - t)
+        hairs.append(np.array([a + shift - [0, 0, -2.0], a + shift, b + shift]))
+        counts.append(3)
+    rising, rcounts, ru = hairs_out_of_sphere(40, cvs=8, length=1.0)
+    points = np.concatenate([np.concatenate(hairs), rising]).astype(np.float32)
+    counts = np.concatenate([counts, rcounts])
+    u = np.concatenate([np.concatenate([np.linspace(0, 1, c) for c in counts[:-40]]), ru])
+    for offset, band in ((0.0, 0.1), (0.05, 0.3)):
+        ref = reference_windows(points, counts, u, col, offset, band, 0.25)
+        hairs_, first, count, inner = collision.candidates(points, counts, u, col, offset, band, 0.25)
+        got = {int(hh): (int(a), int(a + c - 1), int(a + i0), int(a + i1))
+               for hh, a, c, (i0, i1) in zip(hairs_, first, count, inner)}
+        assert got == ref
+        assert len(ref) > 20 and len(counts) - 40 - 2 in ref and len(counts) - 40 - 1 in ref
+        if offset == 0.0 and case == "sphere":
+            assert not any(hh >= len(counts) - 40 for hh in ref)  # rising from the scalp: no candidate
+
+
+def test_the_pass_counts_exactly_what_colliding_says(sphere):
+    # before and after are exact (rays and the BVH) though asked only near contact, and after again only where
+    # the fix moved a CV far enough to matter: a root inside the sphere (unresolved) and a thin plate's chords
+    # (which the fix leaves crossing) keep after above 0.
+    col = Collider(*sphere)
+    rng = np.random.default_rng(15)
+    interp, clumped, counts, u = hairs_over_sphere(rng.uniform(-1.2, 1.2, 60), rng.uniform(-1.2, 1.2, 60), cvs=16)
+    inside, clumped2, counts2, u2 = hairs_over_sphere(np.array([0.1, -0.2]), np.array([0.0, 0.3]), cvs=8, top=0.5)
+    interp, clumped = np.concatenate([interp, inside]), np.concatenate([clumped, clumped2])
+    counts, u = np.concatenate([counts, counts2]), np.concatenate([u, u2])
+    for offset, band in ((0.0, 0.1), (0.05, 0.2)):
+        pts, w, stats = run(interp, clumped, counts, u, col, offset=offset, band=band)
+        assert stats["before"] == colliding(interp, counts, col, offset).sum() > 0
+        assert stats["after"] == colliding(pts, counts, col, offset).sum() >= 2 and stats["unresolved"] == 2
+    v, f = box([-1, -1, -0.01], [1, 1, 0.01])
+    plate = Collider(v + CENTRE, f)
+    x0 = np.linspace(-0.5, 0.4, 5)
+    z = np.array([1.0, 0.5, -0.5, -1.0])
+    interp = CENTRE + np.stack(np.broadcast_arrays(x0[:, None], 0.0, z[None, :]), axis=-1).reshape(-1, 3)
+    clumped = interp.copy().reshape(5, 4, 3)
+    clumped[:, 1:, 0] = CENTRE[0] + 1.5
+    interp, clumped = interp.astype(np.float32), clumped.reshape(-1, 3).astype(np.float32)
+    counts, u = np.full(5, 4), np.tile(np.linspace(0, 1, 4), 5)
+    pts, w, stats = run(interp, clumped, counts, u, plate, falloff=0.0, band=0.2)
+    assert stats["before"] == colliding(interp, counts, plate, 0.0).sum() == 5
+    assert stats["after"] == colliding(pts, counts, plate, 0.0).sum() > 0
+
+
+def test_the_counts_ask_again_only_what_moved_and_still_answer_exactly(sphere):
+    # _contacts on CVs moved since an earlier call (some into the sphere, some a little, most not at all) answers
+    # exactly what colliding says of them, CV by CV, though it asks only the moved CVs whose move could matter.
+    col = Collider(*sphere)
+    rng = np.random.default_rng(16)
+    interp, _, counts, _ = hairs_over_sphere(rng.uniform(-1.5, 1.5, 80), rng.uniform(-1.5, 1.5, 80), cvs=12,
+                                             top=1.6, bottom=-1.6)
+    a = interp.astype(np.float64)
+    starts = np.cumsum(counts) - counts
+    for offset in (0.0, 0.05):
+        point, segment, then = collision._contacts(col, a, starts, counts, offset, offset + 0.2)
+        np.testing.assert_array_equal(point | segment, colliding(interp, counts, col, offset))
+        x = a.copy()
+        moved = rng.random(len(x)) < 0.3
+        moved[starts] = False
+        x[moved] += rng.normal(size=(moved.sum(), 3)) * rng.choice([1e-3, 0.05, 0.5], (moved.sum(), 1))
+        rays = col.rays
+        point, segment, _ = collision._contacts(col, x, starts, counts, offset, offset + 0.2, then)
+        asked = col.rays - rays
+        np.testing.assert_array_equal(point | segment, colliding(x, counts, col, offset))
+        assert (point | segment)[moved].any() and asked < 2 * moved.sum()

@@ -84,7 +84,7 @@ def _wants(e, root, s, offset, band, knee, pad):
     return min(a, b) - g * g * knee / 4.0 - e > -pad
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, px, py, pz):
     """A lower bound of the clearance at (px, py, pz): the band's coarse bound (_bound_at, from cache; off the
     lattice the distance to the collider's box) where that is thr or more, else the band's trilinear distance
