@@ -149,7 +149,7 @@ def test_within_matches_distance_to_the_sphere(sphere, monkeypatch):
     tess = 1.0 - inradius(v, f)
     p, r = random_points(3000, 0.5, 1.6, seed=1)
     dist = np.abs(r - 1.0)
-    np.testing.assert_allclose(col.distance(p), dist, atol=tess + 1e-9)
+    np.testing.assert_allclose(col.closest(p)[0], dist, atol=tess + 1e-9)
     offset = 0.2
     w = col.within(p, offset)
     sure = np.abs(dist - offset) > tess
@@ -513,7 +513,7 @@ def test_resolve_offset_keeps_clearance(sphere):
                                                    around=1.5)
     pts, w, stats = run(interp, clumped, counts, u, col, offset=0.1, band=0.2, falloff=0.2)
     assert stats["after"] == 0 and stats["unresolved"] == 0
-    assert col.distance(pts).min() >= 0.1 - 1e-4 and not col.inside(pts).any()
+    assert col.closest(pts)[0].min() >= 0.1 - 1e-4 and not col.inside(pts).any()
 
 
 @pytest.mark.xfail(strict=True, reason="known since the smooth collision pass (docs/collision.md): the guide blend "

@@ -835,17 +835,15 @@ class Collider:
     def closest(self, points):
         """points (n, 3) -> (distance (n,) float64, closest point (n, 3) float64, triangle (n,) int64).
 
-        The exact closest point on the mesh (compiled, through a bounding-volume hierarchy)."""
+        The exact closest point on the mesh and its triangle (compiled, through the bounding-volume hierarchy).
+        The pass itself asks signed_distance and the field; this is what the tests check the hierarchy against
+        (the triangle it names, the unsigned distance with no inside ray)."""
         points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         n = len(points)
         dist, closest, tri = np.empty(n), np.empty((n, 3)), np.empty(n, dtype=np.int64)
         if n:
             _closest_kernel(points, np.inf, *self._bvh(), dist, closest, tri)
         return dist, closest, tri
-
-    def distance(self, points):
-        """points (n, 3) -> (n,) float64 distance to the surface (closest point on the mesh)."""
-        return self.closest(points)[0]
 
     def signed_distance(self, points, limit=np.inf):
         """The exact signed distance to the surface, with the closest point and the way out.

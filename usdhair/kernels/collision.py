@@ -117,6 +117,19 @@ def _least(e0, e1, length, pad):
 
 
 @njit(cache=True, nogil=True)
+def _middle(e0, e1, length, pad):
+    """A lower bound of the band's distance at the midpoint of a segment (length) whose ends read e0, e1 (each
+    trusted within pad): a surface point s outside the balls of radius a = e0 - pad and b = e1 - pad about the ends
+    is no nearer the midpoint m than |s - m|^2 = (|s - a|^2 + |s - b|^2) / 2 - length^2 / 4 (Apollonius) allows
+    -> that, less pad; the nearer end's Lipschitz bound where it is larger."""
+    least = max(e0, e1) - 0.5 * length - 2.0 * pad
+    a, b = e0 - pad, e1 - pad
+    if a <= 0.0 or b <= 0.0:
+        return least
+    return max(least, np.sqrt(max(0.5 * (a * a + b * b) - 0.25 * length * length, 0.0)) - pad)
+
+
+@njit(cache=True, nogil=True)
 def _piece_wants(points, i, length, e0, e1, arc, root, capped, bound, scale, lo, ih, off, box_lo, box_hi, grid,
                  far, quick, thr, offset, band, knee, pad, stack):
     """Does a sample inside the segment points[i] -> points[i + 1] (length; its ends' clearances bounded by e0, e1;
@@ -138,10 +151,12 @@ def _piece_wants(points, i, length, e0, e1, arc, root, capped, bound, scale, lo,
         if least >= thr or (capped and least >= root + ROOT_RISE * (arc + t1 * length) + pad):
             continue  # too far for a fix, or above what the root lets its samples aim at
         tm = 0.5 * (t0 + t1)
-        em = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, points[i, 0] + tm * dx,
-                        points[i, 1] + tm * dy, points[i, 2] + tm * dz)
-        if em < thr and _wants(em, root, arc + tm * length, offset, band, knee, pad):
-            return True
+        em = _middle(a0, a1, piece, pad)  # the midpoint's own bound, from the ends: read only if that leaves room
+        if em < thr and not (capped and em >= root + ROOT_RISE * (arc + tm * length) + pad):
+            em = max(em, _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr,
+                                    points[i, 0] + tm * dx, points[i, 1] + tm * dy, points[i, 2] + tm * dz))
+            if em < thr and _wants(em, root, arc + tm * length, offset, band, knee, pad):
+                return True
         stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3] = tm, t1, em, a1
         stack[sp + 1, 0], stack[sp + 1, 1], stack[sp + 1, 2], stack[sp + 1, 3] = t0, tm, a0, em
         sp += 2
