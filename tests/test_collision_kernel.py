@@ -516,25 +516,26 @@ def test_resolve_offset_keeps_clearance(sphere):
     assert col.closest(pts)[0].min() >= 0.1 - 1e-4 and not col.inside(pts).any()
 
 
-@pytest.mark.xfail(strict=True, reason="known since the smooth collision pass (docs/collision.md): the guide blend "
-                   "takes straight-line steps, which stall on a way that stays inside a thin plate; the surface push "
-                   "moves both ends of a chord the same way, so the chord still crosses")
-def test_resolve_thin_collider_between_cvs():
-    # A thin plate every hair's segment pierces between two CVs, with neither CV touching it.
+def thin_plate():
+    """A thin plate every hair's segment pierces between two CVs, with neither CV touching it, and guides that go
+    around its edge: (collider, interp, clumped (float32), counts, u)."""
     v, f = box([-1, -1, -0.01], [1, 1, 0.01])
-    col = Collider(v + CENTRE, f)
     x0 = np.linspace(-0.5, 0.4, 5)
     z = np.array([1.0, 0.5, -0.5, -1.0])
     interp = CENTRE + np.stack(np.broadcast_arrays(x0[:, None], 0.0, z[None, :]), axis=-1).reshape(-1, 3)
     clumped = interp.copy().reshape(5, 4, 3)
-    clumped[:, 2:, 0] = CENTRE[0] + 1.5  # the guide goes around the plate's edge
-    clumped[:, 1, 0] = CENTRE[0] + 1.5
-    clumped = clumped.reshape(-1, 3)
-    counts = np.full(5, 4)
-    u = np.tile(np.linspace(0, 1, 4), 5)
+    clumped[:, 1:, 0] = CENTRE[0] + 1.5  # the guide goes around the plate's edge
+    return (Collider(v + CENTRE, f), interp.astype(np.float32), clumped.reshape(-1, 3).astype(np.float32),
+            np.full(5, 4), np.tile(np.linspace(0, 1, 4), 5))
+
+
+@pytest.mark.xfail(strict=True, reason="known since the smooth collision pass (docs/collision.md): the guide blend "
+                   "takes straight-line steps, which stall on a way that stays inside a thin plate; the surface push "
+                   "moves both ends of a chord the same way, so the chord still crosses")
+def test_resolve_thin_collider_between_cvs():
+    col, interp, clumped, counts, u = thin_plate()
     assert segments_cross(col, interp, counts).sum() == 5
-    pts, w, stats = run(interp.astype(np.float32), clumped.astype(np.float32), counts, u, col, falloff=0.0,
-                        band=0.2)
+    pts, w, stats = run(interp, clumped, counts, u, col, falloff=0.0, band=0.2)
     assert stats["before"] == 5 and stats["after"] == 0 and stats["unresolved"] == 0
     assert not segments_cross(col, pts, counts).any()
 
@@ -848,15 +849,7 @@ def test_the_pass_counts_exactly_what_colliding_says(sphere):
         pts, w, stats = run(interp, clumped, counts, u, col, offset=offset, band=band)
         assert stats["before"] == colliding(interp, counts, col, offset).sum() > 0
         assert stats["after"] == colliding(pts, counts, col, offset).sum() >= 2 and stats["unresolved"] == 2
-    v, f = box([-1, -1, -0.01], [1, 1, 0.01])
-    plate = Collider(v + CENTRE, f)
-    x0 = np.linspace(-0.5, 0.4, 5)
-    z = np.array([1.0, 0.5, -0.5, -1.0])
-    interp = CENTRE + np.stack(np.broadcast_arrays(x0[:, None], 0.0, z[None, :]), axis=-1).reshape(-1, 3)
-    clumped = interp.copy().reshape(5, 4, 3)
-    clumped[:, 1:, 0] = CENTRE[0] + 1.5
-    interp, clumped = interp.astype(np.float32), clumped.reshape(-1, 3).astype(np.float32)
-    counts, u = np.full(5, 4), np.tile(np.linspace(0, 1, 4), 5)
+    plate, interp, clumped, counts, u = thin_plate()
     pts, w, stats = run(interp, clumped, counts, u, plate, falloff=0.0, band=0.2)
     assert stats["before"] == colliding(interp, counts, plate, 0.0).sum() == 5
     assert stats["after"] == colliding(pts, counts, plate, 0.0).sum() > 0
