@@ -676,7 +676,7 @@ def test_a_translated_collider_answers_as_one_built_there(sphere):
     col = Collider(v, f)
     p, _ = random_points(500, 0.8, 1.3)
     col.signed_distance(p, 0.2)
-    col.band(0.2)
+    col.bound(0.2)
     delta = np.array([0.3, -0.2, 0.1])
     moved = col.translated(v + delta)
     fresh = Collider(v + delta, f)
@@ -685,6 +685,8 @@ def test_a_translated_collider_answers_as_one_built_there(sphere):
     np.testing.assert_array_equal(moved.inside(p), fresh.inside(p))
     np.testing.assert_array_equal(moved.crossing(p[:-1], p[1:]), fresh.crossing(p[:-1], p[1:]))
     assert moved.band(0.2)[1] == pytest.approx(col.band(0.2)[1] + delta)
+    assert moved.bound(0.2)[0] is col.bound(0.2)[0]  # the coarse bounds move along with their band
+    np.testing.assert_allclose(moved.bound(0.2)[4], col.bound(0.2)[4] + delta)
     bent = v.copy()
     bent[0] += 0.01
     assert col.translated(bent) is None

@@ -439,7 +439,7 @@ def _bound_kernel(grid, h, block, reach, pad, out):
     nx, ny, nz = grid.shape
     bx, by, bz = out.shape
     near = 0.5 * np.sqrt(3.0) * h
-    gap = np.empty((bx, by, bz))  # squared distance (in blocks) to the nearest block holding a surface point's lattice point
+    gap = np.empty((bx, by, bz))  # squared blocks to the nearest block holding a lattice point next to the surface
     for i in range(bx):
         for j in range(by):
             for k in range(bz):

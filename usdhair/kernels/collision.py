@@ -310,8 +310,9 @@ def candidates(points, counts, u, collider, offset, band, falloff):
     last CV (offsets within the window) of the CVs and segments that hold those samples: the only ones whose
     samples the fix reads).
 
-    One compiled pass over the CVs reading the collider's narrow band (Collider.band: trilinear distances,
-    trusted within BAND_PAD lattice steps); the windows go on to the fix."""
+    One compiled pass per hair (_candidates_kernel): the collider's coarse bounds (Collider.bound) first, its narrow
+    band (Collider.band: trilinear distances, trusted within BAND_PAD lattice steps) only near the surface, from the
+    root to the first sample that may want a fix and from the tip back to the last; the windows go on to the fix."""
     points = np.ascontiguousarray(points)
     counts = np.asarray(counts, dtype=np.int64)
     g, lo, h, nb = collider.band(offset + band)
