@@ -496,7 +496,7 @@ def _bound_at(bound, lo, scale, off, px, py, pz):
     return off
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _box_gap(box_lo, box_hi, px, py, pz):
     """The distance from (px, py, pz) to the box box_lo .. box_hi (0 inside)."""
     dx = max(box_lo[0] - px, 0.0, px - box_hi[0])

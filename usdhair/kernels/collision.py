@@ -73,7 +73,7 @@ def _target(sd, offset, band):
     return offset + band * (tc + (1.0 - tc) ** 2 / (2.0 * (1.0 - EASE_FLOOR)))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _wants(e, root, s, offset, band, knee, pad):
     """A sample at estimated clearance e, arc length s from a root at estimated clearance root: may its target
     (_target, capped at the root as _aims does) lie above e, within pad?"""
@@ -97,7 +97,7 @@ def _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr,
     return max(e, _estimate(grid, lo, ih, px, py, pz, far, far, quick))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _least(e0, e1, length, pad):
     """A lower bound of the band's distance along a segment (length) whose ends read e0, e1 (each trusted within
     pad of the exact distance): the surface lies outside the balls of radius e0 - pad and e1 - pad about the ends,
@@ -116,7 +116,7 @@ def _least(e0, e1, length, pad):
     return max(least, np.sqrt(max(a * a - f * f, 0.0)) - pad)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _middle(e0, e1, length, pad):
     """A lower bound of the band's distance at the midpoint of a segment (length) whose ends read e0, e1 (each
     trusted within pad): a surface point s outside the balls of radius a = e0 - pad and b = e1 - pad about the ends
@@ -129,7 +129,7 @@ def _middle(e0, e1, length, pad):
     return max(least, np.sqrt(max(0.5 * (a * a + b * b) - 0.25 * length * length, 0.0)) - pad)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _piece_wants(points, i, length, e0, e1, arc, root, capped, bound, scale, lo, ih, off, box_lo, box_hi, grid,
                  far, quick, thr, offset, band, knee, pad, stack):
     """Does a sample inside the segment points[i] -> points[i + 1] (length; its ends' clearances bounded by e0, e1;
@@ -163,7 +163,7 @@ def _piece_wants(points, i, length, e0, e1, arc, root, capped, bound, scale, lo,
     return False
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _arcs_to(points, s0, arcs, known, j):
     """arcs[m] the arc length from the hair's root points[s0] to its CV m, summed for m up to j (from known on)
     -> the last summed."""
@@ -326,7 +326,7 @@ def candidates(points, counts, u, collider, offset, band, falloff):
     return hairs, first[hairs], last[hairs] - first[hairs] + 1, inner[hairs] - first[hairs, None]
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, slack):
     """A lower bound of the exact distance along the segment x[i - 1] -> x[i] whose ends' clearances are bounded by
     e0, e1 (read0, read1: the band's own values, else a coarse bound): _least from those, then from the band's
@@ -397,7 +397,7 @@ def _contacts_kernel(x, starts, counts, move, bound, lo, scale, off, box_lo, box
                 e0, read0 = e1, read1
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _moved_near(move, gap, i):
     """Did the segment arriving at CV i move (either end, by move) by as much as its bound gap left it clear?"""
     shift = max(move[i - 1], move[i])
