@@ -34,7 +34,7 @@ stores them: ``points (N, 3)`` with ``counts (H,)`` CVs per hair.
 import numpy as np
 from numba import njit, prange
 
-from .collider import BAND_PAD, _PARALLEL, _Threads, _estimate, _field_at, _near_kernel
+from .collider import BAND_PAD, _PARALLEL, _Threads, _bound_at, _box_gap, _estimate, _field_at, _near_kernel
 from .curves import offsets
 
 EASE_FLOOR = -0.875  # the eased target is constant below offset + EASE_FLOOR * band, at offset + (1 + EASE_FLOOR) / 2 * band
@@ -73,7 +73,7 @@ def _target(sd, offset, band):
     return offset + band * (tc + (1.0 - tc) ** 2 / (2.0 * (1.0 - EASE_FLOOR)))
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _wants(e, root, s, offset, band, knee, pad):
     """A sample at estimated clearance e, arc length s from a root at estimated clearance root: may its target
     (_target, capped at the root as _aims does) lie above e, within pad?"""
@@ -84,69 +84,205 @@ def _wants(e, root, s, offset, band, knee, pad):
     return min(a, b) - g * g * knee / 4.0 - e > -pad
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _candidates_kernel(points, starts, counts, u, falloff, grid, lo, h, far, offset, band, knee, pad, first, last,
-                       inner):
-    """The first test per hair, on the narrow band's trilinear distances (grid, lo, h; far beyond it), of the samples
-    _samples makes (every CV, every segment's midpoint and, on long segments, the points between; long = band): ->
-    first[h], last[h] the CVs (offsets within the hair) of the window the exact pass must see: from falloff (in u)
-    and one CV before the first CV or segment with a sample that may want a fix (_wants; a root that may collide
-    counts) to as far after the last; -1 when none does; inner[h] the CVs of the first and last of
-    those before the falloff is added. A segment whose ends read clearances e0, e1 (each trusted
-    within pad; _estimate's lower bound where the band is clamped) is skipped when (e0 + e1 - length) / 2 - 2 pad,
-    the least clearance along it, leaves no room for a fix."""
-    quick = far - 0.5 * np.sqrt(3.0) * h - pad  # a point whose nearest lattice point is clamped is at least this far
-    for hh in prange(len(counts)):
-        s0, n = starts[hh], counts[hh]
-        lo_cv, hi_cv = -1, -1
-        if n > 0:
-            root = _estimate(grid, lo, h, points[s0, 0], points[s0, 1], points[s0, 2], far, far, quick)
-            if root < offset + pad:
-                lo_cv, hi_cv = 0, 0
-            arc = 0.0
-            e0 = root
-            for j in range(n):
-                i = s0 + j
-                if j > 0 and _wants(e0, root, arc, offset, band, knee, pad):
-                    if lo_cv < 0:
-                        lo_cv = j
-                    hi_cv = j
-                if j == n - 1:
-                    break
-                dx, dy, dz = points[i + 1, 0] - points[i, 0], points[i + 1, 1] - points[i, 1], points[i + 1, 2] - points[i, 2]
-                length = np.sqrt(dx * dx + dy * dy + dz * dz)
-                e1 = _estimate(grid, lo, h, points[i + 1, 0], points[i + 1, 1], points[i + 1, 2], far, far, quick)
-                if 0.5 * (e0 + e1 - length) - 2.0 * pad < offset + band + pad:
-                    hit = False
-                    level, k = 1, 1  # level 1: the midpoint; level L >= 2: 2^(L-1) points at odd multiples of 1 / 2^L
-                    while level <= SUBDIVISIONS and not hit:
-                        if level >= 2 and length <= band * 2.0 ** (level - 2):
-                            break  # this level has not faded in yet
-                        for m in range(k):
-                            t = (2.0 * m + 1.0) / (2.0 * k)
-                            e = _estimate(grid, lo, h, points[i, 0] + t * dx, points[i, 1] + t * dy,
-                                          points[i, 2] + t * dz, far, far, quick)
-                            if _wants(e, root, arc + t * length, offset, band, knee, pad):
-                                hit = True
-                                break
-                        level += 1
-                        k *= 2
-                    if hit:
-                        if lo_cv < 0:
-                            lo_cv = j
-                        hi_cv = j + 1
-                arc += length
-                e0 = e1
-            inner[hh, 0], inner[hh, 1] = lo_cv, hi_cv
-            if lo_cv >= 0:
-                a, b = u[s0 + lo_cv] - falloff, u[s0 + hi_cv] + falloff
-                while lo_cv > 0 and u[s0 + lo_cv] > a:
-                    lo_cv -= 1
-                while hi_cv < n - 1 and u[s0 + hi_cv] < b:
-                    hi_cv += 1
-                lo_cv, hi_cv = max(lo_cv - 1, 0), min(hi_cv + 1, n - 1)
-        first[hh], last[hh] = lo_cv, hi_cv
+@njit(cache=True, nogil=True, inline="always")
+def _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, px, py, pz):
+    """A lower bound of the clearance at (px, py, pz): the band's coarse bound (_bound_at, from cache; off the
+    lattice the distance to the collider's box) where that is thr or more, else the band's trilinear distance
+    (_estimate; quick where its nearest lattice point is clamped, far beyond it), never below the coarse bound."""
+    e = _bound_at(bound, lo, scale, off, px, py, pz)
+    if e == off:
+        e = max(e, _box_gap(box_lo, box_hi, px, py, pz))
+    if e >= thr:
+        return e
+    return max(e, _estimate(grid, lo, ih, px, py, pz, far, far, quick))
 
+
+@njit(cache=True, nogil=True, inline="always")
+def _least(e0, e1, length, pad):
+    """A lower bound of the band's distance along a segment (length) whose ends read e0, e1 (each trusted within
+    pad of the exact distance): the surface lies outside the balls of radius e0 - pad and e1 - pad about the ends,
+    so along the segment it is no nearer than the radius of the circle where their spheres meet (or, where one ball
+    holds the other, than the larger's radius less the length) -> that, less pad; the Lipschitz bound
+    (e0 + e1 - length) / 2 - 2 pad where it is larger (always, when the balls leave a gap)."""
+    least = 0.5 * (e0 + e1 - length) - 2.0 * pad
+    a, b = e0 - pad, e1 - pad
+    if a <= 0.0 or b <= 0.0 or a + b <= length or length <= 0.0:
+        return least
+    if b >= a + length:
+        return max(least, b - length - pad)
+    if a >= b + length:
+        return max(least, a - length - pad)
+    f = (a * a - b * b + length * length) / (2.0 * length)  # from the first end to the circle's plane
+    return max(least, np.sqrt(max(a * a - f * f, 0.0)) - pad)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _middle(e0, e1, length, pad):
+    """A lower bound of the band's distance at the midpoint of a segment (length) whose ends read e0, e1 (each
+    trusted within pad): a surface point s outside the balls of radius a = e0 - pad and b = e1 - pad about the ends
+    is no nearer the midpoint m than |s - m|^2 = (|s - a|^2 + |s - b|^2) / 2 - length^2 / 4 (Apollonius) allows
+    -> that, less pad; the nearer end's Lipschitz bound where it is larger."""
+    least = max(e0, e1) - 0.5 * length - 2.0 * pad
+    a, b = e0 - pad, e1 - pad
+    if a <= 0.0 or b <= 0.0:
+        return least
+    return max(least, np.sqrt(max(0.5 * (a * a + b * b) - 0.25 * length * length, 0.0)) - pad)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _piece_wants(points, i, length, e0, e1, arc, root, capped, bound, scale, lo, ih, off, box_lo, box_hi, grid,
+                 far, quick, thr, offset, band, knee, pad, stack):
+    """Does a sample inside the segment points[i] -> points[i + 1] (length; its ends' clearances bounded by e0, e1;
+    arc from the root to points[i]) want a fix (_wants)? Its samples are the midpoints of its pieces: the segment,
+    its halves, their halves..., down to SUBDIVISIONS levels, of those pieces longer than band / 2 (as _samples
+    fades them in). A piece whose ends leave no room for a fix (its least clearance: _least), or none below what the
+    root lets its samples aim at when capped, is skipped with its samples; else its midpoint is read (_clearance).
+    stack (SUBDIVISIONS + 1, 4) scratch."""
+    dx, dy, dz = points[i + 1, 0] - points[i, 0], points[i + 1, 1] - points[i, 1], points[i + 1, 2] - points[i, 2]
+    sp = 1
+    stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3] = 0.0, 1.0, e0, e1
+    while sp > 0:
+        sp -= 1
+        t0, t1, a0, a1 = stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3]
+        piece = (t1 - t0) * length
+        if t1 - t0 < 1.0 and (piece <= 0.5 * band or t1 - t0 < 0.99 / 2 ** (SUBDIVISIONS - 1)):
+            continue  # no sample inside
+        least = _least(a0, a1, piece, pad)
+        if least >= thr or (capped and least >= root + ROOT_RISE * (arc + t1 * length) + pad):
+            continue  # too far for a fix, or above what the root lets its samples aim at
+        tm = 0.5 * (t0 + t1)
+        em = _middle(a0, a1, piece, pad)  # the midpoint's own bound, from the ends: read only if that leaves room
+        if em < thr and not (capped and em >= root + ROOT_RISE * (arc + tm * length) + pad):
+            em = max(em, _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr,
+                                    points[i, 0] + tm * dx, points[i, 1] + tm * dy, points[i, 2] + tm * dz))
+            if em < thr and _wants(em, root, arc + tm * length, offset, band, knee, pad):
+                return True
+        stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3] = tm, t1, em, a1
+        stack[sp + 1, 0], stack[sp + 1, 1], stack[sp + 1, 2], stack[sp + 1, 3] = t0, tm, a0, em
+        sp += 2
+    return False
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _arcs_to(points, s0, arcs, known, j):
+    """arcs[m] the arc length from the hair's root points[s0] to its CV m, summed for m up to j (from known on)
+    -> the last summed."""
+    while known < j:
+        i = s0 + known
+        dx, dy, dz = points[i + 1, 0] - points[i, 0], points[i + 1, 1] - points[i, 1], points[i + 1, 2] - points[i, 2]
+        arcs[known + 1] = arcs[known] + np.sqrt(dx * dx + dy * dy + dz * dz)
+        known += 1
+    return max(known, j)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _candidates_kernel(points, starts, counts, u, falloff, bound, lo, scale, off, box_lo, box_hi, grid, h, far,
+                       offset, band, knee, pad, first, last, inner):
+    """The first test per hair, of the samples _samples makes (every CV, every segment's midpoint and, on long
+    segments, the points between: _piece_wants) -> first[h], last[h] the CVs (offsets within the hair) of the
+    window the exact pass must see: from falloff (in u) and one CV before the first CV or segment with a sample
+    that may want a fix (_wants; a root that may collide counts) to as far after the last; -1 when none does;
+    inner[h] the CVs of the first and last of those before the falloff is added.
+
+    Each CV reads the band's coarse lower bound first (_bound_at: bound, lo, scale, off; in cache) and the band
+    itself (grid, trilinear, each value trusted within pad; far beyond it) only where that bound leaves room for a
+    fix (box_lo, box_hi: the collider's box, whose distance bounds points off the lattice). A segment whose ends
+    are bounded by e0, e1 is skipped when (e0 + e1 - length) / 2 - 2 pad, the least clearance along it, leaves no
+    room for a fix. The hair is looked at from its root to the first sample that may want a fix, then from its tip
+    back to the last: the CVs between are never read."""
+    reach = offset + band
+    thr = reach + pad  # a sample may want a fix only below this
+    quick = far - 0.5 * np.sqrt(3.0) * h - pad  # a point whose nearest lattice point is clamped is at least this far
+    ih = 1.0 / h
+    most = 1
+    for hh in range(len(counts)):
+        most = max(most, counts[hh])
+    chunks = min(len(counts), 64)
+    for chunk in prange(chunks):
+        stack = np.empty((SUBDIVISIONS + 1, 4))  # pieces of a segment left to look at: t0, t1, e0, e1
+        arcs = np.empty(most)  # arc length from the root to each CV
+        for hh in range(chunk * len(counts) // chunks, (chunk + 1) * len(counts) // chunks):
+            s0, n = starts[hh], counts[hh]
+            lo_cv, hi_cv = -1, -1
+            if n > 0:
+                # The root caps what its hair's samples may want; a lower bound of it caps nothing when it is
+                # thr + knee or more (no sample that may want a fix aims that high), else its value is read.
+                root = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr + knee,
+                                  points[s0, 0], points[s0, 1], points[s0, 2])
+                capped = root < thr + knee  # else arc lengths do not matter
+                arcs[0] = 0.0
+                known = 0  # arcs[:known + 1] are summed (only where a sample is looked at)
+                if root < offset + pad:
+                    lo_cv, hi_cv = 0, 0
+                # From the root: the first sample that may want a fix (segment j's inside, then CV j + 1).
+                e0 = root
+                j = 0
+                while lo_cv < 0 and j < n - 1:
+                    i = s0 + j
+                    px, py, pz = points[i + 1, 0], points[i + 1, 1], points[i + 1, 2]
+                    dx, dy, dz = px - points[i, 0], py - points[i, 1], pz - points[i, 2]
+                    sq = dx * dx + dy * dy + dz * dz
+                    e1 = _bound_at(bound, lo, scale, off, px, py, pz)  # the fast path: one read from cache
+                    if e1 < thr:
+                        e1 = max(e1, _estimate(grid, lo, ih, px, py, pz, far, far, quick))
+                    room = e0 + e1 - 2.0 * (thr + 2.0 * pad)  # the segment is skipped when its length is at most this
+                    if not (room > 0.0 and sq <= room * room):
+                        if e1 == off:
+                            e1 = max(e1, _box_gap(box_lo, box_hi, px, py, pz))
+                        if e0 == off:
+                            e0 = max(e0, _box_gap(box_lo, box_hi, points[i, 0], points[i, 1], points[i, 2]))
+                        length = np.sqrt(sq)
+                        known = _arcs_to(points, s0, arcs, known, j if capped else 0)
+                        arc = arcs[j] if capped else 0.0
+                        if _least(e0, e1, length, pad) < thr and _piece_wants(
+                                points, i, length, e0, e1, arc, root, capped, bound, scale, lo, ih, off, box_lo,
+                                box_hi, grid, far, quick, thr, offset, band, knee, pad, stack):
+                            lo_cv, hi_cv = j, j + 1
+                        elif e1 < thr and _wants(e1, root, arc + length, offset, band, knee, pad):
+                            lo_cv, hi_cv = j + 1, j + 1
+                    e0 = e1
+                    j += 1
+                # From the tip back: the last (CV j + 1, then segment j's inside), no farther than the first.
+                if lo_cv >= 0:
+                    i = s0 + n - 1
+                    e1 = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr,
+                                    points[i, 0], points[i, 1], points[i, 2])
+                    j = n - 2
+                    while j >= hi_cv:
+                        i = s0 + j
+                        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
+                        dx, dy, dz = points[i + 1, 0] - px, points[i + 1, 1] - py, points[i + 1, 2] - pz
+                        sq = dx * dx + dy * dy + dz * dz
+                        e0 = root if j == 0 else _bound_at(bound, lo, scale, off, px, py, pz)
+                        if j > 0 and e0 < thr:
+                            e0 = max(e0, _estimate(grid, lo, ih, px, py, pz, far, far, quick))
+                        room = e0 + e1 - 2.0 * (thr + 2.0 * pad)
+                        if not (room > 0.0 and sq <= room * room):
+                            if e1 == off:
+                                e1 = max(e1, _box_gap(box_lo, box_hi, points[i + 1, 0], points[i + 1, 1],
+                                                      points[i + 1, 2]))
+                            if e0 == off:
+                                e0 = max(e0, _box_gap(box_lo, box_hi, px, py, pz))
+                            length = np.sqrt(sq)
+                            known = _arcs_to(points, s0, arcs, known, j if capped else 0)
+                            arc = arcs[j] if capped else 0.0
+                            if (e1 < thr and _wants(e1, root, arc + length, offset, band, knee, pad)) or (
+                                    _least(e0, e1, length, pad) < thr and _piece_wants(
+                                        points, i, length, e0, e1, arc, root, capped, bound, scale, lo, ih, off,
+                                        box_lo, box_hi, grid, far, quick, thr, offset, band, knee, pad, stack)):
+                                hi_cv = j + 1
+                                break
+                        e1 = e0
+                        j -= 1
+                inner[hh, 0], inner[hh, 1] = lo_cv, hi_cv
+                if lo_cv >= 0:
+                    a, b = u[s0 + lo_cv] - falloff, u[s0 + hi_cv] + falloff
+                    while lo_cv > 0 and u[s0 + lo_cv] > a:
+                        lo_cv -= 1
+                    while hi_cv < n - 1 and u[s0 + hi_cv] < b:
+                        hi_cv += 1
+                    lo_cv, hi_cv = max(lo_cv - 1, 0), min(hi_cv + 1, n - 1)
+            first[hh], last[hh] = lo_cv, hi_cv
 
 
 # --------------------------------------------------------------------------- detection
@@ -174,26 +310,133 @@ def candidates(points, counts, u, collider, offset, band, falloff):
     last CV (offsets within the window) of the CVs and segments that hold those samples: the only ones whose
     samples the fix reads).
 
-    One compiled pass over the CVs reading the collider's narrow band (Collider.band: trilinear distances,
-    trusted within BAND_PAD lattice steps); the windows go on to the fix."""
+    One compiled pass per hair (_candidates_kernel): the collider's coarse bounds (Collider.bound) first, its narrow
+    band (Collider.band: trilinear distances, trusted within BAND_PAD lattice steps) only near the surface, from the
+    root to the first sample that may want a fix and from the tip back to the last; the windows go on to the fix."""
     points = np.ascontiguousarray(points)
     counts = np.asarray(counts, dtype=np.int64)
     g, lo, h, nb = collider.band(offset + band)
     first, last = np.empty(len(counts), dtype=np.int64), np.empty(len(counts), dtype=np.int64)
     inner = np.empty((len(counts), 2), dtype=np.int64)
     if len(counts):
-        _candidates_kernel(points, offsets(counts)[:-1], counts, np.ascontiguousarray(u), float(falloff), g, lo, h,
-                           nb, float(offset), float(band), GUIDE_EASE * band, BAND_PAD * h, first, last, inner)
+        _candidates_kernel(points, offsets(counts)[:-1], counts, np.ascontiguousarray(u), float(falloff),
+                           *collider.bound(offset + band), g, h, nb, float(offset), float(band), GUIDE_EASE * band,
+                           BAND_PAD * h, first, last, inner)
     hairs = np.flatnonzero(first >= 0)
     return hairs, first[hairs], last[hairs] - first[hairs] + 1, inner[hairs] - first[hairs, None]
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, slack):
+    """A lower bound of the exact distance along the segment x[i - 1] -> x[i] whose ends' clearances are bounded by
+    e0, e1 (read0, read1: the band's own values, else a coarse bound): _least from those, then from the band's
+    values at the ends, then from its halves (one read at the midpoint), each only while the last is not above 0
+    (no crossing) -> (that bound, e1 and whether it is now the band's value)."""
+    dx, dy, dz = x[i, 0] - x[i - 1, 0], x[i, 1] - x[i - 1, 1], x[i, 2] - x[i - 1, 2]
+    length = np.sqrt(dx * dx + dy * dy + dz * dz)
+    gap = _least(e0, e1, length, slack) + slack
+    if gap > 0.0:
+        return gap, e1, read1
+    if not read0:
+        e0 = max(e0, _estimate(grid, lo, ih, x[i - 1, 0], x[i - 1, 1], x[i - 1, 2], far, far, quick))
+    if not read1:
+        e1 = max(e1, _estimate(grid, lo, ih, x[i, 0], x[i, 1], x[i, 2], far, far, quick))
+    gap = max(gap, _least(e0, e1, length, slack) + slack)
+    if gap > 0.0:
+        return gap, e1, True
+    em = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, np.inf, x[i - 1, 0] + 0.5 * dx,
+                    x[i - 1, 1] + 0.5 * dy, x[i - 1, 2] + 0.5 * dz)
+    return max(gap, min(_least(e0, em, 0.5 * length, slack), _least(em, e1, 0.5 * length, slack)) + slack), e1, True
+
+
 @njit(cache=True, nogil=True, parallel=True)
-def _estimate_kernel(points, grid, lo, h, far, out):
-    """_estimate at points (n, 3) -> out (n,): the band's trilinear distance (a lower bound where it is clamped)."""
-    quick = far - 0.5 * np.sqrt(3.0) * h
-    for i in prange(points.shape[0]):
-        out[i] = _estimate(grid, lo, h, points[i, 0], points[i, 1], points[i, 2], far, far, quick)
+def _contacts_kernel(x, starts, counts, move, bound, lo, scale, off, box_lo, box_hi, grid, h, far, offset, slack,
+                     clear, gap, point, segment):
+    """Which CVs and segments of the windows x[starts[i]:starts[i] + counts[i]] (x (n, 3)) the exact counts must
+    ask: point[j], the CV may lie inside or within offset (clear[j], a lower bound of its exact distance, is below
+    offset + slack); segment[j], the segment arriving at CV j (not a window's first) may cross the surface (gap[j],
+    a lower bound of the exact distance along it (_gap), is not above 0).
+
+    move (n,) empty: every CV and segment, clear and gap written. Else how far each CV moved since clear and gap
+    were written (the CVs then): only the CVs that moved and the segments that end at one, and only where the old
+    bound less that move leaves room for contact (the distance is 1-Lipschitz); the rest come out False."""
+    thr = offset + slack
+    quick = far - 0.5 * np.sqrt(3.0) * h - slack
+    ih = 1.0 / h
+    fresh = move.shape[0] == 0
+    for hh in prange(len(counts)):
+        s, k = starts[hh], counts[hh]
+        e0, read0 = 0.0, False
+        for j in range(k):
+            i = s + j
+            point[i] = segment[i] = False
+            if fresh:
+                e1 = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0], x[i, 1],
+                                x[i, 2])
+                read1 = e1 < thr
+                point[i] = read1
+                gap[i] = -np.inf
+                if j > 0:
+                    gap[i], e1, read1 = _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi,
+                                             grid, far, quick, slack)
+                    segment[i] = not gap[i] > 0.0
+                clear[i] = e1
+                e0, read0 = e1, read1
+                continue
+            ask_cv = move[i] > 0.0 and clear[i] - move[i] < thr
+            ask_in = j > 0 and _moved_near(move, gap, i)
+            if ask_cv or ask_in or (j + 1 < k and _moved_near(move, gap, i + 1)):
+                e1 = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0], x[i, 1],
+                                x[i, 2])
+                read1 = e1 < thr
+                point[i] = ask_cv and read1
+                if ask_in:
+                    g, e1, read1 = _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, grid,
+                                        far, quick, slack)
+                    segment[i] = not g > 0.0
+                e0, read0 = e1, read1
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _moved_near(move, gap, i):
+    """Did the segment arriving at CV i move (either end, by move) by as much as its bound gap left it clear?"""
+    shift = max(move[i - 1], move[i])
+    return shift > 0.0 and not gap[i] - shift > 0.0
+
+
+def _contacts(collider, x, starts, counts, offset, reach, since=None):
+    """x (n, 3) float64 the CVs of windows starts, counts (a window's first CV: a root, or one the fix never moves)
+    -> (point (n,) bool: inside or within offset; segment (n,) bool: the segment arriving at the CV crosses the
+    surface; bounds for a later call), exactly as colliding() says, asked only of the CVs and segments the band
+    puts near contact (_contacts_kernel, reach the band's). since: the CVs and bounds of an earlier call on the same
+    windows -> only the CVs that moved since and the segments that end at one are asked again, where their move
+    could have brought them into contact; the others keep what that call said."""
+    n = len(x)
+    point, segment = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
+    if n == 0:
+        return point, segment, None
+    g, lo, h, nb = collider.band(reach)
+    if since is None:
+        move, clear, gap = np.zeros(0), np.empty(n), np.empty(n)
+    else:
+        before, (clear, gap), (was_point, was_segment) = since
+        move = np.sqrt(((x - before) ** 2).sum(axis=1))
+    with _Threads(n, _PARALLEL):
+        _contacts_kernel(x, starts, counts, move, *collider.bound(reach), g, h, nb, float(offset), BAND_PAD * h, clear,
+                         gap, point, segment)
+    ask = np.flatnonzero(point)
+    if len(ask):
+        point[ask] = _point_bad(x[ask], collider, offset)
+    ask = np.flatnonzero(segment)
+    if len(ask):
+        segment[ask] = collider.crossing(x[ask - 1], x[ask])
+    if since is not None:  # what did not move keeps its answer
+        point = np.where(move > 0, point, was_point)
+        moved_end = move > 0
+        moved_end[1:] |= move[:-1] > 0
+        segment = np.where(moved_end, segment, was_segment)
+        segment[starts] = False
+    return point, segment, (x, (clear, gap), (point, segment))
 
 
 def _ranges(starts, counts):
@@ -201,28 +444,6 @@ def _ranges(starts, counts):
     counts = np.asarray(counts, dtype=np.int64)
     first = np.cumsum(counts) - counts
     return np.repeat(np.asarray(starts, dtype=np.int64) - first, counts) + np.arange(counts.sum())
-
-
-def _colliding_cvs(collider, x, is_root, offset, e, mid, limit, slack):
-    """x (n, 3) CVs of whole hairs or windows (is_root (n,): a window's first CV), e (n,) their clearances and
-    mid (n - 1,) those of the segments' midpoints (each within slack; at least limit where more)
-    -> (n,) bool, exactly as colliding: the CV is inside, within
-    offset, or the segment arriving at it crosses the surface. Only the CVs and segments the field puts within
-    slack of that are asked (a segment's half from a point at clearance e0 to one at e1, length l, comes no
-    closer than (e0 + e1 - l) / 2)."""
-    bad = np.zeros(len(x), dtype=bool)
-    e = np.minimum(e, limit)
-    close = np.flatnonzero(e < offset + slack)
-    if len(close):
-        bad[close] = _point_bad(x[close], collider, offset)
-    if len(x) > 1:
-        half = 0.5 * np.sqrt(((x[1:] - x[:-1]) ** 2).sum(axis=1))
-        mid = np.minimum(mid, limit)
-        near = np.minimum(e[1:], e[:-1]) + mid - half < 2.0 * slack
-        seg = np.flatnonzero(near & ~is_root[1:])
-        if len(seg):
-            bad[seg + 1] |= collider.crossing(x[seg], x[seg + 1])
-    return bad
 
 
 def _point_bad(points, collider, offset):
@@ -682,15 +903,9 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     is_root[starts] = True  # a window's first CV stays where it is (a root, or falloff from every fix)
     from_root = win0 == 0  # windows that start at the hair's root
     field = collider.field_args(reach, limit)
-    slack = BAND_PAD * field[3]  # how far the band's distances are trusted
 
-    def estimate(p):  # the band's trilinear distances: what the exact counts are asked for
-        out = np.empty(len(p))
-        with _Threads(len(p), _PARALLEL):
-            _estimate_kernel(np.ascontiguousarray(p), field[0], field[2], field[3], float(collider.band(reach)[3]), out)
-        return out
-
-    hard = _colliding_cvs(collider, a, is_root, offset, estimate(a), estimate(0.5 * (a[1:] + a[:-1])), limit, slack)
+    on_cv, on_seg, then = _contacts(collider, a, starts, hc, offset, reach)  # what collides as interpolated
+    hard = on_cv | on_seg
     stats["before"] = int(hard.sum())
     stats["hairs_colliding"] = int(np.count_nonzero(np.add.reduceat(hard, starts))) if n else 0
 
@@ -728,13 +943,12 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
         stats["surface"] = int((np.abs(pushed).sum(axis=1) > 0).sum())
     w = np.minimum(w + np.minimum(np.sqrt((pushed ** 2).sum(axis=1)) / max(band, ease), 1.0), 1.0)
 
-    # What still collides, on the hairs the fix changed (the others are as they were).
+    # What still collides: asked again only where the fix moved a CV far enough to matter.
     changed = np.flatnonzero(np.add.reduceat(w, starts) > 0)
     rows = _ranges(starts[changed], hc[changed])
-    bad = hard.copy()
+    bad = hard
     if len(rows):
-        bad[rows] = _colliding_cvs(collider, x[rows], is_root[rows], offset, estimate(x[rows]),
-                                   estimate(0.5 * (x[rows][1:] + x[rows][:-1])), limit, slack)
+        bad = np.logical_or(*_contacts(collider, x, starts, hc, offset, reach, then)[:2])
     stats["after"] = int(bad.sum())
     stats["unresolved"] = int((bad & is_root & np.repeat(from_root, hc)).sum())
     stats["rays"] = collider.rays - rays0
