@@ -661,14 +661,24 @@ def test_the_narrow_band_reads_the_signed_distance(sphere):
     assert inner.sum() > 100
     np.testing.assert_allclose(est[inner], exact[inner], atol=collider.BAND_PAD * h)
     assert (est[~inner & (exact > 0)] > 0.1).all() and (est[~inner & (exact < 0)] < -0.1).all()
+    # An open mesh (a box open at x = 1) has a band too: within it a lattice point is on the side of the skin its
+    # closest point's facet faces (also where an inside ray leaves through the opening); beyond it, inside when in
+    # the box, outside off its bounds.
     v, f = box([0, 0, 0], [1, 1, 1])
-    open_box = Collider(v, f[2:])  # an open mesh has a band too: inside is what its inside rays say
+    open_box = Collider(v, np.delete(f, [2, 3], axis=0))
     g, lo, h, nb = open_box.band(0.1)
-    ijk = np.argwhere(np.ones(g.shape, dtype=bool))[::7]
-    ijk = ijk[g[tuple(ijk.T)] != 0]
-    inside = open_box.inside(lo + h * ijk)
-    assert inside.any() and not inside.all()
-    np.testing.assert_array_equal(g[tuple(ijk.T)] < 0, inside)
+    p = lo + h * np.argwhere(np.ones(g.shape, dtype=bool))
+    g = g.reshape(-1)
+    dist, near, tri = open_box.closest(p)
+    np.testing.assert_allclose(np.abs(g), np.minimum(dist, nb), atol=1e-6)
+    face = open_box._normals[tri]
+    side = ((p - near) * face).sum(axis=1)
+    facet = (np.abs(g) < nb) & (np.abs(side) > 0.999 * dist) & (dist > 1e-3)  # closest point inside a facet
+    assert facet.sum() > 1000 and ((side[facet] < 0) & (open_box.inside(p[facet]) == 0)).sum() > 100
+    np.testing.assert_array_equal(g[facet] < 0, side[facet] < 0)
+    far = dist > nb + 1e-6
+    in_box, off = (p > 1e-9).all(axis=1) & (p < 1 - 1e-9).all(axis=1), ((p < -1e-9) | (p > 1 + 1e-9)).any(axis=1)
+    assert (far & in_box).sum() > 100 and (g[far & in_box] == -nb).all() and (g[far & off] == nb).all()
 
 
 def test_a_translated_collider_answers_as_one_built_there(sphere):
@@ -725,8 +735,9 @@ def test_the_coarse_bounds_are_lower_bounds_and_read_far_points_far(name, reach)
     assert measured.sum() > 500
     assert (lb[measured] <= e[measured] + 1e-6).all()
     # As far as the band is trusted (a soup's slivers, thinner than a lattice step, are blurred), and always where
-    # it is clamped.
-    trusted = ~measured | (np.abs(e - sd) <= pad)
+    # it is clamped on the side the inside rays take (an open soup's far points take the side of the skin of the
+    # band points next to them, which its rays need not agree with).
+    trusted = (~measured & ((e < 0) == (sd < 0))) | (np.abs(e - sd) <= pad)
     assert trusted.mean() > 0.8 and (lb[trusted] - pad <= sd[trusted] + 1e-9).all()
     far = sd > nb + 2 * collider.BOUND_BLOCK * h
     assert far.sum() > 1000 and (lb[far] > nb).mean() > 0.9  # the band's clamp alone would read nb - h there

@@ -68,43 +68,51 @@ def _in_boxes_kernel(points, lo, hi, pad, out):
 
 
 @njit(cache=True, nogil=True)
-def _closest_on_triangle(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
-    """Closest point to (px, py, pz) on the triangle with corners a, b, c -> (x, y, z), scalars only
-    (Ericson, Real-Time Collision Detection 5.1.5)."""
+def _closest_feature(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
+    """Closest point to (px, py, pz) on the triangle with corners a, b, c -> (x, y, z, feature), scalars only
+    (Ericson, Real-Time Collision Detection 5.1.5); feature says where on the triangle it lies: 0, 1, 2 the corner
+    a, b, c; 3, 4, 5 the edge ab, bc, ca; 6 inside the face."""
     abx, aby, abz = bx - ax, by - ay, bz - az
     acx, acy, acz = cx - ax, cy - ay, cz - az
     apx, apy, apz = px - ax, py - ay, pz - az
     d1 = abx * apx + aby * apy + abz * apz
     d2 = acx * apx + acy * apy + acz * apz
     if d1 <= 0.0 and d2 <= 0.0:
-        return ax, ay, az
+        return ax, ay, az, 0
     bpx, bpy, bpz = px - bx, py - by, pz - bz
     d3 = abx * bpx + aby * bpy + abz * bpz
     d4 = acx * bpx + acy * bpy + acz * bpz
     if d3 >= 0.0 and d4 <= d3:
-        return bx, by, bz
+        return bx, by, bz, 1
     vc = d1 * d4 - d3 * d2
     if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
         v = d1 / (d1 - d3)
-        return ax + v * abx, ay + v * aby, az + v * abz
+        return ax + v * abx, ay + v * aby, az + v * abz, 3
     cpx, cpy, cpz = px - cx, py - cy, pz - cz
     d5 = abx * cpx + aby * cpy + abz * cpz
     d6 = acx * cpx + acy * cpy + acz * cpz
     if d6 >= 0.0 and d5 <= d6:
-        return cx, cy, cz
+        return cx, cy, cz, 2
     vb = d5 * d2 - d1 * d6
     if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
         w = d2 / (d2 - d6)
-        return ax + w * acx, ay + w * acy, az + w * acz
+        return ax + w * acx, ay + w * acy, az + w * acz, 5
     va = d3 * d6 - d5 * d4
     if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:
         w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        return bx + w * (cx - bx), by + w * (cy - by), bz + w * (cz - bz)
+        return bx + w * (cx - bx), by + w * (cy - by), bz + w * (cz - bz), 4
     total = va + vb + vc
     if total == 0.0:  # degenerate: a point
-        return ax, ay, az
+        return ax, ay, az, 0
     v, w = vb / total, vc / total
-    return ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w
+    return ax + abx * v + acx * w, ay + aby * v + acy * w, az + abz * v + acz * w, 6
+
+
+@njit(cache=True, nogil=True)
+def _closest_on_triangle(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz):
+    """Closest point to (px, py, pz) on the triangle with corners a, b, c -> (x, y, z) (_closest_feature's point)."""
+    x, y, z, _ = _closest_feature(px, py, pz, ax, ay, az, bx, by, bz, cx, cy, cz)
+    return x, y, z
 
 
 @njit(cache=True, nogil=True)
@@ -331,64 +339,121 @@ def _signed_kernel(points, inside, limit, boxes, right, first, count, corners, o
 # --------------------------------------------------------------------------- the narrow band
 
 @njit(cache=True, nogil=True, parallel=True)
-def _band_kernel(corners, lo, h, nb, dist):
-    """Unsigned distances from the lattice lo + h (i, j, k) to the triangles corners (T, 3, 3), for the
-    lattice points within nb of some triangle -> dist (nx, ny, nz) float32 (nb on entry; left nb elsewhere)."""
+def _band_kernel(corners, normals, lo, h, nb, dist, tri):
+    """Unsigned distances from the lattice lo + h (i, j, k) to the triangles corners (T, 3, 3) (normals (T, 3) their
+    unit normals), for the lattice points within nb of some triangle -> dist (nx, ny, nz) float32 (nb on entry; left
+    nb elsewhere), tri (nx, ny, nz) int32 the nearest triangle (-1 on entry; left -1 where dist is nb).
+
+    A triangle visits only the lattice points within nb of its plane and of its bounding sphere grown by nb (an
+    interval of j per (i, k)); a point already nearer than the triangle's plane or sphere skips the closest point.
+    One z-slice per task: no two tasks write the same lattice point."""
     T = corners.shape[0]
     nx, ny, nz = dist.shape
     dims = (nx, ny, nz)
     tlo = np.empty((T, 3), dtype=np.int64)
     thi = np.empty((T, 3), dtype=np.int64)
+    sph = np.empty((T, 5))  # centre, radius, the plane's offset
     for t in range(T):
         for a in range(3):
-            mn = min(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a]) - nb
-            mx = max(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a]) + nb
-            tlo[t, a] = max(int(np.ceil((mn - lo[a]) / h)), 0)
-            thi[t, a] = min(int(np.floor((mx - lo[a]) / h)), dims[a] - 1)
-    for k in prange(nz):  # one z-slice per task: no two tasks write the same lattice point
+            mn = min(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a])
+            mx = max(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a])
+            tlo[t, a] = max(int(np.ceil((mn - nb - lo[a]) / h)), 0)
+            thi[t, a] = min(int(np.floor((mx + nb - lo[a]) / h)), dims[a] - 1)
+            sph[t, a] = 0.5 * (mn + mx)
+        r = 0.0
+        for c in range(3):
+            r = max(r, (corners[t, c, 0] - sph[t, 0]) ** 2 + (corners[t, c, 1] - sph[t, 1]) ** 2
+                    + (corners[t, c, 2] - sph[t, 2]) ** 2)
+        sph[t, 3] = np.sqrt(r)
+        sph[t, 4] = normals[t, 0] * corners[t, 0, 0] + normals[t, 1] * corners[t, 0, 1] + normals[t, 2] * corners[t, 0, 2]
+    for k in prange(nz):
         pz = lo[2] + k * h
         for t in range(T):
             if k < tlo[t, 2] or k > thi[t, 2]:
                 continue
+            cx, cy, cz, rad, off = sph[t, 0], sph[t, 1], sph[t, 2], sph[t, 3], sph[t, 4]
+            mx, my, mz = normals[t, 0], normals[t, 1], normals[t, 2]
+            reach2 = (rad + nb) ** 2
+            dz2 = (pz - cz) ** 2
             for i in range(tlo[t, 0], thi[t, 0] + 1):
                 px = lo[0] + i * h
-                for j in range(tlo[t, 1], thi[t, 1] + 1):
+                dxz = (px - cx) ** 2 + dz2
+                if dxz >= reach2:
+                    continue
+                half = np.sqrt(reach2 - dxz)  # the sphere's chord along y
+                y0, y1 = cy - half, cy + half
+                base = mx * px + mz * pz - off  # the plane's distance at y = 0
+                if abs(my) > 1e-9:
+                    s0, s1 = (-nb - base) / my, (nb - base) / my
+                    y0, y1 = max(y0, min(s0, s1)), min(y1, max(s0, s1))
+                elif abs(base) >= nb:
+                    continue
+                j0 = max(int(np.ceil((y0 - lo[1]) / h)), tlo[t, 1])
+                j1 = min(int(np.floor((y1 - lo[1]) / h)), thi[t, 1])
+                for j in range(j0, j1 + 1):
                     py = lo[1] + j * h
+                    cur = dist[i, j, k]
+                    plane = base + my * py
+                    if abs(plane) >= cur:
+                        continue
+                    if dxz + (py - cy) ** 2 >= (cur + rad) ** 2:
+                        continue
                     qx, qy, qz = _closest_on_triangle(px, py, pz, corners[t, 0, 0], corners[t, 0, 1], corners[t, 0, 2],
                                                       corners[t, 1, 0], corners[t, 1, 1], corners[t, 1, 2],
                                                       corners[t, 2, 0], corners[t, 2, 1], corners[t, 2, 2])
                     d = np.sqrt((qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2)
-                    if d < dist[i, j, k]:
+                    if d < cur:
                         dist[i, j, k] = d
+                        tri[i, j, k] = t
 
 
-@njit(cache=True, nogil=True)
-def _flood_outside(dist, nb, outside):
-    """outside (nx, ny, nz) bool (False on entry) -> True at the lattice points with dist >= nb reached from the
-    lattice's boundary through such points: two neighbours no closer than nb (> h / 2) to the surface have no
-    surface between them, so these are all outside a closed mesh whose bounds the lattice contains."""
+@njit(cache=True, nogil=True, parallel=True)
+def _band_sign_kernel(corners, faces, edges, verts, lo, h, nb, part_lo, part_hi, dist, tri):
+    """The band's sides: dist (nx, ny, nz) float32 unsigned (_band_kernel), tri its nearest triangles -> dist signed.
+
+    A lattice point the band measures is inside when it lies behind the angle-weighted pseudonormal of the feature of
+    its nearest triangle that its closest point lies on (Baerentzen & Aanaes 2005; faces (T, 3) the outward face
+    normals, edges (T, 3, 3) the edges ab, bc, ca's: the sum of their faces' normals, verts (T, 3, 3) the corners':
+    the sum of their faces' normals weighted by their angles): exact for a closed mesh, the side of the skin for an
+    open one. The others (farther than nb from every triangle) take, along their row in z, the side of the band
+    points that bound their run: no point between two neighbours is nearer than nb - h to the surface, so for a
+    closed mesh both ends agree and the lattice's edge is outside. For an open mesh a run is inside when one of its
+    ends is and the point lies in some part's box (part_lo, part_hi (P, 3))."""
     nx, ny, nz = dist.shape
-    queue = np.empty(nx * ny * nz, dtype=np.int32)
-    tail = 0
-    for i in range(nx):
+    for i in prange(nx):
+        px = lo[0] + i * h
         for j in range(ny):
-            for k in range(nz):
-                if (i == 0 or j == 0 or k == 0 or i == nx - 1 or j == ny - 1 or k == nz - 1) and dist[i, j, k] >= nb:
-                    outside[i, j, k] = True
-                    queue[tail] = (i * ny + j) * nz + k
-                    tail += 1
-    head = 0
-    while head < tail:
-        q = queue[head]
-        head += 1
-        i, r = q // (ny * nz), q % (ny * nz)
-        j, k = r // nz, r % nz
-        for di, dj, dk in ((1, 0, 0), (-1, 0, 0), (0, 1, 0), (0, -1, 0), (0, 0, 1), (0, 0, -1)):
-            a, b, c = i + di, j + dj, k + dk
-            if 0 <= a < nx and 0 <= b < ny and 0 <= c < nz and not outside[a, b, c] and dist[a, b, c] >= nb:
-                outside[a, b, c] = True
-                queue[tail] = (a * ny + b) * nz + c
-                tail += 1
+            py = lo[1] + j * h
+            last = 1.0  # the side of the band point before the run: the lattice's edge is outside
+            start = 0
+            for k in range(nz + 1):
+                if k < nz and tri[i, j, k] < 0:
+                    continue
+                side = 1.0
+                if k < nz:
+                    t = tri[i, j, k]
+                    pz = lo[2] + k * h
+                    qx, qy, qz, f = _closest_feature(px, py, pz, corners[t, 0, 0], corners[t, 0, 1], corners[t, 0, 2],
+                                                     corners[t, 1, 0], corners[t, 1, 1], corners[t, 1, 2],
+                                                     corners[t, 2, 0], corners[t, 2, 1], corners[t, 2, 2])
+                    if f == 6:
+                        mx, my, mz = faces[t, 0], faces[t, 1], faces[t, 2]
+                    elif f >= 3:
+                        mx, my, mz = edges[t, f - 3, 0], edges[t, f - 3, 1], edges[t, f - 3, 2]
+                    else:
+                        mx, my, mz = verts[t, f, 0], verts[t, f, 1], verts[t, f, 2]
+                    if (px - qx) * mx + (py - qy) * my + (pz - qz) * mz < 0.0:
+                        side = -1.0
+                        dist[i, j, k] = -dist[i, j, k]
+                if min(last, side) < 0.0:  # the run start .. k - 1 of points the band does not reach
+                    for c in range(start, k):
+                        pz = lo[2] + c * h
+                        for p in range(part_lo.shape[0]):
+                            if (part_lo[p, 0] <= px <= part_hi[p, 0] and part_lo[p, 1] <= py <= part_hi[p, 1]
+                                    and part_lo[p, 2] <= pz <= part_hi[p, 2]):
+                                dist[i, j, c] = -nb
+                                break
+                last, start = side, k + 1
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -769,19 +834,27 @@ class Collider:
         lo = self._lo - (nb + h)
         dims = tuple(int(d) for d in np.floor((size + 2.0 * (nb + h)) / h) + 2)
         dist = np.full(dims, nb, dtype=np.float32)
-        _band_kernel(self._corners, lo, h, nb, dist)
-        flat = dist.reshape(-1)
-        rays = self.rays  # the band is the collider's own setup, not a query's cost
-        closed = self.closed()
-        ask = np.flatnonzero(flat < nb) if closed else np.arange(len(flat))
-        inside = self.inside(lo + h * np.stack(np.unravel_index(ask, dims), axis=1))
-        if closed:
-            outside = np.zeros(dims, dtype=np.bool_)
-            _flood_outside(dist, np.float32(nb), outside)
-            dist[(dist >= nb) & ~outside] = -nb
-        flat[ask[inside]] = -flat[ask[inside]]
-        self.rays = rays
+        tri = np.full(dims, -1, dtype=np.int32)
+        faces, edges, verts = self._pseudonormals()
+        _band_kernel(self._corners, faces, lo, h, nb, dist, tri)
+        _band_sign_kernel(self._corners, faces, edges, verts, lo, h, nb, self.part_lo, self.part_hi, dist, tri)
         return dist, lo, h, nb
+
+    def _pseudonormals(self):
+        """(faces (T, 3) outward unit normals, edges (T, 3, 3) the edges ab, bc, ca's pseudonormals (the sum of their
+        faces' normals), verts (T, 3, 3) the corners' (the sum of their faces' normals weighted by their angles)), for
+        the band's sides (_band_sign_kernel)."""
+        t, faces = self.triangles, self._normals
+        c = self._corners
+        u = normalize(c[:, [1, 2, 0]] - c)  # (T, 3, 3): along ab, bc, ca
+        angle = np.arccos(np.clip(-(u * u[:, [2, 0, 1]]).sum(axis=2), -1.0, 1.0))  # at a: ab against ca reversed
+        weighted = angle[:, :, None] * faces[:, None, :]
+        vert = np.stack([np.bincount(t.reshape(-1), weighted[..., a].reshape(-1), len(self.vertices))
+                         for a in range(3)], axis=1)
+        b = t[:, [1, 2, 0]]
+        _, which = np.unique((np.minimum(t, b) * len(self.vertices) + np.maximum(t, b)).reshape(-1), return_inverse=True)
+        edge = np.stack([np.bincount(which.reshape(-1), np.repeat(faces[:, a], 3)) for a in range(3)], axis=1)
+        return faces, np.ascontiguousarray(edge[which].reshape(-1, 3, 3)), np.ascontiguousarray(vert[t])
 
     def bound(self, reach):
         """The band's coarse lower bounds, what the collision pass's first test reads before the band itself:
