@@ -238,3 +238,45 @@ def rows(res):
     ]
     return rows
 
+
+
+# The deforming collider: the head case (benchmarks/collision_head.py) with its head sphere breathing, its radius
+# scaled by 1 + BREATH sin(frame) about its centre, so every vertex moves and the collider's band is rebuilt every frame
+# (what a skinned head or body costs).
+BREATH = 0.002
+
+
+def breathe(stage_path, path):
+    """The head case's stage at stage_path with its head breathing on every stage frame -> path."""
+    from benchmarks.collision_head import HEAD_PATH
+
+    def author(stage):
+        mesh = UsdGeom.Mesh.Get(stage, HEAD_PATH)
+        rest = np.asarray(mesh.GetPointsAttr().Get(), dtype=np.float64)
+        centre = 0.5 * (rest.min(axis=0) + rest.max(axis=0))
+        for f in range(int(stage.GetStartTimeCode()), int(stage.GetEndTimeCode()) + 1):
+            points = centre + (rest - centre) * (1.0 + BREATH * np.sin(f))
+            mesh.GetPointsAttr().Set(Vt.Vec3fArray.FromNumpy(points.astype(np.float32)), f)
+
+    write_variant(stage_path, path, author)
+    return path
+
+
+def breathing_head(hairs=20_000, frames=5, repeat=2, folder=None):
+    """The head case, static and breathing, in one run: collision_head.case's figures for each -> dict
+    {"static": ..., "breathing": ...} (the frame with / without the head, their ratio, the pass's counts)."""
+    import tempfile
+    from pathlib import Path
+
+    from benchmarks import collision_head as head
+
+    with tempfile.TemporaryDirectory(dir=folder) as tmp:
+        static = head.build_head(Path(tmp), hairs)
+        moving = breathe(static, Path(tmp) / "head_breathing.usdc")
+        picks = [int(f) for f in np.linspace(8, 40, frames).round()]
+        out = {}
+        for name, path in (("static", static), ("breathing", moving)):
+            out[name] = head.case(f"head case ({hairs:,} hairs x 32, head sphere, {name})", path, HAIR_PATH, picks,
+                                  repeat, False, False)
+            head.print_rows(out[name])
+    return out

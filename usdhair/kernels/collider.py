@@ -341,25 +341,27 @@ def _signed_kernel(points, inside, limit, boxes, right, first, count, corners, o
 @njit(cache=True, nogil=True, parallel=True)
 def _band_kernel(corners, normals, lo, h, nb, dist, tri):
     """Unsigned distances from the lattice lo + h (i, j, k) to the triangles corners (T, 3, 3) (normals (T, 3) their
-    unit normals), for the lattice points within nb of some triangle -> dist (nx, ny, nz) float32 (nb on entry; left
-    nb elsewhere), tri (nx, ny, nz) int32 the nearest triangle (-1 on entry; left -1 where dist is nb).
+    unit normals), for the lattice points within nb of some triangle -> dist (nz, nx, ny) float32, slice k first (nb
+    on entry; left nb elsewhere), tri (nz, nx, ny) int32 the nearest triangle (-1 on entry; left -1 where dist is nb).
 
     A triangle visits only the lattice points within nb of its plane and of its bounding sphere grown by nb (an
-    interval of j per (i, k)); a point already nearer than the triangle's plane or sphere skips the closest point.
-    One z-slice per task: no two tasks write the same lattice point."""
+    interval of j per (i, k)); a point already nearer than a lower bound of its distance to the triangle (from its
+    plane's distance and, in the plane, its distance to the sphere's disc) skips the closest point. Two sweeps: first
+    each triangle visits only the points above its disc, so the second finds most points near their distance already.
+    One z-slice per task (contiguous, so that it stays in cache): no two tasks write the same lattice point."""
     T = corners.shape[0]
-    nx, ny, nz = dist.shape
+    nz, nx, ny = dist.shape
     dims = (nx, ny, nz)
     tlo = np.empty((T, 3), dtype=np.int64)
     thi = np.empty((T, 3), dtype=np.int64)
-    sph = np.empty((T, 5))  # centre, radius, the plane's offset
+    sph = np.empty((T, 5))  # the bounding sphere's centre (the centroid) and radius, the plane's offset
     for t in range(T):
         for a in range(3):
             mn = min(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a])
             mx = max(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a])
             tlo[t, a] = max(int(np.ceil((mn - nb - lo[a]) / h)), 0)
             thi[t, a] = min(int(np.floor((mx + nb - lo[a]) / h)), dims[a] - 1)
-            sph[t, a] = 0.5 * (mn + mx)
+            sph[t, a] = (corners[t, 0, a] + corners[t, 1, a] + corners[t, 2, a]) / 3.0  # in the plane
         r = 0.0
         for c in range(3):
             r = max(r, (corners[t, c, 0] - sph[t, 0]) ** 2 + (corners[t, c, 1] - sph[t, 1]) ** 2
@@ -368,48 +370,64 @@ def _band_kernel(corners, normals, lo, h, nb, dist, tri):
         sph[t, 4] = normals[t, 0] * corners[t, 0, 0] + normals[t, 1] * corners[t, 0, 1] + normals[t, 2] * corners[t, 0, 2]
     for k in prange(nz):
         pz = lo[2] + k * h
-        for t in range(T):
-            if k < tlo[t, 2] or k > thi[t, 2]:
-                continue
-            cx, cy, cz, rad, off = sph[t, 0], sph[t, 1], sph[t, 2], sph[t, 3], sph[t, 4]
-            mx, my, mz = normals[t, 0], normals[t, 1], normals[t, 2]
-            reach2 = (rad + nb) ** 2
-            dz2 = (pz - cz) ** 2
-            for i in range(tlo[t, 0], thi[t, 0] + 1):
-                px = lo[0] + i * h
-                dxz = (px - cx) ** 2 + dz2
-                if dxz >= reach2:
+        for sweep in range(2):
+            for t in range(T):
+                if k < tlo[t, 2] or k > thi[t, 2]:
                     continue
-                half = np.sqrt(reach2 - dxz)  # the sphere's chord along y
-                y0, y1 = cy - half, cy + half
-                base = mx * px + mz * pz - off  # the plane's distance at y = 0
-                if abs(my) > 1e-9:
-                    s0, s1 = (-nb - base) / my, (nb - base) / my
-                    y0, y1 = max(y0, min(s0, s1)), min(y1, max(s0, s1))
-                elif abs(base) >= nb:
-                    continue
-                j0 = max(int(np.ceil((y0 - lo[1]) / h)), tlo[t, 1])
-                j1 = min(int(np.floor((y1 - lo[1]) / h)), thi[t, 1])
-                for j in range(j0, j1 + 1):
-                    py = lo[1] + j * h
-                    cur = dist[i, j, k]
-                    plane = base + my * py
-                    if abs(plane) >= cur:
+                cx, cy, cz, rad, off = sph[t, 0], sph[t, 1], sph[t, 2], sph[t, 3], sph[t, 4]
+                mx, my, mz = normals[t, 0], normals[t, 1], normals[t, 2]
+                reach2 = (rad + nb) ** 2
+                dz2 = (pz - cz) ** 2
+                for i in range(tlo[t, 0], thi[t, 0] + 1):
+                    px = lo[0] + i * h
+                    dxz = (px - cx) ** 2 + dz2
+                    if dxz >= reach2:
                         continue
-                    if dxz + (py - cy) ** 2 >= (cur + rad) ** 2:
+                    half = np.sqrt(reach2 - dxz)  # the sphere's chord along y
+                    y0, y1 = cy - half, cy + half
+                    base = mx * px + mz * pz - off  # the plane's distance at y = 0
+                    if abs(my) > 1e-9:
+                        s0, s1 = (-nb - base) / my, (nb - base) / my
+                        y0, y1 = max(y0, min(s0, s1)), min(y1, max(s0, s1))
+                    elif abs(base) >= nb:
                         continue
-                    qx, qy, qz = _closest_on_triangle(px, py, pz, corners[t, 0, 0], corners[t, 0, 1], corners[t, 0, 2],
-                                                      corners[t, 1, 0], corners[t, 1, 1], corners[t, 1, 2],
-                                                      corners[t, 2, 0], corners[t, 2, 1], corners[t, 2, 2])
-                    d = np.sqrt((qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2)
-                    if d < cur:
-                        dist[i, j, k] = d
-                        tri[i, j, k] = t
+                    if sweep == 0:  # first the points above the triangle's disc: most of them end nearest to it
+                        along = mx * (px - cx) + mz * (pz - cz)  # in the plane within rad: a quadratic in y - cy
+                        qa, qb, qc = 1.0 - my * my, -2.0 * along * my, dxz - along * along - rad * rad
+                        if qa > 1e-9:
+                            disc = qb * qb - 4.0 * qa * qc
+                            if disc <= 0.0:
+                                continue
+                            root = np.sqrt(disc)
+                            y0, y1 = max(y0, cy + (-qb - root) / (2.0 * qa)), min(y1, cy + (-qb + root) / (2.0 * qa))
+                        elif qc >= 0.0:
+                            continue
+                    j0 = max(int(np.ceil((y0 - lo[1]) / h)), tlo[t, 1])
+                    j1 = min(int(np.floor((y1 - lo[1]) / h)), thi[t, 1])
+                    for j in range(j0, j1 + 1):
+                        py = lo[1] + j * h
+                        cur = dist[k, i, j]
+                        plane = base + my * py
+                        if abs(plane) >= cur:
+                            continue
+                        # In the plane the point is at least side from the triangle (rad: its disc about the centroid).
+                        side = np.sqrt(max(dxz + (py - cy) ** 2 - plane * plane, 0.0)) - rad
+                        if side > 0.0 and plane * plane + side * side >= cur * cur:
+                            continue
+                        qx, qy, qz = _closest_on_triangle(px, py, pz, corners[t, 0, 0], corners[t, 0, 1],
+                                                          corners[t, 0, 2], corners[t, 1, 0], corners[t, 1, 1],
+                                                          corners[t, 1, 2], corners[t, 2, 0], corners[t, 2, 1],
+                                                          corners[t, 2, 2])
+                        d = np.sqrt((qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2)
+                        if d < cur:
+                            dist[k, i, j] = d
+                            tri[k, i, j] = t
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _band_sign_kernel(corners, faces, edges, verts, lo, h, nb, part_lo, part_hi, dist, tri):
-    """The band's sides: dist (nx, ny, nz) float32 unsigned (_band_kernel), tri its nearest triangles -> dist signed.
+def _band_sign_kernel(corners, faces, edges, verts, lo, h, nb, part_lo, part_hi, slices, tri, dist):
+    """The band's sides: slices (nz, nx, ny) float32 unsigned distances and tri their nearest triangles (_band_kernel)
+    -> dist (nx, ny, nz) the signed distances.
 
     A lattice point the band measures is inside when it lies behind the angle-weighted pseudonormal of the feature of
     its nearest triangle that its closest point lies on (Baerentzen & Aanaes 2005; faces (T, 3) the outward face
@@ -427,11 +445,12 @@ def _band_sign_kernel(corners, faces, edges, verts, lo, h, nb, part_lo, part_hi,
             last = 1.0  # the side of the band point before the run: the lattice's edge is outside
             start = 0
             for k in range(nz + 1):
-                if k < nz and tri[i, j, k] < 0:
-                    continue
                 side = 1.0
                 if k < nz:
-                    t = tri[i, j, k]
+                    dist[i, j, k] = slices[k, i, j]
+                    t = tri[k, i, j]
+                    if t < 0:
+                        continue
                     pz = lo[2] + k * h
                     qx, qy, qz, f = _closest_feature(px, py, pz, corners[t, 0, 0], corners[t, 0, 1], corners[t, 0, 2],
                                                      corners[t, 1, 0], corners[t, 1, 1], corners[t, 1, 2],
@@ -814,9 +833,9 @@ class Collider:
 
     def band(self, reach):
         """The narrow band around the surface, what the collision pass reads distances from: (grid (nx, ny, nz)
-        float32 signed distances at lo + h (i, j, k), clamped to +-nb; lo (3,); h; nb). Inside is what
-        ``inside`` says: a closed mesh's far lattice points take their side from a fill from the lattice's
-        boundary, an open mesh's from their inside rays. h = reach / 2 (coarser if the lattice would pass
+        float32 signed distances at lo + h (i, j, k), clamped to +-nb; lo (3,); h; nb), built with no rays
+        (_band_kernel, _band_sign_kernel): inside is behind the pseudonormal at the closest point, what ``inside``
+        says for a closed mesh and the side of the skin for an open one. h = reach / 2 (coarser if the lattice would pass
         BAND_POINTS points); the lattice covers the bounds grown by nb + h, nb = reach + 3 h, so every point
         within reach + h of the surface reads a trilinear distance from exact values, and one whose nearest
         lattice point is clamped is farther than reach + 2 h. Built on first use per reach."""
@@ -833,11 +852,12 @@ class Collider:
         nb = float(np.float32(reach + 3.0 * h))  # as the lattice stores it: a clamped value reads == nb
         lo = self._lo - (nb + h)
         dims = tuple(int(d) for d in np.floor((size + 2.0 * (nb + h)) / h) + 2)
-        dist = np.full(dims, nb, dtype=np.float32)
-        tri = np.full(dims, -1, dtype=np.int32)
+        slices = np.full((dims[2], dims[0], dims[1]), nb, dtype=np.float32)
+        tri = np.full(slices.shape, -1, dtype=np.int32)
         faces, edges, verts = self._pseudonormals()
-        _band_kernel(self._corners, faces, lo, h, nb, dist, tri)
-        _band_sign_kernel(self._corners, faces, edges, verts, lo, h, nb, self.part_lo, self.part_hi, dist, tri)
+        _band_kernel(self._corners, faces, lo, h, nb, slices, tri)
+        dist = np.empty(dims, dtype=np.float32)
+        _band_sign_kernel(self._corners, faces, edges, verts, lo, h, nb, self.part_lo, self.part_hi, slices, tri, dist)
         return dist, lo, h, nb
 
     def _pseudonormals(self):
