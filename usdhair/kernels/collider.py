@@ -352,33 +352,42 @@ def _band_kernel(corners, normals, lo, h, nb, dist, tri):
     T = corners.shape[0]
     nz, nx, ny = dist.shape
     dims = (nx, ny, nz)
-    tlo = np.empty((T, 3), dtype=np.int64)
-    thi = np.empty((T, 3), dtype=np.int64)
+    ih = 1.0 / h
+    box = np.empty((T, 2, 2, 3), dtype=np.int64)  # per sweep, the lattice box (lo, hi) a triangle visits
     sph = np.empty((T, 5))  # the bounding sphere's centre (the centroid) and radius, the plane's offset
     for t in range(T):
         for a in range(3):
-            mn = min(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a])
-            mx = max(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a])
-            tlo[t, a] = max(int(np.ceil((mn - nb - lo[a]) / h)), 0)
-            thi[t, a] = min(int(np.floor((mx + nb - lo[a]) / h)), dims[a] - 1)
             sph[t, a] = (corners[t, 0, a] + corners[t, 1, a] + corners[t, 2, a]) / 3.0  # in the plane
         r = 0.0
         for c in range(3):
             r = max(r, (corners[t, c, 0] - sph[t, 0]) ** 2 + (corners[t, c, 1] - sph[t, 1]) ** 2
                     + (corners[t, c, 2] - sph[t, 2]) ** 2)
-        sph[t, 3] = np.sqrt(r)
+        sph[t, 3] = rad = np.sqrt(r)
         sph[t, 4] = normals[t, 0] * corners[t, 0, 0] + normals[t, 1] * corners[t, 0, 1] + normals[t, 2] * corners[t, 0, 2]
+        for a in range(3):
+            mn = max(min(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a]), sph[t, a] - rad) - nb
+            mx = min(max(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a]), sph[t, a] + rad) + nb
+            # sweep 0: the disc's cylinder, nb along the normal
+            ext = rad * np.sqrt(max(1.0 - normals[t, a] ** 2, 0.0)) + nb * abs(normals[t, a])
+            for sweep, (u, v) in enumerate(((max(mn, sph[t, a] - ext), min(mx, sph[t, a] + ext)), (mn, mx))):
+                box[t, sweep, 0, a] = max(int(np.ceil((u - lo[a]) * ih)), 0)
+                box[t, sweep, 1, a] = min(int(np.floor((v - lo[a]) * ih)), dims[a] - 1)
     for k in prange(nz):
         pz = lo[2] + k * h
         for sweep in range(2):
             for t in range(T):
-                if k < tlo[t, 2] or k > thi[t, 2]:
+                if k < box[t, sweep, 0, 2] or k > box[t, sweep, 1, 2]:
                     continue
                 cx, cy, cz, rad, off = sph[t, 0], sph[t, 1], sph[t, 2], sph[t, 3], sph[t, 4]
                 mx, my, mz = normals[t, 0], normals[t, 1], normals[t, 2]
                 reach2 = (rad + nb) ** 2
                 dz2 = (pz - cz) ** 2
-                for i in range(tlo[t, 0], thi[t, 0] + 1):
+                if dz2 >= reach2:
+                    continue
+                chord = np.sqrt(reach2 - dz2)  # the sphere's along x
+                i0 = max(int(np.ceil((cx - chord - lo[0]) * ih)), box[t, sweep, 0, 0])
+                i1 = min(int(np.floor((cx + chord - lo[0]) * ih)), box[t, sweep, 1, 0])
+                for i in range(i0, i1 + 1):
                     px = lo[0] + i * h
                     dxz = (px - cx) ** 2 + dz2
                     if dxz >= reach2:
@@ -402,16 +411,19 @@ def _band_kernel(corners, normals, lo, h, nb, dist, tri):
                             y0, y1 = max(y0, cy + (-qb - root) / (2.0 * qa)), min(y1, cy + (-qb + root) / (2.0 * qa))
                         elif qc >= 0.0:
                             continue
-                    j0 = max(int(np.ceil((y0 - lo[1]) / h)), tlo[t, 1])
-                    j1 = min(int(np.floor((y1 - lo[1]) / h)), thi[t, 1])
+                    j0 = max(int(np.ceil((y0 - lo[1]) * ih)), box[t, sweep, 0, 1])
+                    j1 = min(int(np.floor((y1 - lo[1]) * ih)), box[t, sweep, 1, 1])
                     for j in range(j0, j1 + 1):
                         py = lo[1] + j * h
                         cur = dist[k, i, j]
                         plane = base + my * py
                         if abs(plane) >= cur:
                             continue
+                        q = dxz + (py - cy) ** 2
+                        if q >= (cur + rad) ** 2:  # its bounding sphere is no nearer
+                            continue
                         # In the plane the point is at least side from the triangle (rad: its disc about the centroid).
-                        side = np.sqrt(max(dxz + (py - cy) ** 2 - plane * plane, 0.0)) - rad
+                        side = np.sqrt(max(q - plane * plane, 0.0)) - rad
                         if side > 0.0 and plane * plane + side * side >= cur * cur:
                             continue
                         qx, qy, qz = _closest_on_triangle(px, py, pz, corners[t, 0, 0], corners[t, 0, 1],
