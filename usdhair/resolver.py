@@ -236,6 +236,11 @@ class PrimResolver:
         """(3, N) float32 each CV's barycentric weights (made on first use: collision and debug need it)."""
         return weights.per_cv(self._bary_hair, self.counts)
 
+    @functools.cached_property
+    def _slots(self):
+        """(H, 3) int64 each hair's guide slots by barycentric weight, dominant first (the collision pass's ranks)."""
+        return np.argsort(-self._bary_hair, axis=1, kind="stable")
+
     @property
     def onehot(self):
         """(3, N) float32 1 at each CV's dominant slot (made on demand)."""
@@ -341,12 +346,7 @@ class PrimResolver:
         starts = curves.offsets(self.counts)
 
         def carry(rank, rows):
-            hair = np.searchsorted(starts, rows, side="right") - 1
-            slot = np.argsort(-self._bary_hair[hair], axis=1, kind="stable")[:, rank]  # dominant first
-            frac = None if t.lookup.frac is None else t.lookup.frac[rows]
-            onehot = (np.arange(3)[:, None] == slot[None, :]).astype(np.float32)
-            return interpolation.transfer(table, interpolation.Lookup(np.ascontiguousarray(t.lookup.rows[:, rows]), frac),
-                                          np.ascontiguousarray(t.offsets[:, :, rows]), onehot)
+            return interpolation.carry_rows(table, t.lookup, t.offsets, starts, self._slots, rank, rows)
 
         stats = collision.resolve_into(points, self.collision_weight, carry, self.counts, t.render_u, collider,
                                        c.offset, c.band, c.falloff, c.max_iterations)

@@ -336,21 +336,25 @@ def _spread(sources, u, starts, counts, falloff, travel=None):
 
 
 @njit(cache=True, nogil=True)
-def _samples(x, s, k, j0, j1, long, cv, t, fade):
+def _samples(x, s, k, j0, j1, long, far, cv, t, fade):
     """One hair's samples on its CVs x[s:s + k]: every CV, the midpoint of every segment, and on a segment of
     length L more points between, so that none lies farther from the next than about `long` / 2: level 2, 3, ...
     adds the points at odd multiples of 1 / 2^level, fading in (smoothstep) as L grows from 2^(level-2) to
     2^(level-1) times `long` (so that none appears with a fix), up to SUBDIVISIONS levels -> their count m;
     cv[:m] the CV each lies after (offset in the hair), t[:m] how far toward the next, fade[:m] how much its fix
-    counts. Only those of CVs j0 .. j1 and the segments between them."""
+    counts. Only those of CVs j0 .. j1 and the segments between them, and none inside a segment j with far[j] (one
+    too far from the surface for any point of it to want a fix: _far)."""
     m = 0
     for j in range(j0, j1 + 1):
         cv[m], t[m], fade[m] = j, 0.0, 1.0
         m += 1
     for j in range(j0, j1):
-        cv[m], t[m], fade[m] = j, 0.5, 1.0
-        m += 1
+        if not far[j]:
+            cv[m], t[m], fade[m] = j, 0.5, 1.0
+            m += 1
     for j in range(j0, j1):
+        if far[j]:
+            continue
         length = np.sqrt((x[s + j + 1, 0] - x[s + j, 0]) ** 2 + (x[s + j + 1, 1] - x[s + j, 1]) ** 2
                          + (x[s + j + 1, 2] - x[s + j, 2]) ** 2)
         for level in range(2, SUBDIVISIONS + 1):
@@ -365,8 +369,18 @@ def _samples(x, s, k, j0, j1, long, cv, t, fade):
     return m
 
 
+@njit(cache=True, nogil=True)
+def _far(x, s, j, e0, e1, reach, pad):
+    """Is every point of segment j of the hair x[s:] (ends at field clearances e0, e1, inf: beyond the limit) farther
+    than reach from the surface? The distance is 1-Lipschitz: no point of it is closer than (e0 + e1 - length) / 2,
+    the field's two errors (pad) aside."""
+    length = np.sqrt((x[s + j + 1, 0] - x[s + j, 0]) ** 2 + (x[s + j + 1, 1] - x[s + j, 1]) ** 2
+                     + (x[s + j + 1, 2] - x[s + j, 2]) ** 2)
+    return 0.5 * (e0 + e1 - length) - pad >= reach
+
+
 @njit(cache=True, nogil=True, parallel=True)
-def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, settled, grid, coef, lo, h,
+def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, settled, pad, grid, coef, lo, h,
                  limit, deep, boxes, right, first, count, corners, pushed, iterations):
     """The surface push on windows xs[starts[i]:starts[i] + counts[i]] (float64, moved in place; a window's
     first CV stays), at_root (h,) windows that start at their hair's root -> pushed (r, 3) each CV's move,
@@ -397,11 +411,24 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
         per = 2 ** SUBDIVISIONS  # samples a segment can have, its CV's included
         known = np.zeros(per * k, dtype=np.bool_)  # the field at start, per sample: at per (j + t) (t dyadic)
         at_start = np.empty((per * k, 4))
+        now = np.empty((per * k, 4))  # the field where each sample is now, valid unless one of its CVs moved since
+        read = np.zeros(per * k, dtype=np.bool_)
+        stale = np.zeros(k, dtype=np.bool_)  # the CVs the last round moved
+        far = np.zeros(k, dtype=np.bool_)
+        for j in range(k):
+            slot = per * j
+            known[slot] = True
+            at_start[slot, 0], at_start[slot, 1], at_start[slot, 2], at_start[slot, 3] = _field_at(
+                start[j, 0], start[j, 1], start[j, 2], grid, coef, lo, h, limit, deep, boxes, right, first, count,
+                corners)
+            if j:
+                far[j - 1] = _far(start, 0, j - 1, min(at_start[slot - per, 0], limit), min(at_start[slot, 0], limit),
+                                  offset + band, pad)
         m = 0
         done = 0
         for it in range(rounds):
             if it < 3:
-                m = _samples(xs, s, k, 0, k - 1, band, cv, t, fade)
+                m = _samples(xs, s, k, 0, k - 1, band, far, cv, t, fade)
                 for q in range(m):
                     j, tt = cv[q], t[q]
                     j1 = j + 1 if tt > 0.0 else j
@@ -433,10 +460,14 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
                 j1 = j + 1 if tt > 0.0 else j
                 v, ox, oy, oz = sd[q], out[q, 0], out[q, 1], out[q, 2]
                 if it:
-                    v, ox, oy, oz = _field_at((1.0 - tt) * xs[s + j, 0] + tt * xs[s + j1, 0],
-                                              (1.0 - tt) * xs[s + j, 1] + tt * xs[s + j1, 1],
-                                              (1.0 - tt) * xs[s + j, 2] + tt * xs[s + j1, 2],
-                                              grid, coef, lo, h, limit, deep, boxes, right, first, count, corners)
+                    slot = per * j + int(per * tt)
+                    if stale[j] or stale[j1] or not read[slot]:
+                        read[slot] = True
+                        now[slot, 0], now[slot, 1], now[slot, 2], now[slot, 3] = _field_at(
+                            (1.0 - tt) * xs[s + j, 0] + tt * xs[s + j1, 0], (1.0 - tt) * xs[s + j, 1] + tt * xs[s + j1, 1],
+                            (1.0 - tt) * xs[s + j, 2] + tt * xs[s + j1, 2], grid, coef, lo, h, limit, deep, boxes,
+                            right, first, count, corners)
+                    v, ox, oy, oz = now[slot, 0], now[slot, 1], now[slot, 2], now[slot, 3]
                 short = aim[q] - v
                 if not short > 0.0:
                     continue
@@ -455,6 +486,7 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
                 break
             done += 1
             for j in range(1, k):
+                stale[j] = den[j] > 0.0
                 if den[j] > 0.0:
                     for c in range(3):
                         step = num[j, c] / den[j]
@@ -464,18 +496,24 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
 
 
 @njit(cache=True, nogil=True)
-def _aims(x, s, k, j0, j1, at_root, offset, band, knee, grid, coef, lo, h, limit, deep, boxes, right, first, count,
+def _aims(x, s, k, j0, j1, at_root, offset, band, knee, pad, grid, coef, lo, h, limit, deep, boxes, right, first, count,
           corners, cv, t, fade, along, sd, aim):
     """One window's samples (_samples, on CVs j0 .. j1 of its CVs x[s:s + k]) and what each aims at -> their count
     m; sd[:m] the field's distance at each, aim[:m] its eased target (_target, capped at the root's clearance plus
     ROOT_RISE times the arc length when the window starts at the root, faded as the sample's fix counts), -inf where
     the sample wants no fix (beyond limit, the window's first CV, or the target not above sd)."""
-    m = _samples(x, s, k, j0, j1, band, cv, t, fade)
+    far = np.zeros(k, dtype=np.bool_)
+    for j in range(j0, j1 + 1):
+        sd[j - j0] = _field_at(x[s + j, 0], x[s + j, 1], x[s + j, 2], grid, coef, lo, h, limit, deep, boxes, right,
+                               first, count, corners)[0]
+        if j > j0:
+            far[j - 1] = _far(x, s, j - 1, min(sd[j - j0 - 1], limit), min(sd[j - j0], limit), offset + band, pad)
+    m = _samples(x, s, k, j0, j1, band, far, cv, t, fade)  # its CVs first, in order: sd[:j1 - j0 + 1] holds theirs
     along[0] = 0.0
     for j in range(1, k):
         along[j] = along[j - 1] + np.sqrt((x[s + j, 0] - x[s + j - 1, 0]) ** 2 + (x[s + j, 1] - x[s + j - 1, 1]) ** 2
                                           + (x[s + j, 2] - x[s + j - 1, 2]) ** 2)
-    for q in range(m):
+    for q in range(j1 - j0 + 1, m):
         j, tt = cv[q], t[q]
         j1 = j + 1 if tt > 0.0 else j
         sd[q] = _field_at((1.0 - tt) * x[s + j, 0] + tt * x[s + j1, 0], (1.0 - tt) * x[s + j, 1] + tt * x[s + j1, 1],
@@ -502,7 +540,7 @@ def _aims(x, s, k, j0, j1, at_root, offset, band, knee, grid, coef, lo, h, limit
 
 @njit(cache=True, nogil=True, parallel=True)
 def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, rank, offset, band, falloff, knee, ease,
-                  tiny, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, eased, moved, short):
+                  tiny, pad, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, eased, moved, short):
     """One guide's blend on the windows a[starts[i]:starts[i] + counts[i]] (the CVs as interpolated) of the hairs
     with go[i]: x (n, 3) where the guides before left them and w (n,) their blend so far (both updated in place),
     carry (n, 3) this guide's carry of each CV, rest (h,) the part of each hair's fix the guides before left
@@ -528,7 +566,7 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
         cv, t, fade = np.empty(cap, dtype=np.int64), np.empty(cap), np.empty(cap)
         along, sd, aim, now, sg = np.empty(k), np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap)
         act = np.zeros(cap, dtype=np.bool_)  # short of its aim as this guide starts
-        m = _aims(a, s, k, inner[hh, 0], inner[hh, 1], at_root[hh], offset, band, knee, grid, coef, lo, h, limit, deep,
+        m = _aims(a, s, k, inner[hh, 0], inner[hh, 1], at_root[hh], offset, band, knee, pad, grid, coef, lo, h, limit, deep,
                   boxes, right, first, count, corners, cv, t, fade, along, sd, aim)
         if rank == 0:
             wanted = 0
@@ -707,7 +745,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
         g[rows] = carry(rank, cv[rows])
         with _Threads(len(rows), _PARALLEL // 8):  # a CV's samples cost about what 8 points' queries do
             _guide_kernel(a, x, w, g, uc, starts, hc, inner, from_root, go, rest, rank, offset, band, falloff, knee,
-                          ease, 1e-12 * collider._scale, *field, eased if rank == 0 else np.zeros(H, dtype=np.int64),
+                          ease, 1e-12 * collider._scale, 2.0 * slack, *field, eased if rank == 0 else np.zeros(H, dtype=np.int64),
                           moved, short)
         stats["dominant" if rank == 0 else "other_guides"] += int(moved.sum())
         go = short.copy()
@@ -722,7 +760,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
         rounds = np.zeros(len(touched), dtype=np.int64)
         with _Threads(len(rows), _PARALLEL // 8):
             _push_kernel(xs, np.cumsum(hc[touched]) - hc[touched], hc[touched], from_root[touched],
-                         max(int(max_iterations), 1), offset, band, knee, late, SETTLED * ease, *field, shift, rounds)
+                         max(int(max_iterations), 1), offset, band, knee, late, SETTLED * ease, 2.0 * slack, *field, shift, rounds)
         x[rows], pushed[rows] = xs, shift
         stats["iterations"] = int(rounds.max())
         stats["surface"] = int((np.abs(pushed).sum(axis=1) > 0).sum())

@@ -215,6 +215,43 @@ def transfer(table, lookup, offsets, weights, out=None):
     return out
 
 
+@njit(cache=True, nogil=True, parallel=True)
+def _carry_rows(tab, rows, frac, offsets, starts, slots, rank, cv, out):
+    has_frac = frac.shape[0] == rows.shape[0]
+    for c in prange((len(cv) + CHUNK - 1) // CHUNK):
+        for q in range(c * CHUNK, min(len(cv), (c + 1) * CHUNK)):
+            n = cv[q]
+            lo_h, hi_h = 0, len(starts) - 1  # the hair of CV n: starts[hair] <= n < starts[hair + 1]
+            while hi_h - lo_h > 1:
+                mid = (lo_h + hi_h) // 2
+                if starts[mid] <= n:
+                    lo_h = mid
+                else:
+                    hi_h = mid
+            k = slots[lo_h, rank]
+            f = frac[n] if has_frac else np.float32(0.0)
+            r = rows[n, k]
+            d0, d1, d2 = offsets[k, 0, n], offsets[k, 1, n], offsets[k, 2, n]
+            for i in range(3):
+                out[q, i] = (_at(tab, r, 3 + i, f, has_frac) * d0 + _at(tab, r, 6 + i, f, has_frac) * d1
+                             + _at(tab, r, 9 + i, f, has_frac) * d2 + _at(tab, r, i, f, has_frac))
+
+
+def carry_rows(table, lookup, offsets, starts, slots, rank, cv):
+    """Render CVs cv (m,) int64 carried by one guide of their hair alone: table as transfer's, lookup and offsets
+    of all N CVs, starts (H + 1,) the hairs' first CVs (curves.offsets), slots (H, 3) each hair's guide slots in
+    the order asked for, rank which of them -> (m, 3) float32. Compiled, one gather per CV."""
+    tab = table if table.shape[-1] == TABLE_STRIDE and table.shape[0] != 12 else pack_table(table)
+    rows = np.asarray(lookup.rows).T
+    if not rows.flags.c_contiguous:
+        rows = np.ascontiguousarray(rows, dtype=np.int32)
+    frac = np.zeros(0, np.float32) if lookup.frac is None else np.ascontiguousarray(lookup.frac, dtype=np.float32)
+    out = np.empty((len(cv), 3), dtype=np.float32)
+    _carry_rows(tab, rows, frac, np.ascontiguousarray(offsets, dtype=np.float32), np.asarray(starts, dtype=np.int64),
+                np.ascontiguousarray(slots, dtype=np.int64), int(rank), np.asarray(cv, dtype=np.int64), out)
+    return out
+
+
 class Transfer:
     """The rest-time precompute of one render prim, then its points per frame.
 
