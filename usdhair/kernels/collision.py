@@ -336,29 +336,30 @@ def _spread(sources, u, starts, counts, falloff, travel=None):
 
 
 @njit(cache=True, nogil=True)
-def _samples(x, s, k, j0, j1, long, far, cv, t, fade):
+def _samples(x, s, k, j0, j1, long, sag, tol, cv, t, fade):
     """One hair's samples on its CVs x[s:s + k]: every CV, the midpoint of every segment, and on a segment of
-    length L more points between, so that none lies farther from the next than about `long` / 2: level 2, 3, ...
-    adds the points at odd multiples of 1 / 2^level, fading in (smoothstep) as L grows from 2^(level-2) to
-    2^(level-1) times `long` (so that none appears with a fix), up to SUBDIVISIONS levels -> their count m;
-    cv[:m] the CV each lies after (offset in the hair), t[:m] how far toward the next, fade[:m] how much its fix
-    counts. Only those of CVs j0 .. j1 and the segments between them, and none inside a segment j with far[j] (one
-    too far from the surface for any point of it to want a fix: _far)."""
+    length L more points between where they add something: level 2, 3, ... adds the points at odd multiples of
+    1 / 2^level, fading in (smoothstep) as L grows from 2^(level-2) to 2^(level-1) times `long` and as the
+    segment's sag between the samples before (sag[j] / 4^(level - 1)) grows from tol to 2 tol (so that none appears
+    with a fix), up to SUBDIVISIONS levels -> their count m; cv[:m] the CV each lies after (offset in the hair), t[:m]
+    how far toward the next, fade[:m] how much its fix counts. Only those of CVs j0 .. j1 and the segments between
+    them, and none inside a segment j with sag[j] < 0 (one too far from the surface for any point of it to want a fix:
+    _sag)."""
     m = 0
     for j in range(j0, j1 + 1):
         cv[m], t[m], fade[m] = j, 0.0, 1.0
         m += 1
     for j in range(j0, j1):
-        if not far[j]:
+        if sag[j] >= 0.0:
             cv[m], t[m], fade[m] = j, 0.5, 1.0
             m += 1
     for j in range(j0, j1):
-        if far[j]:
+        if sag[j] < 0.0:
             continue
         length = np.sqrt((x[s + j + 1, 0] - x[s + j, 0]) ** 2 + (x[s + j + 1, 1] - x[s + j, 1]) ** 2
                          + (x[s + j + 1, 2] - x[s + j, 2]) ** 2)
         for level in range(2, SUBDIVISIONS + 1):
-            f = length / (long * 2.0 ** (level - 2)) - 1.0
+            f = min(length / (long * 2.0 ** (level - 2)), sag[j] / (tol * 4.0 ** (level - 2))) - 1.0
             if f <= 0.0:
                 break
             f = min(f, 1.0)
@@ -370,17 +371,22 @@ def _samples(x, s, k, j0, j1, long, far, cv, t, fade):
 
 
 @njit(cache=True, nogil=True)
-def _far(x, s, j, e0, e1, reach, pad):
-    """Is every point of segment j of the hair x[s:] (ends at field clearances e0, e1, inf: beyond the limit) farther
-    than reach from the surface? The distance is 1-Lipschitz: no point of it is closer than (e0 + e1 - length) / 2,
-    the field's two errors (pad) aside."""
-    length = np.sqrt((x[s + j + 1, 0] - x[s + j, 0]) ** 2 + (x[s + j + 1, 1] - x[s + j, 1]) ** 2
-                     + (x[s + j + 1, 2] - x[s + j, 2]) ** 2)
-    return 0.5 * (e0 + e1 - length) - pad >= reach
+def _sag(x, s, j, a, b, reach, limit, pad):
+    """Segment j of the hair x[s:], its ends' field readings a, b (sd, way out: inf, 0 beyond the limit) -> -1 when
+    every point of it is farther than reach from the surface (the distance is 1-Lipschitz: no point is closer than
+    (sd0 + sd1 - length) / 2, the field's two errors (pad) aside); else how far its middle lies below the chord of
+    its ends' clearances (the cubic with the ends' slopes along it: (slope1 - slope0) / 8, at least 0; inf when an
+    end is unmeasured)."""
+    dx, dy, dz = x[s + j + 1, 0] - x[s + j, 0], x[s + j + 1, 1] - x[s + j, 1], x[s + j + 1, 2] - x[s + j, 2]
+    if 0.5 * (min(a[0], limit) + min(b[0], limit) - np.sqrt(dx * dx + dy * dy + dz * dz)) - pad >= reach:
+        return -1.0
+    if a[0] == np.inf or b[0] == np.inf:
+        return np.inf
+    return max((b[1] - a[1]) * dx + (b[2] - a[2]) * dy + (b[3] - a[3]) * dz, 0.0) / 8.0
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, settled, pad, grid, coef, lo, h,
+def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, settled, pad, tol, grid, coef, lo, h,
                  limit, deep, boxes, right, first, count, corners, pushed, iterations):
     """The surface push on windows xs[starts[i]:starts[i] + counts[i]] (float64, moved in place; a window's
     first CV stays), at_root (h,) windows that start at their hair's root -> pushed (r, 3) each CV's move,
@@ -414,7 +420,7 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
         now = np.empty((per * k, 4))  # the field where each sample is now, valid unless one of its CVs moved since
         read = np.zeros(per * k, dtype=np.bool_)
         stale = np.zeros(k, dtype=np.bool_)  # the CVs the last round moved
-        far = np.zeros(k, dtype=np.bool_)
+        sag = np.empty(k)
         for j in range(k):
             slot = per * j
             known[slot] = True
@@ -422,13 +428,12 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
                 start[j, 0], start[j, 1], start[j, 2], grid, coef, lo, h, limit, deep, boxes, right, first, count,
                 corners)
             if j:
-                far[j - 1] = _far(start, 0, j - 1, min(at_start[slot - per, 0], limit), min(at_start[slot, 0], limit),
-                                  offset + band, pad)
+                sag[j - 1] = _sag(start, 0, j - 1, at_start[slot - per], at_start[slot], offset + band, limit, pad)
         m = 0
         done = 0
         for it in range(rounds):
             if it < 3:
-                m = _samples(xs, s, k, 0, k - 1, band, far, cv, t, fade)
+                m = _samples(xs, s, k, 0, k - 1, band, sag, tol, cv, t, fade)
                 for q in range(m):
                     j, tt = cv[q], t[q]
                     j1 = j + 1 if tt > 0.0 else j
@@ -496,19 +501,20 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
 
 
 @njit(cache=True, nogil=True)
-def _aims(x, s, k, j0, j1, at_root, offset, band, knee, pad, grid, coef, lo, h, limit, deep, boxes, right, first, count,
+def _aims(x, s, k, j0, j1, at_root, offset, band, knee, pad, tol, grid, coef, lo, h, limit, deep, boxes, right, first, count,
           corners, cv, t, fade, along, sd, aim):
     """One window's samples (_samples, on CVs j0 .. j1 of its CVs x[s:s + k]) and what each aims at -> their count
     m; sd[:m] the field's distance at each, aim[:m] its eased target (_target, capped at the root's clearance plus
     ROOT_RISE times the arc length when the window starts at the root, faded as the sample's fix counts), -inf where
     the sample wants no fix (beyond limit, the window's first CV, or the target not above sd)."""
-    far = np.zeros(k, dtype=np.bool_)
+    ends, sag = np.empty((k, 4)), np.empty(k)
     for j in range(j0, j1 + 1):
-        sd[j - j0] = _field_at(x[s + j, 0], x[s + j, 1], x[s + j, 2], grid, coef, lo, h, limit, deep, boxes, right,
-                               first, count, corners)[0]
+        ends[j, 0], ends[j, 1], ends[j, 2], ends[j, 3] = _field_at(x[s + j, 0], x[s + j, 1], x[s + j, 2], grid, coef, lo,
+                                                                   h, limit, deep, boxes, right, first, count, corners)
+        sd[j - j0] = ends[j, 0]
         if j > j0:
-            far[j - 1] = _far(x, s, j - 1, min(sd[j - j0 - 1], limit), min(sd[j - j0], limit), offset + band, pad)
-    m = _samples(x, s, k, j0, j1, band, far, cv, t, fade)  # its CVs first, in order: sd[:j1 - j0 + 1] holds theirs
+            sag[j - 1] = _sag(x, s, j - 1, ends[j - 1], ends[j], offset + band, limit, pad)
+    m = _samples(x, s, k, j0, j1, band, sag, tol, cv, t, fade)  # its CVs first, in order: sd[:j1 - j0 + 1] holds theirs
     along[0] = 0.0
     for j in range(1, k):
         along[j] = along[j - 1] + np.sqrt((x[s + j, 0] - x[s + j - 1, 0]) ** 2 + (x[s + j, 1] - x[s + j - 1, 1]) ** 2
@@ -540,7 +546,7 @@ def _aims(x, s, k, j0, j1, at_root, offset, band, knee, pad, grid, coef, lo, h, 
 
 @njit(cache=True, nogil=True, parallel=True)
 def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, rank, offset, band, falloff, knee, ease,
-                  tiny, pad, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, eased, moved, short):
+                  tiny, pad, tol, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, eased, moved, short):
     """One guide's blend on the windows a[starts[i]:starts[i] + counts[i]] (the CVs as interpolated) of the hairs
     with go[i]: x (n, 3) where the guides before left them and w (n,) their blend so far (both updated in place),
     carry (n, 3) this guide's carry of each CV, rest (h,) the part of each hair's fix the guides before left
@@ -566,7 +572,7 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
         cv, t, fade = np.empty(cap, dtype=np.int64), np.empty(cap), np.empty(cap)
         along, sd, aim, now, sg = np.empty(k), np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap)
         act = np.zeros(cap, dtype=np.bool_)  # short of its aim as this guide starts
-        m = _aims(a, s, k, inner[hh, 0], inner[hh, 1], at_root[hh], offset, band, knee, pad, grid, coef, lo, h, limit, deep,
+        m = _aims(a, s, k, inner[hh, 0], inner[hh, 1], at_root[hh], offset, band, knee, pad, tol, grid, coef, lo, h, limit, deep,
                   boxes, right, first, count, corners, cv, t, fade, along, sd, aim)
         if rank == 0:
             wanted = 0
@@ -745,7 +751,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
         g[rows] = carry(rank, cv[rows])
         with _Threads(len(rows), _PARALLEL // 8):  # a CV's samples cost about what 8 points' queries do
             _guide_kernel(a, x, w, g, uc, starts, hc, inner, from_root, go, rest, rank, offset, band, falloff, knee,
-                          ease, 1e-12 * collider._scale, 2.0 * slack, *field, eased if rank == 0 else np.zeros(H, dtype=np.int64),
+                          ease, 1e-12 * collider._scale, 2.0 * slack, band / 32.0, *field, eased if rank == 0 else np.zeros(H, dtype=np.int64),
                           moved, short)
         stats["dominant" if rank == 0 else "other_guides"] += int(moved.sum())
         go = short.copy()
@@ -760,7 +766,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
         rounds = np.zeros(len(touched), dtype=np.int64)
         with _Threads(len(rows), _PARALLEL // 8):
             _push_kernel(xs, np.cumsum(hc[touched]) - hc[touched], hc[touched], from_root[touched],
-                         max(int(max_iterations), 1), offset, band, knee, late, SETTLED * ease, 2.0 * slack, *field, shift, rounds)
+                         max(int(max_iterations), 1), offset, band, knee, late, SETTLED * ease, 2.0 * slack, band / 32.0, *field, shift, rounds)
         x[rows], pushed[rows] = xs, shift
         stats["iterations"] = int(rounds.max())
         stats["surface"] = int((np.abs(pushed).sum(axis=1) > 0).sum())
