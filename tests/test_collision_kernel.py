@@ -483,13 +483,13 @@ def test_clearance_target_eases_in_c1():
     offset, band = 0.1, 0.4
     d = np.linspace(-1.0, 1.5, 20001)
     s = collision.clearance_target(d, offset, band)
-    floor = (1.0 + collision.EASE_FLOOR) / 2.0 * band  # the quadratic's value where its slope reaches 0
+    floor = collision.CLEARANCE * band  # the quadratic's value where its slope reaches 0
     assert floor > 0  # deep points go strictly beyond offset
     assert (s >= d - 1e-12).all() and (s >= offset + floor - 1e-12).all()
     np.testing.assert_array_equal(s[d >= offset + band], d[d >= offset + band])  # no fix outside the band
     slope = np.diff(s) / np.diff(d)
     assert np.abs(np.diff(slope)).max() < 1e-3  # no jump in the slope anywhere: C1
-    assert (s[d < offset + collision.EASE_FLOOR * band] == offset + floor).all()
+    assert (s[d < offset + (2.0 * collision.CLEARANCE - 1.0) * band] == offset + floor).all()
     np.testing.assert_array_equal(collision.clearance_target(d, offset, 0.0), np.maximum(d, offset))
 
 

@@ -37,17 +37,13 @@ from numba import njit, prange
 from .collider import BAND_PAD, _PARALLEL, _Threads, _estimate, _field_at, _near_kernel
 from .curves import offsets
 
-EASE_FLOOR = -0.875  # the eased target is constant below offset + EASE_FLOOR * band, at offset + (1 + EASE_FLOOR) / 2 * band
-GUIDE_EASE = 0.25  # x band: how far a guide's carry must clear a target for the guide to take it fully
-SMOOTH_MAX_P = 8  # p of the p-norm that stands in for a max (which would kink where its argument changes)
-EFFICIENCY = 0.6  # a way to a carry that gains clearance at this fraction of its length (or more) is used fully
-APPROACH_STEPS = 2  # forward straight-line steps of a guide blend toward its target clearance
-SATURATE = 0.2  # blends reach 1 over this much beyond it, smoothly
+CLEARANCE = 1.0 / 16.0  # x band: every fixed sample ends at least this far above offset (the eased target's floor)
+GUIDE_EASE = 0.25  # every cap or clip is rounded off over this much of its scale: x band for a clearance, x 1 for a blend
+ROOT_RISE = 0.5  # sin 30 degrees: no hair is asked to rise from its root more steeply above the surface; a way rising so steeply is used fully
+SUBDIVISIONS = 6  # a segment holds at most 2^6 samples (its CV's included), the depth the samples' arrays are sized for
+SMOOTH_MAX_P = 8  # the p-norm standing in for a max (a max kinks where its argument changes): n equal values read n^(1/8) of one
 MIN_BAND = 1e-3  # x the collider's size: the band used when none is given
-SETTLED = 1e-2  # x the guide ease: a later round's push this small counts as none
-SUBDIVISIONS = 6  # most levels of samples on a long segment (64ths, from 16 bands long on)
-ROOT_RISE = 0.5  # the fix asks no hair to rise from its root more steeply than this (sin 30 degrees) above the surface
-
+SETTLED = 1.0 / 400.0  # x band: a push round after the first that would move a sample less than this moves nothing
 
 @njit(cache=True, nogil=True)
 def _soft(a, b, k):
@@ -69,8 +65,8 @@ def _target(sd, offset, band):
     t = (sd - offset) / band
     if t >= 1.0:
         return sd
-    tc = min(max(t, EASE_FLOOR), 1.0)
-    return offset + band * (tc + (1.0 - tc) ** 2 / (2.0 * (1.0 - EASE_FLOOR)))
+    tc = min(max(t, 2.0 * CLEARANCE - 1.0), 1.0)  # the quadratic's slope reaches 0 there, at offset + CLEARANCE band
+    return offset + band * (tc + (1.0 - tc) ** 2 / (4.0 * (1.0 - CLEARANCE)))
 
 
 @njit(cache=True, nogil=True)
@@ -273,7 +269,7 @@ def clearance_target(sd, offset, band):
     """sd (n,) signed distance of a point -> (n,) the clearance the point is moved to.
 
     With t = (sd - offset) / band: sd itself for t >= 1 (no fix), offset + band / 16 for
-    t <= EASE_FLOOR, and in between the quadratic that joins them with matching slopes, so the
+    t <= 2 CLEARANCE - 1, and in between the quadratic that joins them with matching slopes, so the
     target and the fix (target - sd) are C1 in sd: the fix starts at zero with zero slope before
     contact and grows smoothly. band 0: max(sd, offset) (a kink at contact). sd inf (unmeasured,
     far): inf.
@@ -299,7 +295,7 @@ def _spread_at(sources, u, travel, s, k, j, falloff, p):
                 if t > 0.0:
                     r = 1.0  # no farther than the source itself moves: min(1, ratio), rounded off
                     if len(travel):
-                        r = _soft(travel[s + i] / travel[s + j] if travel[s + j] > 0.0 else 2.0, 1.0, SATURATE)
+                        r = _soft(travel[s + i] / travel[s + j] if travel[s + j] > 0.0 else 2.0, 1.0, GUIDE_EASE)
                     total += (t * r * (1.0 - x * x * (3.0 - 2.0 * x))) ** p
                 i += step
     return total ** (1.0 / p)
@@ -320,7 +316,7 @@ def _spread(sources, u, starts, counts, falloff, travel=None):
     how far a blend of 1 moves each CV (default: no such limit), flat over whole hairs given by starts
     (h,) positions in those arrays and counts (h,) -> (n,) float64: at CV j the p-norm
     (p = SMOOTH_MAX_P) over sources i of sources_i * reach_ij * fade(|u_i - u_j| / falloff), with
-    reach_ij = min(1, travel_i / travel_j) rounded off over +-SATURATE (C1; 1 for i = j, and
+    reach_ij = min(1, travel_i / travel_j) rounded off over +-GUIDE_EASE (C1; 1 for i = j, and
     everywhere when travel is None): a smooth stand-in for their max (never below it) that fades
     out both ways along the hair over the falloff, and moves CV j at most as far as source i moves
     itself (a source whose carry is next to it does not swing the CVs beside it, whose ways may be
@@ -359,13 +355,14 @@ def _samples(x, s, k, j0, j1, long, sag, tol, cv, t, fade):
         length = np.sqrt((x[s + j + 1, 0] - x[s + j, 0]) ** 2 + (x[s + j + 1, 1] - x[s + j, 1]) ** 2
                          + (x[s + j + 1, 2] - x[s + j, 2]) ** 2)
         for level in range(2, SUBDIVISIONS + 1):
-            f = min(length / (long * 2.0 ** (level - 2)), sag[j] / (tol * 4.0 ** (level - 2))) - 1.0
-            if f <= 0.0:
+            f = length / (long * 2.0 ** (level - 2)) - 1.0
+            g = sag[j] / (tol * 4.0 ** (level - 2)) - 1.0
+            if f <= 0.0 or g <= 0.0:
                 break
-            f = min(f, 1.0)
+            f = _smooth(f) * _smooth(g)
             k2 = 2 ** (level - 1)
             for i in range(k2):
-                cv[m], t[m], fade[m] = j, (2.0 * i + 1.0) / (2.0 * k2), f * f * (3.0 - 2.0 * f)
+                cv[m], t[m], fade[m] = j, (2.0 * i + 1.0) / (2.0 * k2), f
                 m += 1
     return m
 
@@ -599,7 +596,7 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
                                     (1.0 - tt) * carry[s + j, 2] + tt * carry[s + j1, 2], grid, coef, lo, h, limit,
                                     deep, boxes, right, first, count, corners)[0], limit - knee, knee)
             relevance = _smooth((aim[q] - now[q]) / ease)
-            helps = _smooth((sg[q] - offset) / max(band, ease) + (1.0 - EASE_FLOOR) / 2.0)
+            helps = _smooth((sg[q] - offset) / max(band, ease) + 1.0 - CLEARANCE)
             log_q += np.log(max(1.0 - relevance * (1.0 - helps), 1e-300))
         if not any_short:
             continue
@@ -624,11 +621,11 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
                 dy = (1.0 - tt) * carry[s + j, 1] + tt * carry[s + j1, 1] - ay
                 dz = (1.0 - tt) * carry[s + j, 2] + tt * carry[s + j1, 2] - az
                 travel = np.sqrt(dx * dx + dy * dy + dz * dz)
-                gain = _smooth((sg[q] - now[q]) / max(EFFICIENCY * travel, tiny))
+                gain = _smooth((sg[q] - now[q]) / max(ROOT_RISE * travel, tiny))
                 if not gain > 0.0:
                     continue
                 c, v = 0.0, now[q]
-                for step in range(APPROACH_STEPS):
+                for step in range(2):  # a straight-line step toward the aim, then one more from where it lands
                     if step:
                         v = _soft(_field_at(ax + c * dx, ay + c * dy, az + c * dz, grid, coef, lo, h, limit, deep,
                                             boxes, right, first, count, corners)[0], limit - knee, knee)
@@ -636,19 +633,19 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
                     if rank or step:  # rounded off where it reaches 0
                         need = 0.0 if need <= 0.0 else need * need / (4.0 * knee) if need < 2.0 * knee else need - knee
                     need = max(need, 0.0)
-                    c += (1.0 - c) * _soft(need / max(sg[q] - v, 1e-300), 1.0, SATURATE)
+                    c += (1.0 - c) * _soft(need / max(sg[q] - v, 1e-300), 1.0, GUIDE_EASE)
                 c = gain * min(c, 1.0)
                 if j1 == j:
                     source[j] += c ** p
                 else:
-                    source[j] += (c * _soft(travel / max(way[j], 1e-300), 1.0, SATURATE)) ** p
-                    source[j1] += (c * _soft(travel / max(way[j1], 1e-300), 1.0, SATURATE)) ** p
+                    source[j] += (c * _soft(travel / max(way[j], 1e-300), 1.0, GUIDE_EASE)) ** p
+                    source[j1] += (c * _soft(travel / max(way[j1], 1e-300), 1.0, GUIDE_EASE)) ** p
             for j in range(k):
                 source[j] = source[j] ** (1.0 / p)
             blend = np.empty(k)
             blend[0] = 0.0  # a window's first CV stays (a root, or falloff from every fix)
             for j in range(1, k):
-                blend[j] = omega * _soft(_spread_at(source, u[s:s + k], way, 0, k, j, falloff, p), 1.0, SATURATE)
+                blend[j] = omega * _soft(_spread_at(source, u[s:s + k], way, 0, k, j, falloff, p), 1.0, GUIDE_EASE)
             for j in range(1, k):
                 b = blend[j]
                 if b > 0.0:
@@ -712,7 +709,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     ease = GUIDE_EASE * band
     limit = reach + ease  # every distance query measures this far
     knee = ease  # where a quantity is capped or clipped at zero, it is rounded off over this
-    late = (1.0 + EASE_FLOOR) / 8.0 * band  # a quarter of the eased target's floor above offset
+    late = CLEARANCE / 4.0 * band  # a quarter of the eased target's floor above offset
     hairs, win0, hc, inner = candidates(points, counts, u, collider, offset, band, falloff)
     stats["hairs_near"] = int(len(hairs))
     if len(hairs) == 0:
@@ -751,7 +748,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
         g[rows] = carry(rank, cv[rows])
         with _Threads(len(rows), _PARALLEL // 8):  # a CV's samples cost about what 8 points' queries do
             _guide_kernel(a, x, w, g, uc, starts, hc, inner, from_root, go, rest, rank, offset, band, falloff, knee,
-                          ease, 1e-12 * collider._scale, 2.0 * slack, band / 32.0, *field, eased if rank == 0 else np.zeros(H, dtype=np.int64),
+                          ease, 1e-12 * collider._scale, 2.0 * slack, CLEARANCE / 2.0 * band, *field, eased if rank == 0 else np.zeros(H, dtype=np.int64),
                           moved, short)
         stats["dominant" if rank == 0 else "other_guides"] += int(moved.sum())
         go = short.copy()
@@ -766,7 +763,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
         rounds = np.zeros(len(touched), dtype=np.int64)
         with _Threads(len(rows), _PARALLEL // 8):
             _push_kernel(xs, np.cumsum(hc[touched]) - hc[touched], hc[touched], from_root[touched],
-                         max(int(max_iterations), 1), offset, band, knee, late, SETTLED * ease, 2.0 * slack, band / 32.0, *field, shift, rounds)
+                         max(int(max_iterations), 1), offset, band, knee, late, SETTLED * band, 2.0 * slack, CLEARANCE / 2.0 * band, *field, shift, rounds)
         x[rows], pushed[rows] = xs, shift
         stats["iterations"] = int(rounds.max())
         stats["surface"] = int((np.abs(pushed).sum(axis=1) > 0).sum())
