@@ -383,22 +383,28 @@ def _sag(x, s, j, a, b, reach, limit, pad):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, settled, pad, tol, grid, coef, lo, h,
-                 limit, deep, boxes, right, first, count, corners, pushed, iterations):
-    """The surface push on windows xs[starts[i]:starts[i] + counts[i]] (float64, moved in place; a window's
-    first CV stays), at_root (h,) windows that start at their hair's root -> pushed (r, 3) each CV's move,
-    iterations (h,) the rounds each window took.
+def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, band, knee, late, settled, pad, tol, full,
+                 grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, iterations, surface):
+    """The surface push on the windows xs[starts[i]:starts[i] + counts[i]] with go[i] (float64, moved in place; a
+    window's first CV stays), ws (n,) the guides' blend of each CV (the collision weight: the push's move over full
+    is added, up to 1), inner (h, 2) as candidates gives it, at_root (h,) windows that start at their hair's root ->
+    iterations (h,) the rounds each window took, surface (h,) the CVs it moved.
 
-    Every sample (_samples, re-made in the first three rounds: a push can stretch a segment past its samples)
-    aims at the eased target (_target, capped by its root as _aims does) of the field's distance where it
+    Every sample (_samples, re-made in the first three rounds: a push can stretch a segment past its samples; none
+    on a segment outside inner whose CVs the guides left where they were: the first test found nothing to fix
+    there) aims at the eased target (_target, capped by its root as _aims does) of the field's distance where it
     was when the push started, faded as its fix counts. Each round moves each CV along the field's way out by
     its samples' shortfalls (its own, the segments either side), averaged with weights shortfall^4 (near their
     max); the first round's shortfall is the fix itself, later rounds' are rounded off over `late` where the aim
     is met and count as none below `settled`; a window stops when nothing is left."""
     for hh in prange(len(counts)):
+        iterations[hh], surface[hh] = 0, 0
+        if not go[hh]:
+            continue
         s, k = starts[hh], counts[hh]
         cap = k + (k - 1) * (2 ** SUBDIVISIONS - 1)
         cv, t, fade = np.empty(cap, dtype=np.int64), np.empty(cap), np.empty(cap)
+        pushed = np.zeros((k, 3))
         aim, sd, out = np.empty(cap), np.empty(cap), np.empty((cap, 3))
         start = xs[s:s + k].copy()
         along = np.zeros(k)
@@ -426,6 +432,8 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
                 corners)
             if j:
                 sag[j - 1] = _sag(start, 0, j - 1, at_start[slot - per], at_start[slot], offset + band, limit, pad)
+                if not inner[hh, 0] <= j - 1 < inner[hh, 1] and ws[s + j - 1] == 0.0 and ws[s + j] == 0.0:
+                    sag[j - 1] = -1.0
         m = 0
         done = 0
         for it in range(rounds):
@@ -493,8 +501,13 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
                     for c in range(3):
                         step = num[j, c] / den[j]
                         xs[s + j, c] += step
-                        pushed[s + j, c] += step
+                        pushed[j, c] += step
         iterations[hh] = done
+        for j in range(1, k):
+            move = np.sqrt(pushed[j, 0] ** 2 + pushed[j, 1] ** 2 + pushed[j, 2] ** 2)
+            if move > 0.0:
+                surface[hh] += 1
+                ws[s + j] = min(ws[s + j] + min(move / full, 1.0), 1.0)
 
 
 @njit(cache=True, nogil=True)
@@ -755,19 +768,12 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     stats["eased"] = int(eased.sum())
 
     # The surface push: whatever the guides left within the band goes out along the surface (_push_kernel).
-    touched = np.flatnonzero(eased > 0)
-    pushed = np.zeros((n, 3))
-    if len(touched):
-        rows = _ranges(starts[touched], hc[touched])
-        xs, shift = np.ascontiguousarray(x[rows]), np.zeros((len(rows), 3))
-        rounds = np.zeros(len(touched), dtype=np.int64)
-        with _Threads(len(rows), _PARALLEL // 8):
-            _push_kernel(xs, np.cumsum(hc[touched]) - hc[touched], hc[touched], from_root[touched],
-                         max(int(max_iterations), 1), offset, band, knee, late, SETTLED * band, 2.0 * slack, CLEARANCE / 2.0 * band, *field, shift, rounds)
-        x[rows], pushed[rows] = xs, shift
-        stats["iterations"] = int(rounds.max())
-        stats["surface"] = int((np.abs(pushed).sum(axis=1) > 0).sum())
-    w = np.minimum(w + np.minimum(np.sqrt((pushed ** 2).sum(axis=1)) / max(band, ease), 1.0), 1.0)
+    iterations, surface = np.zeros(H, dtype=np.int64), np.zeros(H, dtype=np.int64)
+    with _Threads(int(hc[eased > 0].sum()), _PARALLEL // 8):
+        _push_kernel(x, w, starts, hc, eased > 0, inner, from_root, max(int(max_iterations), 1), offset, band, knee,
+                     late, SETTLED * band, 2.0 * slack, CLEARANCE / 2.0 * band, max(band, ease), *field, iterations,
+                     surface)
+    stats["iterations"], stats["surface"] = int(iterations.max()), int(surface.sum())
 
     # What still collides, on the hairs the fix changed (the others are as they were).
     changed = np.flatnonzero(np.add.reduceat(w, starts) > 0)
