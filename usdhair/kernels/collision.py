@@ -5,16 +5,16 @@ signed distances around its surface, once per shape) and reads it through its in
 B-spline (``_field_at``: C2 in the point, its gradient the way out; the exact depth, from a BVH over
 the triangles, only farther inside than the band measures). Each render CV near a collider, each
 segment midpoint and, on long segments, more points between (``_samples``) gets a **target
-clearance** from its field distance ``d``: ``d`` itself from ``offset + band`` on, eased below it
-(``_target``: C1 in ``d``, never below ``offset + band / 16``), and no higher than its root's
-clearance plus ROOT_RISE times the arc length from it. What falls short is moved, in order:
+clearance** from its field distance ``d``: ``d`` itself from ``offset + band``
+on, eased below it (``_target``: C1 in ``d``, never below ``offset + CLEARANCE band``), and no higher than
+its root's clearance plus ROOT_RISE times the arc length from it. What falls short is moved, in order:
 
 1. toward the hair's **guides**, dominant first, then the other two by barycentric weight, each
-   from where the last left the hair (``_guide_kernel``): per sample the blend two straight-line
-   steps give, scaled by the way's efficiency (clearance gained per unit of travel); per hair the
-   share its predecessors left times a smooth product of how clear its carries are; spread along
-   the hair by a smooth max faded both ways over ``falloff``, never moving a CV farther than the
-   sample it spreads from moves itself;
+   from where the last left the hair (``_guide_kernel``): per sample the blend a straight-line
+   step and one correction give, used fully where the way rises from the surface at least as
+   steeply as EFFICIENCY; per hair the share its predecessors left times a smooth product of how
+   clear its carries are; spread along the hair by a smooth max faded both ways over ``falloff``,
+   never moving a CV farther than the sample it spreads from moves itself;
 2. out along the field's gradient by the eased fix of where the blended hair now is, in a few
    rounds (``_push_kernel``).
 
@@ -38,12 +38,14 @@ from .collider import BAND_PAD, _PARALLEL, _Threads, _estimate, _field_at, _near
 from .curves import offsets
 
 CLEARANCE = 1.0 / 16.0  # x band: every fixed sample ends at least this far above offset (the eased target's floor)
-GUIDE_EASE = 0.25  # every cap or clip is rounded off over this much of its scale: x band for a clearance, x 1 for a blend
-ROOT_RISE = 0.5  # sin 30 degrees: no hair is asked to rise from its root more steeply above the surface; a way rising so steeply is used fully
-SUBDIVISIONS = 6  # a segment holds at most 2^6 samples (its CV's included), the depth the samples' arrays are sized for
-SMOOTH_MAX_P = 8  # the p-norm standing in for a max (a max kinks where its argument changes): n equal values read n^(1/8) of one
+GUIDE_EASE = 0.25  # every cap or clip is rounded off over this much of its scale: x band (a clearance), x 1 (a blend)
+ROOT_RISE = 0.5  # sin 30 degrees: no hair is asked to rise from its root more steeply than this above the surface
+EFFICIENCY = 0.6  # sin 37 degrees: a guide's way that rises from the surface at least this steeply is used fully
+SUBDIVISIONS = 6  # a segment holds at most 2^6 samples (its CV's included): how deep the samples' arrays are sized
+SMOOTH_MAX_P = 8  # the p-norm that stands in for a max (which kinks): n equal values read n^(1/8) of one
 MIN_BAND = 1e-3  # x the collider's size: the band used when none is given
 SETTLED = 1.0 / 400.0  # x band: a push round after the first that would move a sample less than this moves nothing
+
 
 @njit(cache=True, nogil=True)
 def _soft(a, b, k):
@@ -332,34 +334,32 @@ def _spread(sources, u, starts, counts, falloff, travel=None):
 
 
 @njit(cache=True, nogil=True)
-def _samples(x, s, k, j0, j1, long, sag, tol, cv, t, fade):
+def _samples(x, s, k, j0, j1, long, far, cv, t, fade):
     """One hair's samples on its CVs x[s:s + k]: every CV, the midpoint of every segment, and on a segment of
-    length L more points between where they add something: level 2, 3, ... adds the points at odd multiples of
-    1 / 2^level, fading in (smoothstep) as L grows from 2^(level-2) to 2^(level-1) times `long` and as the
-    segment's sag between the samples before (sag[j] / 4^(level - 1)) grows from tol to 2 tol (so that none appears
-    with a fix), up to SUBDIVISIONS levels -> their count m; cv[:m] the CV each lies after (offset in the hair), t[:m]
-    how far toward the next, fade[:m] how much its fix counts. Only those of CVs j0 .. j1 and the segments between
-    them, and none inside a segment j with sag[j] < 0 (one too far from the surface for any point of it to want a fix:
-    _sag)."""
+    length L more points between, so that none lies farther from the next than about `long` / 2: level 2, 3, ...
+    adds the points at odd multiples of 1 / 2^level, fading in (smoothstep) as L grows from 2^(level-2) to
+    2^(level-1) times `long` (so that none appears with a fix), up to SUBDIVISIONS levels -> their count m;
+    cv[:m] the CV each lies after (offset in the hair), t[:m] how far toward the next, fade[:m] how much its fix
+    counts. Only those of CVs j0 .. j1 and the segments between them, and none inside a segment j with far[j] (one
+    too far from the surface for any point of it to want a fix: _far)."""
     m = 0
     for j in range(j0, j1 + 1):
         cv[m], t[m], fade[m] = j, 0.0, 1.0
         m += 1
     for j in range(j0, j1):
-        if sag[j] >= 0.0:
+        if not far[j]:
             cv[m], t[m], fade[m] = j, 0.5, 1.0
             m += 1
     for j in range(j0, j1):
-        if sag[j] < 0.0:
+        if far[j]:
             continue
         length = np.sqrt((x[s + j + 1, 0] - x[s + j, 0]) ** 2 + (x[s + j + 1, 1] - x[s + j, 1]) ** 2
                          + (x[s + j + 1, 2] - x[s + j, 2]) ** 2)
         for level in range(2, SUBDIVISIONS + 1):
             f = length / (long * 2.0 ** (level - 2)) - 1.0
-            g = sag[j] / (tol * 4.0 ** (level - 2)) - 1.0
-            if f <= 0.0 or g <= 0.0:
+            if f <= 0.0:
                 break
-            f = _smooth(f) * _smooth(g)
+            f = _smooth(f)
             k2 = 2 ** (level - 1)
             for i in range(k2):
                 cv[m], t[m], fade[m] = j, (2.0 * i + 1.0) / (2.0 * k2), f
@@ -368,22 +368,17 @@ def _samples(x, s, k, j0, j1, long, sag, tol, cv, t, fade):
 
 
 @njit(cache=True, nogil=True)
-def _sag(x, s, j, a, b, reach, limit, pad):
-    """Segment j of the hair x[s:], its ends' field readings a, b (sd, way out: inf, 0 beyond the limit) -> -1 when
-    every point of it is farther than reach from the surface (the distance is 1-Lipschitz: no point is closer than
-    (sd0 + sd1 - length) / 2, the field's two errors (pad) aside); else how far its middle lies below the chord of
-    its ends' clearances (the cubic with the ends' slopes along it: (slope1 - slope0) / 8, at least 0; inf when an
-    end is unmeasured)."""
-    dx, dy, dz = x[s + j + 1, 0] - x[s + j, 0], x[s + j + 1, 1] - x[s + j, 1], x[s + j + 1, 2] - x[s + j, 2]
-    if 0.5 * (min(a[0], limit) + min(b[0], limit) - np.sqrt(dx * dx + dy * dy + dz * dz)) - pad >= reach:
-        return -1.0
-    if a[0] == np.inf or b[0] == np.inf:
-        return np.inf
-    return max((b[1] - a[1]) * dx + (b[2] - a[2]) * dy + (b[3] - a[3]) * dz, 0.0) / 8.0
+def _far(x, s, j, e0, e1, reach, limit, pad):
+    """Is every point of segment j of the hair x[s:] (its ends at field clearances e0, e1; inf: beyond the limit)
+    farther than reach from the surface? The distance is 1-Lipschitz: no point of it is closer than
+    (e0 + e1 - length) / 2, the field's two errors (pad) aside. Such a segment's points want no fix."""
+    length = np.sqrt((x[s + j + 1, 0] - x[s + j, 0]) ** 2 + (x[s + j + 1, 1] - x[s + j, 1]) ** 2
+                     + (x[s + j + 1, 2] - x[s + j, 2]) ** 2)
+    return 0.5 * (min(e0, limit) + min(e1, limit) - length) - pad >= reach
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, band, knee, late, settled, pad, tol, full,
+def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, band, knee, late, settled, pad, full,
                  grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, iterations, surface):
     """The surface push on the windows xs[starts[i]:starts[i] + counts[i]] with go[i] (float64, moved in place; a
     window's first CV stays), ws (n,) the guides' blend of each CV (the collision weight: the push's move over full
@@ -423,7 +418,7 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
         now = np.empty((per * k, 4))  # the field where each sample is now, valid unless one of its CVs moved since
         read = np.zeros(per * k, dtype=np.bool_)
         stale = np.zeros(k, dtype=np.bool_)  # the CVs the last round moved
-        sag = np.empty(k)
+        far = np.zeros(k, dtype=np.bool_)
         for j in range(k):
             slot = per * j
             known[slot] = True
@@ -431,14 +426,14 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
                 start[j, 0], start[j, 1], start[j, 2], grid, coef, lo, h, limit, deep, boxes, right, first, count,
                 corners)
             if j:
-                sag[j - 1] = _sag(start, 0, j - 1, at_start[slot - per], at_start[slot], offset + band, limit, pad)
-                if not inner[hh, 0] <= j - 1 < inner[hh, 1] and ws[s + j - 1] == 0.0 and ws[s + j] == 0.0:
-                    sag[j - 1] = -1.0
+                far[j - 1] = ((not inner[hh, 0] <= j - 1 < inner[hh, 1] and ws[s + j - 1] == 0.0 and ws[s + j] == 0.0)
+                              or _far(start, 0, j - 1, at_start[slot - per, 0], at_start[slot, 0], offset + band,
+                                      limit, pad))
         m = 0
         done = 0
         for it in range(rounds):
             if it < 3:
-                m = _samples(xs, s, k, 0, k - 1, band, sag, tol, cv, t, fade)
+                m = _samples(xs, s, k, 0, k - 1, band, far, cv, t, fade)
                 for q in range(m):
                     j, tt = cv[q], t[q]
                     j1 = j + 1 if tt > 0.0 else j
@@ -511,20 +506,19 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
 
 
 @njit(cache=True, nogil=True)
-def _aims(x, s, k, j0, j1, at_root, offset, band, knee, pad, tol, grid, coef, lo, h, limit, deep, boxes, right, first, count,
+def _aims(x, s, k, j0, j1, at_root, offset, band, knee, pad, grid, coef, lo, h, limit, deep, boxes, right, first, count,
           corners, cv, t, fade, along, sd, aim):
     """One window's samples (_samples, on CVs j0 .. j1 of its CVs x[s:s + k]) and what each aims at -> their count
     m; sd[:m] the field's distance at each, aim[:m] its eased target (_target, capped at the root's clearance plus
     ROOT_RISE times the arc length when the window starts at the root, faded as the sample's fix counts), -inf where
     the sample wants no fix (beyond limit, the window's first CV, or the target not above sd)."""
-    ends, sag = np.empty((k, 4)), np.empty(k)
+    far = np.zeros(k, dtype=np.bool_)
     for j in range(j0, j1 + 1):
-        ends[j, 0], ends[j, 1], ends[j, 2], ends[j, 3] = _field_at(x[s + j, 0], x[s + j, 1], x[s + j, 2], grid, coef, lo,
-                                                                   h, limit, deep, boxes, right, first, count, corners)
-        sd[j - j0] = ends[j, 0]
+        sd[j - j0] = _field_at(x[s + j, 0], x[s + j, 1], x[s + j, 2], grid, coef, lo, h, limit, deep, boxes, right,
+                               first, count, corners)[0]
         if j > j0:
-            sag[j - 1] = _sag(x, s, j - 1, ends[j - 1], ends[j], offset + band, limit, pad)
-    m = _samples(x, s, k, j0, j1, band, sag, tol, cv, t, fade)  # its CVs first, in order: sd[:j1 - j0 + 1] holds theirs
+            far[j - 1] = _far(x, s, j - 1, sd[j - j0 - 1], sd[j - j0], offset + band, limit, pad)
+    m = _samples(x, s, k, j0, j1, 4.0 * band, far, cv, t, fade)  # CVs first, in order: sd[:j1 - j0 + 1] holds theirs
     along[0] = 0.0
     for j in range(1, k):
         along[j] = along[j - 1] + np.sqrt((x[s + j, 0] - x[s + j - 1, 0]) ** 2 + (x[s + j, 1] - x[s + j - 1, 1]) ** 2
@@ -556,7 +550,7 @@ def _aims(x, s, k, j0, j1, at_root, offset, band, knee, pad, tol, grid, coef, lo
 
 @njit(cache=True, nogil=True, parallel=True)
 def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, rank, offset, band, falloff, knee, ease,
-                  tiny, pad, tol, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, eased, moved, short):
+                  tiny, pad, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, eased, moved, short):
     """One guide's blend on the windows a[starts[i]:starts[i] + counts[i]] (the CVs as interpolated) of the hairs
     with go[i]: x (n, 3) where the guides before left them and w (n,) their blend so far (both updated in place),
     carry (n, 3) this guide's carry of each CV, rest (h,) the part of each hair's fix the guides before left
@@ -582,7 +576,7 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
         cv, t, fade = np.empty(cap, dtype=np.int64), np.empty(cap), np.empty(cap)
         along, sd, aim, now, sg = np.empty(k), np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap)
         act = np.zeros(cap, dtype=np.bool_)  # short of its aim as this guide starts
-        m = _aims(a, s, k, inner[hh, 0], inner[hh, 1], at_root[hh], offset, band, knee, pad, tol, grid, coef, lo, h, limit, deep,
+        m = _aims(a, s, k, inner[hh, 0], inner[hh, 1], at_root[hh], offset, band, knee, pad, grid, coef, lo, h, limit, deep,
                   boxes, right, first, count, corners, cv, t, fade, along, sd, aim)
         if rank == 0:
             wanted = 0
@@ -634,7 +628,7 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
                 dy = (1.0 - tt) * carry[s + j, 1] + tt * carry[s + j1, 1] - ay
                 dz = (1.0 - tt) * carry[s + j, 2] + tt * carry[s + j1, 2] - az
                 travel = np.sqrt(dx * dx + dy * dy + dz * dz)
-                gain = _smooth((sg[q] - now[q]) / max(ROOT_RISE * travel, tiny))
+                gain = _smooth((sg[q] - now[q]) / max(EFFICIENCY * travel, tiny))
                 if not gain > 0.0:
                     continue
                 c, v = 0.0, now[q]
@@ -761,7 +755,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
         g[rows] = carry(rank, cv[rows])
         with _Threads(len(rows), _PARALLEL // 8):  # a CV's samples cost about what 8 points' queries do
             _guide_kernel(a, x, w, g, uc, starts, hc, inner, from_root, go, rest, rank, offset, band, falloff, knee,
-                          ease, 1e-12 * collider._scale, 2.0 * slack, CLEARANCE / 2.0 * band, *field, eased if rank == 0 else np.zeros(H, dtype=np.int64),
+                          ease, 1e-12 * collider._scale, 2.0 * slack, *field, eased if rank == 0 else np.zeros(H, dtype=np.int64),
                           moved, short)
         stats["dominant" if rank == 0 else "other_guides"] += int(moved.sum())
         go = short.copy()
@@ -771,7 +765,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     iterations, surface = np.zeros(H, dtype=np.int64), np.zeros(H, dtype=np.int64)
     with _Threads(int(hc[eased > 0].sum()), _PARALLEL // 8):
         _push_kernel(x, w, starts, hc, eased > 0, inner, from_root, max(int(max_iterations), 1), offset, band, knee,
-                     late, SETTLED * band, 2.0 * slack, CLEARANCE / 2.0 * band, max(band, ease), *field, iterations,
+                     late, SETTLED * band, 2.0 * slack, max(band, ease), *field, iterations,
                      surface)
     stats["iterations"], stats["surface"] = int(iterations.max()), int(surface.sum())
 
