@@ -334,7 +334,7 @@ def _spread(sources, u, starts, counts, falloff, travel=None):
 
 
 @njit(cache=True, nogil=True)
-def _samples(x, s, k, j0, j1, long, far, cv, t, fade):
+def _samples(x, s, k, j0, j1, long, far, finer, cv, t, fade):
     """One hair's samples on its CVs x[s:s + k]: every CV, the midpoint of every segment, and on a segment of
     length L more points between, so that none lies farther from the next than about `long` / 2: level 2, 3, ...
     adds the points at odd multiples of 1 / 2^level, fading in (smoothstep) as L grows from 2^(level-2) to
@@ -356,10 +356,9 @@ def _samples(x, s, k, j0, j1, long, far, cv, t, fade):
         length = np.sqrt((x[s + j + 1, 0] - x[s + j, 0]) ** 2 + (x[s + j + 1, 1] - x[s + j, 1]) ** 2
                          + (x[s + j + 1, 2] - x[s + j, 2]) ** 2)
         for level in range(2, SUBDIVISIONS + 1):
-            f = length / (long * 2.0 ** (level - 2)) - 1.0
+            f = _smooth(length / (long * 2.0 ** (level - 2)) - 1.0) * finer[j]
             if f <= 0.0:
                 break
-            f = _smooth(f)
             k2 = 2 ** (level - 1)
             for i in range(k2):
                 cv[m], t[m], fade[m] = j, (2.0 * i + 1.0) / (2.0 * k2), f
@@ -429,11 +428,21 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
                 far[j - 1] = ((not inner[hh, 0] <= j - 1 < inner[hh, 1] and ws[s + j - 1] == 0.0 and ws[s + j] == 0.0)
                               or _far(start, 0, j - 1, at_start[slot - per, 0], at_start[slot, 0], offset + band,
                                       limit, pad))
+        finer = np.zeros(k)  # points beyond the midpoint fade in as the midpoint goes from half the band to offset
+        for j in range(k - 1):
+            if not far[j]:
+                slot = per * j + per // 2
+                known[slot] = True
+                at_start[slot, 0], at_start[slot, 1], at_start[slot, 2], at_start[slot, 3] = _field_at(
+                    0.5 * (start[j, 0] + start[j + 1, 0]), 0.5 * (start[j, 1] + start[j + 1, 1]),
+                    0.5 * (start[j, 2] + start[j + 1, 2]), grid, coef, lo, h, limit, deep, boxes, right, first, count,
+                    corners)
+                finer[j] = _smooth((offset + 0.5 * band - min(at_start[slot, 0], limit)) / (0.5 * band))
         m = 0
         done = 0
         for it in range(rounds):
             if it < 3:
-                m = _samples(xs, s, k, 0, k - 1, band, far, cv, t, fade)
+                m = _samples(xs, s, k, 0, k - 1, band, far, finer, cv, t, fade)
                 for q in range(m):
                     j, tt = cv[q], t[q]
                     j1 = j + 1 if tt > 0.0 else j
@@ -518,7 +527,7 @@ def _aims(x, s, k, j0, j1, at_root, offset, band, knee, pad, grid, coef, lo, h, 
                                first, count, corners)[0]
         if j > j0:
             far[j - 1] = _far(x, s, j - 1, sd[j - j0 - 1], sd[j - j0], offset + band, limit, pad)
-    m = _samples(x, s, k, j0, j1, 4.0 * band, far, cv, t, fade)  # CVs first, in order: sd[:j1 - j0 + 1] holds theirs
+    m = _samples(x, s, k, j0, j1, 4.0 * band, far, np.ones(k), cv, t, fade)  # CVs first, in order: sd[:j1 - j0 + 1] holds theirs
     along[0] = 0.0
     for j in range(1, k):
         along[j] = along[j - 1] + np.sqrt((x[s + j, 0] - x[s + j - 1, 0]) ** 2 + (x[s + j, 1] - x[s + j - 1, 1]) ** 2
