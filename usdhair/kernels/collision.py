@@ -478,7 +478,8 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
                     if stale[j] or stale[j1] or not read[slot]:
                         read[slot] = True
                         now[slot, 0], now[slot, 1], now[slot, 2], now[slot, 3] = _field_at(
-                            (1.0 - tt) * xs[s + j, 0] + tt * xs[s + j1, 0], (1.0 - tt) * xs[s + j, 1] + tt * xs[s + j1, 1],
+                            (1.0 - tt) * xs[s + j, 0] + tt * xs[s + j1, 0],
+                            (1.0 - tt) * xs[s + j, 1] + tt * xs[s + j1, 1],
                             (1.0 - tt) * xs[s + j, 2] + tt * xs[s + j1, 2], grid, coef, lo, h, limit, deep, boxes,
                             right, first, count, corners)
                     v, ox, oy, oz = now[slot, 0], now[slot, 1], now[slot, 2], now[slot, 3]
@@ -527,7 +528,7 @@ def _aims(x, s, k, j0, j1, at_root, offset, band, knee, pad, grid, coef, lo, h, 
                                first, count, corners)[0]
         if j > j0:
             far[j - 1] = _far(x, s, j - 1, sd[j - j0 - 1], sd[j - j0], offset + band, limit, pad)
-    m = _samples(x, s, k, j0, j1, 4.0 * band, far, np.ones(k), cv, t, fade)  # CVs first, in order: sd[:j1 - j0 + 1] holds theirs
+    m = _samples(x, s, k, j0, j1, 4.0 * band, far, np.ones(k), cv, t, fade)  # CVs first: sd[:j1 - j0 + 1] theirs
     along[0] = 0.0
     for j in range(1, k):
         along[j] = along[j - 1] + np.sqrt((x[s + j, 0] - x[s + j - 1, 0]) ** 2 + (x[s + j, 1] - x[s + j - 1, 1]) ** 2
@@ -585,8 +586,8 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
         cv, t, fade = np.empty(cap, dtype=np.int64), np.empty(cap), np.empty(cap)
         along, sd, aim, now, sg = np.empty(k), np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap)
         act = np.zeros(cap, dtype=np.bool_)  # short of its aim as this guide starts
-        m = _aims(a, s, k, inner[hh, 0], inner[hh, 1], at_root[hh], offset, band, knee, pad, grid, coef, lo, h, limit, deep,
-                  boxes, right, first, count, corners, cv, t, fade, along, sd, aim)
+        m = _aims(a, s, k, inner[hh, 0], inner[hh, 1], at_root[hh], offset, band, knee, pad, grid, coef, lo, h, limit,
+                  deep, boxes, right, first, count, corners, cv, t, fade, along, sd, aim)
         if rank == 0:
             wanted = 0
             for q in range(m):
@@ -757,15 +758,18 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     go = np.ones(H, dtype=bool)
     eased, moved, short = np.zeros(H, dtype=np.int64), np.zeros(H, dtype=np.int64), np.zeros(H, dtype=bool)
     for rank in range(3):
-        rows = _ranges(starts[go], hc[go])
-        if len(rows) == 0:
-            break
-        g = np.zeros((n, 3))
-        g[rows] = carry(rank, cv[rows])
-        with _Threads(len(rows), _PARALLEL // 8):  # a CV's samples cost about what 8 points' queries do
+        if rank == 0:
+            rows, g = None, np.asarray(carry(0, cv), dtype=np.float64)  # every candidate asks its dominant guide
+        else:
+            rows = _ranges(starts[go], hc[go])
+            if len(rows) == 0:
+                break
+            g = np.zeros((n, 3))
+            g[rows] = carry(rank, cv[rows])
+        with _Threads(n if rows is None else len(rows), _PARALLEL // 8):  # a CV's samples cost about 8 points' queries
             _guide_kernel(a, x, w, g, uc, starts, hc, inner, from_root, go, rest, rank, offset, band, falloff, knee,
-                          ease, 1e-12 * collider._scale, 2.0 * slack, *field, eased if rank == 0 else np.zeros(H, dtype=np.int64),
-                          moved, short)
+                          ease, 1e-12 * collider._scale, 2.0 * slack, *field,
+                          eased if rank == 0 else np.zeros(H, dtype=np.int64), moved, short)
         stats["dominant" if rank == 0 else "other_guides"] += int(moved.sum())
         go = short.copy()
     stats["eased"] = int(eased.sum())
