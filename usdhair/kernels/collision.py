@@ -270,7 +270,7 @@ def colliding(points, counts, collider, offset, near_hairs=None):
 def clearance_target(sd, offset, band):
     """sd (n,) signed distance of a point -> (n,) the clearance the point is moved to.
 
-    With t = (sd - offset) / band: sd itself for t >= 1 (no fix), offset + band / 16 for
+    With t = (sd - offset) / band: sd itself for t >= 1 (no fix), offset + CLEARANCE band for
     t <= 2 CLEARANCE - 1, and in between the quadratic that joins them with matching slopes, so the
     target and the fix (target - sd) are C1 in sd: the fix starts at zero with zero slope before
     contact and grows smoothly. band 0: max(sd, offset) (a kink at contact). sd inf (unmeasured,
@@ -518,7 +518,8 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
 @njit(cache=True, nogil=True)
 def _aims(x, s, k, j0, j1, at_root, offset, band, knee, pad, grid, coef, lo, h, limit, deep, boxes, right, first, count,
           corners, cv, t, fade, along, sd, aim):
-    """One window's samples (_samples, on CVs j0 .. j1 of its CVs x[s:s + k]) and what each aims at -> their count
+    """One window's samples (_samples, on CVs j0 .. j1 of its CVs x[s:s + k], CVs and midpoints up to 2 bands long;
+    none inside a segment the field puts, within pad, beyond the band: _far) and what each aims at -> their count
     m; sd[:m] the field's distance at each, aim[:m] its eased target (_target, capped at the root's clearance plus
     ROOT_RISE times the arc length when the window starts at the root, faded as the sample's fix counts), -inf where
     the sample wants no fix (beyond limit, the window's first CV, or the target not above sd)."""
@@ -570,8 +571,9 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
     Per sample short of its aim (the field's distance now, capped at limit and rounded off over knee): the carry's
     clearance sg. The hair's share: rest times a product over those samples of 1 - relevance (1 - helps), where
     relevance grows with the shortfall over ease and helps with the carry's clearance above offset (clear from
-    15/16 band inside to the target's floor outside). Per sample a blend c toward the carry: two forward
-    straight-line steps toward the aim, each the shortfall over the way's clearance gain, saturated (rank 0's first
+    (1 - CLEARANCE) band inside to the target's floor outside). Per sample a blend c toward the carry: a
+    straight-line step toward the aim and one more from where it lands, each the shortfall over the way's clearance
+    gain, saturated (rank 0's first
     step not rounded off: its aim is already eased), times the way's efficiency (clearance gained per EFFICIENCY
     of travel). Per CV its samples' blends (a p-norm; a segment's counts at each end no farther than the sample
     itself moves), spread along the hair over falloff (_spread_at), saturated, times the share."""
