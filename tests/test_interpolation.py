@@ -84,3 +84,26 @@ def test_weights_100_follow_that_guide_alone(groom):
     moved2 = wave(g2.guides, amount=1.0)
     np.testing.assert_allclose(t2.points(moved2.reshape(-1, 3), bary_weights(g2)), moved2[7], atol=1e-5)
 
+
+
+def test_one_guides_carry_of_some_cvs_is_transfer_with_that_guide_alone(any_groom):
+    # The collision pass asks, per rank, for the CVs of a few hairs carried by one of their guides: carry_rows
+    # must be transfer() with weight 1 on that slot, on and off the guides' parameter grid.
+    from usdhair.kernels import curves, interpolation
+
+    g = any_groom
+    t = transfer_of(g)
+    rng = np.random.default_rng(3)
+    table = t.table(wave(g.guides, 0.7).reshape(-1, 3))
+    slots = np.stack([rng.permutation(3) for _ in g.counts])
+    cv = np.sort(rng.choice(len(g.rest), len(g.rest) // 3, replace=False))
+    starts = curves.offsets(g.counts)
+    hair = np.searchsorted(starts, cv, side="right") - 1
+    for rank in range(3):
+        onehot = np.zeros((3, len(cv)), np.float32)
+        onehot[slots[hair, rank], np.arange(len(cv))] = 1.0
+        lookup = interpolation.Lookup(np.ascontiguousarray(t.lookup.rows[:, cv]),
+                                      None if t.lookup.frac is None else t.lookup.frac[cv])
+        want = interpolation.transfer(table, lookup, np.ascontiguousarray(t.offsets[:, :, cv]), onehot)
+        got = interpolation.carry_rows(table, t.lookup, t.offsets, starts, slots, rank, cv)
+        np.testing.assert_array_equal(got, want)
