@@ -5,16 +5,16 @@ signed distances around its surface, once per shape) and reads it through its in
 B-spline (``_field_at``: C2 in the point, its gradient the way out; the exact depth, from a BVH over
 the triangles, only farther inside than the band measures). Each render CV near a collider, each
 segment midpoint and, on long segments, more points between (``_samples``) gets a **target
-clearance** from its field distance ``d``: ``d`` itself from ``offset + band`` on, eased below it
-(``_target``: C1 in ``d``, never below ``offset + band / 16``), and no higher than its root's
-clearance plus ROOT_RISE times the arc length from it. What falls short is moved, in order:
+clearance** from its field distance ``d``: ``d`` itself from ``offset + band``
+on, eased below it (``_target``: C1 in ``d``, never below ``offset + CLEARANCE band``), and no higher than
+its root's clearance plus ROOT_RISE times the arc length from it. What falls short is moved, in order:
 
 1. toward the hair's **guides**, dominant first, then the other two by barycentric weight, each
-   from where the last left the hair (``_guide_kernel``): per sample the blend two straight-line
-   steps give, scaled by the way's efficiency (clearance gained per unit of travel); per hair the
-   share its predecessors left times a smooth product of how clear its carries are; spread along
-   the hair by a smooth max faded both ways over ``falloff``, never moving a CV farther than the
-   sample it spreads from moves itself;
+   from where the last left the hair (``_guide_kernel``): per sample the blend a straight-line
+   step and one correction give, used fully where the way rises from the surface at least as
+   steeply as EFFICIENCY; per hair the share its predecessors left times a smooth product of how
+   clear its carries are; spread along the hair by a smooth max faded both ways over ``falloff``,
+   never moving a CV farther than the sample it spreads from moves itself;
 2. out along the field's gradient by the eased fix of where the blended hair now is, in a few
    rounds (``_push_kernel``).
 
@@ -37,16 +37,14 @@ from numba import njit, prange
 from .collider import BAND_PAD, _PARALLEL, _Threads, _bound_at, _box_gap, _estimate, _field_at, _near_kernel
 from .curves import offsets
 
-EASE_FLOOR = -0.875  # the eased target is constant below offset + EASE_FLOOR * band, at offset + (1 + EASE_FLOOR) / 2 * band
-GUIDE_EASE = 0.25  # x band: how far a guide's carry must clear a target for the guide to take it fully
-SMOOTH_MAX_P = 8  # p of the p-norm that stands in for a max (which would kink where its argument changes)
-EFFICIENCY = 0.6  # a way to a carry that gains clearance at this fraction of its length (or more) is used fully
-APPROACH_STEPS = 2  # forward straight-line steps of a guide blend toward its target clearance
-SATURATE = 0.2  # blends reach 1 over this much beyond it, smoothly
+CLEARANCE = 1.0 / 16.0  # x band: every fixed sample ends at least this far above offset (the eased target's floor)
+GUIDE_EASE = 0.25  # every cap or clip is rounded off over this much of its scale: x band (a clearance), x 1 (a blend)
+ROOT_RISE = 0.5  # sin 30 degrees: no hair is asked to rise from its root more steeply than this above the surface
+EFFICIENCY = 0.6  # sin 37 degrees: a guide's way that rises from the surface at least this steeply is used fully
+SUBDIVISIONS = 6  # a segment holds at most 2^6 samples (its CV's included): how deep the samples' arrays are sized
+SMOOTH_MAX_P = 8  # the p-norm that stands in for a max (which kinks): n equal values read n^(1/8) of one
 MIN_BAND = 1e-3  # x the collider's size: the band used when none is given
-SETTLED = 1e-2  # x the guide ease: a later round's push this small counts as none
-SUBDIVISIONS = 6  # most levels of samples on a long segment (64ths, from 16 bands long on)
-ROOT_RISE = 0.5  # the fix asks no hair to rise from its root more steeply than this (sin 30 degrees) above the surface
+SETTLED = 1.0 / 400.0  # x band: a push round after the first that would move a sample less than this moves nothing
 
 
 @njit(cache=True, nogil=True)
@@ -69,8 +67,8 @@ def _target(sd, offset, band):
     t = (sd - offset) / band
     if t >= 1.0:
         return sd
-    tc = min(max(t, EASE_FLOOR), 1.0)
-    return offset + band * (tc + (1.0 - tc) ** 2 / (2.0 * (1.0 - EASE_FLOOR)))
+    tc = min(max(t, 2.0 * CLEARANCE - 1.0), 1.0)  # the quadratic's slope reaches 0 there, at offset + CLEARANCE band
+    return offset + band * (tc + (1.0 - tc) ** 2 / (4.0 * (1.0 - CLEARANCE)))
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -493,8 +491,8 @@ def colliding(points, counts, collider, offset, near_hairs=None):
 def clearance_target(sd, offset, band):
     """sd (n,) signed distance of a point -> (n,) the clearance the point is moved to.
 
-    With t = (sd - offset) / band: sd itself for t >= 1 (no fix), offset + band / 16 for
-    t <= EASE_FLOOR, and in between the quadratic that joins them with matching slopes, so the
+    With t = (sd - offset) / band: sd itself for t >= 1 (no fix), offset + CLEARANCE band for
+    t <= 2 CLEARANCE - 1, and in between the quadratic that joins them with matching slopes, so the
     target and the fix (target - sd) are C1 in sd: the fix starts at zero with zero slope before
     contact and grows smoothly. band 0: max(sd, offset) (a kink at contact). sd inf (unmeasured,
     far): inf.
@@ -520,7 +518,7 @@ def _spread_at(sources, u, travel, s, k, j, falloff, p):
                 if t > 0.0:
                     r = 1.0  # no farther than the source itself moves: min(1, ratio), rounded off
                     if len(travel):
-                        r = _soft(travel[s + i] / travel[s + j] if travel[s + j] > 0.0 else 2.0, 1.0, SATURATE)
+                        r = _soft(travel[s + i] / travel[s + j] if travel[s + j] > 0.0 else 2.0, 1.0, GUIDE_EASE)
                     total += (t * r * (1.0 - x * x * (3.0 - 2.0 * x))) ** p
                 i += step
     return total ** (1.0 / p)
@@ -541,7 +539,7 @@ def _spread(sources, u, starts, counts, falloff, travel=None):
     how far a blend of 1 moves each CV (default: no such limit), flat over whole hairs given by starts
     (h,) positions in those arrays and counts (h,) -> (n,) float64: at CV j the p-norm
     (p = SMOOTH_MAX_P) over sources i of sources_i * reach_ij * fade(|u_i - u_j| / falloff), with
-    reach_ij = min(1, travel_i / travel_j) rounded off over +-SATURATE (C1; 1 for i = j, and
+    reach_ij = min(1, travel_i / travel_j) rounded off over +-GUIDE_EASE (C1; 1 for i = j, and
     everywhere when travel is None): a smooth stand-in for their max (never below it) that fades
     out both ways along the hair over the falloff, and moves CV j at most as far as source i moves
     itself (a source whose carry is next to it does not swing the CVs beside it, whose ways may be
@@ -557,52 +555,71 @@ def _spread(sources, u, starts, counts, falloff, travel=None):
 
 
 @njit(cache=True, nogil=True)
-def _samples(x, s, k, j0, j1, long, cv, t, fade):
+def _samples(x, s, k, j0, j1, long, far, finer, cv, t, fade):
     """One hair's samples on its CVs x[s:s + k]: every CV, the midpoint of every segment, and on a segment of
     length L more points between, so that none lies farther from the next than about `long` / 2: level 2, 3, ...
     adds the points at odd multiples of 1 / 2^level, fading in (smoothstep) as L grows from 2^(level-2) to
     2^(level-1) times `long` (so that none appears with a fix), up to SUBDIVISIONS levels -> their count m;
     cv[:m] the CV each lies after (offset in the hair), t[:m] how far toward the next, fade[:m] how much its fix
-    counts. Only those of CVs j0 .. j1 and the segments between them."""
+    counts. Only those of CVs j0 .. j1 and the segments between them, and none inside a segment j with far[j] (one
+    too far from the surface for any point of it to want a fix: _far)."""
     m = 0
     for j in range(j0, j1 + 1):
         cv[m], t[m], fade[m] = j, 0.0, 1.0
         m += 1
     for j in range(j0, j1):
-        cv[m], t[m], fade[m] = j, 0.5, 1.0
-        m += 1
+        if not far[j]:
+            cv[m], t[m], fade[m] = j, 0.5, 1.0
+            m += 1
     for j in range(j0, j1):
+        if far[j]:
+            continue
         length = np.sqrt((x[s + j + 1, 0] - x[s + j, 0]) ** 2 + (x[s + j + 1, 1] - x[s + j, 1]) ** 2
                          + (x[s + j + 1, 2] - x[s + j, 2]) ** 2)
         for level in range(2, SUBDIVISIONS + 1):
-            f = length / (long * 2.0 ** (level - 2)) - 1.0
+            f = _smooth(length / (long * 2.0 ** (level - 2)) - 1.0) * finer[j]
             if f <= 0.0:
                 break
-            f = min(f, 1.0)
             k2 = 2 ** (level - 1)
             for i in range(k2):
-                cv[m], t[m], fade[m] = j, (2.0 * i + 1.0) / (2.0 * k2), f * f * (3.0 - 2.0 * f)
+                cv[m], t[m], fade[m] = j, (2.0 * i + 1.0) / (2.0 * k2), f
                 m += 1
     return m
 
 
-@njit(cache=True, nogil=True, parallel=True)
-def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, settled, grid, coef, lo, h,
-                 limit, deep, boxes, right, first, count, corners, pushed, iterations):
-    """The surface push on windows xs[starts[i]:starts[i] + counts[i]] (float64, moved in place; a window's
-    first CV stays), at_root (h,) windows that start at their hair's root -> pushed (r, 3) each CV's move,
-    iterations (h,) the rounds each window took.
+@njit(cache=True, nogil=True)
+def _far(x, s, j, e0, e1, reach, limit, pad):
+    """Is every point of segment j of the hair x[s:] (its ends at field clearances e0, e1; inf: beyond the limit)
+    farther than reach from the surface? The distance is 1-Lipschitz: no point of it is closer than
+    (e0 + e1 - length) / 2, the field's two errors (pad) aside. Such a segment's points want no fix."""
+    length = np.sqrt((x[s + j + 1, 0] - x[s + j, 0]) ** 2 + (x[s + j + 1, 1] - x[s + j, 1]) ** 2
+                     + (x[s + j + 1, 2] - x[s + j, 2]) ** 2)
+    return 0.5 * (min(e0, limit) + min(e1, limit) - length) - pad >= reach
 
-    Every sample (_samples, re-made in the first three rounds: a push can stretch a segment past its samples)
-    aims at the eased target (_target, capped by its root as _aims does) of the field's distance where it
+
+@njit(cache=True, nogil=True, parallel=True)
+def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, band, knee, late, settled, pad, full,
+                 grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, iterations, surface):
+    """The surface push on the windows xs[starts[i]:starts[i] + counts[i]] with go[i] (float64, moved in place; a
+    window's first CV stays), ws (n,) the guides' blend of each CV (the collision weight: the push's move over full
+    is added, up to 1), inner (h, 2) as candidates gives it, at_root (h,) windows that start at their hair's root ->
+    iterations (h,) the rounds each window took, surface (h,) the CVs it moved.
+
+    Every sample (_samples, re-made in the first three rounds: a push can stretch a segment past its samples; none
+    on a segment outside inner whose CVs the guides left where they were: the first test found nothing to fix
+    there) aims at the eased target (_target, capped by its root as _aims does) of the field's distance where it
     was when the push started, faded as its fix counts. Each round moves each CV along the field's way out by
     its samples' shortfalls (its own, the segments either side), averaged with weights shortfall^4 (near their
     max); the first round's shortfall is the fix itself, later rounds' are rounded off over `late` where the aim
     is met and count as none below `settled`; a window stops when nothing is left."""
     for hh in prange(len(counts)):
+        iterations[hh], surface[hh] = 0, 0
+        if not go[hh]:
+            continue
         s, k = starts[hh], counts[hh]
         cap = k + (k - 1) * (2 ** SUBDIVISIONS - 1)
         cv, t, fade = np.empty(cap, dtype=np.int64), np.empty(cap), np.empty(cap)
+        pushed = np.zeros((k, 3))
         aim, sd, out = np.empty(cap), np.empty(cap), np.empty((cap, 3))
         start = xs[s:s + k].copy()
         along = np.zeros(k)
@@ -618,11 +635,35 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
         per = 2 ** SUBDIVISIONS  # samples a segment can have, its CV's included
         known = np.zeros(per * k, dtype=np.bool_)  # the field at start, per sample: at per (j + t) (t dyadic)
         at_start = np.empty((per * k, 4))
+        now = np.empty((per * k, 4))  # the field where each sample is now, valid unless one of its CVs moved since
+        read = np.zeros(per * k, dtype=np.bool_)
+        stale = np.zeros(k, dtype=np.bool_)  # the CVs the last round moved
+        far = np.zeros(k, dtype=np.bool_)
+        for j in range(k):
+            slot = per * j
+            known[slot] = True
+            at_start[slot, 0], at_start[slot, 1], at_start[slot, 2], at_start[slot, 3] = _field_at(
+                start[j, 0], start[j, 1], start[j, 2], grid, coef, lo, h, limit, deep, boxes, right, first, count,
+                corners)
+            if j:
+                far[j - 1] = ((not inner[hh, 0] <= j - 1 < inner[hh, 1] and ws[s + j - 1] == 0.0 and ws[s + j] == 0.0)
+                              or _far(start, 0, j - 1, at_start[slot - per, 0], at_start[slot, 0], offset + band,
+                                      limit, pad))
+        finer = np.zeros(k)  # points beyond the midpoint fade in as the midpoint goes from half the band to offset
+        for j in range(k - 1):
+            if not far[j]:
+                slot = per * j + per // 2
+                known[slot] = True
+                at_start[slot, 0], at_start[slot, 1], at_start[slot, 2], at_start[slot, 3] = _field_at(
+                    0.5 * (start[j, 0] + start[j + 1, 0]), 0.5 * (start[j, 1] + start[j + 1, 1]),
+                    0.5 * (start[j, 2] + start[j + 1, 2]), grid, coef, lo, h, limit, deep, boxes, right, first, count,
+                    corners)
+                finer[j] = _smooth((offset + 0.5 * band - min(at_start[slot, 0], limit)) / (0.5 * band))
         m = 0
         done = 0
         for it in range(rounds):
             if it < 3:
-                m = _samples(xs, s, k, 0, k - 1, band, cv, t, fade)
+                m = _samples(xs, s, k, 0, k - 1, band, far, finer, cv, t, fade)
                 for q in range(m):
                     j, tt = cv[q], t[q]
                     j1 = j + 1 if tt > 0.0 else j
@@ -654,10 +695,15 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
                 j1 = j + 1 if tt > 0.0 else j
                 v, ox, oy, oz = sd[q], out[q, 0], out[q, 1], out[q, 2]
                 if it:
-                    v, ox, oy, oz = _field_at((1.0 - tt) * xs[s + j, 0] + tt * xs[s + j1, 0],
-                                              (1.0 - tt) * xs[s + j, 1] + tt * xs[s + j1, 1],
-                                              (1.0 - tt) * xs[s + j, 2] + tt * xs[s + j1, 2],
-                                              grid, coef, lo, h, limit, deep, boxes, right, first, count, corners)
+                    slot = per * j + int(per * tt)
+                    if stale[j] or stale[j1] or not read[slot]:
+                        read[slot] = True
+                        now[slot, 0], now[slot, 1], now[slot, 2], now[slot, 3] = _field_at(
+                            (1.0 - tt) * xs[s + j, 0] + tt * xs[s + j1, 0],
+                            (1.0 - tt) * xs[s + j, 1] + tt * xs[s + j1, 1],
+                            (1.0 - tt) * xs[s + j, 2] + tt * xs[s + j1, 2], grid, coef, lo, h, limit, deep, boxes,
+                            right, first, count, corners)
+                    v, ox, oy, oz = now[slot, 0], now[slot, 1], now[slot, 2], now[slot, 3]
                 short = aim[q] - v
                 if not short > 0.0:
                     continue
@@ -676,27 +722,40 @@ def _push_kernel(xs, starts, counts, at_root, rounds, offset, band, knee, late, 
                 break
             done += 1
             for j in range(1, k):
+                stale[j] = den[j] > 0.0
                 if den[j] > 0.0:
                     for c in range(3):
                         step = num[j, c] / den[j]
                         xs[s + j, c] += step
-                        pushed[s + j, c] += step
+                        pushed[j, c] += step
         iterations[hh] = done
+        for j in range(1, k):
+            move = np.sqrt(pushed[j, 0] ** 2 + pushed[j, 1] ** 2 + pushed[j, 2] ** 2)
+            if move > 0.0:
+                surface[hh] += 1
+                ws[s + j] = min(ws[s + j] + min(move / full, 1.0), 1.0)
 
 
 @njit(cache=True, nogil=True)
-def _aims(x, s, k, j0, j1, at_root, offset, band, knee, grid, coef, lo, h, limit, deep, boxes, right, first, count,
+def _aims(x, s, k, j0, j1, at_root, offset, band, knee, pad, grid, coef, lo, h, limit, deep, boxes, right, first, count,
           corners, cv, t, fade, along, sd, aim):
-    """One window's samples (_samples, on CVs j0 .. j1 of its CVs x[s:s + k]) and what each aims at -> their count
+    """One window's samples (_samples, on CVs j0 .. j1 of its CVs x[s:s + k], CVs and midpoints up to 2 bands long;
+    none inside a segment the field puts, within pad, beyond the band: _far) and what each aims at -> their count
     m; sd[:m] the field's distance at each, aim[:m] its eased target (_target, capped at the root's clearance plus
     ROOT_RISE times the arc length when the window starts at the root, faded as the sample's fix counts), -inf where
     the sample wants no fix (beyond limit, the window's first CV, or the target not above sd)."""
-    m = _samples(x, s, k, j0, j1, band, cv, t, fade)
+    far = np.zeros(k, dtype=np.bool_)
+    for j in range(j0, j1 + 1):
+        sd[j - j0] = _field_at(x[s + j, 0], x[s + j, 1], x[s + j, 2], grid, coef, lo, h, limit, deep, boxes, right,
+                               first, count, corners)[0]
+        if j > j0:
+            far[j - 1] = _far(x, s, j - 1, sd[j - j0 - 1], sd[j - j0], offset + band, limit, pad)
+    m = _samples(x, s, k, j0, j1, 4.0 * band, far, np.ones(k), cv, t, fade)  # CVs first: sd[:j1 - j0 + 1] theirs
     along[0] = 0.0
     for j in range(1, k):
         along[j] = along[j - 1] + np.sqrt((x[s + j, 0] - x[s + j - 1, 0]) ** 2 + (x[s + j, 1] - x[s + j - 1, 1]) ** 2
                                           + (x[s + j, 2] - x[s + j - 1, 2]) ** 2)
-    for q in range(m):
+    for q in range(j1 - j0 + 1, m):
         j, tt = cv[q], t[q]
         j1 = j + 1 if tt > 0.0 else j
         sd[q] = _field_at((1.0 - tt) * x[s + j, 0] + tt * x[s + j1, 0], (1.0 - tt) * x[s + j, 1] + tt * x[s + j1, 1],
@@ -723,7 +782,7 @@ def _aims(x, s, k, j0, j1, at_root, offset, band, knee, grid, coef, lo, h, limit
 
 @njit(cache=True, nogil=True, parallel=True)
 def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, rank, offset, band, falloff, knee, ease,
-                  tiny, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, eased, moved, short):
+                  tiny, pad, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, eased, moved, short):
     """One guide's blend on the windows a[starts[i]:starts[i] + counts[i]] (the CVs as interpolated) of the hairs
     with go[i]: x (n, 3) where the guides before left them and w (n,) their blend so far (both updated in place),
     carry (n, 3) this guide's carry of each CV, rest (h,) the part of each hair's fix the guides before left
@@ -733,8 +792,9 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
     Per sample short of its aim (the field's distance now, capped at limit and rounded off over knee): the carry's
     clearance sg. The hair's share: rest times a product over those samples of 1 - relevance (1 - helps), where
     relevance grows with the shortfall over ease and helps with the carry's clearance above offset (clear from
-    15/16 band inside to the target's floor outside). Per sample a blend c toward the carry: two forward
-    straight-line steps toward the aim, each the shortfall over the way's clearance gain, saturated (rank 0's first
+    (1 - CLEARANCE) band inside to the target's floor outside). Per sample a blend c toward the carry: a
+    straight-line step toward the aim and one more from where it lands, each the shortfall over the way's clearance
+    gain, saturated (rank 0's first
     step not rounded off: its aim is already eased), times the way's efficiency (clearance gained per EFFICIENCY
     of travel). Per CV its samples' blends (a p-norm; a segment's counts at each end no farther than the sample
     itself moves), spread along the hair over falloff (_spread_at), saturated, times the share."""
@@ -749,8 +809,8 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
         cv, t, fade = np.empty(cap, dtype=np.int64), np.empty(cap), np.empty(cap)
         along, sd, aim, now, sg = np.empty(k), np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap)
         act = np.zeros(cap, dtype=np.bool_)  # short of its aim as this guide starts
-        m = _aims(a, s, k, inner[hh, 0], inner[hh, 1], at_root[hh], offset, band, knee, grid, coef, lo, h, limit, deep,
-                  boxes, right, first, count, corners, cv, t, fade, along, sd, aim)
+        m = _aims(a, s, k, inner[hh, 0], inner[hh, 1], at_root[hh], offset, band, knee, pad, grid, coef, lo, h, limit,
+                  deep, boxes, right, first, count, corners, cv, t, fade, along, sd, aim)
         if rank == 0:
             wanted = 0
             for q in range(m):
@@ -776,7 +836,7 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
                                     (1.0 - tt) * carry[s + j, 2] + tt * carry[s + j1, 2], grid, coef, lo, h, limit,
                                     deep, boxes, right, first, count, corners)[0], limit - knee, knee)
             relevance = _smooth((aim[q] - now[q]) / ease)
-            helps = _smooth((sg[q] - offset) / max(band, ease) + (1.0 - EASE_FLOOR) / 2.0)
+            helps = _smooth((sg[q] - offset) / max(band, ease) + 1.0 - CLEARANCE)
             log_q += np.log(max(1.0 - relevance * (1.0 - helps), 1e-300))
         if not any_short:
             continue
@@ -805,7 +865,7 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
                 if not gain > 0.0:
                     continue
                 c, v = 0.0, now[q]
-                for step in range(APPROACH_STEPS):
+                for step in range(2):  # a straight-line step toward the aim, then one more from where it lands
                     if step:
                         v = _soft(_field_at(ax + c * dx, ay + c * dy, az + c * dz, grid, coef, lo, h, limit, deep,
                                             boxes, right, first, count, corners)[0], limit - knee, knee)
@@ -813,19 +873,19 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
                     if rank or step:  # rounded off where it reaches 0
                         need = 0.0 if need <= 0.0 else need * need / (4.0 * knee) if need < 2.0 * knee else need - knee
                     need = max(need, 0.0)
-                    c += (1.0 - c) * _soft(need / max(sg[q] - v, 1e-300), 1.0, SATURATE)
+                    c += (1.0 - c) * _soft(need / max(sg[q] - v, 1e-300), 1.0, GUIDE_EASE)
                 c = gain * min(c, 1.0)
                 if j1 == j:
                     source[j] += c ** p
                 else:
-                    source[j] += (c * _soft(travel / max(way[j], 1e-300), 1.0, SATURATE)) ** p
-                    source[j1] += (c * _soft(travel / max(way[j1], 1e-300), 1.0, SATURATE)) ** p
+                    source[j] += (c * _soft(travel / max(way[j], 1e-300), 1.0, GUIDE_EASE)) ** p
+                    source[j1] += (c * _soft(travel / max(way[j1], 1e-300), 1.0, GUIDE_EASE)) ** p
             for j in range(k):
                 source[j] = source[j] ** (1.0 / p)
             blend = np.empty(k)
             blend[0] = 0.0  # a window's first CV stays (a root, or falloff from every fix)
             for j in range(1, k):
-                blend[j] = omega * _soft(_spread_at(source, u[s:s + k], way, 0, k, j, falloff, p), 1.0, SATURATE)
+                blend[j] = omega * _soft(_spread_at(source, u[s:s + k], way, 0, k, j, falloff, p), 1.0, GUIDE_EASE)
             for j in range(1, k):
                 b = blend[j]
                 if b > 0.0:
@@ -889,7 +949,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     ease = GUIDE_EASE * band
     limit = reach + ease  # every distance query measures this far
     knee = ease  # where a quantity is capped or clipped at zero, it is rounded off over this
-    late = (1.0 + EASE_FLOOR) / 8.0 * band  # a quarter of the eased target's floor above offset
+    late = CLEARANCE / 4.0 * band  # a quarter of the eased target's floor above offset
     hairs, win0, hc, inner = candidates(points, counts, u, collider, offset, band, falloff)
     stats["hairs_near"] = int(len(hairs))
     if len(hairs) == 0:
@@ -903,6 +963,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     is_root[starts] = True  # a window's first CV stays where it is (a root, or falloff from every fix)
     from_root = win0 == 0  # windows that start at the hair's root
     field = collider.field_args(reach, limit)
+    pad = 2.0 * BAND_PAD * field[3]  # two of the band's errors: how far a segment's least clearance is trusted
 
     on_cv, on_seg, then = _contacts(collider, a, starts, hc, offset, reach)  # what collides as interpolated
     hard = on_cv | on_seg
@@ -915,33 +976,29 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     go = np.ones(H, dtype=bool)
     eased, moved, short = np.zeros(H, dtype=np.int64), np.zeros(H, dtype=np.int64), np.zeros(H, dtype=bool)
     for rank in range(3):
-        rows = _ranges(starts[go], hc[go])
-        if len(rows) == 0:
-            break
-        g = np.zeros((n, 3))
-        g[rows] = carry(rank, cv[rows])
-        with _Threads(len(rows), _PARALLEL // 8):  # a CV's samples cost about what 8 points' queries do
+        if rank == 0:
+            rows, g = None, np.asarray(carry(0, cv), dtype=np.float64)  # every candidate asks its dominant guide
+        else:
+            rows = _ranges(starts[go], hc[go])
+            if len(rows) == 0:
+                break
+            g = np.zeros((n, 3))
+            g[rows] = carry(rank, cv[rows])
+        with _Threads(n if rows is None else len(rows), _PARALLEL // 8):  # a CV's samples cost about 8 points' queries
             _guide_kernel(a, x, w, g, uc, starts, hc, inner, from_root, go, rest, rank, offset, band, falloff, knee,
-                          ease, 1e-12 * collider._scale, *field, eased if rank == 0 else np.zeros(H, dtype=np.int64),
-                          moved, short)
+                          ease, 1e-12 * collider._scale, pad, *field,
+                          eased if rank == 0 else np.zeros(H, dtype=np.int64), moved, short)
         stats["dominant" if rank == 0 else "other_guides"] += int(moved.sum())
         go = short.copy()
     stats["eased"] = int(eased.sum())
 
     # The surface push: whatever the guides left within the band goes out along the surface (_push_kernel).
-    touched = np.flatnonzero(eased > 0)
-    pushed = np.zeros((n, 3))
-    if len(touched):
-        rows = _ranges(starts[touched], hc[touched])
-        xs, shift = np.ascontiguousarray(x[rows]), np.zeros((len(rows), 3))
-        rounds = np.zeros(len(touched), dtype=np.int64)
-        with _Threads(len(rows), _PARALLEL // 8):
-            _push_kernel(xs, np.cumsum(hc[touched]) - hc[touched], hc[touched], from_root[touched],
-                         max(int(max_iterations), 1), offset, band, knee, late, SETTLED * ease, *field, shift, rounds)
-        x[rows], pushed[rows] = xs, shift
-        stats["iterations"] = int(rounds.max())
-        stats["surface"] = int((np.abs(pushed).sum(axis=1) > 0).sum())
-    w = np.minimum(w + np.minimum(np.sqrt((pushed ** 2).sum(axis=1)) / max(band, ease), 1.0), 1.0)
+    iterations, surface = np.zeros(H, dtype=np.int64), np.zeros(H, dtype=np.int64)
+    with _Threads(int(hc[eased > 0].sum()), _PARALLEL // 8):
+        _push_kernel(x, w, starts, hc, eased > 0, inner, from_root, max(int(max_iterations), 1), offset, band, knee,
+                     late, SETTLED * band, pad, max(band, ease), *field, iterations,
+                     surface)
+    stats["iterations"], stats["surface"] = int(iterations.max()), int(surface.sum())
 
     # What still collides: asked again only where the fix moved a CV far enough to matter.
     changed = np.flatnonzero(np.add.reduceat(w, starts) > 0)
