@@ -110,6 +110,17 @@ def _at_rows(table, r, i, f, has_frac):
 
 
 @njit(cache=True, nogil=True, inline="always")
+def _carried(tab, rows, offsets, n, k, f, has_frac):
+    """Render CV n carried by its guide slot k alone -> (x, y, z) float32 (tab, rows, offsets as carry_cv's)."""
+    r = rows[n, k]
+    d0, d1, d2 = offsets[k, 0, n], offsets[k, 1, n], offsets[k, 2, n]
+    x = _at(tab, r, 3, f, has_frac) * d0 + _at(tab, r, 6, f, has_frac) * d1 + _at(tab, r, 9, f, has_frac) * d2
+    y = _at(tab, r, 4, f, has_frac) * d0 + _at(tab, r, 7, f, has_frac) * d1 + _at(tab, r, 10, f, has_frac) * d2
+    z = _at(tab, r, 5, f, has_frac) * d0 + _at(tab, r, 8, f, has_frac) * d1 + _at(tab, r, 11, f, has_frac) * d2
+    return x + _at(tab, r, 0, f, has_frac), y + _at(tab, r, 1, f, has_frac), z + _at(tab, r, 2, f, has_frac)
+
+
+@njit(cache=True, nogil=True, inline="always")
 def carry_cv(tab, rows, frac, offsets, n, w0, w1, w2, has_frac):
     """Render CV n carried by its three guides and summed with weights w0..w2 -> (x, y, z) float32.
 
@@ -120,20 +131,10 @@ def carry_cv(tab, rows, frac, offsets, n, w0, w1, w2, has_frac):
     z = np.float32(0.0)
     for k in range(3):
         w = w0 if k == 0 else (w1 if k == 1 else w2)
-        r = rows[n, k]
-        d0, d1, d2 = offsets[k, 0, n], offsets[k, 1, n], offsets[k, 2, n]
-        for i in range(3):
-            c = _at(tab, r, 3 + i, f, has_frac) * d0
-            c += _at(tab, r, 6 + i, f, has_frac) * d1
-            c += _at(tab, r, 9 + i, f, has_frac) * d2
-            c += _at(tab, r, i, f, has_frac)
-            c *= w
-            if i == 0:
-                x += c
-            elif i == 1:
-                y += c
-            else:
-                z += c
+        cx, cy, cz = _carried(tab, rows, offsets, n, k, f, has_frac)
+        x += cx * w
+        y += cy * w
+        z += cz * w
     return x, y, z
 
 
@@ -228,13 +229,8 @@ def _carry_rows(tab, rows, frac, offsets, starts, slots, rank, cv, out):
                     lo_h = mid
                 else:
                     hi_h = mid
-            k = slots[lo_h, rank]
             f = frac[n] if has_frac else np.float32(0.0)
-            r = rows[n, k]
-            d0, d1, d2 = offsets[k, 0, n], offsets[k, 1, n], offsets[k, 2, n]
-            for i in range(3):
-                out[q, i] = (_at(tab, r, 3 + i, f, has_frac) * d0 + _at(tab, r, 6 + i, f, has_frac) * d1
-                             + _at(tab, r, 9 + i, f, has_frac) * d2 + _at(tab, r, i, f, has_frac))
+            out[q, 0], out[q, 1], out[q, 2] = _carried(tab, rows, offsets, n, slots[lo_h, rank], f, has_frac)
 
 
 def carry_rows(table, lookup, offsets, starts, slots, rank, cv):
@@ -242,9 +238,7 @@ def carry_rows(table, lookup, offsets, starts, slots, rank, cv):
     of all N CVs, starts (H + 1,) the hairs' first CVs (curves.offsets), slots (H, 3) each hair's guide slots in
     the order asked for, rank which of them -> (m, 3) float32. Compiled, one gather per CV."""
     tab = table if table.shape[-1] == TABLE_STRIDE and table.shape[0] != 12 else pack_table(table)
-    rows = np.asarray(lookup.rows).T
-    if not rows.flags.c_contiguous:
-        rows = np.ascontiguousarray(rows, dtype=np.int32)
+    rows = np.asarray(lookup.rows).T  # (N, 3) view: copying all N rows would cost more than the few CVs asked
     frac = np.zeros(0, np.float32) if lookup.frac is None else np.ascontiguousarray(lookup.frac, dtype=np.float32)
     out = np.empty((len(cv), 3), dtype=np.float32)
     _carry_rows(tab, rows, frac, np.ascontiguousarray(offsets, dtype=np.float32), np.asarray(starts, dtype=np.int64),
