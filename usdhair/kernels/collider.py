@@ -5,8 +5,8 @@ embreex) keeps its precision however far from the origin the mesh sits. It answe
 - inside / crossing: embree rays (one along INSIDE_DIRECTION: inside when the first hit is a back face);
 - the exact signed distance and closest point: a bounding-volume hierarchy over the triangles (``_bvh_query``);
 - the **field** (``Collider.band``, ``_field_at``): a lattice of exact signed distances in a narrow band around the
-  surface, once per shape, read through its interpolating cubic B-spline: C2 in the point, its gradient the way
-  out, the exact depth from the hierarchy only farther inside than the band measures.
+  surface, once per shape, read through its interpolating quadratic B-spline: C1 in the point (27 coefficients a
+  read), its gradient the way out, the exact depth from the hierarchy only farther inside than the band measures.
 """
 
 import copy
@@ -601,24 +601,24 @@ def _box_gap(box_lo, box_hi, px, py, pz):
     return np.sqrt(dx * dx + dy * dy + dz * dz)
 
 
-_POLE = np.sqrt(3.0) - 2.0  # the cubic B-spline's interpolating filter has this one pole
+_POLE = 2.0 * np.sqrt(2.0) - 3.0  # the quadratic B-spline's interpolating filter has this one pole
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def _prefilter_kernel(grid, axis, coef):
-    """The interpolating cubic B-spline's coefficients along one axis (0, 1, 2) of grid (nx, ny, nz) -> coef
+    """The interpolating quadratic B-spline's coefficients along one axis (0, 1, 2) of grid (nx, ny, nz) -> coef
     (same shape; may be grid itself): the causal and anticausal recursions (Unser 1999), mirrored ends."""
     dims = grid.shape
     n = dims[axis]
     a, b = (1, 2) if axis == 0 else (0, 2) if axis == 1 else (0, 1)
     z = _POLE
-    horizon = min(n, 32)  # z^32 < 1e-18
+    horizon = min(n, 24)  # |z|^24 < 1e-18
     for q in prange(dims[a] * dims[b]):
         ia, ib = q // dims[b], q % dims[b]
         line = np.empty(n)
         for k in range(n):
             idx = (k, ia, ib) if axis == 0 else (ia, k, ib) if axis == 1 else (ia, ib, k)
-            line[k] = 6.0 * grid[idx]
+            line[k] = 8.0 * grid[idx]  # the basis reads 1/8, 3/4, 1/8 at the lattice points
         if n > 1:
             s, zk = line[0], z
             for k in range(1, horizon):
@@ -631,43 +631,65 @@ def _prefilter_kernel(grid, axis, coef):
             for k in range(n - 2, -1, -1):
                 line[k] = z * (line[k + 1] - line[k])
         else:
-            line[0] /= 6.0
+            line[0] /= 8.0
         for k in range(n):
             idx = (k, ia, ib) if axis == 0 else (ia, k, ib) if axis == 1 else (ia, ib, k)
             coef[idx] = line[k]
 
 
 @njit(cache=True, nogil=True)
-def _cubic(t):
-    """The cubic B-spline's four weights at fraction t in [0, 1) and their derivatives in t."""
-    s = 1.0 - t
-    return ((s * s * s / 6.0, (3.0 * t * t * t - 6.0 * t * t + 4.0) / 6.0,
-             (-3.0 * t * t * t + 3.0 * t * t + 3.0 * t + 1.0) / 6.0, t * t * t / 6.0),
-            (-0.5 * s * s, 0.5 * (3.0 * t * t - 4.0 * t), 0.5 * (-3.0 * t * t + 2.0 * t + 1.0), 0.5 * t * t))
+def _quadratic(t):
+    """The quadratic B-spline's three weights at t in [-1/2, 1/2] from the nearest lattice point and their
+    derivatives in t."""
+    a, b = 0.5 - t, 0.5 + t
+    return (0.5 * a * a, 0.75 - t * t, 0.5 * b * b), (-a, -2.0 * t, b)
+
+
+@njit(cache=True, nogil=True)
+def _deep_at(px, py, pz, v, gx, gy, gz, h, deep, boxes, right, first, count, corners):
+    """_field_at's value v and gradient (gx, gy, gz) below deep (farther inside than the band measures) turned, over
+    one lattice step h, into the exact depth (the BVH's closest point) and the unit way to that point. Out of line:
+    the read's fast path stays small."""
+    one = np.empty((1, 3))
+    one[0, 0], one[0, 1], one[0, 2] = px, py, pz
+    best, tri, near = np.empty(1), np.empty(1, dtype=np.int64), np.empty((1, 3))
+    _bvh_query(one, 0, 1, np.zeros(0, dtype=np.bool_), np.inf, np.inf, boxes, right, first, count, corners, best,
+               tri, near)
+    d = np.sqrt(best[0])
+    w = min((deep - v) / h, 1.0)
+    w = w * w * (3.0 - 2.0 * w)
+    v = (1.0 - w) * v - w * d
+    m = np.sqrt(gx * gx + gy * gy + gz * gz)
+    if m > 0.0:
+        gx, gy, gz = gx / m, gy / m, gz / m
+    if d > 0.0:
+        gx = (1.0 - w) * gx + w * (near[0, 0] - px) / d
+        gy = (1.0 - w) * gy + w * (near[0, 1] - py) / d
+        gz = (1.0 - w) * gz + w * (near[0, 2] - pz) / d
+    return v, gx, gy, gz
 
 
 @njit(cache=True, nogil=True)
 def _field_at(px, py, pz, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners):
     """The collider's smooth signed distance at (px, py, pz) and its unit gradient, the way out -> (sd, x, y, z);
-    (inf, 0, 0, 0) from limit on or off the lattice. The band's interpolating cubic B-spline (coef, lo, h: C2 in
-    the point; a point whose nearest lattice point of grid reads limit + h or more is farther than limit, from that
-    one read); below deep (farther inside than the band measures) it turns, over one lattice step, into the exact
-    depth (the BVH's closest point: boxes .. corners as _bvh_query takes them) and the way to that point."""
+    (inf, 0, 0, 0) from limit on or off the lattice. The band's interpolating quadratic B-spline (coef, lo, h: C1 in
+    the point, 27 coefficients a read; a point whose nearest lattice point of grid reads limit + h or more is farther
+    than limit, from that one read); below deep (farther inside than the band measures) the exact depth (_deep_at)."""
     nx, ny, nz = coef.shape
     fx, fy, fz = (px - lo[0]) / h, (py - lo[1]) / h, (pz - lo[2]) / h
     if not (1.0 <= fx < nx - 2 and 1.0 <= fy < ny - 2 and 1.0 <= fz < nz - 2):
         return np.inf, 0.0, 0.0, 0.0
-    if grid[int(fx + 0.5), int(fy + 0.5), int(fz + 0.5)] >= limit + h:  # sqrt(3) / 2 h away, at most
+    ix, iy, iz = int(fx + 0.5), int(fy + 0.5), int(fz + 0.5)
+    if grid[ix, iy, iz] >= limit + h:  # sqrt(3) / 2 h away, at most
         return np.inf, 0.0, 0.0, 0.0
-    ix, iy, iz = int(fx), int(fy), int(fz)
-    wx, dx = _cubic(fx - ix)
-    wy, dy = _cubic(fy - iy)
-    wz, dz = _cubic(fz - iz)
+    wx, dx = _quadratic(fx - ix)
+    wy, dy = _quadratic(fy - iy)
+    wz, dz = _quadratic(fz - iz)
     v = gx = gy = gz = 0.0
-    for a in range(4):
-        for b in range(4):
+    for a in range(3):
+        for b in range(3):
             vz = gzz = 0.0
-            for c in range(4):
+            for c in range(3):
                 k = coef[ix - 1 + a, iy - 1 + b, iz - 1 + c]
                 vz += wz[c] * k
                 gzz += dz[c] * k
@@ -678,22 +700,7 @@ def _field_at(px, py, pz, grid, coef, lo, h, limit, deep, boxes, right, first, c
     if v >= limit:
         return np.inf, 0.0, 0.0, 0.0
     if v < deep:
-        one = np.empty((1, 3))
-        one[0, 0], one[0, 1], one[0, 2] = px, py, pz
-        best, tri, near = np.empty(1), np.empty(1, dtype=np.int64), np.empty((1, 3))
-        _bvh_query(one, 0, 1, np.zeros(0, dtype=np.bool_), np.inf, np.inf, boxes, right, first, count, corners, best,
-                   tri, near)
-        d = np.sqrt(best[0])
-        w = min((deep - v) / h, 1.0)
-        w = w * w * (3.0 - 2.0 * w)
-        v = (1.0 - w) * v - w * d
-        m = np.sqrt(gx * gx + gy * gy + gz * gz)
-        if m > 0.0:
-            gx, gy, gz = gx / m, gy / m, gz / m
-        if d > 0.0:
-            gx = (1.0 - w) * gx + w * (near[0, 0] - px) / d
-            gy = (1.0 - w) * gy + w * (near[0, 1] - py) / d
-            gz = (1.0 - w) * gz + w * (near[0, 2] - pz) / d
+        v, gx, gy, gz = _deep_at(px, py, pz, v, gx, gy, gz, h, deep, boxes, right, first, count, corners)
     m = np.sqrt(gx * gx + gy * gy + gz * gz)
     if m == 0.0:
         return v, 0.0, 0.0, 0.0
@@ -757,7 +764,7 @@ class Collider:
         self._bvh_tree = None  # built on the first distance query
         self._closed = None  # closed() on first use
         self._bands = {}  # reach -> band(reach), built on first use
-        self._coefs = {}  # reach -> the band's cubic B-spline coefficients (field), built on first use
+        self._coefs = {}  # reach -> the band's quadratic B-spline coefficients (field), built on first use
         self._bounds = {}  # reach -> the band's coarse lower bounds (bound), built on first use
 
     def _to_local(self, points):
@@ -907,7 +914,7 @@ class Collider:
     def field(self, points, reach, limit):
         """The smooth signed distance the collision pass works with, and its way out: points (n, 3), the band's
         reach, limit -> (sd (n,), outward (n, 3) unit), sd inf and zeros where the distance is limit or more
-        (_field_at: the band's interpolating cubic B-spline, C2 in the point, its gradient the way out; the exact
+        (_field_at: the band's interpolating quadratic B-spline, C1 in the point, its gradient the way out; the exact
         depth farther inside than reach)."""
         points = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
         n = len(points)

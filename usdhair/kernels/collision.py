@@ -1,8 +1,8 @@
 """Collision resolution: move render CVs out of colliders, easing in and out over a band of clearance.
 
 The distance is a field: each collider gets a narrow band (``Collider.band``: a lattice of exact
-signed distances around its surface, once per shape) and reads it through its interpolating cubic
-B-spline (``_field_at``: C2 in the point, its gradient the way out; the exact depth, from a BVH over
+signed distances around its surface, once per shape) and reads it through its interpolating quadratic
+B-spline (``_field_at``: C1 in the point, its gradient the way out; the exact depth, from a BVH over
 the triangles, only farther inside than the band measures). Each render CV near a collider, each
 segment midpoint and, on long segments, more points between (``_samples``) gets a **target
 clearance** from its field distance ``d``: ``d`` itself from ``offset + band``
@@ -42,7 +42,7 @@ GUIDE_EASE = 0.25  # every cap or clip is rounded off over this much of its scal
 ROOT_RISE = 0.5  # sin 30 degrees: no hair is asked to rise from its root more steeply than this above the surface
 EFFICIENCY = 0.6  # sin 37 degrees: a guide's way that rises from the surface at least this steeply is used fully
 SUBDIVISIONS = 6  # a segment holds at most 2^6 samples (its CV's included): how deep the samples' arrays are sized
-SMOOTH_MAX_P = 8  # the p-norm that stands in for a max (which kinks): n equal values read n^(1/8) of one
+SMOOTH_MAX_P = 8  # the p-norm that stands in for a max (which kinks): n equal values read n^(1/8) of one (_pth, _root)
 MIN_BAND = 1e-3  # x the collider's size: the band used when none is given
 SETTLED = 1.0 / 400.0  # x band: a push round after the first that would move a sample less than this moves nothing
 
@@ -52,6 +52,20 @@ def _soft(a, b, k):
     """min(a, b) rounded off over k > 0 (C1; never above the min): how every cap and clip here is rounded."""
     g = max(k - abs(a - b), 0.0) / k
     return min(a, b) - g * g * k / 4.0
+
+
+@njit(cache=True, nogil=True)
+def _pth(x):
+    """x^SMOOTH_MAX_P (x >= 0): three squarings."""
+    x *= x
+    x *= x
+    return x * x
+
+
+@njit(cache=True, nogil=True)
+def _root(x):
+    """x^(1 / SMOOTH_MAX_P) (x >= 0): three square roots."""
+    return np.sqrt(np.sqrt(np.sqrt(x)))
 
 
 @njit(cache=True, nogil=True)
@@ -504,9 +518,9 @@ def clearance_target(sd, offset, band):
 
 
 @njit(cache=True, nogil=True)
-def _spread_at(sources, u, travel, s, k, j, falloff, p):
+def _spread_at(sources, u, travel, s, k, j, falloff):
     """_spread's value at CV j of the hair sources[s:s + k] (travel empty: no limit)."""
-    total = sources[s + j] ** p
+    total = _pth(sources[s + j])
     if falloff > 0.0:
         for step in (-1, 1):  # rootward, then tipward sources
             i = j + step
@@ -519,17 +533,17 @@ def _spread_at(sources, u, travel, s, k, j, falloff, p):
                     r = 1.0  # no farther than the source itself moves: min(1, ratio), rounded off
                     if len(travel):
                         r = _soft(travel[s + i] / travel[s + j] if travel[s + j] > 0.0 else 2.0, 1.0, GUIDE_EASE)
-                    total += (t * r * (1.0 - x * x * (3.0 - 2.0 * x))) ** p
+                    total += _pth(t * r * (1.0 - x * x * (3.0 - 2.0 * x)))
                 i += step
-    return total ** (1.0 / p)
+    return _root(total)
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _spread_kernel(sources, u, travel, starts, counts, falloff, p, out):
+def _spread_kernel(sources, u, travel, starts, counts, falloff, out):
     """Smooth spread along hairs; see _spread. sources, u, travel (n,) float64, starts/counts (h,) -> out (n,)."""
     for h in prange(len(counts)):
         for j in range(counts[h]):
-            out[starts[h] + j] = _spread_at(sources, u, travel, starts[h], counts[h], j, falloff, p)
+            out[starts[h] + j] = _spread_at(sources, u, travel, starts[h], counts[h], j, falloff)
 
 
 def _spread(sources, u, starts, counts, falloff, travel=None):
@@ -550,7 +564,7 @@ def _spread(sources, u, starts, counts, falloff, travel=None):
     if len(counts):
         _spread_kernel(np.ascontiguousarray(sources, dtype=np.float64), np.ascontiguousarray(u, dtype=np.float64),
                        np.ascontiguousarray(travel, dtype=np.float64), np.asarray(starts, dtype=np.int64),
-                       np.asarray(counts, dtype=np.int64), float(falloff), float(SMOOTH_MAX_P), out)
+                       np.asarray(counts, dtype=np.int64), float(falloff), out)
     return out
 
 
@@ -612,145 +626,155 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
     its samples' shortfalls (its own, the segments either side), averaged with weights shortfall^4 (near their
     max); the first round's shortfall is the fix itself, later rounds' are rounded off over `late` where the aim
     is met and count as none below `settled`; a window stops when nothing is left."""
-    for hh in prange(len(counts)):
-        iterations[hh], surface[hh] = 0, 0
-        if not go[hh]:
-            continue
-        s, k = starts[hh], counts[hh]
-        cap = k + (k - 1) * (2 ** SUBDIVISIONS - 1)
+    most = 1
+    for hh in range(len(counts)):
+        most = max(most, counts[hh])
+    cap = most + (most - 1) * (2 ** SUBDIVISIONS - 1)
+    per = 2 ** SUBDIVISIONS  # samples a segment can have, its CV's included
+    chunks = min(len(counts), 64)
+    for chunk in prange(chunks):  # scratch per chunk of hairs
         cv, t, fade = np.empty(cap, dtype=np.int64), np.empty(cap), np.empty(cap)
-        pushed = np.zeros((k, 3))
+        pushed, start, along = np.empty((most, 3)), np.empty((most, 3)), np.empty(most)
         aim, sd, out = np.empty(cap), np.empty(cap), np.empty((cap, 3))
-        start = xs[s:s + k].copy()
-        along = np.zeros(k)
-        for j in range(1, k):
-            along[j] = along[j - 1] + np.sqrt((start[j, 0] - start[j - 1, 0]) ** 2
-                                              + (start[j, 1] - start[j - 1, 1]) ** 2
-                                              + (start[j, 2] - start[j - 1, 2]) ** 2)
-        root = np.inf
-        if at_root[hh]:
-            root = _field_at(start[0, 0], start[0, 1], start[0, 2], grid, coef, lo, h, limit, deep, boxes, right, first,
-                             count, corners)[0]
-        num, den = np.zeros((k, 3)), np.zeros(k)
-        per = 2 ** SUBDIVISIONS  # samples a segment can have, its CV's included
-        known = np.zeros(per * k, dtype=np.bool_)  # the field at start, per sample: at per (j + t) (t dyadic)
-        at_start = np.empty((per * k, 4))
-        now = np.empty((per * k, 4))  # the field where each sample is now, valid unless one of its CVs moved since
-        read = np.zeros(per * k, dtype=np.bool_)
-        stale = np.zeros(k, dtype=np.bool_)  # the CVs the last round moved
-        far = np.zeros(k, dtype=np.bool_)
-        for j in range(k):
-            slot = per * j
-            known[slot] = True
-            at_start[slot, 0], at_start[slot, 1], at_start[slot, 2], at_start[slot, 3] = _field_at(
-                start[j, 0], start[j, 1], start[j, 2], grid, coef, lo, h, limit, deep, boxes, right, first, count,
-                corners)
-            if j:
-                far[j - 1] = ((not inner[hh, 0] <= j - 1 < inner[hh, 1] and ws[s + j - 1] == 0.0 and ws[s + j] == 0.0)
-                              or _far(start, 0, j - 1, at_start[slot - per, 0], at_start[slot, 0], offset + band,
-                                      limit, pad))
-        finer = np.zeros(k)  # points beyond the midpoint fade in as the midpoint goes from half the band to offset
-        for j in range(k - 1):
-            if not far[j]:
-                slot = per * j + per // 2
+        num, den = np.empty((most, 3)), np.empty(most)
+        known = np.empty(per * most, dtype=np.bool_)  # the field at start, per sample: at per (j + t) (t dyadic)
+        at_start = np.empty((per * most, 4))
+        now = np.empty((per * most, 4))  # the field where each sample is now, valid unless one of its CVs moved since
+        read = np.empty(per * most, dtype=np.bool_)
+        stale = np.empty(most, dtype=np.bool_)  # the CVs the last round moved
+        far, finer = np.empty(most, dtype=np.bool_), np.empty(most)
+        for hh in range(chunk * len(counts) // chunks, (chunk + 1) * len(counts) // chunks):
+            iterations[hh], surface[hh] = 0, 0
+            if not go[hh]:
+                continue
+            s, k = starts[hh], counts[hh]
+            pushed[:k] = 0.0
+            start[:k] = xs[s:s + k]
+            along[0] = 0.0
+            known[:per * k] = False
+            read[:per * k] = False
+            stale[:k] = False
+            finer[:k] = 0.0  # points beyond the midpoint fade in as the midpoint goes from half the band to offset
+            for j in range(1, k):
+                along[j] = along[j - 1] + np.sqrt((start[j, 0] - start[j - 1, 0]) ** 2
+                                                  + (start[j, 1] - start[j - 1, 1]) ** 2
+                                                  + (start[j, 2] - start[j - 1, 2]) ** 2)
+            root = np.inf
+            if at_root[hh]:
+                root = _field_at(start[0, 0], start[0, 1], start[0, 2], grid, coef, lo, h, limit, deep, boxes, right,
+                                 first, count, corners)[0]
+            for j in range(k):
+                slot = per * j
                 known[slot] = True
                 at_start[slot, 0], at_start[slot, 1], at_start[slot, 2], at_start[slot, 3] = _field_at(
-                    0.5 * (start[j, 0] + start[j + 1, 0]), 0.5 * (start[j, 1] + start[j + 1, 1]),
-                    0.5 * (start[j, 2] + start[j + 1, 2]), grid, coef, lo, h, limit, deep, boxes, right, first, count,
+                    start[j, 0], start[j, 1], start[j, 2], grid, coef, lo, h, limit, deep, boxes, right, first, count,
                     corners)
-                finer[j] = _smooth((offset + 0.5 * band - min(at_start[slot, 0], limit)) / (0.5 * band))
-        m = 0
-        done = 0
-        for it in range(rounds):
-            if it < 3:
-                m = _samples(xs, s, k, 0, k - 1, band, far, finer, cv, t, fade)
+                if j:
+                    far[j - 1] = ((not inner[hh, 0] <= j - 1 < inner[hh, 1] and ws[s + j - 1] == 0.0
+                                   and ws[s + j] == 0.0)
+                                  or _far(start, 0, j - 1, at_start[slot - per, 0], at_start[slot, 0], offset + band,
+                                          limit, pad))
+            for j in range(k - 1):
+                if not far[j]:
+                    slot = per * j + per // 2
+                    known[slot] = True
+                    at_start[slot, 0], at_start[slot, 1], at_start[slot, 2], at_start[slot, 3] = _field_at(
+                        0.5 * (start[j, 0] + start[j + 1, 0]), 0.5 * (start[j, 1] + start[j + 1, 1]),
+                        0.5 * (start[j, 2] + start[j + 1, 2]), grid, coef, lo, h, limit, deep, boxes, right, first,
+                        count, corners)
+                    finer[j] = _smooth((offset + 0.5 * band - min(at_start[slot, 0], limit)) / (0.5 * band))
+            m = 0
+            done = 0
+            for it in range(rounds):
+                if it < 3:
+                    m = _samples(xs, s, k, 0, k - 1, band, far, finer, cv, t, fade)
+                    for q in range(m):
+                        j, tt = cv[q], t[q]
+                        j1 = j + 1 if tt > 0.0 else j
+                        slot = per * j + int(per * tt)
+                        if not known[slot]:
+                            known[slot] = True
+                            at_start[slot, 0], at_start[slot, 1], at_start[slot, 2], at_start[slot, 3] = _field_at(
+                                (1.0 - tt) * start[j, 0] + tt * start[j1, 0],
+                                (1.0 - tt) * start[j, 1] + tt * start[j1, 1],
+                                (1.0 - tt) * start[j, 2] + tt * start[j1, 2], grid, coef, lo, h, limit, deep, boxes,
+                                right, first, count, corners)
+                        v, ox, oy, oz = at_start[slot, 0], at_start[slot, 1], at_start[slot, 2], at_start[slot, 3]
+                        if v == np.inf or (j == 0 and tt == 0.0):
+                            aim[q] = -np.inf  # aims at nothing
+                            continue
+                        goal = _target(v, offset, band)
+                        if root != np.inf:
+                            c = root + ROOT_RISE * ((1.0 - tt) * along[j] + tt * along[j1])
+                            g = max(knee - abs(goal - c), 0.0) / knee
+                            goal = min(goal, c) - g * g * knee / 4.0
+                        aim[q] = v + (goal - v) * fade[q]
+                        sd[q], out[q, 0], out[q, 1], out[q, 2] = v, ox, oy, oz
+                num[:k] = 0.0
+                den[:k] = 0.0
+                moved = False
                 for q in range(m):
+                    if aim[q] == -np.inf:
+                        continue
                     j, tt = cv[q], t[q]
                     j1 = j + 1 if tt > 0.0 else j
-                    slot = per * j + int(per * tt)
-                    if not known[slot]:
-                        known[slot] = True
-                        at_start[slot, 0], at_start[slot, 1], at_start[slot, 2], at_start[slot, 3] = _field_at(
-                            (1.0 - tt) * start[j, 0] + tt * start[j1, 0], (1.0 - tt) * start[j, 1] + tt * start[j1, 1],
-                            (1.0 - tt) * start[j, 2] + tt * start[j1, 2], grid, coef, lo, h, limit, deep, boxes, right,
-                            first, count, corners)
-                    v, ox, oy, oz = at_start[slot, 0], at_start[slot, 1], at_start[slot, 2], at_start[slot, 3]
-                    if v == np.inf or (j == 0 and tt == 0.0):
-                        aim[q] = -np.inf  # aims at nothing
+                    v, ox, oy, oz = sd[q], out[q, 0], out[q, 1], out[q, 2]
+                    if it:
+                        slot = per * j + int(per * tt)
+                        if stale[j] or stale[j1] or not read[slot]:
+                            read[slot] = True
+                            now[slot, 0], now[slot, 1], now[slot, 2], now[slot, 3] = _field_at(
+                                (1.0 - tt) * xs[s + j, 0] + tt * xs[s + j1, 0],
+                                (1.0 - tt) * xs[s + j, 1] + tt * xs[s + j1, 1],
+                                (1.0 - tt) * xs[s + j, 2] + tt * xs[s + j1, 2], grid, coef, lo, h, limit, deep, boxes,
+                                right, first, count, corners)
+                        v, ox, oy, oz = now[slot, 0], now[slot, 1], now[slot, 2], now[slot, 3]
+                    short = aim[q] - v
+                    if not short > 0.0:
                         continue
-                    goal = _target(v, offset, band)
-                    if root != np.inf:
-                        c = root + ROOT_RISE * ((1.0 - tt) * along[j] + tt * along[j1])
-                        g = max(knee - abs(goal - c), 0.0) / knee
-                        goal = min(goal, c) - g * g * knee / 4.0
-                    aim[q] = v + (goal - v) * fade[q]
-                    sd[q], out[q, 0], out[q, 1], out[q, 2] = v, ox, oy, oz
-            num[:] = 0.0
-            den[:] = 0.0
-            moved = False
-            for q in range(m):
-                if aim[q] == -np.inf:
-                    continue
-                j, tt = cv[q], t[q]
-                j1 = j + 1 if tt > 0.0 else j
-                v, ox, oy, oz = sd[q], out[q, 0], out[q, 1], out[q, 2]
-                if it:
-                    slot = per * j + int(per * tt)
-                    if stale[j] or stale[j1] or not read[slot]:
-                        read[slot] = True
-                        now[slot, 0], now[slot, 1], now[slot, 2], now[slot, 3] = _field_at(
-                            (1.0 - tt) * xs[s + j, 0] + tt * xs[s + j1, 0],
-                            (1.0 - tt) * xs[s + j, 1] + tt * xs[s + j1, 1],
-                            (1.0 - tt) * xs[s + j, 2] + tt * xs[s + j1, 2], grid, coef, lo, h, limit, deep, boxes,
-                            right, first, count, corners)
-                    v, ox, oy, oz = now[slot, 0], now[slot, 1], now[slot, 2], now[slot, 3]
-                short = aim[q] - v
-                if not short > 0.0:
-                    continue
-                if it:
-                    short = short * short / (4.0 * late) if short < 2.0 * late else short - late
-                    if short < settled:
-                        continue
-                moved = True
-                w = short ** 4
-                for jj in range(j, j1 + 1):
-                    num[jj, 0] += w * short * ox
-                    num[jj, 1] += w * short * oy
-                    num[jj, 2] += w * short * oz
-                    den[jj] += w
-            if not moved:
-                break
-            done += 1
+                    if it:
+                        short = short * short / (4.0 * late) if short < 2.0 * late else short - late
+                        if short < settled:
+                            continue
+                    moved = True
+                    w = short ** 4
+                    for jj in range(j, j1 + 1):
+                        num[jj, 0] += w * short * ox
+                        num[jj, 1] += w * short * oy
+                        num[jj, 2] += w * short * oz
+                        den[jj] += w
+                if not moved:
+                    break
+                done += 1
+                for j in range(1, k):
+                    stale[j] = den[j] > 0.0
+                    if den[j] > 0.0:
+                        for c in range(3):
+                            step = num[j, c] / den[j]
+                            xs[s + j, c] += step
+                            pushed[j, c] += step
+            iterations[hh] = done
             for j in range(1, k):
-                stale[j] = den[j] > 0.0
-                if den[j] > 0.0:
-                    for c in range(3):
-                        step = num[j, c] / den[j]
-                        xs[s + j, c] += step
-                        pushed[j, c] += step
-        iterations[hh] = done
-        for j in range(1, k):
-            move = np.sqrt(pushed[j, 0] ** 2 + pushed[j, 1] ** 2 + pushed[j, 2] ** 2)
-            if move > 0.0:
-                surface[hh] += 1
-                ws[s + j] = min(ws[s + j] + min(move / full, 1.0), 1.0)
+                move = np.sqrt(pushed[j, 0] ** 2 + pushed[j, 1] ** 2 + pushed[j, 2] ** 2)
+                if move > 0.0:
+                    surface[hh] += 1
+                    ws[s + j] = min(ws[s + j] + min(move / full, 1.0), 1.0)
 
 
 @njit(cache=True, nogil=True)
 def _aims(x, s, k, j0, j1, at_root, offset, band, knee, pad, grid, coef, lo, h, limit, deep, boxes, right, first, count,
-          corners, cv, t, fade, along, sd, aim):
+          corners, cv, t, fade, along, sd, aim, far, ones):
     """One window's samples (_samples, on CVs j0 .. j1 of its CVs x[s:s + k], CVs and midpoints up to 2 bands long;
     none inside a segment the field puts, within pad, beyond the band: _far) and what each aims at -> their count
     m; sd[:m] the field's distance at each, aim[:m] its eased target (_target, capped at the root's clearance plus
     ROOT_RISE times the arc length when the window starts at the root, faded as the sample's fix counts), -inf where
     the sample wants no fix (beyond limit, the window's first CV, or the target not above sd)."""
-    far = np.zeros(k, dtype=np.bool_)
     for j in range(j0, j1 + 1):
         sd[j - j0] = _field_at(x[s + j, 0], x[s + j, 1], x[s + j, 2], grid, coef, lo, h, limit, deep, boxes, right,
                                first, count, corners)[0]
         if j > j0:
             far[j - 1] = _far(x, s, j - 1, sd[j - j0 - 1], sd[j - j0], offset + band, limit, pad)
-    m = _samples(x, s, k, j0, j1, 4.0 * band, far, np.ones(k), cv, t, fade)  # CVs first: sd[:j1 - j0 + 1] theirs
+    m = _samples(x, s, k, j0, j1, 4.0 * band, far, ones, cv, t, fade)  # CVs first: sd[:j1 - j0 + 1] theirs
     along[0] = 0.0
     for j in range(1, k):
         along[j] = along[j - 1] + np.sqrt((x[s + j, 0] - x[s + j - 1, 0]) ** 2 + (x[s + j, 1] - x[s + j - 1, 1]) ** 2
@@ -798,114 +822,120 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
     step not rounded off: its aim is already eased), times the way's efficiency (clearance gained per EFFICIENCY
     of travel). Per CV its samples' blends (a p-norm; a segment's counts at each end no farther than the sample
     itself moves), spread along the hair over falloff (_spread_at), saturated, times the share."""
-    p = float(SMOOTH_MAX_P)
-    for hh in prange(len(counts)):
-        moved[hh] = 0
-        short[hh] = False
-        if not go[hh]:
-            continue
-        s, k = starts[hh], counts[hh]
-        cap = k + (k - 1) * (2 ** SUBDIVISIONS - 1)
+    most = 1
+    for hh in range(len(counts)):
+        most = max(most, counts[hh])
+    cap = most + (most - 1) * (2 ** SUBDIVISIONS - 1)
+    chunks = min(len(counts), 64)
+    for chunk in prange(chunks):  # scratch per chunk of hairs
         cv, t, fade = np.empty(cap, dtype=np.int64), np.empty(cap), np.empty(cap)
-        along, sd, aim, now, sg = np.empty(k), np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap)
-        act = np.zeros(cap, dtype=np.bool_)  # short of its aim as this guide starts
-        m = _aims(a, s, k, inner[hh, 0], inner[hh, 1], at_root[hh], offset, band, knee, pad, grid, coef, lo, h, limit,
-                  deep, boxes, right, first, count, corners, cv, t, fade, along, sd, aim)
-        if rank == 0:
-            wanted = 0
-            for q in range(m):
-                wanted += aim[q] > -np.inf
-            eased[hh] = wanted
-        log_q, any_short = 0.0, False
-        for q in range(m):
-            if aim[q] == -np.inf:
+        along, sd, aim, now, sg = np.empty(most), np.empty(cap), np.empty(cap), np.empty(cap), np.empty(cap)
+        act = np.empty(cap, dtype=np.bool_)  # short of its aim as this guide starts
+        far, ones = np.empty(most, dtype=np.bool_), np.ones(most)
+        way, source, blend = np.empty(most), np.empty(most), np.empty(most)
+        for hh in range(chunk * len(counts) // chunks, (chunk + 1) * len(counts) // chunks):
+            moved[hh] = 0
+            short[hh] = False
+            if not go[hh]:
                 continue
-            j, tt = cv[q], t[q]
-            j1 = j + 1 if tt > 0.0 else j
-            now[q] = sd[q]
-            if rank:
-                now[q] = _soft(_field_at((1.0 - tt) * x[s + j, 0] + tt * x[s + j1, 0],
-                                         (1.0 - tt) * x[s + j, 1] + tt * x[s + j1, 1],
-                                         (1.0 - tt) * x[s + j, 2] + tt * x[s + j1, 2], grid, coef, lo, h, limit, deep,
-                                         boxes, right, first, count, corners)[0], limit - knee, knee)
-            if not now[q] < aim[q]:
-                continue
-            act[q] = any_short = True
-            sg[q] = _soft(_field_at((1.0 - tt) * carry[s + j, 0] + tt * carry[s + j1, 0],
-                                    (1.0 - tt) * carry[s + j, 1] + tt * carry[s + j1, 1],
-                                    (1.0 - tt) * carry[s + j, 2] + tt * carry[s + j1, 2], grid, coef, lo, h, limit,
-                                    deep, boxes, right, first, count, corners)[0], limit - knee, knee)
-            relevance = _smooth((aim[q] - now[q]) / ease)
-            helps = _smooth((sg[q] - offset) / max(band, ease) + 1.0 - CLEARANCE)
-            log_q += np.log(max(1.0 - relevance * (1.0 - helps), 1e-300))
-        if not any_short:
-            continue
-        share = np.exp(log_q)
-        omega = rest[hh] * share
-        rest[hh] *= 1.0 - share
-        if omega > 0.0:
-            way = np.empty(k)
-            for j in range(k):
-                way[j] = np.sqrt((carry[s + j, 0] - x[s + j, 0]) ** 2 + (carry[s + j, 1] - x[s + j, 1]) ** 2
-                                 + (carry[s + j, 2] - x[s + j, 2]) ** 2)
-            source = np.zeros(k)
-            for q in range(m):
-                if not act[q]:
-                    continue
-                j, tt = cv[q], t[q]
-                j1 = j + 1 if tt > 0.0 else j
-                ax = (1.0 - tt) * x[s + j, 0] + tt * x[s + j1, 0]
-                ay = (1.0 - tt) * x[s + j, 1] + tt * x[s + j1, 1]
-                az = (1.0 - tt) * x[s + j, 2] + tt * x[s + j1, 2]
-                dx = (1.0 - tt) * carry[s + j, 0] + tt * carry[s + j1, 0] - ax
-                dy = (1.0 - tt) * carry[s + j, 1] + tt * carry[s + j1, 1] - ay
-                dz = (1.0 - tt) * carry[s + j, 2] + tt * carry[s + j1, 2] - az
-                travel = np.sqrt(dx * dx + dy * dy + dz * dz)
-                gain = _smooth((sg[q] - now[q]) / max(EFFICIENCY * travel, tiny))
-                if not gain > 0.0:
-                    continue
-                c, v = 0.0, now[q]
-                for step in range(2):  # a straight-line step toward the aim, then one more from where it lands
-                    if step:
-                        v = _soft(_field_at(ax + c * dx, ay + c * dy, az + c * dz, grid, coef, lo, h, limit, deep,
-                                            boxes, right, first, count, corners)[0], limit - knee, knee)
-                    need = aim[q] - v
-                    if rank or step:  # rounded off where it reaches 0
-                        need = 0.0 if need <= 0.0 else need * need / (4.0 * knee) if need < 2.0 * knee else need - knee
-                    need = max(need, 0.0)
-                    c += (1.0 - c) * _soft(need / max(sg[q] - v, 1e-300), 1.0, GUIDE_EASE)
-                c = gain * min(c, 1.0)
-                if j1 == j:
-                    source[j] += c ** p
-                else:
-                    source[j] += (c * _soft(travel / max(way[j], 1e-300), 1.0, GUIDE_EASE)) ** p
-                    source[j1] += (c * _soft(travel / max(way[j1], 1e-300), 1.0, GUIDE_EASE)) ** p
-            for j in range(k):
-                source[j] = source[j] ** (1.0 / p)
-            blend = np.empty(k)
-            blend[0] = 0.0  # a window's first CV stays (a root, or falloff from every fix)
-            for j in range(1, k):
-                blend[j] = omega * _soft(_spread_at(source, u[s:s + k], way, 0, k, j, falloff, p), 1.0, GUIDE_EASE)
-            for j in range(1, k):
-                b = blend[j]
-                if b > 0.0:
-                    moved[hh] += 1
-                    for c3 in range(3):
-                        x[s + j, c3] += b * (carry[s + j, c3] - x[s + j, c3])
-                    w[s + j] += b * (1.0 - w[s + j])
-        if rest[hh] > 1e-9:  # is some sample still short, for the next guide?
+            s, k = starts[hh], counts[hh]
+            m = _aims(a, s, k, inner[hh, 0], inner[hh, 1], at_root[hh], offset, band, knee, pad, grid, coef, lo, h,
+                      limit, deep, boxes, right, first, count, corners, cv, t, fade, along, sd, aim, far, ones)
+            act[:m] = False
+            if rank == 0:
+                wanted = 0
+                for q in range(m):
+                    wanted += aim[q] > -np.inf
+                eased[hh] = wanted
+            log_q, any_short = 0.0, False
             for q in range(m):
                 if aim[q] == -np.inf:
                     continue
                 j, tt = cv[q], t[q]
                 j1 = j + 1 if tt > 0.0 else j
-                v = _soft(_field_at((1.0 - tt) * x[s + j, 0] + tt * x[s + j1, 0],
-                                    (1.0 - tt) * x[s + j, 1] + tt * x[s + j1, 1],
-                                    (1.0 - tt) * x[s + j, 2] + tt * x[s + j1, 2], grid, coef, lo, h, limit, deep,
-                                    boxes, right, first, count, corners)[0], limit - knee, knee)
-                if v < aim[q]:
-                    short[hh] = True
-                    break
+                now[q] = sd[q]
+                if rank:
+                    now[q] = _soft(_field_at((1.0 - tt) * x[s + j, 0] + tt * x[s + j1, 0],
+                                             (1.0 - tt) * x[s + j, 1] + tt * x[s + j1, 1],
+                                             (1.0 - tt) * x[s + j, 2] + tt * x[s + j1, 2], grid, coef, lo, h, limit,
+                                             deep, boxes, right, first, count, corners)[0], limit - knee, knee)
+                if not now[q] < aim[q]:
+                    continue
+                act[q] = any_short = True
+                sg[q] = _soft(_field_at((1.0 - tt) * carry[s + j, 0] + tt * carry[s + j1, 0],
+                                        (1.0 - tt) * carry[s + j, 1] + tt * carry[s + j1, 1],
+                                        (1.0 - tt) * carry[s + j, 2] + tt * carry[s + j1, 2], grid, coef, lo, h, limit,
+                                        deep, boxes, right, first, count, corners)[0], limit - knee, knee)
+                relevance = _smooth((aim[q] - now[q]) / ease)
+                helps = _smooth((sg[q] - offset) / max(band, ease) + 1.0 - CLEARANCE)
+                log_q += np.log(max(1.0 - relevance * (1.0 - helps), 1e-300))
+            if not any_short:
+                continue
+            share = np.exp(log_q)
+            omega = rest[hh] * share
+            rest[hh] *= 1.0 - share
+            if omega > 0.0:
+                for j in range(k):
+                    way[j] = np.sqrt((carry[s + j, 0] - x[s + j, 0]) ** 2 + (carry[s + j, 1] - x[s + j, 1]) ** 2
+                                     + (carry[s + j, 2] - x[s + j, 2]) ** 2)
+                source[:k] = 0.0
+                for q in range(m):
+                    if not act[q]:
+                        continue
+                    j, tt = cv[q], t[q]
+                    j1 = j + 1 if tt > 0.0 else j
+                    ax = (1.0 - tt) * x[s + j, 0] + tt * x[s + j1, 0]
+                    ay = (1.0 - tt) * x[s + j, 1] + tt * x[s + j1, 1]
+                    az = (1.0 - tt) * x[s + j, 2] + tt * x[s + j1, 2]
+                    dx = (1.0 - tt) * carry[s + j, 0] + tt * carry[s + j1, 0] - ax
+                    dy = (1.0 - tt) * carry[s + j, 1] + tt * carry[s + j1, 1] - ay
+                    dz = (1.0 - tt) * carry[s + j, 2] + tt * carry[s + j1, 2] - az
+                    travel = np.sqrt(dx * dx + dy * dy + dz * dz)
+                    gain = _smooth((sg[q] - now[q]) / max(EFFICIENCY * travel, tiny))
+                    if not gain > 0.0:
+                        continue
+                    c, v = 0.0, now[q]
+                    for step in range(2):  # a straight-line step toward the aim, then one more from where it lands
+                        if step:
+                            v = _soft(_field_at(ax + c * dx, ay + c * dy, az + c * dz, grid, coef, lo, h, limit, deep,
+                                                boxes, right, first, count, corners)[0], limit - knee, knee)
+                        need = aim[q] - v
+                        if rank or step:  # rounded off where it reaches 0
+                            need = (0.0 if need <= 0.0 else need * need / (4.0 * knee) if need < 2.0 * knee
+                                    else need - knee)
+                        need = max(need, 0.0)
+                        c += (1.0 - c) * _soft(need / max(sg[q] - v, 1e-300), 1.0, GUIDE_EASE)
+                    c = gain * min(c, 1.0)
+                    if j1 == j:
+                        source[j] += _pth(c)
+                    else:
+                        source[j] += _pth(c * _soft(travel / max(way[j], 1e-300), 1.0, GUIDE_EASE))
+                        source[j1] += _pth(c * _soft(travel / max(way[j1], 1e-300), 1.0, GUIDE_EASE))
+                for j in range(k):
+                    source[j] = _root(source[j])
+                blend[0] = 0.0  # a window's first CV stays (a root, or falloff from every fix)
+                for j in range(1, k):
+                    blend[j] = omega * _soft(_spread_at(source, u[s:s + k], way, 0, k, j, falloff), 1.0, GUIDE_EASE)
+                for j in range(1, k):
+                    b = blend[j]
+                    if b > 0.0:
+                        moved[hh] += 1
+                        for c3 in range(3):
+                            x[s + j, c3] += b * (carry[s + j, c3] - x[s + j, c3])
+                        w[s + j] += b * (1.0 - w[s + j])
+            if rest[hh] > 1e-9:  # is some sample still short, for the next guide?
+                for q in range(m):
+                    if aim[q] == -np.inf:
+                        continue
+                    j, tt = cv[q], t[q]
+                    j1 = j + 1 if tt > 0.0 else j
+                    v = _soft(_field_at((1.0 - tt) * x[s + j, 0] + tt * x[s + j1, 0],
+                                        (1.0 - tt) * x[s + j, 1] + tt * x[s + j1, 1],
+                                        (1.0 - tt) * x[s + j, 2] + tt * x[s + j1, 2], grid, coef, lo, h, limit, deep,
+                                        boxes, right, first, count, corners)[0], limit - knee, knee)
+                    if v < aim[q]:
+                        short[hh] = True
+                        break
 
 
 def resolve(interp, carry, counts, u, collider, offset=0.0, band=0.5, falloff=0.25, max_iterations=8):
