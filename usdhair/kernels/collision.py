@@ -985,8 +985,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     if len(hairs) == 0:
         return stats
     cv = _ranges(offsets(counts)[:-1][hairs] + win0, hc)  # the candidates' windows' CVs, hair by hair
-    a = points[cv].astype(np.float64)
-    uc = np.asarray(u)[cv].astype(np.float64)
+    a, uc = _gather(points, np.asarray(u), cv)
     n, H = len(cv), len(hairs)
     starts = np.cumsum(hc) - hc
     is_root = np.zeros(n, dtype=bool)
@@ -1007,13 +1006,14 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     eased, moved, short = np.zeros(H, dtype=np.int64), np.zeros(H, dtype=np.int64), np.zeros(H, dtype=bool)
     for rank in range(3):
         if rank == 0:
-            rows, g = None, np.asarray(carry(0, cv), dtype=np.float64)  # every candidate asks its dominant guide
+            rows, g = None, np.asarray(carry(0, cv))  # every candidate asks its dominant guide
         else:
             rows = _ranges(starts[go], hc[go])
             if len(rows) == 0:
                 break
-            g = np.zeros((n, 3))
-            g[rows] = carry(rank, cv[rows])
+            more = np.asarray(carry(rank, cv[rows]))
+            g = np.zeros((n, 3), dtype=more.dtype)
+            g[rows] = more
         with _Threads(n if rows is None else len(rows), _PARALLEL // 8):  # a CV's samples cost about 8 points' queries
             _guide_kernel(a, x, w, g, uc, starts, hc, inner, from_root, go, rest, rank, offset, band, falloff, knee,
                           ease, 1e-12 * collider._scale, pad, *field,
@@ -1031,14 +1031,33 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     stats["iterations"], stats["surface"] = int(iterations.max()), int(surface.sum())
 
     # What still collides: asked again only where the fix moved a CV far enough to matter.
-    changed = np.flatnonzero(np.add.reduceat(w, starts) > 0)
-    rows = _ranges(starts[changed], hc[changed])
+    changed = np.add.reduceat(w, starts) > 0
     bad = hard
-    if len(rows):
+    if changed.any():
         bad = np.logical_or(*_contacts(collider, x, starts, hc, offset, reach, then)[:2])
     stats["after"] = int(bad.sum())
     stats["unresolved"] = int((bad & is_root & np.repeat(from_root, hc)).sum())
     stats["rays"] = collider.rays - rays0
-    points[cv[rows]] = x[rows].astype(np.float32)
-    weight[cv[rows]] = w[rows].astype(np.float32)
+    _write_back(points, weight, cv, x, w, starts, hc, changed)  # the windows the fix moved
     return stats
+
+
+@njit(cache=True, nogil=True)
+def _gather(points, u, cv):
+    """points (N, 3), u (N,) at the CVs cv (n,) -> (a (n, 3), uc (n,)) float64."""
+    a, uc = np.empty((len(cv), 3)), np.empty(len(cv))
+    for q in range(len(cv)):
+        i = cv[q]
+        a[q, 0], a[q, 1], a[q, 2], uc[q] = points[i, 0], points[i, 1], points[i, 2], u[i]
+    return a, uc
+
+
+@njit(cache=True, nogil=True)
+def _write_back(points, weight, cv, x, w, starts, counts, changed):
+    """points[cv] = x and weight[cv] = w (as float32) on the windows starts, counts with changed."""
+    for hh in range(len(counts)):
+        if changed[hh]:
+            for q in range(starts[hh], starts[hh] + counts[hh]):
+                i = cv[q]
+                points[i, 0], points[i, 1], points[i, 2] = x[q, 0], x[q, 1], x[q, 2]
+                weight[i] = w[q]

@@ -220,15 +220,17 @@ def transfer(table, lookup, offsets, weights, out=None):
 def _carry_rows(tab, rows, frac, offsets, starts, slots, rank, cv, out):
     has_frac = frac.shape[0] == rows.shape[0]
     for c in prange((len(cv) + CHUNK - 1) // CHUNK):
+        lo_h = 0
         for q in range(c * CHUNK, min(len(cv), (c + 1) * CHUNK)):
             n = cv[q]
-            lo_h, hi_h = 0, len(starts) - 1  # the hair of CV n: starts[hair] <= n < starts[hair + 1]
-            while hi_h - lo_h > 1:
-                mid = (lo_h + hi_h) // 2
-                if starts[mid] <= n:
-                    lo_h = mid
-                else:
-                    hi_h = mid
+            if q == c * CHUNK or not starts[lo_h] <= n < starts[lo_h + 1]:  # else the last CV's hair (CVs come by hair)
+                lo_h, hi_h = 0, len(starts) - 1  # the hair of CV n: starts[hair] <= n < starts[hair + 1]
+                while hi_h - lo_h > 1:
+                    mid = (lo_h + hi_h) // 2
+                    if starts[mid] <= n:
+                        lo_h = mid
+                    else:
+                        hi_h = mid
             f = frac[n] if has_frac else np.float32(0.0)
             out[q, 0], out[q, 1], out[q, 2] = _carried(tab, rows, offsets, n, slots[lo_h, rank], f, has_frac)
 
