@@ -669,14 +669,15 @@ def _deep_at(px, py, pz, v, gx, gy, gz, h, deep, boxes, right, first, count, cor
     return v, gx, gy, gz
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _field_at(px, py, pz, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners):
     """The collider's smooth signed distance at (px, py, pz) and its unit gradient, the way out -> (sd, x, y, z);
     (inf, 0, 0, 0) from limit on or off the lattice. The band's interpolating quadratic B-spline (coef, lo, h: C1 in
     the point, 27 coefficients a read; a point whose nearest lattice point of grid reads limit + h or more is farther
     than limit, from that one read); below deep (farther inside than the band measures) the exact depth (_deep_at)."""
     nx, ny, nz = coef.shape
-    fx, fy, fz = (px - lo[0]) / h, (py - lo[1]) / h, (pz - lo[2]) / h
+    ih = 1.0 / h
+    fx, fy, fz = (px - lo[0]) * ih, (py - lo[1]) * ih, (pz - lo[2]) * ih
     if not (1.0 <= fx < nx - 2 and 1.0 <= fy < ny - 2 and 1.0 <= fz < nz - 2):
         return np.inf, 0.0, 0.0, 0.0
     ix, iy, iz = int(fx + 0.5), int(fy + 0.5), int(fz + 0.5)

@@ -659,21 +659,22 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
                 along[j] = along[j - 1] + np.sqrt((start[j, 0] - start[j - 1, 0]) ** 2
                                                   + (start[j, 1] - start[j - 1, 1]) ** 2
                                                   + (start[j, 2] - start[j - 1, 2]) ** 2)
-            root = np.inf
-            if at_root[hh]:
-                root = _field_at(start[0, 0], start[0, 1], start[0, 2], grid, coef, lo, h, limit, deep, boxes, right,
-                                 first, count, corners)[0]
+            for j in range(k - 1):  # outside inner and left where they were by the guides: nothing to fix
+                far[j] = not inner[hh, 0] <= j < inner[hh, 1] and ws[s + j] == 0.0 and ws[s + j + 1] == 0.0
             for j in range(k):
                 slot = per * j
                 known[slot] = True
+                if (j and ws[s + j] == 0.0 and not inner[hh, 0] <= j <= inner[hh, 1] and far[j - 1]
+                        and (j == k - 1 or far[j])):
+                    at_start[slot, 0] = np.inf  # wants no fix (the first test), and no sample moves it: not read
+                    continue
                 at_start[slot, 0], at_start[slot, 1], at_start[slot, 2], at_start[slot, 3] = _field_at(
                     start[j, 0], start[j, 1], start[j, 2], grid, coef, lo, h, limit, deep, boxes, right, first, count,
                     corners)
-                if j:
-                    far[j - 1] = ((not inner[hh, 0] <= j - 1 < inner[hh, 1] and ws[s + j - 1] == 0.0
-                                   and ws[s + j] == 0.0)
-                                  or _far(start, 0, j - 1, at_start[slot - per, 0], at_start[slot, 0], offset + band,
-                                          limit, pad))
+                if j and not far[j - 1]:
+                    far[j - 1] = _far(start, 0, j - 1, at_start[slot - per, 0], at_start[slot, 0], offset + band,
+                                      limit, pad)
+            root = at_start[0, 0] if at_root[hh] else np.inf
             for j in range(k - 1):
                 if not far[j]:
                     slot = per * j + per // 2
