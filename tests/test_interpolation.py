@@ -107,3 +107,7 @@ def test_one_guides_carry_of_some_cvs_is_transfer_with_that_guide_alone(any_groo
         want = interpolation.transfer(table, lookup, np.ascontiguousarray(t.offsets[:, :, cv]), onehot)
         got = interpolation.carry_rows(table, t.lookup, t.offsets, starts, slots, rank, cv)
         np.testing.assert_array_equal(got, want)
+        # CVs asked in any order (not hair by hair) find their own hair's guide.
+        order = rng.permutation(len(cv))
+        got = interpolation.carry_rows(table, t.lookup, t.offsets, starts, slots, rank, cv[order])
+        np.testing.assert_array_equal(got, want[order])

@@ -924,7 +924,7 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
                         for c3 in range(3):
                             x[s + j, c3] += b * (carry[s + j, c3] - x[s + j, c3])
                         w[s + j] += b * (1.0 - w[s + j])
-            if rest[hh] > 1e-9:  # is some sample still short, for the next guide?
+            if rank < 2 and rest[hh] > 1e-9:  # is some sample still short, for the next guide?
                 for q in range(m):
                     if aim[q] == -np.inf:
                         continue
