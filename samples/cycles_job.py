@@ -17,12 +17,11 @@ render took.
 """
 
 import json
-import math
 import sys
 import time
 
 import bpy
-from mathutils import Matrix, Vector
+from mathutils import Vector
 
 SKIN = (0.80, 0.56, 0.45)
 CLOTH = (0.16, 0.19, 0.26)

@@ -5,14 +5,12 @@ and every byte under the folders unchanged; published clip sets are never broken
 import json
 import os
 import resource
-import shlex
 import signal
 import socket
 import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import pytest
 

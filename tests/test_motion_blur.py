@@ -10,7 +10,7 @@ import pytest
 from conftest import Groom, Snapshot, assert_refused, edit, run_cli, wave, write_stage
 from pxr import Sdf, Usd, UsdGeom, Vt
 import usdhair
-from usdhair import cli, farm, validation
+from usdhair import cli, validation
 from usdhair.motion import Motion
 from usdhair.resolver import PrimResolver
 

@@ -124,7 +124,7 @@ def _softplus(x):
 def head_surface(d):
     """d (n, 3) unit directions from the head's centre -> (n, 3) points on the head: an ellipsoid
     skull with a narrower jaw and chin, brow, eye sockets, nose and lips."""
-    x, y, z = d[:, 0], d[:, 1], d[:, 2]
+    y, z = d[:, 1], d[:, 2]
     p = d * HEAD_RADII
     low = _smooth_step((-y - 0.35) / 0.18)          # the jaw, below the cheekbones
     p[:, 0] *= 1.0 - 0.3 * low

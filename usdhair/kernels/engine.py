@@ -61,7 +61,7 @@ class Engine:
         self.dominant = np.ascontiguousarray(dominant, dtype=np.int8)
         self.triangles = np.ascontiguousarray(triangles, dtype=np.int64)
         self.on_grid = t.grid_frac is None  # every hair's CV j at grid sample j (interpolation.parameter_grid)
-        self.N = N = int(t.counts.sum())
+        self.N = int(t.counts.sum())
         tri = np.asarray(tri, dtype=np.int32)
         self._tri_hair = tri if len(tri) == len(t.counts) else tri[np.cumsum(t.counts) - t.counts]  # (H,) per hair
         self.frac = (np.zeros(0, np.float32) if t.grid_frac is None
