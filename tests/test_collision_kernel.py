@@ -811,13 +811,11 @@ def reference_windows(points, counts, u, col, offset, band, falloff):
     return out
 
 
-@pytest.mark.parametrize("case", ["sphere", "box"])
-def test_the_first_test_names_every_hair_and_window_its_samples_ask_for(sphere, case):
-    # Hairs of long segments (up to 6 levels of samples between CVs) over and through the collider, some with
-    # their only contact between two CVs (even a quarter of the way), some rising from roots in the band: the
-    # first test, pruned by its bounds, names exactly the hairs and windows that asking every sample names.
+def first_test_hairs(sphere, case):
+    """The collider (vertices, triangles) and hairs (points float32, counts, u) of the first test's cases: hairs of
+    long segments (up to 6 levels of samples between CVs) over and through the collider, two whose only contact is
+    inside a segment (at t = 1/2 and 1/4: the 42nd and 41st from last), 40 rising from roots in the band (last)."""
     v, f = sphere if case == "sphere" else box(CENTRE - [1.0, 1.0, 0.6], CENTRE + [1.0, 1.0, 0.6])
-    col = Collider(v, f)
     rng = np.random.default_rng(14)
     hairs, counts = [], []
     for _ in range(150):
@@ -837,6 +835,14 @@ def test_the_first_test_names_every_hair_and_window_its_samples_ask_for(sphere, 
     points = np.concatenate([np.concatenate(hairs), rising]).astype(np.float32)
     counts = np.concatenate([counts, rcounts])
     u = np.concatenate([np.concatenate([np.linspace(0, 1, c) for c in counts[:-40]]), ru])
+    return (v, f), points, counts, u
+
+
+@pytest.mark.parametrize("case", ["sphere", "box"])
+def test_the_first_test_names_every_hair_and_window_its_samples_ask_for(sphere, case):
+    # The first test, pruned by its bounds, names exactly the hairs and windows that asking every sample names.
+    mesh, points, counts, u = first_test_hairs(sphere, case)
+    col = Collider(*mesh)
     for offset, band in ((0.0, 0.1), (0.05, 0.3)):
         ref = reference_windows(points, counts, u, col, offset, band, 0.25)
         hairs_, first, count, inner = collision.candidates(points, counts, u, col, offset, band, 0.25)
@@ -846,6 +852,29 @@ def test_the_first_test_names_every_hair_and_window_its_samples_ask_for(sphere, 
         assert len(ref) > 20 and len(counts) - 40 - 2 in ref and len(counts) - 40 - 1 in ref
         if offset == 0.0 and case == "sphere":
             assert not any(hh >= len(counts) - 40 for hh in ref)  # rising from the scalp: no candidate
+
+
+def test_the_first_test_reads_a_rigidly_moved_collider_in_its_rest_frame(sphere):
+    # A collider that only turned and moved keeps its band: candidates on the hairs where they are now, read through
+    # to_band (R, t) into the collider's rest frame, names the same hairs and windows as the hairs moved back to the
+    # rest frame against the collider there; without to_band, the rest-frame collider names other hairs.
+    mesh, points, counts, u = first_test_hairs(sphere, "box")
+    col = Collider(*mesh)
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    q = np.eye(3) + np.sin(0.7) * k + (1.0 - np.cos(0.7)) * k @ k  # 40 degrees about axis
+    shift = np.array([0.4, -0.3, 0.2])
+    now = ((points.astype(np.float64) - CENTRE) @ q.T + CENTRE + shift).astype(np.float32)
+    rest = ((now.astype(np.float64) - CENTRE - shift) @ q + CENTRE).astype(np.float32)  # R = q^T, t below
+    to_band = (q.T, CENTRE - q.T @ (CENTRE + shift))
+    for offset, band in ((0.0, 0.1), (0.05, 0.3)):
+        want = collision.candidates(rest, counts, u, col, offset, band, 0.25)
+        got = collision.candidates(now, counts, u, col, offset, band, 0.25, to_band=to_band)
+        assert len(want[0]) > 20
+        for a, b in zip(got, want):
+            np.testing.assert_array_equal(a, b)
+        plain = collision.candidates(now, counts, u, col, offset, band, 0.25)
+        assert not np.array_equal(plain[0], want[0])
 
 
 def test_the_pass_counts_exactly_what_colliding_says(sphere):

@@ -128,15 +128,14 @@ def _middle(e0, e1, length, pad):
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _piece_wants(points, i, length, e0, e1, arc, root, capped, bound, scale, lo, ih, off, box_lo, box_hi, grid,
-                 far, quick, thr, offset, band, knee, pad, stack):
-    """Does a sample inside the segment points[i] -> points[i + 1] (length; its ends' clearances bounded by e0, e1;
-    arc from the root to points[i]) want a fix (_wants)? Its samples are the midpoints of its pieces: the segment,
+def _piece_wants(x0, y0, z0, dx, dy, dz, length, e0, e1, arc, root, capped, bound, scale, lo, ih, off, box_lo,
+                 box_hi, grid, far, quick, thr, offset, band, knee, pad, stack):
+    """Does a sample inside the segment (x0, y0, z0) -> + (dx, dy, dz) (in the band's frame; length; its ends'
+    clearances bounded by e0, e1; arc from the root to its start) want a fix (_wants)? Its samples are the midpoints of its pieces: the segment,
     its halves, their halves..., down to SUBDIVISIONS levels, of those pieces longer than band / 2 (as _samples
     fades them in). A piece whose ends leave no room for a fix (its least clearance: _least), or none below what the
     root lets its samples aim at when capped, is skipped with its samples; else its midpoint is read (_clearance).
     stack (SUBDIVISIONS + 1, 4) scratch."""
-    dx, dy, dz = points[i + 1, 0] - points[i, 0], points[i + 1, 1] - points[i, 1], points[i + 1, 2] - points[i, 2]
     sp = 1
     stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3] = 0.0, 1.0, e0, e1
     while sp > 0:
@@ -152,13 +151,24 @@ def _piece_wants(points, i, length, e0, e1, arc, root, capped, bound, scale, lo,
         em = _middle(a0, a1, piece, pad)  # the midpoint's own bound, from the ends: read only if that leaves room
         if em < thr and not (capped and em >= root + ROOT_RISE * (arc + tm * length) + pad):
             em = max(em, _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr,
-                                    points[i, 0] + tm * dx, points[i, 1] + tm * dy, points[i, 2] + tm * dz))
+                                    x0 + tm * dx, y0 + tm * dy, z0 + tm * dz))
             if em < thr and _wants(em, root, arc + tm * length, offset, band, knee, pad):
                 return True
         stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3] = tm, t1, em, a1
         stack[sp + 1, 0], stack[sp + 1, 1], stack[sp + 1, 2], stack[sp + 1, 3] = t0, tm, a0, em
         sp += 2
     return False
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _at(points, i, rigid, rt):
+    """points[i] where the band reads it: rt[:3] @ points[i] + rt[3] when rigid (a rotation and translation into
+    the collider's frame), else itself."""
+    x, y, z = float(points[i, 0]), float(points[i, 1]), float(points[i, 2])
+    if not rigid:
+        return x, y, z
+    return (rt[0, 0] * x + rt[0, 1] * y + rt[0, 2] * z + rt[3, 0], rt[1, 0] * x + rt[1, 1] * y + rt[1, 2] * z + rt[3, 1],
+            rt[2, 0] * x + rt[2, 1] * y + rt[2, 2] * z + rt[3, 2])
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -174,8 +184,8 @@ def _arcs_to(points, s0, arcs, known, j):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _candidates_kernel(points, starts, counts, u, falloff, bound, lo, scale, off, box_lo, box_hi, grid, h, far,
-                       offset, band, knee, pad, first, last, inner):
+def _candidates_kernel(points, starts, counts, u, falloff, rigid, rt, bound, lo, scale, off, box_lo, box_hi, grid, h,
+                       far, offset, band, knee, pad, first, last, inner):
     """The first test per hair, of the samples _samples makes (every CV, every segment's midpoint and, on long
     segments, the points between: _piece_wants) -> first[h], last[h] the CVs (offsets within the hair) of the
     window the exact pass must see: from falloff (in u) and one CV before the first CV or segment with a sample
@@ -187,7 +197,8 @@ def _candidates_kernel(points, starts, counts, u, falloff, bound, lo, scale, off
     fix (box_lo, box_hi: the collider's box, whose distance bounds points off the lattice). A segment whose ends
     are bounded by e0, e1 is skipped when (e0 + e1 - length) / 2 - 2 pad, the least clearance along it, leaves no
     room for a fix. The hair is looked at from its root to the first sample that may want a fix, then from its tip
-    back to the last: the CVs between are never read."""
+    back to the last: the CVs between are never read. rigid: the band lives in another frame, where a point p of
+    points reads at rt[:3] @ p + rt[3] (_at: each CV moved as it is read; lengths are the same in both frames)."""
     reach = offset + band
     thr = reach + pad  # a sample may want a fix only below this
     quick = far - 0.5 * np.sqrt(3.0) * h - pad  # a point whose nearest lattice point is clamped is at least this far
@@ -205,8 +216,8 @@ def _candidates_kernel(points, starts, counts, u, falloff, bound, lo, scale, off
             if n > 0:
                 # The root caps what its hair's samples may want; a lower bound of it caps nothing when it is
                 # thr + knee or more (no sample that may want a fix aims that high), else its value is read.
-                root = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr + knee,
-                                  points[s0, 0], points[s0, 1], points[s0, 2])
+                x0, y0, z0 = _at(points, s0, rigid, rt)
+                root = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr + knee, x0, y0, z0)
                 capped = root < thr + knee  # else arc lengths do not matter
                 arcs[0] = 0.0
                 known = 0  # arcs[:known + 1] are summed (only where a sample is looked at)
@@ -216,9 +227,8 @@ def _candidates_kernel(points, starts, counts, u, falloff, bound, lo, scale, off
                 e0 = root
                 j = 0
                 while lo_cv < 0 and j < n - 1:
-                    i = s0 + j
-                    px, py, pz = points[i + 1, 0], points[i + 1, 1], points[i + 1, 2]
-                    dx, dy, dz = px - points[i, 0], py - points[i, 1], pz - points[i, 2]
+                    px, py, pz = _at(points, s0 + j + 1, rigid, rt)
+                    dx, dy, dz = px - x0, py - y0, pz - z0
                     sq = dx * dx + dy * dy + dz * dz
                     e1 = _bound_at(bound, lo, scale, off, px, py, pz)  # the fast path: one read from cache
                     if e1 < thr:
@@ -228,28 +238,27 @@ def _candidates_kernel(points, starts, counts, u, falloff, bound, lo, scale, off
                         if e1 == off:
                             e1 = max(e1, _box_gap(box_lo, box_hi, px, py, pz))
                         if e0 == off:
-                            e0 = max(e0, _box_gap(box_lo, box_hi, points[i, 0], points[i, 1], points[i, 2]))
+                            e0 = max(e0, _box_gap(box_lo, box_hi, x0, y0, z0))
                         length = np.sqrt(sq)
                         known = _arcs_to(points, s0, arcs, known, j if capped else 0)
                         arc = arcs[j] if capped else 0.0
                         if _least(e0, e1, length, pad) < thr and _piece_wants(
-                                points, i, length, e0, e1, arc, root, capped, bound, scale, lo, ih, off, box_lo,
-                                box_hi, grid, far, quick, thr, offset, band, knee, pad, stack):
+                                x0, y0, z0, dx, dy, dz, length, e0, e1, arc, root, capped, bound, scale, lo, ih, off,
+                                box_lo, box_hi, grid, far, quick, thr, offset, band, knee, pad, stack):
                             lo_cv, hi_cv = j, j + 1
                         elif e1 < thr and _wants(e1, root, arc + length, offset, band, knee, pad):
                             lo_cv, hi_cv = j + 1, j + 1
                     e0 = e1
+                    x0, y0, z0 = px, py, pz
                     j += 1
                 # From the tip back: the last (CV j + 1, then segment j's inside), no farther than the first.
                 if lo_cv >= 0:
-                    i = s0 + n - 1
-                    e1 = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr,
-                                    points[i, 0], points[i, 1], points[i, 2])
+                    qx, qy, qz = _at(points, s0 + n - 1, rigid, rt)
+                    e1 = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, qx, qy, qz)
                     j = n - 2
                     while j >= hi_cv:
-                        i = s0 + j
-                        px, py, pz = points[i, 0], points[i, 1], points[i, 2]
-                        dx, dy, dz = points[i + 1, 0] - px, points[i + 1, 1] - py, points[i + 1, 2] - pz
+                        px, py, pz = _at(points, s0 + j, rigid, rt)
+                        dx, dy, dz = qx - px, qy - py, qz - pz
                         sq = dx * dx + dy * dy + dz * dz
                         e0 = root if j == 0 else _bound_at(bound, lo, scale, off, px, py, pz)
                         if j > 0 and e0 < thr:
@@ -257,8 +266,7 @@ def _candidates_kernel(points, starts, counts, u, falloff, bound, lo, scale, off
                         room = e0 + e1 - 2.0 * (thr + 2.0 * pad)
                         if not (room > 0.0 and sq <= room * room):
                             if e1 == off:
-                                e1 = max(e1, _box_gap(box_lo, box_hi, points[i + 1, 0], points[i + 1, 1],
-                                                      points[i + 1, 2]))
+                                e1 = max(e1, _box_gap(box_lo, box_hi, qx, qy, qz))
                             if e0 == off:
                                 e0 = max(e0, _box_gap(box_lo, box_hi, px, py, pz))
                             length = np.sqrt(sq)
@@ -266,11 +274,13 @@ def _candidates_kernel(points, starts, counts, u, falloff, bound, lo, scale, off
                             arc = arcs[j] if capped else 0.0
                             if (e1 < thr and _wants(e1, root, arc + length, offset, band, knee, pad)) or (
                                     _least(e0, e1, length, pad) < thr and _piece_wants(
-                                        points, i, length, e0, e1, arc, root, capped, bound, scale, lo, ih, off,
-                                        box_lo, box_hi, grid, far, quick, thr, offset, band, knee, pad, stack)):
+                                        px, py, pz, dx, dy, dz, length, e0, e1, arc, root, capped, bound, scale, lo,
+                                        ih, off, box_lo, box_hi, grid, far, quick, thr, offset, band, knee, pad,
+                                        stack)):
                                 hi_cv = j + 1
                                 break
                         e1 = e0
+                        qx, qy, qz = px, py, pz
                         j -= 1
                 inner[hh, 0], inner[hh, 1] = lo_cv, hi_cv
                 if lo_cv >= 0:
@@ -299,7 +309,7 @@ def near(points, counts, collider, offset):
     return out
 
 
-def candidates(points, counts, u, collider, offset, band, falloff):
+def candidates(points, counts, u, collider, offset, band, falloff, to_band=None):
     """The first test of the collision pass, per hair: points (N, 3), counts (H,), u (N,) normalized arc length,
     offset, band > 0, falloff -> (hairs (h,) int64 whose samples (see _samples) may want a fix: within
     offset + band of the surface past what their root allows (_aims), or a root that may collide;
@@ -310,15 +320,22 @@ def candidates(points, counts, u, collider, offset, band, falloff):
 
     One compiled pass per hair (_candidates_kernel): the collider's coarse bounds (Collider.bound) first, its narrow
     band (Collider.band: trilinear distances, trusted within BAND_PAD lattice steps) only near the surface, from the
-    root to the first sample that may want a fix and from the tip back to the last; the windows go on to the fix."""
+    root to the first sample that may want a fix and from the tip back to the last; the windows go on to the fix.
+
+    to_band: None when points and the collider share a frame, else (R (3, 3), t (3,)): the collider (its band and
+    bounds) lives where a point p of points sits at R @ p + t (a collider that only moved rigidly keeps its band,
+    and the points are read into its rest frame; no moved copy of them is made)."""
     points = np.ascontiguousarray(points)
     counts = np.asarray(counts, dtype=np.int64)
     g, lo, h, nb = collider.band(offset + band)
     first, last = np.empty(len(counts), dtype=np.int64), np.empty(len(counts), dtype=np.int64)
     inner = np.empty((len(counts), 2), dtype=np.int64)
     if len(counts):
+        rt = np.zeros((4, 3))
+        if to_band is not None:
+            rt[:3], rt[3] = np.asarray(to_band[0], dtype=np.float64), np.asarray(to_band[1], dtype=np.float64)
         _candidates_kernel(points, offsets(counts)[:-1], counts, np.ascontiguousarray(u), float(falloff),
-                           *collider.bound(offset + band), g, h, nb, float(offset), float(band), GUIDE_EASE * band,
+                           to_band is not None, rt, *collider.bound(offset + band), g, h, nb, float(offset), float(band), GUIDE_EASE * band,
                            BAND_PAD * h, first, last, inner)
     hairs = np.flatnonzero(first >= 0)
     return hairs, first[hairs], last[hairs] - first[hairs] + 1, inner[hairs] - first[hairs, None]
