@@ -771,7 +771,8 @@ def test_a_segment_is_no_closer_than_its_least(sphere):
 
 def reference_windows(points, counts, u, col, offset, band, falloff):
     """The first test by its definition, sample by sample: every CV, every segment's midpoint, and the levels of
-    points _samples fades in on long segments (level L >= 2 once the segment is longer than band 2^(L - 2)), each
+    points _samples fades in on long segments (level L >= 2 once the segment is longer than 4 band 2^(L - 2), the
+    guides' samples, or than band 2^(L - 2) where its midpoint reads within offset + band / 2, the push's), each
     read from the band (_estimate) and asked _wants -> (first, last, inner) per hair as candidates names them."""
     reach = offset + band
     grid, lo, h, nb = col.band(reach)
@@ -787,9 +788,10 @@ def reference_windows(points, counts, u, col, offset, band, falloff):
         arc = 0.0
         for j in range(1, n):
             length = float(np.linalg.norm(x[j] - x[j - 1]))
+            fine = est(0.5 * (x[j - 1] + x[j])) < offset + 0.5 * band + pad  # the push samples finer
             level, k = 1, 1
             while level <= collision.SUBDIVISIONS:
-                if level >= 2 and length <= band * 2.0 ** (level - 2):
+                if level >= 2 and length <= (1.0 if fine else 4.0) * band * 2.0 ** (level - 2):
                     break
                 for m in range(k):
                     t = (2.0 * m + 1.0) / (2.0 * k)

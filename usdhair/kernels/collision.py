@@ -131,18 +131,21 @@ def _middle(e0, e1, length, pad):
 def _piece_wants(x0, y0, z0, dx, dy, dz, length, e0, e1, arc, root, capped, bound, scale, lo, ih, off, box_lo,
                  box_hi, grid, far, quick, thr, offset, band, knee, pad, stack):
     """Does a sample inside the segment (x0, y0, z0) -> + (dx, dy, dz) (in the band's frame; length; its ends'
-    clearances bounded by e0, e1; arc from the root to its start) want a fix (_wants)? Its samples are the midpoints of its pieces: the segment,
-    its halves, their halves..., down to SUBDIVISIONS levels, of those pieces longer than band / 2 (as _samples
-    fades them in). A piece whose ends leave no room for a fix (its least clearance: _least), or none below what the
-    root lets its samples aim at when capped, is skipped with its samples; else its midpoint is read (_clearance).
-    stack (SUBDIVISIONS + 1, 4) scratch."""
+    clearances bounded by e0, e1; arc from the root to its start) want a fix (_wants)? Its samples are the
+    midpoints of its pieces, as the fix's _samples make them: the segment's own, then, down to SUBDIVISIONS levels,
+    its halves', their halves'... of the pieces longer than 2 band (the guides' samples, _aims) or, where the
+    segment's midpoint may lie within offset + band / 2, longer than band / 2 (the push's finer ones). A piece
+    whose ends leave no room for a fix (its least clearance: _least), or none below what the root lets its samples
+    aim at when capped, is skipped with its samples; else its midpoint is read (_clearance). stack (SUBDIVISIONS +
+    1, 4) scratch."""
     sp = 1
     stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3] = 0.0, 1.0, e0, e1
+    finest = 2.0 * band  # the shortest piece with a sample inside: the push's band / 2 once the midpoint is near
     while sp > 0:
         sp -= 1
         t0, t1, a0, a1 = stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3]
         piece = (t1 - t0) * length
-        if t1 - t0 < 1.0 and (piece <= 0.5 * band or t1 - t0 < 0.99 / 2 ** (SUBDIVISIONS - 1)):
+        if t1 - t0 < 1.0 and (piece <= finest or t1 - t0 < 0.99 / 2 ** (SUBDIVISIONS - 1)):
             continue  # no sample inside
         least = _least(a0, a1, piece, pad)
         if least >= thr or (capped and least >= root + ROOT_RISE * (arc + t1 * length) + pad):
@@ -154,6 +157,8 @@ def _piece_wants(x0, y0, z0, dx, dy, dz, length, e0, e1, arc, root, capped, boun
                                     x0 + tm * dx, y0 + tm * dy, z0 + tm * dz))
             if em < thr and _wants(em, root, arc + tm * length, offset, band, knee, pad):
                 return True
+        if t1 - t0 == 1.0 and em < offset + 0.5 * band + pad:
+            finest = 0.5 * band
         stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3] = tm, t1, em, a1
         stack[sp + 1, 0], stack[sp + 1, 1], stack[sp + 1, 2], stack[sp + 1, 3] = t0, tm, a0, em
         sp += 2
