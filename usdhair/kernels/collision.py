@@ -45,6 +45,7 @@ SUBDIVISIONS = 6  # a segment holds at most 2^6 samples (its CV's included): how
 SMOOTH_MAX_P = 8  # the p-norm that stands in for a max (which kinks): n equal values read n^(1/8) of one
 MIN_BAND = 1e-3  # x the collider's size: the band used when none is given
 SETTLED = 1.0 / 400.0  # x band: a push round after the first that would move a sample less than this moves nothing
+POINT, SEGMENT, ASK_POINT, ASK_SEGMENT = 1, 2, 4, 8  # what the counts' first pass says of a CV (_contacts_kernel)
 
 
 @njit(cache=True, nogil=True)
@@ -370,58 +371,80 @@ def _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, 
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _contacts_kernel(x, starts, counts, move, bound, lo, scale, off, box_lo, box_hi, grid, h, far, offset, slack,
-                     clear, gap, point, segment):
+def _contacts_kernel(x, starts, counts, before, was, bound, lo, scale, off, box_lo, box_hi, grid, h, far, offset,
+                     slack, clear, gap, code):
     """Which CVs and segments of the windows x[starts[i]:starts[i] + counts[i]] (x (n, 3)) the exact counts must
-    ask: point[j], the CV may lie inside or within offset (clear[j], a lower bound of its exact distance, is below
-    offset + slack); segment[j], the segment arriving at CV j (not a window's first) may cross the surface (gap[j],
-    a lower bound of the exact distance along it (_gap), is not above 0).
+    ask -> code (n,) uint8: ASK_POINT, the CV may lie inside or within offset (clear[j], a lower bound of its exact
+    distance, is below offset + slack); ASK_SEGMENT, the segment arriving at CV j (not a window's first) may cross
+    the surface (gap[j], a lower bound of the exact distance along it (_gap), is not above 0); POINT, SEGMENT: known
+    to collide, without asking.
 
-    move (n,) empty: every CV and segment, clear and gap written. Else how far each CV moved since clear and gap
-    were written (the CVs then): only the CVs that moved and the segments that end at one, and only where the old
-    bound less that move leaves room for contact (the distance is 1-Lipschitz); the rest come out False."""
+    before (0, 3): every CV and segment, clear and gap written. Else the CVs when clear and gap were written and
+    was (n,) what that call answered (POINT, SEGMENT): only the CVs that moved since and the segments that end at
+    one are asked, and only where the old bound less the move leaves room for contact (the distance is
+    1-Lipschitz); the rest keep what was says."""
     thr = offset + slack
     quick = far - 0.5 * np.sqrt(3.0) * h - slack
     ih = 1.0 / h
-    fresh = move.shape[0] == 0
+    fresh = before.shape[0] == 0
     for hh in prange(len(counts)):
         s, k = starts[hh], counts[hh]
         e0, read0 = 0.0, False
-        for j in range(k):
-            i = s + j
-            point[i] = segment[i] = False
-            if fresh:
+        if fresh:
+            for j in range(k):
+                i = s + j
                 e1 = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0], x[i, 1],
                                 x[i, 2])
                 read1 = e1 < thr
-                point[i] = read1
+                c = ASK_POINT if read1 else 0
                 gap[i] = -np.inf
                 if j > 0:
                     gap[i], e1, read1 = _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi,
                                              grid, far, quick, slack)
-                    segment[i] = not gap[i] > 0.0
+                    if not gap[i] > 0.0:
+                        c |= ASK_SEGMENT
+                code[i] = c
                 clear[i] = e1
                 e0, read0 = e1, read1
-                continue
-            ask_cv = move[i] > 0.0 and clear[i] - move[i] < thr
-            ask_in = j > 0 and _moved_near(move, gap, i)
-            if ask_cv or ask_in or (j + 1 < k and _moved_near(move, gap, i + 1)):
+            continue
+        m0, m1 = 0.0, _moved(x, before, s)  # how far CVs j - 1 and j moved
+        for j in range(k):
+            i = s + j
+            m2 = _moved(x, before, i + 1) if j + 1 < k else 0.0
+            c = 0
+            if m1 == 0.0:
+                c = was[i] & POINT
+            ask_cv = m1 > 0.0 and clear[i] - m1 < thr
+            if j > 0 and m0 == 0.0 and m1 == 0.0:
+                c |= was[i] & SEGMENT
+            ask_in = j > 0 and _moved_near(m0, m1, gap[i])
+            if ask_cv or ask_in or (j + 1 < k and _moved_near(m1, m2, gap[i + 1])):
                 e1 = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0], x[i, 1],
                                 x[i, 2])
                 read1 = e1 < thr
-                point[i] = ask_cv and read1
+                if ask_cv and read1:
+                    c |= ASK_POINT
                 if ask_in:
                     g, e1, read1 = _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, grid,
                                         far, quick, slack)
-                    segment[i] = not g > 0.0
+                    if not g > 0.0:
+                        c |= ASK_SEGMENT
                 e0, read0 = e1, read1
+            code[i] = c
+            m0, m1 = m1, m2
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _moved_near(move, gap, i):
-    """Did the segment arriving at CV i move (either end, by move) by as much as its bound gap left it clear?"""
-    shift = max(move[i - 1], move[i])
-    return shift > 0.0 and not gap[i] - shift > 0.0
+def _moved(x, before, i):
+    """How far CV i moved from before[i] to x[i]."""
+    return np.sqrt((x[i, 0] - before[i, 0]) ** 2 + (x[i, 1] - before[i, 1]) ** 2 + (x[i, 2] - before[i, 2]) ** 2)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _moved_near(m0, m1, gap):
+    """Did a segment whose ends moved by m0, m1 move by as much as its bound gap left it clear?"""
+    shift = max(m0, m1)
+    return shift > 0.0 and not gap - shift > 0.0
 
 
 def _contacts(collider, x, starts, counts, offset, reach, since=None):
@@ -432,31 +455,25 @@ def _contacts(collider, x, starts, counts, offset, reach, since=None):
     windows -> only the CVs that moved since and the segments that end at one are asked again, where their move
     could have brought them into contact; the others keep what that call said."""
     n = len(x)
-    point, segment = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
     if n == 0:
-        return point, segment, None
+        return np.zeros(0, dtype=bool), np.zeros(0, dtype=bool), None
     g, lo, h, nb = collider.band(reach)
+    code = np.empty(n, dtype=np.uint8)
     if since is None:
-        move, clear, gap = np.zeros(0), np.empty(n), np.empty(n)
+        before, was, clear, gap = np.zeros((0, 3)), code, np.empty(n), np.empty(n)
     else:
-        before, (clear, gap), (was_point, was_segment) = since
-        move = np.sqrt(((x - before) ** 2).sum(axis=1))
+        before, (clear, gap), was = since
     with _Threads(n, _PARALLEL):
-        _contacts_kernel(x, starts, counts, move, *collider.bound(reach), g, h, nb, float(offset), BAND_PAD * h, clear,
-                         gap, point, segment)
-    ask = np.flatnonzero(point)
+        _contacts_kernel(x, starts, counts, before, was, *collider.bound(reach), g, h, nb, float(offset), BAND_PAD * h,
+                         clear, gap, code)
+    point, segment = (code & POINT).view(bool), (code >> 1 & 1).view(bool)
+    ask = np.flatnonzero(code & ASK_POINT)
     if len(ask):
         point[ask] = _point_bad(x[ask], collider, offset)
-    ask = np.flatnonzero(segment)
+    ask = np.flatnonzero(code & ASK_SEGMENT)
     if len(ask):
         segment[ask] = collider.crossing(x[ask - 1], x[ask])
-    if since is not None:  # what did not move keeps its answer
-        point = np.where(move > 0, point, was_point)
-        moved_end = move > 0
-        moved_end[1:] |= move[:-1] > 0
-        segment = np.where(moved_end, segment, was_segment)
-        segment[starts] = False
-    return point, segment, (x, (clear, gap), (point, segment))
+    return point, segment, (x, (clear, gap), point.view(np.uint8) | segment.view(np.uint8) << 1)
 
 
 def _ranges(starts, counts):
