@@ -920,3 +920,24 @@ def test_the_counts_ask_again_only_what_moved_and_still_answer_exactly(sphere):
         asked = col.rays - rays
         np.testing.assert_array_equal(point | segment, colliding(x, counts, col, offset))
         assert (point | segment)[moved].any() and asked < 2 * moved.sum()
+
+
+def test_the_counts_ask_no_ray_of_long_segments_that_run_clear_along_the_surface(sphere):
+    # Chords 0.8 long between CVs 0.2 above the sphere sag to about 0.13 above it: no bound from the ends or the
+    # midpoint proves them clear, their halves' halves do; a chord cut through the sphere is still asked, and found.
+    col = Collider(*sphere)
+    angle = 2.0 * np.arcsin(0.4 / 1.2)
+    turn = np.arange(6) * angle
+    hairs = [CENTRE + 1.2 * np.stack([np.cos(turn + a), np.sin(turn + a), np.zeros(6)], axis=1)
+             for a in np.linspace(0.0, 2.0 * np.pi, 7)[:-1]]
+    x = np.concatenate(hairs)
+    counts = np.full(len(hairs), 6)
+    starts = np.cumsum(counts) - counts
+    rays = col.rays
+    point, segment, _ = collision._contacts(col, x, starts, counts, 0.0, 0.2)
+    assert col.rays == rays and not (point | segment).any()
+    assert not colliding(x.astype(np.float32), counts, col, 0.0).any()
+    x[2] = CENTRE + 0.9 * (x[2] - CENTRE) / 1.2  # into the sphere: its point and both chords collide
+    point, segment, _ = collision._contacts(col, x, starts, counts, 0.0, 0.2)
+    np.testing.assert_array_equal(point | segment, colliding(x.astype(np.float32), counts, col, 0.0))
+    assert (point | segment)[1:4].tolist() == [False, True, True] and col.rays > rays

@@ -45,6 +45,7 @@ SUBDIVISIONS = 6  # a segment holds at most 2^6 samples (its CV's included): how
 SMOOTH_MAX_P = 8  # the p-norm that stands in for a max (which kinks): n equal values read n^(1/8) of one
 MIN_BAND = 1e-3  # x the collider's size: the band used when none is given
 SETTLED = 1.0 / 400.0  # x band: a push round after the first that would move a sample less than this moves nothing
+GAP_HALVINGS = 3  # the counts split a segment into at most 2^3 pieces, one band read each, before asking a ray
 POINT, SEGMENT, ASK_POINT, ASK_SEGMENT = 1, 2, 4, 8  # what the counts' first pass says of a CV (_contacts_kernel)
 
 
@@ -173,7 +174,8 @@ def _at(points, i, rigid, rt):
     x, y, z = float(points[i, 0]), float(points[i, 1]), float(points[i, 2])
     if not rigid:
         return x, y, z
-    return (rt[0, 0] * x + rt[0, 1] * y + rt[0, 2] * z + rt[3, 0], rt[1, 0] * x + rt[1, 1] * y + rt[1, 2] * z + rt[3, 1],
+    return (rt[0, 0] * x + rt[0, 1] * y + rt[0, 2] * z + rt[3, 0],
+            rt[1, 0] * x + rt[1, 1] * y + rt[1, 2] * z + rt[3, 1],
             rt[2, 0] * x + rt[2, 1] * y + rt[2, 2] * z + rt[3, 2])
 
 
@@ -341,18 +343,20 @@ def candidates(points, counts, u, collider, offset, band, falloff, to_band=None)
         if to_band is not None:
             rt[:3], rt[3] = np.asarray(to_band[0], dtype=np.float64), np.asarray(to_band[1], dtype=np.float64)
         _candidates_kernel(points, offsets(counts)[:-1], counts, np.ascontiguousarray(u), float(falloff),
-                           to_band is not None, rt, *collider.bound(offset + band), g, h, nb, float(offset), float(band), GUIDE_EASE * band,
-                           BAND_PAD * h, first, last, inner)
+                           to_band is not None, rt, *collider.bound(offset + band), g, h, nb, float(offset),
+                           float(band), GUIDE_EASE * band, BAND_PAD * h, first, last, inner)
     hairs = np.flatnonzero(first >= 0)
     return hairs, first[hairs], last[hairs] - first[hairs] + 1, inner[hairs] - first[hairs, None]
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, slack):
+def _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, slack, stack):
     """A lower bound of the exact distance along the segment x[i - 1] -> x[i] whose ends' clearances are bounded by
     e0, e1 (read0, read1: the band's own values, else a coarse bound): _least from those, then from the band's
-    values at the ends, then from its halves (one read at the midpoint), each only while the last is not above 0
-    (no crossing) -> (that bound, e1 and whether it is now the band's value)."""
+    values at the ends, then, while some piece's bound is not above 0 (no crossing) and neither of its ends may
+    touch, from its halves (one read at its midpoint), down to 2^GAP_HALVINGS pieces -> (that bound: the least of
+    the pieces', or the first piece's that stays not above 0; e1 and whether it is now the band's value). stack
+    (GAP_HALVINGS + 1, 4) scratch."""
     dx, dy, dz = x[i, 0] - x[i - 1, 0], x[i, 1] - x[i - 1, 1], x[i, 2] - x[i - 1, 2]
     length = np.sqrt(dx * dx + dy * dy + dz * dz)
     gap = _least(e0, e1, length, slack) + slack
@@ -365,9 +369,26 @@ def _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, 
     gap = max(gap, _least(e0, e1, length, slack) + slack)
     if gap > 0.0:
         return gap, e1, True
-    em = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, np.inf, x[i - 1, 0] + 0.5 * dx,
-                    x[i - 1, 1] + 0.5 * dy, x[i - 1, 2] + 0.5 * dz)
-    return max(gap, min(_least(e0, em, 0.5 * length, slack), _least(em, e1, 0.5 * length, slack)) + slack), e1, True
+    least = np.inf
+    sp = 1
+    stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3] = 0.0, 1.0, e0, e1
+    while sp > 0:
+        sp -= 1
+        t0, t1, a0, a1 = stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3]
+        piece = (t1 - t0) * length
+        g = _least(a0, a1, piece, slack) + slack
+        if not g > 0.0:
+            if min(a0, a1) <= 2.0 * slack or t1 - t0 < 1.5 / 2 ** GAP_HALVINGS:
+                return g, e1, True  # an end may touch, or the pieces are as small as they get: ask
+            tm = 0.5 * (t0 + t1)
+            em = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, np.inf, x[i - 1, 0] + tm * dx,
+                            x[i - 1, 1] + tm * dy, x[i - 1, 2] + tm * dz)
+            stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3] = tm, t1, em, a1
+            stack[sp + 1, 0], stack[sp + 1, 1], stack[sp + 1, 2], stack[sp + 1, 3] = t0, tm, a0, em
+            sp += 2
+            continue
+        least = min(least, g)
+    return least, e1, True
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -387,51 +408,54 @@ def _contacts_kernel(x, starts, counts, before, was, bound, lo, scale, off, box_
     quick = far - 0.5 * np.sqrt(3.0) * h - slack
     ih = 1.0 / h
     fresh = before.shape[0] == 0
-    for hh in prange(len(counts)):
-        s, k = starts[hh], counts[hh]
-        e0, read0 = 0.0, False
-        if fresh:
+    chunks = min(len(counts), 64)
+    for chunk in prange(chunks):
+        stack = np.empty((GAP_HALVINGS + 1, 4))  # pieces of a segment left to look at: t0, t1, e0, e1
+        for hh in range(chunk * len(counts) // chunks, (chunk + 1) * len(counts) // chunks):
+            s, k = starts[hh], counts[hh]
+            e0, read0 = 0.0, False
+            if fresh:
+                for j in range(k):
+                    i = s + j
+                    e1 = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0], x[i, 1],
+                                    x[i, 2])
+                    read1 = e1 < thr
+                    c = ASK_POINT if read1 else 0
+                    gap[i] = -np.inf
+                    if j > 0:
+                        gap[i], e1, read1 = _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi,
+                                                 grid, far, quick, slack, stack)
+                        if not gap[i] > 0.0:
+                            c |= ASK_SEGMENT
+                    code[i] = c
+                    clear[i] = e1
+                    e0, read0 = e1, read1
+                continue
+            m0, m1 = 0.0, _moved(x, before, s)  # how far CVs j - 1 and j moved
             for j in range(k):
                 i = s + j
-                e1 = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0], x[i, 1],
-                                x[i, 2])
-                read1 = e1 < thr
-                c = ASK_POINT if read1 else 0
-                gap[i] = -np.inf
-                if j > 0:
-                    gap[i], e1, read1 = _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi,
-                                             grid, far, quick, slack)
-                    if not gap[i] > 0.0:
-                        c |= ASK_SEGMENT
+                m2 = _moved(x, before, i + 1) if j + 1 < k else 0.0
+                c = 0
+                if m1 == 0.0:
+                    c = was[i] & POINT
+                ask_cv = m1 > 0.0 and clear[i] - m1 < thr
+                if j > 0 and m0 == 0.0 and m1 == 0.0:
+                    c |= was[i] & SEGMENT
+                ask_in = j > 0 and _moved_near(m0, m1, gap[i])
+                if ask_cv or ask_in or (j + 1 < k and _moved_near(m1, m2, gap[i + 1])):
+                    e1 = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0], x[i, 1],
+                                    x[i, 2])
+                    read1 = e1 < thr
+                    if ask_cv and read1:
+                        c |= ASK_POINT
+                    if ask_in:
+                        g, e1, read1 = _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, grid,
+                                            far, quick, slack, stack)
+                        if not g > 0.0:
+                            c |= ASK_SEGMENT
+                    e0, read0 = e1, read1
                 code[i] = c
-                clear[i] = e1
-                e0, read0 = e1, read1
-            continue
-        m0, m1 = 0.0, _moved(x, before, s)  # how far CVs j - 1 and j moved
-        for j in range(k):
-            i = s + j
-            m2 = _moved(x, before, i + 1) if j + 1 < k else 0.0
-            c = 0
-            if m1 == 0.0:
-                c = was[i] & POINT
-            ask_cv = m1 > 0.0 and clear[i] - m1 < thr
-            if j > 0 and m0 == 0.0 and m1 == 0.0:
-                c |= was[i] & SEGMENT
-            ask_in = j > 0 and _moved_near(m0, m1, gap[i])
-            if ask_cv or ask_in or (j + 1 < k and _moved_near(m1, m2, gap[i + 1])):
-                e1 = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0], x[i, 1],
-                                x[i, 2])
-                read1 = e1 < thr
-                if ask_cv and read1:
-                    c |= ASK_POINT
-                if ask_in:
-                    g, e1, read1 = _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, grid,
-                                        far, quick, slack)
-                    if not g > 0.0:
-                        c |= ASK_SEGMENT
-                e0, read0 = e1, read1
-            code[i] = c
-            m0, m1 = m1, m2
+                m0, m1 = m1, m2
 
 
 @njit(cache=True, nogil=True, inline="always")
