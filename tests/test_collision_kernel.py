@@ -941,3 +941,22 @@ def test_the_counts_ask_no_ray_of_long_segments_that_run_clear_along_the_surface
     point, segment, _ = collision._contacts(col, x, starts, counts, 0.0, 0.2)
     np.testing.assert_array_equal(point | segment, colliding(x.astype(np.float32), counts, col, 0.0))
     assert (point | segment)[1:4].tolist() == [False, True, True] and col.rays > rays
+
+
+def test_the_counts_take_cvs_and_chords_deep_inside_a_closed_collider_without_a_ray(sphere):
+    # Hairs deep inside the sphere (its band puts every CV and every chord far more than its trust inside): every CV
+    # collides and no chord crosses, as colliding says, at no ray; the same hair half out is still asked.
+    col = Collider(*sphere)
+    turn = np.linspace(0.0, 2.0, 8)
+    x = np.concatenate([CENTRE + r * np.stack([np.cos(turn), np.sin(turn), np.full(8, 0.1)], axis=1)
+                        for r in (0.5, 0.7)])
+    counts = np.array([8, 8])
+    starts = np.array([0, 8])
+    rays = col.rays
+    point, segment, _ = collision._contacts(col, x, starts, counts, 0.0, 0.2)
+    assert col.rays == rays and point.all() and not segment.any()
+    np.testing.assert_array_equal(point | segment, colliding(x.astype(np.float32), counts, col, 0.0))
+    x[4:8] = CENTRE + (x[4:8] - CENTRE) * 2.5  # out through the surface
+    point, segment, _ = collision._contacts(col, x, starts, counts, 0.0, 0.2)
+    assert col.rays > rays and segment[4]
+    np.testing.assert_array_equal(point | segment, colliding(x.astype(np.float32), counts, col, 0.0))

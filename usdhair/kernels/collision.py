@@ -355,8 +355,9 @@ def _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, 
     e0, e1 (read0, read1: the band's own values, else a coarse bound): _least from those, then from the band's
     values at the ends, then, while some piece's bound is not above 0 (no crossing) and neither of its ends may
     touch, from its halves (one read at its midpoint), down to 2^GAP_HALVINGS pieces -> (that bound: the least of
-    the pieces', or the first piece's that stays not above 0; e1 and whether it is now the band's value). stack
-    (GAP_HALVINGS + 1, 4) scratch."""
+    the pieces', or the first piece's that stays not above 0; e1 and whether it is now the band's value). A segment
+    whose ends both read inside is bounded the same way by the depths (the band's values are trusted within slack
+    either side of the surface). stack (GAP_HALVINGS + 1, 4) scratch."""
     dx, dy, dz = x[i, 0] - x[i - 1, 0], x[i, 1] - x[i - 1, 1], x[i, 2] - x[i - 1, 2]
     length = np.sqrt(dx * dx + dy * dy + dz * dz)
     gap = _least(e0, e1, length, slack) + slack
@@ -369,9 +370,10 @@ def _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, 
     gap = max(gap, _least(e0, e1, length, slack) + slack)
     if gap > 0.0:
         return gap, e1, True
+    side = -1.0 if e0 <= -2.0 * slack and e1 <= -2.0 * slack else 1.0  # depths, for a segment whose ends are inside
     least = np.inf
     sp = 1
-    stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3] = 0.0, 1.0, e0, e1
+    stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3] = 0.0, 1.0, side * e0, side * e1
     while sp > 0:
         sp -= 1
         t0, t1, a0, a1 = stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3]
@@ -381,8 +383,8 @@ def _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, 
             if min(a0, a1) <= 2.0 * slack or t1 - t0 < 1.5 / 2 ** GAP_HALVINGS:
                 return g, e1, True  # an end may touch, or the pieces are as small as they get: ask
             tm = 0.5 * (t0 + t1)
-            em = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, np.inf, x[i - 1, 0] + tm * dx,
-                            x[i - 1, 1] + tm * dy, x[i - 1, 2] + tm * dz)
+            em = side * _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, np.inf,
+                                   x[i - 1, 0] + tm * dx, x[i - 1, 1] + tm * dy, x[i - 1, 2] + tm * dz)
             stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3] = tm, t1, em, a1
             stack[sp + 1, 0], stack[sp + 1, 1], stack[sp + 1, 2], stack[sp + 1, 3] = t0, tm, a0, em
             sp += 2
@@ -393,12 +395,13 @@ def _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, 
 
 @njit(cache=True, nogil=True, parallel=True)
 def _contacts_kernel(x, starts, counts, before, was, bound, lo, scale, off, box_lo, box_hi, grid, h, far, offset,
-                     slack, clear, gap, code):
+                     slack, deep, clear, gap, code):
     """Which CVs and segments of the windows x[starts[i]:starts[i] + counts[i]] (x (n, 3)) the exact counts must
     ask -> code (n,) uint8: ASK_POINT, the CV may lie inside or within offset (clear[j], a lower bound of its exact
     distance, is below offset + slack); ASK_SEGMENT, the segment arriving at CV j (not a window's first) may cross
     the surface (gap[j], a lower bound of the exact distance along it (_gap), is not above 0); POINT, SEGMENT: known
-    to collide, without asking.
+    to collide, without asking: a CV whose band value is deep or less (-slack on a closed collider: inside by the
+    band's side, within its trust; -inf: none).
 
     before (0, 3): every CV and segment, clear and gap written. Else the CVs when clear and gap were written and
     was (n,) what that call answered (POINT, SEGMENT): only the CVs that moved since and the segments that end at
@@ -420,7 +423,7 @@ def _contacts_kernel(x, starts, counts, before, was, bound, lo, scale, off, box_
                     e1 = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0], x[i, 1],
                                     x[i, 2])
                     read1 = e1 < thr
-                    c = ASK_POINT if read1 else 0
+                    c = (POINT if e1 <= deep else ASK_POINT) if read1 else 0
                     gap[i] = -np.inf
                     if j > 0:
                         gap[i], e1, read1 = _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi,
@@ -475,8 +478,9 @@ def _contacts(collider, x, starts, counts, offset, reach, since=None):
     """x (n, 3) float64 the CVs of windows starts, counts (a window's first CV: a root, or one the fix never moves)
     -> (point (n,) bool: inside or within offset; segment (n,) bool: the segment arriving at the CV crosses the
     surface; bounds for a later call), exactly as colliding() says, asked only of the CVs and segments the band
-    puts near contact (_contacts_kernel, reach the band's). since: the CVs and bounds of an earlier call on the same
-    windows -> only the CVs that moved since and the segments that end at one are asked again, where their move
+    puts near contact (_contacts_kernel, reach the band's; on a closed collider a CV the band puts inside by more
+    than its trust is inside without a ray). since: the CVs and bounds of an earlier call on the same windows ->
+    only the CVs that moved since and the segments that end at one are asked again (by rays), where their move
     could have brought them into contact; the others keep what that call said."""
     n = len(x)
     if n == 0:
@@ -489,7 +493,7 @@ def _contacts(collider, x, starts, counts, offset, reach, since=None):
         before, (clear, gap), was = since
     with _Threads(n, _PARALLEL):
         _contacts_kernel(x, starts, counts, before, was, *collider.bound(reach), g, h, nb, float(offset), BAND_PAD * h,
-                         clear, gap, code)
+                         -BAND_PAD * h if since is None and collider.closed() else -np.inf, clear, gap, code)
     point, segment = (code & POINT).view(bool), (code >> 1 & 1).view(bool)
     ask = np.flatnonzero(code & ASK_POINT)
     if len(ask):
