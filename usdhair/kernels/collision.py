@@ -1026,8 +1026,6 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     uc = np.asarray(u)[cv].astype(np.float64)
     n, H = len(cv), len(hairs)
     starts = np.cumsum(hc) - hc
-    is_root = np.zeros(n, dtype=bool)
-    is_root[starts] = True  # a window's first CV stays where it is (a root, or falloff from every fix)
     from_root = win0 == 0  # windows that start at the hair's root
     field = collider.field_args(reach, limit)
     pad = 2.0 * BAND_PAD * field[3]  # two of the band's errors: how far a segment's least clearance is trusted
@@ -1074,7 +1072,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     if len(rows):
         bad = np.logical_or(*_contacts(collider, x, starts, hc, offset, reach, then)[:2])
     stats["after"] = int(bad.sum())
-    stats["unresolved"] = int((bad & is_root & np.repeat(from_root, hc)).sum())
+    stats["unresolved"] = int(bad[starts[from_root]].sum())  # roots: a window's first CV stays where it is
     stats["rays"] = collider.rays - rays0
     points[cv[rows]] = x[rows].astype(np.float32)
     weight[cv[rows]] = w[rows].astype(np.float32)
