@@ -771,7 +771,8 @@ def test_a_segment_is_no_closer_than_its_least(sphere):
 
 def reference_windows(points, counts, u, col, offset, band, falloff):
     """The first test by its definition, sample by sample: every CV, every segment's midpoint, and the levels of
-    points _samples fades in on long segments (level L >= 2 once the segment is longer than band 2^(L - 2)), each
+    points _samples fades in on long segments (level L >= 2 once the segment is longer than 4 band 2^(L - 2), the
+    guides' samples, or than band 2^(L - 2) where its midpoint reads within offset + band / 2, the push's), each
     read from the band (_estimate) and asked _wants -> (first, last, inner) per hair as candidates names them."""
     reach = offset + band
     grid, lo, h, nb = col.band(reach)
@@ -787,9 +788,10 @@ def reference_windows(points, counts, u, col, offset, band, falloff):
         arc = 0.0
         for j in range(1, n):
             length = float(np.linalg.norm(x[j] - x[j - 1]))
+            fine = est(0.5 * (x[j - 1] + x[j])) < offset + 0.5 * band + pad  # the push samples finer
             level, k = 1, 1
             while level <= collision.SUBDIVISIONS:
-                if level >= 2 and length <= band * 2.0 ** (level - 2):
+                if level >= 2 and length <= (1.0 if fine else 4.0) * band * 2.0 ** (level - 2):
                     break
                 for m in range(k):
                     t = (2.0 * m + 1.0) / (2.0 * k)
@@ -811,13 +813,11 @@ def reference_windows(points, counts, u, col, offset, band, falloff):
     return out
 
 
-@pytest.mark.parametrize("case", ["sphere", "box"])
-def test_the_first_test_names_every_hair_and_window_its_samples_ask_for(sphere, case):
-    # Hairs of long segments (up to 6 levels of samples between CVs) over and through the collider, some with
-    # their only contact between two CVs (even a quarter of the way), some rising from roots in the band: the
-    # first test, pruned by its bounds, names exactly the hairs and windows that asking every sample names.
+def first_test_hairs(sphere, case):
+    """The collider (vertices, triangles) and hairs (points float32, counts, u) of the first test's cases: hairs of
+    long segments (up to 6 levels of samples between CVs) over and through the collider, two whose only contact is
+    inside a segment (at t = 1/2 and 1/4: the 42nd and 41st from last), 40 rising from roots in the band (last)."""
     v, f = sphere if case == "sphere" else box(CENTRE - [1.0, 1.0, 0.6], CENTRE + [1.0, 1.0, 0.6])
-    col = Collider(v, f)
     rng = np.random.default_rng(14)
     hairs, counts = [], []
     for _ in range(150):
@@ -837,6 +837,14 @@ def test_the_first_test_names_every_hair_and_window_its_samples_ask_for(sphere, 
     points = np.concatenate([np.concatenate(hairs), rising]).astype(np.float32)
     counts = np.concatenate([counts, rcounts])
     u = np.concatenate([np.concatenate([np.linspace(0, 1, c) for c in counts[:-40]]), ru])
+    return (v, f), points, counts, u
+
+
+@pytest.mark.parametrize("case", ["sphere", "box"])
+def test_the_first_test_names_every_hair_and_window_its_samples_ask_for(sphere, case):
+    # The first test, pruned by its bounds, names exactly the hairs and windows that asking every sample names.
+    mesh, points, counts, u = first_test_hairs(sphere, case)
+    col = Collider(*mesh)
     for offset, band in ((0.0, 0.1), (0.05, 0.3)):
         ref = reference_windows(points, counts, u, col, offset, band, 0.25)
         hairs_, first, count, inner = collision.candidates(points, counts, u, col, offset, band, 0.25)
@@ -846,6 +854,29 @@ def test_the_first_test_names_every_hair_and_window_its_samples_ask_for(sphere, 
         assert len(ref) > 20 and len(counts) - 40 - 2 in ref and len(counts) - 40 - 1 in ref
         if offset == 0.0 and case == "sphere":
             assert not any(hh >= len(counts) - 40 for hh in ref)  # rising from the scalp: no candidate
+
+
+def test_the_first_test_reads_a_rigidly_moved_collider_in_its_rest_frame(sphere):
+    # A collider that only turned and moved keeps its band: candidates on the hairs where they are now, read through
+    # to_band (R, t) into the collider's rest frame, names the same hairs and windows as the hairs moved back to the
+    # rest frame against the collider there; without to_band, the rest-frame collider names other hairs.
+    mesh, points, counts, u = first_test_hairs(sphere, "box")
+    col = Collider(*mesh)
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    q = np.eye(3) + np.sin(0.7) * k + (1.0 - np.cos(0.7)) * k @ k  # 40 degrees about axis
+    shift = np.array([0.4, -0.3, 0.2])
+    now = ((points.astype(np.float64) - CENTRE) @ q.T + CENTRE + shift).astype(np.float32)
+    rest = ((now.astype(np.float64) - CENTRE - shift) @ q + CENTRE).astype(np.float32)  # R = q^T, t below
+    to_band = (q.T, CENTRE - q.T @ (CENTRE + shift))
+    for offset, band in ((0.0, 0.1), (0.05, 0.3)):
+        want = collision.candidates(rest, counts, u, col, offset, band, 0.25)
+        got = collision.candidates(now, counts, u, col, offset, band, 0.25, to_band=to_band)
+        assert len(want[0]) > 20
+        for a, b in zip(got, want):
+            np.testing.assert_array_equal(a, b)
+        plain = collision.candidates(now, counts, u, col, offset, band, 0.25)
+        assert not np.array_equal(plain[0], want[0])
 
 
 def test_the_pass_counts_exactly_what_colliding_says(sphere):
@@ -889,3 +920,43 @@ def test_the_counts_ask_again_only_what_moved_and_still_answer_exactly(sphere):
         asked = col.rays - rays
         np.testing.assert_array_equal(point | segment, colliding(x, counts, col, offset))
         assert (point | segment)[moved].any() and asked < 2 * moved.sum()
+
+
+def test_the_counts_ask_no_ray_of_long_segments_that_run_clear_along_the_surface(sphere):
+    # Chords 0.8 long between CVs 0.2 above the sphere sag to about 0.13 above it: no bound from the ends or the
+    # midpoint proves them clear, their halves' halves do; a chord cut through the sphere is still asked, and found.
+    col = Collider(*sphere)
+    angle = 2.0 * np.arcsin(0.4 / 1.2)
+    turn = np.arange(6) * angle
+    hairs = [CENTRE + 1.2 * np.stack([np.cos(turn + a), np.sin(turn + a), np.zeros(6)], axis=1)
+             for a in np.linspace(0.0, 2.0 * np.pi, 7)[:-1]]
+    x = np.concatenate(hairs)
+    counts = np.full(len(hairs), 6)
+    starts = np.cumsum(counts) - counts
+    rays = col.rays
+    point, segment, _ = collision._contacts(col, x, starts, counts, 0.0, 0.2)
+    assert col.rays == rays and not (point | segment).any()
+    assert not colliding(x.astype(np.float32), counts, col, 0.0).any()
+    x[2] = CENTRE + 0.9 * (x[2] - CENTRE) / 1.2  # into the sphere: its point and both chords collide
+    point, segment, _ = collision._contacts(col, x, starts, counts, 0.0, 0.2)
+    np.testing.assert_array_equal(point | segment, colliding(x.astype(np.float32), counts, col, 0.0))
+    assert (point | segment)[1:4].tolist() == [False, True, True] and col.rays > rays
+
+
+def test_the_counts_take_cvs_and_chords_deep_inside_a_closed_collider_without_a_ray(sphere):
+    # Hairs deep inside the sphere (its band puts every CV and every chord far more than its trust inside): every CV
+    # collides and no chord crosses, as colliding says, at no ray; the same hair half out is still asked.
+    col = Collider(*sphere)
+    turn = np.linspace(0.0, 2.0, 8)
+    x = np.concatenate([CENTRE + r * np.stack([np.cos(turn), np.sin(turn), np.full(8, 0.1)], axis=1)
+                        for r in (0.5, 0.7)])
+    counts = np.array([8, 8])
+    starts = np.array([0, 8])
+    rays = col.rays
+    point, segment, _ = collision._contacts(col, x, starts, counts, 0.0, 0.2)
+    assert col.rays == rays and point.all() and not segment.any()
+    np.testing.assert_array_equal(point | segment, colliding(x.astype(np.float32), counts, col, 0.0))
+    x[4:8] = CENTRE + (x[4:8] - CENTRE) * 2.5  # out through the surface
+    point, segment, _ = collision._contacts(col, x, starts, counts, 0.0, 0.2)
+    assert col.rays > rays and segment[4]
+    np.testing.assert_array_equal(point | segment, colliding(x.astype(np.float32), counts, col, 0.0))
