@@ -177,6 +177,44 @@ def test_an_animated_xform_collides_like_baked_points(tmp_path):
         assert inside(b[f], shift[f]).sum() == 0
 
 
+def test_a_turning_collider_is_built_once_and_collides_like_baked_points(tmp_path):
+    # The body turns about the sphere's own axis (z, through its centre) as it drifts: every vertex moves, rigidly.
+    motion = {1: ((0, 0, 0), 0.0), 2: ((0.1, 0.05, 0.0), 25.0), 3: ((0.15, 0.0, 0.05), 50.0)}
+
+    def turned(points, f):
+        (shift, degrees), a = motion[f], np.radians(motion[f][1])
+        c, s = np.cos(a), np.sin(a)
+        return points @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]).T + shift
+
+    outputs = []
+    for name, bake in (("baked", True), ("xform", False)):
+        (tmp_path / name).mkdir()
+        path, _ = shot(tmp_path / name)
+        stage = Usd.Stage.Open(str(path))
+        if bake:
+            points = UsdGeom.Mesh.Get(stage, "/World/Body/Sphere").GetPointsAttr()
+            rest = np.asarray(points.Get(), dtype=np.float64)
+            for f in motion:
+                points.Set(Vt.Vec3fArray.FromNumpy(turned(rest, f).astype(np.float32)), f)
+        else:
+            body = UsdGeom.Xform.Get(stage, "/World/Body")
+            move, spin = body.AddTranslateOp(), body.AddRotateZOp()
+            for f, (shift, degrees) in motion.items():
+                move.Set(Gf.Vec3d(*shift), f)
+                spin.Set(degrees, f)
+        stage.GetRootLayer().Save()
+        r = PrimResolver(stage.GetPrimAtPath(HAIR))
+        out = {}
+        for f in motion:
+            out[f] = r.points(f).copy()
+            assert r.collisions["before"] > 0 and r.collisions["after"] == 0
+            assert inside(out[f], motion[f][0]).sum() == 0 and crossing(out[f], motion[f][0]).sum() == 0
+        assert r.colliders.builds == 1  # frames 2 and 3 reuse frame 1's collider, turned
+        outputs.append(out)
+    for f in motion:  # equal up to the float32 rounding of the baked points
+        np.testing.assert_allclose(outputs[0][f], outputs[1][f], atol=1e-4)
+
+
 def test_offset_keeps_clearance(tmp_path):
     path, _ = shot(tmp_path, offset=0.1)
     usdhair.resolve(path, tmp_path / "out.usdc")

@@ -681,25 +681,74 @@ def test_the_narrow_band_reads_the_signed_distance(sphere):
     assert (far & in_box).sum() > 100 and (g[far & in_box] == -nb).all() and (g[far & off] == nb).all()
 
 
-def test_a_translated_collider_answers_as_one_built_there(sphere):
+def turn(degrees, axis=(1.0, 2.0, 0.5), about=CENTRE, shift=(0.3, -0.2, 0.1)):
+    """A rigid motion: the rotation by degrees about axis through about, then shift -> points (n, 3) -> moved."""
+    k = np.asarray(axis) / np.linalg.norm(axis)
+    K_ = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    a = np.radians(degrees)
+    Q = np.eye(3) + np.sin(a) * K_ + (1 - np.cos(a)) * K_ @ K_
+    return lambda p: (np.asarray(p, dtype=np.float64) - about) @ Q.T + about + np.asarray(shift)
+
+
+def test_a_moved_collider_answers_as_one_built_there(sphere):
     v, f = sphere
     col = Collider(v, f)
     p, _ = random_points(500, 0.8, 1.3)
     col.signed_distance(p, 0.2)
     col.bound(0.2)
-    delta = np.array([0.3, -0.2, 0.1])
-    moved = col.translated(v + delta)
-    fresh = Collider(v + delta, f)
-    for a, b in zip(moved.signed_distance(p, 0.2), fresh.signed_distance(p, 0.2)):
-        np.testing.assert_allclose(a, b, atol=1e-9)
-    np.testing.assert_array_equal(moved.inside(p), fresh.inside(p))
-    np.testing.assert_array_equal(moved.crossing(p[:-1], p[1:]), fresh.crossing(p[:-1], p[1:]))
-    assert moved.band(0.2)[1] == pytest.approx(col.band(0.2)[1] + delta)
-    assert moved.bound(0.2)[0] is col.bound(0.2)[0]  # the coarse bounds move along with their band
-    np.testing.assert_allclose(moved.bound(0.2)[4], col.bound(0.2)[4] + delta)
+    for motion in (turn(0.0), turn(40.0)):  # a translation, and a turn with one
+        moved = col.moved(motion(v))
+        assert isinstance(moved, collider.Moved) and moved.rest is col
+        fresh = Collider(motion(v), f)
+        q = motion(p)
+        for a, b in zip(moved.signed_distance(q, 0.2), fresh.signed_distance(q, 0.2)):
+            np.testing.assert_allclose(a, b, atol=1e-9)
+        np.testing.assert_allclose(moved.closest(q)[1], fresh.closest(q)[1], atol=1e-9)
+        np.testing.assert_array_equal(moved.inside(q), fresh.inside(q))
+        np.testing.assert_array_equal(moved.crossing(q[:-1], q[1:]), fresh.crossing(q[:-1], q[1:]))
+        for a, b in zip(moved.bounds, fresh.bounds):
+            np.testing.assert_allclose(a, b, atol=1e-12)
+        # The field is the rest one's, read where the point sits in the rest frame (its direction turned along).
+        sd, out = moved.field(q, 0.2, 0.3)
+        sd0, out0 = col.field(p, 0.2, 0.3)
+        np.testing.assert_allclose(sd, sd0, atol=1e-9)
+        np.testing.assert_allclose(out, motion(CENTRE + out0) - motion(CENTRE), atol=1e-9)
+        # Moved again: fitted to the rest collider, not to the last motion.
+        assert moved.moved(turn(10.0)(v)).rest is col
+    assert col.moved(v.copy()) is col
+    noise = v + 1e-8 * np.random.default_rng(1).normal(size=v.shape)  # float noise: still rigid
+    assert col.moved(turn(25.0)(noise)).rest is col
     bent = v.copy()
     bent[0] += 0.01
-    assert col.translated(bent) is None
+    assert col.moved(bent) is None and col.moved(turn(25.0)(bent)) is None
+    mirrored = v.copy()
+    mirrored[:, 0] = 2 * CENTRE[0] - mirrored[:, 0]  # the same sphere, mirrored: not a proper motion of its vertices
+    assert col.moved(mirrored) is None
+
+
+def test_a_turning_collider_fixes_hairs_as_the_static_one_turned(sphere, monkeypatch):
+    builds = []
+    build = Collider._build_band
+    monkeypatch.setattr(Collider, "_build_band", lambda self, reach: builds.append(reach) or build(self, reach))
+    v, f = sphere
+    col = Collider(v, f)
+    rng = np.random.default_rng(3)
+    interp, clumped, counts, u = hairs_over_sphere(rng.uniform(0.05, 0.75, 30), rng.uniform(-0.5, 0.5, 30))
+    _, second, _, _ = hairs_over_sphere(rng.uniform(0.05, 0.75, 30), rng.uniform(-0.5, 0.5, 30), around=1.4)
+    clumped[:200] = interp[:200]  # some dominant guides go through too: the other guides and the push work as well
+    pts0, w0, stats0 = run(interp, clumped, counts, u, col, second, band=0.2, falloff=0.25)
+    assert stats0["before"] > 0 and stats0["after"] == 0 and stats0["surface"] > 0 and stats0["other_guides"] > 0
+    for degrees in (0.0, 35.0, 120.0):
+        motion = turn(degrees)
+        moved = col.moved(motion(v))
+        pts, w, stats = run(*(motion(x).astype(np.float32) for x in (interp, clumped)), counts, u, moved,
+                            motion(second).astype(np.float32), band=0.2, falloff=0.25)
+        assert stats["after"] == 0 and abs(stats["before"] - stats0["before"]) <= 2
+        # The turned hairs' fix is the static fix turned, to float32 rounding (4 ulp of coordinates about 100; a
+        # collider built at the turned pose, its lattice turned against the hairs, differs by about 2e-4).
+        np.testing.assert_allclose(pts, motion(pts0), atol=3e-5)
+        np.testing.assert_allclose(w, w0, atol=3e-5)
+    assert builds == [0.2]  # one band, built for the static pass and read by every turned one
 
 
 def bound_meshes():

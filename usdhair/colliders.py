@@ -3,8 +3,8 @@
 Every Mesh targeted by hair:colliders, or under a targeted prim, is brought into the
 render prim's space each frame (animated points and animated transforms alike),
 fan-triangulated, and handed to the collision kernel as one collider with one bound box
-per mesh. The embree scene is rebuilt only when the colliders changed shape since the previous frame (a
-translation moves the previous one).
+per mesh. A collider is built (its embree scene, hierarchy and narrow band) only when the colliders changed shape:
+while they only move rigidly (a head that turns) the last one built is reused, moved (its rest frame and the motion).
 """
 
 import numpy as np
@@ -46,6 +46,7 @@ class Colliders:
         self.max_iterations = int(self._setting(tokens.COLLISION_MAX_ITERATIONS, 8, lambda v: v >= 0, "must be >= 0"))
         self._key = None
         self._collider = None
+        self.builds = 0  # colliders built (each builds its narrow band once, when the pass first reads it)
 
     @property
     def active(self):
@@ -101,10 +102,14 @@ class Colliders:
         return np.concatenate(vertices), np.concatenate(triangles)
 
     def at(self, frame):
-        """The kernel Collider at `frame`; the previous frame's when nothing moved."""
+        """The kernel Collider at `frame`: the previous frame's when nothing moved; the rest collider moved
+        (Collider.moved: its band and all kept) when the colliders moved rigidly since it was built; else a new one."""
         vertices, triangles = self.geometry(frame)
         key = (vertices.tobytes(), triangles.shape)
-        if key != self._key:  # a collider that only translated keeps its scene, hierarchy and narrow band
-            moved = self._collider.translated(vertices) if self._collider is not None else None
-            self._key, self._collider = key, moved or Collider(vertices, triangles, parts=self.parts)
+        if key != self._key:
+            moved = self._collider.moved(vertices) if self._collider is not None else None
+            if moved is None:
+                moved = Collider(vertices, triangles, parts=self.parts)
+                self.builds += 1
+            self._key, self._collider = key, moved
         return self._collider

@@ -9,8 +9,6 @@ embreex) keeps its precision however far from the origin the mesh sits. It answe
   out, the exact depth from the hierarchy only farther inside than the band measures.
 """
 
-import copy
-
 import numpy as np
 from embreex import mesh_construction, rtcore_scene
 from numba import get_num_threads, njit, prange, set_num_threads
@@ -26,6 +24,11 @@ BAND_POINTS = 1 << 23  # most lattice points of a collider's narrow band (32 MB 
 BAND_PAD = 1.0 / 8.0  # x the band's lattice step: how far its trilinear distances are trusted (a smooth surface's error is far less)
 BOUND_BLOCK = 4  # lattice cells a side of a block of the band's coarse lower bounds (Collider.bound)
 BOUND_REACH = 4  # blocks: how far the coarse bounds look for the surface (farther reads as this far)
+# x the collider's size: the largest residual of a rigid fit (rigid_motion) that still reuses the rest collider. Points
+# stored as float32 carry 2^-24 (6e-8) of their coordinates' rounding, so a rigid motion of them fits to ~1e-7 of the
+# size for a collider within a few sizes of the origin; embree's scene is float32 in the unit box (6e-8); the band is
+# trusted to BAND_PAD lattice steps (about 1e-3 of a head's size). A residual under 1e-6 is float noise to all of them.
+RIGID_TOLERANCE = 1e-6
 
 
 # --------------------------------------------------------------------------- compiled kernels
@@ -735,6 +738,7 @@ class Collider:
         parts = np.array([len(self.triangles)] if parts is None else parts, dtype=np.int64)
         if parts.sum() != len(self.triangles) or (parts <= 0).any():
             raise ValueError("parts must be positive triangle counts summing to the number of triangles")
+        self.parts = parts
         corners = self.vertices[self.triangles]  # (T, 3, 3)
         ends = offsets(parts)
         self.part_lo = np.stack([corners[s:e].reshape(-1, 3).min(axis=0) for s, e in zip(ends[:-1], ends[1:])])
@@ -810,27 +814,20 @@ class Collider:
             out[box[cast]] = (hits["geomID"] >= 0) & ((facing < 0) if self.flip else (facing > 0))
         return out
 
-    def translated(self, vertices):
-        """This collider moved to `vertices` (V, 3), when that is a translation of its own (to 1e-9 of its size),
-        sharing its ray-tracing scene, hierarchy and narrow band (moved along); else None."""
+    rest = property(lambda self: self, doc="The collider whose frame the collision pass runs in: itself.")
+    motion = None  # world -> rest frame: none (Moved colliders carry one)
+
+    def moved(self, vertices):
+        """This collider moved to `vertices` (V, 3), when that is a rigid motion of its own (rigid_motion: a fit
+        whose residual is within RIGID_TOLERANCE) -> a Moved collider sharing its ray-tracing scene, hierarchy, narrow
+        band and everything built from it (this one itself when nothing moved); else None."""
         vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
         if vertices.shape != self.vertices.shape:
             return None
-        delta = vertices[0] - self.vertices[0]
-        if np.abs(vertices - self.vertices - delta).max(initial=0.0) > 1e-9 * self._scale:
-            return None
-        new = copy.copy(self)
-        new.vertices = vertices
-        new.part_lo, new.part_hi = self.part_lo + delta, self.part_hi + delta
-        new._lo, new._hi, new._centre = self._lo + delta, self._hi + delta, self._centre + delta
-        new._corners = self._corners + delta
-        if self._bvh_tree is not None:
-            boxes, right, first, count, corners, order = self._bvh_tree
-            new._bvh_tree = (boxes + np.concatenate([delta, delta]), right, first, count, corners + delta, order)
-        new._bands = {k: None if b is None else (b[0], b[1] + delta, b[2], b[3]) for k, b in self._bands.items()}
-        new._coefs = dict(self._coefs)
-        new._bounds = dict(self._bounds)
-        return new
+        if np.array_equal(vertices, self.vertices):
+            return self
+        motion = rigid_motion(vertices, self.vertices, RIGID_TOLERANCE * self._scale)
+        return None if motion is None else Moved(self, vertices, *motion)
 
     def closed(self):
         """True when every edge is shared by exactly two triangles, once each way (a closed, consistently
@@ -1009,3 +1006,104 @@ class Collider:
             sent, occluded = self._cast(a[rows], d[rows] / length[rows, None], length[rows], "OCCLUDED")
             out[rows[sent]] = occluded >= 0
         return out
+
+
+# --------------------------------------------------------------------------- a collider moved rigidly
+
+def rigid_motion(points, rest, tolerance):
+    """points (V, 3), rest (V, 3) float64 -> (R (3, 3), t (3,)) the proper rigid motion that takes points to rest
+    (R p + t; the Kabsch fit: least squares, no reflection), or None when some point lands farther than tolerance
+    from its rest point."""
+    cp, cr = points.mean(axis=0), rest.mean(axis=0)
+    u, _, vt = np.linalg.svd((points - cp).T @ (rest - cr))
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    R = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    t = cr - R @ cp
+    if np.sqrt(((points @ R.T + t - rest) ** 2).sum(axis=1)).max(initial=0.0) > tolerance:
+        return None
+    return R, t
+
+
+def to_rest(points, motion):
+    """points (n, 3) -> float64 points in the rest frame of motion (R, t): R p + t (a copy; motion None: none)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if motion is None:
+        return points.copy()
+    R, t = motion
+    return points @ R.T + t
+
+
+def from_rest(points, motion):
+    """to_rest undone: rest-frame points (n, 3) -> R^T (p - t) (float64)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if motion is None:
+        return points.copy()
+    R, t = motion
+    return (points - t) @ R
+
+
+class Moved:
+    """A Collider moved rigidly (Collider.moved): its rest collider ``rest`` and ``motion`` = (R, t), world -> rest
+    (a world point p is the rest point R p + t).
+
+    Nothing is rebuilt: every world-space question (inside, crossing, signed_distance, closest, field, within) is
+    asked of the rest collider at R p + t and its closest points and directions are turned back. The collision pass
+    runs in the rest frame itself (kernels.collision.resolve_into moves its CVs there and back), so it reads the rest
+    collider's band, coarse bounds, field and hierarchy as they are: a moved collider's results are the rigid motion
+    of the rest one's. It has no band of its own (band, bound, field_args are the rest's, in the rest frame)."""
+
+    def __init__(self, rest, vertices, R, t):
+        self.rest, self.motion = rest, (R, t)
+        self.vertices, self.triangles, self.parts = vertices, rest.triangles, rest.parts
+        self.flip, self.reach, self._scale = rest.flip, rest.reach, rest._scale
+        corners = vertices[rest.triangles]
+        ends = offsets(rest.parts)
+        self.part_lo = np.stack([corners[s:e].reshape(-1, 3).min(axis=0) for s, e in zip(ends[:-1], ends[1:])])
+        self.part_hi = np.stack([corners[s:e].reshape(-1, 3).max(axis=0) for s, e in zip(ends[:-1], ends[1:])])
+        self._lo, self._hi = self.part_lo.min(axis=0), self.part_hi.max(axis=0)
+
+    @property
+    def rays(self):
+        """Rays cast so far, by the rest collider's scene."""
+        return self.rest.rays
+
+    @property
+    def bounds(self):
+        """(lo (3,), hi (3,)) float64 world-space bounds of the mesh (all parts)."""
+        return self._lo.copy(), self._hi.copy()
+
+    def moved(self, vertices):
+        """The rest collider moved to `vertices` (Collider.moved: the fit is always to the rest, so no error builds
+        up from frame to frame)."""
+        return self.rest.moved(vertices)
+
+    def closed(self):
+        return self.rest.closed()
+
+    def _turned(self, directions):
+        return np.asarray(directions, dtype=np.float64) @ self.motion[0]
+
+    def _back(self, points, keep):
+        """Rest-frame points (n, 3) -> world, zeros where keep is False (what the rest collider left unmeasured)."""
+        return np.where(keep[:, None], from_rest(points, self.motion), 0.0)
+
+    def inside(self, points):
+        return self.rest.inside(to_rest(points, self.motion))
+
+    def crossing(self, a, b):
+        return self.rest.crossing(to_rest(a, self.motion), to_rest(b, self.motion))
+
+    def within(self, points, offset):
+        return self.rest.within(to_rest(points, self.motion), offset)
+
+    def closest(self, points):
+        dist, closest, tri = self.rest.closest(to_rest(points, self.motion))
+        return dist, from_rest(closest, self.motion), tri
+
+    def signed_distance(self, points, limit=np.inf):
+        sd, closest, outward = self.rest.signed_distance(to_rest(points, self.motion), limit)
+        return sd, self._back(closest, np.isfinite(sd)), self._turned(outward)
+
+    def field(self, points, reach, limit):
+        sd, outward = self.rest.field(to_rest(points, self.motion), reach, limit)
+        return sd, self._turned(outward)

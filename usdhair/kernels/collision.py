@@ -34,7 +34,8 @@ stores them: ``points (N, 3)`` with ``counts (H,)`` CVs per hair.
 import numpy as np
 from numba import njit, prange
 
-from .collider import BAND_PAD, _PARALLEL, _Threads, _bound_at, _box_gap, _estimate, _field_at, _near_kernel
+from .collider import (BAND_PAD, _PARALLEL, _Threads, _bound_at, _box_gap, _estimate, _field_at, _near_kernel,
+                       from_rest, to_rest)
 from .curves import offsets
 
 CLEARANCE = 1.0 / 16.0  # x band: every fixed sample ends at least this far above offset (the eased target's floor)
@@ -940,6 +941,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     float32, zeros on entry, the collision weight written where it moves them -> the stats dict. Arrays of the
     candidate hairs' size only (plus the first test's (H,) flags)."""
     counts = np.asarray(counts, dtype=np.int64)
+    collider, motion = collider.rest, collider.motion  # the pass runs in the collider's rest frame (to_rest)
     offset = float(offset)
     band = max(float(band), MIN_BAND * collider._scale)  # 0: as small as clears float32 noise
     stats = {"before": 0, "after": 0, "unresolved": 0, "hairs_near": 0, "hairs_colliding": 0, "eased": 0,
@@ -950,12 +952,13 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     limit = reach + ease  # every distance query measures this far
     knee = ease  # where a quantity is capped or clipped at zero, it is rounded off over this
     late = CLEARANCE / 4.0 * band  # a quarter of the eased target's floor above offset
-    hairs, win0, hc, inner = candidates(points, counts, u, collider, offset, band, falloff)
+    hairs, win0, hc, inner = candidates(points if motion is None else to_rest(points, motion), counts, u, collider,
+                                        offset, band, falloff)
     stats["hairs_near"] = int(len(hairs))
     if len(hairs) == 0:
         return stats
     cv = _ranges(offsets(counts)[:-1][hairs] + win0, hc)  # the candidates' windows' CVs, hair by hair
-    a = points[cv].astype(np.float64)
+    a = to_rest(points[cv], motion)
     uc = np.asarray(u)[cv].astype(np.float64)
     n, H = len(cv), len(hairs)
     starts = np.cumsum(hc) - hc
@@ -977,13 +980,13 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     eased, moved, short = np.zeros(H, dtype=np.int64), np.zeros(H, dtype=np.int64), np.zeros(H, dtype=bool)
     for rank in range(3):
         if rank == 0:
-            rows, g = None, np.asarray(carry(0, cv), dtype=np.float64)  # every candidate asks its dominant guide
+            rows, g = None, to_rest(carry(0, cv), motion)  # every candidate asks its dominant guide
         else:
             rows = _ranges(starts[go], hc[go])
             if len(rows) == 0:
                 break
             g = np.zeros((n, 3))
-            g[rows] = carry(rank, cv[rows])
+            g[rows] = to_rest(carry(rank, cv[rows]), motion)
         with _Threads(n if rows is None else len(rows), _PARALLEL // 8):  # a CV's samples cost about 8 points' queries
             _guide_kernel(a, x, w, g, uc, starts, hc, inner, from_root, go, rest, rank, offset, band, falloff, knee,
                           ease, 1e-12 * collider._scale, pad, *field,
@@ -1009,6 +1012,6 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     stats["after"] = int(bad.sum())
     stats["unresolved"] = int((bad & is_root & np.repeat(from_root, hc)).sum())
     stats["rays"] = collider.rays - rays0
-    points[cv[rows]] = x[rows].astype(np.float32)
+    points[cv[rows]] = from_rest(x[rows], motion).astype(np.float32)
     weight[cv[rows]] = w[rows].astype(np.float32)
     return stats
