@@ -637,7 +637,7 @@ def test_the_first_test_keeps_every_hair_the_exact_pass_would_fix(sphere, monkey
     pts, w, stats = run(interp, clumped, counts, u, col, offset=0.0, band=0.1)
     assert stats["before"] > 0 and stats["after"] == 0
 
-    def whole(points, counts, u, collider, offset, band, falloff):  # every hair near the sphere, whole
+    def whole(points, counts, u, collider, offset, band, falloff, to_band=None):  # every hair near the sphere, whole
         hairs = np.flatnonzero(near(points, counts, collider, offset + band))
         n = np.asarray(counts)[hairs]
         return hairs, np.zeros(len(hairs), dtype=np.int64), n, np.stack([np.zeros_like(n), n - 1], axis=1)
@@ -820,7 +820,8 @@ def test_a_segment_is_no_closer_than_its_least(sphere):
 
 def reference_windows(points, counts, u, col, offset, band, falloff):
     """The first test by its definition, sample by sample: every CV, every segment's midpoint, and the levels of
-    points _samples fades in on long segments (level L >= 2 once the segment is longer than band 2^(L - 2)), each
+    points _samples fades in on long segments (level L >= 2 once the segment is longer than 4 band 2^(L - 2), the
+    guides' samples, or than band 2^(L - 2) where its midpoint reads within offset + band / 2, the push's), each
     read from the band (_estimate) and asked _wants -> (first, last, inner) per hair as candidates names them."""
     reach = offset + band
     grid, lo, h, nb = col.band(reach)
@@ -836,9 +837,10 @@ def reference_windows(points, counts, u, col, offset, band, falloff):
         arc = 0.0
         for j in range(1, n):
             length = float(np.linalg.norm(x[j] - x[j - 1]))
+            fine = est(0.5 * (x[j - 1] + x[j])) < offset + 0.5 * band + pad  # the push samples finer
             level, k = 1, 1
             while level <= collision.SUBDIVISIONS:
-                if level >= 2 and length <= band * 2.0 ** (level - 2):
+                if level >= 2 and length <= (1.0 if fine else 4.0) * band * 2.0 ** (level - 2):
                     break
                 for m in range(k):
                     t = (2.0 * m + 1.0) / (2.0 * k)
@@ -860,13 +862,11 @@ def reference_windows(points, counts, u, col, offset, band, falloff):
     return out
 
 
-@pytest.mark.parametrize("case", ["sphere", "box"])
-def test_the_first_test_names_every_hair_and_window_its_samples_ask_for(sphere, case):
-    # Hairs of long segments (up to 6 levels of samples between CVs) over and through the collider, some with
-    # their only contact between two CVs (even a quarter of the way), some rising from roots in the band: the
-    # first test, pruned by its bounds, names exactly the hairs and windows that asking every sample names.
+def first_test_hairs(sphere, case):
+    """The collider (vertices, triangles) and hairs (points float32, counts, u) of the first test's cases: hairs of
+    long segments (up to 6 levels of samples between CVs) over and through the collider, two whose only contact is
+    inside a segment (at t = 1/2 and 1/4: the 42nd and 41st from last), 40 rising from roots in the band (last)."""
     v, f = sphere if case == "sphere" else box(CENTRE - [1.0, 1.0, 0.6], CENTRE + [1.0, 1.0, 0.6])
-    col = Collider(v, f)
     rng = np.random.default_rng(14)
     hairs, counts = [], []
     for _ in range(150):
@@ -886,6 +886,14 @@ def test_the_first_test_names_every_hair_and_window_its_samples_ask_for(sphere, 
     points = np.concatenate([np.concatenate(hairs), rising]).astype(np.float32)
     counts = np.concatenate([counts, rcounts])
     u = np.concatenate([np.concatenate([np.linspace(0, 1, c) for c in counts[:-40]]), ru])
+    return (v, f), points, counts, u
+
+
+@pytest.mark.parametrize("case", ["sphere", "box"])
+def test_the_first_test_names_every_hair_and_window_its_samples_ask_for(sphere, case):
+    # The first test, pruned by its bounds, names exactly the hairs and windows that asking every sample names.
+    mesh, points, counts, u = first_test_hairs(sphere, case)
+    col = Collider(*mesh)
     for offset, band in ((0.0, 0.1), (0.05, 0.3)):
         ref = reference_windows(points, counts, u, col, offset, band, 0.25)
         hairs_, first, count, inner = collision.candidates(points, counts, u, col, offset, band, 0.25)
@@ -895,6 +903,29 @@ def test_the_first_test_names_every_hair_and_window_its_samples_ask_for(sphere, 
         assert len(ref) > 20 and len(counts) - 40 - 2 in ref and len(counts) - 40 - 1 in ref
         if offset == 0.0 and case == "sphere":
             assert not any(hh >= len(counts) - 40 for hh in ref)  # rising from the scalp: no candidate
+
+
+def test_the_first_test_reads_a_rigidly_moved_collider_in_its_rest_frame(sphere):
+    # A collider that only turned and moved keeps its band: candidates on the hairs where they are now, read through
+    # to_band (R, t) into the collider's rest frame, names the same hairs and windows as the hairs moved back to the
+    # rest frame against the collider there; without to_band, the rest-frame collider names other hairs.
+    mesh, points, counts, u = first_test_hairs(sphere, "box")
+    col = Collider(*mesh)
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    q = np.eye(3) + np.sin(0.7) * k + (1.0 - np.cos(0.7)) * k @ k  # 40 degrees about axis
+    shift = np.array([0.4, -0.3, 0.2])
+    now = ((points.astype(np.float64) - CENTRE) @ q.T + CENTRE + shift).astype(np.float32)
+    rest = ((now.astype(np.float64) - CENTRE - shift) @ q + CENTRE).astype(np.float32)  # R = q^T, t below
+    to_band = (q.T, CENTRE - q.T @ (CENTRE + shift))
+    for offset, band in ((0.0, 0.1), (0.05, 0.3)):
+        want = collision.candidates(rest, counts, u, col, offset, band, 0.25)
+        got = collision.candidates(now, counts, u, col, offset, band, 0.25, to_band=to_band)
+        assert len(want[0]) > 20
+        for a, b in zip(got, want):
+            np.testing.assert_array_equal(a, b)
+        plain = collision.candidates(now, counts, u, col, offset, band, 0.25)
+        assert not np.array_equal(plain[0], want[0])
 
 
 def test_the_pass_counts_exactly_what_colliding_says(sphere):
