@@ -215,6 +215,24 @@ def test_a_turning_collider_is_built_once_and_collides_like_baked_points(tmp_pat
         np.testing.assert_allclose(outputs[0][f], outputs[1][f], atol=1e-4)
 
 
+def test_a_deforming_collider_is_rebuilt_each_frame_keeping_its_topology(tmp_path):
+    path, _ = shot(tmp_path)
+    stage = Usd.Stage.Open(str(path))
+    points = UsdGeom.Mesh.Get(stage, "/World/Body/Sphere").GetPointsAttr()
+    rest = np.asarray(points.Get(), dtype=np.float64)
+    scale = {1: 1.0, 2: 1.03, 3: 0.98}  # breathing: every vertex moves, and not rigidly
+    for f, k in scale.items():
+        points.Set(Vt.Vec3fArray.FromNumpy((CENTRE + (rest - CENTRE) * k).astype(np.float32)), f)
+    r = PrimResolver(stage.GetPrimAtPath(HAIR))
+    built = []
+    for f, k in scale.items():
+        out = r.points(f)
+        built.append(r.colliders.at(f))
+        assert r.collisions["before"] > 0 and r.collisions["after"] == 0 and inside(out, radius=k).sum() == 0
+    assert r.colliders.builds == 3 and len({id(c) for c in built}) == 3
+    assert all(c._topology is built[0]._topology for c in built)  # closed(), the edges' pairing: found once
+
+
 def test_offset_keeps_clearance(tmp_path):
     path, _ = shot(tmp_path, offset=0.1)
     usdhair.resolve(path, tmp_path / "out.usdc")

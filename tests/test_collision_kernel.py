@@ -681,6 +681,74 @@ def test_the_narrow_band_reads_the_signed_distance(sphere):
     assert (far & in_box).sum() > 100 and (g[far & in_box] == -nb).all() and (g[far & off] == nb).all()
 
 
+def grid_mesh(height, n=10, size=2.0):
+    """An open n x n grid of quads (two triangles each) over [0, size]^2 at z = height(x, y): (V, 3), (T, 3)."""
+    x, y = np.meshgrid(np.linspace(0, size, n + 1), np.linspace(0, size, n + 1), indexing="ij")
+    v = np.stack([x, y, height(x, y)], axis=-1).reshape(-1, 3)
+    at = lambda i, j: i * (n + 1) + j  # noqa: E731
+    f = [t for i in range(n) for j in range(n)
+         for t in ((at(i, j), at(i + 1, j), at(i + 1, j + 1)), (at(i, j), at(i + 1, j + 1), at(i, j + 1)))]
+    return CENTRE + v, np.array(f)
+
+
+def scatter_meshes():
+    v, f = box([0, 0, 0], [1, 1, 1])
+    fin_v = CENTRE + np.array([[0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, 0.9, 0.3], [0.5, 0.2, -1.0]])
+    return {
+        "flat grid": grid_mesh(lambda x, y: 0 * x),
+        "saddle": grid_mesh(lambda x, y: 0.4 * ((x - 1) ** 2 - (y - 1) ** 2)),
+        "folds": grid_mesh(lambda x, y: 0.6 * np.abs(np.sin(3 * x)) - 0.5 * (y > 1) * (y - 1), n=8),
+        "coarse sphere": icosphere(level=1),
+        "box": box([0, 0, 0], [2, 1, 0.5]),
+        "open box": (v, f[2:]),
+        "three faces on an edge": (fin_v, np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4]])),
+        "soup": soup(60, CENTRE, seed=3),
+    }
+
+
+@pytest.mark.parametrize("name", list(scatter_meshes()))
+def test_the_band_scatter_finds_every_lattice_points_nearest_triangle(name):
+    # Each triangle visits only its prism widened by how far its corners' and edges' cones reach (_band_grow): every
+    # lattice point of the band still gets its exact distance (that of the nearest triangle, found by the BVH).
+    v, f = scatter_meshes()[name]
+    col = Collider(v, f)
+    for reach in (0.1, 0.4):
+        g, lo, h, nb = col.band(reach)
+        p = lo + h * np.argwhere(np.ones(g.shape, dtype=bool))
+        dist, _, _ = col.closest(p)
+        assert (dist < nb).sum() > 500
+        np.testing.assert_allclose(np.abs(g.reshape(-1)), np.minimum(dist, nb), rtol=0, atol=1e-6)
+        grow = col._band_grow(nb, h)
+        slack = collider.BAND_SLACK * h
+        assert (grow >= slack).all() and (grow <= nb + slack + 1e-12).all()
+    spread = (grow - slack) / nb
+    rim = ((v[f] - CENTRE)[..., :2] % 2.0 == 0).any(axis=(1, 2))  # a grid's triangles with a corner on its open edge
+    if name == "flat grid":  # a plane: the points nearest an inner triangle lie over it; past an open edge, anywhere
+        assert spread[~rim].max() < 1e-6 and spread[rim].min() == 1.0
+    if name in ("coarse sphere", "saddle"):  # smooth: each reaches past its prism by about its neighbours' angle
+        inner = spread if name == "coarse sphere" else spread[~rim]
+        assert 0.05 < inner.min() and inner.max() < 0.9
+    if name in ("box", "open box", "three faces on an edge"):  # right angles, open edges, a fin: as far as nb
+        assert spread.max() == pytest.approx(1.0)
+
+
+def test_a_deformed_collider_keeps_its_topology_and_answers_as_one_built_anew(sphere):
+    v, f = sphere
+    col = Collider(v, f)
+    assert col.closed()
+    col.band(0.2)
+    wobble = CENTRE + (v - CENTRE) * (1.0 + 0.05 * np.sin(3 * v[:, :1]))
+    moved = col.deformed(wobble)
+    fresh = Collider(wobble, f)
+    assert moved._topology is col._topology and {"closed", "edges", "around"} <= set(col._topology)
+    assert moved.closed() and moved.moved(wobble) is moved
+    a, b = moved.band(0.2), fresh.band(0.2)
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    for x, y in zip(moved._pseudonormals(), fresh._pseudonormals()):
+        np.testing.assert_array_equal(x, y)
+
+
 def turn(degrees, axis=(1.0, 2.0, 0.5), about=CENTRE, shift=(0.3, -0.2, 0.1)):
     """A rigid motion: the rotation by degrees about axis through about, then shift -> points (n, 3) -> moved."""
     k = np.asarray(axis) / np.linalg.norm(axis)

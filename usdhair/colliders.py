@@ -4,7 +4,8 @@ Every Mesh targeted by hair:colliders, or under a targeted prim, is brought into
 render prim's space each frame (animated points and animated transforms alike),
 fan-triangulated, and handed to the collision kernel as one collider with one bound box
 per mesh. A collider is built (its embree scene, hierarchy and narrow band) only when the colliders changed shape:
-while they only move rigidly (a head that turns) the last one built is reused, moved (its rest frame and the motion).
+while they only move rigidly (a head that turns) the last one built is reused, moved (its rest frame and the motion);
+a deforming one (a skin) is rebuilt each frame but keeps what its topology alone decides (Collider.deformed).
 """
 
 import numpy as np
@@ -108,8 +109,10 @@ class Colliders:
         key = (vertices.tobytes(), triangles.shape)
         if key != self._key:
             moved = self._collider.moved(vertices) if self._collider is not None else None
-            if moved is None:
-                moved = Collider(vertices, triangles, parts=self.parts)
+            if moved is None:  # a new shape: built anew, keeping what the mesh's topology alone decides
+                same = self._collider is not None and self._collider.vertices.shape == vertices.shape
+                moved = self._collider.rest.deformed(vertices) if same else Collider(vertices, triangles,
+                                                                                     parts=self.parts)
                 self.builds += 1
             self._key, self._collider = key, moved
         return self._collider

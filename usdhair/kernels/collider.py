@@ -24,6 +24,8 @@ BAND_POINTS = 1 << 23  # most lattice points of a collider's narrow band (32 MB 
 BAND_PAD = 1.0 / 8.0  # x the band's lattice step: how far its trilinear distances are trusted (a smooth surface's error is far less)
 BOUND_BLOCK = 4  # lattice cells a side of a block of the band's coarse lower bounds (Collider.bound)
 BOUND_REACH = 4  # blocks: how far the coarse bounds look for the surface (farther reads as this far)
+BAND_SLACK = 1e-3  # x the band's lattice step: added to each triangle's reach in the scatter (rounding of its walls)
+CONE_TOLERANCE = 1e-9  # a unit direction whose dot with a constraint is below this is taken as meeting it (cone reach)
 # x the collider's size: the largest residual of a rigid fit (rigid_motion) that still reuses the rest collider. Points
 # stored as float32 carry 2^-24 (6e-8) of their coordinates' rounding, so a rigid motion of them fits to ~1e-7 of the
 # size for a collider within a few sizes of the origin; embree's scene is float32 in the unit box (6e-8); the band is
@@ -341,102 +343,299 @@ def _signed_kernel(points, inside, limit, boxes, right, first, count, corners, o
 
 # --------------------------------------------------------------------------- the narrow band
 
-@njit(cache=True, nogil=True, parallel=True)
-def _band_kernel(corners, normals, lo, h, nb, dist, tri):
-    """Unsigned distances from the lattice lo + h (i, j, k) to the triangles corners (T, 3, 3) (normals (T, 3) their
-    unit normals), for the lattice points within nb of some triangle -> dist (nz, nx, ny) float32, slice k first (nb
-    on entry; left nb elsewhere), tri (nz, nx, ny) int32 the nearest triangle (-1 on entry; left -1 where dist is nb).
+@njit(cache=True, nogil=True, inline="always")
+def _widest(dirs, nd, cand, nc, n, tol):
+    """The largest sine of the angle between the line n (unit) and a direction of the polar cone
+    {m: m . d <= 0 for d in dirs[:nd] (unit)}, given candidates cand[:nc] (unit) that hold its extreme rays:
+    0 when the cone is {0}; 1 when it reaches across the plane of n."""
+    worst, lowest, pos, neg, found = 0.0, 2.0, False, False, False
+    for c in range(nc):
+        cx, cy, cz = cand[c, 0], cand[c, 1], cand[c, 2]
+        ok, flat = True, True
+        for d in range(nd):
+            dot = cx * dirs[d, 0] + cy * dirs[d, 1] + cz * dirs[d, 2]
+            if dot > tol:
+                ok = False
+                break
+            if dot < -tol:
+                flat = False
+        if not ok:
+            continue
+        if flat:  # the cone holds the line through cand: it is that line when dirs positively span the plane across it
+            if not _spans(dirs, nd, cx, cy, cz):
+                return 1.0
+            dot = cx * n[0] + cy * n[1] + cz * n[2]
+            worst = max(worst, np.sqrt(max(1.0 - dot * dot, 0.0)))
+            continue
+        found = True
+        dot = cx * n[0] + cy * n[1] + cz * n[2]
+        if dot > tol:
+            pos = True
+        elif dot < -tol:
+            neg = True
+        else:
+            return 1.0
+        lowest = min(lowest, abs(dot))
+    if found:
+        if pos and neg:
+            return 1.0
+        worst = max(worst, np.sqrt(max(1.0 - lowest * lowest, 0.0)))
+    return worst
 
-    A triangle visits only the lattice points within nb of its plane and of its bounding sphere grown by nb (an
-    interval of j per (i, k)); a point already nearer than a lower bound of its distance to the triangle (from its
-    plane's distance and, in the plane, its distance to the sphere's disc) skips the closest point. Two sweeps: first
-    each triangle visits only the points above its disc, so the second finds most points near their distance already.
-    One z-slice per task (contiguous, so that it stays in cache): no two tasks write the same lattice point."""
+
+@njit(cache=True, nogil=True)
+def _spans(dirs, nd, rx, ry, rz):
+    """Do dirs[:nd], projected on the plane across (rx, ry, rz) (unit), positively span it? Not when some one of them
+    has all the others on one side of its line (then they all lie in a half-plane)."""
+    ax, ay, az = (1.0, 0.0, 0.0) if abs(rx) < 0.9 else (0.0, 1.0, 0.0)
+    d = ax * rx + ay * ry + az * rz
+    ax, ay, az = ax - d * rx, ay - d * ry, az - d * rz
+    m = np.sqrt(ax * ax + ay * ay + az * az)
+    ax, ay, az = ax / m, ay / m, az / m
+    bx, by, bz = ry * az - rz * ay, rz * ax - rx * az, rx * ay - ry * ax
+    seen = 0
+    for i in range(nd):
+        ui = dirs[i, 0] * ax + dirs[i, 1] * ay + dirs[i, 2] * az
+        vi = dirs[i, 0] * bx + dirs[i, 1] * by + dirs[i, 2] * bz
+        li = np.sqrt(ui * ui + vi * vi)
+        if li < 1e-9:
+            continue
+        seen += 1
+        left = right = False
+        for j in range(nd):
+            uj = dirs[j, 0] * ax + dirs[j, 1] * ay + dirs[j, 2] * az
+            vj = dirs[j, 0] * bx + dirs[j, 1] * by + dirs[j, 2] * bz
+            cross = (ui * vj - vi * uj) / li
+            if cross > 1e-9:
+                left = True
+            elif cross < -1e-9:
+                right = True
+        if not (left and right):
+            return False
+    return seen >= 3
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _corner_reach_kernel(vertices, triangles, normals, sq, vstart, vtri, vcorner, tol, out):
+    """out (T, 3): per corner of each triangle, _widest of the corner's polar cone (the directions from the vertex
+    along which no edge from it rises: m . e <= 0) against the triangle's normal; 1 next to a degenerate triangle
+    (sq, its normal's squared length, below 1/2)."""
+    V = vstart.shape[0] - 1
+    most = 1
+    for v in range(V):
+        most = max(most, vstart[v + 1] - vstart[v])
+    chunks = min(V, 64)
+    for chunk in prange(chunks):
+        dirs = np.empty((2 * most, 3))
+        valid = np.empty((2 * most * (2 * most - 1), 3))  # the candidates (crosses of two edges, both ways) in the cone
+        for v in range(chunk * V // chunks, (chunk + 1) * V // chunks):
+            k = vstart[v + 1] - vstart[v]
+            if k == 0:
+                continue
+            nd = 0
+            bad = False
+            for q in range(vstart[v], vstart[v + 1]):
+                f = vtri[q]
+                if sq[f] < 0.5:
+                    bad = True
+                for cc in range(3):
+                    o = triangles[f, cc]
+                    if o == v:
+                        continue
+                    ex = vertices[o, 0] - vertices[v, 0]
+                    ey = vertices[o, 1] - vertices[v, 1]
+                    ez = vertices[o, 2] - vertices[v, 2]
+                    m = np.sqrt(ex * ex + ey * ey + ez * ez)
+                    if m == 0.0:
+                        bad = True
+                        continue
+                    ex, ey, ez = ex / m, ey / m, ez / m
+                    dup = False
+                    for e in range(nd):
+                        if abs(dirs[e, 0] - ex) + abs(dirs[e, 1] - ey) + abs(dirs[e, 2] - ez) < 1e-12:
+                            dup = True
+                            break
+                    if not dup:
+                        dirs[nd, 0], dirs[nd, 1], dirs[nd, 2] = ex, ey, ez
+                        nd += 1
+            if bad:
+                for q in range(vstart[v], vstart[v + 1]):
+                    out[vtri[q], vcorner[q]] = 1.0
+                continue
+            nv = 0
+            for i in range(nd):
+                for j in range(i + 1, nd):
+                    x = dirs[i, 1] * dirs[j, 2] - dirs[i, 2] * dirs[j, 1]
+                    y = dirs[i, 2] * dirs[j, 0] - dirs[i, 0] * dirs[j, 2]
+                    z = dirs[i, 0] * dirs[j, 1] - dirs[i, 1] * dirs[j, 0]
+                    m = np.sqrt(x * x + y * y + z * z)
+                    if m <= 1e-12:
+                        continue
+                    for sg in (1.0, -1.0):
+                        cx, cy, cz = sg * x / m, sg * y / m, sg * z / m
+                        ok = True
+                        for d in range(nd):
+                            if cx * dirs[d, 0] + cy * dirs[d, 1] + cz * dirs[d, 2] > tol:
+                                ok = False
+                                break
+                        if ok:
+                            valid[nv, 0], valid[nv, 1], valid[nv, 2] = cx, cy, cz
+                            nv += 1
+            for q in range(vstart[v], vstart[v + 1]):
+                out[vtri[q], vcorner[q]] = _widest(dirs, nd, valid, nv, normals[vtri[q]], tol)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _edge_reach_kernel(vertices, triangles, normals, vstart, vtri, tol, corner, out):
+    """out (T,): per triangle the largest of corner (T, 3) and, per edge, _widest of the edge's polar cone (across
+    the edge, the directions into no face on it) against its normal."""
+    T = triangles.shape[0]
+    most = 1
+    for v in range(vstart.shape[0] - 1):
+        most = max(most, vstart[v + 1] - vstart[v])
+    chunks = min(T, 64)
+    for chunk in prange(chunks):
+        dirs = np.empty((most + 2, 3))
+        cand = np.empty((2 * most, 3))
+        for t in range(chunk * T // chunks, (chunk + 1) * T // chunks):
+            s = max(corner[t, 0], corner[t, 1], corner[t, 2])
+            for c in range(3):
+                if s >= 1.0:
+                    break
+                v, w = triangles[t, c], triangles[t, (c + 1) % 3]
+                ex, ey, ez = (vertices[w, 0] - vertices[v, 0], vertices[w, 1] - vertices[v, 1],
+                              vertices[w, 2] - vertices[v, 2])
+                m = np.sqrt(ex * ex + ey * ey + ez * ez)
+                ex, ey, ez = ex / m, ey / m, ez / m
+                dirs[0, 0], dirs[0, 1], dirs[0, 2] = ex, ey, ez
+                dirs[1, 0], dirs[1, 1], dirs[1, 2] = -ex, -ey, -ez
+                nd, nc = 2, 0
+                for q in range(vstart[v], vstart[v + 1]):
+                    f = vtri[q]
+                    o = -1
+                    has = False
+                    for cc in range(3):
+                        if triangles[f, cc] == w:
+                            has = True
+                        elif triangles[f, cc] != v:
+                            o = triangles[f, cc]
+                    if not has or o < 0:
+                        continue
+                    ux, uy, uz = (vertices[o, 0] - vertices[v, 0], vertices[o, 1] - vertices[v, 1],
+                                  vertices[o, 2] - vertices[v, 2])
+                    d = ux * ex + uy * ey + uz * ez
+                    ux, uy, uz = ux - d * ex, uy - d * ey, uz - d * ez
+                    m = np.sqrt(ux * ux + uy * uy + uz * uz)
+                    dirs[nd, 0], dirs[nd, 1], dirs[nd, 2] = ux / m, uy / m, uz / m
+                    nd += 1
+                    for sg in (1.0, -1.0):
+                        for a in range(3):
+                            cand[nc, a] = sg * normals[f, a]
+                        nc += 1
+                s = max(s, _widest(dirs, nd, cand, nc, normals[t], tol))
+            out[t] = min(s, 1.0)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _band_kernel(corners, normals, grow, lo, h, nb, dist, tri):
+    """Unsigned distances from the lattice lo + h (i, j, k) to the triangles corners (T, 3, 3) (normals (T, 3) their
+    unit normals; shorter for degenerate ones), for the lattice points within nb of some triangle -> dist (nz, nx, ny)
+    float32, slice k first (nb on entry; left nb elsewhere), tri (nz, nx, ny) int32 the nearest triangle (-1 on entry;
+    left -1 where dist is nb).
+
+    A characteristic scan (after Mauch's closest point transform): triangle t visits only its prism, the lattice
+    points within nb of its plane that project onto it or within grow[t] of it (_band_grow), one row interval per
+    (i, k) from the slab and the three walls. A point whose nearest surface point q lies on t is at its distance d
+    along a direction in the polar cone of q's feature (the face's normal; across an edge or from a corner, a
+    direction along which no face there comes nearer), so it projects within d times the sine of that direction's
+    angle to t's normal of t: inside the prism. Every band point is so visited by its nearest triangle, and its value
+    is that triangle's exact distance, as a scan of every triangle's whole neighbourhood finds it; a point another
+    triangle visits first keeps the lower of the two. A degenerate triangle visits its box grown by nb. One z-slice per
+    task: no two tasks write the same lattice point."""
     T = corners.shape[0]
     nz, nx, ny = dist.shape
     dims = (nx, ny, nz)
     ih = 1.0 / h
-    box = np.empty((T, 2, 2, 3), dtype=np.int64)  # per sweep, the lattice box (lo, hi) a triangle visits
-    sph = np.empty((T, 5))  # the bounding sphere's centre (the centroid) and radius, the plane's offset
+    box = np.empty((T, 2, 3), dtype=np.int64)
+    walls = np.empty((T, 3, 4))  # per edge the inward unit normal in the plane and its offset (grown by grow)
+    off = np.empty(T)
     for t in range(T):
+        nx_, ny_, nz_ = normals[t, 0], normals[t, 1], normals[t, 2]
+        g = grow[t]
+        off[t] = nx_ * corners[t, 0, 0] + ny_ * corners[t, 0, 1] + nz_ * corners[t, 0, 2]
+        flat = nx_ * nx_ + ny_ * ny_ + nz_ * nz_ < 0.5  # degenerate: no plane
         for a in range(3):
-            sph[t, a] = (corners[t, 0, a] + corners[t, 1, a] + corners[t, 2, a]) / 3.0  # in the plane
-        r = 0.0
-        for c in range(3):
-            r = max(r, (corners[t, c, 0] - sph[t, 0]) ** 2 + (corners[t, c, 1] - sph[t, 1]) ** 2
-                    + (corners[t, c, 2] - sph[t, 2]) ** 2)
-        sph[t, 3] = rad = np.sqrt(r)
-        sph[t, 4] = normals[t, 0] * corners[t, 0, 0] + normals[t, 1] * corners[t, 0, 1] + normals[t, 2] * corners[t, 0, 2]
-        for a in range(3):
-            mn = max(min(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a]), sph[t, a] - rad) - nb
-            mx = min(max(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a]), sph[t, a] + rad) + nb
-            # sweep 0: the disc's cylinder, nb along the normal
-            ext = rad * np.sqrt(max(1.0 - normals[t, a] ** 2, 0.0)) + nb * abs(normals[t, a])
-            for sweep, (u, v) in enumerate(((max(mn, sph[t, a] - ext), min(mx, sph[t, a] + ext)), (mn, mx))):
-                box[t, sweep, 0, a] = max(int(np.ceil((u - lo[a]) * ih)), 0)
-                box[t, sweep, 1, a] = min(int(np.floor((v - lo[a]) * ih)), dims[a] - 1)
+            mn = min(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a])
+            mx = max(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a])
+            pad = nb if flat else g * np.sqrt(max(1.0 - normals[t, a] ** 2, 0.0)) + nb * abs(normals[t, a])
+            box[t, 0, a] = max(int(np.ceil((mn - pad - lo[a]) * ih)), 0)
+            box[t, 1, a] = min(int(np.floor((mx + pad - lo[a]) * ih)), dims[a] - 1)
+        for e in range(3):
+            a, b, c = e, (e + 1) % 3, (e + 2) % 3
+            ex = corners[t, b, 0] - corners[t, a, 0]
+            ey = corners[t, b, 1] - corners[t, a, 1]
+            ez = corners[t, b, 2] - corners[t, a, 2]
+            wx, wy, wz = ny_ * ez - nz_ * ey, nz_ * ex - nx_ * ez, nx_ * ey - ny_ * ex
+            m = np.sqrt(wx * wx + wy * wy + wz * wz)
+            if flat or m == 0.0:
+                walls[t, e, 0] = walls[t, e, 1] = walls[t, e, 2] = 0.0
+                walls[t, e, 3] = 1.0
+                continue
+            wx, wy, wz = wx / m, wy / m, wz / m
+            if wx * (corners[t, c, 0] - corners[t, a, 0]) + wy * (corners[t, c, 1] - corners[t, a, 1]) + wz * (
+                    corners[t, c, 2] - corners[t, a, 2]) < 0.0:
+                wx, wy, wz = -wx, -wy, -wz
+            walls[t, e, 0], walls[t, e, 1], walls[t, e, 2] = wx, wy, wz
+            walls[t, e, 3] = g - (wx * corners[t, a, 0] + wy * corners[t, a, 1] + wz * corners[t, a, 2])
     for k in prange(nz):
         pz = lo[2] + k * h
-        for sweep in range(2):
-            for t in range(T):
-                if k < box[t, sweep, 0, 2] or k > box[t, sweep, 1, 2]:
-                    continue
-                cx, cy, cz, rad, off = sph[t, 0], sph[t, 1], sph[t, 2], sph[t, 3], sph[t, 4]
-                mx, my, mz = normals[t, 0], normals[t, 1], normals[t, 2]
-                reach2 = (rad + nb) ** 2
-                dz2 = (pz - cz) ** 2
-                if dz2 >= reach2:
-                    continue
-                chord = np.sqrt(reach2 - dz2)  # the sphere's along x
-                i0 = max(int(np.ceil((cx - chord - lo[0]) * ih)), box[t, sweep, 0, 0])
-                i1 = min(int(np.floor((cx + chord - lo[0]) * ih)), box[t, sweep, 1, 0])
-                for i in range(i0, i1 + 1):
-                    px = lo[0] + i * h
-                    dxz = (px - cx) ** 2 + dz2
-                    if dxz >= reach2:
-                        continue
-                    half = np.sqrt(reach2 - dxz)  # the sphere's chord along y
-                    y0, y1 = cy - half, cy + half
-                    base = mx * px + mz * pz - off  # the plane's distance at y = 0
-                    if abs(my) > 1e-9:
+        for t in range(T):
+            if k < box[t, 0, 2] or k > box[t, 1, 2]:
+                continue
+            mx, my, mz = normals[t, 0], normals[t, 1], normals[t, 2]
+            flat = mx * mx + my * my + mz * mz < 0.5
+            for i in range(box[t, 0, 0], box[t, 1, 0] + 1):
+                px = lo[0] + i * h
+                y0, y1 = -np.inf, np.inf
+                # the slab |n . p - off| <= nb, and the three walls w . p + c >= 0: intervals in y
+                base = mx * px + mz * pz - off[t]
+                empty = False
+                if not flat:
+                    if abs(my) > 1e-12:
                         s0, s1 = (-nb - base) / my, (nb - base) / my
                         y0, y1 = max(y0, min(s0, s1)), min(y1, max(s0, s1))
-                    elif abs(base) >= nb:
+                    elif abs(base) > nb:
+                        empty = True
+                    for e in range(3):
+                        wy = walls[t, e, 1]
+                        c = walls[t, e, 0] * px + walls[t, e, 2] * pz + walls[t, e, 3]
+                        if wy > 1e-12:
+                            y0 = max(y0, -c / wy)
+                        elif wy < -1e-12:
+                            y1 = min(y1, -c / wy)
+                        elif c < 0.0:
+                            empty = True
+                if empty:
+                    continue
+                j0 = box[t, 0, 1]
+                j1 = box[t, 1, 1]
+                if y0 > -np.inf:
+                    j0 = max(j0, int(np.ceil((y0 - lo[1]) * ih)))
+                if y1 < np.inf:
+                    j1 = min(j1, int(np.floor((y1 - lo[1]) * ih)))
+                for j in range(j0, j1 + 1):
+                    py = lo[1] + j * h
+                    cur = dist[k, i, j]
+                    if abs(base + my * py) >= cur:
                         continue
-                    if sweep == 0:  # first the points above the triangle's disc: most of them end nearest to it
-                        along = mx * (px - cx) + mz * (pz - cz)  # in the plane within rad: a quadratic in y - cy
-                        qa, qb, qc = 1.0 - my * my, -2.0 * along * my, dxz - along * along - rad * rad
-                        if qa > 1e-9:
-                            disc = qb * qb - 4.0 * qa * qc
-                            if disc <= 0.0:
-                                continue
-                            root = np.sqrt(disc)
-                            y0, y1 = max(y0, cy + (-qb - root) / (2.0 * qa)), min(y1, cy + (-qb + root) / (2.0 * qa))
-                        elif qc >= 0.0:
-                            continue
-                    j0 = max(int(np.ceil((y0 - lo[1]) * ih)), box[t, sweep, 0, 1])
-                    j1 = min(int(np.floor((y1 - lo[1]) * ih)), box[t, sweep, 1, 1])
-                    for j in range(j0, j1 + 1):
-                        py = lo[1] + j * h
-                        cur = dist[k, i, j]
-                        plane = base + my * py
-                        if abs(plane) >= cur:
-                            continue
-                        q = dxz + (py - cy) ** 2
-                        if q >= (cur + rad) ** 2:  # its bounding sphere is no nearer
-                            continue
-                        # In the plane the point is at least side from the triangle (rad: its disc about the centroid).
-                        side = np.sqrt(max(q - plane * plane, 0.0)) - rad
-                        if side > 0.0 and plane * plane + side * side >= cur * cur:
-                            continue
-                        qx, qy, qz = _closest_on_triangle(px, py, pz, corners[t, 0, 0], corners[t, 0, 1],
-                                                          corners[t, 0, 2], corners[t, 1, 0], corners[t, 1, 1],
-                                                          corners[t, 1, 2], corners[t, 2, 0], corners[t, 2, 1],
-                                                          corners[t, 2, 2])
-                        d = np.sqrt((qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2)
-                        if d < cur:
-                            dist[k, i, j] = d
-                            tri[k, i, j] = t
+                    qx, qy, qz = _closest_on_triangle(px, py, pz, corners[t, 0, 0], corners[t, 0, 1],
+                                                      corners[t, 0, 2], corners[t, 1, 0], corners[t, 1, 1],
+                                                      corners[t, 1, 2], corners[t, 2, 0], corners[t, 2, 1],
+                                                      corners[t, 2, 2])
+                    d = np.sqrt((qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2)
+                    if d < cur:
+                        dist[k, i, j] = d
+                        tri[k, i, j] = t
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -729,7 +928,7 @@ class Collider:
         them "near". Reverse the triangles (``triangles[:, ::-1]``) of meshes wound the other way.
     """
 
-    def __init__(self, vertices, triangles, flip=False, reach=None, parts=None):
+    def __init__(self, vertices, triangles, flip=False, reach=None, parts=None, topology=None):
         self.vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
         self.triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
         if len(self.triangles) == 0:
@@ -748,7 +947,9 @@ class Collider:
         extent = float((self._hi - self._lo).max())
         self._scale = extent if extent > 0 else 1.0
         diagonal = float(np.sqrt(((self._hi - self._lo) ** 2).sum()))
+        self._reach_given = reach
         self.reach = diagonal if reach is None else float(reach)
+        self._topology = {} if topology is None else topology  # what depends on the triangles alone, built on use
         self.rays = 0  # rays cast so far: a cost counter for callers and stats
         self._scene = rtcore_scene.EmbreeScene(robust=True)
         # Kept as attributes: the scene refers to the mesh's buffers.
@@ -759,7 +960,6 @@ class Collider:
         face = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
         self._normals = np.ascontiguousarray(normalize(face) * (-1.0 if self.flip else 1.0))  # outward
         self._bvh_tree = None  # built on the first distance query
-        self._closed = None  # closed() on first use
         self._bands = {}  # reach -> band(reach), built on first use
         self._coefs = {}  # reach -> the band's cubic B-spline coefficients (field), built on first use
         self._bounds = {}  # reach -> the band's coarse lower bounds (bound), built on first use
@@ -829,16 +1029,37 @@ class Collider:
         motion = rigid_motion(vertices, self.vertices, RIGID_TOLERANCE * self._scale)
         return None if motion is None else Moved(self, vertices, *motion)
 
+    def deformed(self, vertices):
+        """The same mesh (triangles, parts, winding) at new vertices (V, 3): a new collider, sharing what depends on
+        the triangles alone (closed(), the pairing of edges and the triangles around each vertex: _topology)."""
+        return Collider(vertices, self.triangles, self.flip, self._reach_given, self.parts, topology=self._topology)
+
+    def _topology_of(self, key):
+        """What depends on the triangles alone, built once per mesh and shared by its deformed colliders: "closed"
+        (closed()), "edges" (each triangle's edges ab, bc, ca numbered, (T, 3): _pseudonormals), "around" (vstart
+        (V + 1,), vtri, vcorner (3T,): the triangles at each vertex and its corner in them: the band's scatter)."""
+        top = self._topology
+        if key not in top:
+            t, V = self.triangles, len(self.vertices)
+            if key == "closed":
+                edges = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+                fwd = edges[:, 0] * (V + 1) + edges[:, 1]
+                back = edges[:, 1] * (V + 1) + edges[:, 0]
+                top[key] = bool(len(np.unique(fwd)) == len(fwd) and np.isin(back, fwd).all())
+            elif key == "edges":
+                b = t[:, [1, 2, 0]]
+                _, which = np.unique((np.minimum(t, b) * V + np.maximum(t, b)).reshape(-1), return_inverse=True)
+                top[key] = which.reshape(-1, 3)
+            else:
+                order = np.argsort(t.reshape(-1), kind="stable")
+                vstart = np.concatenate([[0], np.cumsum(np.bincount(t.reshape(-1), minlength=V))])
+                top[key] = (vstart, order // 3, order % 3)
+        return top[key]
+
     def closed(self):
         """True when every edge is shared by exactly two triangles, once each way (a closed, consistently
         wound surface: what the narrow band's inside-outside fill needs)."""
-        if self._closed is None:
-            t = self.triangles
-            edges = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
-            key = edges[:, 0] * (len(self.vertices) + 1) + edges[:, 1]
-            back = edges[:, 1] * (len(self.vertices) + 1) + edges[:, 0]
-            self._closed = bool(len(np.unique(key)) == len(key) and np.isin(back, key).all())
-        return self._closed
+        return self._topology_of("closed")
 
     def band(self, reach):
         """The narrow band around the surface, what the collision pass reads distances from: (grid (nx, ny, nz)
@@ -864,10 +1085,23 @@ class Collider:
         slices = np.full((dims[2], dims[0], dims[1]), nb, dtype=np.float32)
         tri = np.full(slices.shape, -1, dtype=np.int32)
         faces, edges, verts = self._pseudonormals()
-        _band_kernel(self._corners, faces, lo, h, nb, slices, tri)
+        _band_kernel(self._corners, faces, self._band_grow(nb, h), lo, h, nb, slices, tri)
         dist = np.empty(dims, dtype=np.float32)
         _band_sign_kernel(self._corners, faces, edges, verts, lo, h, nb, self.part_lo, self.part_hi, slices, tri, dist)
         return dist, lo, h, nb
+
+    def _band_grow(self, nb, h):
+        """(T,) how far past its prism each triangle's scan must look (_band_kernel): nb times the largest sine
+        between its normal and a direction of its corners' and edges' polar cones (_corner_reach_kernel,
+        _edge_reach_kernel: about the angle to its neighbours on a smooth mesh, 1 at right angles and open edges),
+        plus BAND_SLACK h for rounding."""
+        vstart, vtri, vcorner = self._topology_of("around")
+        faces = self._normals
+        corner, spread = np.empty((len(faces), 3)), np.empty(len(faces))
+        _corner_reach_kernel(self.vertices, self.triangles, faces, (faces * faces).sum(axis=1), vstart, vtri, vcorner,
+                             CONE_TOLERANCE, corner)
+        _edge_reach_kernel(self.vertices, self.triangles, faces, vstart, vtri, CONE_TOLERANCE, corner, spread)
+        return nb * spread + BAND_SLACK * h
 
     def _pseudonormals(self):
         """(faces (T, 3) outward unit normals, edges (T, 3, 3) the edges ab, bc, ca's pseudonormals (the sum of their
@@ -880,8 +1114,7 @@ class Collider:
         weighted = angle[:, :, None] * faces[:, None, :]
         vert = np.stack([np.bincount(t.reshape(-1), weighted[..., a].reshape(-1), len(self.vertices))
                          for a in range(3)], axis=1)
-        b = t[:, [1, 2, 0]]
-        _, which = np.unique((np.minimum(t, b) * len(self.vertices) + np.maximum(t, b)).reshape(-1), return_inverse=True)
+        which = self._topology_of("edges")
         edge = np.stack([np.bincount(which.reshape(-1), np.repeat(faces[:, a], 3)) for a in range(3)], axis=1)
         return faces, np.ascontiguousarray(edge[which].reshape(-1, 3, 3)), np.ascontiguousarray(vert[t])
 
