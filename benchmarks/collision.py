@@ -1,7 +1,10 @@
 """Collision on a copy of the standard case: a rod through the back of the hair (a closed capsule of
 19,712 triangles whose bounds about 10% of the hairs' boxes reach) and every guide pushed around it,
 to one side, 1.5 clear, on every frame (what a sim leaves): the hairs interpolated between guides that
-pass either side cut through it. points(frame) with and without the pass, per frame, its split, rays."""
+pass either side cut through it. points(frame) with and without the pass, per frame, its split, rays.
+Then the head case (benchmarks/collision_head.py) on the same standard case with its head static, turning (a rigid
+motion: the collider and its band are kept) and breathing (a deforming collider: rebuilt each frame), the frame with
+and without the collider and the narrow bands built per frame (moving_heads)."""
 
 import gc
 import sys
@@ -202,6 +205,12 @@ def run(args, base_path, folder):
     except Exception as exc:  # a benchmark reports, it does not fail
         out["error"] = f"{type(exc).__name__}: {exc}"
         print(f"collision: FAILED: {out['error']}")
+    try:  # the head case with its head static, turning and breathing, on this run's standard case
+        out["moving"] = moving_heads(args.hairs, min(args.frames, 5), min(args.repeat, 2), folder,
+                                     None if getattr(args, "curly", False) else base_path)
+    except Exception as exc:
+        out["moving"] = {"error": f"{type(exc).__name__}: {exc}"}
+        print(f"collision, moving heads: FAILED: {out['moving']['error']}")
     sys.stdout.flush()
     return out
 
@@ -209,8 +218,11 @@ def run(args, base_path, folder):
 def rows(res):
     """Rows of the report table for the collision section."""
     c, rep = res["collision"], res["config"]["repeat"]
+    moving = c.get("moving")
+    moving = ([("collision: moving heads", "FAILED", "", "MISS")] if "error" in moving else moving_rows(moving)) \
+        if moving else []
     if "error" in c:
-        return [("collision", "FAILED", "<= 0.2 s", "MISS")]
+        return [("collision", "FAILED", "<= 0.2 s", "MISS")] + moving
     n = len(c["frames"])
     verdict = "PASS" if c["added_median"] <= TARGET_COLLISION else "MISS"
     rows = [
@@ -236,14 +248,16 @@ def rows(res):
         ("  per frame, before / after / unresolved render CVs",
          " ".join(f"{p['frame']}:{p['before']}/{p['after']}/{p['unresolved']}" for p in c["per_frame"]), "", ""),
     ]
-    return rows
+    return rows + moving
 
 
 
-# The deforming collider: the head case (benchmarks/collision_head.py) with its head sphere breathing, its radius
-# scaled by 1 + BREATH sin(frame) about its centre, so every vertex moves and the collider's band is rebuilt every frame
-# (what a skinned head or body costs).
+# A moving head: the head case (benchmarks/collision_head.py), its head turning (a rigid motion: Colliders.at reuses
+# the collider built on the first frame, its band and all, and runs the pass in its rest frame) or breathing (its
+# radius scaled by 1 + BREATH sin(frame) about its centre: every vertex moves and not rigidly, so the collider and its
+# band are rebuilt every frame, what a skinned head or body costs).
 BREATH = 0.002
+TURN = (8.0, 35.0)  # degrees: the head nods by up to the first about x and turns by up to the second about y
 
 
 def breathe(stage_path, path):
@@ -262,21 +276,59 @@ def breathe(stage_path, path):
     return path
 
 
-def breathing_head(hairs=20_000, frames=5, repeat=2, folder=None):
-    """The head case, static and breathing, in one run: collision_head.case's figures for each -> dict
-    {"static": ..., "breathing": ...} (the frame with / without the head, their ratio, the pass's counts)."""
+def turn(stage_path, path):
+    """The head case's stage at stage_path with its head nodding and turning (an animated rotateXYZ on the head mesh,
+    about its centre) on every stage frame -> path."""
+    from benchmarks.collision_head import HEAD_PATH
+
+    def author(stage):
+        op = UsdGeom.Xformable(stage.GetPrimAtPath(HEAD_PATH)).AddRotateXYZOp()
+        for f in range(int(stage.GetStartTimeCode()), int(stage.GetEndTimeCode()) + 1):
+            op.Set((TURN[0] * np.sin(f / 5.0), TURN[1] * np.sin(f / 8.0), 0.0), f)
+
+    write_variant(stage_path, path, author)
+    return path
+
+
+def moving_heads(hairs=20_000, frames=5, repeat=2, folder=None, base=None):
+    """The head case static, turning and breathing, in one run: collision_head.case's figures for each plus the narrow
+    bands built per frame with the collider -> dict {"static": ..., "turning": ..., "breathing": ...}. base: the
+    standard case's stage to put the head on (bench.py's), else one of `hairs` is built."""
     import tempfile
     from pathlib import Path
 
     from benchmarks import collision_head as head
+    from usdhair.kernels.collider import Collider
 
     with tempfile.TemporaryDirectory(dir=folder) as tmp:
-        static = head.build_head(Path(tmp), hairs)
-        moving = breathe(static, Path(tmp) / "head_breathing.usdc")
+        tmp = Path(tmp)
+        if base is None:
+            static = head.build_head(tmp, hairs)
+        else:
+            static = tmp / "head.usdc"
+            write_variant(base, static, head.author_head)
         picks = [int(f) for f in np.linspace(8, 40, frames).round()]
         out = {}
-        for name, path in (("static", static), ("breathing", moving)):
-            out[name] = head.case(f"head case ({hairs:,} hairs x 32, head sphere, {name})", path, HAIR_PATH, picks,
-                                  repeat, False, False)
-            head.print_rows(out[name])
+        for name, path in (("static", static), ("turning", turn(static, tmp / "head_turning.usdc")),
+                           ("breathing", breathe(static, tmp / "head_breathing.usdc"))):
+            bands = Collider.bands_built
+            out[name] = c = head.case(f"head case ({hairs:,} hairs x 32, head sphere, {name})", path, HAIR_PATH,
+                                      picks, repeat, False, False)
+            c["band_builds_per_frame"] = (Collider.bands_built - bands) / (1 + repeat * frames)  # and the warm-up
+            head.print_rows(c)
+            print(f"  narrow bands built per frame with the collider: {c['band_builds_per_frame']:.2f}")
     return out
+
+
+def moving_rows(m):
+    """Rows of the report table for the moving heads (moving_heads' figures)."""
+    rows = []
+    for name in ("static", "turning", "breathing"):
+        c = m[name]
+        rows += [(f"{c['name']}: points(frame) without / with the collider, median",
+                  f"{c['without_median']:.3f} / {c['with_median']:.3f} s", "", ""),
+                 ("  ratio; narrow bands built per frame", f"{c['ratio']:.2f}; {c['band_builds_per_frame']:.2f}",
+                  "<= 2", "PASS" if c["ratio"] <= 2.0 else "MISS"),
+                 ("  CVs colliding before / after", f"{c['before']:,} / {c['after']:,}", "0 after",
+                  "PASS" if c["after"] == 0 else "MISS")]
+    return rows

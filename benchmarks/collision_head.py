@@ -288,14 +288,14 @@ def main(argv=None):
     p.add_argument("--json", metavar="PATH")
     p.add_argument("--tmpdir")
     p.add_argument("--breathing", action="store_true",
-                   help="only the head case, static and breathing (a deforming collider: benchmarks.collision)")
+                   help="only the head case, static, turning and breathing (a moving collider: benchmarks.collision)")
     args = p.parse_args(argv)
     if min(args.hairs, args.frames, args.repeat) < 1:
         p.error("--hairs, --frames and --repeat must be positive")
     if args.breathing:
-        from benchmarks.collision import breathing_head
+        from benchmarks.collision import moving_heads
 
-        breathing_head(args.hairs, args.frames, args.repeat, args.tmpdir)
+        moving_heads(args.hairs, args.frames, args.repeat, args.tmpdir)
         return 0
     res = measure_all(args.hairs, args.frames, args.repeat, args.shoulders, args.pops, args.rss, args.profile,
                       args.tmpdir, args.head)

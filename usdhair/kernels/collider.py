@@ -1014,6 +1014,7 @@ class Collider:
             out[box[cast]] = (hits["geomID"] >= 0) & ((facing < 0) if self.flip else (facing > 0))
         return out
 
+    bands_built = 0  # narrow bands built by every collider in this process (a cost counter for benchmarks)
     rest = property(lambda self: self, doc="The collider whose frame the collision pass runs in: itself.")
     motion = None  # world -> rest frame: none (Moved colliders carry one)
 
@@ -1036,8 +1037,9 @@ class Collider:
 
     def _topology_of(self, key):
         """What depends on the triangles alone, built once per mesh and shared by its deformed colliders: "closed"
-        (closed()), "edges" (each triangle's edges ab, bc, ca numbered, (T, 3): _pseudonormals), "around" (vstart
-        (V + 1,), vtri, vcorner (3T,): the triangles at each vertex and its corner in them: the band's scatter)."""
+        (closed()), "part vertices" (the vertices each part's triangles use: Moved's boxes), "edges" (each triangle's
+        edges ab, bc, ca numbered, (T, 3): _pseudonormals), "around" (vstart (V + 1,), vtri, vcorner (3T,): the
+        triangles at each vertex and its corner in them: the band's scan)."""
         top = self._topology
         if key not in top:
             t, V = self.triangles, len(self.vertices)
@@ -1046,6 +1048,9 @@ class Collider:
                 fwd = edges[:, 0] * (V + 1) + edges[:, 1]
                 back = edges[:, 1] * (V + 1) + edges[:, 0]
                 top[key] = bool(len(np.unique(fwd)) == len(fwd) and np.isin(back, fwd).all())
+            elif key == "part vertices":
+                ends = offsets(self.parts)
+                top[key] = [np.unique(t[s:e]) for s, e in zip(ends[:-1], ends[1:])]
             elif key == "edges":
                 b = t[:, [1, 2, 0]]
                 _, which = np.unique((np.minimum(t, b) * V + np.maximum(t, b)).reshape(-1), return_inverse=True)
@@ -1072,6 +1077,7 @@ class Collider:
         reach = float(reach)
         if reach not in self._bands:
             self._bands[reach] = self._build_band(reach)
+            Collider.bands_built += 1
         return self._bands[reach]
 
     def _build_band(self, reach):
@@ -1289,10 +1295,9 @@ class Moved:
         self.rest, self.motion = rest, (R, t)
         self.vertices, self.triangles, self.parts = vertices, rest.triangles, rest.parts
         self.flip, self.reach, self._scale = rest.flip, rest.reach, rest._scale
-        corners = vertices[rest.triangles]
-        ends = offsets(rest.parts)
-        self.part_lo = np.stack([corners[s:e].reshape(-1, 3).min(axis=0) for s, e in zip(ends[:-1], ends[1:])])
-        self.part_hi = np.stack([corners[s:e].reshape(-1, 3).max(axis=0) for s, e in zip(ends[:-1], ends[1:])])
+        used = rest._topology_of("part vertices")
+        self.part_lo = np.stack([vertices[v].min(axis=0) for v in used])
+        self.part_hi = np.stack([vertices[v].max(axis=0) for v in used])
         self._lo, self._hi = self.part_lo.min(axis=0), self.part_hi.max(axis=0)
 
     @property
