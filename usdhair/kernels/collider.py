@@ -343,32 +343,46 @@ def _signed_kernel(points, inside, limit, boxes, right, first, count, corners, o
 
 # --------------------------------------------------------------------------- the narrow band
 
-@njit(cache=True, nogil=True, inline="always")
-def _widest(dirs, nd, cand, nc, n, tol):
-    """The largest sine of the angle between the line n (unit) and a direction of the polar cone
-    {m: m . d <= 0 for d in dirs[:nd] (unit)}, given candidates cand[:nc] (unit) that hold its extreme rays:
-    0 when the cone is {0}; 1 when it reaches across the plane of n."""
-    worst, lowest, pos, neg, found = 0.0, 2.0, False, False, False
+@njit(cache=True, nogil=True)
+def _extreme_rays(dirs, nd, cand, nc, tol, rays, flat):
+    """The candidates cand[:nc] (unit) that lie in the polar cone {m: m . d <= 0 for d in dirs[:nd] (unit)}, within
+    tol -> their count, copied to rays with flat[r]: the cone holds the line through it (every dot 0), and is that line
+    (dirs positively span the plane across it: _spans); -1 when the cone holds a line but reaches past it. The
+    candidates must hold the cone's extreme rays (the crosses of pairs of dirs do)."""
+    nv = 0
     for c in range(nc):
         cx, cy, cz = cand[c, 0], cand[c, 1], cand[c, 2]
-        ok, flat = True, True
+        ok, line = True, True
         for d in range(nd):
             dot = cx * dirs[d, 0] + cy * dirs[d, 1] + cz * dirs[d, 2]
             if dot > tol:
                 ok = False
                 break
             if dot < -tol:
-                flat = False
+                line = False
         if not ok:
             continue
-        if flat:  # the cone holds the line through cand: it is that line when dirs positively span the plane across it
-            if not _spans(dirs, nd, cx, cy, cz):
-                return 1.0
-            dot = cx * n[0] + cy * n[1] + cz * n[2]
+        if line and not _spans(dirs, nd, cx, cy, cz):
+            return -1
+        rays[nv, 0], rays[nv, 1], rays[nv, 2] = cx, cy, cz
+        flat[nv] = line
+        nv += 1
+    return nv
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _widest(rays, flat, nv, n, tol):
+    """The largest sine of the angle between the line n (unit) and a direction of the cone whose extreme rays are
+    rays[:nv] (_extreme_rays): 0 when the cone is {0}, 1 when it reaches across the plane of n (or nv is -1)."""
+    if nv < 0:
+        return 1.0
+    worst, lowest, pos, neg, found = 0.0, 2.0, False, False, False
+    for r in range(nv):
+        dot = rays[r, 0] * n[0] + rays[r, 1] * n[1] + rays[r, 2] * n[2]
+        if flat[r]:  # the cone is the line through it
             worst = max(worst, np.sqrt(max(1.0 - dot * dot, 0.0)))
             continue
         found = True
-        dot = cx * n[0] + cy * n[1] + cz * n[2]
         if dot > tol:
             pos = True
         elif dot < -tol:
@@ -418,8 +432,8 @@ def _spans(dirs, nd, rx, ry, rz):
 @njit(cache=True, nogil=True, parallel=True)
 def _corner_reach_kernel(vertices, triangles, normals, sq, vstart, vtri, vcorner, tol, out):
     """out (T, 3): per corner of each triangle, _widest of the corner's polar cone (the directions from the vertex
-    along which no edge from it rises: m . e <= 0) against the triangle's normal; 1 next to a degenerate triangle
-    (sq, its normal's squared length, below 1/2)."""
+    along which no edge from it rises: m . e <= 0; its extreme rays among the crosses of two edges) against the
+    triangle's normal; 1 next to a degenerate triangle (sq, its normal's squared length, below 1/2)."""
     V = vstart.shape[0] - 1
     most = 1
     for v in range(V):
@@ -427,11 +441,11 @@ def _corner_reach_kernel(vertices, triangles, normals, sq, vstart, vtri, vcorner
     chunks = min(V, 64)
     for chunk in prange(chunks):
         dirs = np.empty((2 * most, 3))
-        valid = np.empty((2 * most * (2 * most - 1), 3))  # the candidates (crosses of two edges, both ways) in the cone
+        other = np.empty(2 * most, dtype=np.int64)
+        cand = np.empty((2 * most * (2 * most - 1), 3))
+        rays = np.empty((2 * most * (2 * most - 1), 3))
+        flat = np.empty(2 * most * (2 * most - 1), dtype=np.bool_)
         for v in range(chunk * V // chunks, (chunk + 1) * V // chunks):
-            k = vstart[v + 1] - vstart[v]
-            if k == 0:
-                continue
             nd = 0
             bad = False
             for q in range(vstart[v], vstart[v + 1]):
@@ -442,6 +456,13 @@ def _corner_reach_kernel(vertices, triangles, normals, sq, vstart, vtri, vcorner
                     o = triangles[f, cc]
                     if o == v:
                         continue
+                    dup = False
+                    for e in range(nd):
+                        if other[e] == o:
+                            dup = True
+                            break
+                    if dup:
+                        continue
                     ex = vertices[o, 0] - vertices[v, 0]
                     ey = vertices[o, 1] - vertices[v, 1]
                     ez = vertices[o, 2] - vertices[v, 2]
@@ -449,40 +470,27 @@ def _corner_reach_kernel(vertices, triangles, normals, sq, vstart, vtri, vcorner
                     if m == 0.0:
                         bad = True
                         continue
-                    ex, ey, ez = ex / m, ey / m, ez / m
-                    dup = False
-                    for e in range(nd):
-                        if abs(dirs[e, 0] - ex) + abs(dirs[e, 1] - ey) + abs(dirs[e, 2] - ez) < 1e-12:
-                            dup = True
-                            break
-                    if not dup:
-                        dirs[nd, 0], dirs[nd, 1], dirs[nd, 2] = ex, ey, ez
-                        nd += 1
+                    dirs[nd, 0], dirs[nd, 1], dirs[nd, 2] = ex / m, ey / m, ez / m
+                    other[nd] = o
+                    nd += 1
             if bad:
                 for q in range(vstart[v], vstart[v + 1]):
                     out[vtri[q], vcorner[q]] = 1.0
                 continue
-            nv = 0
+            nc = 0
             for i in range(nd):
                 for j in range(i + 1, nd):
                     x = dirs[i, 1] * dirs[j, 2] - dirs[i, 2] * dirs[j, 1]
                     y = dirs[i, 2] * dirs[j, 0] - dirs[i, 0] * dirs[j, 2]
                     z = dirs[i, 0] * dirs[j, 1] - dirs[i, 1] * dirs[j, 0]
                     m = np.sqrt(x * x + y * y + z * z)
-                    if m <= 1e-12:
-                        continue
-                    for sg in (1.0, -1.0):
-                        cx, cy, cz = sg * x / m, sg * y / m, sg * z / m
-                        ok = True
-                        for d in range(nd):
-                            if cx * dirs[d, 0] + cy * dirs[d, 1] + cz * dirs[d, 2] > tol:
-                                ok = False
-                                break
-                        if ok:
-                            valid[nv, 0], valid[nv, 1], valid[nv, 2] = cx, cy, cz
-                            nv += 1
+                    if m > 1e-12:
+                        cand[nc, 0], cand[nc, 1], cand[nc, 2] = x / m, y / m, z / m
+                        cand[nc + 1, 0], cand[nc + 1, 1], cand[nc + 1, 2] = -x / m, -y / m, -z / m
+                        nc += 2
+            nv = _extreme_rays(dirs, nd, cand, nc, tol, rays, flat)
             for q in range(vstart[v], vstart[v + 1]):
-                out[vtri[q], vcorner[q]] = _widest(dirs, nd, valid, nv, normals[vtri[q]], tol)
+                out[vtri[q], vcorner[q]] = _widest(rays, flat, nv, normals[vtri[q]], tol)
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -497,6 +505,8 @@ def _edge_reach_kernel(vertices, triangles, normals, vstart, vtri, tol, corner, 
     for chunk in prange(chunks):
         dirs = np.empty((most + 2, 3))
         cand = np.empty((2 * most, 3))
+        rays = np.empty((2 * most, 3))
+        flat = np.empty(2 * most, dtype=np.bool_)
         for t in range(chunk * T // chunks, (chunk + 1) * T // chunks):
             s = max(corner[t, 0], corner[t, 1], corner[t, 2])
             for c in range(3):
@@ -532,7 +542,7 @@ def _edge_reach_kernel(vertices, triangles, normals, vstart, vtri, tol, corner, 
                         for a in range(3):
                             cand[nc, a] = sg * normals[f, a]
                         nc += 1
-                s = max(s, _widest(dirs, nd, cand, nc, normals[t], tol))
+                s = max(s, _widest(rays, flat, _extreme_rays(dirs, nd, cand, nc, tol, rays, flat), normals[t], tol))
             out[t] = min(s, 1.0)
 
 
