@@ -737,7 +737,9 @@ def test_a_deformed_collider_keeps_its_topology_and_answers_as_one_built_anew(sp
     col = Collider(v, f)
     assert col.closed()
     col.band(0.2)
-    wobble = CENTRE + (v - CENTRE) * (1.0 + 0.05 * np.sin(3 * v[:, :1]))
+    col.closest(CENTRE[None])  # builds the hierarchy (and casts no ray)
+    assert col._scene is None  # no ray cast yet: no ray-tracing scene built
+    wobble = CENTRE + (v - CENTRE) * (1.0 + 0.2 * np.sin(3 * v[:, :1]))
     moved = col.deformed(wobble)
     fresh = Collider(wobble, f)
     assert moved._topology is col._topology and {"closed", "edges", "around"} <= set(col._topology)
@@ -747,6 +749,11 @@ def test_a_deformed_collider_keeps_its_topology_and_answers_as_one_built_anew(sp
     np.testing.assert_array_equal(a[1], b[1])
     for x, y in zip(moved._pseudonormals(), fresh._pseudonormals()):
         np.testing.assert_array_equal(x, y)
+    # Its hierarchy is the first one's refitted, and finds the same closest points as one built for the new shape.
+    p, _ = random_points(500, 0.5, 1.5)
+    for x, y in zip(moved.signed_distance(p), fresh.signed_distance(p)):
+        np.testing.assert_allclose(x, y, atol=1e-12)
+    assert moved._bvh_tree[5] is col._bvh_tree[5] and fresh._bvh_tree[5] is not col._bvh_tree[5]
 
 
 def turn(degrees, axis=(1.0, 2.0, 0.5), about=CENTRE, shift=(0.3, -0.2, 0.1)):

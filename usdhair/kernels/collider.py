@@ -207,6 +207,24 @@ def _bvh_build(corners, leaf):
 
 
 @njit(cache=True, nogil=True)
+def _bvh_refit(corners, right, first, count, boxes):
+    """A hierarchy's boxes for new triangles: corners (T, 3, 3) in its leaf order, right, first, count as _bvh_build
+    gave them -> boxes (M, 6) each node's (lo, hi), children before parents (a node's children come after it)."""
+    for node in range(len(right) - 1, -1, -1):
+        if count[node] > 0:
+            for a in range(3):
+                lo, hi = np.inf, -np.inf
+                for t in range(first[node], first[node] + count[node]):
+                    for c in range(3):
+                        lo, hi = min(lo, corners[t, c, a]), max(hi, corners[t, c, a])
+                boxes[node, a], boxes[node, 3 + a] = lo, hi
+        else:
+            for a in range(3):
+                boxes[node, a] = min(boxes[node + 1, a], boxes[right[node], a])
+                boxes[node, 3 + a] = max(boxes[node + 1, 3 + a], boxes[right[node], 3 + a])
+
+
+@njit(cache=True, nogil=True)
 def _box_d2(px, py, pz, x0, y0, z0, x1, y1, z1):
     """Squared distance from (px, py, pz) to the box (x0, y0, z0)-(x1, y1, z1) (0 inside it)."""
     dx = max(x0 - px, 0.0, px - x1)
@@ -961,15 +979,12 @@ class Collider:
         self.reach = diagonal if reach is None else float(reach)
         self._topology = {} if topology is None else topology  # what depends on the triangles alone, built on use
         self.rays = 0  # rays cast so far: a cost counter for callers and stats
-        self._scene = rtcore_scene.EmbreeScene(robust=True)
-        # Kept as attributes: the scene refers to the mesh's buffers.
-        self._local_vertices = self._to_local(self.vertices)
-        self._mesh = mesh_construction.TriangleMesh(
-            self._scene, self._local_vertices, np.ascontiguousarray(self.triangles, dtype=np.int32))
+        self._scene = None  # the ray-tracing scene, built on the first ray (_tracer)
         self._corners = np.ascontiguousarray(corners)
         face = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
         self._normals = np.ascontiguousarray(normalize(face) * (-1.0 if self.flip else 1.0))  # outward
         self._bvh_tree = None  # built on the first distance query
+        self._bvh_shape = None  # (right, first, count, order) of a hierarchy to refit instead (deformed)
         self._bands = {}  # reach -> band(reach), built on first use
         self._coefs = {}  # reach -> the band's cubic B-spline coefficients (field), built on first use
         self._bounds = {}  # reach -> the band's coarse lower bounds (bound), built on first use
@@ -1002,8 +1017,18 @@ class Collider:
         dists = np.minimum(tfar / self._scale, _FAR).astype(np.float32)
         dirs = np.ascontiguousarray(np.broadcast_to(dirs, origins.shape), dtype=np.float32)
         if query == "OCCLUDED":
-            return cast, self._scene.run(self._to_local(origins), dirs, dists=dists, query="OCCLUDED")
-        return cast, self._scene.run(self._to_local(origins), dirs, dists=dists, output=1)
+            return cast, self._tracer().run(self._to_local(origins), dirs, dists=dists, query="OCCLUDED")
+        return cast, self._tracer().run(self._to_local(origins), dirs, dists=dists, output=1)
+
+    def _tracer(self):
+        """The embree scene of the mesh in its unit box, built on first use (a frame that casts no ray builds none)."""
+        if self._scene is None:
+            self._scene = rtcore_scene.EmbreeScene(robust=True)
+            # Kept as attributes: the scene refers to the mesh's buffers.
+            self._local_vertices = self._to_local(self.vertices)
+            self._mesh = mesh_construction.TriangleMesh(
+                self._scene, self._local_vertices, np.ascontiguousarray(self.triangles, dtype=np.int32))
+        return self._scene
 
     def inside(self, points):
         """points (n, 3) -> (n,) bool: inside the mesh.
@@ -1042,8 +1067,11 @@ class Collider:
 
     def deformed(self, vertices):
         """The same mesh (triangles, parts, winding) at new vertices (V, 3): a new collider, sharing what depends on
-        the triangles alone (closed(), the pairing of edges and the triangles around each vertex: _topology)."""
-        return Collider(vertices, self.triangles, self.flip, self._reach_given, self.parts, topology=self._topology)
+        the triangles alone (closed(), the pairing of edges and the triangles around each vertex: _topology); its
+        hierarchy, when asked for, is this one's refitted to the new triangles (_bvh_refit), not built anew."""
+        new = Collider(vertices, self.triangles, self.flip, self._reach_given, self.parts, topology=self._topology)
+        new._bvh_shape = self._bvh_shape if self._bvh_tree is None else (*self._bvh_tree[1:4], self._bvh_tree[5])
+        return new
 
     def _topology_of(self, key):
         """What depends on the triangles alone, built once per mesh and shared by its deformed colliders: "closed"
@@ -1177,10 +1205,17 @@ class Collider:
 
     def _bvh(self):
         """(boxes, right, first, count, corners in leaf order, order): the BVH over the triangles
-        (``_bvh_build``), built on first use."""
+        (``_bvh_build``; a deformed collider's predecessor's refitted, ``_bvh_refit``), built on first use."""
         if self._bvh_tree is None:
-            order, boxes, right, first, count = _bvh_build(self._corners, BVH_LEAF)
-            self._bvh_tree = (boxes, right, first, count, np.ascontiguousarray(self._corners[order]), order)
+            if self._bvh_shape is None:
+                order, boxes, right, first, count = _bvh_build(self._corners, BVH_LEAF)
+                leaves = np.ascontiguousarray(self._corners[order])
+            else:
+                right, first, count, order = self._bvh_shape
+                leaves = np.ascontiguousarray(self._corners[order])
+                boxes = np.empty((len(right), 6))
+                _bvh_refit(leaves, right, first, count, boxes)
+            self._bvh_tree = (boxes, right, first, count, leaves, order)
         return self._bvh_tree
 
     def closest(self, points):
