@@ -793,6 +793,10 @@ def test_a_moved_collider_answers_as_one_built_there(sphere):
     assert col.moved(v.copy()) is col
     noise = v + 1e-8 * np.random.default_rng(1).normal(size=v.shape)  # float noise: still rigid
     assert col.moved(turn(25.0)(noise)).rest is col
+    # Stored as float32 far from the origin (coordinates 1e4 times the size), a turn is still a turn.
+    far = Collider(v.astype(np.float32).astype(np.float64) + 1e4, f)
+    turned = turn(25.0, about=CENTRE + 1e4)(far.vertices).astype(np.float32)
+    assert far.moved(turned).rest is far and far.moved(turned + np.float32(0.01) * (np.arange(len(v)) == 0)[:, None]) is None
     bent = v.copy()
     bent[0] += 0.01
     assert col.moved(bent) is None and col.moved(turn(25.0)(bent)) is None

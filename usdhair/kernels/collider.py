@@ -26,11 +26,13 @@ BOUND_BLOCK = 4  # lattice cells a side of a block of the band's coarse lower bo
 BOUND_REACH = 4  # blocks: how far the coarse bounds look for the surface (farther reads as this far)
 BAND_SLACK = 1e-3  # x the band's lattice step: added to each triangle's reach in the scatter (rounding of its walls)
 CONE_TOLERANCE = 1e-9  # a unit direction whose dot with a constraint is below this is taken as meeting it (cone reach)
-# x the collider's size: the largest residual of a rigid fit (rigid_motion) that still reuses the rest collider. Points
-# stored as float32 carry 2^-24 (6e-8) of their coordinates' rounding, so a rigid motion of them fits to ~1e-7 of the
-# size for a collider within a few sizes of the origin; embree's scene is float32 in the unit box (6e-8); the band is
-# trusted to BAND_PAD lattice steps (about 1e-3 of a head's size). A residual under 1e-6 is float noise to all of them.
+# x the collider's size: the largest residual of a rigid fit (rigid_motion) that still reuses the rest collider, plus
+# FLOAT32_ROUNDINGS float32 roundings of the points' largest coordinate. Points stored as float32 carry up to 2^-24
+# (6e-8) of their coordinates in rounding, in the rest points and the new ones both; embree's scene is float32 in the
+# unit box (6e-8 of the size); the band is trusted to BAND_PAD lattice steps (about 1e-3 of a head's size). A residual
+# within both is float noise to all of them, however far from the origin the collider is stored.
 RIGID_TOLERANCE = 1e-6
+FLOAT32_ROUNDINGS = 4.0 * 2.0 ** -24
 
 
 # --------------------------------------------------------------------------- compiled kernels
@@ -1055,14 +1057,17 @@ class Collider:
 
     def moved(self, vertices):
         """This collider moved to `vertices` (V, 3), when that is a rigid motion of its own (rigid_motion: a fit
-        whose residual is within RIGID_TOLERANCE) -> a Moved collider sharing its ray-tracing scene, hierarchy, narrow
-        band and everything built from it (this one itself when nothing moved); else None."""
+        whose residual is within RIGID_TOLERANCE of its size and FLOAT32_ROUNDINGS of its coordinates) -> a Moved
+        collider sharing its ray-tracing scene, hierarchy, narrow band and everything built from it (this one itself
+        when nothing moved); else None."""
         vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
         if vertices.shape != self.vertices.shape:
             return None
         if np.array_equal(vertices, self.vertices):
             return self
-        motion = rigid_motion(vertices, self.vertices, RIGID_TOLERANCE * self._scale)
+        tolerance = RIGID_TOLERANCE * self._scale + FLOAT32_ROUNDINGS * max(np.abs(vertices).max(), np.abs(self._lo).max(),
+                                                                            np.abs(self._hi).max())
+        motion = rigid_motion(vertices, self.vertices, tolerance)
         return None if motion is None else Moved(self, vertices, *motion)
 
     def deformed(self, vertices):
