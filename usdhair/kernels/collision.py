@@ -46,6 +46,8 @@ SUBDIVISIONS = 6  # a segment holds at most 2^6 samples (its CV's included): how
 SMOOTH_MAX_P = 8  # the p-norm that stands in for a max (which kinks): n equal values read n^(1/8) of one
 MIN_BAND = 1e-3  # x the collider's size: the band used when none is given
 SETTLED = 1.0 / 400.0  # x band: a push round after the first that would move a sample less than this moves nothing
+GAP_HALVINGS = 3  # the counts split a segment into at most 2^3 pieces, one band read each, before asking a ray
+POINT, SEGMENT, ASK_POINT, ASK_SEGMENT = 1, 2, 4, 8  # what the counts' first pass says of a CV (_contacts_kernel)
 
 
 @njit(cache=True, nogil=True)
@@ -173,7 +175,8 @@ def _at(points, i, rigid, rt):
     x, y, z = float(points[i, 0]), float(points[i, 1]), float(points[i, 2])
     if not rigid:
         return x, y, z
-    return (rt[0, 0] * x + rt[0, 1] * y + rt[0, 2] * z + rt[3, 0], rt[1, 0] * x + rt[1, 1] * y + rt[1, 2] * z + rt[3, 1],
+    return (rt[0, 0] * x + rt[0, 1] * y + rt[0, 2] * z + rt[3, 0],
+            rt[1, 0] * x + rt[1, 1] * y + rt[1, 2] * z + rt[3, 1],
             rt[2, 0] * x + rt[2, 1] * y + rt[2, 2] * z + rt[3, 2])
 
 
@@ -341,18 +344,21 @@ def candidates(points, counts, u, collider, offset, band, falloff, to_band=None)
         if to_band is not None:
             rt[:3], rt[3] = np.asarray(to_band[0], dtype=np.float64), np.asarray(to_band[1], dtype=np.float64)
         _candidates_kernel(points, offsets(counts)[:-1], counts, np.ascontiguousarray(u), float(falloff),
-                           to_band is not None, rt, *collider.bound(offset + band), g, h, nb, float(offset), float(band), GUIDE_EASE * band,
-                           BAND_PAD * h, first, last, inner)
+                           to_band is not None, rt, *collider.bound(offset + band), g, h, nb, float(offset),
+                           float(band), GUIDE_EASE * band, BAND_PAD * h, first, last, inner)
     hairs = np.flatnonzero(first >= 0)
     return hairs, first[hairs], last[hairs] - first[hairs] + 1, inner[hairs] - first[hairs, None]
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, slack):
+def _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, slack, stack):
     """A lower bound of the exact distance along the segment x[i - 1] -> x[i] whose ends' clearances are bounded by
     e0, e1 (read0, read1: the band's own values, else a coarse bound): _least from those, then from the band's
-    values at the ends, then from its halves (one read at the midpoint), each only while the last is not above 0
-    (no crossing) -> (that bound, e1 and whether it is now the band's value)."""
+    values at the ends, then, while some piece's bound is not above 0 (no crossing) and neither of its ends may
+    touch, from its halves (one read at its midpoint), down to 2^GAP_HALVINGS pieces -> (that bound: the least of
+    the pieces', or the first piece's that stays not above 0; e1 and whether it is now the band's value). A segment
+    whose ends both read inside is bounded the same way by the depths (the band's values are trusted within slack
+    either side of the surface). stack (GAP_HALVINGS + 1, 4) scratch."""
     dx, dy, dz = x[i, 0] - x[i - 1, 0], x[i, 1] - x[i - 1, 1], x[i, 2] - x[i - 1, 2]
     length = np.sqrt(dx * dx + dy * dy + dz * dz)
     gap = _least(e0, e1, length, slack) + slack
@@ -365,99 +371,138 @@ def _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, 
     gap = max(gap, _least(e0, e1, length, slack) + slack)
     if gap > 0.0:
         return gap, e1, True
-    em = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, np.inf, x[i - 1, 0] + 0.5 * dx,
-                    x[i - 1, 1] + 0.5 * dy, x[i - 1, 2] + 0.5 * dz)
-    return max(gap, min(_least(e0, em, 0.5 * length, slack), _least(em, e1, 0.5 * length, slack)) + slack), e1, True
+    side = -1.0 if e0 <= -2.0 * slack and e1 <= -2.0 * slack else 1.0  # depths, for a segment whose ends are inside
+    least = np.inf
+    sp = 1
+    stack[0, 0], stack[0, 1], stack[0, 2], stack[0, 3] = 0.0, 1.0, side * e0, side * e1
+    while sp > 0:
+        sp -= 1
+        t0, t1, a0, a1 = stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3]
+        piece = (t1 - t0) * length
+        g = _least(a0, a1, piece, slack) + slack
+        if not g > 0.0:
+            if min(a0, a1) <= 2.0 * slack or t1 - t0 < 1.5 / 2 ** GAP_HALVINGS:
+                return g, e1, True  # an end may touch, or the pieces are as small as they get: ask
+            tm = 0.5 * (t0 + t1)
+            em = side * _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, np.inf,
+                                   x[i - 1, 0] + tm * dx, x[i - 1, 1] + tm * dy, x[i - 1, 2] + tm * dz)
+            stack[sp, 0], stack[sp, 1], stack[sp, 2], stack[sp, 3] = tm, t1, em, a1
+            stack[sp + 1, 0], stack[sp + 1, 1], stack[sp + 1, 2], stack[sp + 1, 3] = t0, tm, a0, em
+            sp += 2
+            continue
+        least = min(least, g)
+    return least, e1, True
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _contacts_kernel(x, starts, counts, move, bound, lo, scale, off, box_lo, box_hi, grid, h, far, offset, slack,
-                     clear, gap, point, segment):
+def _contacts_kernel(x, starts, counts, before, was, bound, lo, scale, off, box_lo, box_hi, grid, h, far, offset,
+                     slack, deep, clear, gap, code):
     """Which CVs and segments of the windows x[starts[i]:starts[i] + counts[i]] (x (n, 3)) the exact counts must
-    ask: point[j], the CV may lie inside or within offset (clear[j], a lower bound of its exact distance, is below
-    offset + slack); segment[j], the segment arriving at CV j (not a window's first) may cross the surface (gap[j],
-    a lower bound of the exact distance along it (_gap), is not above 0).
+    ask -> code (n,) uint8: ASK_POINT, the CV may lie inside or within offset (clear[j], a lower bound of its exact
+    distance, is below offset + slack); ASK_SEGMENT, the segment arriving at CV j (not a window's first) may cross
+    the surface (gap[j], a lower bound of the exact distance along it (_gap), is not above 0); POINT, SEGMENT: known
+    to collide, without asking: a CV whose band value is deep or less (-slack on a closed collider: inside by the
+    band's side, within its trust; -inf: none).
 
-    move (n,) empty: every CV and segment, clear and gap written. Else how far each CV moved since clear and gap
-    were written (the CVs then): only the CVs that moved and the segments that end at one, and only where the old
-    bound less that move leaves room for contact (the distance is 1-Lipschitz); the rest come out False."""
+    before (0, 3): every CV and segment, clear and gap written. Else the CVs when clear and gap were written and
+    was (n,) what that call answered (POINT, SEGMENT): only the CVs that moved since and the segments that end at
+    one are asked, and only where the old bound less the move leaves room for contact (the distance is
+    1-Lipschitz); the rest keep what was says."""
     thr = offset + slack
     quick = far - 0.5 * np.sqrt(3.0) * h - slack
     ih = 1.0 / h
-    fresh = move.shape[0] == 0
-    for hh in prange(len(counts)):
-        s, k = starts[hh], counts[hh]
-        e0, read0 = 0.0, False
-        for j in range(k):
-            i = s + j
-            point[i] = segment[i] = False
+    fresh = before.shape[0] == 0
+    chunks = min(len(counts), 64)
+    for chunk in prange(chunks):
+        stack = np.empty((GAP_HALVINGS + 1, 4))  # pieces of a segment left to look at: t0, t1, e0, e1
+        for hh in range(chunk * len(counts) // chunks, (chunk + 1) * len(counts) // chunks):
+            s, k = starts[hh], counts[hh]
+            e0, read0 = 0.0, False
             if fresh:
-                e1 = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0], x[i, 1],
-                                x[i, 2])
-                read1 = e1 < thr
-                point[i] = read1
-                gap[i] = -np.inf
-                if j > 0:
-                    gap[i], e1, read1 = _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi,
-                                             grid, far, quick, slack)
-                    segment[i] = not gap[i] > 0.0
-                clear[i] = e1
-                e0, read0 = e1, read1
+                for j in range(k):
+                    i = s + j
+                    e1 = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0], x[i, 1],
+                                    x[i, 2])
+                    read1 = e1 < thr
+                    c = (POINT if e1 <= deep else ASK_POINT) if read1 else 0
+                    gap[i] = -np.inf
+                    if j > 0:
+                        gap[i], e1, read1 = _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi,
+                                                 grid, far, quick, slack, stack)
+                        if not gap[i] > 0.0:
+                            c |= ASK_SEGMENT
+                    code[i] = c
+                    clear[i] = e1
+                    e0, read0 = e1, read1
                 continue
-            ask_cv = move[i] > 0.0 and clear[i] - move[i] < thr
-            ask_in = j > 0 and _moved_near(move, gap, i)
-            if ask_cv or ask_in or (j + 1 < k and _moved_near(move, gap, i + 1)):
-                e1 = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0], x[i, 1],
-                                x[i, 2])
-                read1 = e1 < thr
-                point[i] = ask_cv and read1
-                if ask_in:
-                    g, e1, read1 = _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, grid,
-                                        far, quick, slack)
-                    segment[i] = not g > 0.0
-                e0, read0 = e1, read1
+            m0, m1 = 0.0, _moved(x, before, s)  # how far CVs j - 1 and j moved
+            for j in range(k):
+                i = s + j
+                m2 = _moved(x, before, i + 1) if j + 1 < k else 0.0
+                c = 0
+                if m1 == 0.0:
+                    c = was[i] & POINT
+                ask_cv = m1 > 0.0 and clear[i] - m1 < thr
+                if j > 0 and m0 == 0.0 and m1 == 0.0:
+                    c |= was[i] & SEGMENT
+                ask_in = j > 0 and _moved_near(m0, m1, gap[i])
+                if ask_cv or ask_in or (j + 1 < k and _moved_near(m1, m2, gap[i + 1])):
+                    e1 = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0], x[i, 1],
+                                    x[i, 2])
+                    read1 = e1 < thr
+                    if ask_cv and read1:
+                        c |= ASK_POINT
+                    if ask_in:
+                        g, e1, read1 = _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, grid,
+                                            far, quick, slack, stack)
+                        if not g > 0.0:
+                            c |= ASK_SEGMENT
+                    e0, read0 = e1, read1
+                code[i] = c
+                m0, m1 = m1, m2
 
 
 @njit(cache=True, nogil=True, inline="always")
-def _moved_near(move, gap, i):
-    """Did the segment arriving at CV i move (either end, by move) by as much as its bound gap left it clear?"""
-    shift = max(move[i - 1], move[i])
-    return shift > 0.0 and not gap[i] - shift > 0.0
+def _moved(x, before, i):
+    """How far CV i moved from before[i] to x[i]."""
+    return np.sqrt((x[i, 0] - before[i, 0]) ** 2 + (x[i, 1] - before[i, 1]) ** 2 + (x[i, 2] - before[i, 2]) ** 2)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _moved_near(m0, m1, gap):
+    """Did a segment whose ends moved by m0, m1 move by as much as its bound gap left it clear?"""
+    shift = max(m0, m1)
+    return shift > 0.0 and not gap - shift > 0.0
 
 
 def _contacts(collider, x, starts, counts, offset, reach, since=None):
     """x (n, 3) float64 the CVs of windows starts, counts (a window's first CV: a root, or one the fix never moves)
     -> (point (n,) bool: inside or within offset; segment (n,) bool: the segment arriving at the CV crosses the
     surface; bounds for a later call), exactly as colliding() says, asked only of the CVs and segments the band
-    puts near contact (_contacts_kernel, reach the band's). since: the CVs and bounds of an earlier call on the same
-    windows -> only the CVs that moved since and the segments that end at one are asked again, where their move
+    puts near contact (_contacts_kernel, reach the band's; on a closed collider a CV the band puts inside by more
+    than its trust is inside without a ray). since: the CVs and bounds of an earlier call on the same windows ->
+    only the CVs that moved since and the segments that end at one are asked again (by rays), where their move
     could have brought them into contact; the others keep what that call said."""
     n = len(x)
-    point, segment = np.zeros(n, dtype=bool), np.zeros(n, dtype=bool)
     if n == 0:
-        return point, segment, None
+        return np.zeros(0, dtype=bool), np.zeros(0, dtype=bool), None
     g, lo, h, nb = collider.band(reach)
+    code = np.empty(n, dtype=np.uint8)
     if since is None:
-        move, clear, gap = np.zeros(0), np.empty(n), np.empty(n)
+        before, was, clear, gap = np.zeros((0, 3)), code, np.empty(n), np.empty(n)
     else:
-        before, (clear, gap), (was_point, was_segment) = since
-        move = np.sqrt(((x - before) ** 2).sum(axis=1))
+        before, (clear, gap), was = since
     with _Threads(n, _PARALLEL):
-        _contacts_kernel(x, starts, counts, move, *collider.bound(reach), g, h, nb, float(offset), BAND_PAD * h, clear,
-                         gap, point, segment)
-    ask = np.flatnonzero(point)
+        _contacts_kernel(x, starts, counts, before, was, *collider.bound(reach), g, h, nb, float(offset), BAND_PAD * h,
+                         -BAND_PAD * h if since is None and collider.closed() else -np.inf, clear, gap, code)
+    point, segment = (code & POINT).view(bool), (code >> 1 & 1).view(bool)
+    ask = np.flatnonzero(code & ASK_POINT)
     if len(ask):
         point[ask] = _point_bad(x[ask], collider, offset)
-    ask = np.flatnonzero(segment)
+    ask = np.flatnonzero(code & ASK_SEGMENT)
     if len(ask):
         segment[ask] = collider.crossing(x[ask - 1], x[ask])
-    if since is not None:  # what did not move keeps its answer
-        point = np.where(move > 0, point, was_point)
-        moved_end = move > 0
-        moved_end[1:] |= move[:-1] > 0
-        segment = np.where(moved_end, segment, was_segment)
-        segment[starts] = False
-    return point, segment, (x, (clear, gap), (point, segment))
+    return point, segment, (x, (clear, gap), point.view(np.uint8) | segment.view(np.uint8) << 1)
 
 
 def _ranges(starts, counts):
@@ -983,8 +1028,6 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     uc = np.asarray(u)[cv].astype(np.float64)
     n, H = len(cv), len(hairs)
     starts = np.cumsum(hc) - hc
-    is_root = np.zeros(n, dtype=bool)
-    is_root[starts] = True  # a window's first CV stays where it is (a root, or falloff from every fix)
     from_root = win0 == 0  # windows that start at the hair's root
     field = collider.field_args(reach, limit)
     pad = 2.0 * BAND_PAD * field[3]  # two of the band's errors: how far a segment's least clearance is trusted
@@ -1031,7 +1074,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     if len(rows):
         bad = np.logical_or(*_contacts(collider, x, starts, hc, offset, reach, then)[:2])
     stats["after"] = int(bad.sum())
-    stats["unresolved"] = int((bad & is_root & np.repeat(from_root, hc)).sum())
+    stats["unresolved"] = int(bad[starts[from_root]].sum())  # roots: a window's first CV stays where it is
     stats["rays"] = collider.rays - rays0
     points[cv[rows]] = from_rest(x[rows], motion).astype(np.float32)
     weight[cv[rows]] = w[rows].astype(np.float32)
