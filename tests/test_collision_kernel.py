@@ -637,7 +637,7 @@ def test_the_first_test_keeps_every_hair_the_exact_pass_would_fix(sphere, monkey
     pts, w, stats = run(interp, clumped, counts, u, col, offset=0.0, band=0.1)
     assert stats["before"] > 0 and stats["after"] == 0
 
-    def whole(points, counts, u, collider, offset, band, falloff):  # every hair near the sphere, whole
+    def whole(points, counts, u, collider, offset, band, falloff, to_band=None):  # every hair near the sphere, whole
         hairs = np.flatnonzero(near(points, counts, collider, offset + band))
         n = np.asarray(counts)[hairs]
         return hairs, np.zeros(len(hairs), dtype=np.int64), n, np.stack([np.zeros_like(n), n - 1], axis=1)
@@ -681,25 +681,153 @@ def test_the_narrow_band_reads_the_signed_distance(sphere):
     assert (far & in_box).sum() > 100 and (g[far & in_box] == -nb).all() and (g[far & off] == nb).all()
 
 
-def test_a_translated_collider_answers_as_one_built_there(sphere):
+def grid_mesh(height, n=10, size=2.0):
+    """An open n x n grid of quads (two triangles each) over [0, size]^2 at z = height(x, y): (V, 3), (T, 3)."""
+    x, y = np.meshgrid(np.linspace(0, size, n + 1), np.linspace(0, size, n + 1), indexing="ij")
+    v = np.stack([x, y, height(x, y)], axis=-1).reshape(-1, 3)
+    at = lambda i, j: i * (n + 1) + j  # noqa: E731
+    f = [t for i in range(n) for j in range(n)
+         for t in ((at(i, j), at(i + 1, j), at(i + 1, j + 1)), (at(i, j), at(i + 1, j + 1), at(i, j + 1)))]
+    return CENTRE + v, np.array(f)
+
+
+def scatter_meshes():
+    v, f = box([0, 0, 0], [1, 1, 1])
+    fin_v = CENTRE + np.array([[0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, 0.9, 0.3], [0.5, 0.2, -1.0]])
+    return {
+        "flat grid": grid_mesh(lambda x, y: 0 * x),
+        "saddle": grid_mesh(lambda x, y: 0.4 * ((x - 1) ** 2 - (y - 1) ** 2)),
+        "folds": grid_mesh(lambda x, y: 0.6 * np.abs(np.sin(3 * x)) - 0.5 * (y > 1) * (y - 1), n=8),
+        "coarse sphere": icosphere(level=1),
+        "box": box([0, 0, 0], [2, 1, 0.5]),
+        "open box": (v, f[2:]),
+        "three faces on an edge": (fin_v, np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4]])),
+        "soup": soup(60, CENTRE, seed=3),
+    }
+
+
+@pytest.mark.parametrize("name", list(scatter_meshes()))
+def test_the_band_scatter_finds_every_lattice_points_nearest_triangle(name):
+    # Each triangle visits only its prism widened by how far its corners' and edges' cones reach (_band_grow): every
+    # lattice point of the band still gets its exact distance (that of the nearest triangle, found by the BVH).
+    v, f = scatter_meshes()[name]
+    col = Collider(v, f)
+    for reach in (0.1, 0.4):
+        g, lo, h, nb = col.band(reach)
+        p = lo + h * np.argwhere(np.ones(g.shape, dtype=bool))
+        dist, _, _ = col.closest(p)
+        assert (dist < nb).sum() > 500
+        np.testing.assert_allclose(np.abs(g.reshape(-1)), np.minimum(dist, nb), rtol=0, atol=1e-6)
+        grow = col._band_grow(nb, h)
+        slack = collider.BAND_SLACK * h
+        assert (grow >= slack).all() and (grow <= nb + slack + 1e-12).all()
+    spread = (grow - slack) / nb
+    rim = ((v[f] - CENTRE)[..., :2] % 2.0 == 0).any(axis=(1, 2))  # a grid's triangles with a corner on its open edge
+    if name == "flat grid":  # a plane: the points nearest an inner triangle lie over it; past an open edge, anywhere
+        assert spread[~rim].max() < 1e-6 and spread[rim].min() == 1.0
+    if name in ("coarse sphere", "saddle"):  # smooth: each reaches past its prism by about its neighbours' angle
+        inner = spread if name == "coarse sphere" else spread[~rim]
+        assert 0.05 < inner.min() and inner.max() < 0.9
+    if name in ("box", "open box", "three faces on an edge"):  # right angles, open edges, a fin: as far as nb
+        assert spread.max() == pytest.approx(1.0)
+
+
+def test_a_deformed_collider_keeps_its_topology_and_answers_as_one_built_anew(sphere):
+    v, f = sphere
+    col = Collider(v, f)
+    assert col.closed()
+    col.band(0.2)
+    col.closest(CENTRE[None])  # builds the hierarchy (and casts no ray)
+    assert col._scene is None  # no ray cast yet: no ray-tracing scene built
+    wobble = CENTRE + (v - CENTRE) * (1.0 + 0.2 * np.sin(3 * v[:, :1]))
+    moved = col.deformed(wobble)
+    fresh = Collider(wobble, f)
+    assert moved._topology is col._topology and {"closed", "edges", "around"} <= set(col._topology)
+    assert moved.closed() and moved.moved(wobble) is moved
+    a, b = moved.band(0.2), fresh.band(0.2)
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    for x, y in zip(moved._pseudonormals(), fresh._pseudonormals()):
+        np.testing.assert_array_equal(x, y)
+    # Its hierarchy is the first one's refitted, and finds the same closest points as one built for the new shape.
+    p, _ = random_points(500, 0.5, 1.5)
+    for x, y in zip(moved.signed_distance(p), fresh.signed_distance(p)):
+        np.testing.assert_allclose(x, y, atol=1e-12)
+    assert moved._bvh_tree[5] is col._bvh_tree[5] and fresh._bvh_tree[5] is not col._bvh_tree[5]
+
+
+def turn(degrees, axis=(1.0, 2.0, 0.5), about=CENTRE, shift=(0.3, -0.2, 0.1)):
+    """A rigid motion: the rotation by degrees about axis through about, then shift -> points (n, 3) -> moved."""
+    k = np.asarray(axis) / np.linalg.norm(axis)
+    K_ = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    a = np.radians(degrees)
+    Q = np.eye(3) + np.sin(a) * K_ + (1 - np.cos(a)) * K_ @ K_
+    return lambda p: (np.asarray(p, dtype=np.float64) - about) @ Q.T + about + np.asarray(shift)
+
+
+def test_a_moved_collider_answers_as_one_built_there(sphere):
     v, f = sphere
     col = Collider(v, f)
     p, _ = random_points(500, 0.8, 1.3)
     col.signed_distance(p, 0.2)
     col.bound(0.2)
-    delta = np.array([0.3, -0.2, 0.1])
-    moved = col.translated(v + delta)
-    fresh = Collider(v + delta, f)
-    for a, b in zip(moved.signed_distance(p, 0.2), fresh.signed_distance(p, 0.2)):
-        np.testing.assert_allclose(a, b, atol=1e-9)
-    np.testing.assert_array_equal(moved.inside(p), fresh.inside(p))
-    np.testing.assert_array_equal(moved.crossing(p[:-1], p[1:]), fresh.crossing(p[:-1], p[1:]))
-    assert moved.band(0.2)[1] == pytest.approx(col.band(0.2)[1] + delta)
-    assert moved.bound(0.2)[0] is col.bound(0.2)[0]  # the coarse bounds move along with their band
-    np.testing.assert_allclose(moved.bound(0.2)[4], col.bound(0.2)[4] + delta)
+    for motion in (turn(0.0), turn(40.0)):  # a translation, and a turn with one
+        moved = col.moved(motion(v))
+        assert isinstance(moved, collider.Moved) and moved.rest is col
+        fresh = Collider(motion(v), f)
+        q = motion(p)
+        for a, b in zip(moved.signed_distance(q, 0.2), fresh.signed_distance(q, 0.2)):
+            np.testing.assert_allclose(a, b, atol=1e-9)
+        np.testing.assert_allclose(moved.closest(q)[1], fresh.closest(q)[1], atol=1e-9)
+        np.testing.assert_array_equal(moved.inside(q), fresh.inside(q))
+        np.testing.assert_array_equal(moved.crossing(q[:-1], q[1:]), fresh.crossing(q[:-1], q[1:]))
+        for a, b in zip(moved.bounds, fresh.bounds):
+            np.testing.assert_allclose(a, b, atol=1e-12)
+        # The field is the rest one's, read where the point sits in the rest frame (its direction turned along).
+        sd, out = moved.field(q, 0.2, 0.3)
+        sd0, out0 = col.field(p, 0.2, 0.3)
+        np.testing.assert_allclose(sd, sd0, atol=1e-9)
+        np.testing.assert_allclose(out, motion(CENTRE + out0) - motion(CENTRE), atol=1e-9)
+        # Moved again: fitted to the rest collider, not to the last motion.
+        assert moved.moved(turn(10.0)(v)).rest is col
+    assert col.moved(v.copy()) is col
+    noise = v + 1e-8 * np.random.default_rng(1).normal(size=v.shape)  # float noise: still rigid
+    assert col.moved(turn(25.0)(noise)).rest is col
+    # Stored as float32 far from the origin (coordinates 1e4 times the size), a turn is still a turn.
+    far = Collider(v.astype(np.float32).astype(np.float64) + 1e4, f)
+    turned = turn(25.0, about=CENTRE + 1e4)(far.vertices).astype(np.float32)
+    assert far.moved(turned).rest is far and far.moved(turned + np.float32(0.01) * (np.arange(len(v)) == 0)[:, None]) is None
     bent = v.copy()
     bent[0] += 0.01
-    assert col.translated(bent) is None
+    assert col.moved(bent) is None and col.moved(turn(25.0)(bent)) is None
+    mirrored = v.copy()
+    mirrored[:, 0] = 2 * CENTRE[0] - mirrored[:, 0]  # the same sphere, mirrored: not a proper motion of its vertices
+    assert col.moved(mirrored) is None
+
+
+def test_a_turning_collider_fixes_hairs_as_the_static_one_turned(sphere, monkeypatch):
+    builds = []
+    build = Collider._build_band
+    monkeypatch.setattr(Collider, "_build_band", lambda self, reach: builds.append(reach) or build(self, reach))
+    v, f = sphere
+    col = Collider(v, f)
+    rng = np.random.default_rng(3)
+    interp, clumped, counts, u = hairs_over_sphere(rng.uniform(0.05, 0.75, 30), rng.uniform(-0.5, 0.5, 30))
+    _, second, _, _ = hairs_over_sphere(rng.uniform(0.05, 0.75, 30), rng.uniform(-0.5, 0.5, 30), around=1.4)
+    clumped[:200] = interp[:200]  # some dominant guides go through too: the other guides and the push work as well
+    pts0, w0, stats0 = run(interp, clumped, counts, u, col, second, band=0.2, falloff=0.25)
+    assert stats0["before"] > 0 and stats0["after"] == 0 and stats0["surface"] > 0 and stats0["other_guides"] > 0
+    for degrees in (0.0, 35.0, 120.0):
+        motion = turn(degrees)
+        moved = col.moved(motion(v))
+        pts, w, stats = run(*(motion(x).astype(np.float32) for x in (interp, clumped)), counts, u, moved,
+                            motion(second).astype(np.float32), band=0.2, falloff=0.25)
+        assert stats["after"] == 0 and abs(stats["before"] - stats0["before"]) <= 2
+        # The turned hairs' fix is the static fix turned, to float32 rounding (4 ulp of coordinates about 100; a
+        # collider built at the turned pose, its lattice turned against the hairs, differs by about 2e-4).
+        np.testing.assert_allclose(pts, motion(pts0), atol=3e-5)
+        np.testing.assert_allclose(w, w0, atol=3e-5)
+    assert builds == [0.2]  # one band, built for the static pass and read by every turned one
 
 
 def bound_meshes():
