@@ -637,7 +637,7 @@ def test_the_first_test_keeps_every_hair_the_exact_pass_would_fix(sphere, monkey
     pts, w, stats = run(interp, clumped, counts, u, col, offset=0.0, band=0.1)
     assert stats["before"] > 0 and stats["after"] == 0
 
-    def whole(points, counts, u, collider, offset, band, falloff):  # every hair near the sphere, whole
+    def whole(points, counts, u, collider, offset, band, falloff, to_band=None):  # every hair near the sphere, whole
         hairs = np.flatnonzero(near(points, counts, collider, offset + band))
         n = np.asarray(counts)[hairs]
         return hairs, np.zeros(len(hairs), dtype=np.int64), n, np.stack([np.zeros_like(n), n - 1], axis=1)
@@ -681,25 +681,153 @@ def test_the_narrow_band_reads_the_signed_distance(sphere):
     assert (far & in_box).sum() > 100 and (g[far & in_box] == -nb).all() and (g[far & off] == nb).all()
 
 
-def test_a_translated_collider_answers_as_one_built_there(sphere):
+def grid_mesh(height, n=10, size=2.0):
+    """An open n x n grid of quads (two triangles each) over [0, size]^2 at z = height(x, y): (V, 3), (T, 3)."""
+    x, y = np.meshgrid(np.linspace(0, size, n + 1), np.linspace(0, size, n + 1), indexing="ij")
+    v = np.stack([x, y, height(x, y)], axis=-1).reshape(-1, 3)
+    at = lambda i, j: i * (n + 1) + j  # noqa: E731
+    f = [t for i in range(n) for j in range(n)
+         for t in ((at(i, j), at(i + 1, j), at(i + 1, j + 1)), (at(i, j), at(i + 1, j + 1), at(i, j + 1)))]
+    return CENTRE + v, np.array(f)
+
+
+def scatter_meshes():
+    v, f = box([0, 0, 0], [1, 1, 1])
+    fin_v = CENTRE + np.array([[0, 0, 0], [1, 0, 0], [0.5, 1, 0], [0.5, 0.9, 0.3], [0.5, 0.2, -1.0]])
+    return {
+        "flat grid": grid_mesh(lambda x, y: 0 * x),
+        "saddle": grid_mesh(lambda x, y: 0.4 * ((x - 1) ** 2 - (y - 1) ** 2)),
+        "folds": grid_mesh(lambda x, y: 0.6 * np.abs(np.sin(3 * x)) - 0.5 * (y > 1) * (y - 1), n=8),
+        "coarse sphere": icosphere(level=1),
+        "box": box([0, 0, 0], [2, 1, 0.5]),
+        "open box": (v, f[2:]),
+        "three faces on an edge": (fin_v, np.array([[0, 1, 2], [1, 0, 3], [0, 1, 4]])),
+        "soup": soup(60, CENTRE, seed=3),
+    }
+
+
+@pytest.mark.parametrize("name", list(scatter_meshes()))
+def test_the_band_scatter_finds_every_lattice_points_nearest_triangle(name):
+    # Each triangle visits only its prism widened by how far its corners' and edges' cones reach (_band_grow): every
+    # lattice point of the band still gets its exact distance (that of the nearest triangle, found by the BVH).
+    v, f = scatter_meshes()[name]
+    col = Collider(v, f)
+    for reach in (0.1, 0.4):
+        g, lo, h, nb = col.band(reach)
+        p = lo + h * np.argwhere(np.ones(g.shape, dtype=bool))
+        dist, _, _ = col.closest(p)
+        assert (dist < nb).sum() > 500
+        np.testing.assert_allclose(np.abs(g.reshape(-1)), np.minimum(dist, nb), rtol=0, atol=1e-6)
+        grow = col._band_grow(nb, h)
+        slack = collider.BAND_SLACK * h
+        assert (grow >= slack).all() and (grow <= nb + slack + 1e-12).all()
+    spread = (grow - slack) / nb
+    rim = ((v[f] - CENTRE)[..., :2] % 2.0 == 0).any(axis=(1, 2))  # a grid's triangles with a corner on its open edge
+    if name == "flat grid":  # a plane: the points nearest an inner triangle lie over it; past an open edge, anywhere
+        assert spread[~rim].max() < 1e-6 and spread[rim].min() == 1.0
+    if name in ("coarse sphere", "saddle"):  # smooth: each reaches past its prism by about its neighbours' angle
+        inner = spread if name == "coarse sphere" else spread[~rim]
+        assert 0.05 < inner.min() and inner.max() < 0.9
+    if name in ("box", "open box", "three faces on an edge"):  # right angles, open edges, a fin: as far as nb
+        assert spread.max() == pytest.approx(1.0)
+
+
+def test_a_deformed_collider_keeps_its_topology_and_answers_as_one_built_anew(sphere):
+    v, f = sphere
+    col = Collider(v, f)
+    assert col.closed()
+    col.band(0.2)
+    col.closest(CENTRE[None])  # builds the hierarchy (and casts no ray)
+    assert col._scene is None  # no ray cast yet: no ray-tracing scene built
+    wobble = CENTRE + (v - CENTRE) * (1.0 + 0.2 * np.sin(3 * v[:, :1]))
+    moved = col.deformed(wobble)
+    fresh = Collider(wobble, f)
+    assert moved._topology is col._topology and {"closed", "edges", "around"} <= set(col._topology)
+    assert moved.closed() and moved.moved(wobble) is moved
+    a, b = moved.band(0.2), fresh.band(0.2)
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+    for x, y in zip(moved._pseudonormals(), fresh._pseudonormals()):
+        np.testing.assert_array_equal(x, y)
+    # Its hierarchy is the first one's refitted, and finds the same closest points as one built for the new shape.
+    p, _ = random_points(500, 0.5, 1.5)
+    for x, y in zip(moved.signed_distance(p), fresh.signed_distance(p)):
+        np.testing.assert_allclose(x, y, atol=1e-12)
+    assert moved._bvh_tree[5] is col._bvh_tree[5] and fresh._bvh_tree[5] is not col._bvh_tree[5]
+
+
+def turn(degrees, axis=(1.0, 2.0, 0.5), about=CENTRE, shift=(0.3, -0.2, 0.1)):
+    """A rigid motion: the rotation by degrees about axis through about, then shift -> points (n, 3) -> moved."""
+    k = np.asarray(axis) / np.linalg.norm(axis)
+    K_ = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    a = np.radians(degrees)
+    Q = np.eye(3) + np.sin(a) * K_ + (1 - np.cos(a)) * K_ @ K_
+    return lambda p: (np.asarray(p, dtype=np.float64) - about) @ Q.T + about + np.asarray(shift)
+
+
+def test_a_moved_collider_answers_as_one_built_there(sphere):
     v, f = sphere
     col = Collider(v, f)
     p, _ = random_points(500, 0.8, 1.3)
     col.signed_distance(p, 0.2)
     col.bound(0.2)
-    delta = np.array([0.3, -0.2, 0.1])
-    moved = col.translated(v + delta)
-    fresh = Collider(v + delta, f)
-    for a, b in zip(moved.signed_distance(p, 0.2), fresh.signed_distance(p, 0.2)):
-        np.testing.assert_allclose(a, b, atol=1e-9)
-    np.testing.assert_array_equal(moved.inside(p), fresh.inside(p))
-    np.testing.assert_array_equal(moved.crossing(p[:-1], p[1:]), fresh.crossing(p[:-1], p[1:]))
-    assert moved.band(0.2)[1] == pytest.approx(col.band(0.2)[1] + delta)
-    assert moved.bound(0.2)[0] is col.bound(0.2)[0]  # the coarse bounds move along with their band
-    np.testing.assert_allclose(moved.bound(0.2)[4], col.bound(0.2)[4] + delta)
+    for motion in (turn(0.0), turn(40.0)):  # a translation, and a turn with one
+        moved = col.moved(motion(v))
+        assert isinstance(moved, collider.Moved) and moved.rest is col
+        fresh = Collider(motion(v), f)
+        q = motion(p)
+        for a, b in zip(moved.signed_distance(q, 0.2), fresh.signed_distance(q, 0.2)):
+            np.testing.assert_allclose(a, b, atol=1e-9)
+        np.testing.assert_allclose(moved.closest(q)[1], fresh.closest(q)[1], atol=1e-9)
+        np.testing.assert_array_equal(moved.inside(q), fresh.inside(q))
+        np.testing.assert_array_equal(moved.crossing(q[:-1], q[1:]), fresh.crossing(q[:-1], q[1:]))
+        for a, b in zip(moved.bounds, fresh.bounds):
+            np.testing.assert_allclose(a, b, atol=1e-12)
+        # The field is the rest one's, read where the point sits in the rest frame (its direction turned along).
+        sd, out = moved.field(q, 0.2, 0.3)
+        sd0, out0 = col.field(p, 0.2, 0.3)
+        np.testing.assert_allclose(sd, sd0, atol=1e-9)
+        np.testing.assert_allclose(out, motion(CENTRE + out0) - motion(CENTRE), atol=1e-9)
+        # Moved again: fitted to the rest collider, not to the last motion.
+        assert moved.moved(turn(10.0)(v)).rest is col
+    assert col.moved(v.copy()) is col
+    noise = v + 1e-8 * np.random.default_rng(1).normal(size=v.shape)  # float noise: still rigid
+    assert col.moved(turn(25.0)(noise)).rest is col
+    # Stored as float32 far from the origin (coordinates 1e4 times the size), a turn is still a turn.
+    far = Collider(v.astype(np.float32).astype(np.float64) + 1e4, f)
+    turned = turn(25.0, about=CENTRE + 1e4)(far.vertices).astype(np.float32)
+    assert far.moved(turned).rest is far and far.moved(turned + np.float32(0.01) * (np.arange(len(v)) == 0)[:, None]) is None
     bent = v.copy()
     bent[0] += 0.01
-    assert col.translated(bent) is None
+    assert col.moved(bent) is None and col.moved(turn(25.0)(bent)) is None
+    mirrored = v.copy()
+    mirrored[:, 0] = 2 * CENTRE[0] - mirrored[:, 0]  # the same sphere, mirrored: not a proper motion of its vertices
+    assert col.moved(mirrored) is None
+
+
+def test_a_turning_collider_fixes_hairs_as_the_static_one_turned(sphere, monkeypatch):
+    builds = []
+    build = Collider._build_band
+    monkeypatch.setattr(Collider, "_build_band", lambda self, reach: builds.append(reach) or build(self, reach))
+    v, f = sphere
+    col = Collider(v, f)
+    rng = np.random.default_rng(3)
+    interp, clumped, counts, u = hairs_over_sphere(rng.uniform(0.05, 0.75, 30), rng.uniform(-0.5, 0.5, 30))
+    _, second, _, _ = hairs_over_sphere(rng.uniform(0.05, 0.75, 30), rng.uniform(-0.5, 0.5, 30), around=1.4)
+    clumped[:200] = interp[:200]  # some dominant guides go through too: the other guides and the push work as well
+    pts0, w0, stats0 = run(interp, clumped, counts, u, col, second, band=0.2, falloff=0.25)
+    assert stats0["before"] > 0 and stats0["after"] == 0 and stats0["surface"] > 0 and stats0["other_guides"] > 0
+    for degrees in (0.0, 35.0, 120.0):
+        motion = turn(degrees)
+        moved = col.moved(motion(v))
+        pts, w, stats = run(*(motion(x).astype(np.float32) for x in (interp, clumped)), counts, u, moved,
+                            motion(second).astype(np.float32), band=0.2, falloff=0.25)
+        assert stats["after"] == 0 and abs(stats["before"] - stats0["before"]) <= 2
+        # The turned hairs' fix is the static fix turned, to float32 rounding (4 ulp of coordinates about 100; a
+        # collider built at the turned pose, its lattice turned against the hairs, differs by about 2e-4).
+        np.testing.assert_allclose(pts, motion(pts0), atol=3e-5)
+        np.testing.assert_allclose(w, w0, atol=3e-5)
+    assert builds == [0.2]  # one band, built for the static pass and read by every turned one
 
 
 def bound_meshes():
@@ -771,7 +899,8 @@ def test_a_segment_is_no_closer_than_its_least(sphere):
 
 def reference_windows(points, counts, u, col, offset, band, falloff):
     """The first test by its definition, sample by sample: every CV, every segment's midpoint, and the levels of
-    points _samples fades in on long segments (level L >= 2 once the segment is longer than band 2^(L - 2)), each
+    points _samples fades in on long segments (level L >= 2 once the segment is longer than 4 band 2^(L - 2), the
+    guides' samples, or than band 2^(L - 2) where its midpoint reads within offset + band / 2, the push's), each
     read from the band (_estimate) and asked _wants -> (first, last, inner) per hair as candidates names them."""
     reach = offset + band
     grid, lo, h, nb = col.band(reach)
@@ -787,9 +916,10 @@ def reference_windows(points, counts, u, col, offset, band, falloff):
         arc = 0.0
         for j in range(1, n):
             length = float(np.linalg.norm(x[j] - x[j - 1]))
+            fine = est(0.5 * (x[j - 1] + x[j])) < offset + 0.5 * band + pad  # the push samples finer
             level, k = 1, 1
             while level <= collision.SUBDIVISIONS:
-                if level >= 2 and length <= band * 2.0 ** (level - 2):
+                if level >= 2 and length <= (1.0 if fine else 4.0) * band * 2.0 ** (level - 2):
                     break
                 for m in range(k):
                     t = (2.0 * m + 1.0) / (2.0 * k)
@@ -811,13 +941,11 @@ def reference_windows(points, counts, u, col, offset, band, falloff):
     return out
 
 
-@pytest.mark.parametrize("case", ["sphere", "box"])
-def test_the_first_test_names_every_hair_and_window_its_samples_ask_for(sphere, case):
-    # Hairs of long segments (up to 6 levels of samples between CVs) over and through the collider, some with
-    # their only contact between two CVs (even a quarter of the way), some rising from roots in the band: the
-    # first test, pruned by its bounds, names exactly the hairs and windows that asking every sample names.
+def first_test_hairs(sphere, case):
+    """The collider (vertices, triangles) and hairs (points float32, counts, u) of the first test's cases: hairs of
+    long segments (up to 6 levels of samples between CVs) over and through the collider, two whose only contact is
+    inside a segment (at t = 1/2 and 1/4: the 42nd and 41st from last), 40 rising from roots in the band (last)."""
     v, f = sphere if case == "sphere" else box(CENTRE - [1.0, 1.0, 0.6], CENTRE + [1.0, 1.0, 0.6])
-    col = Collider(v, f)
     rng = np.random.default_rng(14)
     hairs, counts = [], []
     for _ in range(150):
@@ -837,6 +965,14 @@ def test_the_first_test_names_every_hair_and_window_its_samples_ask_for(sphere, 
     points = np.concatenate([np.concatenate(hairs), rising]).astype(np.float32)
     counts = np.concatenate([counts, rcounts])
     u = np.concatenate([np.concatenate([np.linspace(0, 1, c) for c in counts[:-40]]), ru])
+    return (v, f), points, counts, u
+
+
+@pytest.mark.parametrize("case", ["sphere", "box"])
+def test_the_first_test_names_every_hair_and_window_its_samples_ask_for(sphere, case):
+    # The first test, pruned by its bounds, names exactly the hairs and windows that asking every sample names.
+    mesh, points, counts, u = first_test_hairs(sphere, case)
+    col = Collider(*mesh)
     for offset, band in ((0.0, 0.1), (0.05, 0.3)):
         ref = reference_windows(points, counts, u, col, offset, band, 0.25)
         hairs_, first, count, inner = collision.candidates(points, counts, u, col, offset, band, 0.25)
@@ -846,6 +982,29 @@ def test_the_first_test_names_every_hair_and_window_its_samples_ask_for(sphere, 
         assert len(ref) > 20 and len(counts) - 40 - 2 in ref and len(counts) - 40 - 1 in ref
         if offset == 0.0 and case == "sphere":
             assert not any(hh >= len(counts) - 40 for hh in ref)  # rising from the scalp: no candidate
+
+
+def test_the_first_test_reads_a_rigidly_moved_collider_in_its_rest_frame(sphere):
+    # A collider that only turned and moved keeps its band: candidates on the hairs where they are now, read through
+    # to_band (R, t) into the collider's rest frame, names the same hairs and windows as the hairs moved back to the
+    # rest frame against the collider there; without to_band, the rest-frame collider names other hairs.
+    mesh, points, counts, u = first_test_hairs(sphere, "box")
+    col = Collider(*mesh)
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    q = np.eye(3) + np.sin(0.7) * k + (1.0 - np.cos(0.7)) * k @ k  # 40 degrees about axis
+    shift = np.array([0.4, -0.3, 0.2])
+    now = ((points.astype(np.float64) - CENTRE) @ q.T + CENTRE + shift).astype(np.float32)
+    rest = ((now.astype(np.float64) - CENTRE - shift) @ q + CENTRE).astype(np.float32)  # R = q^T, t below
+    to_band = (q.T, CENTRE - q.T @ (CENTRE + shift))
+    for offset, band in ((0.0, 0.1), (0.05, 0.3)):
+        want = collision.candidates(rest, counts, u, col, offset, band, 0.25)
+        got = collision.candidates(now, counts, u, col, offset, band, 0.25, to_band=to_band)
+        assert len(want[0]) > 20
+        for a, b in zip(got, want):
+            np.testing.assert_array_equal(a, b)
+        plain = collision.candidates(now, counts, u, col, offset, band, 0.25)
+        assert not np.array_equal(plain[0], want[0])
 
 
 def test_the_pass_counts_exactly_what_colliding_says(sphere):
@@ -889,3 +1048,43 @@ def test_the_counts_ask_again_only_what_moved_and_still_answer_exactly(sphere):
         asked = col.rays - rays
         np.testing.assert_array_equal(point | segment, colliding(x, counts, col, offset))
         assert (point | segment)[moved].any() and asked < 2 * moved.sum()
+
+
+def test_the_counts_ask_no_ray_of_long_segments_that_run_clear_along_the_surface(sphere):
+    # Chords 0.8 long between CVs 0.2 above the sphere sag to about 0.13 above it: no bound from the ends or the
+    # midpoint proves them clear, their halves' halves do; a chord cut through the sphere is still asked, and found.
+    col = Collider(*sphere)
+    angle = 2.0 * np.arcsin(0.4 / 1.2)
+    turn = np.arange(6) * angle
+    hairs = [CENTRE + 1.2 * np.stack([np.cos(turn + a), np.sin(turn + a), np.zeros(6)], axis=1)
+             for a in np.linspace(0.0, 2.0 * np.pi, 7)[:-1]]
+    x = np.concatenate(hairs)
+    counts = np.full(len(hairs), 6)
+    starts = np.cumsum(counts) - counts
+    rays = col.rays
+    point, segment, _ = collision._contacts(col, x, starts, counts, 0.0, 0.2)
+    assert col.rays == rays and not (point | segment).any()
+    assert not colliding(x.astype(np.float32), counts, col, 0.0).any()
+    x[2] = CENTRE + 0.9 * (x[2] - CENTRE) / 1.2  # into the sphere: its point and both chords collide
+    point, segment, _ = collision._contacts(col, x, starts, counts, 0.0, 0.2)
+    np.testing.assert_array_equal(point | segment, colliding(x.astype(np.float32), counts, col, 0.0))
+    assert (point | segment)[1:4].tolist() == [False, True, True] and col.rays > rays
+
+
+def test_the_counts_take_cvs_and_chords_deep_inside_a_closed_collider_without_a_ray(sphere):
+    # Hairs deep inside the sphere (its band puts every CV and every chord far more than its trust inside): every CV
+    # collides and no chord crosses, as colliding says, at no ray; the same hair half out is still asked.
+    col = Collider(*sphere)
+    turn = np.linspace(0.0, 2.0, 8)
+    x = np.concatenate([CENTRE + r * np.stack([np.cos(turn), np.sin(turn), np.full(8, 0.1)], axis=1)
+                        for r in (0.5, 0.7)])
+    counts = np.array([8, 8])
+    starts = np.array([0, 8])
+    rays = col.rays
+    point, segment, _ = collision._contacts(col, x, starts, counts, 0.0, 0.2)
+    assert col.rays == rays and point.all() and not segment.any()
+    np.testing.assert_array_equal(point | segment, colliding(x.astype(np.float32), counts, col, 0.0))
+    x[4:8] = CENTRE + (x[4:8] - CENTRE) * 2.5  # out through the surface
+    point, segment, _ = collision._contacts(col, x, starts, counts, 0.0, 0.2)
+    assert col.rays > rays and segment[4]
+    np.testing.assert_array_equal(point | segment, colliding(x.astype(np.float32), counts, col, 0.0))

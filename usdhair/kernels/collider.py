@@ -9,8 +9,6 @@ embreex) keeps its precision however far from the origin the mesh sits. It answe
   read), its gradient the way out, the exact depth from the hierarchy only farther inside than the band measures.
 """
 
-import copy
-
 import numpy as np
 from embreex import mesh_construction, rtcore_scene
 from numba import get_num_threads, njit, prange, set_num_threads
@@ -26,6 +24,15 @@ BAND_POINTS = 1 << 23  # most lattice points of a collider's narrow band (32 MB 
 BAND_PAD = 1.0 / 8.0  # x the band's lattice step: how far its trilinear distances are trusted (a smooth surface's error is far less)
 BOUND_BLOCK = 4  # lattice cells a side of a block of the band's coarse lower bounds (Collider.bound)
 BOUND_REACH = 4  # blocks: how far the coarse bounds look for the surface (farther reads as this far)
+BAND_SLACK = 1e-3  # x the band's lattice step: added to each triangle's reach in the scatter (rounding of its walls)
+CONE_TOLERANCE = 1e-9  # a unit direction whose dot with a constraint is below this is taken as meeting it (cone reach)
+# x the collider's size: the largest residual of a rigid fit (rigid_motion) that still reuses the rest collider, plus
+# FLOAT32_ROUNDINGS float32 roundings of the points' largest coordinate. Points stored as float32 carry up to 2^-24
+# (6e-8) of their coordinates in rounding, in the rest points and the new ones both; embree's scene is float32 in the
+# unit box (6e-8 of the size); the band is trusted to BAND_PAD lattice steps (about 1e-3 of a head's size). A residual
+# within both is float noise to all of them, however far from the origin the collider is stored.
+RIGID_TOLERANCE = 1e-6
+FLOAT32_ROUNDINGS = 4.0 * 2.0 ** -24
 
 
 # --------------------------------------------------------------------------- compiled kernels
@@ -202,6 +209,24 @@ def _bvh_build(corners, leaf):
 
 
 @njit(cache=True, nogil=True)
+def _bvh_refit(corners, right, first, count, boxes):
+    """A hierarchy's boxes for new triangles: corners (T, 3, 3) in its leaf order, right, first, count as _bvh_build
+    gave them -> boxes (M, 6) each node's (lo, hi), children before parents (a node's children come after it)."""
+    for node in range(len(right) - 1, -1, -1):
+        if count[node] > 0:
+            for a in range(3):
+                lo, hi = np.inf, -np.inf
+                for t in range(first[node], first[node] + count[node]):
+                    for c in range(3):
+                        lo, hi = min(lo, corners[t, c, a]), max(hi, corners[t, c, a])
+                boxes[node, a], boxes[node, 3 + a] = lo, hi
+        else:
+            for a in range(3):
+                boxes[node, a] = min(boxes[node + 1, a], boxes[right[node], a])
+                boxes[node, 3 + a] = max(boxes[node + 1, 3 + a], boxes[right[node], 3 + a])
+
+
+@njit(cache=True, nogil=True)
 def _box_d2(px, py, pz, x0, y0, z0, x1, y1, z1):
     """Squared distance from (px, py, pz) to the box (x0, y0, z0)-(x1, y1, z1) (0 inside it)."""
     dx = max(x0 - px, 0.0, px - x1)
@@ -338,102 +363,309 @@ def _signed_kernel(points, inside, limit, boxes, right, first, count, corners, o
 
 # --------------------------------------------------------------------------- the narrow band
 
-@njit(cache=True, nogil=True, parallel=True)
-def _band_kernel(corners, normals, lo, h, nb, dist, tri):
-    """Unsigned distances from the lattice lo + h (i, j, k) to the triangles corners (T, 3, 3) (normals (T, 3) their
-    unit normals), for the lattice points within nb of some triangle -> dist (nz, nx, ny) float32, slice k first (nb
-    on entry; left nb elsewhere), tri (nz, nx, ny) int32 the nearest triangle (-1 on entry; left -1 where dist is nb).
+@njit(cache=True, nogil=True)
+def _extreme_rays(dirs, nd, cand, nc, tol, rays, flat):
+    """The candidates cand[:nc] (unit) that lie in the polar cone {m: m . d <= 0 for d in dirs[:nd] (unit)}, within
+    tol -> their count, copied to rays with flat[r]: the cone holds the line through it (every dot 0), and is that line
+    (dirs positively span the plane across it: _spans); -1 when the cone holds a line but reaches past it. The
+    candidates must hold the cone's extreme rays (the crosses of pairs of dirs do)."""
+    nv = 0
+    for c in range(nc):
+        cx, cy, cz = cand[c, 0], cand[c, 1], cand[c, 2]
+        ok, line = True, True
+        for d in range(nd):
+            dot = cx * dirs[d, 0] + cy * dirs[d, 1] + cz * dirs[d, 2]
+            if dot > tol:
+                ok = False
+                break
+            if dot < -tol:
+                line = False
+        if not ok:
+            continue
+        if line and not _spans(dirs, nd, cx, cy, cz):
+            return -1
+        rays[nv, 0], rays[nv, 1], rays[nv, 2] = cx, cy, cz
+        flat[nv] = line
+        nv += 1
+    return nv
 
-    A triangle visits only the lattice points within nb of its plane and of its bounding sphere grown by nb (an
-    interval of j per (i, k)); a point already nearer than a lower bound of its distance to the triangle (from its
-    plane's distance and, in the plane, its distance to the sphere's disc) skips the closest point. Two sweeps: first
-    each triangle visits only the points above its disc, so the second finds most points near their distance already.
-    One z-slice per task (contiguous, so that it stays in cache): no two tasks write the same lattice point."""
+
+@njit(cache=True, nogil=True, inline="always")
+def _widest(rays, flat, nv, n, tol):
+    """The largest sine of the angle between the line n (unit) and a direction of the cone whose extreme rays are
+    rays[:nv] (_extreme_rays): 0 when the cone is {0}, 1 when it reaches across the plane of n (or nv is -1)."""
+    if nv < 0:
+        return 1.0
+    worst, lowest, pos, neg, found = 0.0, 2.0, False, False, False
+    for r in range(nv):
+        dot = rays[r, 0] * n[0] + rays[r, 1] * n[1] + rays[r, 2] * n[2]
+        if flat[r]:  # the cone is the line through it
+            worst = max(worst, np.sqrt(max(1.0 - dot * dot, 0.0)))
+            continue
+        found = True
+        if dot > tol:
+            pos = True
+        elif dot < -tol:
+            neg = True
+        else:
+            return 1.0
+        lowest = min(lowest, abs(dot))
+    if found:
+        if pos and neg:
+            return 1.0
+        worst = max(worst, np.sqrt(max(1.0 - lowest * lowest, 0.0)))
+    return worst
+
+
+@njit(cache=True, nogil=True)
+def _spans(dirs, nd, rx, ry, rz):
+    """Do dirs[:nd], projected on the plane across (rx, ry, rz) (unit), positively span it? Not when some one of them
+    has all the others on one side of its line (then they all lie in a half-plane)."""
+    ax, ay, az = (1.0, 0.0, 0.0) if abs(rx) < 0.9 else (0.0, 1.0, 0.0)
+    d = ax * rx + ay * ry + az * rz
+    ax, ay, az = ax - d * rx, ay - d * ry, az - d * rz
+    m = np.sqrt(ax * ax + ay * ay + az * az)
+    ax, ay, az = ax / m, ay / m, az / m
+    bx, by, bz = ry * az - rz * ay, rz * ax - rx * az, rx * ay - ry * ax
+    seen = 0
+    for i in range(nd):
+        ui = dirs[i, 0] * ax + dirs[i, 1] * ay + dirs[i, 2] * az
+        vi = dirs[i, 0] * bx + dirs[i, 1] * by + dirs[i, 2] * bz
+        li = np.sqrt(ui * ui + vi * vi)
+        if li < 1e-9:
+            continue
+        seen += 1
+        left = right = False
+        for j in range(nd):
+            uj = dirs[j, 0] * ax + dirs[j, 1] * ay + dirs[j, 2] * az
+            vj = dirs[j, 0] * bx + dirs[j, 1] * by + dirs[j, 2] * bz
+            cross = (ui * vj - vi * uj) / li
+            if cross > 1e-9:
+                left = True
+            elif cross < -1e-9:
+                right = True
+        if not (left and right):
+            return False
+    return seen >= 3
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _corner_reach_kernel(vertices, triangles, normals, sq, vstart, vtri, vcorner, tol, out):
+    """out (T, 3): per corner of each triangle, _widest of the corner's polar cone (the directions from the vertex
+    along which no edge from it rises: m . e <= 0; its extreme rays among the crosses of two edges) against the
+    triangle's normal; 1 next to a degenerate triangle (sq, its normal's squared length, below 1/2)."""
+    V = vstart.shape[0] - 1
+    most = 1
+    for v in range(V):
+        most = max(most, vstart[v + 1] - vstart[v])
+    chunks = min(V, 64)
+    for chunk in prange(chunks):
+        dirs = np.empty((2 * most, 3))
+        other = np.empty(2 * most, dtype=np.int64)
+        cand = np.empty((2 * most * (2 * most - 1), 3))
+        rays = np.empty((2 * most * (2 * most - 1), 3))
+        flat = np.empty(2 * most * (2 * most - 1), dtype=np.bool_)
+        for v in range(chunk * V // chunks, (chunk + 1) * V // chunks):
+            nd = 0
+            bad = False
+            for q in range(vstart[v], vstart[v + 1]):
+                f = vtri[q]
+                if sq[f] < 0.5:
+                    bad = True
+                for cc in range(3):
+                    o = triangles[f, cc]
+                    if o == v:
+                        continue
+                    dup = False
+                    for e in range(nd):
+                        if other[e] == o:
+                            dup = True
+                            break
+                    if dup:
+                        continue
+                    ex = vertices[o, 0] - vertices[v, 0]
+                    ey = vertices[o, 1] - vertices[v, 1]
+                    ez = vertices[o, 2] - vertices[v, 2]
+                    m = np.sqrt(ex * ex + ey * ey + ez * ez)
+                    if m == 0.0:
+                        bad = True
+                        continue
+                    dirs[nd, 0], dirs[nd, 1], dirs[nd, 2] = ex / m, ey / m, ez / m
+                    other[nd] = o
+                    nd += 1
+            if bad:
+                for q in range(vstart[v], vstart[v + 1]):
+                    out[vtri[q], vcorner[q]] = 1.0
+                continue
+            nc = 0
+            for i in range(nd):
+                for j in range(i + 1, nd):
+                    x = dirs[i, 1] * dirs[j, 2] - dirs[i, 2] * dirs[j, 1]
+                    y = dirs[i, 2] * dirs[j, 0] - dirs[i, 0] * dirs[j, 2]
+                    z = dirs[i, 0] * dirs[j, 1] - dirs[i, 1] * dirs[j, 0]
+                    m = np.sqrt(x * x + y * y + z * z)
+                    if m > 1e-12:
+                        cand[nc, 0], cand[nc, 1], cand[nc, 2] = x / m, y / m, z / m
+                        cand[nc + 1, 0], cand[nc + 1, 1], cand[nc + 1, 2] = -x / m, -y / m, -z / m
+                        nc += 2
+            nv = _extreme_rays(dirs, nd, cand, nc, tol, rays, flat)
+            for q in range(vstart[v], vstart[v + 1]):
+                out[vtri[q], vcorner[q]] = _widest(rays, flat, nv, normals[vtri[q]], tol)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _edge_reach_kernel(vertices, triangles, normals, vstart, vtri, tol, corner, out):
+    """out (T,): per triangle the largest of corner (T, 3) and, per edge, _widest of the edge's polar cone (across
+    the edge, the directions into no face on it) against its normal."""
+    T = triangles.shape[0]
+    most = 1
+    for v in range(vstart.shape[0] - 1):
+        most = max(most, vstart[v + 1] - vstart[v])
+    chunks = min(T, 64)
+    for chunk in prange(chunks):
+        dirs = np.empty((most + 2, 3))
+        cand = np.empty((2 * most, 3))
+        rays = np.empty((2 * most, 3))
+        flat = np.empty(2 * most, dtype=np.bool_)
+        for t in range(chunk * T // chunks, (chunk + 1) * T // chunks):
+            s = max(corner[t, 0], corner[t, 1], corner[t, 2])
+            for c in range(3):
+                if s >= 1.0:
+                    break
+                v, w = triangles[t, c], triangles[t, (c + 1) % 3]
+                ex, ey, ez = (vertices[w, 0] - vertices[v, 0], vertices[w, 1] - vertices[v, 1],
+                              vertices[w, 2] - vertices[v, 2])
+                m = np.sqrt(ex * ex + ey * ey + ez * ez)
+                ex, ey, ez = ex / m, ey / m, ez / m
+                dirs[0, 0], dirs[0, 1], dirs[0, 2] = ex, ey, ez
+                dirs[1, 0], dirs[1, 1], dirs[1, 2] = -ex, -ey, -ez
+                nd, nc = 2, 0
+                for q in range(vstart[v], vstart[v + 1]):
+                    f = vtri[q]
+                    o = -1
+                    has = False
+                    for cc in range(3):
+                        if triangles[f, cc] == w:
+                            has = True
+                        elif triangles[f, cc] != v:
+                            o = triangles[f, cc]
+                    if not has or o < 0:
+                        continue
+                    ux, uy, uz = (vertices[o, 0] - vertices[v, 0], vertices[o, 1] - vertices[v, 1],
+                                  vertices[o, 2] - vertices[v, 2])
+                    d = ux * ex + uy * ey + uz * ez
+                    ux, uy, uz = ux - d * ex, uy - d * ey, uz - d * ez
+                    m = np.sqrt(ux * ux + uy * uy + uz * uz)
+                    dirs[nd, 0], dirs[nd, 1], dirs[nd, 2] = ux / m, uy / m, uz / m
+                    nd += 1
+                    for sg in (1.0, -1.0):
+                        for a in range(3):
+                            cand[nc, a] = sg * normals[f, a]
+                        nc += 1
+                s = max(s, _widest(rays, flat, _extreme_rays(dirs, nd, cand, nc, tol, rays, flat), normals[t], tol))
+            out[t] = min(s, 1.0)
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _band_kernel(corners, normals, grow, lo, h, nb, dist, tri):
+    """Unsigned distances from the lattice lo + h (i, j, k) to the triangles corners (T, 3, 3) (normals (T, 3) their
+    unit normals; shorter for degenerate ones), for the lattice points within nb of some triangle -> dist (nz, nx, ny)
+    float32, slice k first (nb on entry; left nb elsewhere), tri (nz, nx, ny) int32 the nearest triangle (-1 on entry;
+    left -1 where dist is nb).
+
+    A characteristic scan (after Mauch's closest point transform): triangle t visits only its prism, the lattice
+    points within nb of its plane that project onto it or within grow[t] of it (_band_grow), one row interval per
+    (i, k) from the slab and the three walls. A point whose nearest surface point q lies on t is at its distance d
+    along a direction in the polar cone of q's feature (the face's normal; across an edge or from a corner, a
+    direction along which no face there comes nearer), so it projects within d times the sine of that direction's
+    angle to t's normal of t: inside the prism. Every band point is so visited by its nearest triangle, and its value
+    is that triangle's exact distance, as a scan of every triangle's whole neighbourhood finds it; a point another
+    triangle visits first keeps the lower of the two. A degenerate triangle visits its box grown by nb. One z-slice per
+    task: no two tasks write the same lattice point."""
     T = corners.shape[0]
     nz, nx, ny = dist.shape
     dims = (nx, ny, nz)
     ih = 1.0 / h
-    box = np.empty((T, 2, 2, 3), dtype=np.int64)  # per sweep, the lattice box (lo, hi) a triangle visits
-    sph = np.empty((T, 5))  # the bounding sphere's centre (the centroid) and radius, the plane's offset
+    box = np.empty((T, 2, 3), dtype=np.int64)
+    walls = np.empty((T, 3, 4))  # per edge the inward unit normal in the plane and its offset (grown by grow)
+    off = np.empty(T)
     for t in range(T):
+        nx_, ny_, nz_ = normals[t, 0], normals[t, 1], normals[t, 2]
+        g = grow[t]
+        off[t] = nx_ * corners[t, 0, 0] + ny_ * corners[t, 0, 1] + nz_ * corners[t, 0, 2]
+        flat = nx_ * nx_ + ny_ * ny_ + nz_ * nz_ < 0.5  # degenerate: no plane
         for a in range(3):
-            sph[t, a] = (corners[t, 0, a] + corners[t, 1, a] + corners[t, 2, a]) / 3.0  # in the plane
-        r = 0.0
-        for c in range(3):
-            r = max(r, (corners[t, c, 0] - sph[t, 0]) ** 2 + (corners[t, c, 1] - sph[t, 1]) ** 2
-                    + (corners[t, c, 2] - sph[t, 2]) ** 2)
-        sph[t, 3] = rad = np.sqrt(r)
-        sph[t, 4] = normals[t, 0] * corners[t, 0, 0] + normals[t, 1] * corners[t, 0, 1] + normals[t, 2] * corners[t, 0, 2]
-        for a in range(3):
-            mn = max(min(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a]), sph[t, a] - rad) - nb
-            mx = min(max(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a]), sph[t, a] + rad) + nb
-            # sweep 0: the disc's cylinder, nb along the normal
-            ext = rad * np.sqrt(max(1.0 - normals[t, a] ** 2, 0.0)) + nb * abs(normals[t, a])
-            for sweep, (u, v) in enumerate(((max(mn, sph[t, a] - ext), min(mx, sph[t, a] + ext)), (mn, mx))):
-                box[t, sweep, 0, a] = max(int(np.ceil((u - lo[a]) * ih)), 0)
-                box[t, sweep, 1, a] = min(int(np.floor((v - lo[a]) * ih)), dims[a] - 1)
+            mn = min(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a])
+            mx = max(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a])
+            pad = nb if flat else g * np.sqrt(max(1.0 - normals[t, a] ** 2, 0.0)) + nb * abs(normals[t, a])
+            box[t, 0, a] = max(int(np.ceil((mn - pad - lo[a]) * ih)), 0)
+            box[t, 1, a] = min(int(np.floor((mx + pad - lo[a]) * ih)), dims[a] - 1)
+        for e in range(3):
+            a, b, c = e, (e + 1) % 3, (e + 2) % 3
+            ex = corners[t, b, 0] - corners[t, a, 0]
+            ey = corners[t, b, 1] - corners[t, a, 1]
+            ez = corners[t, b, 2] - corners[t, a, 2]
+            wx, wy, wz = ny_ * ez - nz_ * ey, nz_ * ex - nx_ * ez, nx_ * ey - ny_ * ex
+            m = np.sqrt(wx * wx + wy * wy + wz * wz)
+            if flat or m == 0.0:
+                walls[t, e, 0] = walls[t, e, 1] = walls[t, e, 2] = 0.0
+                walls[t, e, 3] = 1.0
+                continue
+            wx, wy, wz = wx / m, wy / m, wz / m
+            if wx * (corners[t, c, 0] - corners[t, a, 0]) + wy * (corners[t, c, 1] - corners[t, a, 1]) + wz * (
+                    corners[t, c, 2] - corners[t, a, 2]) < 0.0:
+                wx, wy, wz = -wx, -wy, -wz
+            walls[t, e, 0], walls[t, e, 1], walls[t, e, 2] = wx, wy, wz
+            walls[t, e, 3] = g - (wx * corners[t, a, 0] + wy * corners[t, a, 1] + wz * corners[t, a, 2])
     for k in prange(nz):
         pz = lo[2] + k * h
-        for sweep in range(2):
-            for t in range(T):
-                if k < box[t, sweep, 0, 2] or k > box[t, sweep, 1, 2]:
-                    continue
-                cx, cy, cz, rad, off = sph[t, 0], sph[t, 1], sph[t, 2], sph[t, 3], sph[t, 4]
-                mx, my, mz = normals[t, 0], normals[t, 1], normals[t, 2]
-                reach2 = (rad + nb) ** 2
-                dz2 = (pz - cz) ** 2
-                if dz2 >= reach2:
-                    continue
-                chord = np.sqrt(reach2 - dz2)  # the sphere's along x
-                i0 = max(int(np.ceil((cx - chord - lo[0]) * ih)), box[t, sweep, 0, 0])
-                i1 = min(int(np.floor((cx + chord - lo[0]) * ih)), box[t, sweep, 1, 0])
-                for i in range(i0, i1 + 1):
-                    px = lo[0] + i * h
-                    dxz = (px - cx) ** 2 + dz2
-                    if dxz >= reach2:
-                        continue
-                    half = np.sqrt(reach2 - dxz)  # the sphere's chord along y
-                    y0, y1 = cy - half, cy + half
-                    base = mx * px + mz * pz - off  # the plane's distance at y = 0
-                    if abs(my) > 1e-9:
+        for t in range(T):
+            if k < box[t, 0, 2] or k > box[t, 1, 2]:
+                continue
+            mx, my, mz = normals[t, 0], normals[t, 1], normals[t, 2]
+            flat = mx * mx + my * my + mz * mz < 0.5
+            for i in range(box[t, 0, 0], box[t, 1, 0] + 1):
+                px = lo[0] + i * h
+                y0, y1 = -np.inf, np.inf
+                # the slab |n . p - off| <= nb, and the three walls w . p + c >= 0: intervals in y
+                base = mx * px + mz * pz - off[t]
+                empty = False
+                if not flat:
+                    if abs(my) > 1e-12:
                         s0, s1 = (-nb - base) / my, (nb - base) / my
                         y0, y1 = max(y0, min(s0, s1)), min(y1, max(s0, s1))
-                    elif abs(base) >= nb:
+                    elif abs(base) > nb:
+                        empty = True
+                    for e in range(3):
+                        wy = walls[t, e, 1]
+                        c = walls[t, e, 0] * px + walls[t, e, 2] * pz + walls[t, e, 3]
+                        if wy > 1e-12:
+                            y0 = max(y0, -c / wy)
+                        elif wy < -1e-12:
+                            y1 = min(y1, -c / wy)
+                        elif c < 0.0:
+                            empty = True
+                if empty:
+                    continue
+                j0 = box[t, 0, 1]
+                j1 = box[t, 1, 1]
+                if y0 > -np.inf:
+                    j0 = max(j0, int(np.ceil((y0 - lo[1]) * ih)))
+                if y1 < np.inf:
+                    j1 = min(j1, int(np.floor((y1 - lo[1]) * ih)))
+                for j in range(j0, j1 + 1):
+                    py = lo[1] + j * h
+                    cur = dist[k, i, j]
+                    if abs(base + my * py) >= cur:
                         continue
-                    if sweep == 0:  # first the points above the triangle's disc: most of them end nearest to it
-                        along = mx * (px - cx) + mz * (pz - cz)  # in the plane within rad: a quadratic in y - cy
-                        qa, qb, qc = 1.0 - my * my, -2.0 * along * my, dxz - along * along - rad * rad
-                        if qa > 1e-9:
-                            disc = qb * qb - 4.0 * qa * qc
-                            if disc <= 0.0:
-                                continue
-                            root = np.sqrt(disc)
-                            y0, y1 = max(y0, cy + (-qb - root) / (2.0 * qa)), min(y1, cy + (-qb + root) / (2.0 * qa))
-                        elif qc >= 0.0:
-                            continue
-                    j0 = max(int(np.ceil((y0 - lo[1]) * ih)), box[t, sweep, 0, 1])
-                    j1 = min(int(np.floor((y1 - lo[1]) * ih)), box[t, sweep, 1, 1])
-                    for j in range(j0, j1 + 1):
-                        py = lo[1] + j * h
-                        cur = dist[k, i, j]
-                        plane = base + my * py
-                        if abs(plane) >= cur:
-                            continue
-                        q = dxz + (py - cy) ** 2
-                        if q >= (cur + rad) ** 2:  # its bounding sphere is no nearer
-                            continue
-                        # In the plane the point is at least side from the triangle (rad: its disc about the centroid).
-                        side = np.sqrt(max(q - plane * plane, 0.0)) - rad
-                        if side > 0.0 and plane * plane + side * side >= cur * cur:
-                            continue
-                        qx, qy, qz = _closest_on_triangle(px, py, pz, corners[t, 0, 0], corners[t, 0, 1],
-                                                          corners[t, 0, 2], corners[t, 1, 0], corners[t, 1, 1],
-                                                          corners[t, 1, 2], corners[t, 2, 0], corners[t, 2, 1],
-                                                          corners[t, 2, 2])
-                        d = np.sqrt((qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2)
-                        if d < cur:
-                            dist[k, i, j] = d
-                            tri[k, i, j] = t
+                    qx, qy, qz = _closest_on_triangle(px, py, pz, corners[t, 0, 0], corners[t, 0, 1],
+                                                      corners[t, 0, 2], corners[t, 1, 0], corners[t, 1, 1],
+                                                      corners[t, 1, 2], corners[t, 2, 0], corners[t, 2, 1],
+                                                      corners[t, 2, 2])
+                    d = np.sqrt((qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2)
+                    if d < cur:
+                        dist[k, i, j] = d
+                        tri[k, i, j] = t
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -734,7 +966,7 @@ class Collider:
         them "near". Reverse the triangles (``triangles[:, ::-1]``) of meshes wound the other way.
     """
 
-    def __init__(self, vertices, triangles, flip=False, reach=None, parts=None):
+    def __init__(self, vertices, triangles, flip=False, reach=None, parts=None, topology=None):
         self.vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
         self.triangles = np.asarray(triangles, dtype=np.int64).reshape(-1, 3)
         if len(self.triangles) == 0:
@@ -743,6 +975,7 @@ class Collider:
         parts = np.array([len(self.triangles)] if parts is None else parts, dtype=np.int64)
         if parts.sum() != len(self.triangles) or (parts <= 0).any():
             raise ValueError("parts must be positive triangle counts summing to the number of triangles")
+        self.parts = parts
         corners = self.vertices[self.triangles]  # (T, 3, 3)
         ends = offsets(parts)
         self.part_lo = np.stack([corners[s:e].reshape(-1, 3).min(axis=0) for s, e in zip(ends[:-1], ends[1:])])
@@ -752,18 +985,16 @@ class Collider:
         extent = float((self._hi - self._lo).max())
         self._scale = extent if extent > 0 else 1.0
         diagonal = float(np.sqrt(((self._hi - self._lo) ** 2).sum()))
+        self._reach_given = reach
         self.reach = diagonal if reach is None else float(reach)
+        self._topology = {} if topology is None else topology  # what depends on the triangles alone, built on use
         self.rays = 0  # rays cast so far: a cost counter for callers and stats
-        self._scene = rtcore_scene.EmbreeScene(robust=True)
-        # Kept as attributes: the scene refers to the mesh's buffers.
-        self._local_vertices = self._to_local(self.vertices)
-        self._mesh = mesh_construction.TriangleMesh(
-            self._scene, self._local_vertices, np.ascontiguousarray(self.triangles, dtype=np.int32))
+        self._scene = None  # the ray-tracing scene, built on the first ray (_tracer)
         self._corners = np.ascontiguousarray(corners)
         face = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
         self._normals = np.ascontiguousarray(normalize(face) * (-1.0 if self.flip else 1.0))  # outward
         self._bvh_tree = None  # built on the first distance query
-        self._closed = None  # closed() on first use
+        self._bvh_shape = None  # (right, first, count, order) of a hierarchy to refit instead (deformed)
         self._bands = {}  # reach -> band(reach), built on first use
         self._coefs = {}  # reach -> the band's quadratic B-spline coefficients (field), built on first use
         self._bounds = {}  # reach -> the band's coarse lower bounds (bound), built on first use
@@ -796,8 +1027,18 @@ class Collider:
         dists = np.minimum(tfar / self._scale, _FAR).astype(np.float32)
         dirs = np.ascontiguousarray(np.broadcast_to(dirs, origins.shape), dtype=np.float32)
         if query == "OCCLUDED":
-            return cast, self._scene.run(self._to_local(origins), dirs, dists=dists, query="OCCLUDED")
-        return cast, self._scene.run(self._to_local(origins), dirs, dists=dists, output=1)
+            return cast, self._tracer().run(self._to_local(origins), dirs, dists=dists, query="OCCLUDED")
+        return cast, self._tracer().run(self._to_local(origins), dirs, dists=dists, output=1)
+
+    def _tracer(self):
+        """The embree scene of the mesh in its unit box, built on first use (a frame that casts no ray builds none)."""
+        if self._scene is None:
+            self._scene = rtcore_scene.EmbreeScene(robust=True)
+            # Kept as attributes: the scene refers to the mesh's buffers.
+            self._local_vertices = self._to_local(self.vertices)
+            self._mesh = mesh_construction.TriangleMesh(
+                self._scene, self._local_vertices, np.ascontiguousarray(self.triangles, dtype=np.int32))
+        return self._scene
 
     def inside(self, points):
         """points (n, 3) -> (n,) bool: inside the mesh.
@@ -818,38 +1059,63 @@ class Collider:
             out[box[cast]] = (hits["geomID"] >= 0) & ((facing < 0) if self.flip else (facing > 0))
         return out
 
-    def translated(self, vertices):
-        """This collider moved to `vertices` (V, 3), when that is a translation of its own (to 1e-9 of its size),
-        sharing its ray-tracing scene, hierarchy and narrow band (moved along); else None."""
+    bands_built = 0  # narrow bands built by every collider in this process (a cost counter for benchmarks)
+    rest = property(lambda self: self, doc="The collider whose frame the collision pass runs in: itself.")
+    motion = None  # world -> rest frame: none (Moved colliders carry one)
+
+    def moved(self, vertices):
+        """This collider moved to `vertices` (V, 3), when that is a rigid motion of its own (rigid_motion: a fit
+        whose residual is within RIGID_TOLERANCE of its size and FLOAT32_ROUNDINGS of its coordinates) -> a Moved
+        collider sharing its ray-tracing scene, hierarchy, narrow band and everything built from it (this one itself
+        when nothing moved); else None."""
         vertices = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
         if vertices.shape != self.vertices.shape:
             return None
-        delta = vertices[0] - self.vertices[0]
-        if np.abs(vertices - self.vertices - delta).max(initial=0.0) > 1e-9 * self._scale:
-            return None
-        new = copy.copy(self)
-        new.vertices = vertices
-        new.part_lo, new.part_hi = self.part_lo + delta, self.part_hi + delta
-        new._lo, new._hi, new._centre = self._lo + delta, self._hi + delta, self._centre + delta
-        new._corners = self._corners + delta
-        if self._bvh_tree is not None:
-            boxes, right, first, count, corners, order = self._bvh_tree
-            new._bvh_tree = (boxes + np.concatenate([delta, delta]), right, first, count, corners + delta, order)
-        new._bands = {k: None if b is None else (b[0], b[1] + delta, b[2], b[3]) for k, b in self._bands.items()}
-        new._coefs = dict(self._coefs)
-        new._bounds = dict(self._bounds)
+        if np.array_equal(vertices, self.vertices):
+            return self
+        tolerance = RIGID_TOLERANCE * self._scale + FLOAT32_ROUNDINGS * max(np.abs(vertices).max(), np.abs(self._lo).max(),
+                                                                            np.abs(self._hi).max())
+        motion = rigid_motion(vertices, self.vertices, tolerance)
+        return None if motion is None else Moved(self, vertices, *motion)
+
+    def deformed(self, vertices):
+        """The same mesh (triangles, parts, winding) at new vertices (V, 3): a new collider, sharing what depends on
+        the triangles alone (closed(), the pairing of edges and the triangles around each vertex: _topology); its
+        hierarchy, when asked for, is this one's refitted to the new triangles (_bvh_refit), not built anew."""
+        new = Collider(vertices, self.triangles, self.flip, self._reach_given, self.parts, topology=self._topology)
+        new._bvh_shape = self._bvh_shape if self._bvh_tree is None else (*self._bvh_tree[1:4], self._bvh_tree[5])
         return new
+
+    def _topology_of(self, key):
+        """What depends on the triangles alone, built once per mesh and shared by its deformed colliders: "closed"
+        (closed()), "part vertices" (the vertices each part's triangles use: Moved's boxes), "edges" (each triangle's
+        edges ab, bc, ca numbered, (T, 3): _pseudonormals), "around" (vstart (V + 1,), vtri, vcorner (3T,): the
+        triangles at each vertex and its corner in them: the band's scan)."""
+        top = self._topology
+        if key not in top:
+            t, V = self.triangles, len(self.vertices)
+            if key == "closed":
+                edges = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+                fwd = edges[:, 0] * (V + 1) + edges[:, 1]
+                back = edges[:, 1] * (V + 1) + edges[:, 0]
+                top[key] = bool(len(np.unique(fwd)) == len(fwd) and np.isin(back, fwd).all())
+            elif key == "part vertices":
+                ends = offsets(self.parts)
+                top[key] = [np.unique(t[s:e]) for s, e in zip(ends[:-1], ends[1:])]
+            elif key == "edges":
+                b = t[:, [1, 2, 0]]
+                _, which = np.unique((np.minimum(t, b) * V + np.maximum(t, b)).reshape(-1), return_inverse=True)
+                top[key] = which.reshape(-1, 3)
+            else:
+                order = np.argsort(t.reshape(-1), kind="stable")
+                vstart = np.concatenate([[0], np.cumsum(np.bincount(t.reshape(-1), minlength=V))])
+                top[key] = (vstart, order // 3, order % 3)
+        return top[key]
 
     def closed(self):
         """True when every edge is shared by exactly two triangles, once each way (a closed, consistently
         wound surface: what the narrow band's inside-outside fill needs)."""
-        if self._closed is None:
-            t = self.triangles
-            edges = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
-            key = edges[:, 0] * (len(self.vertices) + 1) + edges[:, 1]
-            back = edges[:, 1] * (len(self.vertices) + 1) + edges[:, 0]
-            self._closed = bool(len(np.unique(key)) == len(key) and np.isin(back, key).all())
-        return self._closed
+        return self._topology_of("closed")
 
     def band(self, reach):
         """The narrow band around the surface, what the collision pass reads distances from: (grid (nx, ny, nz)
@@ -862,6 +1128,7 @@ class Collider:
         reach = float(reach)
         if reach not in self._bands:
             self._bands[reach] = self._build_band(reach)
+            Collider.bands_built += 1
         return self._bands[reach]
 
     def _build_band(self, reach):
@@ -875,10 +1142,23 @@ class Collider:
         slices = np.full((dims[2], dims[0], dims[1]), nb, dtype=np.float32)
         tri = np.full(slices.shape, -1, dtype=np.int32)
         faces, edges, verts = self._pseudonormals()
-        _band_kernel(self._corners, faces, lo, h, nb, slices, tri)
+        _band_kernel(self._corners, faces, self._band_grow(nb, h), lo, h, nb, slices, tri)
         dist = np.empty(dims, dtype=np.float32)
         _band_sign_kernel(self._corners, faces, edges, verts, lo, h, nb, self.part_lo, self.part_hi, slices, tri, dist)
         return dist, lo, h, nb
+
+    def _band_grow(self, nb, h):
+        """(T,) how far past its prism each triangle's scan must look (_band_kernel): nb times the largest sine
+        between its normal and a direction of its corners' and edges' polar cones (_corner_reach_kernel,
+        _edge_reach_kernel: about the angle to its neighbours on a smooth mesh, 1 at right angles and open edges),
+        plus BAND_SLACK h for rounding."""
+        vstart, vtri, vcorner = self._topology_of("around")
+        faces = self._normals
+        corner, spread = np.empty((len(faces), 3)), np.empty(len(faces))
+        _corner_reach_kernel(self.vertices, self.triangles, faces, (faces * faces).sum(axis=1), vstart, vtri, vcorner,
+                             CONE_TOLERANCE, corner)
+        _edge_reach_kernel(self.vertices, self.triangles, faces, vstart, vtri, CONE_TOLERANCE, corner, spread)
+        return nb * spread + BAND_SLACK * h
 
     def _pseudonormals(self):
         """(faces (T, 3) outward unit normals, edges (T, 3, 3) the edges ab, bc, ca's pseudonormals (the sum of their
@@ -891,8 +1171,7 @@ class Collider:
         weighted = angle[:, :, None] * faces[:, None, :]
         vert = np.stack([np.bincount(t.reshape(-1), weighted[..., a].reshape(-1), len(self.vertices))
                          for a in range(3)], axis=1)
-        b = t[:, [1, 2, 0]]
-        _, which = np.unique((np.minimum(t, b) * len(self.vertices) + np.maximum(t, b)).reshape(-1), return_inverse=True)
+        which = self._topology_of("edges")
         edge = np.stack([np.bincount(which.reshape(-1), np.repeat(faces[:, a], 3)) for a in range(3)], axis=1)
         return faces, np.ascontiguousarray(edge[which].reshape(-1, 3, 3)), np.ascontiguousarray(vert[t])
 
@@ -939,10 +1218,17 @@ class Collider:
 
     def _bvh(self):
         """(boxes, right, first, count, corners in leaf order, order): the BVH over the triangles
-        (``_bvh_build``), built on first use."""
+        (``_bvh_build``; a deformed collider's predecessor's refitted, ``_bvh_refit``), built on first use."""
         if self._bvh_tree is None:
-            order, boxes, right, first, count = _bvh_build(self._corners, BVH_LEAF)
-            self._bvh_tree = (boxes, right, first, count, np.ascontiguousarray(self._corners[order]), order)
+            if self._bvh_shape is None:
+                order, boxes, right, first, count = _bvh_build(self._corners, BVH_LEAF)
+                leaves = np.ascontiguousarray(self._corners[order])
+            else:
+                right, first, count, order = self._bvh_shape
+                leaves = np.ascontiguousarray(self._corners[order])
+                boxes = np.empty((len(right), 6))
+                _bvh_refit(leaves, right, first, count, boxes)
+            self._bvh_tree = (boxes, right, first, count, leaves, order)
         return self._bvh_tree
 
     def closest(self, points):
@@ -1017,3 +1303,103 @@ class Collider:
             sent, occluded = self._cast(a[rows], d[rows] / length[rows, None], length[rows], "OCCLUDED")
             out[rows[sent]] = occluded >= 0
         return out
+
+
+# --------------------------------------------------------------------------- a collider moved rigidly
+
+def rigid_motion(points, rest, tolerance):
+    """points (V, 3), rest (V, 3) float64 -> (R (3, 3), t (3,)) the proper rigid motion that takes points to rest
+    (R p + t; the Kabsch fit: least squares, no reflection), or None when some point lands farther than tolerance
+    from its rest point."""
+    cp, cr = points.mean(axis=0), rest.mean(axis=0)
+    u, _, vt = np.linalg.svd((points - cp).T @ (rest - cr))
+    d = np.sign(np.linalg.det(vt.T @ u.T)) or 1.0
+    R = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    t = cr - R @ cp
+    if np.sqrt(((points @ R.T + t - rest) ** 2).sum(axis=1)).max(initial=0.0) > tolerance:
+        return None
+    return R, t
+
+
+def to_rest(points, motion):
+    """points (n, 3) -> float64 points in the rest frame of motion (R, t): R p + t (a copy; motion None: none)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if motion is None:
+        return points.copy()
+    R, t = motion
+    return points @ R.T + t
+
+
+def from_rest(points, motion):
+    """to_rest undone: rest-frame points (n, 3) -> R^T (p - t) (float64)."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if motion is None:
+        return points.copy()
+    R, t = motion
+    return (points - t) @ R
+
+
+class Moved:
+    """A Collider moved rigidly (Collider.moved): its rest collider ``rest`` and ``motion`` = (R, t), world -> rest
+    (a world point p is the rest point R p + t).
+
+    Nothing is rebuilt: every world-space question (inside, crossing, signed_distance, closest, field, within) is
+    asked of the rest collider at R p + t and its closest points and directions are turned back. The collision pass
+    runs in the rest frame itself (kernels.collision.resolve_into moves its CVs there and back), so it reads the rest
+    collider's band, coarse bounds, field and hierarchy as they are: a moved collider's results are the rigid motion
+    of the rest one's. It has no band of its own (band, bound, field_args are the rest's, in the rest frame)."""
+
+    def __init__(self, rest, vertices, R, t):
+        self.rest, self.motion = rest, (R, t)
+        self.vertices, self.triangles, self.parts = vertices, rest.triangles, rest.parts
+        self.flip, self.reach, self._scale = rest.flip, rest.reach, rest._scale
+        used = rest._topology_of("part vertices")
+        self.part_lo = np.stack([vertices[v].min(axis=0) for v in used])
+        self.part_hi = np.stack([vertices[v].max(axis=0) for v in used])
+        self._lo, self._hi = self.part_lo.min(axis=0), self.part_hi.max(axis=0)
+
+    @property
+    def rays(self):
+        """Rays cast so far, by the rest collider's scene."""
+        return self.rest.rays
+
+    @property
+    def bounds(self):
+        """(lo (3,), hi (3,)) float64 world-space bounds of the mesh (all parts)."""
+        return self._lo.copy(), self._hi.copy()
+
+    def moved(self, vertices):
+        """The rest collider moved to `vertices` (Collider.moved: the fit is always to the rest, so no error builds
+        up from frame to frame)."""
+        return self.rest.moved(vertices)
+
+    def closed(self):
+        return self.rest.closed()
+
+    def _turned(self, directions):
+        return np.asarray(directions, dtype=np.float64) @ self.motion[0]
+
+    def _back(self, points, keep):
+        """Rest-frame points (n, 3) -> world, zeros where keep is False (what the rest collider left unmeasured)."""
+        return np.where(keep[:, None], from_rest(points, self.motion), 0.0)
+
+    def inside(self, points):
+        return self.rest.inside(to_rest(points, self.motion))
+
+    def crossing(self, a, b):
+        return self.rest.crossing(to_rest(a, self.motion), to_rest(b, self.motion))
+
+    def within(self, points, offset):
+        return self.rest.within(to_rest(points, self.motion), offset)
+
+    def closest(self, points):
+        dist, closest, tri = self.rest.closest(to_rest(points, self.motion))
+        return dist, from_rest(closest, self.motion), tri
+
+    def signed_distance(self, points, limit=np.inf):
+        sd, closest, outward = self.rest.signed_distance(to_rest(points, self.motion), limit)
+        return sd, self._back(closest, np.isfinite(sd)), self._turned(outward)
+
+    def field(self, points, reach, limit):
+        sd, outward = self.rest.field(to_rest(points, self.motion), reach, limit)
+        return sd, self._turned(outward)
