@@ -215,6 +215,29 @@ def test_a_turning_collider_is_built_once_and_collides_like_baked_points(tmp_pat
         np.testing.assert_allclose(outputs[0][f], outputs[1][f], atol=1e-4)
 
 
+def test_a_moving_colliders_frames_do_not_depend_on_which_frames_ran_before(tmp_path):
+    # Frame chunks on different machines must agree bit for bit: a resolve that starts at frame 3 reads the same
+    # rest collider (the earliest time sample's pose) as one that ran frames 1 and 2 first, turned or deformed.
+    path, _ = shot(tmp_path)
+    stage = Usd.Stage.Open(str(path))
+    body = UsdGeom.Xform.Get(stage, "/World/Body")
+    spin = body.AddRotateZOp()
+    points = UsdGeom.Mesh.Get(stage, "/World/Body/Sphere").GetPointsAttr()
+    rest = np.asarray(points.Get(), dtype=np.float64)
+    for f, degrees in {1: 0.0, 2: 20.0, 3: 45.0, 4: 60.0}.items():
+        spin.Set(degrees, f)
+    for f, k in {1: 1.0, 3: 1.0, 4: 1.04}.items():  # still until frame 3 (it turns rigidly), breathing at 4
+        points.Set(Vt.Vec3fArray.FromNumpy((CENTRE + (rest - CENTRE) * k).astype(np.float32)), f)
+    stage.GetRootLayer().Save()
+    whole = PrimResolver(stage.GetPrimAtPath(HAIR))
+    ran = {f: whole.points(f).copy() for f in (1, 2, 3, 4)}
+    assert whole.colliders.at(3).rest is whole.colliders.at(1).rest  # frames 1-3: one collider, turned
+    for start in (3, 4):
+        chunk = PrimResolver(stage.GetPrimAtPath(HAIR))
+        assert chunk.points(start).tobytes() == ran[start].tobytes()
+        assert chunk.collisions["before"] > 0 and chunk.collisions["after"] == 0
+
+
 def test_a_deforming_collider_is_rebuilt_each_frame_keeping_its_topology(tmp_path):
     path, _ = shot(tmp_path)
     stage = Usd.Stage.Open(str(path))

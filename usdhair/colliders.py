@@ -3,9 +3,11 @@
 Every Mesh targeted by hair:colliders, or under a targeted prim, is brought into the
 render prim's space each frame (animated points and animated transforms alike),
 fan-triangulated, and handed to the collision kernel as one collider with one bound box
-per mesh. A collider is built (its embree scene, hierarchy and narrow band) only when the colliders changed shape:
-while they only move rigidly (a head that turns) the last one built is reused, moved (its rest frame and the motion);
-a deforming one (a skin) is rebuilt each frame but keeps what its topology alone decides (Collider.deformed).
+per mesh. One collider is built at rest: the colliders as they stand at their earliest time sample, whatever
+frames are resolved, so a frame's result never depends on which frames ran before it (frame chunks agree bit for
+bit). While the colliders only move rigidly from that pose (a head that turns) the rest collider is reused, moved
+(Collider.moved: its embree scene, hierarchy and narrow band kept); a deforming one (a skin) is built anew at each
+frame's pose, keeping what its topology alone decides (Collider.deformed).
 """
 
 import numpy as np
@@ -47,6 +49,7 @@ class Colliders:
         self.max_iterations = int(self._setting(tokens.COLLISION_MAX_ITERATIONS, 8, lambda v: v >= 0, "must be >= 0"))
         self._key = None
         self._collider = None
+        self._rest = None  # the collider at the earliest time sample (rest()), built on first use
         self.builds = 0  # colliders built (each builds its narrow band once, when the pass first reads it)
 
     @property
@@ -85,34 +88,44 @@ class Colliders:
         return (tris[:, [0, 2, 1]] if flip else tris), int(fvi.max())
 
     def geometry(self, frame):
-        """(vertices (V, 3) float64, triangles (T, 3)) of all colliders at `frame`, in the render prim's space,
-        mesh after mesh (`parts` triangles each)."""
-        time = Usd.TimeCode(frame)
+        """(vertices (V, 3) float64, triangles (T, 3)) of all colliders at `frame` (None: their earliest time
+        sample), in the render prim's space, mesh after mesh (`parts` triangles each)."""
+        time = Usd.TimeCode.EarliestTime() if frame is None else Usd.TimeCode(frame)
+        when = "their earliest time" if frame is None else f"frame {frame:g}"
         vertices, triangles, start = [], [], 0
         for prim, (tris, top) in zip(self.meshes, self.topology):
             pts = UsdGeom.Mesh(prim).GetPointsAttr().Get(time)
             pts = np.asarray(pts if pts is not None else [], dtype=np.float64).reshape(-1, 3)
             if len(pts) <= top:
-                raise UsdHairError(f"{_where(prim, 'points')}: {len(pts)} points at frame {frame:g}, but "
+                raise UsdHairError(f"{_where(prim, 'points')}: {len(pts)} points at {when}, but "
                                    f"faceVertexIndices use index {top}")
             if not np.isfinite(pts).all():
-                raise UsdHairError(f"{_where(prim, 'points')}: NaN or inf at frame {frame:g}")
+                raise UsdHairError(f"{_where(prim, 'points')}: NaN or inf at {when}")
             vertices.append(io.apply_transform(pts, io.local_to(prim, self.render, time)))
             triangles.append(tris + start)
             start += len(pts)
         return np.concatenate(vertices), np.concatenate(triangles)
 
+    def rest(self):
+        """The kernel Collider at rest: the colliders at their earliest time sample (the same on every machine and
+        for every frame range), built once."""
+        if self._rest is None:
+            self._rest = Collider(*self.geometry(None), parts=self.parts)
+            self.builds += 1
+        return self._rest
+
     def at(self, frame):
-        """The kernel Collider at `frame`: the previous frame's when nothing moved; the rest collider moved
-        (Collider.moved: its band and all kept) when the colliders moved rigidly since it was built; else a new one."""
+        """The kernel Collider at `frame`: the rest collider, moved (Collider.moved: its band and all kept) when the
+        colliders stand at a rigid motion of their rest pose; else one built at this pose, sharing the rest one's
+        topology (Collider.deformed). The previous frame's when nothing changed."""
         vertices, triangles = self.geometry(frame)
-        key = (vertices.tobytes(), triangles.shape)
+        key = vertices.tobytes()
         if key != self._key:
-            moved = self._collider.moved(vertices) if self._collider is not None else None
-            if moved is None:  # a new shape: built anew, keeping what the mesh's topology alone decides
-                same = self._collider is not None and self._collider.vertices.shape == vertices.shape
-                moved = self._collider.rest.deformed(vertices) if same else Collider(vertices, triangles,
-                                                                                     parts=self.parts)
+            rest = self.rest()
+            collider = rest.moved(vertices)
+            if collider is None:  # a new shape (a new point count: no topology to share)
+                same = rest.vertices.shape == vertices.shape
+                collider = rest.deformed(vertices) if same else Collider(vertices, triangles, parts=self.parts)
                 self.builds += 1
-            self._key, self._collider = key, moved
+            self._key, self._collider = key, collider
         return self._collider
