@@ -1321,22 +1321,32 @@ def rigid_motion(points, rest, tolerance):
     return R, t
 
 
+@njit(cache=True, nogil=True)
+def _rigid(p, R, t, back):
+    """p (m, 3) -> (m, 3) float64: R p + t, or R^T (p - t) when back."""
+    out = np.empty((p.shape[0], 3))
+    for q in range(p.shape[0]):
+        x, y, z = p[q, 0], p[q, 1], p[q, 2]
+        if back:
+            x, y, z = x - t[0], y - t[1], z - t[2]
+            for c in range(3):
+                out[q, c] = R[0, c] * x + R[1, c] * y + R[2, c] * z
+        else:
+            for c in range(3):
+                out[q, c] = R[c, 0] * x + R[c, 1] * y + R[c, 2] * z + t[c]
+    return out
+
+
 def to_rest(points, motion):
     """points (n, 3) -> float64 points in the rest frame of motion (R, t): R p + t (a copy; motion None: none)."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    if motion is None:
-        return points.copy()
-    R, t = motion
-    return points @ R.T + t
+    return points.copy() if motion is None else _rigid(points, *motion, False)
 
 
 def from_rest(points, motion):
     """to_rest undone: rest-frame points (n, 3) -> R^T (p - t) (float64)."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    if motion is None:
-        return points.copy()
-    R, t = motion
-    return (points - t) @ R
+    return points.copy() if motion is None else _rigid(points, *motion, True)
 
 
 class Moved:

@@ -34,7 +34,8 @@ stores them: ``points (N, 3)`` with ``counts (H,)`` CVs per hair.
 import numpy as np
 from numba import njit, prange
 
-from .collider import BAND_PAD, _PARALLEL, _Threads, _bound_at, _box_gap, _estimate, _field_at, _near_kernel
+from .collider import (BAND_PAD, _PARALLEL, _Threads, _bound_at, _box_gap, _estimate, _field_at, _near_kernel,
+                       from_rest, to_rest)
 from .curves import offsets
 
 CLEARANCE = 1.0 / 16.0  # x band: every fixed sample ends at least this far above offset (the eased target's floor)
@@ -1057,7 +1058,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     a, uc = _gather(points, np.asarray(u), cv)
 
     def rested(p):  # points (m, 3) in the collider's rest frame (as they are when it does not move): to_rest
-        return np.asarray(p) if motion is None else _rigid(np.asarray(p), *motion, False)
+        return np.asarray(p) if motion is None else to_rest(p, motion)
 
     a = rested(a)
     n, H = len(cv), len(hairs)
@@ -1111,7 +1112,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     stats["unresolved"] = int(bad[starts[from_root]].sum())  # roots: a window's first CV stays where it is
     stats["rays"] = collider.rays - rays0
     if motion is not None:
-        x = _rigid(x, *motion, True)  # from_rest, compiled
+        x = from_rest(x, motion)
     _write_back(points, weight, cv, x, w, starts, hc, changed)  # the windows the fix moved
     return stats
 
@@ -1124,22 +1125,6 @@ def _gather(points, u, cv):
         i = cv[q]
         a[q, 0], a[q, 1], a[q, 2], uc[q] = points[i, 0], points[i, 1], points[i, 2], u[i]
     return a, uc
-
-
-@njit(cache=True, nogil=True)
-def _rigid(p, R, t, back):
-    """p (m, 3) -> (m, 3) float64: R p + t (collider.to_rest), or R^T (p - t) when back (collider.from_rest)."""
-    out = np.empty((p.shape[0], 3))
-    for q in range(p.shape[0]):
-        x, y, z = p[q, 0], p[q, 1], p[q, 2]
-        if back:
-            x, y, z = x - t[0], y - t[1], z - t[2]
-            for c in range(3):
-                out[q, c] = R[0, c] * x + R[1, c] * y + R[2, c] * z
-        else:
-            for c in range(3):
-                out[q, c] = R[c, 0] * x + R[c, 1] * y + R[c, 2] * z + t[c]
-    return out
 
 
 @njit(cache=True, nogil=True)
