@@ -253,9 +253,9 @@ def rows(res):
 
 
 # A moving head: the head case (benchmarks/collision_head.py), its head turning (a rigid motion: Colliders.at reuses
-# the collider built on the first frame, its band and all, and runs the pass in its rest frame) or breathing (its
-# radius scaled by 1 + BREATH sin(frame) about its centre: every vertex moves and not rigidly, so the collider and its
-# band are rebuilt every frame, what a skinned head or body costs).
+# the collider built at its earliest time sample, its band and all, and runs the pass in its rest frame) or breathing
+# (its radius scaled by 1 + BREATH sin(frame) about its centre: every vertex moves and not rigidly, so the collider and
+# its band are rebuilt every frame, what a skinned head or body costs).
 BREATH = 0.002
 TURN = (8.0, 35.0)  # degrees: the head nods by up to the first about x and turns by up to the second about y
 
