@@ -640,7 +640,8 @@ def test_the_first_test_keeps_every_hair_the_exact_pass_would_fix(sphere, monkey
     def whole(points, counts, u, collider, offset, band, falloff, to_band=None):  # every hair near the sphere, whole
         hairs = np.flatnonzero(near(points, counts, collider, offset + band))
         n = np.asarray(counts)[hairs]
-        return hairs, np.zeros(len(hairs), dtype=np.int64), n, np.stack([np.zeros_like(n), n - 1], axis=1)
+        whole_ = np.stack([np.zeros_like(n), n - 1], axis=1)
+        return hairs, np.zeros(len(hairs), dtype=np.int64), n, whole_, whole_
 
     monkeypatch.setattr(collision, "candidates", whole)
     ref, wref, sref = run(interp, clumped, counts, u, Collider(*sphere), offset=0.0, band=0.1)
@@ -975,7 +976,7 @@ def test_the_first_test_names_every_hair_and_window_its_samples_ask_for(sphere, 
     col = Collider(*mesh)
     for offset, band in ((0.0, 0.1), (0.05, 0.3)):
         ref = reference_windows(points, counts, u, col, offset, band, 0.25)
-        hairs_, first, count, inner = collision.candidates(points, counts, u, col, offset, band, 0.25)
+        hairs_, first, count, inner, _ = collision.candidates(points, counts, u, col, offset, band, 0.25)
         got = {int(hh): (int(a), int(a + c - 1), int(a + i0), int(a + i1))
                for hh, a, c, (i0, i1) in zip(hairs_, first, count, inner)}
         assert got == ref
@@ -1005,6 +1006,34 @@ def test_the_first_test_reads_a_rigidly_moved_collider_in_its_rest_frame(sphere)
             np.testing.assert_array_equal(a, b)
         plain = collision.candidates(now, counts, u, col, offset, band, 0.25)
         assert not np.array_equal(plain[0], want[0])
+
+
+@pytest.mark.parametrize("case", ["sphere", "box"])
+def test_the_first_test_proves_clear_what_lies_outside_near_and_the_counts_skip_it(sphere, case):
+    # Outside its windows' near CVs, every CV and every point of every segment is farther than offset + band from the
+    # surface (exact distances, 64 points a segment); the counts given near (which ask nothing there) say exactly
+    # what colliding says of the windows, and near leaves out CVs of some windows.
+    mesh, points, counts, u = first_test_hairs(sphere, case)
+    col = Collider(*mesh)
+    starts_all = np.cumsum(counts) - counts
+    for offset, band in ((0.0, 0.1), (0.05, 0.3)):
+        hairs_, first, count, inner, near_ = collision.candidates(points, counts, u, col, offset, band, 0.25)
+        assert ((near_[:, 0] <= inner[:, 0]) & (inner[:, 1] <= near_[:, 1])).all()
+        assert ((near_[:, 0] >= 0) & (near_[:, 1] < count)).all()
+        t = np.linspace(0.0, 1.0, 64)[:, None]
+        proved = 0
+        for hh, a, c, (n0, n1) in zip(hairs_, first, count, near_):
+            x = points[starts_all[hh] + a:starts_all[hh] + a + c].astype(np.float64)
+            for j in [j for j in range(c) if j < n0 or j > n1]:
+                proved += 1
+                p = x[[j]] if j == 0 else x[j - 1] + t * (x[j] - x[j - 1])  # CV j and the segment arriving at it
+                assert (np.abs(col.signed_distance(p)[0]) >= offset + band).all()
+        assert proved >= 10
+        cv = collision._ranges(starts_all[hairs_] + first, count)
+        x = points[cv].astype(np.float64)
+        starts = np.cumsum(count) - count
+        point, segment, _ = collision._contacts(col, x, starts, count, offset, offset + band, near=near_)
+        np.testing.assert_array_equal(point | segment, colliding(points[cv], count, col, offset))
 
 
 def test_the_pass_counts_exactly_what_colliding_says(sphere):

@@ -208,12 +208,14 @@ def _arcs_to(points, s0, arcs, known, j):
 
 @njit(cache=True, nogil=True, parallel=True)
 def _candidates_kernel(points, starts, counts, u, falloff, rigid, rt, bound, lo, scale, off, box_lo, box_hi, grid, h,
-                       far, offset, band, knee, pad, first, last, inner):
+                       far, offset, band, knee, pad, first, last, inner, near):
     """The first test per hair, of the samples _samples makes (every CV, every segment's midpoint and, on long
     segments, the points between: _piece_wants) -> first[h], last[h] the CVs (offsets within the hair) of the
     window the exact pass must see: from falloff (in u) and one CV before the first CV or segment with a sample
     that may want a fix (_wants; a root that may collide counts) to as far after the last; -1 when none does;
-    inner[h] the CVs of the first and last of those before the falloff is added.
+    inner[h] the CVs of the first and last of those before the falloff is added; near[h] the first and last CV
+    outside of which the test proved every CV and segment clear (the band's distance at least thr all along,
+    from its ends' bounds alone: the counts need ask nothing there), inner's when that is all of them.
 
     Each CV reads the band's coarse lower bound first (_bound_at: bound, lo, scale, off; in cache) and the band
     itself (grid, trilinear, each value trusted within pad; far beyond it) only where that bound leaves room for a
@@ -244,6 +246,7 @@ def _candidates_kernel(points, starts, counts, u, falloff, rigid, rt, bound, lo,
                 capped = root < thr + knee  # else arc lengths do not matter
                 arcs[0] = 0.0
                 known = 0  # arcs[:known + 1] are summed (only where a sample is looked at)
+                u0, u1 = -1, -1  # the first segment from the root, the last from the tip, not proven clear
                 if root < offset + pad:
                     lo_cv, hi_cv = 0, 0
                 # From the root: the first sample that may want a fix (segment j's inside, then CV j + 1).
@@ -265,7 +268,10 @@ def _candidates_kernel(points, starts, counts, u, falloff, rigid, rt, bound, lo,
                         length = np.sqrt(sq)
                         known = _arcs_to(points, s0, arcs, known, j if capped else 0)
                         arc = arcs[j] if capped else 0.0
-                        if _least(e0, e1, length, pad) < thr and _piece_wants(
+                        least = _least(e0, e1, length, pad)
+                        if u0 < 0 and least < thr:
+                            u0 = j
+                        if least < thr and _piece_wants(
                                 x0, y0, z0, dx, dy, dz, length, e0, e1, arc, root, capped, bound, scale, lo, ih, off,
                                 box_lo, box_hi, grid, far, quick, thr, offset, band, knee, pad, stack):
                             lo_cv, hi_cv = j, j + 1
@@ -295,8 +301,11 @@ def _candidates_kernel(points, starts, counts, u, falloff, rigid, rt, bound, lo,
                             length = np.sqrt(sq)
                             known = _arcs_to(points, s0, arcs, known, j if capped else 0)
                             arc = arcs[j] if capped else 0.0
+                            least = _least(e0, e1, length, pad)
+                            if u1 < 0 and least < thr:
+                                u1 = j + 1
                             if (e1 < thr and _wants(e1, root, arc + length, offset, band, knee, pad)) or (
-                                    _least(e0, e1, length, pad) < thr and _piece_wants(
+                                    least < thr and _piece_wants(
                                         px, py, pz, dx, dy, dz, length, e0, e1, arc, root, capped, bound, scale, lo,
                                         ih, off, box_lo, box_hi, grid, far, quick, thr, offset, band, knee, pad,
                                         stack)):
@@ -306,6 +315,8 @@ def _candidates_kernel(points, starts, counts, u, falloff, rigid, rt, bound, lo,
                         qx, qy, qz = px, py, pz
                         j -= 1
                 inner[hh, 0], inner[hh, 1] = lo_cv, hi_cv
+                near[hh, 0] = lo_cv if u0 < 0 else min(u0, lo_cv)
+                near[hh, 1] = hi_cv if u1 < 0 else max(u1, hi_cv)
                 if lo_cv >= 0:
                     a, b = u[s0 + lo_cv] - falloff, u[s0 + hi_cv] + falloff
                     while lo_cv > 0 and u[s0 + lo_cv] > a:
@@ -339,7 +350,9 @@ def candidates(points, counts, u, collider, offset, band, falloff, to_band=None)
     first, count (h,) int64 each one's window: the CVs first .. first + count - 1 (offsets within the hair) that
     hold those samples and falloff beyond them, the only ones the fix can move; inner (h, 2) int64 the first and
     last CV (offsets within the window) of the CVs and segments that hold those samples: the only ones whose
-    samples the fix reads).
+    samples the fix reads; near (h, 2) int64 the first and last CV (offsets within the window) outside of which
+    the test proved every CV and segment of the window farther than offset + band from the surface: what the
+    counts (_contacts) must look at).
 
     One compiled pass per hair (_candidates_kernel): the collider's coarse bounds (Collider.bound) first, its narrow
     band (Collider.band: trilinear distances, trusted within BAND_PAD lattice steps) only near the surface, from the
@@ -352,16 +365,18 @@ def candidates(points, counts, u, collider, offset, band, falloff, to_band=None)
     counts = np.asarray(counts, dtype=np.int64)
     g, lo, h, nb = collider.band(offset + band)
     first, last = np.empty(len(counts), dtype=np.int64), np.empty(len(counts), dtype=np.int64)
-    inner = np.empty((len(counts), 2), dtype=np.int64)
+    inner, near = np.empty((len(counts), 2), dtype=np.int64), np.empty((len(counts), 2), dtype=np.int64)
     if len(counts):
         rt = np.zeros((4, 3))
         if to_band is not None:
             rt[:3], rt[3] = np.asarray(to_band[0], dtype=np.float64), np.asarray(to_band[1], dtype=np.float64)
         _candidates_kernel(points, offsets(counts)[:-1], counts, np.ascontiguousarray(u), float(falloff),
                            to_band is not None, rt, *collider.bound(offset + band), g, h, nb, float(offset),
-                           float(band), GUIDE_EASE * band, BAND_PAD * h, first, last, inner)
+                           float(band), GUIDE_EASE * band, BAND_PAD * h, first, last, inner, near)
     hairs = np.flatnonzero(first >= 0)
-    return hairs, first[hairs], last[hairs] - first[hairs] + 1, inner[hairs] - first[hairs, None]
+    first, count = first[hairs], last[hairs] - first[hairs] + 1
+    near = np.minimum(np.maximum(near[hairs] - first[:, None], 0), count[:, None] - 1)
+    return hairs, first, count, inner[hairs] - first[:, None], near
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -409,8 +424,8 @@ def _gap(x, i, e0, e1, read0, read1, bound, scale, lo, ih, off, box_lo, box_hi, 
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _contacts_kernel(x, starts, counts, before, was, bound, lo, scale, off, box_lo, box_hi, grid, h, far, offset,
-                     slack, deep, clear, gap, code):
+def _contacts_kernel(x, starts, counts, before, was, near, reach, bound, lo, scale, off, box_lo, box_hi, grid, h, far,
+                     offset, slack, deep, clear, gap, code):
     """Which CVs and segments of the windows x[starts[i]:starts[i] + counts[i]] (x (n, 3)) the exact counts must
     ask -> code (n,) uint8: ASK_POINT, the CV may lie inside or within offset (clear[j], a lower bound of its exact
     distance, is below offset + slack); ASK_SEGMENT, the segment arriving at CV j (not a window's first) may cross
@@ -418,7 +433,8 @@ def _contacts_kernel(x, starts, counts, before, was, bound, lo, scale, off, box_
     to collide, without asking: a CV whose band value is deep or less (-slack on a closed collider: inside by the
     band's side, within its trust; -inf: none).
 
-    before (0, 3): every CV and segment, clear and gap written. Else the CVs when clear and gap were written and
+    before (0, 3): every CV and segment, clear and gap written; near (h, 2) the first and last CV of each window
+    the first test did not prove farther than reach (candidates), or (0, 2): none proved so. Else the CVs when clear and gap were written and
     was (n,) what that call answered (POINT, SEGMENT): only the CVs that moved since and the segments that end at
     one are asked, and only where the old bound less the move leaves room for contact (the distance is
     1-Lipschitz); the rest keep what was says."""
@@ -433,8 +449,13 @@ def _contacts_kernel(x, starts, counts, before, was, bound, lo, scale, off, box_
             s, k = starts[hh], counts[hh]
             e0, read0 = 0.0, False
             if fresh:
+                n0, n1 = (0, k - 1) if near.shape[0] == 0 else (near[hh, 0], near[hh, 1])
                 for j in range(k):
                     i = s + j
+                    if j < n0 or j > n1:  # proved farther than reach, and so is the segment arriving here
+                        code[i], clear[i], gap[i] = 0, reach, reach if j > 0 else -np.inf
+                        e0, read0 = reach, False
+                        continue
                     e1 = _clearance(bound, scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, x[i, 0], x[i, 1],
                                     x[i, 2])
                     read1 = e1 < thr
@@ -489,14 +510,16 @@ def _moved_near(m0, m1, gap):
     return shift > 0.0 and not gap - shift > 0.0
 
 
-def _contacts(collider, x, starts, counts, offset, reach, since=None):
+def _contacts(collider, x, starts, counts, offset, reach, since=None, near=None):
     """x (n, 3) float64 the CVs of windows starts, counts (a window's first CV: a root, or one the fix never moves)
     -> (point (n,) bool: inside or within offset; segment (n,) bool: the segment arriving at the CV crosses the
     surface; bounds for a later call), exactly as colliding() says, asked only of the CVs and segments the band
     puts near contact (_contacts_kernel, reach the band's; on a closed collider a CV the band puts inside by more
     than its trust is inside without a ray). since: the CVs and bounds of an earlier call on the same windows ->
     only the CVs that moved since and the segments that end at one are asked again (by rays), where their move
-    could have brought them into contact; the others keep what that call said."""
+    could have brought them into contact; the others keep what that call said. near (h, 2): the first and last CV
+    of each window the first test did not prove farther than reach from the surface (candidates), the only ones a
+    call without since looks at."""
     n = len(x)
     if n == 0:
         return np.zeros(0, dtype=bool), np.zeros(0, dtype=bool), None
@@ -507,7 +530,8 @@ def _contacts(collider, x, starts, counts, offset, reach, since=None):
     else:
         before, (clear, gap), was = since
     with _Threads(n, _PARALLEL):
-        _contacts_kernel(x, starts, counts, before, was, *collider.bound(reach), g, h, nb, float(offset), BAND_PAD * h,
+        _contacts_kernel(x, starts, counts, before, was, np.zeros((0, 2), dtype=np.int64) if near is None else near,
+                         float(reach), *collider.bound(reach), g, h, nb, float(offset), BAND_PAD * h,
                          -BAND_PAD * h if since is None and collider.closed() else -np.inf, clear, gap, code)
     point, segment = (code & POINT).view(bool), (code >> 1 & 1).view(bool)
     ask = np.flatnonzero(code & ASK_POINT)
@@ -1050,7 +1074,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     limit = reach + ease  # every distance query measures this far
     knee = ease  # where a quantity is capped or clipped at zero, it is rounded off over this
     late = CLEARANCE / 4.0 * band  # a quarter of the eased target's floor above offset
-    hairs, win0, hc, inner = candidates(points, counts, u, collider, offset, band, falloff, to_band=motion)
+    hairs, win0, hc, inner, near = candidates(points, counts, u, collider, offset, band, falloff, to_band=motion)
     stats["hairs_near"] = int(len(hairs))
     if len(hairs) == 0:
         return stats
@@ -1067,7 +1091,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     field = collider.field_args(reach, limit)
     pad = 2.0 * BAND_PAD * field[3]  # two of the band's errors: how far a segment's least clearance is trusted
 
-    on_cv, on_seg, then = _contacts(collider, a, starts, hc, offset, reach)  # what collides as interpolated
+    on_cv, on_seg, then = _contacts(collider, a, starts, hc, offset, reach, near=near)  # as interpolated
     hard = on_cv | on_seg
     stats["before"] = int(hard.sum())
     stats["hairs_colliding"] = int(np.count_nonzero(np.add.reduceat(hard, starts))) if n else 0
