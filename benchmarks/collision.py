@@ -117,13 +117,13 @@ class CollisionSplit:
         detect_rays = collider.rays - rays
         out.append(("  detection alone: collision.colliding on the near hairs (not part of the pass)", dt))
         band = max(c.band, collision.MIN_BAND * collider._scale)  # as resolve_into takes it
-        dt, (hairs, first, count, _) = timed(collision.candidates, points, r.counts, t.render_u, collider, c.offset,
-                                             band, c.falloff)
+        dt, (hairs, first, count, _, near_cvs) = timed(collision.candidates, points, r.counts, t.render_u, collider,
+                                                       c.offset, band, c.falloff)
         out.append(("  the pass's first test alone: collision.candidates (coarse bounds, the band near the surface)",
                     dt))
         cv = collision._ranges(curves.offsets(r.counts)[:-1][hairs] + first, count)
         dt, _ = timed(collision._contacts, collider, points[cv].astype(np.float64), np.cumsum(count) - count, count,
-                      c.offset, c.offset + band)
+                      c.offset, c.offset + band, None, near_cvs)
         out.append(("  the pass's count before the fix alone: collision._contacts on the windows", dt))
         dt, _ = timed(r._collide, frame, table, points.copy())
         out.append(("the pass: _collide (first test, guide and push passes over the windows, exact counts)", dt))
