@@ -246,7 +246,7 @@ def _candidates_kernel(points, starts, counts, u, falloff, rigid, rt, bound, lo,
                 capped = root < thr + knee  # else arc lengths do not matter
                 arcs[0] = 0.0
                 known = 0  # arcs[:known + 1] are summed (only where a sample is looked at)
-                u0, u1 = -1, -1  # the first segment from the root, the last from the tip, not proven clear
+                u0, u1 = n, -1  # the first segment from the root, the last from the tip, not proved clear
                 if root < offset + pad:
                     lo_cv, hi_cv = 0, 0
                 # From the root: the first sample that may want a fix (segment j's inside, then CV j + 1).
@@ -268,12 +268,13 @@ def _candidates_kernel(points, starts, counts, u, falloff, rigid, rt, bound, lo,
                         length = np.sqrt(sq)
                         known = _arcs_to(points, s0, arcs, known, j if capped else 0)
                         arc = arcs[j] if capped else 0.0
-                        least = _least(e0, e1, length, pad)
-                        if u0 < 0 and least < thr:
-                            u0 = j
-                        if least < thr and _piece_wants(
-                                x0, y0, z0, dx, dy, dz, length, e0, e1, arc, root, capped, bound, scale, lo, ih, off,
-                                box_lo, box_hi, grid, far, quick, thr, offset, band, knee, pad, stack):
+                        inside = False  # a sample inside the segment may want a fix
+                        if _least(e0, e1, length, pad) < thr:
+                            u0 = min(u0, j)
+                            inside = _piece_wants(x0, y0, z0, dx, dy, dz, length, e0, e1, arc, root, capped, bound,
+                                                  scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, offset,
+                                                  band, knee, pad, stack)
+                        if inside:
                             lo_cv, hi_cv = j, j + 1
                         elif e1 < thr and _wants(e1, root, arc + length, offset, band, knee, pad):
                             lo_cv, hi_cv = j + 1, j + 1
@@ -301,22 +302,23 @@ def _candidates_kernel(points, starts, counts, u, falloff, rigid, rt, bound, lo,
                             length = np.sqrt(sq)
                             known = _arcs_to(points, s0, arcs, known, j if capped else 0)
                             arc = arcs[j] if capped else 0.0
-                            least = _least(e0, e1, length, pad)
-                            if u1 < 0 and least < thr:
-                                u1 = j + 1
-                            if (e1 < thr and _wants(e1, root, arc + length, offset, band, knee, pad)) or (
-                                    least < thr and _piece_wants(
-                                        px, py, pz, dx, dy, dz, length, e0, e1, arc, root, capped, bound, scale, lo,
-                                        ih, off, box_lo, box_hi, grid, far, quick, thr, offset, band, knee, pad,
-                                        stack)):
+                            inside = False
+                            if _least(e0, e1, length, pad) < thr:
+                                u1 = max(u1, j + 1)
+                                inside = (e1 < thr and _wants(e1, root, arc + length, offset, band, knee, pad)) or (
+                                    _piece_wants(px, py, pz, dx, dy, dz, length, e0, e1, arc, root, capped, bound,
+                                                 scale, lo, ih, off, box_lo, box_hi, grid, far, quick, thr, offset,
+                                                 band, knee, pad, stack))
+                            elif e1 < thr:
+                                inside = _wants(e1, root, arc + length, offset, band, knee, pad)
+                            if inside:
                                 hi_cv = j + 1
                                 break
                         e1 = e0
                         qx, qy, qz = px, py, pz
                         j -= 1
                 inner[hh, 0], inner[hh, 1] = lo_cv, hi_cv
-                near[hh, 0] = lo_cv if u0 < 0 else min(u0, lo_cv)
-                near[hh, 1] = hi_cv if u1 < 0 else max(u1, hi_cv)
+                near[hh, 0], near[hh, 1] = min(u0, lo_cv), max(u1, hi_cv)
                 if lo_cv >= 0:
                     a, b = u[s0 + lo_cv] - falloff, u[s0 + hi_cv] + falloff
                     while lo_cv > 0 and u[s0 + lo_cv] > a:
