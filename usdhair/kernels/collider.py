@@ -836,37 +836,68 @@ def _box_gap(box_lo, box_hi, px, py, pz):
 _POLE = 2.0 * np.sqrt(2.0) - 3.0  # the quadratic B-spline's interpolating filter has this one pole
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _recursions(line, n, zp, horizon, z):
+    """The interpolating quadratic B-spline's causal and anticausal recursions (Unser 1999, mirrored ends) on
+    line (n, m) float64 (8 x the values: the basis reads 1/8, 3/4, 1/8 at the lattice points), in place, along its
+    first axis, m lines at once; zp (horizon,) the pole's powers."""
+    m = line.shape[1]
+    if n == 1:
+        for c in range(m):
+            line[0, c] /= 8.0
+        return
+    for c in range(m):
+        s = line[0, c]
+        for k in range(1, horizon):
+            s += zp[k] * line[k, c]
+        line[0, c] = s
+    for k in range(1, n):
+        for c in range(m):
+            line[k, c] += z * line[k - 1, c]
+    end = z / (z * z - 1.0)
+    for c in range(m):
+        line[n - 1, c] = end * (line[n - 1, c] + z * line[n - 2, c])
+    for k in range(n - 2, -1, -1):
+        for c in range(m):
+            line[k, c] = z * (line[k + 1, c] - line[k, c])
+
+
 @njit(cache=True, nogil=True, parallel=True)
-def _prefilter_kernel(grid, axis, coef):
-    """The interpolating quadratic B-spline's coefficients along one axis (0, 1, 2) of grid (nx, ny, nz) -> coef
-    (same shape; may be grid itself): the causal and anticausal recursions (Unser 1999), mirrored ends."""
-    dims = grid.shape
-    n = dims[axis]
-    a, b = (1, 2) if axis == 0 else (0, 2) if axis == 1 else (0, 1)
+def _prefilter_kernel(grid, coef):
+    """The interpolating quadratic B-spline's coefficients of grid (nx, ny, nz) -> coef (same shape, float32): the
+    recursions (_recursions) along x, then y, then z, each pass's result rounded to float32. Along x a task takes one
+    y (its (nx, nz) lines side by side), along y and z one x (its (ny, nz) slab, which stays in cache between the
+    two)."""
+    nx, ny, nz = grid.shape
     z = _POLE
-    horizon = min(n, 24)  # |z|^24 < 1e-18
-    for q in prange(dims[a] * dims[b]):
-        ia, ib = q // dims[b], q % dims[b]
-        line = np.empty(n)
-        for k in range(n):
-            idx = (k, ia, ib) if axis == 0 else (ia, k, ib) if axis == 1 else (ia, ib, k)
-            line[k] = 8.0 * grid[idx]  # the basis reads 1/8, 3/4, 1/8 at the lattice points
-        if n > 1:
-            s, zk = line[0], z
-            for k in range(1, horizon):
-                s += zk * line[k]
-                zk *= z
-            line[0] = s
-            for k in range(1, n):
-                line[k] += z * line[k - 1]
-            line[n - 1] = z / (z * z - 1.0) * (line[n - 1] + z * line[n - 2])
-            for k in range(n - 2, -1, -1):
-                line[k] = z * (line[k + 1] - line[k])
-        else:
-            line[0] /= 8.0
-        for k in range(n):
-            idx = (k, ia, ib) if axis == 0 else (ia, k, ib) if axis == 1 else (ia, ib, k)
-            coef[idx] = line[k]
+    horizon = 24  # |z|^24 < 1e-18
+    zp = np.empty(horizon)
+    zk = 1.0
+    for k in range(horizon):
+        zp[k] = zk
+        zk *= z
+    for j in prange(ny):
+        line = np.empty((nx, nz))
+        for i in range(nx):
+            for k in range(nz):
+                line[i, k] = 8.0 * grid[i, j, k]
+        _recursions(line, nx, zp, min(nx, horizon), z)
+        for i in range(nx):
+            for k in range(nz):
+                coef[i, j, k] = line[i, k]
+    for i in prange(nx):
+        slab = np.empty((ny, nz))
+        for j in range(ny):
+            for k in range(nz):
+                slab[j, k] = 8.0 * coef[i, j, k]
+        _recursions(slab, ny, zp, min(ny, horizon), z)
+        row = np.empty((nz, 1))
+        for j in range(ny):
+            for k in range(nz):
+                row[k, 0] = 8.0 * np.float32(slab[j, k])
+            _recursions(row, nz, zp, min(nz, horizon), z)
+            for k in range(nz):
+                coef[i, j, k] = row[k, 0]
 
 
 @njit(cache=True, nogil=True)
@@ -1210,8 +1241,7 @@ class Collider:
         grid, lo, h, nb = self.band(reach)
         if reach not in self._coefs:
             coef = np.empty(grid.shape, dtype=np.float32)
-            for axis in range(3):
-                _prefilter_kernel(grid if axis == 0 else coef, axis, coef)
+            _prefilter_kernel(grid, coef)
             self._coefs[reach] = coef
         boxes, right, first, count, corners, _ = self._bvh()
         return grid, self._coefs[reach], lo, h, float(limit), -reach, boxes, right, first, count, corners
