@@ -756,6 +756,34 @@ def test_a_deformed_collider_keeps_its_topology_and_answers_as_one_built_anew(sp
     assert moved._bvh_tree[5] is col._bvh_tree[5] and fresh._bvh_tree[5] is not col._bvh_tree[5]
 
 
+def test_a_deformed_collider_refits_its_first_colliders_hierarchy_unless_that_grows_its_boxes_too_far(sphere):
+    # Every pose of a skin refits the hierarchy of the collider first built for it (built for that one when first
+    # asked: a function of the pose and the first collider alone, whichever frames ran before), also one deformed
+    # from a deformed one; a pose that scrambles the triangles (whose refitted boxes would grow past REFIT_GROWTH)
+    # gets one built anew. Each answers as a collider built at its pose.
+    v, f = sphere
+    rest = Collider(v, f)
+    wobble = CENTRE + (v - CENTRE) * (1.0 + 0.2 * np.sin(3 * v[:, :1]))
+    first = rest.deformed(wobble)
+    again = first.deformed(CENTRE + (v - CENTRE) * 1.1)
+    scrambled = CENTRE + (v[np.random.default_rng(0).permutation(len(v))] - CENTRE) * 0.5
+    mixed = again.deformed(scrambled)
+    p, _ = random_points(400, 0.0, 1.5)
+    for col, pose in ((again, CENTRE + (v - CENTRE) * 1.1), (first, wobble), (mixed, scrambled)):
+        fresh = Collider(pose, f)
+        d, q, _ = col.closest(p)
+        e, r, _ = fresh.closest(p)
+        np.testing.assert_array_equal(d, e)
+        np.testing.assert_array_equal(q, r)
+    assert rest._bvh_tree is not None  # built for the first collider when its first pose asked
+    assert first._bvh_tree[5] is rest._bvh_tree[5] and again._bvh_tree[5] is rest._bvh_tree[5]
+    boxes, right, first_, count, _, order = rest._bvh()
+    refit = np.empty_like(boxes)
+    collider._bvh_refit(np.ascontiguousarray(mixed._corners[order]), right, first_, count, refit)
+    assert collider._box_area(refit) > collider.REFIT_GROWTH * collider._box_area(boxes)
+    assert mixed._bvh_tree[5] is not rest._bvh_tree[5]
+
+
 def turn(degrees, axis=(1.0, 2.0, 0.5), about=CENTRE, shift=(0.3, -0.2, 0.1)):
     """A rigid motion: the rotation by degrees about axis through about, then shift -> points (n, 3) -> moved."""
     k = np.asarray(axis) / np.linalg.norm(axis)

@@ -19,6 +19,8 @@ from .geometry import bounds, normalize
 # Fixed, not axis-aligned: rays along it rarely graze the edges of axis-aligned (box) meshes.
 INSIDE_DIRECTION = normalize(np.array([0.5377, 0.6229, 0.5681]))
 BVH_LEAF = 4  # most triangles in a leaf of a collider's bounding-volume hierarchy
+REFIT_GROWTH = 2.0  # a refitted hierarchy whose boxes' summed surface area (against its root's) passes this x its
+# origin's is built anew: a query costs about that area, and a skin deformed this far from its first pose is rare
 _FAR = 1e30  # "no tfar" in the collider's unit frame, finite in float32
 BAND_POINTS = 1 << 23  # most lattice points of a collider's narrow band (32 MB of float32, as much again for its spline)
 BAND_PAD = 1.0 / 8.0  # x the band's lattice step: how far its trilinear distances are trusted (a smooth surface's error is far less)
@@ -224,6 +226,14 @@ def _bvh_refit(corners, right, first, count, boxes):
             for a in range(3):
                 boxes[node, a] = min(boxes[node + 1, a], boxes[right[node], a])
                 boxes[node, 3 + a] = max(boxes[node + 1, 3 + a], boxes[right[node], 3 + a])
+
+
+def _box_area(boxes):
+    """A hierarchy's boxes (M, 6) -> their summed surface area over the root's (boxes[0]): about what a query
+    through it costs."""
+    e = boxes[:, 3:] - boxes[:, :3]
+    area = lambda x: x[..., 0] * x[..., 1] + x[..., 1] * x[..., 2] + x[..., 2] * x[..., 0]  # noqa: E731
+    return float(area(e).sum() / max(area(e[0]), 1e-300))
 
 
 @njit(cache=True, nogil=True)
@@ -1025,7 +1035,7 @@ class Collider:
         face = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
         self._normals = np.ascontiguousarray(normalize(face) * (-1.0 if self.flip else 1.0))  # outward
         self._bvh_tree = None  # built on the first distance query
-        self._bvh_shape = None  # (right, first, count, order) of a hierarchy to refit instead (deformed)
+        self._bvh_origin = None  # the collider whose hierarchy this one refits (deformed)
         self._bands = {}  # reach -> band(reach), built on first use
         self._coefs = {}  # reach -> the band's quadratic B-spline coefficients (field), built on first use
         self._bounds = {}  # reach -> the band's coarse lower bounds (bound), built on first use
@@ -1112,9 +1122,11 @@ class Collider:
     def deformed(self, vertices):
         """The same mesh (triangles, parts, winding) at new vertices (V, 3): a new collider, sharing what depends on
         the triangles alone (closed(), the pairing of edges and the triangles around each vertex: _topology); its
-        hierarchy, when asked for, is this one's refitted to the new triangles (_bvh_refit), not built anew."""
+        hierarchy, when asked for, is the hierarchy of the collider first built for this mesh (this one, or the one
+        this one was deformed from) refitted to the new triangles (_bvh_refit), not built anew, unless refitting
+        grows its boxes past REFIT_GROWTH (_bvh). Either way a function of the new vertices and the first collider."""
         new = Collider(vertices, self.triangles, self.flip, self._reach_given, self.parts, topology=self._topology)
-        new._bvh_shape = self._bvh_shape if self._bvh_tree is None else (*self._bvh_tree[1:4], self._bvh_tree[5])
+        new._bvh_origin = self if self._bvh_origin is None else self._bvh_origin
         return new
 
     def _topology_of(self, key):
@@ -1248,17 +1260,22 @@ class Collider:
 
     def _bvh(self):
         """(boxes, right, first, count, corners in leaf order, order): the BVH over the triangles
-        (``_bvh_build``; a deformed collider's predecessor's refitted, ``_bvh_refit``), built on first use."""
+        (``_bvh_build``; a deformed collider's origin's refitted, ``_bvh_refit``, unless that grows the boxes' summed
+        surface area, against the root box's, past REFIT_GROWTH times the origin's), built on first use."""
         if self._bvh_tree is None:
-            if self._bvh_shape is None:
-                order, boxes, right, first, count = _bvh_build(self._corners, BVH_LEAF)
-                leaves = np.ascontiguousarray(self._corners[order])
-            else:
-                right, first, count, order = self._bvh_shape
+            tree = None
+            if self._bvh_origin is not None:
+                rest = self._bvh_origin._bvh()
+                right, first, count, order = rest[1], rest[2], rest[3], rest[5]
                 leaves = np.ascontiguousarray(self._corners[order])
                 boxes = np.empty((len(right), 6))
                 _bvh_refit(leaves, right, first, count, boxes)
-            self._bvh_tree = (boxes, right, first, count, leaves, order)
+                if _box_area(boxes) <= REFIT_GROWTH * _box_area(rest[0]):
+                    tree = (boxes, right, first, count, leaves, order)
+            if tree is None:
+                order, boxes, right, first, count = _bvh_build(self._corners, BVH_LEAF)
+                tree = (boxes, right, first, count, np.ascontiguousarray(self._corners[order]), order)
+            self._bvh_tree = tree
         return self._bvh_tree
 
     def closest(self, points):
