@@ -27,6 +27,7 @@ BAND_PAD = 1.0 / 8.0  # x the band's lattice step: how far its trilinear distanc
 BOUND_BLOCK = 4  # lattice cells a side of a block of the band's coarse lower bounds (Collider.bound)
 BOUND_REACH = 4  # blocks: how far the coarse bounds look for the surface (farther reads as this far)
 BAND_SLACK = 1e-3  # x the band's lattice step: added to each triangle's reach in the scatter (rounding of its walls)
+_SCAN_SLAB = 8  # x-planes of the lattice per task of the band's scan (_band_kernel)
 CONE_TOLERANCE = 1e-9  # a unit direction whose dot with a constraint is below this is taken as meeting it (cone reach)
 # x the collider's size: the largest residual of a rigid fit (rigid_motion) that still reuses the rest collider, plus
 # FLOAT32_ROUNDINGS float32 roundings of the points' largest coordinate. Points stored as float32 carry up to 2^-24
@@ -579,31 +580,38 @@ def _edge_reach_kernel(vertices, triangles, normals, vstart, vtri, tol, corner, 
 @njit(cache=True, nogil=True, parallel=True)
 def _band_kernel(corners, normals, grow, lo, h, nb, dist, tri):
     """Unsigned distances from the lattice lo + h (i, j, k) to the triangles corners (T, 3, 3) (normals (T, 3) their
-    unit normals; shorter for degenerate ones), for the lattice points within nb of some triangle -> dist (nz, nx, ny)
-    float32, slice k first (nb on entry; left nb elsewhere), tri (nz, nx, ny) int32 the nearest triangle (-1 on entry;
-    left -1 where dist is nb).
+    unit normals; shorter for degenerate ones), for the lattice points within nb of some triangle -> dist (nx, ny, nz)
+    float32 (nb on entry; left nb elsewhere), tri (nx, ny, nz) int32 the nearest triangle (-1 on entry; left -1 where
+    dist is nb).
 
     A characteristic scan (after Mauch's closest point transform): triangle t visits only its prism, the lattice
     points within nb of its plane that project onto it or within grow[t] of it (_band_grow), one row interval per
-    (i, k) from the slab and the three walls. A point whose nearest surface point q lies on t is at its distance d
-    along a direction in the polar cone of q's feature (the face's normal; across an edge or from a corner, a
-    direction along which no face there comes nearer), so it projects within d times the sine of that direction's
-    angle to t's normal of t: inside the prism. Every band point is so visited by its nearest triangle, and its value
-    is that triangle's exact distance, as a scan of every triangle's whole neighbourhood finds it; a point another
-    triangle visits first keeps the lower of the two. A degenerate triangle visits its box grown by nb. One z-slice per
-    task: no two tasks write the same lattice point."""
+    lattice line along the axis nearest its normal (the slab's long way: few rows) from the slab and the three walls.
+    A point whose nearest surface point q lies on t is at its distance d along a direction in the polar cone of q's
+    feature (the face's normal; across an edge or from a corner, a direction along which no face there comes
+    nearer), so it projects within d times the sine of that direction's angle to t's normal of t: inside the prism.
+    Every band point is so visited by its nearest triangle, and its value is that triangle's exact distance, as a
+    scan of every triangle's whole neighbourhood finds it; a point another triangle visits first keeps the lower of
+    the two (of equals, the lower-numbered triangle's). A degenerate triangle visits its box grown by nb. One slab of
+    _SCAN_SLAB x-planes per task, visiting the triangles whose box meets it in order: no two tasks write the same
+    lattice point."""
     T = corners.shape[0]
-    nz, nx, ny = dist.shape
+    nx, ny, nz = dist.shape
     dims = (nx, ny, nz)
     ih = 1.0 / h
     box = np.empty((T, 2, 3), dtype=np.int64)
     walls = np.empty((T, 3, 4))  # per edge the inward unit normal in the plane and its offset (grown by grow)
     off = np.empty(T)
-    for t in range(T):
+    row = np.empty(T, dtype=np.int64)  # the axis t's rows run along
+    for t in prange(T):
         nx_, ny_, nz_ = normals[t, 0], normals[t, 1], normals[t, 2]
         g = grow[t]
         off[t] = nx_ * corners[t, 0, 0] + ny_ * corners[t, 0, 1] + nz_ * corners[t, 0, 2]
         flat = nx_ * nx_ + ny_ * ny_ + nz_ * nz_ < 0.5  # degenerate: no plane
+        r = 1
+        if not flat:
+            r = 0 if abs(nx_) >= max(abs(ny_), abs(nz_)) else 1 if abs(ny_) >= abs(nz_) else 2
+        row[t] = r
         for a in range(3):
             mn = min(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a])
             mx = max(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a])
@@ -627,61 +635,84 @@ def _band_kernel(corners, normals, grow, lo, h, nb, dist, tri):
                 wx, wy, wz = -wx, -wy, -wz
             walls[t, e, 0], walls[t, e, 1], walls[t, e, 2] = wx, wy, wz
             walls[t, e, 3] = g - (wx * corners[t, a, 0] + wy * corners[t, a, 1] + wz * corners[t, a, 2])
-    for k in prange(nz):
-        pz = lo[2] + k * h
-        for t in range(T):
-            if k < box[t, 0, 2] or k > box[t, 1, 2]:
-                continue
-            mx, my, mz = normals[t, 0], normals[t, 1], normals[t, 2]
-            flat = mx * mx + my * my + mz * mz < 0.5
-            for i in range(box[t, 0, 0], box[t, 1, 0] + 1):
-                px = lo[0] + i * h
-                y0, y1 = -np.inf, np.inf
-                # the slab |n . p - off| <= nb, and the three walls w . p + c >= 0: intervals in y
-                base = mx * px + mz * pz - off[t]
-                empty = False
-                if not flat:
-                    if abs(my) > 1e-12:
-                        s0, s1 = (-nb - base) / my, (nb - base) / my
+    # The triangles whose box meets each slab, in order (counted, then placed).
+    slabs = (nx + _SCAN_SLAB - 1) // _SCAN_SLAB
+    start = np.zeros(slabs + 1, dtype=np.int64)
+    for t in range(T):
+        if box[t, 0, 0] <= box[t, 1, 0] and box[t, 0, 1] <= box[t, 1, 1] and box[t, 0, 2] <= box[t, 1, 2]:
+            for s in range(box[t, 0, 0] // _SCAN_SLAB, box[t, 1, 0] // _SCAN_SLAB + 1):
+                start[s + 1] += 1
+    for s in range(slabs):
+        start[s + 1] += start[s]
+    members = np.empty(start[slabs], dtype=np.int64)
+    fill = start[:slabs].copy()
+    for t in range(T):
+        if box[t, 0, 0] <= box[t, 1, 0] and box[t, 0, 1] <= box[t, 1, 1] and box[t, 0, 2] <= box[t, 1, 2]:
+            for s in range(box[t, 0, 0] // _SCAN_SLAB, box[t, 1, 0] // _SCAN_SLAB + 1):
+                members[fill[s]] = t
+                fill[s] += 1
+    flat_dist, flat_tri = dist.reshape(-1), tri.reshape(-1)
+    strides = (ny * nz, nz, 1)
+    for s in prange(slabs):
+        x0, x1 = s * _SCAN_SLAB, min((s + 1) * _SCAN_SLAB, nx) - 1
+        p = np.empty(3)
+        b0, b1 = np.empty(3, dtype=np.int64), np.empty(3, dtype=np.int64)
+        for m_ in range(start[s], start[s + 1]):
+            t = members[m_]
+            r = row[t]
+            u, w = (1, 2) if r == 0 else (0, 2) if r == 1 else (0, 1)
+            for a in range(3):
+                b0[a], b1[a] = box[t, 0, a], box[t, 1, a]
+            b0[0], b1[0] = max(b0[0], x0), min(b1[0], x1)
+            nr, nu, nw = normals[t, r], normals[t, u], normals[t, w]
+            flat = nr * nr + nu * nu + nw * nw < 0.5
+            ax, ay, az = corners[t, 0, 0], corners[t, 0, 1], corners[t, 0, 2]
+            bx, by, bz = corners[t, 1, 0], corners[t, 1, 1], corners[t, 1, 2]
+            cx, cy, cz = corners[t, 2, 0], corners[t, 2, 1], corners[t, 2, 2]
+            for iu in range(b0[u], b1[u] + 1):
+                p[u] = lo[u] + iu * h
+                for iw in range(b0[w], b1[w] + 1):
+                    p[w] = lo[w] + iw * h
+                    y0, y1 = -np.inf, np.inf
+                    # the slab |n . p - off| <= nb, and the three walls w . p + c >= 0: intervals along the row
+                    base = nu * p[u] + nw * p[w] - off[t]
+                    empty = False
+                    if not flat:
+                        s0, s1 = (-nb - base) / nr, (nb - base) / nr
                         y0, y1 = max(y0, min(s0, s1)), min(y1, max(s0, s1))
-                    elif abs(base) > nb:
-                        empty = True
-                    for e in range(3):
-                        wy = walls[t, e, 1]
-                        c = walls[t, e, 0] * px + walls[t, e, 2] * pz + walls[t, e, 3]
-                        if wy > 1e-12:
-                            y0 = max(y0, -c / wy)
-                        elif wy < -1e-12:
-                            y1 = min(y1, -c / wy)
-                        elif c < 0.0:
-                            empty = True
-                if empty:
-                    continue
-                j0 = box[t, 0, 1]
-                j1 = box[t, 1, 1]
-                if y0 > -np.inf:
-                    j0 = max(j0, int(np.ceil((y0 - lo[1]) * ih)))
-                if y1 < np.inf:
-                    j1 = min(j1, int(np.floor((y1 - lo[1]) * ih)))
-                for j in range(j0, j1 + 1):
-                    py = lo[1] + j * h
-                    cur = dist[k, i, j]
-                    if abs(base + my * py) >= cur:
+                        for e in range(3):
+                            wr = walls[t, e, r]
+                            c = walls[t, e, u] * p[u] + walls[t, e, w] * p[w] + walls[t, e, 3]
+                            if wr > 1e-12:
+                                y0 = max(y0, -c / wr)
+                            elif wr < -1e-12:
+                                y1 = min(y1, -c / wr)
+                            elif c < 0.0:
+                                empty = True
+                    if empty:
                         continue
-                    qx, qy, qz = _closest_on_triangle(px, py, pz, corners[t, 0, 0], corners[t, 0, 1],
-                                                      corners[t, 0, 2], corners[t, 1, 0], corners[t, 1, 1],
-                                                      corners[t, 1, 2], corners[t, 2, 0], corners[t, 2, 1],
-                                                      corners[t, 2, 2])
-                    d = np.sqrt((qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2)
-                    if d < cur:
-                        dist[k, i, j] = d
-                        tri[k, i, j] = t
+                    j0, j1 = b0[r], b1[r]
+                    if y0 > -np.inf:
+                        j0 = max(j0, int(np.ceil((y0 - lo[r]) * ih)))
+                    if y1 < np.inf:
+                        j1 = min(j1, int(np.floor((y1 - lo[r]) * ih)))
+                    at = iu * strides[u] + iw * strides[w]
+                    for j in range(j0, j1 + 1):
+                        p[r] = lo[r] + j * h
+                        cur = flat_dist[at + j * strides[r]]
+                        if abs(base + nr * p[r]) >= cur:
+                            continue
+                        qx, qy, qz = _closest_on_triangle(p[0], p[1], p[2], ax, ay, az, bx, by, bz, cx, cy, cz)
+                        d = np.sqrt((qx - p[0]) ** 2 + (qy - p[1]) ** 2 + (qz - p[2]) ** 2)
+                        if d < cur:
+                            flat_dist[at + j * strides[r]] = d
+                            flat_tri[at + j * strides[r]] = t
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _band_sign_kernel(corners, faces, edges, verts, lo, h, nb, part_lo, part_hi, slices, tri, dist):
-    """The band's sides: slices (nz, nx, ny) float32 unsigned distances and tri their nearest triangles (_band_kernel)
-    -> dist (nx, ny, nz) the signed distances.
+def _band_sign_kernel(corners, faces, edges, verts, lo, h, nb, part_lo, part_hi, tri, dist):
+    """The band's sides: dist (nx, ny, nz) float32 unsigned distances and tri their nearest triangles (_band_kernel)
+    -> dist the signed distances, in place.
 
     A lattice point the band measures is inside when it lies behind the angle-weighted pseudonormal of the feature of
     its nearest triangle that its closest point lies on (Baerentzen & Aanaes 2005; faces (T, 3) the outward face
@@ -701,8 +732,7 @@ def _band_sign_kernel(corners, faces, edges, verts, lo, h, nb, part_lo, part_hi,
             for k in range(nz + 1):
                 side = 1.0
                 if k < nz:
-                    dist[i, j, k] = slices[k, i, j]
-                    t = tri[k, i, j]
+                    t = tri[i, j, k]
                     if t < 0:
                         continue
                     pz = lo[2] + k * h
@@ -1182,12 +1212,11 @@ class Collider:
         nb = float(np.float32(reach + 3.0 * h))  # as the lattice stores it: a clamped value reads == nb
         lo = self._lo - (nb + h)
         dims = tuple(int(d) for d in np.floor((size + 2.0 * (nb + h)) / h) + 2)
-        slices = np.full((dims[2], dims[0], dims[1]), nb, dtype=np.float32)
-        tri = np.full(slices.shape, -1, dtype=np.int32)
+        dist = np.full(dims, nb, dtype=np.float32)
+        tri = np.full(dims, -1, dtype=np.int32)
         faces, edges, verts = self._pseudonormals()
-        _band_kernel(self._corners, faces, self._band_grow(nb, h), lo, h, nb, slices, tri)
-        dist = np.empty(dims, dtype=np.float32)
-        _band_sign_kernel(self._corners, faces, edges, verts, lo, h, nb, self.part_lo, self.part_hi, slices, tri, dist)
+        _band_kernel(self._corners, faces, self._band_grow(nb, h), lo, h, nb, dist, tri)
+        _band_sign_kernel(self._corners, faces, edges, verts, lo, h, nb, self.part_lo, self.part_hi, tri, dist)
         return dist, lo, h, nb
 
     def _band_grow(self, nb, h):
