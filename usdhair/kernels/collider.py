@@ -577,6 +577,38 @@ def _edge_reach_kernel(vertices, triangles, normals, vstart, vtri, tol, corner, 
             out[t] = min(s, 1.0)
 
 
+@njit(cache=True, nogil=True)
+def _pseudonormals_kernel(triangles, corners, faces, which, V, edges, verts):
+    """The band's pseudonormals (Collider._pseudonormals): triangles (T, 3), corners (T, 3, 3), faces (T, 3) their
+    outward unit normals, which (T, 3) their edges ab, bc, ca numbered, V vertices -> edges (T, 3, 3) each edge's
+    sum of its faces' normals, verts (T, 3, 3) each corner's sum of its faces' normals weighted by their angles
+    there, summed triangle by triangle, corner by corner."""
+    T = triangles.shape[0]
+    vert = np.zeros((V, 3))
+    edge = np.zeros((which.max() + 1, 3))
+    u = np.empty((3, 3))
+    for f in range(T):
+        for a in range(3):  # along ab, bc, ca (zero for a zero edge)
+            b = (a + 1) % 3
+            dx = corners[f, b, 0] - corners[f, a, 0]
+            dy = corners[f, b, 1] - corners[f, a, 1]
+            dz = corners[f, b, 2] - corners[f, a, 2]
+            m = max(np.sqrt(dx * dx + dy * dy + dz * dz), 1e-12)
+            u[a, 0], u[a, 1], u[a, 2] = dx / m, dy / m, dz / m
+        for a in range(3):
+            p = (a + 2) % 3  # at a: ab against ca reversed
+            angle = np.arccos(min(max(-(u[a, 0] * u[p, 0] + u[a, 1] * u[p, 1] + u[a, 2] * u[p, 2]), -1.0), 1.0))
+            v, e = triangles[f, a], which[f, a]
+            for x in range(3):
+                vert[v, x] += angle * faces[f, x]
+                edge[e, x] += faces[f, x]
+    for f in range(T):
+        for a in range(3):
+            for x in range(3):
+                edges[f, a, x] = edge[which[f, a], x]
+                verts[f, a, x] = vert[triangles[f, a], x]
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def _band_kernel(corners, normals, grow, lo, h, nb, dist, tri):
     """Unsigned distances from the lattice lo + h (i, j, k) to the triangles corners (T, 3, 3) (normals (T, 3) their
@@ -1236,16 +1268,11 @@ class Collider:
         """(faces (T, 3) outward unit normals, edges (T, 3, 3) the edges ab, bc, ca's pseudonormals (the sum of their
         faces' normals), verts (T, 3, 3) the corners' (the sum of their faces' normals weighted by their angles)), for
         the band's sides (_band_sign_kernel)."""
-        t, faces = self.triangles, self._normals
-        c = self._corners
-        u = normalize(c[:, [1, 2, 0]] - c)  # (T, 3, 3): along ab, bc, ca
-        angle = np.arccos(np.clip(-(u * u[:, [2, 0, 1]]).sum(axis=2), -1.0, 1.0))  # at a: ab against ca reversed
-        weighted = angle[:, :, None] * faces[:, None, :]
-        vert = np.stack([np.bincount(t.reshape(-1), weighted[..., a].reshape(-1), len(self.vertices))
-                         for a in range(3)], axis=1)
-        which = self._topology_of("edges")
-        edge = np.stack([np.bincount(which.reshape(-1), np.repeat(faces[:, a], 3)) for a in range(3)], axis=1)
-        return faces, np.ascontiguousarray(edge[which].reshape(-1, 3, 3)), np.ascontiguousarray(vert[t])
+        T = len(self.triangles)
+        edges, verts = np.empty((T, 3, 3)), np.empty((T, 3, 3))
+        _pseudonormals_kernel(self.triangles, self._corners, self._normals, self._topology_of("edges"),
+                              len(self.vertices), edges, verts)
+        return self._normals, edges, verts
 
     def bound(self, reach):
         """The band's coarse lower bounds, what the collision pass's first test reads before the band itself:
