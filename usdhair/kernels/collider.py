@@ -525,56 +525,57 @@ def _corner_reach_kernel(vertices, triangles, normals, sq, vstart, vtri, vcorner
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _edge_reach_kernel(vertices, triangles, normals, vstart, vtri, tol, corner, out):
+def _edge_reach_kernel(vertices, triangles, normals, estart, eface, ecorner, tol, corner, out):
     """out (T,): per triangle the largest of corner (T, 3) and, per edge, _widest of the edge's polar cone (across
-    the edge, the directions into no face on it) against its normal."""
+    the edge, the directions into no face on it) against its normal, at most 1. Edge by edge (estart, eface, ecorner:
+    the faces on each edge and the corner it starts at in them): its cone once, read against each of its faces."""
+    E = estart.shape[0] - 1
     T = triangles.shape[0]
     most = 1
-    for v in range(vstart.shape[0] - 1):
-        most = max(most, vstart[v + 1] - vstart[v])
-    chunks = min(T, 64)
+    for e in range(E):
+        most = max(most, estart[e + 1] - estart[e])
+    edge = np.empty((T, 3))
+    chunks = min(E, 64)
     for chunk in prange(chunks):
         dirs = np.empty((most + 2, 3))
         cand = np.empty((2 * most, 3))
         rays = np.empty((2 * most, 3))
         flat = np.empty(2 * most, dtype=np.bool_)
-        for t in range(chunk * T // chunks, (chunk + 1) * T // chunks):
-            s = max(corner[t, 0], corner[t, 1], corner[t, 2])
-            for c in range(3):
-                if s >= 1.0:
-                    break
-                v, w = triangles[t, c], triangles[t, (c + 1) % 3]
-                ex, ey, ez = (vertices[w, 0] - vertices[v, 0], vertices[w, 1] - vertices[v, 1],
-                              vertices[w, 2] - vertices[v, 2])
-                m = np.sqrt(ex * ex + ey * ey + ez * ez)
-                ex, ey, ez = ex / m, ey / m, ez / m
-                dirs[0, 0], dirs[0, 1], dirs[0, 2] = ex, ey, ez
-                dirs[1, 0], dirs[1, 1], dirs[1, 2] = -ex, -ey, -ez
-                nd, nc = 2, 0
-                for q in range(vstart[v], vstart[v + 1]):
-                    f = vtri[q]
-                    o = -1
-                    has = False
-                    for cc in range(3):
-                        if triangles[f, cc] == w:
-                            has = True
-                        elif triangles[f, cc] != v:
-                            o = triangles[f, cc]
-                    if not has or o < 0:
-                        continue
-                    ux, uy, uz = (vertices[o, 0] - vertices[v, 0], vertices[o, 1] - vertices[v, 1],
-                                  vertices[o, 2] - vertices[v, 2])
-                    d = ux * ex + uy * ey + uz * ez
-                    ux, uy, uz = ux - d * ex, uy - d * ey, uz - d * ez
-                    m = np.sqrt(ux * ux + uy * uy + uz * uz)
-                    dirs[nd, 0], dirs[nd, 1], dirs[nd, 2] = ux / m, uy / m, uz / m
-                    nd += 1
-                    for sg in (1.0, -1.0):
-                        for a in range(3):
-                            cand[nc, a] = sg * normals[f, a]
-                        nc += 1
-                s = max(s, _widest(rays, flat, _extreme_rays(dirs, nd, cand, nc, tol, rays, flat), normals[t], tol))
-            out[t] = min(s, 1.0)
+        for e in range(chunk * E // chunks, (chunk + 1) * E // chunks):
+            f0, c0 = eface[estart[e]], ecorner[estart[e]]
+            v, w = triangles[f0, c0], triangles[f0, (c0 + 1) % 3]
+            ex, ey, ez = (vertices[w, 0] - vertices[v, 0], vertices[w, 1] - vertices[v, 1],
+                          vertices[w, 2] - vertices[v, 2])
+            m = np.sqrt(ex * ex + ey * ey + ez * ez)
+            if m == 0.0:  # a degenerate triangle's: its corners reach 1 already
+                for q in range(estart[e], estart[e + 1]):
+                    edge[eface[q], ecorner[q]] = 1.0
+                continue
+            ex, ey, ez = ex / m, ey / m, ez / m
+            dirs[0, 0], dirs[0, 1], dirs[0, 2] = ex, ey, ez
+            dirs[1, 0], dirs[1, 1], dirs[1, 2] = -ex, -ey, -ez
+            nd, nc = 2, 0
+            for q in range(estart[e], estart[e + 1]):
+                f = eface[q]
+                o = triangles[f, (ecorner[q] + 2) % 3]
+                if o == v or o == w:
+                    continue
+                ux, uy, uz = (vertices[o, 0] - vertices[v, 0], vertices[o, 1] - vertices[v, 1],
+                              vertices[o, 2] - vertices[v, 2])
+                d = ux * ex + uy * ey + uz * ez
+                ux, uy, uz = ux - d * ex, uy - d * ey, uz - d * ez
+                m = np.sqrt(ux * ux + uy * uy + uz * uz)
+                dirs[nd, 0], dirs[nd, 1], dirs[nd, 2] = ux / m, uy / m, uz / m
+                nd += 1
+                for sg in (1.0, -1.0):
+                    for a in range(3):
+                        cand[nc, a] = sg * normals[f, a]
+                    nc += 1
+            nv = _extreme_rays(dirs, nd, cand, nc, tol, rays, flat)
+            for q in range(estart[e], estart[e + 1]):
+                edge[eface[q], ecorner[q]] = _widest(rays, flat, nv, normals[eface[q]], tol)
+    for t in prange(T):
+        out[t] = min(max(corner[t, 0], corner[t, 1], corner[t, 2], edge[t, 0], edge[t, 1], edge[t, 2]), 1.0)
 
 
 @njit(cache=True, nogil=True)
@@ -1194,8 +1195,9 @@ class Collider:
     def _topology_of(self, key):
         """What depends on the triangles alone, built once per mesh and shared by its deformed colliders: "closed"
         (closed()), "part vertices" (the vertices each part's triangles use: Moved's boxes), "edges" (each triangle's
-        edges ab, bc, ca numbered, (T, 3): _pseudonormals), "around" (vstart (V + 1,), vtri, vcorner (3T,): the
-        triangles at each vertex and its corner in them: the band's scan)."""
+        edges ab, bc, ca numbered, (T, 3): _pseudonormals), "edge faces" (estart (E + 1,), eface, ecorner (3T,): the
+        triangles on each edge and the corner it starts at in them: the edges' cones), "around" (vstart (V + 1,), vtri,
+        vcorner (3T,): the triangles at each vertex and its corner in them: the corners' cones)."""
         top = self._topology
         if key not in top:
             t, V = self.triangles, len(self.vertices)
@@ -1211,6 +1213,11 @@ class Collider:
                 b = t[:, [1, 2, 0]]
                 _, which = np.unique((np.minimum(t, b) * V + np.maximum(t, b)).reshape(-1), return_inverse=True)
                 top[key] = which.reshape(-1, 3)
+            elif key == "edge faces":
+                which = self._topology_of("edges").reshape(-1)
+                order = np.argsort(which, kind="stable")
+                estart = np.concatenate([[0], np.cumsum(np.bincount(which))])
+                top[key] = (estart, order // 3, order % 3)
             else:
                 order = np.argsort(t.reshape(-1), kind="stable")
                 vstart = np.concatenate([[0], np.cumsum(np.bincount(t.reshape(-1), minlength=V))])
@@ -1261,7 +1268,8 @@ class Collider:
         corner, spread = np.empty((len(faces), 3)), np.empty(len(faces))
         _corner_reach_kernel(self.vertices, self.triangles, faces, (faces * faces).sum(axis=1), vstart, vtri, vcorner,
                              CONE_TOLERANCE, corner)
-        _edge_reach_kernel(self.vertices, self.triangles, faces, vstart, vtri, CONE_TOLERANCE, corner, spread)
+        _edge_reach_kernel(self.vertices, self.triangles, faces, *self._topology_of("edge faces"), CONE_TOLERANCE,
+                           corner, spread)
         return nb * spread + BAND_SLACK * h
 
     def _pseudonormals(self):
