@@ -148,6 +148,32 @@ def _select(order, keys, s, e, k):
             hi = j
 
 
+@njit(cache=True, nogil=True, parallel=True)
+def _faces_kernel(vertices, triangles, sign, ends, corners, normals, part_lo, part_hi):
+    """A collider's triangles: vertices (V, 3), triangles (T, 3), sign (1, or -1 for the other winding), ends (P + 1,)
+    the parts' first triangles -> corners (T, 3, 3), normals (T, 3) the unit normals of (b - a) x (c - a) times sign
+    (zero for a degenerate triangle), part_lo, part_hi (P, 3) each part's corners' bounds."""
+    T = triangles.shape[0]
+    for t in prange(T):
+        for c in range(3):
+            for a in range(3):
+                corners[t, c, a] = vertices[triangles[t, c], a]
+        ux, uy, uz = (corners[t, 1, 0] - corners[t, 0, 0], corners[t, 1, 1] - corners[t, 0, 1],
+                      corners[t, 1, 2] - corners[t, 0, 2])
+        vx, vy, vz = (corners[t, 2, 0] - corners[t, 0, 0], corners[t, 2, 1] - corners[t, 0, 1],
+                      corners[t, 2, 2] - corners[t, 0, 2])
+        x, y, z = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+        m = max(np.sqrt(x * x + y * y + z * z), 1e-12)
+        normals[t, 0], normals[t, 1], normals[t, 2] = x / m * sign, y / m * sign, z / m * sign
+    for p in prange(ends.shape[0] - 1):
+        for a in range(3):
+            lo, hi = np.inf, -np.inf
+            for t in range(ends[p], ends[p + 1]):
+                for c in range(3):
+                    lo, hi = min(lo, corners[t, c, a]), max(hi, corners[t, c, a])
+            part_lo[p, a], part_hi[p, a] = lo, hi
+
+
 @njit(cache=True, nogil=True)
 def _bvh_build(corners, leaf):
     """A bounding-volume hierarchy over triangles: corners (T, 3, 3), leaf int (most triangles a leaf holds)
@@ -229,12 +255,16 @@ def _bvh_refit(corners, right, first, count, boxes):
                 boxes[node, 3 + a] = max(boxes[node + 1, 3 + a], boxes[right[node], 3 + a])
 
 
+@njit(cache=True, nogil=True)
 def _box_area(boxes):
     """A hierarchy's boxes (M, 6) -> their summed surface area over the root's (boxes[0]): about what a query
     through it costs."""
-    e = boxes[:, 3:] - boxes[:, :3]
-    area = lambda x: x[..., 0] * x[..., 1] + x[..., 1] * x[..., 2] + x[..., 2] * x[..., 0]  # noqa: E731
-    return float(area(e).sum() / max(area(e[0]), 1e-300))
+    total = 0.0
+    for n in range(boxes.shape[0]):
+        x, y, z = boxes[n, 3] - boxes[n, 0], boxes[n, 4] - boxes[n, 1], boxes[n, 5] - boxes[n, 2]
+        total += x * y + y * z + z * x
+    x, y, z = boxes[0, 3] - boxes[0, 0], boxes[0, 4] - boxes[0, 1], boxes[0, 5] - boxes[0, 2]
+    return total / max(x * y + y * z + z * x, 1e-300)
 
 
 @njit(cache=True, nogil=True)
@@ -614,8 +644,7 @@ def _pseudonormals_kernel(triangles, corners, faces, which, V, edges, verts):
 def _band_kernel(corners, normals, grow, lo, h, nb, dist, tri):
     """Unsigned distances from the lattice lo + h (i, j, k) to the triangles corners (T, 3, 3) (normals (T, 3) their
     unit normals; shorter for degenerate ones), for the lattice points within nb of some triangle -> dist (nx, ny, nz)
-    float32 (nb on entry; left nb elsewhere), tri (nx, ny, nz) int32 the nearest triangle (-1 on entry; left -1 where
-    dist is nb).
+    float32 (nb elsewhere), tri (nx, ny, nz) int32 the nearest triangle (-1 where dist is nb).
 
     A characteristic scan (after Mauch's closest point transform): triangle t visits only its prism, the lattice
     points within nb of its plane that project onto it or within grow[t] of it (_band_grow), one row interval per
@@ -688,6 +717,8 @@ def _band_kernel(corners, normals, grow, lo, h, nb, dist, tri):
     strides = (ny * nz, nz, 1)
     for s in prange(slabs):
         x0, x1 = s * _SCAN_SLAB, min((s + 1) * _SCAN_SLAB, nx) - 1
+        dist[x0:x1 + 1] = nb
+        tri[x0:x1 + 1] = -1
         p = np.empty(3)
         b0, b1 = np.empty(3, dtype=np.int64), np.empty(3, dtype=np.int64)
         for m_ in range(start[s], start[s + 1]):
@@ -828,7 +859,7 @@ def _estimate(grid, lo, ih, px, py, pz, far, clamp, quick):
     return (c00 * (1.0 - y) + c10 * y) * (1.0 - z) + (c01 * (1.0 - y) + c11 * y) * z
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _bound_kernel(grid, h, block, reach, pad, out):
     """The band's coarse lower bounds: grid (nx, ny, nz) the band, block lattice cells a side, reach (in lattice
     blocks) how far the bound looks for the surface, pad -> out (bx, by, bz) float32, per block of block^3 cells (its
@@ -841,7 +872,7 @@ def _bound_kernel(grid, h, block, reach, pad, out):
     bx, by, bz = out.shape
     near = 0.5 * np.sqrt(3.0) * h
     gap = np.empty((bx, by, bz))  # squared blocks to the nearest block holding a lattice point next to the surface
-    for i in range(bx):
+    for i in prange(bx):
         for j in range(by):
             for k in range(bz):
                 m = np.float32(np.inf)
@@ -858,9 +889,9 @@ def _bound_kernel(grid, h, block, reach, pad, out):
     cap = float(reach * reach)  # farther than reach blocks along an axis: at least that far
     for axis in range(3):
         n = gap.shape[axis]
-        line, res = np.empty(n), np.empty(n)
         na, nb_ = (by, bz) if axis == 0 else (bx, bz) if axis == 1 else (bx, by)
-        for p in range(na):
+        for p in prange(na):
+            line, res = np.empty(n), np.empty(n)
             for q in range(nb_):
                 for t in range(n):
                     line[t] = gap[t, p, q] if axis == 0 else gap[p, t, q] if axis == 1 else gap[p, q, t]
@@ -879,7 +910,7 @@ def _bound_kernel(grid, h, block, reach, pad, out):
                     else:
                         gap[p, q, t] = res[t]
     size = block * h
-    for i in range(bx):
+    for i in prange(bx):
         for j in range(by):
             for k in range(bz):
                 if out[i, j, k] > 0.0:
@@ -1080,10 +1111,13 @@ class Collider:
         if parts.sum() != len(self.triangles) or (parts <= 0).any():
             raise ValueError("parts must be positive triangle counts summing to the number of triangles")
         self.parts = parts
-        corners = self.vertices[self.triangles]  # (T, 3, 3)
-        ends = offsets(parts)
-        self.part_lo = np.stack([corners[s:e].reshape(-1, 3).min(axis=0) for s, e in zip(ends[:-1], ends[1:])])
-        self.part_hi = np.stack([corners[s:e].reshape(-1, 3).max(axis=0) for s, e in zip(ends[:-1], ends[1:])])
+        T = len(self.triangles)
+        if self.triangles.min() < 0 or self.triangles.max() >= len(self.vertices):
+            raise ValueError("triangles must index the vertices")
+        self._corners, self._normals = np.empty((T, 3, 3)), np.empty((T, 3))  # outward unit normals
+        self.part_lo, self.part_hi = np.empty((len(parts), 3)), np.empty((len(parts), 3))
+        _faces_kernel(self.vertices, self.triangles, -1.0 if self.flip else 1.0, offsets(parts), self._corners,
+                      self._normals, self.part_lo, self.part_hi)
         self._lo, self._hi = (np.asarray(b, dtype=np.float64) for b in bounds(self.vertices))
         self._centre = 0.5 * (self._lo + self._hi)
         extent = float((self._hi - self._lo).max())
@@ -1094,9 +1128,6 @@ class Collider:
         self._topology = {} if topology is None else topology  # what depends on the triangles alone, built on use
         self.rays = 0  # rays cast so far: a cost counter for callers and stats
         self._scene = None  # the ray-tracing scene, built on the first ray (_tracer)
-        self._corners = np.ascontiguousarray(corners)
-        face = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-        self._normals = np.ascontiguousarray(normalize(face) * (-1.0 if self.flip else 1.0))  # outward
         self._bvh_tree = None  # built on the first distance query
         self._bvh_origin = None  # the collider whose hierarchy this one refits (deformed)
         self._bands = {}  # reach -> band(reach), built on first use
@@ -1251,8 +1282,7 @@ class Collider:
         nb = float(np.float32(reach + 3.0 * h))  # as the lattice stores it: a clamped value reads == nb
         lo = self._lo - (nb + h)
         dims = tuple(int(d) for d in np.floor((size + 2.0 * (nb + h)) / h) + 2)
-        dist = np.full(dims, nb, dtype=np.float32)
-        tri = np.full(dims, -1, dtype=np.int32)
+        dist, tri = np.empty(dims, dtype=np.float32), np.empty(dims, dtype=np.int32)
         faces, edges, verts = self._pseudonormals()
         _band_kernel(self._corners, faces, self._band_grow(nb, h), lo, h, nb, dist, tri)
         _band_sign_kernel(self._corners, faces, edges, verts, lo, h, nb, self.part_lo, self.part_hi, tri, dist)
