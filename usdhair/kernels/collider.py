@@ -148,13 +148,13 @@ def _select(order, keys, s, e, k):
             hi = j
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True)
 def _faces_kernel(vertices, triangles, sign, ends, corners, normals, part_lo, part_hi):
     """A collider's triangles: vertices (V, 3), triangles (T, 3), sign (1, or -1 for the other winding), ends (P + 1,)
     the parts' first triangles -> corners (T, 3, 3), normals (T, 3) the unit normals of (b - a) x (c - a) times sign
     (zero for a degenerate triangle), part_lo, part_hi (P, 3) each part's corners' bounds."""
     T = triangles.shape[0]
-    for t in prange(T):
+    for t in range(T):
         for c in range(3):
             for a in range(3):
                 corners[t, c, a] = vertices[triangles[t, c], a]
@@ -165,7 +165,7 @@ def _faces_kernel(vertices, triangles, sign, ends, corners, normals, part_lo, pa
         x, y, z = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
         m = max(np.sqrt(x * x + y * y + z * z), 1e-12)
         normals[t, 0], normals[t, 1], normals[t, 2] = x / m * sign, y / m * sign, z / m * sign
-    for p in prange(ends.shape[0] - 1):
+    for p in range(ends.shape[0] - 1):
         for a in range(3):
             lo, hi = np.inf, -np.inf
             for t in range(ends[p], ends[p + 1]):
@@ -604,7 +604,7 @@ def _edge_reach_kernel(vertices, triangles, normals, estart, eface, ecorner, tol
             nv = _extreme_rays(dirs, nd, cand, nc, tol, rays, flat)
             for q in range(estart[e], estart[e + 1]):
                 edge[eface[q], ecorner[q]] = _widest(rays, flat, nv, normals[eface[q]], tol)
-    for t in prange(T):
+    for t in range(T):
         out[t] = min(max(corner[t, 0], corner[t, 1], corner[t, 2], edge[t, 0], edge[t, 1], edge[t, 2]), 1.0)
 
 
@@ -665,7 +665,7 @@ def _band_kernel(corners, normals, grow, lo, h, nb, dist, tri):
     walls = np.empty((T, 3, 4))  # per edge the inward unit normal in the plane and its offset (grown by grow)
     off = np.empty(T)
     row = np.empty(T, dtype=np.int64)  # the axis t's rows run along
-    for t in prange(T):
+    for t in range(T):
         nx_, ny_, nz_ = normals[t, 0], normals[t, 1], normals[t, 2]
         g = grow[t]
         off[t] = nx_ * corners[t, 0, 0] + ny_ * corners[t, 0, 1] + nz_ * corners[t, 0, 2]
@@ -890,7 +890,7 @@ def _bound_kernel(grid, h, block, reach, pad, out):
     for axis in range(3):
         n = gap.shape[axis]
         na, nb_ = (by, bz) if axis == 0 else (bx, bz) if axis == 1 else (bx, by)
-        for p in prange(na):
+        for p in range(na):
             line, res = np.empty(n), np.empty(n)
             for q in range(nb_):
                 for t in range(n):
@@ -910,7 +910,7 @@ def _bound_kernel(grid, h, block, reach, pad, out):
                     else:
                         gap[p, q, t] = res[t]
     size = block * h
-    for i in prange(bx):
+    for i in range(bx):
         for j in range(by):
             for k in range(bz):
                 if out[i, j, k] > 0.0:
