@@ -833,6 +833,21 @@ def test_a_moved_collider_answers_as_one_built_there(sphere):
     assert col.moved(mirrored) is None
 
 
+def test_a_pose_that_changes_a_vertexs_distance_to_another_is_no_motion_and_costs_no_fit(sphere, monkeypatch):
+    # A skin breathing by a part in a thousand changes distances between its vertices far past two tolerances: moved
+    # answers None with no fit; a turn, a bent vertex (within the distances' reach of a fit) and a mirror still fit.
+    fits = []
+    fit = collider.rigid_motion
+    monkeypatch.setattr(collider, "rigid_motion", lambda *a: fits.append(1) or fit(*a))
+    v, f = sphere
+    col = Collider(v, f)
+    assert col.moved(CENTRE + (v - CENTRE) * 1.001) is None and not fits
+    assert col.moved(turn(25.0)(v)).rest is col and len(fits) == 1
+    mirrored = v.copy()
+    mirrored[:, 0] = 2 * CENTRE[0] - mirrored[:, 0]
+    assert col.moved(mirrored) is None and len(fits) == 2
+
+
 def test_a_turning_collider_fixes_hairs_as_the_static_one_turned(sphere, monkeypatch):
     builds = []
     build = Collider._build_band

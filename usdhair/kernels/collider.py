@@ -1208,8 +1208,13 @@ class Collider:
             return None
         if np.array_equal(vertices, self.vertices):
             return self
-        tolerance = RIGID_TOLERANCE * self._scale + FLOAT32_ROUNDINGS * max(np.abs(vertices).max(), np.abs(self._lo).max(),
-                                                                            np.abs(self._hi).max())
+        largest = max(np.abs(vertices).max(), np.abs(self._lo).max(), np.abs(self._hi).max())
+        tolerance = RIGID_TOLERANCE * self._scale + FLOAT32_ROUNDINGS * largest
+        # A fit within tolerance keeps each vertex's distance to another within two tolerances: a pose (a skin's)
+        # that changes one by more is no rigid motion, and no fit is tried (each vertex against the one halfway on).
+        span = lambda v: np.sqrt(((v - np.roll(v, len(v) // 2, axis=0)) ** 2).sum(axis=1))  # noqa: E731
+        if np.abs(span(vertices) - span(self.vertices)).max() > 2.0 * tolerance + 1e-9 * largest:
+            return None
         motion = rigid_motion(vertices, self.vertices, tolerance)
         return None if motion is None else Moved(self, vertices, *motion)
 
