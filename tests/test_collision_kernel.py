@@ -742,7 +742,7 @@ def test_a_deformed_collider_keeps_its_topology_and_answers_as_one_built_anew(sp
     wobble = CENTRE + (v - CENTRE) * (1.0 + 0.2 * np.sin(3 * v[:, :1]))
     moved = col.deformed(wobble)
     fresh = Collider(wobble, f)
-    assert moved._topology is col._topology and {"closed", "edges", "around"} <= set(col._topology)
+    assert moved._topology is col._topology and {"closed", "edges", "edge faces", "around"} <= set(col._topology)
     assert moved.closed() and moved.moved(wobble) is moved
     a, b = moved.band(0.2), fresh.band(0.2)
     np.testing.assert_array_equal(a[0], b[0])

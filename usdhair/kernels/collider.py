@@ -641,10 +641,16 @@ def _pseudonormals_kernel(triangles, corners, faces, which, V, edges, verts):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _band_kernel(corners, normals, grow, lo, h, nb, dist, tri):
+def _band_kernel(corners, normals, edges, verts, grow, lo, h, nb, dist, tri):
     """Unsigned distances from the lattice lo + h (i, j, k) to the triangles corners (T, 3, 3) (normals (T, 3) their
     unit normals; shorter for degenerate ones), for the lattice points within nb of some triangle -> dist (nx, ny, nz)
-    float32 (nb elsewhere), tri (nx, ny, nz) int32 the nearest triangle (-1 where dist is nb).
+    float32 (nb elsewhere), tri (nx, ny, nz) int32 the nearest triangle t, or -2 - t when the point lies behind it
+    (-1 where dist is nb).
+
+    Behind is behind the angle-weighted pseudonormal of the feature of t that its closest point lies on (Baerentzen
+    & Aanaes 2005; normals the faces', edges (T, 3, 3) the edges ab, bc, ca's: the sum of their faces' normals, verts
+    (T, 3, 3) the corners': the sum of their faces' normals weighted by their angles): exact for a closed mesh, the
+    side of the skin for an open one.
 
     A characteristic scan (after Mauch's closest point transform): triangle t visits only its prism, the lattice
     points within nb of its plane that project onto it or within grow[t] of it (_band_grow), one row interval per
@@ -766,26 +772,28 @@ def _band_kernel(corners, normals, grow, lo, h, nb, dist, tri):
                         cur = flat_dist[at + j * strides[r]]
                         if abs(base + nr * p[r]) >= cur:
                             continue
-                        qx, qy, qz = _closest_on_triangle(p[0], p[1], p[2], ax, ay, az, bx, by, bz, cx, cy, cz)
+                        qx, qy, qz, f = _closest_feature(p[0], p[1], p[2], ax, ay, az, bx, by, bz, cx, cy, cz)
                         d = np.sqrt((qx - p[0]) ** 2 + (qy - p[1]) ** 2 + (qz - p[2]) ** 2)
                         if d < cur:
+                            if f == 6:
+                                mx, my, mz = normals[t, 0], normals[t, 1], normals[t, 2]
+                            elif f >= 3:
+                                mx, my, mz = edges[t, f - 3, 0], edges[t, f - 3, 1], edges[t, f - 3, 2]
+                            else:
+                                mx, my, mz = verts[t, f, 0], verts[t, f, 1], verts[t, f, 2]
+                            behind = (p[0] - qx) * mx + (p[1] - qy) * my + (p[2] - qz) * mz < 0.0
                             flat_dist[at + j * strides[r]] = d
-                            flat_tri[at + j * strides[r]] = t
+                            flat_tri[at + j * strides[r]] = -2 - t if behind else t
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _band_sign_kernel(corners, faces, edges, verts, lo, h, nb, part_lo, part_hi, tri, dist):
-    """The band's sides: dist (nx, ny, nz) float32 unsigned distances and tri their nearest triangles (_band_kernel)
-    -> dist the signed distances, in place.
-
-    A lattice point the band measures is inside when it lies behind the angle-weighted pseudonormal of the feature of
-    its nearest triangle that its closest point lies on (Baerentzen & Aanaes 2005; faces (T, 3) the outward face
-    normals, edges (T, 3, 3) the edges ab, bc, ca's: the sum of their faces' normals, verts (T, 3, 3) the corners':
-    the sum of their faces' normals weighted by their angles): exact for a closed mesh, the side of the skin for an
-    open one. The others (farther than nb from every triangle) take, along their row in z, the side of the band
-    points that bound their run: no point between two neighbours is nearer than nb - h to the surface, so for a
-    closed mesh both ends agree and the lattice's edge is outside. For an open mesh a run is inside when one of its
-    ends is and the point lies in some part's box (part_lo, part_hi (P, 3))."""
+def _band_sign_kernel(lo, h, nb, part_lo, part_hi, tri, dist):
+    """The band's sides: dist (nx, ny, nz) float32 unsigned distances and tri their nearest triangles (_band_kernel:
+    -2 - t behind t) -> dist the signed distances, in place: negative behind. The others (farther than nb from every
+    triangle) take, along their row in z, the side of the band points that bound their run: no point between two
+    neighbours is nearer than nb - h to the surface, so for a closed mesh both ends agree and the lattice's edge is
+    outside. For an open mesh a run is inside when one of its ends is and the point lies in some part's box (part_lo,
+    part_hi (P, 3))."""
     nx, ny, nz = dist.shape
     for i in prange(nx):
         px = lo[0] + i * h
@@ -797,19 +805,9 @@ def _band_sign_kernel(corners, faces, edges, verts, lo, h, nb, part_lo, part_hi,
                 side = 1.0
                 if k < nz:
                     t = tri[i, j, k]
-                    if t < 0:
+                    if t == -1:
                         continue
-                    pz = lo[2] + k * h
-                    qx, qy, qz, f = _closest_feature(px, py, pz, corners[t, 0, 0], corners[t, 0, 1], corners[t, 0, 2],
-                                                     corners[t, 1, 0], corners[t, 1, 1], corners[t, 1, 2],
-                                                     corners[t, 2, 0], corners[t, 2, 1], corners[t, 2, 2])
-                    if f == 6:
-                        mx, my, mz = faces[t, 0], faces[t, 1], faces[t, 2]
-                    elif f >= 3:
-                        mx, my, mz = edges[t, f - 3, 0], edges[t, f - 3, 1], edges[t, f - 3, 2]
-                    else:
-                        mx, my, mz = verts[t, f, 0], verts[t, f, 1], verts[t, f, 2]
-                    if (px - qx) * mx + (py - qy) * my + (pz - qz) * mz < 0.0:
+                    if t < -1:
                         side = -1.0
                         dist[i, j, k] = -dist[i, j, k]
                 if min(last, side) < 0.0:  # the run start .. k - 1 of points the band does not reach
@@ -1289,8 +1287,8 @@ class Collider:
         dims = tuple(int(d) for d in np.floor((size + 2.0 * (nb + h)) / h) + 2)
         dist, tri = np.empty(dims, dtype=np.float32), np.empty(dims, dtype=np.int32)
         faces, edges, verts = self._pseudonormals()
-        _band_kernel(self._corners, faces, self._band_grow(nb, h), lo, h, nb, dist, tri)
-        _band_sign_kernel(self._corners, faces, edges, verts, lo, h, nb, self.part_lo, self.part_hi, tri, dist)
+        _band_kernel(self._corners, faces, edges, verts, self._band_grow(nb, h), lo, h, nb, dist, tri)
+        _band_sign_kernel(lo, h, nb, self.part_lo, self.part_hi, tri, dist)
         return dist, lo, h, nb
 
     def _band_grow(self, nb, h):
