@@ -857,7 +857,7 @@ def _estimate(grid, lo, ih, px, py, pz, far, clamp, quick):
     return (c00 * (1.0 - y) + c10 * y) * (1.0 - z) + (c01 * (1.0 - y) + c11 * y) * z
 
 
-@njit(cache=True, nogil=True, parallel=True)
+@njit(cache=True, nogil=True)
 def _bound_kernel(grid, h, block, reach, pad, out):
     """The band's coarse lower bounds: grid (nx, ny, nz) the band, block lattice cells a side, reach (in lattice
     blocks) how far the bound looks for the surface, pad -> out (bx, by, bz) float32, per block of block^3 cells (its
@@ -870,7 +870,7 @@ def _bound_kernel(grid, h, block, reach, pad, out):
     bx, by, bz = out.shape
     near = 0.5 * np.sqrt(3.0) * h
     gap = np.empty((bx, by, bz))  # squared blocks to the nearest block holding a lattice point next to the surface
-    for i in prange(bx):
+    for i in range(bx):
         for j in range(by):
             for k in range(bz):
                 m = np.float32(np.inf)
@@ -887,9 +887,9 @@ def _bound_kernel(grid, h, block, reach, pad, out):
     cap = float(reach * reach)  # farther than reach blocks along an axis: at least that far
     for axis in range(3):
         n = gap.shape[axis]
+        line, res = np.empty(n), np.empty(n)
         na, nb_ = (by, bz) if axis == 0 else (bx, bz) if axis == 1 else (bx, by)
         for p in range(na):
-            line, res = np.empty(n), np.empty(n)
             for q in range(nb_):
                 for t in range(n):
                     line[t] = gap[t, p, q] if axis == 0 else gap[p, t, q] if axis == 1 else gap[p, q, t]
