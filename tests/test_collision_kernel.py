@@ -743,7 +743,7 @@ def test_a_deformed_collider_keeps_its_topology_and_answers_as_one_built_anew(sp
     wobble = CENTRE + (v - CENTRE) * (1.0 + 0.2 * np.sin(3 * v[:, :1]))
     moved = col.deformed(wobble)
     fresh = Collider(wobble, f)
-    assert moved._topology is col._topology and {"closed", "edges", "around"} <= set(col._topology)
+    assert moved._topology is col._topology and {"closed", "edges", "edge faces", "around"} <= set(col._topology)
     assert moved.closed() and moved.moved(wobble) is moved
     a, b = moved.band(0.2), fresh.band(0.2)
     np.testing.assert_array_equal(a[0], b[0])
@@ -755,6 +755,34 @@ def test_a_deformed_collider_keeps_its_topology_and_answers_as_one_built_anew(sp
     for x, y in zip(moved.signed_distance(p), fresh.signed_distance(p)):
         np.testing.assert_allclose(x, y, atol=1e-12)
     assert moved._bvh_tree[5] is col._bvh_tree[5] and fresh._bvh_tree[5] is not col._bvh_tree[5]
+
+
+def test_a_deformed_collider_refits_its_first_colliders_hierarchy_unless_that_grows_its_boxes_too_far(sphere):
+    # Every pose of a skin refits the hierarchy of the collider first built for it (built for that one when first
+    # asked: a function of the pose and the first collider alone, whichever frames ran before), also one deformed
+    # from a deformed one; a pose that scrambles the triangles (whose refitted boxes would grow past REFIT_GROWTH)
+    # gets one built anew. Each answers as a collider built at its pose.
+    v, f = sphere
+    rest = Collider(v, f)
+    wobble = CENTRE + (v - CENTRE) * (1.0 + 0.2 * np.sin(3 * v[:, :1]))
+    first = rest.deformed(wobble)
+    again = first.deformed(CENTRE + (v - CENTRE) * 1.1)
+    scrambled = CENTRE + (v[np.random.default_rng(0).permutation(len(v))] - CENTRE) * 0.5
+    mixed = again.deformed(scrambled)
+    p, _ = random_points(400, 0.0, 1.5)
+    for col, pose in ((again, CENTRE + (v - CENTRE) * 1.1), (first, wobble), (mixed, scrambled)):
+        fresh = Collider(pose, f)
+        d, q, _ = col.closest(p)
+        e, r, _ = fresh.closest(p)
+        np.testing.assert_array_equal(d, e)
+        np.testing.assert_array_equal(q, r)
+    assert rest._bvh_tree is not None  # built for the first collider when its first pose asked
+    assert first._bvh_tree[5] is rest._bvh_tree[5] and again._bvh_tree[5] is rest._bvh_tree[5]
+    boxes, right, first_, count, _, order = rest._bvh()
+    refit = np.empty_like(boxes)
+    collider._bvh_refit(np.ascontiguousarray(mixed._corners[order]), right, first_, count, refit)
+    assert collider._box_area(refit) > collider.REFIT_GROWTH * collider._box_area(boxes)
+    assert mixed._bvh_tree[5] is not rest._bvh_tree[5]
 
 
 def turn(degrees, axis=(1.0, 2.0, 0.5), about=CENTRE, shift=(0.3, -0.2, 0.1)):
@@ -804,6 +832,21 @@ def test_a_moved_collider_answers_as_one_built_there(sphere):
     mirrored = v.copy()
     mirrored[:, 0] = 2 * CENTRE[0] - mirrored[:, 0]  # the same sphere, mirrored: not a proper motion of its vertices
     assert col.moved(mirrored) is None
+
+
+def test_a_pose_that_changes_a_vertexs_distance_to_another_is_no_motion_and_costs_no_fit(sphere, monkeypatch):
+    # A skin breathing by a part in a thousand changes distances between its vertices far past two tolerances: moved
+    # answers None with no fit; a turn, a bent vertex (within the distances' reach of a fit) and a mirror still fit.
+    fits = []
+    fit = collider.rigid_motion
+    monkeypatch.setattr(collider, "rigid_motion", lambda *a: fits.append(1) or fit(*a))
+    v, f = sphere
+    col = Collider(v, f)
+    assert col.moved(CENTRE + (v - CENTRE) * 1.001) is None and not fits
+    assert col.moved(turn(25.0)(v)).rest is col and len(fits) == 1
+    mirrored = v.copy()
+    mirrored[:, 0] = 2 * CENTRE[0] - mirrored[:, 0]
+    assert col.moved(mirrored) is None and len(fits) == 2
 
 
 def test_a_turning_collider_fixes_hairs_as_the_static_one_turned(sphere, monkeypatch):

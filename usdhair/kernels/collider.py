@@ -19,12 +19,15 @@ from .geometry import bounds, normalize
 # Fixed, not axis-aligned: rays along it rarely graze the edges of axis-aligned (box) meshes.
 INSIDE_DIRECTION = normalize(np.array([0.5377, 0.6229, 0.5681]))
 BVH_LEAF = 4  # most triangles in a leaf of a collider's bounding-volume hierarchy
+REFIT_GROWTH = 2.0  # a refitted hierarchy whose boxes' summed surface area (against its root's) passes this x its
+# origin's is built anew: a query costs about that area, and a skin deformed this far from its first pose is rare
 _FAR = 1e30  # "no tfar" in the collider's unit frame, finite in float32
 BAND_POINTS = 1 << 23  # most lattice points of a collider's narrow band (32 MB of float32, as much again for its spline)
 BAND_PAD = 1.0 / 8.0  # x the band's lattice step: how far its trilinear distances are trusted (a smooth surface's error is far less)
 BOUND_BLOCK = 4  # lattice cells a side of a block of the band's coarse lower bounds (Collider.bound)
 BOUND_REACH = 4  # blocks: how far the coarse bounds look for the surface (farther reads as this far)
 BAND_SLACK = 1e-3  # x the band's lattice step: added to each triangle's reach in the scatter (rounding of its walls)
+_SCAN_SLAB = 8  # x-planes of the lattice per task of the band's scan (_band_kernel)
 CONE_TOLERANCE = 1e-9  # a unit direction whose dot with a constraint is below this is taken as meeting it (cone reach)
 # x the collider's size: the largest residual of a rigid fit (rigid_motion) that still reuses the rest collider, plus
 # FLOAT32_ROUNDINGS float32 roundings of the points' largest coordinate. Points stored as float32 carry up to 2^-24
@@ -146,6 +149,32 @@ def _select(order, keys, s, e, k):
 
 
 @njit(cache=True, nogil=True)
+def _faces_kernel(vertices, triangles, sign, ends, corners, normals, part_lo, part_hi):
+    """A collider's triangles: vertices (V, 3), triangles (T, 3), sign (1, or -1 for the other winding), ends (P + 1,)
+    the parts' first triangles -> corners (T, 3, 3), normals (T, 3) the unit normals of (b - a) x (c - a) times sign
+    (zero for a degenerate triangle), part_lo, part_hi (P, 3) each part's corners' bounds."""
+    T = triangles.shape[0]
+    for t in range(T):
+        for c in range(3):
+            for a in range(3):
+                corners[t, c, a] = vertices[triangles[t, c], a]
+        ux, uy, uz = (corners[t, 1, 0] - corners[t, 0, 0], corners[t, 1, 1] - corners[t, 0, 1],
+                      corners[t, 1, 2] - corners[t, 0, 2])
+        vx, vy, vz = (corners[t, 2, 0] - corners[t, 0, 0], corners[t, 2, 1] - corners[t, 0, 1],
+                      corners[t, 2, 2] - corners[t, 0, 2])
+        x, y, z = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+        m = max(np.sqrt(x * x + y * y + z * z), 1e-12)
+        normals[t, 0], normals[t, 1], normals[t, 2] = x / m * sign, y / m * sign, z / m * sign
+    for p in range(ends.shape[0] - 1):
+        for a in range(3):
+            lo, hi = np.inf, -np.inf
+            for t in range(ends[p], ends[p + 1]):
+                for c in range(3):
+                    lo, hi = min(lo, corners[t, c, a]), max(hi, corners[t, c, a])
+            part_lo[p, a], part_hi[p, a] = lo, hi
+
+
+@njit(cache=True, nogil=True)
 def _bvh_build(corners, leaf):
     """A bounding-volume hierarchy over triangles: corners (T, 3, 3), leaf int (most triangles a leaf holds)
     -> (order (T,) int64: the triangles in leaf order; boxes (M, 6) float64: each node's (lo, hi);
@@ -224,6 +253,18 @@ def _bvh_refit(corners, right, first, count, boxes):
             for a in range(3):
                 boxes[node, a] = min(boxes[node + 1, a], boxes[right[node], a])
                 boxes[node, 3 + a] = max(boxes[node + 1, 3 + a], boxes[right[node], 3 + a])
+
+
+@njit(cache=True, nogil=True)
+def _box_area(boxes):
+    """A hierarchy's boxes (M, 6) -> their summed surface area over the root's (boxes[0]): about what a query
+    through it costs."""
+    total = 0.0
+    for n in range(boxes.shape[0]):
+        x, y, z = boxes[n, 3] - boxes[n, 0], boxes[n, 4] - boxes[n, 1], boxes[n, 5] - boxes[n, 2]
+        total += x * y + y * z + z * x
+    x, y, z = boxes[0, 3] - boxes[0, 0], boxes[0, 4] - boxes[0, 1], boxes[0, 5] - boxes[0, 2]
+    return total / max(x * y + y * z + z * x, 1e-300)
 
 
 @njit(cache=True, nogil=True)
@@ -514,86 +555,131 @@ def _corner_reach_kernel(vertices, triangles, normals, sq, vstart, vtri, vcorner
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _edge_reach_kernel(vertices, triangles, normals, vstart, vtri, tol, corner, out):
+def _edge_reach_kernel(vertices, triangles, normals, estart, eface, ecorner, tol, corner, out):
     """out (T,): per triangle the largest of corner (T, 3) and, per edge, _widest of the edge's polar cone (across
-    the edge, the directions into no face on it) against its normal."""
+    the edge, the directions into no face on it) against its normal, at most 1. Edge by edge (estart, eface, ecorner:
+    the faces on each edge and the corner it starts at in them): its cone once, read against each of its faces."""
+    E = estart.shape[0] - 1
     T = triangles.shape[0]
     most = 1
-    for v in range(vstart.shape[0] - 1):
-        most = max(most, vstart[v + 1] - vstart[v])
-    chunks = min(T, 64)
+    for e in range(E):
+        most = max(most, estart[e + 1] - estart[e])
+    edge = np.empty((T, 3))
+    chunks = min(E, 64)
     for chunk in prange(chunks):
         dirs = np.empty((most + 2, 3))
         cand = np.empty((2 * most, 3))
         rays = np.empty((2 * most, 3))
         flat = np.empty(2 * most, dtype=np.bool_)
-        for t in range(chunk * T // chunks, (chunk + 1) * T // chunks):
-            s = max(corner[t, 0], corner[t, 1], corner[t, 2])
-            for c in range(3):
-                if s >= 1.0:
-                    break
-                v, w = triangles[t, c], triangles[t, (c + 1) % 3]
-                ex, ey, ez = (vertices[w, 0] - vertices[v, 0], vertices[w, 1] - vertices[v, 1],
-                              vertices[w, 2] - vertices[v, 2])
-                m = np.sqrt(ex * ex + ey * ey + ez * ez)
-                ex, ey, ez = ex / m, ey / m, ez / m
-                dirs[0, 0], dirs[0, 1], dirs[0, 2] = ex, ey, ez
-                dirs[1, 0], dirs[1, 1], dirs[1, 2] = -ex, -ey, -ez
-                nd, nc = 2, 0
-                for q in range(vstart[v], vstart[v + 1]):
-                    f = vtri[q]
-                    o = -1
-                    has = False
-                    for cc in range(3):
-                        if triangles[f, cc] == w:
-                            has = True
-                        elif triangles[f, cc] != v:
-                            o = triangles[f, cc]
-                    if not has or o < 0:
-                        continue
-                    ux, uy, uz = (vertices[o, 0] - vertices[v, 0], vertices[o, 1] - vertices[v, 1],
-                                  vertices[o, 2] - vertices[v, 2])
-                    d = ux * ex + uy * ey + uz * ez
-                    ux, uy, uz = ux - d * ex, uy - d * ey, uz - d * ez
-                    m = np.sqrt(ux * ux + uy * uy + uz * uz)
-                    dirs[nd, 0], dirs[nd, 1], dirs[nd, 2] = ux / m, uy / m, uz / m
-                    nd += 1
-                    for sg in (1.0, -1.0):
-                        for a in range(3):
-                            cand[nc, a] = sg * normals[f, a]
-                        nc += 1
-                s = max(s, _widest(rays, flat, _extreme_rays(dirs, nd, cand, nc, tol, rays, flat), normals[t], tol))
-            out[t] = min(s, 1.0)
+        for e in range(chunk * E // chunks, (chunk + 1) * E // chunks):
+            f0, c0 = eface[estart[e]], ecorner[estart[e]]
+            v, w = triangles[f0, c0], triangles[f0, (c0 + 1) % 3]
+            ex, ey, ez = (vertices[w, 0] - vertices[v, 0], vertices[w, 1] - vertices[v, 1],
+                          vertices[w, 2] - vertices[v, 2])
+            m = np.sqrt(ex * ex + ey * ey + ez * ez)
+            if m == 0.0:  # a degenerate triangle's: its corners reach 1 already
+                for q in range(estart[e], estart[e + 1]):
+                    edge[eface[q], ecorner[q]] = 1.0
+                continue
+            ex, ey, ez = ex / m, ey / m, ez / m
+            dirs[0, 0], dirs[0, 1], dirs[0, 2] = ex, ey, ez
+            dirs[1, 0], dirs[1, 1], dirs[1, 2] = -ex, -ey, -ez
+            nd, nc = 2, 0
+            for q in range(estart[e], estart[e + 1]):
+                f = eface[q]
+                o = triangles[f, (ecorner[q] + 2) % 3]
+                if o == v or o == w:
+                    continue
+                ux, uy, uz = (vertices[o, 0] - vertices[v, 0], vertices[o, 1] - vertices[v, 1],
+                              vertices[o, 2] - vertices[v, 2])
+                d = ux * ex + uy * ey + uz * ez
+                ux, uy, uz = ux - d * ex, uy - d * ey, uz - d * ez
+                m = np.sqrt(ux * ux + uy * uy + uz * uz)
+                dirs[nd, 0], dirs[nd, 1], dirs[nd, 2] = ux / m, uy / m, uz / m
+                nd += 1
+                for sg in (1.0, -1.0):
+                    for a in range(3):
+                        cand[nc, a] = sg * normals[f, a]
+                    nc += 1
+            nv = _extreme_rays(dirs, nd, cand, nc, tol, rays, flat)
+            for q in range(estart[e], estart[e + 1]):
+                edge[eface[q], ecorner[q]] = _widest(rays, flat, nv, normals[eface[q]], tol)
+    for t in range(T):
+        out[t] = min(max(corner[t, 0], corner[t, 1], corner[t, 2], edge[t, 0], edge[t, 1], edge[t, 2]), 1.0)
+
+
+@njit(cache=True, nogil=True)
+def _pseudonormals_kernel(triangles, corners, faces, which, V, edges, verts):
+    """The band's pseudonormals (Collider._pseudonormals): triangles (T, 3), corners (T, 3, 3), faces (T, 3) their
+    outward unit normals, which (T, 3) their edges ab, bc, ca numbered, V vertices -> edges (T, 3, 3) each edge's
+    sum of its faces' normals, verts (T, 3, 3) each corner's sum of its faces' normals weighted by their angles
+    there, summed triangle by triangle, corner by corner."""
+    T = triangles.shape[0]
+    vert = np.zeros((V, 3))
+    edge = np.zeros((which.max() + 1, 3))
+    u = np.empty((3, 3))
+    for f in range(T):
+        for a in range(3):  # along ab, bc, ca (zero for a zero edge)
+            b = (a + 1) % 3
+            dx = corners[f, b, 0] - corners[f, a, 0]
+            dy = corners[f, b, 1] - corners[f, a, 1]
+            dz = corners[f, b, 2] - corners[f, a, 2]
+            m = max(np.sqrt(dx * dx + dy * dy + dz * dz), 1e-12)
+            u[a, 0], u[a, 1], u[a, 2] = dx / m, dy / m, dz / m
+        for a in range(3):
+            p = (a + 2) % 3  # at a: ab against ca reversed
+            angle = np.arccos(min(max(-(u[a, 0] * u[p, 0] + u[a, 1] * u[p, 1] + u[a, 2] * u[p, 2]), -1.0), 1.0))
+            v, e = triangles[f, a], which[f, a]
+            for x in range(3):
+                vert[v, x] += angle * faces[f, x]
+                edge[e, x] += faces[f, x]
+    for f in range(T):
+        for a in range(3):
+            for x in range(3):
+                edges[f, a, x] = edge[which[f, a], x]
+                verts[f, a, x] = vert[triangles[f, a], x]
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _band_kernel(corners, normals, grow, lo, h, nb, dist, tri):
+def _band_kernel(corners, normals, edges, verts, grow, lo, h, nb, dist, tri):
     """Unsigned distances from the lattice lo + h (i, j, k) to the triangles corners (T, 3, 3) (normals (T, 3) their
-    unit normals; shorter for degenerate ones), for the lattice points within nb of some triangle -> dist (nz, nx, ny)
-    float32, slice k first (nb on entry; left nb elsewhere), tri (nz, nx, ny) int32 the nearest triangle (-1 on entry;
-    left -1 where dist is nb).
+    unit normals; shorter for degenerate ones), for the lattice points within nb of some triangle -> dist (nx, ny, nz)
+    float32 (nb elsewhere), tri (nx, ny, nz) int32 the nearest triangle t, or -2 - t when the point lies behind it
+    (-1 where dist is nb).
+
+    Behind is behind the angle-weighted pseudonormal of the feature of t that its closest point lies on (Baerentzen
+    & Aanaes 2005; normals the faces', edges (T, 3, 3) the edges ab, bc, ca's: the sum of their faces' normals, verts
+    (T, 3, 3) the corners': the sum of their faces' normals weighted by their angles): exact for a closed mesh, the
+    side of the skin for an open one.
 
     A characteristic scan (after Mauch's closest point transform): triangle t visits only its prism, the lattice
     points within nb of its plane that project onto it or within grow[t] of it (_band_grow), one row interval per
-    (i, k) from the slab and the three walls. A point whose nearest surface point q lies on t is at its distance d
-    along a direction in the polar cone of q's feature (the face's normal; across an edge or from a corner, a
-    direction along which no face there comes nearer), so it projects within d times the sine of that direction's
-    angle to t's normal of t: inside the prism. Every band point is so visited by its nearest triangle, and its value
-    is that triangle's exact distance, as a scan of every triangle's whole neighbourhood finds it; a point another
-    triangle visits first keeps the lower of the two. A degenerate triangle visits its box grown by nb. One z-slice per
-    task: no two tasks write the same lattice point."""
+    lattice line along the axis nearest its normal (the slab's long way: few rows) from the slab and the three walls.
+    A point whose nearest surface point q lies on t is at its distance d along a direction in the polar cone of q's
+    feature (the face's normal; across an edge or from a corner, a direction along which no face there comes
+    nearer), so it projects within d times the sine of that direction's angle to t's normal of t: inside the prism.
+    Every band point is so visited by its nearest triangle, and its value is that triangle's exact distance, as a
+    scan of every triangle's whole neighbourhood finds it; a point another triangle visits first keeps the lower of
+    the two (of equals, the lower-numbered triangle's). A degenerate triangle visits its box grown by nb. One slab of
+    _SCAN_SLAB x-planes per task, visiting the triangles whose box meets it in order: no two tasks write the same
+    lattice point."""
     T = corners.shape[0]
-    nz, nx, ny = dist.shape
+    nx, ny, nz = dist.shape
     dims = (nx, ny, nz)
     ih = 1.0 / h
     box = np.empty((T, 2, 3), dtype=np.int64)
     walls = np.empty((T, 3, 4))  # per edge the inward unit normal in the plane and its offset (grown by grow)
     off = np.empty(T)
+    row = np.empty(T, dtype=np.int64)  # the axis t's rows run along
     for t in range(T):
         nx_, ny_, nz_ = normals[t, 0], normals[t, 1], normals[t, 2]
         g = grow[t]
         off[t] = nx_ * corners[t, 0, 0] + ny_ * corners[t, 0, 1] + nz_ * corners[t, 0, 2]
         flat = nx_ * nx_ + ny_ * ny_ + nz_ * nz_ < 0.5  # degenerate: no plane
+        r = 1
+        if not flat:
+            r = 0 if abs(nx_) >= max(abs(ny_), abs(nz_)) else 1 if abs(ny_) >= abs(nz_) else 2
+        row[t] = r
         for a in range(3):
             mn = min(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a])
             mx = max(corners[t, 0, a], corners[t, 1, a], corners[t, 2, a])
@@ -617,70 +703,97 @@ def _band_kernel(corners, normals, grow, lo, h, nb, dist, tri):
                 wx, wy, wz = -wx, -wy, -wz
             walls[t, e, 0], walls[t, e, 1], walls[t, e, 2] = wx, wy, wz
             walls[t, e, 3] = g - (wx * corners[t, a, 0] + wy * corners[t, a, 1] + wz * corners[t, a, 2])
-    for k in prange(nz):
-        pz = lo[2] + k * h
-        for t in range(T):
-            if k < box[t, 0, 2] or k > box[t, 1, 2]:
-                continue
-            mx, my, mz = normals[t, 0], normals[t, 1], normals[t, 2]
-            flat = mx * mx + my * my + mz * mz < 0.5
-            for i in range(box[t, 0, 0], box[t, 1, 0] + 1):
-                px = lo[0] + i * h
-                y0, y1 = -np.inf, np.inf
-                # the slab |n . p - off| <= nb, and the three walls w . p + c >= 0: intervals in y
-                base = mx * px + mz * pz - off[t]
-                empty = False
-                if not flat:
-                    if abs(my) > 1e-12:
-                        s0, s1 = (-nb - base) / my, (nb - base) / my
+    # The triangles whose box meets each slab, in order (counted, then placed).
+    slabs = (nx + _SCAN_SLAB - 1) // _SCAN_SLAB
+    start = np.zeros(slabs + 1, dtype=np.int64)
+    for t in range(T):
+        if box[t, 0, 0] <= box[t, 1, 0] and box[t, 0, 1] <= box[t, 1, 1] and box[t, 0, 2] <= box[t, 1, 2]:
+            for s in range(box[t, 0, 0] // _SCAN_SLAB, box[t, 1, 0] // _SCAN_SLAB + 1):
+                start[s + 1] += 1
+    for s in range(slabs):
+        start[s + 1] += start[s]
+    members = np.empty(start[slabs], dtype=np.int64)
+    fill = start[:slabs].copy()
+    for t in range(T):
+        if box[t, 0, 0] <= box[t, 1, 0] and box[t, 0, 1] <= box[t, 1, 1] and box[t, 0, 2] <= box[t, 1, 2]:
+            for s in range(box[t, 0, 0] // _SCAN_SLAB, box[t, 1, 0] // _SCAN_SLAB + 1):
+                members[fill[s]] = t
+                fill[s] += 1
+    flat_dist, flat_tri = dist.reshape(-1), tri.reshape(-1)
+    strides = (ny * nz, nz, 1)
+    for s in prange(slabs):
+        x0, x1 = s * _SCAN_SLAB, min((s + 1) * _SCAN_SLAB, nx) - 1
+        dist[x0:x1 + 1] = nb
+        tri[x0:x1 + 1] = -1
+        p = np.empty(3)
+        b0, b1 = np.empty(3, dtype=np.int64), np.empty(3, dtype=np.int64)
+        for m_ in range(start[s], start[s + 1]):
+            t = members[m_]
+            r = row[t]
+            u, w = (1, 2) if r == 0 else (0, 2) if r == 1 else (0, 1)
+            for a in range(3):
+                b0[a], b1[a] = box[t, 0, a], box[t, 1, a]
+            b0[0], b1[0] = max(b0[0], x0), min(b1[0], x1)
+            nr, nu, nw = normals[t, r], normals[t, u], normals[t, w]
+            flat = nr * nr + nu * nu + nw * nw < 0.5
+            ax, ay, az = corners[t, 0, 0], corners[t, 0, 1], corners[t, 0, 2]
+            bx, by, bz = corners[t, 1, 0], corners[t, 1, 1], corners[t, 1, 2]
+            cx, cy, cz = corners[t, 2, 0], corners[t, 2, 1], corners[t, 2, 2]
+            for iu in range(b0[u], b1[u] + 1):
+                p[u] = lo[u] + iu * h
+                for iw in range(b0[w], b1[w] + 1):
+                    p[w] = lo[w] + iw * h
+                    y0, y1 = -np.inf, np.inf
+                    # the slab |n . p - off| <= nb, and the three walls w . p + c >= 0: intervals along the row
+                    base = nu * p[u] + nw * p[w] - off[t]
+                    empty = False
+                    if not flat:
+                        s0, s1 = (-nb - base) / nr, (nb - base) / nr
                         y0, y1 = max(y0, min(s0, s1)), min(y1, max(s0, s1))
-                    elif abs(base) > nb:
-                        empty = True
-                    for e in range(3):
-                        wy = walls[t, e, 1]
-                        c = walls[t, e, 0] * px + walls[t, e, 2] * pz + walls[t, e, 3]
-                        if wy > 1e-12:
-                            y0 = max(y0, -c / wy)
-                        elif wy < -1e-12:
-                            y1 = min(y1, -c / wy)
-                        elif c < 0.0:
-                            empty = True
-                if empty:
-                    continue
-                j0 = box[t, 0, 1]
-                j1 = box[t, 1, 1]
-                if y0 > -np.inf:
-                    j0 = max(j0, int(np.ceil((y0 - lo[1]) * ih)))
-                if y1 < np.inf:
-                    j1 = min(j1, int(np.floor((y1 - lo[1]) * ih)))
-                for j in range(j0, j1 + 1):
-                    py = lo[1] + j * h
-                    cur = dist[k, i, j]
-                    if abs(base + my * py) >= cur:
+                        for e in range(3):
+                            wr = walls[t, e, r]
+                            c = walls[t, e, u] * p[u] + walls[t, e, w] * p[w] + walls[t, e, 3]
+                            if wr > 1e-12:
+                                y0 = max(y0, -c / wr)
+                            elif wr < -1e-12:
+                                y1 = min(y1, -c / wr)
+                            elif c < 0.0:
+                                empty = True
+                    if empty:
                         continue
-                    qx, qy, qz = _closest_on_triangle(px, py, pz, corners[t, 0, 0], corners[t, 0, 1],
-                                                      corners[t, 0, 2], corners[t, 1, 0], corners[t, 1, 1],
-                                                      corners[t, 1, 2], corners[t, 2, 0], corners[t, 2, 1],
-                                                      corners[t, 2, 2])
-                    d = np.sqrt((qx - px) ** 2 + (qy - py) ** 2 + (qz - pz) ** 2)
-                    if d < cur:
-                        dist[k, i, j] = d
-                        tri[k, i, j] = t
+                    j0, j1 = b0[r], b1[r]
+                    if y0 > -np.inf:
+                        j0 = max(j0, int(np.ceil((y0 - lo[r]) * ih)))
+                    if y1 < np.inf:
+                        j1 = min(j1, int(np.floor((y1 - lo[r]) * ih)))
+                    at = iu * strides[u] + iw * strides[w]
+                    for j in range(j0, j1 + 1):
+                        p[r] = lo[r] + j * h
+                        cur = flat_dist[at + j * strides[r]]
+                        if abs(base + nr * p[r]) >= cur:
+                            continue
+                        qx, qy, qz, f = _closest_feature(p[0], p[1], p[2], ax, ay, az, bx, by, bz, cx, cy, cz)
+                        d = np.sqrt((qx - p[0]) ** 2 + (qy - p[1]) ** 2 + (qz - p[2]) ** 2)
+                        if d < cur:
+                            if f == 6:
+                                mx, my, mz = normals[t, 0], normals[t, 1], normals[t, 2]
+                            elif f >= 3:
+                                mx, my, mz = edges[t, f - 3, 0], edges[t, f - 3, 1], edges[t, f - 3, 2]
+                            else:
+                                mx, my, mz = verts[t, f, 0], verts[t, f, 1], verts[t, f, 2]
+                            behind = (p[0] - qx) * mx + (p[1] - qy) * my + (p[2] - qz) * mz < 0.0
+                            flat_dist[at + j * strides[r]] = d
+                            flat_tri[at + j * strides[r]] = -2 - t if behind else t
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _band_sign_kernel(corners, faces, edges, verts, lo, h, nb, part_lo, part_hi, slices, tri, dist):
-    """The band's sides: slices (nz, nx, ny) float32 unsigned distances and tri their nearest triangles (_band_kernel)
-    -> dist (nx, ny, nz) the signed distances.
-
-    A lattice point the band measures is inside when it lies behind the angle-weighted pseudonormal of the feature of
-    its nearest triangle that its closest point lies on (Baerentzen & Aanaes 2005; faces (T, 3) the outward face
-    normals, edges (T, 3, 3) the edges ab, bc, ca's: the sum of their faces' normals, verts (T, 3, 3) the corners':
-    the sum of their faces' normals weighted by their angles): exact for a closed mesh, the side of the skin for an
-    open one. The others (farther than nb from every triangle) take, along their row in z, the side of the band
-    points that bound their run: no point between two neighbours is nearer than nb - h to the surface, so for a
-    closed mesh both ends agree and the lattice's edge is outside. For an open mesh a run is inside when one of its
-    ends is and the point lies in some part's box (part_lo, part_hi (P, 3))."""
+def _band_sign_kernel(lo, h, nb, part_lo, part_hi, tri, dist):
+    """The band's sides: dist (nx, ny, nz) float32 unsigned distances and tri their nearest triangles (_band_kernel:
+    -2 - t behind t) -> dist the signed distances, in place: negative behind. The others (farther than nb from every
+    triangle) take, along their row in z, the side of the band points that bound their run: no point between two
+    neighbours is nearer than nb - h to the surface, so for a closed mesh both ends agree and the lattice's edge is
+    outside. For an open mesh a run is inside when one of its ends is and the point lies in some part's box (part_lo,
+    part_hi (P, 3))."""
     nx, ny, nz = dist.shape
     for i in prange(nx):
         px = lo[0] + i * h
@@ -691,21 +804,10 @@ def _band_sign_kernel(corners, faces, edges, verts, lo, h, nb, part_lo, part_hi,
             for k in range(nz + 1):
                 side = 1.0
                 if k < nz:
-                    dist[i, j, k] = slices[k, i, j]
-                    t = tri[k, i, j]
-                    if t < 0:
+                    t = tri[i, j, k]
+                    if t == -1:
                         continue
-                    pz = lo[2] + k * h
-                    qx, qy, qz, f = _closest_feature(px, py, pz, corners[t, 0, 0], corners[t, 0, 1], corners[t, 0, 2],
-                                                     corners[t, 1, 0], corners[t, 1, 1], corners[t, 1, 2],
-                                                     corners[t, 2, 0], corners[t, 2, 1], corners[t, 2, 2])
-                    if f == 6:
-                        mx, my, mz = faces[t, 0], faces[t, 1], faces[t, 2]
-                    elif f >= 3:
-                        mx, my, mz = edges[t, f - 3, 0], edges[t, f - 3, 1], edges[t, f - 3, 2]
-                    else:
-                        mx, my, mz = verts[t, f, 0], verts[t, f, 1], verts[t, f, 2]
-                    if (px - qx) * mx + (py - qy) * my + (pz - qz) * mz < 0.0:
+                    if t < -1:
                         side = -1.0
                         dist[i, j, k] = -dist[i, j, k]
                 if min(last, side) < 0.0:  # the run start .. k - 1 of points the band does not reach
@@ -836,37 +938,68 @@ def _box_gap(box_lo, box_hi, px, py, pz):
 _POLE = 2.0 * np.sqrt(2.0) - 3.0  # the quadratic B-spline's interpolating filter has this one pole
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _recursions(line, n, zp, horizon, z):
+    """The interpolating quadratic B-spline's causal and anticausal recursions (Unser 1999, mirrored ends) on
+    line (n, m) float64 (8 x the values: the basis reads 1/8, 3/4, 1/8 at the lattice points), in place, along its
+    first axis, m lines at once; zp (horizon,) the pole's powers."""
+    m = line.shape[1]
+    if n == 1:
+        for c in range(m):
+            line[0, c] /= 8.0
+        return
+    for c in range(m):
+        s = line[0, c]
+        for k in range(1, horizon):
+            s += zp[k] * line[k, c]
+        line[0, c] = s
+    for k in range(1, n):
+        for c in range(m):
+            line[k, c] += z * line[k - 1, c]
+    end = z / (z * z - 1.0)
+    for c in range(m):
+        line[n - 1, c] = end * (line[n - 1, c] + z * line[n - 2, c])
+    for k in range(n - 2, -1, -1):
+        for c in range(m):
+            line[k, c] = z * (line[k + 1, c] - line[k, c])
+
+
 @njit(cache=True, nogil=True, parallel=True)
-def _prefilter_kernel(grid, axis, coef):
-    """The interpolating quadratic B-spline's coefficients along one axis (0, 1, 2) of grid (nx, ny, nz) -> coef
-    (same shape; may be grid itself): the causal and anticausal recursions (Unser 1999), mirrored ends."""
-    dims = grid.shape
-    n = dims[axis]
-    a, b = (1, 2) if axis == 0 else (0, 2) if axis == 1 else (0, 1)
+def _prefilter_kernel(grid, coef):
+    """The interpolating quadratic B-spline's coefficients of grid (nx, ny, nz) -> coef (same shape, float32): the
+    recursions (_recursions) along x, then y, then z, each pass's result rounded to float32. Along x a task takes one
+    y (its (nx, nz) lines side by side), along y and z one x (its (ny, nz) slab, which stays in cache between the
+    two)."""
+    nx, ny, nz = grid.shape
     z = _POLE
-    horizon = min(n, 24)  # |z|^24 < 1e-18
-    for q in prange(dims[a] * dims[b]):
-        ia, ib = q // dims[b], q % dims[b]
-        line = np.empty(n)
-        for k in range(n):
-            idx = (k, ia, ib) if axis == 0 else (ia, k, ib) if axis == 1 else (ia, ib, k)
-            line[k] = 8.0 * grid[idx]  # the basis reads 1/8, 3/4, 1/8 at the lattice points
-        if n > 1:
-            s, zk = line[0], z
-            for k in range(1, horizon):
-                s += zk * line[k]
-                zk *= z
-            line[0] = s
-            for k in range(1, n):
-                line[k] += z * line[k - 1]
-            line[n - 1] = z / (z * z - 1.0) * (line[n - 1] + z * line[n - 2])
-            for k in range(n - 2, -1, -1):
-                line[k] = z * (line[k + 1] - line[k])
-        else:
-            line[0] /= 8.0
-        for k in range(n):
-            idx = (k, ia, ib) if axis == 0 else (ia, k, ib) if axis == 1 else (ia, ib, k)
-            coef[idx] = line[k]
+    horizon = 24  # |z|^24 < 1e-18
+    zp = np.empty(horizon)
+    zk = 1.0
+    for k in range(horizon):
+        zp[k] = zk
+        zk *= z
+    for j in prange(ny):
+        line = np.empty((nx, nz))
+        for i in range(nx):
+            for k in range(nz):
+                line[i, k] = 8.0 * grid[i, j, k]
+        _recursions(line, nx, zp, min(nx, horizon), z)
+        for i in range(nx):
+            for k in range(nz):
+                coef[i, j, k] = line[i, k]
+    for i in prange(nx):
+        slab = np.empty((ny, nz))
+        for j in range(ny):
+            for k in range(nz):
+                slab[j, k] = 8.0 * coef[i, j, k]
+        _recursions(slab, ny, zp, min(ny, horizon), z)
+        row = np.empty((nz, 1))
+        for j in range(ny):
+            for k in range(nz):
+                row[k, 0] = 8.0 * np.float32(slab[j, k])
+            _recursions(row, nz, zp, min(nz, horizon), z)
+            for k in range(nz):
+                coef[i, j, k] = row[k, 0]
 
 
 @njit(cache=True, nogil=True)
@@ -976,10 +1109,13 @@ class Collider:
         if parts.sum() != len(self.triangles) or (parts <= 0).any():
             raise ValueError("parts must be positive triangle counts summing to the number of triangles")
         self.parts = parts
-        corners = self.vertices[self.triangles]  # (T, 3, 3)
-        ends = offsets(parts)
-        self.part_lo = np.stack([corners[s:e].reshape(-1, 3).min(axis=0) for s, e in zip(ends[:-1], ends[1:])])
-        self.part_hi = np.stack([corners[s:e].reshape(-1, 3).max(axis=0) for s, e in zip(ends[:-1], ends[1:])])
+        T = len(self.triangles)
+        if self.triangles.min() < 0 or self.triangles.max() >= len(self.vertices):
+            raise ValueError("triangles must index the vertices")
+        self._corners, self._normals = np.empty((T, 3, 3)), np.empty((T, 3))  # outward unit normals
+        self.part_lo, self.part_hi = np.empty((len(parts), 3)), np.empty((len(parts), 3))
+        _faces_kernel(self.vertices, self.triangles, -1.0 if self.flip else 1.0, offsets(parts), self._corners,
+                      self._normals, self.part_lo, self.part_hi)
         self._lo, self._hi = (np.asarray(b, dtype=np.float64) for b in bounds(self.vertices))
         self._centre = 0.5 * (self._lo + self._hi)
         extent = float((self._hi - self._lo).max())
@@ -990,11 +1126,8 @@ class Collider:
         self._topology = {} if topology is None else topology  # what depends on the triangles alone, built on use
         self.rays = 0  # rays cast so far: a cost counter for callers and stats
         self._scene = None  # the ray-tracing scene, built on the first ray (_tracer)
-        self._corners = np.ascontiguousarray(corners)
-        face = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-        self._normals = np.ascontiguousarray(normalize(face) * (-1.0 if self.flip else 1.0))  # outward
         self._bvh_tree = None  # built on the first distance query
-        self._bvh_shape = None  # (right, first, count, order) of a hierarchy to refit instead (deformed)
+        self._bvh_origin = None  # the collider whose hierarchy this one refits (deformed)
         self._bands = {}  # reach -> band(reach), built on first use
         self._coefs = {}  # reach -> the band's quadratic B-spline coefficients (field), built on first use
         self._bounds = {}  # reach -> the band's coarse lower bounds (bound), built on first use
@@ -1073,24 +1206,32 @@ class Collider:
             return None
         if np.array_equal(vertices, self.vertices):
             return self
-        tolerance = RIGID_TOLERANCE * self._scale + FLOAT32_ROUNDINGS * max(np.abs(vertices).max(), np.abs(self._lo).max(),
-                                                                            np.abs(self._hi).max())
+        largest = max(np.abs(vertices).max(), np.abs(self._lo).max(), np.abs(self._hi).max())
+        tolerance = RIGID_TOLERANCE * self._scale + FLOAT32_ROUNDINGS * largest
+        # A fit within tolerance keeps each vertex's distance to another within two tolerances: a pose (a skin's)
+        # that changes one by more is no rigid motion, and no fit is tried (each vertex against the one halfway on).
+        span = lambda v: np.sqrt(((v - np.roll(v, len(v) // 2, axis=0)) ** 2).sum(axis=1))  # noqa: E731
+        if np.abs(span(vertices) - span(self.vertices)).max() > 2.0 * tolerance + 1e-9 * largest:
+            return None
         motion = rigid_motion(vertices, self.vertices, tolerance)
         return None if motion is None else Moved(self, vertices, *motion)
 
     def deformed(self, vertices):
         """The same mesh (triangles, parts, winding) at new vertices (V, 3): a new collider, sharing what depends on
         the triangles alone (closed(), the pairing of edges and the triangles around each vertex: _topology); its
-        hierarchy, when asked for, is this one's refitted to the new triangles (_bvh_refit), not built anew."""
+        hierarchy, when asked for, is the hierarchy of the collider first built for this mesh (this one, or the one
+        this one was deformed from) refitted to the new triangles (_bvh_refit), not built anew, unless refitting
+        grows its boxes past REFIT_GROWTH (_bvh). Either way a function of the new vertices and the first collider."""
         new = Collider(vertices, self.triangles, self.flip, self._reach_given, self.parts, topology=self._topology)
-        new._bvh_shape = self._bvh_shape if self._bvh_tree is None else (*self._bvh_tree[1:4], self._bvh_tree[5])
+        new._bvh_origin = self if self._bvh_origin is None else self._bvh_origin
         return new
 
     def _topology_of(self, key):
         """What depends on the triangles alone, built once per mesh and shared by its deformed colliders: "closed"
         (closed()), "part vertices" (the vertices each part's triangles use: Moved's boxes), "edges" (each triangle's
-        edges ab, bc, ca numbered, (T, 3): _pseudonormals), "around" (vstart (V + 1,), vtri, vcorner (3T,): the
-        triangles at each vertex and its corner in them: the band's scan)."""
+        edges ab, bc, ca numbered, (T, 3): _pseudonormals), "edge faces" (estart (E + 1,), eface, ecorner (3T,): the
+        triangles on each edge and the corner it starts at in them: the edges' cones), "around" (vstart (V + 1,), vtri,
+        vcorner (3T,): the triangles at each vertex and its corner in them: the corners' cones)."""
         top = self._topology
         if key not in top:
             t, V = self.triangles, len(self.vertices)
@@ -1106,6 +1247,11 @@ class Collider:
                 b = t[:, [1, 2, 0]]
                 _, which = np.unique((np.minimum(t, b) * V + np.maximum(t, b)).reshape(-1), return_inverse=True)
                 top[key] = which.reshape(-1, 3)
+            elif key == "edge faces":
+                which = self._topology_of("edges").reshape(-1)
+                order = np.argsort(which, kind="stable")
+                estart = np.concatenate([[0], np.cumsum(np.bincount(which))])
+                top[key] = (estart, order // 3, order % 3)
             else:
                 order = np.argsort(t.reshape(-1), kind="stable")
                 vstart = np.concatenate([[0], np.cumsum(np.bincount(t.reshape(-1), minlength=V))])
@@ -1139,12 +1285,10 @@ class Collider:
         nb = float(np.float32(reach + 3.0 * h))  # as the lattice stores it: a clamped value reads == nb
         lo = self._lo - (nb + h)
         dims = tuple(int(d) for d in np.floor((size + 2.0 * (nb + h)) / h) + 2)
-        slices = np.full((dims[2], dims[0], dims[1]), nb, dtype=np.float32)
-        tri = np.full(slices.shape, -1, dtype=np.int32)
+        dist, tri = np.empty(dims, dtype=np.float32), np.empty(dims, dtype=np.int32)
         faces, edges, verts = self._pseudonormals()
-        _band_kernel(self._corners, faces, self._band_grow(nb, h), lo, h, nb, slices, tri)
-        dist = np.empty(dims, dtype=np.float32)
-        _band_sign_kernel(self._corners, faces, edges, verts, lo, h, nb, self.part_lo, self.part_hi, slices, tri, dist)
+        _band_kernel(self._corners, faces, edges, verts, self._band_grow(nb, h), lo, h, nb, dist, tri)
+        _band_sign_kernel(lo, h, nb, self.part_lo, self.part_hi, tri, dist)
         return dist, lo, h, nb
 
     def _band_grow(self, nb, h):
@@ -1157,23 +1301,19 @@ class Collider:
         corner, spread = np.empty((len(faces), 3)), np.empty(len(faces))
         _corner_reach_kernel(self.vertices, self.triangles, faces, (faces * faces).sum(axis=1), vstart, vtri, vcorner,
                              CONE_TOLERANCE, corner)
-        _edge_reach_kernel(self.vertices, self.triangles, faces, vstart, vtri, CONE_TOLERANCE, corner, spread)
+        _edge_reach_kernel(self.vertices, self.triangles, faces, *self._topology_of("edge faces"), CONE_TOLERANCE,
+                           corner, spread)
         return nb * spread + BAND_SLACK * h
 
     def _pseudonormals(self):
         """(faces (T, 3) outward unit normals, edges (T, 3, 3) the edges ab, bc, ca's pseudonormals (the sum of their
         faces' normals), verts (T, 3, 3) the corners' (the sum of their faces' normals weighted by their angles)), for
         the band's sides (_band_sign_kernel)."""
-        t, faces = self.triangles, self._normals
-        c = self._corners
-        u = normalize(c[:, [1, 2, 0]] - c)  # (T, 3, 3): along ab, bc, ca
-        angle = np.arccos(np.clip(-(u * u[:, [2, 0, 1]]).sum(axis=2), -1.0, 1.0))  # at a: ab against ca reversed
-        weighted = angle[:, :, None] * faces[:, None, :]
-        vert = np.stack([np.bincount(t.reshape(-1), weighted[..., a].reshape(-1), len(self.vertices))
-                         for a in range(3)], axis=1)
-        which = self._topology_of("edges")
-        edge = np.stack([np.bincount(which.reshape(-1), np.repeat(faces[:, a], 3)) for a in range(3)], axis=1)
-        return faces, np.ascontiguousarray(edge[which].reshape(-1, 3, 3)), np.ascontiguousarray(vert[t])
+        T = len(self.triangles)
+        edges, verts = np.empty((T, 3, 3)), np.empty((T, 3, 3))
+        _pseudonormals_kernel(self.triangles, self._corners, self._normals, self._topology_of("edges"),
+                              len(self.vertices), edges, verts)
+        return self._normals, edges, verts
 
     def bound(self, reach):
         """The band's coarse lower bounds, what the collision pass's first test reads before the band itself:
@@ -1210,25 +1350,29 @@ class Collider:
         grid, lo, h, nb = self.band(reach)
         if reach not in self._coefs:
             coef = np.empty(grid.shape, dtype=np.float32)
-            for axis in range(3):
-                _prefilter_kernel(grid if axis == 0 else coef, axis, coef)
+            _prefilter_kernel(grid, coef)
             self._coefs[reach] = coef
         boxes, right, first, count, corners, _ = self._bvh()
         return grid, self._coefs[reach], lo, h, float(limit), -reach, boxes, right, first, count, corners
 
     def _bvh(self):
         """(boxes, right, first, count, corners in leaf order, order): the BVH over the triangles
-        (``_bvh_build``; a deformed collider's predecessor's refitted, ``_bvh_refit``), built on first use."""
+        (``_bvh_build``; a deformed collider's origin's refitted, ``_bvh_refit``, unless that grows the boxes' summed
+        surface area, against the root box's, past REFIT_GROWTH times the origin's), built on first use."""
         if self._bvh_tree is None:
-            if self._bvh_shape is None:
-                order, boxes, right, first, count = _bvh_build(self._corners, BVH_LEAF)
-                leaves = np.ascontiguousarray(self._corners[order])
-            else:
-                right, first, count, order = self._bvh_shape
+            tree = None
+            if self._bvh_origin is not None:
+                rest = self._bvh_origin._bvh()
+                right, first, count, order = rest[1], rest[2], rest[3], rest[5]
                 leaves = np.ascontiguousarray(self._corners[order])
                 boxes = np.empty((len(right), 6))
                 _bvh_refit(leaves, right, first, count, boxes)
-            self._bvh_tree = (boxes, right, first, count, leaves, order)
+                if _box_area(boxes) <= REFIT_GROWTH * _box_area(rest[0]):
+                    tree = (boxes, right, first, count, leaves, order)
+            if tree is None:
+                order, boxes, right, first, count = _bvh_build(self._corners, BVH_LEAF)
+                tree = (boxes, right, first, count, np.ascontiguousarray(self._corners[order]), order)
+            self._bvh_tree = tree
         return self._bvh_tree
 
     def closest(self, points):
