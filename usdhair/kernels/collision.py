@@ -585,33 +585,38 @@ def clearance_target(sd, offset, band):
     return np.array([_target(v, offset, band) if np.isfinite(v) else v for v in sd.ravel()]).reshape(sd.shape)
 
 
-@njit(cache=True, nogil=True)
-def _spread_at(sources, u, travel, s, k, j, falloff):
-    """_spread's value at CV j of the hair sources[s:s + k] (travel empty: no limit)."""
-    total = _pth(sources[s + j])
-    if falloff > 0.0:
-        for step in (-1, 1):  # rootward, then tipward sources
-            i = j + step
-            while 0 <= i < k:
-                x = abs(u[s + i] - u[s + j]) / falloff
-                if x >= 1.0:
-                    break  # u grows along a hair: the rest is farther
-                t = sources[s + i]
-                if t > 0.0:
+@njit(cache=True, nogil=True, inline="always")
+def _spread_hair(sources, u, travel, s, k, falloff, out):
+    """_spread on the hair sources[s:s + k] (travel empty: no limit) -> out[:k], scattered from the sources that
+    are not 0 (a CV no source reaches gets 0)."""
+    out[:k] = 0.0
+    for i in range(k):
+        t = sources[s + i]
+        if not t > 0.0:
+            continue
+        out[i] += _pth(t)
+        if falloff > 0.0:
+            for step in (-1, 1):  # the CVs rootward, then tipward of the source
+                j = i + step
+                while 0 <= j < k:
+                    x = abs(u[s + i] - u[s + j]) / falloff
+                    if x >= 1.0:
+                        break  # u grows along a hair: the rest is farther
                     r = 1.0  # no farther than the source itself moves: min(1, ratio), rounded off
                     if len(travel):
                         r = _soft(travel[s + i] / travel[s + j] if travel[s + j] > 0.0 else 2.0, 1.0, GUIDE_EASE)
-                    total += _pth(t * r * (1.0 - x * x * (3.0 - 2.0 * x)))
-                i += step
-    return _root(total)
+                    out[j] += _pth(t * r * (1.0 - x * x * (3.0 - 2.0 * x)))
+                    j += step
+    for j in range(k):
+        if out[j] > 0.0:
+            out[j] = _root(out[j])
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def _spread_kernel(sources, u, travel, starts, counts, falloff, out):
     """Smooth spread along hairs; see _spread. sources, u, travel (n,) float64, starts/counts (h,) -> out (n,)."""
     for h in prange(len(counts)):
-        for j in range(counts[h]):
-            out[starts[h] + j] = _spread_at(sources, u, travel, starts[h], counts[h], j, falloff)
+        _spread_hair(sources, u, travel, starts[h], counts[h], falloff, out[starts[h]:])
 
 
 def _spread(sources, u, starts, counts, falloff, travel=None):
@@ -636,7 +641,7 @@ def _spread(sources, u, starts, counts, falloff, travel=None):
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _samples(x, s, k, j0, j1, long, far, finer, cv, t, fade):
     """One hair's samples on its CVs x[s:s + k]: every CV, the midpoint of every segment, and on a segment of
     length L more points between, so that none lies farther from the next than about `long` / 2: level 2, 3, ...
@@ -669,7 +674,7 @@ def _samples(x, s, k, j0, j1, long, far, finer, cv, t, fade):
     return m
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _far(x, s, j, e0, e1, reach, limit, pad):
     """Is every point of segment j of the hair x[s:] (its ends at field clearances e0, e1; inf: beyond the limit)
     farther than reach from the surface? The distance is 1-Lipschitz: no point of it is closer than
@@ -830,7 +835,7 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
                     ws[s + j] = min(ws[s + j] + min(move / full, 1.0), 1.0)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _aims(x, s, k, j0, j1, at_root, offset, band, knee, pad, grid, coef, lo, h, limit, deep, boxes, right, first, count,
           corners, cv, t, fade, along, sd, aim, far, ones):
     """One window's samples (_samples, on CVs j0 .. j1 of its CVs x[s:s + k], CVs and midpoints up to 2 bands long;
@@ -890,7 +895,7 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
     gain, saturated (rank 0's first
     step not rounded off: its aim is already eased), times the way's efficiency (clearance gained per EFFICIENCY
     of travel). Per CV its samples' blends (a p-norm; a segment's counts at each end no farther than the sample
-    itself moves), spread along the hair over falloff (_spread_at), saturated, times the share."""
+    itself moves), spread along the hair over falloff (_spread_hair), saturated, times the share."""
     most = 1
     for hh in range(len(counts)):
         most = max(most, counts[hh])
@@ -981,12 +986,11 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
                         source[j] += _pth(c * _soft(travel / max(way[j], 1e-300), 1.0, GUIDE_EASE))
                         source[j1] += _pth(c * _soft(travel / max(way[j1], 1e-300), 1.0, GUIDE_EASE))
                 for j in range(k):
-                    source[j] = _root(source[j])
-                blend[0] = 0.0  # a window's first CV stays (a root, or falloff from every fix)
-                for j in range(1, k):
-                    blend[j] = omega * _soft(_spread_at(source, u[s:s + k], way, 0, k, j, falloff), 1.0, GUIDE_EASE)
-                for j in range(1, k):
-                    b = blend[j]
+                    if source[j] > 0.0:
+                        source[j] = _root(source[j])
+                _spread_hair(source, u[s:s + k], way, 0, k, falloff, blend)
+                for j in range(1, k):  # a window's first CV stays (a root, or falloff from every fix)
+                    b = omega * _soft(blend[j], 1.0, GUIDE_EASE) if blend[j] > 0.0 else 0.0
                     if b > 0.0:
                         moved[hh] += 1
                         for c3 in range(3):
