@@ -921,17 +921,21 @@ def _field_at(px, py, pz, grid, coef, lo, h, limit, deep, boxes, right, first, c
     wz, dz = _quadratic(fz - iz)
     v = gx = gy = gz = 0.0
     one = np.uint64(1)
-    for a in range(3):
+    for a in range(3):  # separable: along z, then y, then x
+        vy = gyy = gzy = 0.0
         for b in range(3):
             vz = gzz = 0.0
             for c in range(3):
                 k = coef[ix - one + np.uint64(a), iy - one + np.uint64(b), iz - one + np.uint64(c)]
                 vz += wz[c] * k
                 gzz += dz[c] * k
-            v += wx[a] * wy[b] * vz
-            gx += dx[a] * wy[b] * vz
-            gy += wx[a] * dy[b] * vz
-            gz += wx[a] * wy[b] * gzz
+            vy += wy[b] * vz
+            gyy += dy[b] * vz
+            gzy += wy[b] * gzz
+        v += wx[a] * vy
+        gx += dx[a] * vy
+        gy += wx[a] * gyy
+        gz += wx[a] * gzy
     if v >= limit:
         return np.inf, 0.0, 0.0, 0.0
     if v < deep:

@@ -684,6 +684,14 @@ def _far(x, s, j, e0, e1, reach, limit, pad):
     return 0.5 * (min(e0, limit) + min(e1, limit) - length) - pad >= reach
 
 
+@njit(cache=True, nogil=True)
+def _field_call(px, py, pz, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners):
+    """_field_at, not inlined: the push's second read of a sample in one loop body (its way out, after its value)
+    came out wrong when inlined (numba 0.68; the push then stopped after its first round). Rare: only samples that
+    move."""
+    return _field_at(px, py, pz, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners)
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, band, knee, late, settled, pad, full,
                  grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, iterations, surface):
@@ -713,7 +721,7 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
         known = np.empty(per * most, dtype=np.bool_)  # the field at start, per sample: at per (j + t) (t dyadic)
         at_start = np.empty((per * most, 4))
         now = np.empty((per * most, 4))  # the field where each sample is now, valid unless one of its CVs moved since
-        read = np.empty(per * most, dtype=np.bool_)
+        read = np.empty(per * most, dtype=np.uint8)  # now[slot]: 0 not read, 1 its value, 2 and its way out
         stale = np.empty(most, dtype=np.bool_)  # the CVs the last round moved
         far, finer = np.empty(most, dtype=np.bool_), np.empty(most)
         for hh in range(chunk * len(counts) // chunks, (chunk + 1) * len(counts) // chunks):
@@ -725,7 +733,7 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
             start[:k] = xs[s:s + k]
             along[0] = 0.0
             known[:per * k] = False
-            read[:per * k] = False
+            read[:per * k] = 0
             stale[:k] = False
             finer[:k] = 0.0  # points beyond the midpoint fade in as the midpoint goes from half the band to offset
             for j in range(1, k):
@@ -795,14 +803,14 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
                     v, ox, oy, oz = sd[q], out[q, 0], out[q, 1], out[q, 2]
                     if it:
                         slot = per * j + int(per * tt)
-                        if stale[j] or stale[j1] or not read[slot]:
-                            read[slot] = True
-                            now[slot, 0], now[slot, 1], now[slot, 2], now[slot, 3] = _field_at(
-                                (1.0 - tt) * xs[s + j, 0] + tt * xs[s + j1, 0],
-                                (1.0 - tt) * xs[s + j, 1] + tt * xs[s + j1, 1],
-                                (1.0 - tt) * xs[s + j, 2] + tt * xs[s + j1, 2], grid, coef, lo, h, limit, deep, boxes,
-                                right, first, count, corners)
-                        v, ox, oy, oz = now[slot, 0], now[slot, 1], now[slot, 2], now[slot, 3]
+                        sx = (1.0 - tt) * xs[s + j, 0] + tt * xs[s + j1, 0]
+                        sy = (1.0 - tt) * xs[s + j, 1] + tt * xs[s + j1, 1]
+                        sz = (1.0 - tt) * xs[s + j, 2] + tt * xs[s + j1, 2]
+                        if stale[j] or stale[j1] or read[slot] == 0:
+                            read[slot] = 1  # the value alone first: most samples read here are settled
+                            now[slot, 0] = _field_at(sx, sy, sz, grid, coef, lo, h, limit, deep, boxes, right, first,
+                                                     count, corners)[0]
+                        v = now[slot, 0]
                     short = aim[q] - v
                     if not short > 0.0:
                         continue
@@ -810,6 +818,11 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
                         short = short * short / (4.0 * late) if short < 2.0 * late else short - late
                         if short < settled:
                             continue
+                        if read[slot] == 1:  # and its way out only for one that moves
+                            read[slot] = 2
+                            now[slot, 0], now[slot, 1], now[slot, 2], now[slot, 3] = _field_call(
+                                sx, sy, sz, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners)
+                        ox, oy, oz = now[slot, 1], now[slot, 2], now[slot, 3]
                     moved = True
                     w = short ** 4
                     for jj in range(j, j1 + 1):
