@@ -45,7 +45,6 @@ EFFICIENCY = 0.6  # sin 37 degrees: a guide's way that rises from the surface at
 SUBDIVISIONS = 6  # a segment holds at most 2^6 samples (its CV's included): how deep the samples' arrays are sized
 SMOOTH_MAX_P = 8  # the p-norm for a max (which kinks): n equal values read n^(1/8) of one; _pth, _root hard-code 8
 MIN_BAND = 1e-3  # x the collider's size: the band used when none is given
-SETTLED = 1.0 / 400.0  # x band: a push round after the first that would move a sample less than this moves nothing
 GAP_HALVINGS = 3  # the counts split a segment into at most 2^3 pieces, one band read each, before asking a ray
 POINT, SEGMENT, ASK_POINT, ASK_SEGMENT = 1, 2, 4, 8  # what the counts' first pass says of a CV (_contacts_kernel)
 
@@ -693,7 +692,7 @@ def _field_call(px, py, pz, grid, coef, lo, h, limit, deep, boxes, right, first,
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, band, knee, late, settled, pad, full,
+def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, band, knee, late, pad, full,
                  grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, iterations, surface):
     """The surface push on the windows xs[starts[i]:starts[i] + counts[i]] with go[i] (float64, moved in place; a
     window's first CV stays), ws (n,) the guides' blend of each CV (the collision weight: the push's move over full
@@ -705,8 +704,8 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
     there) aims at the eased target (_target, capped by its root as _aims does) of the field's distance where it
     was when the push started, faded as its fix counts. Each round moves each CV along the field's way out by
     its samples' shortfalls (its own, the segments either side), averaged with weights shortfall^4 (near their
-    max); the first round's shortfall is the fix itself, later rounds' are rounded off over `late` where the aim
-    is met and count as none below `settled`; a window stops when nothing is left."""
+    max); the first round's shortfall is the fix itself, later rounds' count only beyond `late` (a quarter of the
+    target's floor above offset), rounded off over `late` (C1); a window stops when nothing is left."""
     most = 1
     for hh in range(len(counts)):
         most = max(most, counts[hh])
@@ -812,12 +811,12 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
                                                      count, corners)[0]
                         v = now[slot, 0]
                     short = aim[q] - v
+                    if it:  # a later round leaves up to late short (rounded off: C1), so the rounds come to rest
+                        short -= late
                     if not short > 0.0:
                         continue
                     if it:
                         short = short * short / (4.0 * late) if short < 2.0 * late else short - late
-                        if short < settled:
-                            continue
                         if read[slot] == 1:  # and its way out only for one that moves
                             read[slot] = 2
                             now[slot, 0], now[slot, 1], now[slot, 2], now[slot, 3] = _field_call(
@@ -1116,7 +1115,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     iterations, surface = np.zeros(H, dtype=np.int64), np.zeros(H, dtype=np.int64)
     with _Threads(int(hc[eased > 0].sum()), _PARALLEL // 8):
         _push_kernel(x, w, starts, hc, eased > 0, inner, from_root, max(int(max_iterations), 1), offset, band, knee,
-                     late, SETTLED * band, pad, max(band, ease), *field, iterations,
+                     late, pad, max(band, ease), *field, iterations,
                      surface)
     stats["iterations"], stats["surface"] = int(iterations.max()), int(surface.sum())
 
