@@ -869,20 +869,32 @@ def _bound_kernel(grid, h, block, reach, pad, out):
     nx, ny, nz = grid.shape
     bx, by, bz = out.shape
     near = 0.5 * np.sqrt(3.0) * h
+    # The least lattice value and the least |value| of each block, one axis at a time (a block's points along an axis
+    # are i block .. (i + 1) block, the last block's up to the lattice's end).
+    m1, a1 = np.full((bx, ny, nz), np.inf, dtype=np.float32), np.full((bx, ny, nz), np.inf, dtype=np.float32)
+    for i in range(bx):
+        for a in range(i * block, min((i + 1) * block, nx - 1) + 1):
+            for b in range(ny):
+                for c in range(nz):
+                    v = grid[a, b, c]
+                    m1[i, b, c] = min(m1[i, b, c], v)
+                    a1[i, b, c] = min(a1[i, b, c], abs(v))
+    m2, a2 = np.full((bx, by, nz), np.inf, dtype=np.float32), np.full((bx, by, nz), np.inf, dtype=np.float32)
+    for i in range(bx):
+        for j in range(by):
+            for b in range(j * block, min((j + 1) * block, ny - 1) + 1):
+                for c in range(nz):
+                    m2[i, j, c] = min(m2[i, j, c], m1[i, b, c])
+                    a2[i, j, c] = min(a2[i, j, c], a1[i, b, c])
     gap = np.empty((bx, by, bz))  # squared blocks to the nearest block holding a lattice point next to the surface
     for i in range(bx):
         for j in range(by):
             for k in range(bz):
-                m = np.float32(np.inf)
-                seed = False
-                for a in range(i * block, min((i + 1) * block, nx - 1) + 1):
-                    for b in range(j * block, min((j + 1) * block, ny - 1) + 1):
-                        for c in range(k * block, min((k + 1) * block, nz - 1) + 1):
-                            v = grid[a, b, c]
-                            m = min(m, v)
-                            seed = seed or abs(v) <= near
+                m, least = np.float32(np.inf), np.float32(np.inf)
+                for c in range(k * block, min((k + 1) * block, nz - 1) + 1):
+                    m, least = min(m, m2[i, j, c]), min(least, a2[i, j, c])
                 out[i, j, k] = m
-                gap[i, j, k] = 0.0 if seed else np.inf
+                gap[i, j, k] = 0.0 if least <= near else np.inf
     # Separable: the gap between blocks i and i' along an axis is max(|i - i'| - 1, 0) blocks; squared, summed.
     cap = float(reach * reach)  # farther than reach blocks along an axis: at least that far
     for axis in range(3):
@@ -895,10 +907,9 @@ def _bound_kernel(grid, h, block, reach, pad, out):
                     line[t] = gap[t, p, q] if axis == 0 else gap[p, t, q] if axis == 1 else gap[p, q, t]
                 for t in range(n):
                     best = cap
-                    for d in range(-reach, reach + 1):
-                        if 0 <= t + d < n:
-                            g = max(abs(d) - 1, 0)
-                            best = min(best, g * g + line[t + d])
+                    for d in range(max(-reach, -t), min(reach, n - 1 - t) + 1):
+                        g = max(abs(d) - 1, 0)
+                        best = min(best, g * g + line[t + d])
                     res[t] = best
                 for t in range(n):
                     if axis == 0:
