@@ -1466,19 +1466,31 @@ def rigid_motion(points, rest, tolerance):
 
 
 @njit(cache=True, nogil=True)
+def _move(R, t, x, y, z, back):
+    """One point (x, y, z) float64 -> R p + t, or R^T (p - t) when back (float64)."""
+    if back:
+        x, y, z = x - t[0], y - t[1], z - t[2]
+        return (R[0, 0] * x + R[1, 0] * y + R[2, 0] * z, R[0, 1] * x + R[1, 1] * y + R[2, 1] * z,
+                R[0, 2] * x + R[1, 2] * y + R[2, 2] * z)
+    return (R[0, 0] * x + R[0, 1] * y + R[0, 2] * z + t[0], R[1, 0] * x + R[1, 1] * y + R[1, 2] * z + t[1],
+            R[2, 0] * x + R[2, 1] * y + R[2, 2] * z + t[2])
+
+
+@njit(cache=True, nogil=True)
 def _rigid(p, R, t, back):
-    """p (m, 3) -> (m, 3) float64: R p + t, or R^T (p - t) when back."""
+    """p (m, 3) float64 -> (m, 3) float64: R p + t, or R^T (p - t) when back (_move)."""
     out = np.empty((p.shape[0], 3))
     for q in range(p.shape[0]):
-        x, y, z = p[q, 0], p[q, 1], p[q, 2]
-        if back:
-            x, y, z = x - t[0], y - t[1], z - t[2]
-            for c in range(3):
-                out[q, c] = R[0, c] * x + R[1, c] * y + R[2, c] * z
-        else:
-            for c in range(3):
-                out[q, c] = R[c, 0] * x + R[c, 1] * y + R[c, 2] * z + t[c]
+        out[q, 0], out[q, 1], out[q, 2] = _move(R, t, p[q, 0], p[q, 1], p[q, 2], back)
     return out
+
+
+def motion_args(motion):
+    """motion (R, t) or None -> (rigid, R (3, 3), t (3,)) float64 as compiled passes take it (_move: rigid False for
+    none)."""
+    if motion is None:
+        return False, np.eye(3), np.zeros(3)
+    return True, np.ascontiguousarray(motion[0], dtype=np.float64), np.ascontiguousarray(motion[1], dtype=np.float64)
 
 
 def to_rest(points, motion):

@@ -34,8 +34,8 @@ stores them: ``points (N, 3)`` with ``counts (H,)`` CVs per hair.
 import numpy as np
 from numba import njit, prange
 
-from .collider import (BAND_PAD, _PARALLEL, _Threads, _bound_at, _box_gap, _estimate, _field_at, _near_kernel,
-                       from_rest, to_rest)
+from .collider import (BAND_PAD, _PARALLEL, _Threads, _bound_at, _box_gap, _estimate, _field_at, _move, _near_kernel,
+                       motion_args, to_rest)
 from .curves import offsets
 
 CLEARANCE = 1.0 / 16.0  # x band: every fixed sample ends at least this far above offset (the eased target's floor)
@@ -546,10 +546,19 @@ def _contacts(collider, x, starts, counts, offset, reach, since=None, near=None)
 
 
 def _ranges(starts, counts):
-    """starts (h,), counts (h,) -> flat indices of all CVs of those hairs, hair by hair."""
-    counts = np.asarray(counts, dtype=np.int64)
-    first = np.cumsum(counts) - counts
-    return np.repeat(np.asarray(starts, dtype=np.int64) - first, counts) + np.arange(counts.sum())
+    """starts (h,), counts (h,) -> flat indices of all CVs of those hairs, hair by hair (one compiled pass)."""
+    return _ranges_kernel(np.asarray(starts, dtype=np.int64), np.asarray(counts, dtype=np.int64))
+
+
+@njit(cache=True, nogil=True)
+def _ranges_kernel(starts, counts):
+    out = np.empty(max(counts.sum(), 0), dtype=np.int64)
+    q = 0
+    for hh in range(len(counts)):
+        for k in range(counts[hh]):
+            out[q] = starts[hh] + k
+            q += 1
+    return out
 
 
 def _point_bad(points, collider, offset):
@@ -1081,12 +1090,11 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     if len(hairs) == 0:
         return stats
     cv = _ranges(offsets(counts)[:-1][hairs] + win0, hc)  # the candidates' windows' CVs, hair by hair
-    a, uc = _gather(points, np.asarray(u), cv)
+    a, uc = _gather(points, np.asarray(u), cv, *motion_args(motion))  # in the collider's rest frame
 
     def rested(p):  # points (m, 3) in the collider's rest frame (as they are when it does not move): to_rest
         return np.asarray(p) if motion is None else to_rest(p, motion)
 
-    a = rested(a)
     n, H = len(cv), len(hairs)
     starts = np.cumsum(hc) - hc
     from_root = win0 == 0  # windows that start at the hair's root
@@ -1137,28 +1145,34 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     stats["after"] = int(bad.sum())
     stats["unresolved"] = int(bad[starts[from_root]].sum())  # roots: a window's first CV stays where it is
     stats["rays"] = collider.rays - rays0
-    if motion is not None:
-        x = from_rest(x, motion)
-    _write_back(points, weight, cv, x, w, starts, hc, changed)  # the windows the fix moved
+    _write_back(points, weight, cv, x, w, starts, hc, changed, *motion_args(motion))  # the windows the fix moved
     return stats
 
 
 @njit(cache=True, nogil=True)
-def _gather(points, u, cv):
-    """points (N, 3), u (N,) at the CVs cv (n,) -> (a (n, 3), uc (n,)) float64."""
+def _gather(points, u, cv, rigid, R, t):
+    """points (N, 3), u (N,) at the CVs cv (n,) -> (a (n, 3), uc (n,)) float64, a moved to the rest frame (R p + t)
+    when rigid."""
     a, uc = np.empty((len(cv), 3)), np.empty(len(cv))
     for q in range(len(cv)):
         i = cv[q]
-        a[q, 0], a[q, 1], a[q, 2], uc[q] = points[i, 0], points[i, 1], points[i, 2], u[i]
+        x, y, z = np.float64(points[i, 0]), np.float64(points[i, 1]), np.float64(points[i, 2])
+        if rigid:
+            x, y, z = _move(R, t, x, y, z, False)
+        a[q, 0], a[q, 1], a[q, 2], uc[q] = x, y, z, u[i]
     return a, uc
 
 
 @njit(cache=True, nogil=True)
-def _write_back(points, weight, cv, x, w, starts, counts, changed):
-    """points[cv] = x and weight[cv] = w (as float32) on the windows starts, counts with changed."""
+def _write_back(points, weight, cv, x, w, starts, counts, changed, rigid, R, t):
+    """points[cv] = x (moved back from the rest frame, R^T (x - t), when rigid) and weight[cv] = w (as float32) on the
+    windows starts, counts with changed."""
     for hh in range(len(counts)):
         if changed[hh]:
             for q in range(starts[hh], starts[hh] + counts[hh]):
                 i = cv[q]
-                points[i, 0], points[i, 1], points[i, 2] = x[q, 0], x[q, 1], x[q, 2]
+                px, py, pz = x[q, 0], x[q, 1], x[q, 2]
+                if rigid:
+                    px, py, pz = _move(R, t, px, py, pz, True)
+                points[i, 0], points[i, 1], points[i, 2] = px, py, pz
                 weight[i] = w[q]

@@ -512,14 +512,14 @@ def _bounds(points, out):
     N = points.shape[0]
     chunks = (N + CHUNK - 1) // CHUNK
     for c in prange(chunks):
-        lo = np.full(3, np.inf, dtype=np.float32)
-        hi = np.full(3, -np.inf, dtype=np.float32)
+        x0 = y0 = z0 = np.float32(np.inf)  # scalars: kept in registers
+        x1 = y1 = z1 = np.float32(-np.inf)
         for n in range(c * CHUNK, min(N, (c + 1) * CHUNK)):
-            for i in range(3):
-                lo[i] = min(lo[i], points[n, i])
-                hi[i] = max(hi[i], points[n, i])
-        out[c, :3] = lo
-        out[c, 3:] = hi
+            x, y, z = points[n, 0], points[n, 1], points[n, 2]
+            x0, x1 = min(x0, x), max(x1, x)
+            y0, y1 = min(y0, y), max(y1, y)
+            z0, z1 = min(z0, z), max(z1, z)
+        out[c, 0], out[c, 1], out[c, 2], out[c, 3], out[c, 4], out[c, 5] = x0, y0, z0, x1, y1, z1
 
 
 def bounds(points):
