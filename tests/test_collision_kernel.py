@@ -733,6 +733,61 @@ def test_the_band_scatter_finds_every_lattice_points_nearest_triangle(name):
         assert spread.max() == pytest.approx(1.0)
 
 
+def fan(k, height):
+    """A ring of k triangles around the vertex 0 at the origin, the ring's vertex j at angle 2 pi j / k, radius 1,
+    height height(angle): (V, 3), (k, 3) wound counter-clockwise seen from +z."""
+    a = 2 * np.pi * np.arange(k) / k
+    v = np.concatenate([[[0.0, 0.0, 0.0]], np.stack([np.cos(a), np.sin(a), height(a)], axis=1)])
+    return CENTRE + v, np.array([[0, 1 + j, 1 + (j + 1) % k] for j in range(k)])
+
+
+def every_pair_reach(v, f, normals, tol=collider.CONE_TOLERANCE):
+    """_corner_reach_kernel's answer from every pair of a vertex's edges (numpy): (T, 3)."""
+    out = np.zeros((len(f), 3))
+    for w in range(len(v)):
+        at = np.argwhere(f == w)
+        ends = np.unique(f[at[:, 0]])
+        e = v[ends[ends != w]] - v[w]
+        e /= np.linalg.norm(e, axis=1, keepdims=True)
+        c = np.cross(e[:, None], e[None]).reshape(-1, 3)
+        c = c[np.linalg.norm(c, axis=1) > 1e-12]
+        c = np.concatenate([c, -c]) / np.linalg.norm(np.concatenate([c, -c]), axis=1, keepdims=True)
+        rays = c[(c @ e.T).max(axis=1) <= tol]
+        for t, corner in at:
+            d = rays @ normals[t]
+            out[t, corner] = 1.0 if ((np.abs(d) <= tol).any() or ((d > 0).any() and (d < 0).any())) else \
+                np.sqrt(max(1.0 - np.abs(d).min() ** 2, 0.0)) if len(d) else 0.0
+    return out
+
+
+def test_a_convex_corner_of_any_valence_reaches_from_its_fan_what_every_pair_of_its_edges_says():
+    # A convex corner's cone is read from its fan alone (_fan_rays: each triangle's two edges there), at any valence
+    # (a cone's apex with 96 triangles: a UV sphere's pole; a tilted one); a saddle's corner is not convex and asks
+    # every pair.
+    # Either way each corner reaches as far as the crosses of every pair of its edges say.
+    for v, f, convex in (fan(96, lambda a: -0.3 + 0 * a) + (True,), fan(7, lambda a: -0.3 - 0.2 * np.cos(a)) + (True,),
+                         fan(12, lambda a: 0.5 * np.cos(3 * a)) + (False,)):
+        col = Collider(v, f)
+        vstart, vtri, vcorner = col._topology_of("around")
+        nd = len(f)
+        dirs = (v[1:] - v[0]) / np.linalg.norm(v[1:] - v[0], axis=1, keepdims=True)
+        other = np.arange(1, nd + 1)
+        cand, rays = np.empty((2 * nd, 3)), np.empty((2 * nd, 3))
+        got = collider._fan_rays(col.vertices, col.triangles, 0, vstart, vtri, vcorner, dirs, other, nd,
+                                 np.empty(nd, dtype=np.int64), cand, collider.CONE_TOLERANCE, rays,
+                                 np.empty(2 * nd, dtype=bool))
+        assert got == (nd if convex else -2)
+        corner = np.empty((len(f), 3))
+        faces = col._normals
+        collider._corner_reach_kernel(col.vertices, col.triangles, faces, (faces * faces).sum(axis=1), vstart, vtri,
+                                      vcorner, collider.CONE_TOLERANCE, corner)
+        np.testing.assert_allclose(corner, every_pair_reach(col.vertices, col.triangles, faces), rtol=0, atol=1e-12)
+        if convex:  # about the angle between the apex's faces
+            assert corner[:, 0].min() > 0.05
+        else:  # its edges rise and fall all around: no point is nearest it (the cone is {0})
+            assert (corner[:, 0] == 0).all()
+
+
 def test_a_deformed_collider_keeps_its_topology_and_answers_as_one_built_anew(sphere):
     v, f = sphere
     col = Collider(v, f)

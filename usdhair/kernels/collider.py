@@ -490,11 +490,70 @@ def _spans(dirs, nd, rx, ry, rz):
     return seen >= 3
 
 
+@njit(cache=True, nogil=True)
+def _fan_rays(vertices, triangles, v, vstart, vtri, vcorner, dirs, other, nd, nxt, cand, tol, rays, flat):
+    """_corner_reach_kernel's convex corner: vertex v's edges dirs[:nd] (unit, to the vertices other[:nd]) -> the
+    extreme rays of their polar cone in rays (_extreme_rays' count), when its triangles (vstart, vtri, vcorner) close
+    one consistently wound fan around it and each one's plane has every edge on one side; else -2 (ask every pair)."""
+    nf = vstart[v + 1] - vstart[v]
+    if nd != nf or nd < 3:
+        return -2
+    for e in range(nd):
+        nxt[e] = -1
+    for q in range(vstart[v], vstart[v + 1]):  # each triangle leads from one edge to the next around the fan
+        f, c = vtri[q], vcorner[q]
+        a_, b_ = triangles[f, (c + 1) % 3], triangles[f, (c + 2) % 3]
+        i = j = -1
+        for e in range(nd):
+            if other[e] == a_:
+                i = e
+            if other[e] == b_:
+                j = e
+        if i < 0 or j < 0 or nxt[i] >= 0:
+            return -2
+        nxt[i] = j
+    e, steps = 0, 0
+    while True:  # one cycle through every edge
+        e = nxt[e]
+        steps += 1
+        if e < 0 or steps > nd:
+            return -2
+        if e == 0:
+            break
+    if steps != nd:
+        return -2
+    nc = 0
+    for i in range(nd):
+        j = nxt[i]
+        i0, j0 = min(i, j), max(i, j)  # as _corner_reach_kernel's every pair makes it
+        x = dirs[i0, 1] * dirs[j0, 2] - dirs[i0, 2] * dirs[j0, 1]
+        y = dirs[i0, 2] * dirs[j0, 0] - dirs[i0, 0] * dirs[j0, 2]
+        z = dirs[i0, 0] * dirs[j0, 1] - dirs[i0, 1] * dirs[j0, 0]
+        m = np.sqrt(x * x + y * y + z * z)
+        if not m > 1e-12:
+            return -2
+        cand[nc, 0], cand[nc, 1], cand[nc, 2] = x / m, y / m, z / m
+        cand[nc + 1, 0], cand[nc + 1, 1], cand[nc + 1, 2] = -x / m, -y / m, -z / m
+        nc += 2
+    nv = _extreme_rays(dirs, nd, cand, nc, tol, rays, flat)
+    if nv != nd:  # some plane has edges on both sides (or every edge on it: the cone holds a line)
+        return -2
+    for r in range(nv):
+        if flat[r]:
+            return -2
+    return nv
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def _corner_reach_kernel(vertices, triangles, normals, sq, vstart, vtri, vcorner, tol, out):
     """out (T, 3): per corner of each triangle, _widest of the corner's polar cone (the directions from the vertex
     along which no edge from it rises: m . e <= 0; its extreme rays among the crosses of two edges) against the
-    triangle's normal; 1 next to a degenerate triangle (sq, its normal's squared length, below 1/2)."""
+    triangle's normal; 1 next to a degenerate triangle (sq, its normal's squared length, below 1/2).
+
+    A vertex whose triangles close one fan around it, each one's plane with every edge on one side (a convex corner,
+    any valence): the edges lie in convex position and are taken in the fan's order, so the cone's extreme rays are
+    the crosses of the fan's neighbouring edges, its triangles' (nd candidates, not nd^2). Any other vertex asks
+    every pair."""
     V = vstart.shape[0] - 1
     most = 1
     for v in range(V):
@@ -506,6 +565,7 @@ def _corner_reach_kernel(vertices, triangles, normals, sq, vstart, vtri, vcorner
         cand = np.empty((2 * most * (2 * most - 1), 3))
         rays = np.empty((2 * most * (2 * most - 1), 3))
         flat = np.empty(2 * most * (2 * most - 1), dtype=np.bool_)
+        nxt = np.empty(2 * most, dtype=np.int64)
         for v in range(chunk * V // chunks, (chunk + 1) * V // chunks):
             nd = 0
             bad = False
@@ -537,6 +597,11 @@ def _corner_reach_kernel(vertices, triangles, normals, sq, vstart, vtri, vcorner
             if bad:
                 for q in range(vstart[v], vstart[v + 1]):
                     out[vtri[q], vcorner[q]] = 1.0
+                continue
+            nv = _fan_rays(vertices, triangles, v, vstart, vtri, vcorner, dirs, other, nd, nxt, cand, tol, rays, flat)
+            if nv != -2:
+                for q in range(vstart[v], vstart[v + 1]):
+                    out[vtri[q], vcorner[q]] = _widest(rays, flat, nv, normals[vtri[q]], tol)
                 continue
             nc = 0
             for i in range(nd):
