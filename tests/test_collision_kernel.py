@@ -779,8 +779,10 @@ def test_a_convex_corner_of_any_valence_reaches_from_its_fan_what_every_pair_of_
         assert got == (nd if convex else -2)
         corner = np.empty((len(f), 3))
         faces = col._normals
+        convex_ = np.empty(len(v), dtype=bool)
         collider._corner_reach_kernel(col.vertices, col.triangles, faces, (faces * faces).sum(axis=1), vstart, vtri,
-                                      vcorner, collider.CONE_TOLERANCE, corner)
+                                      vcorner, collider.CONE_TOLERANCE, corner, convex_)
+        assert convex_[0] == convex
         np.testing.assert_allclose(corner, every_pair_reach(col.vertices, col.triangles, faces), rtol=0, atol=1e-12)
         if convex:  # about the angle between the apex's faces
             assert corner[:, 0].min() > 0.05

@@ -545,15 +545,15 @@ def _fan_rays(vertices, triangles, v, vstart, vtri, vcorner, dirs, other, nd, nx
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _corner_reach_kernel(vertices, triangles, normals, sq, vstart, vtri, vcorner, tol, out):
+def _corner_reach_kernel(vertices, triangles, normals, sq, vstart, vtri, vcorner, tol, out, convex):
     """out (T, 3): per corner of each triangle, _widest of the corner's polar cone (the directions from the vertex
     along which no edge from it rises: m . e <= 0; its extreme rays among the crosses of two edges) against the
     triangle's normal; 1 next to a degenerate triangle (sq, its normal's squared length, below 1/2).
 
     A vertex whose triangles close one fan around it, each one's plane with every edge on one side (a convex corner,
     any valence): the edges lie in convex position and are taken in the fan's order, so the cone's extreme rays are
-    the crosses of the fan's neighbouring edges, its triangles' (nd candidates, not nd^2). Any other vertex asks
-    every pair."""
+    the crosses of the fan's neighbouring edges, its triangles' (nd candidates, not nd^2), and convex (V,) says so. Any
+    other vertex asks every pair."""
     V = vstart.shape[0] - 1
     most = 1
     for v in range(V):
@@ -594,12 +594,14 @@ def _corner_reach_kernel(vertices, triangles, normals, sq, vstart, vtri, vcorner
                     dirs[nd, 0], dirs[nd, 1], dirs[nd, 2] = ex / m, ey / m, ez / m
                     other[nd] = o
                     nd += 1
+            convex[v] = False
             if bad:
                 for q in range(vstart[v], vstart[v + 1]):
                     out[vtri[q], vcorner[q]] = 1.0
                 continue
             nv = _fan_rays(vertices, triangles, v, vstart, vtri, vcorner, dirs, other, nd, nxt, cand, tol, rays, flat)
             if nv != -2:
+                convex[v] = True
                 for q in range(vstart[v], vstart[v + 1]):
                     out[vtri[q], vcorner[q]] = _widest(rays, flat, nv, normals[vtri[q]], tol)
                 continue
@@ -620,10 +622,13 @@ def _corner_reach_kernel(vertices, triangles, normals, sq, vstart, vtri, vcorner
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _edge_reach_kernel(vertices, triangles, normals, estart, eface, ecorner, tol, corner, out):
+def _edge_reach_kernel(vertices, triangles, normals, estart, eface, ecorner, tol, corner, convex, out):
     """out (T,): per triangle the largest of corner (T, 3) and, per edge, _widest of the edge's polar cone (across
     the edge, the directions into no face on it) against its normal, at most 1. Edge by edge (estart, eface, ecorner:
-    the faces on each edge and the corner it starts at in them): its cone once, read against each of its faces."""
+    the faces on each edge and the corner it starts at in them): its cone once, read against each of its faces.
+    An edge from a convex corner (convex (V,), _corner_reach_kernel) is skipped: the corner's triangles' planes have
+    every edge from it on one side, so the edge is convex too and its cone, the directions between its faces'
+    normals, lies in the corner's, which reaches as far already."""
     E = estart.shape[0] - 1
     T = triangles.shape[0]
     most = 1
@@ -639,6 +644,10 @@ def _edge_reach_kernel(vertices, triangles, normals, estart, eface, ecorner, tol
         for e in range(chunk * E // chunks, (chunk + 1) * E // chunks):
             f0, c0 = eface[estart[e]], ecorner[estart[e]]
             v, w = triangles[f0, c0], triangles[f0, (c0 + 1) % 3]
+            if convex[v] or convex[w]:
+                for q in range(estart[e], estart[e + 1]):
+                    edge[eface[q], ecorner[q]] = 0.0
+                continue
             ex, ey, ez = (vertices[w, 0] - vertices[v, 0], vertices[w, 1] - vertices[v, 1],
                           vertices[w, 2] - vertices[v, 2])
             m = np.sqrt(ex * ex + ey * ey + ez * ez)
@@ -1364,10 +1373,11 @@ class Collider:
         vstart, vtri, vcorner = self._topology_of("around")
         faces = self._normals
         corner, spread = np.empty((len(faces), 3)), np.empty(len(faces))
+        convex = np.empty(len(self.vertices), dtype=np.bool_)
         _corner_reach_kernel(self.vertices, self.triangles, faces, (faces * faces).sum(axis=1), vstart, vtri, vcorner,
-                             CONE_TOLERANCE, corner)
+                             CONE_TOLERANCE, corner, convex)
         _edge_reach_kernel(self.vertices, self.triangles, faces, *self._topology_of("edge faces"), CONE_TOLERANCE,
-                           corner, spread)
+                           corner, convex, spread)
         return nb * spread + BAND_SLACK * h
 
     def _pseudonormals(self):
