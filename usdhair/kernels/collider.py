@@ -541,6 +541,23 @@ def _fan_rays(vertices, triangles, v, vstart, vtri, vcorner, dirs, other, nd, nx
     for r in range(nv):
         if flat[r]:
             return -2
+    # rays[i] is the triangle's from edge i to nxt[i] (one of each pair). Across edge j, between the triangles into
+    # and out of it, the directions into no face there are those between their rays, so that its cone lies in the
+    # corner's: then in the plane across the edge the rays' angle and the faces' (u, w) add up to pi. Not so where
+    # the two fold onto one side of each other (a fin): ask every pair.
+    for i in range(nd):
+        j = nxt[i]
+        k = nxt[j]
+        d = dirs[i, 0] * dirs[j, 0] + dirs[i, 1] * dirs[j, 1] + dirs[i, 2] * dirs[j, 2]
+        ux, uy, uz = dirs[i, 0] - d * dirs[j, 0], dirs[i, 1] - d * dirs[j, 1], dirs[i, 2] - d * dirs[j, 2]
+        d = dirs[k, 0] * dirs[j, 0] + dirs[k, 1] * dirs[j, 1] + dirs[k, 2] * dirs[j, 2]
+        wx, wy, wz = dirs[k, 0] - d * dirs[j, 0], dirs[k, 1] - d * dirs[j, 1], dirs[k, 2] - d * dirs[j, 2]
+        m = np.sqrt((ux * ux + uy * uy + uz * uz) * (wx * wx + wy * wy + wz * wz))
+        if not m > 0.0:
+            return -2
+        faces = (ux * wx + uy * wy + uz * wz) / m
+        if abs(faces + rays[i, 0] * rays[j, 0] + rays[i, 1] * rays[j, 1] + rays[i, 2] * rays[j, 2]) > 0.5:
+            return -2
     return nv
 
 
