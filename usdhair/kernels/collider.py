@@ -490,11 +490,87 @@ def _spans(dirs, nd, rx, ry, rz):
     return seen >= 3
 
 
+@njit(cache=True, nogil=True)
+def _fan_rays(vertices, triangles, v, vstart, vtri, vcorner, dirs, other, nd, nxt, cand, tol, rays, flat):
+    """_corner_reach_kernel's convex corner: vertex v's edges dirs[:nd] (unit, to the vertices other[:nd]) -> the
+    extreme rays of their polar cone in rays (_extreme_rays' count), when its triangles (vstart, vtri, vcorner) close
+    one consistently wound fan around it and each one's plane has every edge on one side; else -2 (ask every pair)."""
+    nf = vstart[v + 1] - vstart[v]
+    if nd != nf or nd < 3:
+        return -2
+    for e in range(nd):
+        nxt[e] = -1
+    for q in range(vstart[v], vstart[v + 1]):  # each triangle leads from one edge to the next around the fan
+        f, c = vtri[q], vcorner[q]
+        a_, b_ = triangles[f, (c + 1) % 3], triangles[f, (c + 2) % 3]
+        i = j = -1
+        for e in range(nd):
+            if other[e] == a_:
+                i = e
+            if other[e] == b_:
+                j = e
+        if i < 0 or j < 0 or nxt[i] >= 0:
+            return -2
+        nxt[i] = j
+    e, steps = 0, 0
+    while True:  # one cycle through every edge
+        e = nxt[e]
+        steps += 1
+        if e < 0 or steps > nd:
+            return -2
+        if e == 0:
+            break
+    if steps != nd:
+        return -2
+    nc = 0
+    for i in range(nd):
+        j = nxt[i]
+        i0, j0 = min(i, j), max(i, j)  # as _corner_reach_kernel's every pair makes it
+        x = dirs[i0, 1] * dirs[j0, 2] - dirs[i0, 2] * dirs[j0, 1]
+        y = dirs[i0, 2] * dirs[j0, 0] - dirs[i0, 0] * dirs[j0, 2]
+        z = dirs[i0, 0] * dirs[j0, 1] - dirs[i0, 1] * dirs[j0, 0]
+        m = np.sqrt(x * x + y * y + z * z)
+        if not m > 1e-12:
+            return -2
+        cand[nc, 0], cand[nc, 1], cand[nc, 2] = x / m, y / m, z / m
+        cand[nc + 1, 0], cand[nc + 1, 1], cand[nc + 1, 2] = -x / m, -y / m, -z / m
+        nc += 2
+    nv = _extreme_rays(dirs, nd, cand, nc, tol, rays, flat)
+    if nv != nd:  # some plane has edges on both sides (or every edge on it: the cone holds a line)
+        return -2
+    for r in range(nv):
+        if flat[r]:
+            return -2
+    # rays[i] is the triangle's from edge i to nxt[i] (one of each pair). Across edge j, between the triangles into
+    # and out of it, the directions into no face there are those between their rays, so that its cone lies in the
+    # corner's: then in the plane across the edge the rays' angle and the faces' (u, w) add up to pi. Not so where
+    # the two fold onto one side of each other (a fin): ask every pair.
+    for i in range(nd):
+        j = nxt[i]
+        k = nxt[j]
+        d = dirs[i, 0] * dirs[j, 0] + dirs[i, 1] * dirs[j, 1] + dirs[i, 2] * dirs[j, 2]
+        ux, uy, uz = dirs[i, 0] - d * dirs[j, 0], dirs[i, 1] - d * dirs[j, 1], dirs[i, 2] - d * dirs[j, 2]
+        d = dirs[k, 0] * dirs[j, 0] + dirs[k, 1] * dirs[j, 1] + dirs[k, 2] * dirs[j, 2]
+        wx, wy, wz = dirs[k, 0] - d * dirs[j, 0], dirs[k, 1] - d * dirs[j, 1], dirs[k, 2] - d * dirs[j, 2]
+        m = np.sqrt((ux * ux + uy * uy + uz * uz) * (wx * wx + wy * wy + wz * wz))
+        if not m > 0.0:
+            return -2
+        faces = (ux * wx + uy * wy + uz * wz) / m
+        if abs(faces + rays[i, 0] * rays[j, 0] + rays[i, 1] * rays[j, 1] + rays[i, 2] * rays[j, 2]) > 0.5:
+            return -2
+    return nv
+
+
 @njit(cache=True, nogil=True, parallel=True)
-def _corner_reach_kernel(vertices, triangles, normals, sq, vstart, vtri, vcorner, tol, out):
+def _corner_reach_kernel(vertices, triangles, normals, sq, vstart, vtri, vcorner, tol, out, convex):
     """out (T, 3): per corner of each triangle, _widest of the corner's polar cone (the directions from the vertex
     along which no edge from it rises: m . e <= 0; its extreme rays among the crosses of two edges) against the
-    triangle's normal; 1 next to a degenerate triangle (sq, its normal's squared length, below 1/2)."""
+    triangle's normal; 1 next to a degenerate triangle (sq, its normal's squared length, below 1/2).
+
+    A vertex whose triangles close one fan around it, each one's plane with every edge on one side (a convex corner,
+    any valence): the edges lie in convex position and are taken in the fan's order, so the cone's extreme rays are
+    the crosses of the fan's neighbouring edges, its triangles' (nd candidates, not nd^2), and convex (V,) says so. Any
+    other vertex asks every pair."""
     V = vstart.shape[0] - 1
     most = 1
     for v in range(V):
@@ -506,6 +582,7 @@ def _corner_reach_kernel(vertices, triangles, normals, sq, vstart, vtri, vcorner
         cand = np.empty((2 * most * (2 * most - 1), 3))
         rays = np.empty((2 * most * (2 * most - 1), 3))
         flat = np.empty(2 * most * (2 * most - 1), dtype=np.bool_)
+        nxt = np.empty(2 * most, dtype=np.int64)
         for v in range(chunk * V // chunks, (chunk + 1) * V // chunks):
             nd = 0
             bad = False
@@ -534,9 +611,16 @@ def _corner_reach_kernel(vertices, triangles, normals, sq, vstart, vtri, vcorner
                     dirs[nd, 0], dirs[nd, 1], dirs[nd, 2] = ex / m, ey / m, ez / m
                     other[nd] = o
                     nd += 1
+            convex[v] = False
             if bad:
                 for q in range(vstart[v], vstart[v + 1]):
                     out[vtri[q], vcorner[q]] = 1.0
+                continue
+            nv = _fan_rays(vertices, triangles, v, vstart, vtri, vcorner, dirs, other, nd, nxt, cand, tol, rays, flat)
+            if nv != -2:
+                convex[v] = True
+                for q in range(vstart[v], vstart[v + 1]):
+                    out[vtri[q], vcorner[q]] = _widest(rays, flat, nv, normals[vtri[q]], tol)
                 continue
             nc = 0
             for i in range(nd):
@@ -555,10 +639,13 @@ def _corner_reach_kernel(vertices, triangles, normals, sq, vstart, vtri, vcorner
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _edge_reach_kernel(vertices, triangles, normals, estart, eface, ecorner, tol, corner, out):
+def _edge_reach_kernel(vertices, triangles, normals, estart, eface, ecorner, tol, corner, convex, out):
     """out (T,): per triangle the largest of corner (T, 3) and, per edge, _widest of the edge's polar cone (across
     the edge, the directions into no face on it) against its normal, at most 1. Edge by edge (estart, eface, ecorner:
-    the faces on each edge and the corner it starts at in them): its cone once, read against each of its faces."""
+    the faces on each edge and the corner it starts at in them): its cone once, read against each of its faces.
+    An edge from a convex corner (convex (V,), _corner_reach_kernel) is skipped: the corner's triangles' planes have
+    every edge from it on one side, so the edge is convex too and its cone, the directions between its faces'
+    normals, lies in the corner's, which reaches as far already."""
     E = estart.shape[0] - 1
     T = triangles.shape[0]
     most = 1
@@ -574,6 +661,10 @@ def _edge_reach_kernel(vertices, triangles, normals, estart, eface, ecorner, tol
         for e in range(chunk * E // chunks, (chunk + 1) * E // chunks):
             f0, c0 = eface[estart[e]], ecorner[estart[e]]
             v, w = triangles[f0, c0], triangles[f0, (c0 + 1) % 3]
+            if convex[v] or convex[w]:
+                for q in range(estart[e], estart[e + 1]):
+                    edge[eface[q], ecorner[q]] = 0.0
+                continue
             ex, ey, ez = (vertices[w, 0] - vertices[v, 0], vertices[w, 1] - vertices[v, 1],
                           vertices[w, 2] - vertices[v, 2])
             m = np.sqrt(ex * ex + ey * ey + ez * ez)
@@ -1310,10 +1401,11 @@ class Collider:
         vstart, vtri, vcorner = self._topology_of("around")
         faces = self._normals
         corner, spread = np.empty((len(faces), 3)), np.empty(len(faces))
+        convex = np.empty(len(self.vertices), dtype=np.bool_)
         _corner_reach_kernel(self.vertices, self.triangles, faces, (faces * faces).sum(axis=1), vstart, vtri, vcorner,
-                             CONE_TOLERANCE, corner)
+                             CONE_TOLERANCE, corner, convex)
         _edge_reach_kernel(self.vertices, self.triangles, faces, *self._topology_of("edge faces"), CONE_TOLERANCE,
-                           corner, spread)
+                           corner, convex, spread)
         return nb * spread + BAND_SLACK * h
 
     def _pseudonormals(self):
@@ -1477,19 +1569,31 @@ def rigid_motion(points, rest, tolerance):
 
 
 @njit(cache=True, nogil=True)
+def _move(R, t, x, y, z, back):
+    """One point (x, y, z) float64 -> R p + t, or R^T (p - t) when back (float64)."""
+    if back:
+        x, y, z = x - t[0], y - t[1], z - t[2]
+        return (R[0, 0] * x + R[1, 0] * y + R[2, 0] * z, R[0, 1] * x + R[1, 1] * y + R[2, 1] * z,
+                R[0, 2] * x + R[1, 2] * y + R[2, 2] * z)
+    return (R[0, 0] * x + R[0, 1] * y + R[0, 2] * z + t[0], R[1, 0] * x + R[1, 1] * y + R[1, 2] * z + t[1],
+            R[2, 0] * x + R[2, 1] * y + R[2, 2] * z + t[2])
+
+
+@njit(cache=True, nogil=True)
 def _rigid(p, R, t, back):
-    """p (m, 3) -> (m, 3) float64: R p + t, or R^T (p - t) when back."""
+    """p (m, 3) float64 -> (m, 3) float64: R p + t, or R^T (p - t) when back (_move)."""
     out = np.empty((p.shape[0], 3))
     for q in range(p.shape[0]):
-        x, y, z = p[q, 0], p[q, 1], p[q, 2]
-        if back:
-            x, y, z = x - t[0], y - t[1], z - t[2]
-            for c in range(3):
-                out[q, c] = R[0, c] * x + R[1, c] * y + R[2, c] * z
-        else:
-            for c in range(3):
-                out[q, c] = R[c, 0] * x + R[c, 1] * y + R[c, 2] * z + t[c]
+        out[q, 0], out[q, 1], out[q, 2] = _move(R, t, p[q, 0], p[q, 1], p[q, 2], back)
     return out
+
+
+def motion_args(motion):
+    """motion (R, t) or None -> (rigid, R (3, 3), t (3,)) float64 as compiled passes take it (_move: rigid False for
+    none)."""
+    if motion is None:
+        return False, np.eye(3), np.zeros(3)
+    return True, np.ascontiguousarray(motion[0], dtype=np.float64), np.ascontiguousarray(motion[1], dtype=np.float64)
 
 
 def to_rest(points, motion):
