@@ -1045,24 +1045,30 @@ def _field_at(px, py, pz, grid, coef, lo, h, limit, deep, boxes, right, first, c
     fx, fy, fz = (px - lo[0]) * ih, (py - lo[1]) * ih, (pz - lo[2]) * ih
     if not (1.0 <= fx < nx - 2 and 1.0 <= fy < ny - 2 and 1.0 <= fz < nz - 2):
         return np.inf, 0.0, 0.0, 0.0
-    ix, iy, iz = int(fx + 0.5), int(fy + 0.5), int(fz + 0.5)
+    # Unsigned indices (all >= 1 here): numba then does no negative-index wraparound on each of the 28 reads.
+    ix, iy, iz = np.uint64(fx + 0.5), np.uint64(fy + 0.5), np.uint64(fz + 0.5)
     if grid[ix, iy, iz] >= limit + h:  # sqrt(3) / 2 h away, at most
         return np.inf, 0.0, 0.0, 0.0
     wx, dx = _quadratic(fx - ix)
     wy, dy = _quadratic(fy - iy)
     wz, dz = _quadratic(fz - iz)
     v = gx = gy = gz = 0.0
-    for a in range(3):
+    one = np.uint64(1)
+    for a in range(3):  # separable: along z, then y, then x
+        vy = gyy = gzy = 0.0
         for b in range(3):
             vz = gzz = 0.0
             for c in range(3):
-                k = coef[ix - 1 + a, iy - 1 + b, iz - 1 + c]
+                k = coef[ix - one + np.uint64(a), iy - one + np.uint64(b), iz - one + np.uint64(c)]
                 vz += wz[c] * k
                 gzz += dz[c] * k
-            v += wx[a] * wy[b] * vz
-            gx += dx[a] * wy[b] * vz
-            gy += wx[a] * dy[b] * vz
-            gz += wx[a] * wy[b] * gzz
+            vy += wy[b] * vz
+            gyy += dy[b] * vz
+            gzy += wy[b] * gzz
+        v += wx[a] * vy
+        gx += dx[a] * vy
+        gy += wx[a] * gyy
+        gz += wx[a] * gzy
     if v >= limit:
         return np.inf, 0.0, 0.0, 0.0
     if v < deep:

@@ -45,7 +45,6 @@ EFFICIENCY = 0.6  # sin 37 degrees: a guide's way that rises from the surface at
 SUBDIVISIONS = 6  # a segment holds at most 2^6 samples (its CV's included): how deep the samples' arrays are sized
 SMOOTH_MAX_P = 8  # the p-norm for a max (which kinks): n equal values read n^(1/8) of one; _pth, _root hard-code 8
 MIN_BAND = 1e-3  # x the collider's size: the band used when none is given
-SETTLED = 1.0 / 400.0  # x band: a push round after the first that would move a sample less than this moves nothing
 GAP_HALVINGS = 3  # the counts split a segment into at most 2^3 pieces, one band read each, before asking a ray
 POINT, SEGMENT, ASK_POINT, ASK_SEGMENT = 1, 2, 4, 8  # what the counts' first pass says of a CV (_contacts_kernel)
 
@@ -611,33 +610,38 @@ def clearance_target(sd, offset, band):
     return np.array([_target(v, offset, band) if np.isfinite(v) else v for v in sd.ravel()]).reshape(sd.shape)
 
 
-@njit(cache=True, nogil=True)
-def _spread_at(sources, u, travel, s, k, j, falloff):
-    """_spread's value at CV j of the hair sources[s:s + k] (travel empty: no limit)."""
-    total = _pth(sources[s + j])
-    if falloff > 0.0:
-        for step in (-1, 1):  # rootward, then tipward sources
-            i = j + step
-            while 0 <= i < k:
-                x = abs(u[s + i] - u[s + j]) / falloff
-                if x >= 1.0:
-                    break  # u grows along a hair: the rest is farther
-                t = sources[s + i]
-                if t > 0.0:
+@njit(cache=True, nogil=True, inline="always")
+def _spread_hair(sources, u, travel, s, k, falloff, out):
+    """_spread on the hair sources[s:s + k] (travel empty: no limit) -> out[:k], scattered from the sources that
+    are not 0 (a CV no source reaches gets 0)."""
+    out[:k] = 0.0
+    for i in range(k):
+        t = sources[s + i]
+        if not t > 0.0:
+            continue
+        out[i] += _pth(t)
+        if falloff > 0.0:
+            for step in (-1, 1):  # the CVs rootward, then tipward of the source
+                j = i + step
+                while 0 <= j < k:
+                    x = abs(u[s + i] - u[s + j]) / falloff
+                    if x >= 1.0:
+                        break  # u grows along a hair: the rest is farther
                     r = 1.0  # no farther than the source itself moves: min(1, ratio), rounded off
                     if len(travel):
                         r = _soft(travel[s + i] / travel[s + j] if travel[s + j] > 0.0 else 2.0, 1.0, GUIDE_EASE)
-                    total += _pth(t * r * (1.0 - x * x * (3.0 - 2.0 * x)))
-                i += step
-    return _root(total)
+                    out[j] += _pth(t * r * (1.0 - x * x * (3.0 - 2.0 * x)))
+                    j += step
+    for j in range(k):
+        if out[j] > 0.0:
+            out[j] = _root(out[j])
 
 
 @njit(cache=True, nogil=True, parallel=True)
 def _spread_kernel(sources, u, travel, starts, counts, falloff, out):
     """Smooth spread along hairs; see _spread. sources, u, travel (n,) float64, starts/counts (h,) -> out (n,)."""
     for h in prange(len(counts)):
-        for j in range(counts[h]):
-            out[starts[h] + j] = _spread_at(sources, u, travel, starts[h], counts[h], j, falloff)
+        _spread_hair(sources, u, travel, starts[h], counts[h], falloff, out[starts[h]:])
 
 
 def _spread(sources, u, starts, counts, falloff, travel=None):
@@ -662,7 +666,7 @@ def _spread(sources, u, starts, counts, falloff, travel=None):
     return out
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _samples(x, s, k, j0, j1, long, far, finer, cv, t, fade):
     """One hair's samples on its CVs x[s:s + k]: every CV, the midpoint of every segment, and on a segment of
     length L more points between, so that none lies farther from the next than about `long` / 2: level 2, 3, ...
@@ -695,7 +699,7 @@ def _samples(x, s, k, j0, j1, long, far, finer, cv, t, fade):
     return m
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _far(x, s, j, e0, e1, reach, limit, pad):
     """Is every point of segment j of the hair x[s:] (its ends at field clearances e0, e1; inf: beyond the limit)
     farther than reach from the surface? The distance is 1-Lipschitz: no point of it is closer than
@@ -705,8 +709,16 @@ def _far(x, s, j, e0, e1, reach, limit, pad):
     return 0.5 * (min(e0, limit) + min(e1, limit) - length) - pad >= reach
 
 
+@njit(cache=True, nogil=True)
+def _field_call(px, py, pz, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners):
+    """_field_at, not inlined: the push's second read of a sample in one loop body (its way out, after its value)
+    came out wrong when inlined (numba 0.68; the push then stopped after its first round). Rare: only samples that
+    move."""
+    return _field_at(px, py, pz, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners)
+
+
 @njit(cache=True, nogil=True, parallel=True)
-def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, band, knee, late, settled, pad, full,
+def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, band, knee, late, pad, full,
                  grid, coef, lo, h, limit, deep, boxes, right, first, count, corners, iterations, surface):
     """The surface push on the windows xs[starts[i]:starts[i] + counts[i]] with go[i] (float64, moved in place; a
     window's first CV stays), ws (n,) the guides' blend of each CV (the collision weight: the push's move over full
@@ -718,8 +730,8 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
     there) aims at the eased target (_target, capped by its root as _aims does) of the field's distance where it
     was when the push started, faded as its fix counts. Each round moves each CV along the field's way out by
     its samples' shortfalls (its own, the segments either side), averaged with weights shortfall^4 (near their
-    max); the first round's shortfall is the fix itself, later rounds' are rounded off over `late` where the aim
-    is met and count as none below `settled`; a window stops when nothing is left."""
+    max); the first round's shortfall is the fix itself, later rounds' count only beyond `late` (a quarter of the
+    target's floor above offset), rounded off over `late` (C1); a window stops when nothing is left."""
     most = 1
     for hh in range(len(counts)):
         most = max(most, counts[hh])
@@ -734,7 +746,7 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
         known = np.empty(per * most, dtype=np.bool_)  # the field at start, per sample: at per (j + t) (t dyadic)
         at_start = np.empty((per * most, 4))
         now = np.empty((per * most, 4))  # the field where each sample is now, valid unless one of its CVs moved since
-        read = np.empty(per * most, dtype=np.bool_)
+        read = np.empty(per * most, dtype=np.uint8)  # now[slot]: 0 not read, 1 its value, 2 and its way out
         stale = np.empty(most, dtype=np.bool_)  # the CVs the last round moved
         far, finer = np.empty(most, dtype=np.bool_), np.empty(most)
         for hh in range(chunk * len(counts) // chunks, (chunk + 1) * len(counts) // chunks):
@@ -746,7 +758,7 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
             start[:k] = xs[s:s + k]
             along[0] = 0.0
             known[:per * k] = False
-            read[:per * k] = False
+            read[:per * k] = 0
             stale[:k] = False
             finer[:k] = 0.0  # points beyond the midpoint fade in as the midpoint goes from half the band to offset
             for j in range(1, k):
@@ -816,21 +828,26 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
                     v, ox, oy, oz = sd[q], out[q, 0], out[q, 1], out[q, 2]
                     if it:
                         slot = per * j + int(per * tt)
-                        if stale[j] or stale[j1] or not read[slot]:
-                            read[slot] = True
-                            now[slot, 0], now[slot, 1], now[slot, 2], now[slot, 3] = _field_at(
-                                (1.0 - tt) * xs[s + j, 0] + tt * xs[s + j1, 0],
-                                (1.0 - tt) * xs[s + j, 1] + tt * xs[s + j1, 1],
-                                (1.0 - tt) * xs[s + j, 2] + tt * xs[s + j1, 2], grid, coef, lo, h, limit, deep, boxes,
-                                right, first, count, corners)
-                        v, ox, oy, oz = now[slot, 0], now[slot, 1], now[slot, 2], now[slot, 3]
+                        sx = (1.0 - tt) * xs[s + j, 0] + tt * xs[s + j1, 0]
+                        sy = (1.0 - tt) * xs[s + j, 1] + tt * xs[s + j1, 1]
+                        sz = (1.0 - tt) * xs[s + j, 2] + tt * xs[s + j1, 2]
+                        if stale[j] or stale[j1] or read[slot] == 0:
+                            read[slot] = 1  # the value alone first: most samples read here are settled
+                            now[slot, 0] = _field_at(sx, sy, sz, grid, coef, lo, h, limit, deep, boxes, right, first,
+                                                     count, corners)[0]
+                        v = now[slot, 0]
                     short = aim[q] - v
+                    if it:  # a later round leaves up to late short (rounded off: C1), so the rounds come to rest
+                        short -= late
                     if not short > 0.0:
                         continue
                     if it:
                         short = short * short / (4.0 * late) if short < 2.0 * late else short - late
-                        if short < settled:
-                            continue
+                        if read[slot] == 1:  # and its way out only for one that moves
+                            read[slot] = 2
+                            now[slot, 0], now[slot, 1], now[slot, 2], now[slot, 3] = _field_call(
+                                sx, sy, sz, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners)
+                        ox, oy, oz = now[slot, 1], now[slot, 2], now[slot, 3]
                     moved = True
                     w = short ** 4
                     for jj in range(j, j1 + 1):
@@ -856,7 +873,7 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
                     ws[s + j] = min(ws[s + j] + min(move / full, 1.0), 1.0)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, inline="always")
 def _aims(x, s, k, j0, j1, at_root, offset, band, knee, pad, grid, coef, lo, h, limit, deep, boxes, right, first, count,
           corners, cv, t, fade, along, sd, aim, far, ones):
     """One window's samples (_samples, on CVs j0 .. j1 of its CVs x[s:s + k], CVs and midpoints up to 2 bands long;
@@ -916,7 +933,7 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
     gain, saturated (rank 0's first
     step not rounded off: its aim is already eased), times the way's efficiency (clearance gained per EFFICIENCY
     of travel). Per CV its samples' blends (a p-norm; a segment's counts at each end no farther than the sample
-    itself moves), spread along the hair over falloff (_spread_at), saturated, times the share."""
+    itself moves), spread along the hair over falloff (_spread_hair), saturated, times the share."""
     most = 1
     for hh in range(len(counts)):
         most = max(most, counts[hh])
@@ -1007,12 +1024,11 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
                         source[j] += _pth(c * _soft(travel / max(way[j], 1e-300), 1.0, GUIDE_EASE))
                         source[j1] += _pth(c * _soft(travel / max(way[j1], 1e-300), 1.0, GUIDE_EASE))
                 for j in range(k):
-                    source[j] = _root(source[j])
-                blend[0] = 0.0  # a window's first CV stays (a root, or falloff from every fix)
-                for j in range(1, k):
-                    blend[j] = omega * _soft(_spread_at(source, u[s:s + k], way, 0, k, j, falloff), 1.0, GUIDE_EASE)
-                for j in range(1, k):
-                    b = blend[j]
+                    if source[j] > 0.0:
+                        source[j] = _root(source[j])
+                _spread_hair(source, u[s:s + k], way, 0, k, falloff, blend)
+                for j in range(1, k):  # a window's first CV stays (a root, or falloff from every fix)
+                    b = omega * _soft(blend[j], 1.0, GUIDE_EASE) if blend[j] > 0.0 else 0.0
                     if b > 0.0:
                         moved[hh] += 1
                         for c3 in range(3):
@@ -1125,7 +1141,7 @@ def resolve_into(points, weight, carry, counts, u, collider, offset=0.0, band=0.
     iterations, surface = np.zeros(H, dtype=np.int64), np.zeros(H, dtype=np.int64)
     with _Threads(int(hc[eased > 0].sum()), _PARALLEL // 8):
         _push_kernel(x, w, starts, hc, eased > 0, inner, from_root, max(int(max_iterations), 1), offset, band, knee,
-                     late, SETTLED * band, pad, max(band, ease), *field, iterations,
+                     late, pad, max(band, ease), *field, iterations,
                      surface)
     stats["iterations"], stats["surface"] = int(iterations.max()), int(surface.sum())
 
