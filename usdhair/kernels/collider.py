@@ -1034,12 +1034,14 @@ def _deep_at(px, py, pz, v, gx, gy, gz, h, deep, boxes, right, first, count, cor
     return v, gx, gy, gz
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _field_at(px, py, pz, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners):
     """The collider's smooth signed distance at (px, py, pz) and its unit gradient, the way out -> (sd, x, y, z);
     (inf, 0, 0, 0) from limit on or off the lattice. The band's interpolating quadratic B-spline (coef, lo, h: C1 in
     the point, 27 coefficients a read; a point whose nearest lattice point of grid reads limit + h or more is farther
-    than limit, from that one read); below deep (farther inside than the band measures) the exact depth (_deep_at)."""
+    than limit, from that one read); below deep (farther inside than the band measures) the exact depth (_deep_at).
+    Not inline="always": numba 0.68's IR inliner, pasting its loops at the push's several call sites, gave a push
+    whose later rounds read wrong values in some compile orders; an ordinary call does not."""
     nx, ny, nz = coef.shape
     ih = 1.0 / h
     fx, fy, fz = (px - lo[0]) * ih, (py - lo[1]) * ih, (pz - lo[2]) * ih

@@ -610,7 +610,7 @@ def clearance_target(sd, offset, band):
     return np.array([_target(v, offset, band) if np.isfinite(v) else v for v in sd.ravel()]).reshape(sd.shape)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _spread_hair(sources, u, travel, s, k, falloff, out):
     """_spread on the hair sources[s:s + k] (travel empty: no limit) -> out[:k], scattered from the sources that
     are not 0 (a CV no source reaches gets 0)."""
@@ -666,7 +666,7 @@ def _spread(sources, u, starts, counts, falloff, travel=None):
     return out
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _samples(x, s, k, j0, j1, long, far, finer, cv, t, fade):
     """One hair's samples on its CVs x[s:s + k]: every CV, the midpoint of every segment, and on a segment of
     length L more points between, so that none lies farther from the next than about `long` / 2: level 2, 3, ...
@@ -707,14 +707,6 @@ def _far(x, s, j, e0, e1, reach, limit, pad):
     length = np.sqrt((x[s + j + 1, 0] - x[s + j, 0]) ** 2 + (x[s + j + 1, 1] - x[s + j, 1]) ** 2
                      + (x[s + j + 1, 2] - x[s + j, 2]) ** 2)
     return 0.5 * (min(e0, limit) + min(e1, limit) - length) - pad >= reach
-
-
-@njit(cache=True, nogil=True)
-def _field_call(px, py, pz, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners):
-    """_field_at, not inlined: the push's second read of a sample in one loop body (its way out, after its value)
-    came out wrong when inlined (numba 0.68; the push then stopped after its first round). Rare: only samples that
-    move."""
-    return _field_at(px, py, pz, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners)
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -845,7 +837,7 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
                         short = short * short / (4.0 * late) if short < 2.0 * late else short - late
                         if read[slot] == 1:  # and its way out only for one that moves
                             read[slot] = 2
-                            now[slot, 0], now[slot, 1], now[slot, 2], now[slot, 3] = _field_call(
+                            now[slot, 0], now[slot, 1], now[slot, 2], now[slot, 3] = _field_at(
                                 sx, sy, sz, grid, coef, lo, h, limit, deep, boxes, right, first, count, corners)
                         ox, oy, oz = now[slot, 1], now[slot, 2], now[slot, 3]
                     moved = True
@@ -873,7 +865,7 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
                     ws[s + j] = min(ws[s + j] + min(move / full, 1.0), 1.0)
 
 
-@njit(cache=True, nogil=True, inline="always")
+@njit(cache=True, nogil=True)
 def _aims(x, s, k, j0, j1, at_root, offset, band, knee, pad, grid, coef, lo, h, limit, deep, boxes, right, first, count,
           corners, cv, t, fade, along, sd, aim, far, ones):
     """One window's samples (_samples, on CVs j0 .. j1 of its CVs x[s:s + k], CVs and midpoints up to 2 bands long;
