@@ -1,5 +1,10 @@
 """Collision kernel on synthetic meshes built here (no pxr): spheres, boxes, straight hairs."""
 
+import os
+import pickle
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -590,6 +595,39 @@ def test_far_apart_colliders_leave_the_space_between_them_alone():
     np.testing.assert_array_equal(near(interp, counts, col, 0.0), [True, True])
     pts, w, stats = run(interp, clumped, counts, u, col)
     assert stats["before"] > 0 and stats["after"] == 0
+
+
+def test_the_push_compiled_first_in_a_fresh_process_runs_as_interpreted(monkeypatch, tmp_path):
+    # numba compiled a wrong push in some compile orders (its later rounds found nothing short, so it stopped after
+    # one): here the push is the first kernel a fresh process compiles, with no cache, and must do what its
+    # interpreted code does on the same input.
+    calls, push = [], collision._push_kernel
+
+    def interpreted(*args):
+        calls.append([a.copy() if isinstance(a, np.ndarray) else a for a in args])
+        push.py_func(*args)
+        calls[-1] = (calls[-1], [a.copy() if isinstance(a, np.ndarray) else a for a in args])
+
+    monkeypatch.setattr(collision, "_push_kernel", interpreted)
+    a_v, a_f = icosphere(level=2, centre=CENTRE + [-10.0, 0, 0])
+    b_v, b_f = icosphere(level=2, centre=CENTRE + [10.0, 0, 0])
+    col = Collider(np.concatenate([a_v, b_v]), np.concatenate([a_f, b_f + len(a_v)]), parts=[len(a_f), len(b_f)])
+    interp, clumped, counts, u = hairs_over_sphere(np.array([-9.8, 10.2]), np.zeros(2))
+    run(interp, clumped, counts, u, col)
+    (before, after), = calls
+    assert after[25].max() > 1  # some window takes more than one round
+    with open(tmp_path / "push.pkl", "wb") as fh:
+        pickle.dump((before, after), fh)
+    script = ("import pickle, sys, numpy as np\n"
+              "from usdhair.kernels import collision\n"
+              "before, after = pickle.load(open(sys.argv[1], 'rb'))\n"
+              "collision._push_kernel(*before)\n"
+              "np.testing.assert_array_equal(before[25], after[25])\n"  # the rounds each window took
+              "np.testing.assert_allclose(before[0], after[0], rtol=0, atol=1e-9)\n")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    done = subprocess.run([sys.executable, "-c", script, str(tmp_path / "push.pkl")], env=env, capture_output=True,
+                          text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
 
 
 def test_near_excludes_far_hairs(sphere):

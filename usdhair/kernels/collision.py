@@ -739,7 +739,7 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
         at_start = np.empty((per * most, 4))
         now = np.empty((per * most, 4))  # the field where each sample is now, valid unless one of its CVs moved since
         read = np.empty(per * most, dtype=np.uint8)  # now[slot]: 0 not read, 1 its value, 2 and its way out
-        stale = np.empty(most, dtype=np.bool_)  # the CVs the last round moved
+        stale, ever = np.empty(most, dtype=np.bool_), np.empty(most, dtype=np.bool_)  # moved last round, at all
         far, finer = np.empty(most, dtype=np.bool_), np.empty(most)
         for hh in range(chunk * len(counts) // chunks, (chunk + 1) * len(counts) // chunks):
             iterations[hh], surface[hh] = 0, 0
@@ -752,6 +752,7 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
             known[:per * k] = False
             read[:per * k] = 0
             stale[:k] = False
+            ever[:k] = False
             finer[:k] = 0.0  # points beyond the midpoint fade in as the midpoint goes from half the band to offset
             for j in range(1, k):
                 along[j] = along[j - 1] + np.sqrt((start[j, 0] - start[j - 1, 0]) ** 2
@@ -823,7 +824,10 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
                         sx = (1.0 - tt) * xs[s + j, 0] + tt * xs[s + j1, 0]
                         sy = (1.0 - tt) * xs[s + j, 1] + tt * xs[s + j1, 1]
                         sz = (1.0 - tt) * xs[s + j, 2] + tt * xs[s + j1, 2]
-                        if stale[j] or stale[j1] or read[slot] == 0:
+                        if read[slot] == 0 and not (ever[j] or ever[j1]):  # still where it started
+                            read[slot] = 2
+                            now[slot, 0], now[slot, 1], now[slot, 2], now[slot, 3] = v, ox, oy, oz
+                        elif stale[j] or stale[j1] or read[slot] == 0:
                             read[slot] = 1  # the value alone first: most samples read here are settled
                             now[slot, 0] = _field_at(sx, sy, sz, grid, coef, lo, h, limit, deep, boxes, right, first,
                                                      count, corners)[0]
@@ -852,6 +856,7 @@ def _push_kernel(xs, ws, starts, counts, go, inner, at_root, rounds, offset, ban
                 done += 1
                 for j in range(1, k):
                     stale[j] = den[j] > 0.0
+                    ever[j] |= stale[j]
                     if den[j] > 0.0:
                         for c in range(3):
                             step = num[j, c] / den[j]
@@ -937,6 +942,7 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
         act = np.empty(cap, dtype=np.bool_)  # short of its aim as this guide starts
         far, ones = np.empty(most, dtype=np.bool_), np.ones(most)
         way, source, blend = np.empty(most), np.empty(most), np.empty(most)
+        blended = np.empty(most, dtype=np.bool_)  # the CVs this guide moved
         for hh in range(chunk * len(counts) // chunks, (chunk + 1) * len(counts) // chunks):
             moved[hh] = 0
             short[hh] = False
@@ -945,6 +951,7 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
             s, k = starts[hh], counts[hh]
             m = _aims(a, s, k, inner[hh, 0], inner[hh, 1], at_root[hh], offset, band, knee, pad, grid, coef, lo, h,
                       limit, deep, boxes, right, first, count, corners, cv, t, fade, along, sd, aim, far, ones)
+            blended[:k] = False
             act[:m] = False
             if rank == 0:
                 wanted = 0
@@ -1023,6 +1030,7 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
                     b = omega * _soft(blend[j], 1.0, GUIDE_EASE) if blend[j] > 0.0 else 0.0
                     if b > 0.0:
                         moved[hh] += 1
+                        blended[j] = True
                         for c3 in range(3):
                             x[s + j, c3] += b * (carry[s + j, c3] - x[s + j, c3])
                         w[s + j] += b * (1.0 - w[s + j])
@@ -1032,10 +1040,13 @@ def _guide_kernel(a, x, w, carry, u, starts, counts, inner, at_root, go, rest, r
                         continue
                     j, tt = cv[q], t[q]
                     j1 = j + 1 if tt > 0.0 else j
-                    v = _soft(_field_at((1.0 - tt) * x[s + j, 0] + tt * x[s + j1, 0],
-                                        (1.0 - tt) * x[s + j, 1] + tt * x[s + j1, 1],
-                                        (1.0 - tt) * x[s + j, 2] + tt * x[s + j1, 2], grid, coef, lo, h, limit, deep,
-                                        boxes, right, first, count, corners)[0], limit - knee, knee)
+                    if blended[j] or blended[j1]:
+                        v = _soft(_field_at((1.0 - tt) * x[s + j, 0] + tt * x[s + j1, 0],
+                                            (1.0 - tt) * x[s + j, 1] + tt * x[s + j1, 1],
+                                            (1.0 - tt) * x[s + j, 2] + tt * x[s + j1, 2], grid, coef, lo, h, limit,
+                                            deep, boxes, right, first, count, corners)[0], limit - knee, knee)
+                    else:  # where this guide found it
+                        v = now[q] if rank else _soft(now[q], limit - knee, knee)
                     if v < aim[q]:
                         short[hh] = True
                         break
